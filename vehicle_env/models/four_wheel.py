@@ -1,0 +1,223 @@
+r"""Four-wheel planar vehicle model (3 DOF), paper eq. (6)-(10), corrected.
+
+State ``x = [vx, vy, r]`` (body-frame longitudinal and lateral speed at the CG in
+m/s, yaw rate in rad/s). Input ``u = [s_FL, s_FR, s_RL, s_RR, delta]`` (slip
+ratios of the four tyres, front steering angle in rad). Parameters
+``theta = [lf, lr, m, Cx, Cy]`` (see :mod:`vehicle_env.params`); known constants
+``CA`` (air drag, kg/m) and ``J`` (yaw inertia; ``None`` means
+``((lf + lr) / 2)**2 * m``, so it moves with the estimated ``m, lf, lr``).
+
+Equations implemented (the paper's eq. 6-8 write ``F_xFL`` where ``F_yFL`` is
+meant and lose a bracket; this is the physically correct form in which the
+front forces are rotated by ``delta`` and drag acts as a force on ``vx``)::
+
+    alpha_F = delta - atan((vy + lf r) / vx)        alpha_R = -atan((vy - lr r) / vx)
+    F_x,ij  = Cx s_ij                               F_y,Fj = Cy alpha_F,  F_y,Rj = Cy alpha_R
+    F_xF = F_xFL + F_xFR, F_yF = F_yFL + F_yFR, F_xR = F_xRL + F_xRR, F_yR = F_yRL + F_yRR
+
+    X = F_xF cos(delta) - F_yF sin(delta) + F_xR - CA vx^2
+    Y = F_xF sin(delta) + F_yF cos(delta) + F_yR
+    N = lf (F_xF sin(delta) + F_yF cos(delta)) - lr F_yR
+
+    vx_dot =  vy r + X / m
+    vy_dot = -vx r + Y / m
+    r_dot  =  N / J
+
+The track width is neglected (as in the paper and in MATLAB's grey-box vehicle
+example), so left/right force differences create no yaw moment.
+
+Measurements (:func:`measure`):
+
+* ``"full-state"``: ``z = [vx, vy, r]`` (the paper's);
+* ``"imu"``: ``z = [vx, ay, r]`` with the lateral acceleration at the CG
+  ``ay = vy_dot + vx r = Y / m`` (the "more general and real-life" sensor the
+  paper suggests).
+
+Identifiability note: every force appears divided by ``m`` (and ``J`` scales with
+``m``), so the dynamics fix ``Cx/m``, ``Cy/m`` and ``CA/m``; since ``CA`` is known,
+the mass is identified through the air drag, which needs speed variation.
+
+All functions take arbitrary leading batch dimensions and are pure.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..params import derived_inertia
+from .integrate import rk4_step, rk4_step_jac
+from .tyre import slip_angles
+
+STATE_NAMES = ("vx", "vy", "r")
+INPUT_NAMES = ("s_FL", "s_FR", "s_RL", "s_RR", "delta")
+PARAM_ORDER = ("lf", "lr", "m", "Cx", "Cy")
+SENSORS = {
+    "full-state": ("vx", "vy", "r"),
+    "imu": ("vx", "ay", "r"),
+}
+
+_IDX = {n: i for i, n in enumerate(PARAM_ORDER)}
+
+
+def _unpack(x, u, theta):
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    theta = np.asarray(theta, dtype=float)
+    vx, vy, r = x[..., 0], x[..., 1], x[..., 2]
+    s_fl, s_fr, s_rl, s_rr, delta = (u[..., i] for i in range(5))
+    lf, lr, m, Cx, Cy = (theta[..., i] for i in range(5))
+    return vx, vy, r, s_fl + s_fr, s_rl + s_rr, delta, lf, lr, m, Cx, Cy
+
+
+def _inertia(lf, lr, m, J):
+    return derived_inertia(lf, lr, m) if J is None else J + 0.0 * m
+
+
+def _forces(x, u, theta, CA):
+    vx, vy, r, sF, sR, delta, lf, lr, m, Cx, Cy = _unpack(x, u, theta)
+    aF, aR = slip_angles(vx, vy, r, delta, lf, lr)
+    c, s = np.cos(delta), np.sin(delta)
+    FxF, FxR = Cx * sF, Cx * sR
+    FyF, FyR = 2.0 * Cy * aF, 2.0 * Cy * aR
+    lat_f = FxF * s + FyF * c
+    X = FxF * c - FyF * s + FxR - CA * vx**2
+    Y = lat_f + FyR
+    N = lf * lat_f - lr * FyR
+    return X, Y, N
+
+
+def ode(x, u, theta, CA: float = 0.5, J: float | None = None):
+    """Continuous-time dynamics ``x_dot (..., 3)``."""
+    x = np.asarray(x, dtype=float)
+    theta = np.asarray(theta, dtype=float)
+    X, Y, N = _forces(x, u, theta, CA)
+    vx, vy, r = x[..., 0], x[..., 1], x[..., 2]
+    lf, lr, m = theta[..., 0], theta[..., 1], theta[..., 2]
+    Jv = _inertia(lf, lr, m, J)
+    return np.stack([vy * r + X / m, -vx * r + Y / m, N / Jv], axis=-1)
+
+
+def ode_jac(x, u, theta, CA: float = 0.5, J: float | None = None):
+    """``(x_dot (..., 3), df/dx (..., 3, 3), df/dtheta (..., 3, 5))``, analytic."""
+    vx, vy, r, sF, sR, delta, lf, lr, m, Cx, Cy = _unpack(x, u, theta)
+    aF, aR = slip_angles(vx, vy, r, delta, lf, lr)
+    c, s = np.cos(delta), np.sin(delta)
+    FxF, FxR = Cx * sF, Cx * sR
+    FyF, FyR = 2.0 * Cy * aF, 2.0 * Cy * aR
+    lat_f = FxF * s + FyF * c
+    X = FxF * c - FyF * s + FxR - CA * vx**2
+    Y = lat_f + FyR
+    N = lf * lat_f - lr * FyR
+    Jv = _inertia(lf, lr, m, J)
+
+    # d arctan2(a, vx): d/da = vx / (a^2 + vx^2), d/dvx = -a / (a^2 + vx^2)
+    nf = vy + lf * r
+    nr = vy - lr * r
+    qf = 1.0 / (nf**2 + vx**2)
+    qr = 1.0 / (nr**2 + vx**2)
+    # slip-angle derivatives
+    daF = {"vx": nf * qf, "vy": -vx * qf, "r": -lf * vx * qf, "lf": -r * vx * qf}
+    daR = {"vx": nr * qr, "vy": -vx * qr, "r": lr * vx * qr, "lr": r * vx * qr}
+    zero = np.zeros_like(vx)
+
+    def d_forces(name):
+        """(dX, dY, dN) with respect to one state/parameter, holding m, J."""
+        dFyF = 2.0 * Cy * daF.get(name, zero)
+        dFyR = 2.0 * Cy * daR.get(name, zero)
+        dX = -dFyF * s
+        dY = dFyF * c + dFyR
+        dN = lf * dFyF * c - lr * dFyR
+        if name == "vx":
+            dX = dX - 2.0 * CA * vx
+        elif name == "lf":
+            dN = dN + lat_f
+        elif name == "lr":
+            dN = dN - FyR
+        elif name == "Cx":
+            dX = dX + sF * c + sR
+            dY = dY + sF * s
+            dN = dN + lf * sF * s
+        elif name == "Cy":
+            dX = dX - 2.0 * aF * s
+            dY = dY + 2.0 * aF * c + 2.0 * aR
+            dN = dN + lf * 2.0 * aF * c - lr * 2.0 * aR
+        return dX, dY, dN
+
+    if J is None:
+        half = (lf + lr) / 2.0
+        dJ = {"lf": half * m, "lr": half * m, "m": half**2}
+    else:
+        dJ = {}
+
+    f = np.stack([vy * r + X / m, -vx * r + Y / m, N / Jv], axis=-1)
+    shape = vx.shape
+    A = np.empty(shape + (3, 3))
+    B = np.empty(shape + (3, 5))
+    for j, name in enumerate(STATE_NAMES):
+        dX, dY, dN = d_forces(name)
+        A[..., 0, j] = dX / m
+        A[..., 1, j] = dY / m
+        A[..., 2, j] = dN / Jv
+    A[..., 0, 1] += r
+    A[..., 0, 2] += vy
+    A[..., 1, 0] -= r
+    A[..., 1, 2] -= vx
+    for j, name in enumerate(PARAM_ORDER):
+        if name == "m":
+            dX = dY = dN = zero
+        else:
+            dX, dY, dN = d_forces(name)
+        B[..., 0, j] = dX / m
+        B[..., 1, j] = dY / m
+        B[..., 2, j] = dN / Jv - N / Jv**2 * dJ.get(name, zero)
+    B[..., 0, 2] = -X / m**2
+    B[..., 1, 2] = -Y / m**2
+    return f, A, B
+
+
+def step(x, u, theta, dt: float = 0.01, substeps: int = 1, CA: float = 0.5, J: float | None = None):
+    """One discrete step (RK4, zero-order-hold input) ``x_next (..., 3)``."""
+    return rk4_step(lambda x_, u_, p_: ode(x_, u_, p_, CA, J), np.asarray(x, float), u, theta, dt, substeps)
+
+
+def step_jac(x, u, theta, dt: float = 0.01, substeps: int = 1, CA: float = 0.5, J: float | None = None):
+    """Discrete step with exact Jacobians ``(x_next, F (..., 3, 3), G (..., 3, 5))``."""
+    return rk4_step_jac(lambda x_, u_, p_: ode_jac(x_, u_, p_, CA, J), np.asarray(x, float), u, theta, dt, substeps)
+
+
+def measure(x, u, theta, sensor: str = "full-state", CA: float = 0.5, J: float | None = None):
+    """Noise-free measurement ``z (..., 3)`` for ``sensor`` in :data:`SENSORS`."""
+    x = np.asarray(x, dtype=float)
+    if sensor == "full-state":
+        return x.copy()
+    if sensor == "imu":
+        _, Y, _ = _forces(x, u, theta, CA)
+        m = np.asarray(theta, dtype=float)[..., 2]
+        return np.stack([x[..., 0], Y / m, x[..., 2]], axis=-1)
+    raise ValueError(f"unknown sensor {sensor!r}; valid sensors are {sorted(SENSORS)}")
+
+
+def measure_jac(x, u, theta, sensor: str = "full-state", CA: float = 0.5, J: float | None = None):
+    """``(z, H_x = dz/dx (..., 3, 3), H_theta = dz/dtheta (..., 3, 5))``."""
+    x = np.asarray(x, dtype=float)
+    theta = np.asarray(theta, dtype=float)
+    batch = np.broadcast_shapes(x.shape[:-1], np.shape(u)[:-1], theta.shape[:-1])
+    if sensor == "full-state":
+        Hx = np.broadcast_to(np.eye(3), batch + (3, 3)).copy()
+        Hp = np.zeros(batch + (3, 5))
+        return np.broadcast_to(x, batch + (3,)).copy(), Hx, Hp
+    if sensor == "imu":
+        f, A, B = ode_jac(x, u, theta, CA, J)
+        vx, r = x[..., 0], x[..., 2]
+        ay = f[..., 1] + vx * r
+        z = np.stack([np.broadcast_to(vx, batch), ay, np.broadcast_to(r, batch)], axis=-1)
+        Hx = np.zeros(batch + (3, 3))
+        Hx[..., 0, 0] = 1.0
+        Hx[..., 2, 2] = 1.0
+        Hx[..., 1, :] = A[..., 1, :]
+        Hx[..., 1, 0] += r
+        Hx[..., 1, 2] += vx
+        Hp = np.zeros(batch + (3, 5))
+        Hp[..., 1, :] = B[..., 1, :]
+        return z, Hx, Hp
+    raise ValueError(f"unknown sensor {sensor!r}; valid sensors are {sorted(SENSORS)}")

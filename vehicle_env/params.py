@@ -1,0 +1,126 @@
+"""Vehicle parameters: one validated, immutable container.
+
+``VehicleParams`` holds the physical parameters of the simulated vehicle under
+the names used throughout the project (and by the paper):
+
+========  ===========================================  =========  ===========
+name      meaning                                      unit       default
+========  ===========================================  =========  ===========
+``m``     vehicle mass                                 kg         1700
+``lf``    centre of gravity to front axle              m          1.5
+``lr``    centre of gravity to rear axle               m          1.5
+``Cx``    longitudinal tyre stiffness (per tyre)       N          150000
+``Cy``    cornering stiffness (per tyre)               N/rad      50000
+``CA``    air-drag coefficient (force = CA * vx**2)    kg/m       0.5
+``J``     yaw moment of inertia                        kg m^2     ((lf+lr)/2)**2 * m
+========  ===========================================  =========  ===========
+
+The defaults are the "actual" values of the paper's Table III. ``J`` is derived
+from ``lf, lr, m`` unless it is given explicitly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+import numpy as np
+
+#: Names of the parameters an estimator may estimate, in the model's theta order.
+PARAM_NAMES: tuple[str, ...] = ("lf", "lr", "m", "Cx", "Cy")
+#: Every field of :class:`VehicleParams`.
+ALL_PARAM_NAMES: tuple[str, ...] = ("m", "lf", "lr", "Cx", "Cy", "CA", "J")
+UNITS: dict[str, str] = {
+    "m": "kg", "lf": "m", "lr": "m", "Cx": "N", "Cy": "N/rad", "CA": "kg/m", "J": "kg m^2",
+}
+
+
+def _check_positive(name: str, value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"parameter {name!r} must be a positive finite number, got {value!r}") from None
+    if not math.isfinite(v) or v <= 0.0:
+        raise ValueError(f"parameter {name!r} must be a positive finite number, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Physical vehicle parameters (validated, immutable).
+
+    Raises ``ValueError`` naming the parameter and the value when one is not a
+    positive finite number. ``J=None`` means "derived": ``((lf + lr) / 2)**2 * m``.
+    """
+
+    m: float = 1700.0
+    lf: float = 1.5
+    lr: float = 1.5
+    Cx: float = 150000.0
+    Cy: float = 50000.0
+    CA: float = 0.5
+    J: float | None = None
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "J" and value is None:
+                continue
+            object.__setattr__(self, f.name, _check_positive(f.name, value))
+
+    @property
+    def inertia(self) -> float:
+        """Yaw inertia in use: ``J`` if given, else ``((lf + lr) / 2)**2 * m``."""
+        if self.J is not None:
+            return self.J
+        return derived_inertia(self.lf, self.lr, self.m)
+
+    @property
+    def wheelbase(self) -> float:
+        return self.lf + self.lr
+
+    @classmethod
+    def from_any(cls, params: "VehicleParams | Mapping[str, Any] | None" = None, **overrides: Any) -> "VehicleParams":
+        """Build from ``None`` (default vehicle), a mapping or a ``VehicleParams``.
+
+        Names missing from a mapping take the default vehicle's values. An
+        unknown name raises ``ValueError`` listing the valid ones.
+        """
+        if params is None:
+            data: dict[str, Any] = {}
+        elif isinstance(params, VehicleParams):
+            data = params.as_dict(include_derived=False)
+        elif isinstance(params, Mapping):
+            data = dict(params)
+        else:
+            raise TypeError(f"params must be a VehicleParams, a mapping or None, got {type(params).__name__}")
+        data.update(overrides)
+        unknown = sorted(set(data) - set(ALL_PARAM_NAMES))
+        if unknown:
+            raise ValueError(f"unknown parameter name(s) {unknown}; valid names are {list(ALL_PARAM_NAMES)}")
+        return cls(**data)
+
+    def replace(self, **changes: Any) -> "VehicleParams":
+        return VehicleParams.from_any(self, **changes)
+
+    def as_dict(self, include_derived: bool = True) -> dict[str, float]:
+        """Parameters by name. With ``include_derived`` ``J`` is the inertia in use."""
+        d = {name: getattr(self, name) for name in ALL_PARAM_NAMES}
+        if include_derived:
+            d["J"] = self.inertia
+        elif d["J"] is None:
+            del d["J"]
+        return d
+
+    def theta(self, names: tuple[str, ...] | list[str] = PARAM_NAMES) -> np.ndarray:
+        """The parameters ``names`` as a float array (model theta order by default)."""
+        return np.array([getattr(self, n) for n in names], dtype=float)
+
+
+def derived_inertia(lf, lr, m):
+    """Yaw inertia approximation ``((lf + lr) / 2)**2 * m`` (works on arrays)."""
+    return ((lf + lr) / 2.0) ** 2 * m
+
+
+DEFAULT_PARAMS = VehicleParams()
