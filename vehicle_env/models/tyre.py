@@ -42,3 +42,22 @@ def slip_angles(vx, vy, r, delta, lf, lr):
     alpha_f = delta - np.arctan2(vy + lf * r, vx)
     alpha_r = -np.arctan2(vy - lr * r, vx)
     return alpha_f, alpha_r
+
+
+DRIVES = {"front": (1.0, 1.0, 0.0, 0.0), "rear": (0.0, 0.0, 1.0, 1.0), "all": (1.0, 1.0, 1.0, 1.0)}
+
+
+def slips_for_acceleration(accel, vx, m, Cx, CA, drive: str = "front"):
+    """Inverse longitudinal tyre model: the slips that produce ``accel`` at speed ``vx``.
+
+    The required traction force ``Fx = m * accel + CA * vx**2`` is shared equally
+    over the driven wheels, ``s = Fx / (n_driven * Cx)``. Returns slips
+    ``(..., 4)`` ordered ``[s_FL, s_FR, s_RL, s_RR]`` (undriven wheels 0). This is
+    how a profile "plays the driver" with the simulated vehicle's parameters.
+    """
+    if drive not in DRIVES:
+        raise ValueError(f"unknown drive {drive!r}; valid drives are {sorted(DRIVES)}")
+    mask = np.asarray(DRIVES[drive])
+    fx = m * np.asarray(accel, dtype=float) + CA * np.asarray(vx, dtype=float) ** 2
+    s = fx / (mask.sum() * Cx)
+    return s[..., None] * mask
