@@ -1,1 +1,12 @@
-"""estimators: batched dual/joint Kalman and particle filters for vehicle state and parameter estimation."""
+"""estimators: batched dual/joint Kalman and particle filters for vehicle state and parameter estimation.
+
+>>> import estimators
+>>> est = estimators.make("dukf", model="four-wheel", batch_size=4)
+>>> estimate = est.reset(theta0={"m": 1500, "Cx": 1.8e5, "Cy": 4e4})
+"""
+
+from .base import DEFAULT_ESTIMATE, Estimate, Estimator, Health, SwitchOff
+from .registry import ENTRY_POINT_GROUP, available, get, make, register
+
+__all__ = ["Estimate", "Estimator", "Health", "SwitchOff", "DEFAULT_ESTIMATE", "make", "get", "register",
+           "available", "ENTRY_POINT_GROUP"]
