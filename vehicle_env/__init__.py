@@ -2,6 +2,13 @@
 
 from .params import ALL_PARAM_NAMES, DEFAULT_PARAMS, PARAM_NAMES, VehicleParams
 from .models import VehicleModel, make_model
+from .envs import (FourWheelVehicleEnv, FourWheelVehicleVectorEnv, KinematicBicycleEnv,
+                   KinematicBicycleVectorEnv)
+from .registration import ENV_IDS, register_envs
 
-__all__ = ["VehicleParams", "DEFAULT_PARAMS", "PARAM_NAMES", "ALL_PARAM_NAMES", "VehicleModel", "make_model"]
+register_envs()
+
+__all__ = ["VehicleParams", "DEFAULT_PARAMS", "PARAM_NAMES", "ALL_PARAM_NAMES", "VehicleModel", "make_model",
+           "FourWheelVehicleEnv", "FourWheelVehicleVectorEnv", "KinematicBicycleEnv", "KinematicBicycleVectorEnv",
+           "ENV_IDS", "register_envs"]
 __version__ = "0.1.0"

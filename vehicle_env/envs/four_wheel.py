@@ -1,0 +1,251 @@
+r"""Four-wheel planar vehicle (3 DOF) as a Gymnasium environment for state and parameter estimation.
+
+## Description
+
+A road vehicle driven open loop by its tyre slips and steering angle, simulated
+with the four-wheel planar model of :mod:`vehicle_env.models.four_wheel`
+(paper eq. 6-10, linear tyres, air drag ``CA vx^2``) and RK4 integration. The
+physical parameters ``[lf, lr, m, Cx, Cy]`` (and ``CA``, ``J``) are *hidden*: the
+agent (an estimator) sees only noisy sensor readings; the truth is in ``info``.
+This is an estimation environment: there is no task and the reward is always
+``0.0`` (a later issue adds tasks).
+
+## Action Space
+
+``Box(shape=(5,), dtype=float64)``: the model input ``u``.
+
+| Num | Action  | Unit | Min  | Max |
+|-----|---------|------|------|-----|
+| 0   | s_FL    | -    | -0.1 | 0.1 |
+| 1   | s_FR    | -    | -0.1 | 0.1 |
+| 2   | s_RL    | -    | -0.1 | 0.1 |
+| 3   | s_RR    | -    | -0.1 | 0.1 |
+| 4   | delta   | rad  | -0.5 | 0.5 |
+
+Slip ratios beyond 0.1 leave the linear range of the tyre model
+(:data:`~vehicle_env.models.tyre.LINEAR_SLIP_RATIO_LIMIT`); 0.5 rad (29 deg) is
+about the largest road-wheel angle of a passenger car. Out-of-bounds actions are
+clipped (``info["action_clipped"]``, ``info["applied_action"]``); a NaN/inf or a
+wrong shape raises ``ValueError``.
+
+## Observation Space
+
+``Box(shape=(3,), dtype=float64)``, the noisy measurement ``z = h(x) + v``,
+``v ~ N(0, diag(measurement_noise**2))``. ``sensor="full-state"`` (the paper's):
+
+| Num | Observation | Unit  | Min   | Max  |
+|-----|-------------|-------|-------|------|
+| 0   | vx          | m/s   | -1000 | 1000 |
+| 1   | vy          | m/s   | -1000 | 1000 |
+| 2   | r           | rad/s | -100  | 100  |
+
+``sensor="imu"``: ``[vx, ay, r]`` with the lateral acceleration at the CG
+``ay = Y / m`` in m/s^2 (range ±1000). The bounds are the (generous) sensor
+ranges: readings saturate there, and a state outside them ends the episode.
+
+## Rewards
+
+Always ``0.0``.
+
+## Starting State
+
+``initial_state`` (default ``[20, 0, 0]``: 20 m/s straight ahead), pose
+``[X, Y, psi] = [0, 0, 0]``, last action 0 (which the imu's first ``ay`` uses).
+Hidden parameters: ``params`` with the names of ``param_ranges`` drawn uniformly
+from ``self.np_random`` at every reset. ``reset(options={"initial_state": x0})``
+overrides the initial state for one episode.
+
+## Episode End
+
+1. Termination: ``vx < min_speed`` (the model is singular at ``vx = 0``), a
+   non-finite state (e.g. ``vx`` crossing zero within one large step) or a state
+   outside the sensor range. ``info["termination_reason"]`` says which (``""``
+   otherwise). The returned observation and ``info["state"]`` are those of the
+   **last valid state** (the state before the failing step; ``info["t"]`` is its
+   time), so they are always finite and ``vx >= min_speed``.
+2. Truncation: ``max_episode_steps`` steps (default 3000 = 30 s at 0.01 s).
+
+## Info
+
+``"state"`` true ``[vx, vy, r]``; ``"pose"`` ``[X, Y, psi]`` integrated from the
+body velocities (``X_dot = vx cos psi - vy sin psi``, ``Y_dot = vx sin psi + vy
+cos psi``, ``psi_dot = r``) in the same RK4 step; ``"params"`` true parameters
+by name (``m, lf, lr, Cx, Cy, CA, J``, ``J`` as in use); ``"t"``;
+``"action_clipped"``; ``"applied_action"``; ``"termination_reason"``.
+
+## Arguments
+
+```python
+gym.make("FourWheelVehicle-v0", params=None, param_ranges=None, dt=0.01, substeps=1,
+         sensor="full-state", measurement_noise=None, process_noise=None,
+         initial_state=None, min_speed=1.0, render_mode=None)
+```
+
+* ``params``: dict or :class:`~vehicle_env.params.VehicleParams`; missing names
+  take the default vehicle (paper Table III "actual": m 1700, lf = lr = 1.5,
+  Cx 150000, Cy 50000, CA 0.5).
+* ``param_ranges``: ``{name: (low, high)}``, drawn uniformly per reset.
+* ``dt`` (0.01 s, a 100 Hz automotive CAN/IMU rate), ``substeps`` (RK4 substeps per step).
+* ``measurement_noise``: std per channel (scalar or sequence). Default
+  ``[0.1, 0.1, 0.01]`` for both sensors: 0.1 m/s on speeds (wheel-speed/GNSS
+  velocity grade), 0.1 m/s^2 on ``ay`` (automotive MEMS accelerometer noise
+  over a 100 Hz bandwidth), 0.01 rad/s (0.57 deg/s) on the yaw-rate gyro.
+* ``process_noise``: std per state per step, added after each RK4 step (default
+  ``[5e-4, 5e-4, 1e-4]``: unmodelled road/wind disturbances, small against the
+  sensor noise; ``0.0`` gives a deterministic plant).
+* ``initial_state``, ``min_speed`` (1.0 m/s), ``max_episode_steps`` (3000;
+  ``None`` = no internal limit; ``gym.make`` truncates with its ``TimeLimit``
+  instead, so ``gym.make(id, max_episode_steps=...)`` works), ``render_mode``
+  (``None`` | ``"rgb_array"``: top-down path with the car as an oriented
+  rectangle, and ``vx, vy, r`` traces).
+
+:class:`FourWheelVehicleVectorEnv` takes the same arguments plus ``num_envs``
+and steps all vehicles in one batched numpy call (``gym.make_vec(id, num_envs=N,
+vectorization_mode="vector_entry_point")``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..models import four_wheel
+from ..models.integrate import rk4_step
+from ..models.tyre import LINEAR_SLIP_RATIO_LIMIT
+from ..params import VehicleParams
+from .base import VehicleEnv, VehicleSim, VehicleVectorEnv
+from .rendering import VehicleRenderer
+
+__all__ = ["FourWheelSim", "FourWheelVehicleEnv", "FourWheelVehicleVectorEnv"]
+
+MAX_STEER = 0.5  # rad
+DEFAULT_MAX_EPISODE_STEPS = 3000
+
+
+class FourWheelSim(VehicleSim):
+    """Batched four-wheel simulator; the extended state is ``[vx, vy, r, X, Y, psi]``."""
+
+    model_name = "four-wheel"
+    n_extra = 3
+    action_low = np.array([-LINEAR_SLIP_RATIO_LIMIT] * 4 + [-MAX_STEER])
+    action_high = -action_low
+    obs_high = {"full-state": np.array([1000.0, 1000.0, 100.0]), "imu": np.array([1000.0, 1000.0, 100.0])}
+    state_high = np.array([1000.0, 1000.0, 100.0])
+    default_measurement_noise = {"full-state": (0.1, 0.1, 0.01), "imu": (0.1, 0.1, 0.01)}
+    default_process_noise = (5e-4, 5e-4, 1e-4)
+    default_initial_state = (20.0, 0.0, 0.0)
+    default_max_episode_steps = DEFAULT_MAX_EPISODE_STEPS
+
+    def __init__(self, num: int = 1, *, min_speed: float = 1.0, **kwargs: Any) -> None:
+        try:
+            ms = float(min_speed)
+        except (TypeError, ValueError):
+            raise ValueError(f"min_speed must be a finite number > 0, got {min_speed!r}") from None
+        if not (math.isfinite(ms) and ms > 0.0):
+            raise ValueError(f"min_speed must be a finite number > 0, got {min_speed!r}")
+        self.min_speed = ms
+        super().__init__(num, **kwargs)
+
+    def check_state(self, state: Any, what: str) -> np.ndarray:
+        arr = super().check_state(state, what)
+        if arr[0] < self.min_speed:
+            raise ValueError(f"{what} channel 'vx' = {arr[0]!r} is below min_speed = {self.min_speed!r} m/s")
+        return arr
+
+    def _consts(self) -> dict:
+        return {"CA": self.p["CA"], "J": self.p["J"]}
+
+    def _advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        CA, J = self.p["CA"], self.p["J"]
+
+        def f(xe, u_, th):
+            v = xe[..., :3]
+            dv = four_wheel.ode(v, u_, th, CA, J)
+            vx, vy, r, psi = xe[..., 0], xe[..., 1], xe[..., 2], xe[..., 5]
+            c, s = np.cos(psi), np.sin(psi)
+            return np.concatenate([dv, np.stack([vx * c - vy * s, vx * s + vy * c, r], axis=-1)], axis=-1)
+
+        return rk4_step(f, x, u, self.theta, self.dt, self.substeps)
+
+    def _invalid(self, x_new: np.ndarray):
+        bad, kinds = super()._invalid(x_new)
+        slow = ~bad & ~(x_new[:, 0] >= self.min_speed)
+        return bad | slow, kinds + [(slow, self._reason_slow)]
+
+    def _reason_slow(self, i: int, x_old: np.ndarray, x_new: np.ndarray) -> str:
+        return (f"speed below min_speed: vx fell from {x_old[0]:.6g} to {x_new[0]:.6g} m/s in one step "
+                f"(min_speed = {self.min_speed:g} m/s; the model is singular at vx = 0); "
+                "the returned state is the last valid one")
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self.x[:, 3:6]
+
+
+class FourWheelRenderer(VehicleRenderer):
+    title = "four-wheel vehicle"
+    trace_names = ("vx [m/s]", "vy [m/s]", "r [rad/s]")
+    trace_index = (0, 1, 2)
+
+
+class FourWheelVehicleEnv(VehicleEnv):
+    __doc__ = __doc__
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+    sim_cls = FourWheelSim
+    renderer_cls = FourWheelRenderer
+
+    def __init__(
+        self,
+        params: VehicleParams | Mapping[str, Any] | None = None,
+        param_ranges: Mapping[str, tuple[float, float]] | None = None,
+        dt: float = 0.01,
+        substeps: int = 1,
+        sensor: str = "full-state",
+        measurement_noise: float | Sequence[float] | None = None,
+        process_noise: float | Sequence[float] | None = None,
+        initial_state: Sequence[float] | None = None,
+        max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
+        min_speed: float = 1.0,
+        render_mode: str | None = None,
+    ) -> None:
+        super().__init__(render_mode=render_mode, params=params, param_ranges=param_ranges, dt=dt,
+                         substeps=substeps, sensor=sensor, measurement_noise=measurement_noise,
+                         process_noise=process_noise, initial_state=initial_state,
+                         max_episode_steps=max_episode_steps, min_speed=min_speed)
+
+
+class FourWheelVehicleVectorEnv(VehicleVectorEnv):
+    """``num_envs`` four-wheel vehicles stepped in one batched call (see :class:`FourWheelVehicleEnv`).
+
+    Each sub-env draws its own hidden parameters from ``param_ranges`` at its
+    resets. Info: ``"state" (N, 3)``, ``"pose" (N, 3)``, ``"params"`` dict of
+    ``(N,)`` arrays, ``"t" (N,)``, ``"action_clipped" (N,)``, ``"applied_action"
+    (N, 5)``, ``"termination_reason" (N,)`` object array of str.
+    """
+
+    metadata = {**VehicleVectorEnv.metadata, "render_fps": 100}
+    sim_cls = FourWheelSim
+    renderer_cls = FourWheelRenderer
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        params: VehicleParams | Mapping[str, Any] | None = None,
+        param_ranges: Mapping[str, tuple[float, float]] | None = None,
+        dt: float = 0.01,
+        substeps: int = 1,
+        sensor: str = "full-state",
+        measurement_noise: float | Sequence[float] | None = None,
+        process_noise: float | Sequence[float] | None = None,
+        initial_state: Sequence[float] | None = None,
+        max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
+        min_speed: float = 1.0,
+        render_mode: str | None = None,
+    ) -> None:
+        super().__init__(num_envs=num_envs, render_mode=render_mode, params=params, param_ranges=param_ranges,
+                         dt=dt, substeps=substeps, sensor=sensor, measurement_noise=measurement_noise,
+                         process_noise=process_noise, initial_state=initial_state,
+                         max_episode_steps=max_episode_steps, min_speed=min_speed)

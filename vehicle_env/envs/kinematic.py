@@ -1,0 +1,187 @@
+r"""Kinematic bicycle as a Gymnasium environment for state and parameter estimation.
+
+## Description
+
+The kinematic bicycle of :mod:`vehicle_env.models.kinematic` (paper eq. 1-5:
+no tyre forces, the velocity of the CG points along ``psi + beta`` with
+``beta = atan(lr / (lf + lr) tan(delta))``), integrated with RK4. The axle
+distances ``lf, lr`` are *hidden*; the agent (an estimator) sees only noisy
+position/heading/speed readings; the truth is in ``info``. This is an
+estimation environment: the reward is always ``0.0`` (a later issue adds tasks).
+
+## Action Space
+
+``Box(shape=(2,), dtype=float64)``: the model input ``u``.
+
+| Num | Action | Unit  | Min  | Max |
+|-----|--------|-------|------|-----|
+| 0   | delta  | rad   | -0.6 | 0.6 |
+| 1   | a      | m/s^2 | -8   | 5   |
+
+0.6 rad (34 deg) is about the largest road-wheel angle of a passenger car;
+-8 m/s^2 is emergency braking on dry asphalt (~0.8 g), +5 m/s^2 a strong
+acceleration. The bounds are physical, hence not the symmetric ``[-1, 1]``
+gymnasium's checker recommends for RL (it warns about that for ``a``).
+Out-of-bounds actions are clipped (``info["action_clipped"]``,
+``info["applied_action"]``); NaN/inf or a wrong shape raises ``ValueError``.
+
+## Observation Space
+
+``Box(shape=(4,), dtype=float64)``: ``z = [x, y, psi, v] + v``,
+``v ~ N(0, diag(measurement_noise**2))`` (sensor ``"full-state"``).
+
+| Num | Observation | Unit | Min   | Max  |
+|-----|-------------|------|-------|------|
+| 0   | x           | m    | -1e7  | 1e7  |
+| 1   | y           | m    | -1e7  | 1e7  |
+| 2   | psi         | rad  | -1e6  | 1e6  |
+| 3   | v           | m/s  | -1000 | 1000 |
+
+``psi`` is not wrapped (continuous, so estimators need no angle arithmetic).
+Readings saturate at the bounds and a state outside them ends the episode.
+
+## Rewards
+
+Always ``0.0``.
+
+## Starting State
+
+``initial_state`` (default ``[0, 0, 0, 10]``: at the origin heading along x at
+10 m/s). Hidden parameters: ``params``, with the names of ``param_ranges``
+drawn uniformly from ``self.np_random`` at every reset.
+``reset(options={"initial_state": x0})`` overrides the state for one episode.
+
+## Episode End
+
+1. Termination: a non-finite state or a state outside the sensor range
+   (``info["termination_reason"]``; the returned state is the last valid one).
+   Negative speed is allowed (reversing).
+2. Truncation: ``max_episode_steps`` steps (default 1000 = 100 s at 0.1 s).
+
+## Info
+
+``"state"`` true ``[x, y, psi, v]``; ``"pose"`` ``[x, y, psi]``; ``"params"``
+true parameters by name (``lf, lr`` are used; ``m, Cx, Cy, CA, J`` listed for
+uniformity); ``"t"``; ``"action_clipped"``; ``"applied_action"``;
+``"termination_reason"``.
+
+## Arguments
+
+```python
+gym.make("KinematicBicycle-v0", params=None, param_ranges=None, dt=0.1, substeps=1,
+         measurement_noise=None, process_noise=None, initial_state=None, render_mode=None)
+```
+
+* ``params`` / ``param_ranges``: as in the four-wheel env (default lf = lr = 1.5 m).
+* ``dt`` 0.1 s (10 Hz, a typical GNSS position rate).
+* ``measurement_noise`` default ``[0.5, 0.5, 0.01, 0.1]``: 0.5 m position
+  (automotive GNSS with SBAS), 0.01 rad (0.6 deg) heading (dual-antenna GNSS or
+  fused INS), 0.1 m/s speed (wheel odometry).
+* ``process_noise`` default ``[0.01, 0.01, 0.001, 0.01]`` per step (unmodelled
+  disturbances, ~10x below the sensor noise); ``0.0`` = deterministic.
+* ``initial_state``, ``max_episode_steps`` (1000; ``None`` = no internal limit),
+  ``render_mode`` (``None`` | ``"rgb_array"``: top-down path and car, ``v`` and
+  ``psi`` traces). ``sensor`` must be ``"full-state"``.
+
+:class:`KinematicBicycleVectorEnv` takes the same arguments plus ``num_envs``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..models import kinematic
+from ..params import VehicleParams
+from .base import VehicleEnv, VehicleSim, VehicleVectorEnv
+from .rendering import VehicleRenderer
+
+__all__ = ["KinematicSim", "KinematicBicycleEnv", "KinematicBicycleVectorEnv"]
+
+DEFAULT_MAX_EPISODE_STEPS = 1000
+
+
+class KinematicSim(VehicleSim):
+    """Batched kinematic-bicycle simulator; the state ``[x, y, psi, v]`` carries the pose."""
+
+    model_name = "kinematic"
+    action_low = np.array([-0.6, -8.0])
+    action_high = np.array([0.6, 5.0])
+    obs_high = {"full-state": np.array([1e7, 1e7, 1e6, 1000.0])}
+    state_high = np.array([1e7, 1e7, 1e6, 1000.0])
+    default_measurement_noise = {"full-state": (0.5, 0.5, 0.01, 0.1)}
+    default_process_noise = (0.01, 0.01, 0.001, 0.01)
+    default_initial_state = (0.0, 0.0, 0.0, 10.0)
+    default_max_episode_steps = DEFAULT_MAX_EPISODE_STEPS
+
+    def _advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return kinematic.step(x, u, self.theta, self.dt, self.substeps)
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self.x[:, :3]
+
+
+class KinematicRenderer(VehicleRenderer):
+    title = "kinematic bicycle"
+    trace_names = ("v [m/s]", "psi [rad]")
+    trace_index = (3, 2)
+
+
+class KinematicBicycleEnv(VehicleEnv):
+    __doc__ = __doc__
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    sim_cls = KinematicSim
+    renderer_cls = KinematicRenderer
+
+    def __init__(
+        self,
+        params: VehicleParams | Mapping[str, Any] | None = None,
+        param_ranges: Mapping[str, tuple[float, float]] | None = None,
+        dt: float = 0.1,
+        substeps: int = 1,
+        sensor: str = "full-state",
+        measurement_noise: float | Sequence[float] | None = None,
+        process_noise: float | Sequence[float] | None = None,
+        initial_state: Sequence[float] | None = None,
+        max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
+        render_mode: str | None = None,
+    ) -> None:
+        super().__init__(render_mode=render_mode, params=params, param_ranges=param_ranges, dt=dt,
+                         substeps=substeps, sensor=sensor, measurement_noise=measurement_noise,
+                         process_noise=process_noise, initial_state=initial_state,
+                         max_episode_steps=max_episode_steps)
+
+
+class KinematicBicycleVectorEnv(VehicleVectorEnv):
+    """``num_envs`` kinematic bicycles stepped in one batched call (see :class:`KinematicBicycleEnv`).
+
+    Info: ``"state" (N, 4)``, ``"pose" (N, 3)``, ``"params"`` dict of ``(N,)``
+    arrays, ``"t" (N,)``, ``"action_clipped" (N,)``, ``"applied_action" (N, 2)``,
+    ``"termination_reason" (N,)``.
+    """
+
+    metadata = {**VehicleVectorEnv.metadata, "render_fps": 10}
+    sim_cls = KinematicSim
+    renderer_cls = KinematicRenderer
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        params: VehicleParams | Mapping[str, Any] | None = None,
+        param_ranges: Mapping[str, tuple[float, float]] | None = None,
+        dt: float = 0.1,
+        substeps: int = 1,
+        sensor: str = "full-state",
+        measurement_noise: float | Sequence[float] | None = None,
+        process_noise: float | Sequence[float] | None = None,
+        initial_state: Sequence[float] | None = None,
+        max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
+        render_mode: str | None = None,
+    ) -> None:
+        super().__init__(num_envs=num_envs, render_mode=render_mode, params=params, param_ranges=param_ranges,
+                         dt=dt, substeps=substeps, sensor=sensor, measurement_noise=measurement_noise,
+                         process_noise=process_noise, initial_state=initial_state,
+                         max_episode_steps=max_episode_steps)
