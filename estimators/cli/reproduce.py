@@ -1,0 +1,51 @@
+"""``vehicle-estimation reproduce``: the paper's experiments, tables and figures in one command.
+
+Runs experiment A (kinematic model, lf and lr), B (four-wheel state errors) and
+C (four-wheel m, Cx, Cy) for every estimator over N seeds, with the paper's
+settings and with this project's defaults; prints Tables I-III in Markdown
+beside the paper's values, and writes them (report.md, tables.csv) with the
+figures (PNG) to --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("reproduce", help="reproduce the paper's Tables I-III and figures",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="results", help="output directory (default ./results)")
+    p.add_argument("--seeds", type=int, default=10, help="number of seeds per experiment (default 10)")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per core)")
+    p.add_argument("--estimators", default=None, help="comma-separated subset (default: all built-ins)")
+    p.add_argument("--quick", action="store_true",
+                   help="shortened runs (a fifth of the duration) for a smoke test; numbers are not the paper's")
+    p.add_argument("--no-roc", action="store_true", help="skip the region-of-convergence sweep")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    import estimators
+    from estimators.experiments.reproduce import ESTIMATORS, reproduce
+
+    if args.seeds < 1:
+        print(f"vehicle-estimation reproduce: --seeds must be >= 1, got {args.seeds}", file=sys.stderr)
+        return 2
+    if args.jobs is not None and args.jobs < 1:
+        print(f"vehicle-estimation reproduce: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
+        return 2
+    names = ESTIMATORS
+    if args.estimators:
+        names = tuple(s.strip() for s in args.estimators.split(",") if s.strip())
+        bad = [n for n in names if n not in estimators.available()]
+        if bad or not names:
+            print(f"vehicle-estimation reproduce: unknown estimator {', '.join(bad) or '(none)'}; "
+                  f"available: {', '.join(estimators.available())}", file=sys.stderr)
+            return 2
+    progress = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    report = reproduce(out=args.out, seeds=args.seeds, estimators_=names, jobs=args.jobs,
+                       duration_scale=0.2 if args.quick else 1.0, roc=not args.no_roc, progress=progress)
+    print(report["markdown"])
+    return 0

@@ -1,0 +1,1 @@
+"""Experiments built on the estimators: single runs, the paper reproduction, benchmarks."""

@@ -1,0 +1,188 @@
+"""One estimation run (or a batch of seeds run together): simulate, estimate, score.
+
+:func:`simulate` drives the environment (native vector env: one vehicle per
+seed) with a profile and records inputs, observations and the hidden truth;
+:func:`estimate` feeds an estimator the applied inputs and the observations
+step by step (B seeds in lockstep) and records its traces; :func:`run` does
+both and scores the result with :mod:`estimators.metrics`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+import estimators
+from estimators import metrics
+from estimators.base import DEFAULT_ESTIMATE
+from vehicle_env.models import DEFAULT_DT
+from vehicle_env.params import DEFAULT_PARAMS, VehicleParams
+
+ENV_IDS = {"kinematic": "KinematicBicycle-v0", "four-wheel": "FourWheelVehicle-v0"}
+#: the paper's initial guesses (Table III set-up; kinematic: 30 % off)
+PAPER_INIT = {"kinematic": {"lf": 1.05, "lr": 1.95}, "four-wheel": {"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}}
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """Recorded data of ``B`` runs: ``t (T,)``, ``u (T, B, nu)`` applied inputs,
+    ``z (T, B, nz)`` observations, ``x (T, B, nx)`` true states after each step,
+    ``x0 (B, nx)`` initial true states, ``params`` true parameters by name."""
+
+    model: str
+    sensor: str
+    dt: float
+    t: np.ndarray
+    u: np.ndarray
+    z: np.ndarray
+    x: np.ndarray
+    x0: np.ndarray
+    params: dict
+    seeds: tuple
+    terminated: np.ndarray
+    reason: tuple = ()
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Estimator traces over time: means and standard deviations, ``(T, B, ...)``."""
+
+    estimator: str
+    param_names: tuple
+    x: np.ndarray            #: (T, B, nx) state means
+    x_std: np.ndarray        #: (T, B, nx)
+    theta: np.ndarray        #: (T, B, k)
+    theta_std: np.ndarray    #: (T, B, k)
+    nis: np.ndarray          #: (T, B)
+    nees: np.ndarray         #: (T, B) against the true state
+    diverged: np.ndarray     #: (B,)
+    switch_off_time: np.ndarray  #: (B,)
+    repairs: np.ndarray      #: (B,)
+    wall_time_s: float
+    final: Any = field(default=None, repr=False)   #: the last Estimate
+
+
+def _profile(profile, model: str, params: VehicleParams, duration: float | None, seed: int):
+    from vehicle_env.profiles import make_profile
+
+    if callable(profile) and not isinstance(profile, str):
+        return profile
+    return make_profile(profile, model, params=params, duration=duration, seed=seed)
+
+
+def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | None = None,
+             seeds: Sequence[int] = (0,), sensor: str = "full-state", duration: float | None = None,
+             **env_kwargs) -> Simulation:
+    """Drive one vehicle per seed with ``profile`` and record everything.
+
+    Run ``i`` uses the environment seed ``seeds[i]`` (noise and domain
+    randomisation), so a run is the same whether it is simulated alone or in a batch.
+    """
+    import gymnasium as gym
+
+    import vehicle_env  # noqa: F401  (registers the envs)
+
+    if model not in ENV_IDS:
+        raise ValueError(f"unknown model {model!r}; valid models are {list(ENV_IDS)}")
+    params = VehicleParams.from_any(true)
+    prof = _profile(profile, model, params, duration, int(seeds[0]))
+    dur = prof.duration if duration is None else float(duration)
+    kwargs = dict(params=params, **env_kwargs)
+    if model == "four-wheel":
+        kwargs["sensor"] = sensor
+    if getattr(prof, "initial_state", None) is not None and "initial_state" not in kwargs:
+        kwargs["initial_state"] = prof.initial_state
+    B = len(seeds)
+    dt = float(env_kwargs.get("dt") or DEFAULT_DT[model])
+    T = int(round(dur / dt))
+    kwargs["max_episode_steps"] = T + 1
+    envs = [gym.make(ENV_IDS[model], **kwargs) for _ in range(B)]
+    obs, infos = zip(*(e.reset(seed=int(s)) for e, s in zip(envs, seeds)))
+    x0 = np.stack([i["state"] for i in infos])
+    nu = envs[0].action_space.shape[0]
+    t = np.arange(1, T + 1) * dt
+    actions = np.asarray(prof(t - dt), dtype=float)          # input held over [t_k, t_k + dt)
+    u = np.empty((T, B, nu))
+    z = np.empty((T, B) + obs[0].shape)
+    x = np.empty((T, B, x0.shape[1]))
+    terminated = np.zeros(B, dtype=bool)
+    reasons = [""] * B
+    for b, env in enumerate(envs):
+        for k in range(T):
+            if terminated[b]:
+                u[k, b], z[k, b], x[k, b] = u[k - 1, b], np.nan, x[k - 1, b]
+                continue
+            ob, _, term, trunc, info = env.step(actions[k])
+            u[k, b], z[k, b], x[k, b] = info["applied_action"], ob, info["state"]
+            if term:
+                terminated[b] = True
+                reasons[b] = str(info.get("termination_reason", "terminated"))
+        env.close()
+    true_params = envs[0].unwrapped.params if hasattr(envs[0].unwrapped, "params") else params
+    pdict = VehicleParams.from_any(true_params).as_dict()
+    return Simulation(model, sensor, dt, t, u, z, x, x0, pdict, tuple(int(s) for s in seeds), terminated, tuple(reasons))
+
+
+def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = None,
+             estimate_names: Sequence[str] | None = None, known: Mapping | None = None,
+             x0=None, reset_kwargs: Mapping | None = None, **est_kwargs) -> Trace:
+    """Run ``estimator`` over the recorded data of ``sim``, all runs in lockstep."""
+    T, B = sim.u.shape[:2]
+    names = tuple(DEFAULT_ESTIMATE[sim.model] if estimate_names is None else estimate_names)
+    known = dict(sim.params if known is None else known)
+    known.pop("J", None)  # J is derived from the estimated m, lf, lr unless set explicitly
+    est = estimators.make(estimator, model=sim.model, sensor=sim.sensor, dt=sim.dt, estimate=names,
+                          known={k_: v for k_, v in known.items() if k_ not in names}, batch_size=B, **est_kwargs)
+    # initial state belief: the first observation where the state is measured, else the nominal start
+    x_init = sim.x0 + 0.0 if x0 is None else x0
+    rk = dict(reset_kwargs or {})
+    rk.setdefault("theta0", init)
+    est.reset(x0=x_init, **rk)
+    k = len(names)
+    nx = sim.x.shape[2]
+    xs, xsd = np.empty((T, B, nx)), np.empty((T, B, nx))
+    th, thsd = np.empty((T, B, k)), np.empty((T, B, k))
+    nis, nees = np.empty((T, B)), np.empty((T, B))
+    start = time.perf_counter()
+    e = None
+    for i in range(T):
+        e = est.step(sim.u[i], sim.z[i])
+        xs[i], xsd[i] = e.x, np.sqrt(np.diagonal(e.P, axis1=1, axis2=2))
+        th[i], thsd[i] = e.theta, np.sqrt(np.diagonal(e.theta_cov, axis1=1, axis2=2))
+        nis[i] = e.health.nis
+        nees[i] = metrics.nees(e.x, e.P, sim.x[i])
+    wall = time.perf_counter() - start
+    return Trace(estimator, names, xs, xsd, th, thsd, nis, nees, e.health.diverged.copy(),
+                 e.health.switch_off_time.copy(), e.health.repairs.copy(), wall, e)
+
+
+def summarize(sim: Simulation, trace: Trace, init: Mapping | None = None, tol: float = metrics.CONVERGENCE_TOL,
+              run: int = 0) -> dict:
+    """The JSON-able summary of run ``run`` of a batch (the ``vehicle-estimation run --json`` object)."""
+    names = trace.param_names
+    true = {n: float(sim.params[n]) for n in names}
+    initial = {n: float((init or {}).get(n, getattr(DEFAULT_PARAMS, n))) for n in names}
+    final = {n: float(trace.theta[-1, run, i]) for i, n in enumerate(names)}
+    final_std = {n: float(trace.theta_std[-1, run, i]) for i, n in enumerate(names)}
+    err = {n: float(metrics.error_pct(final[n], true[n])) for n in names}
+    conv = {}
+    for i, n in enumerate(names):
+        ct = float(metrics.convergence_time(sim.t, trace.theta[:, run, i], true[n], tol))
+        conv[n] = None if np.isnan(ct) else round(ct, 6)
+    rmse = metrics.state_rmse(trace.x[:, run], sim.x[:, run])
+    return {
+        "true": true, "initial": initial, "final": final, "final_std": final_std, "error_pct": err,
+        "convergence_time_s": conv,
+        "state_rmse": {s: float(v) for s, v in zip(_state_names(sim.model), rmse)},
+        "diverged": bool(trace.diverged[run]),
+        "terminated_early": bool(sim.terminated[run]),
+    }
+
+
+def _state_names(model: str) -> tuple:
+    from vehicle_env.models import make_model
+
+    return make_model(model).state_names
