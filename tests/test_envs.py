@@ -471,3 +471,19 @@ def test_vector_render():
     (frame,) = envs.render()
     assert frame.dtype == np.uint8 and frame.shape[2] == 3
     envs.close()
+
+
+def test_native_vector_env_equals_gymnasium_sync_vector_env():
+    # the benchmark baseline (SyncVectorEnv of gym.make envs) simulates the same plant
+    kw = dict(QUIET, max_episode_steps=5)
+    native = gym.make_vec(FW, num_envs=2, vectorization_mode="vector_entry_point", **kw)
+    sync = gym.make_vec(FW, num_envs=2, vectorization_mode="sync", **kw)
+    a = np.array([[0.01, 0.01, 0.0, 0.0, 0.05], [-0.01, -0.01, 0.0, 0.0, -0.05]])
+    np.testing.assert_array_equal(native.reset(seed=0)[0], sync.reset(seed=0)[0])
+    for _ in range(7):                                # crosses the time limit and the autoreset step
+        on, _, tn, trn, _ = native.step(a)
+        os_, _, ts, trs, _ = sync.step(a)
+        np.testing.assert_array_equal(on, os_)
+        np.testing.assert_array_equal(trn, trs)
+        np.testing.assert_array_equal(tn, ts)
+    sync.close()
