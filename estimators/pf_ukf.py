@@ -1,0 +1,251 @@
+r"""Liu-West particle filter for the parameters + UKF for the state (the paper's Algorithm 3).
+
+``B`` runs, each with ``M`` parameter particles, all in one array: log-parameters
+``phi (B, M, k)`` (positivity for free), log-weights ``(B, M)``. Per step:
+
+1. **State UKF** (:mod:`estimators.gaussian`) with the particle-weighted mean of
+   the log-parameters, ``theta_bar = exp(sum_i w_i phi_i)``: predict with ``u``,
+   condition on ``z``. Its innovation covariance ``S`` (predicted state
+   covariance mapped to the measurement, plus the measurement noise) and gain
+   ``K`` are shared with the particles.
+2. **Particle likelihoods.** Every particle carries its own state mean
+   ``x_i (B, M, nx)``, filtered with *its* parameters and the shared gain:
+   ``x_i^- = f(x_i, u, theta_i)``, ``y_i = z - h(x_i^-, u, theta_i)``,
+   ``x_i = x_i^- + K y_i``; the weight is multiplied by ``N(y_i; 0, S)``.
+   All ``B x M`` particles go through the model in one call. This is an
+   approximate Rao-Blackwellised likelihood ``p(z_t | z_{1:t-1}, theta_i)``: a
+   wrong parameter makes the particle's own state estimate lag, and the lag
+   accumulates over the state filter's memory (about ``sqrt(R/Q)`` steps), so
+   the likelihood sees the parameter error many times larger than a one-step
+   prediction from a common state would (the paper's "nextState(mu_s, theta_i)").
+   The shared ``S`` and ``K`` are exact when the state covariance does not depend
+   on the parameters (full-state sensor) and an approximation otherwise.
+3. **Resampling + Liu-West kernel** when the effective sample size drops below
+   ``resample_threshold * M``: indices from batched systematic resampling
+   (default; ``"stratified"``, ``"residual"``, ``"multinomial"`` use filterpy per
+   run), then each resampled particle moves to its shrunk kernel location
+   ``m_i = a phi_i + (1 - a) phi_bar`` plus a draw from ``N(0, h^2 V)`` with
+   ``V`` the weighted particle covariance, ``a = (3 delta - 1) / (2 delta)``,
+   ``h^2 = 1 - a^2`` (Liu & West 2001): the kernel mixture keeps the mean and
+   covariance of the particle cloud while refreshing the particles, so the cloud
+   does not collapse onto a few values over thousands of steps.
+
+Departures from the paper's Algorithm 3 (all deliberate):
+
+* ``V = sum w theta - mu`` there is a typo for the weighted covariance
+  ``sum w (theta - mu)(theta - mu)^T``; used here.
+* ``w = gamma w`` there (a uniform scaling, which normalisation undoes) is dropped;
+  the base class's ``param_noise`` (default 0) adds an optional extra random walk.
+* Liu & West regenerate the particles from the kernel mixture at every step,
+  with an auxiliary (look-ahead) first stage. Here the kernel move happens at each
+  resampling event (ESS below the threshold), as in a regularised particle
+  filter; ``resample_threshold=1.0`` resamples (and moves) at every step. The
+  auxiliary first stage is not implemented.
+* The likelihood uses a per-particle state mean (point 2 above) instead of one
+  step from the common state mean.
+* Parameters live in log space; the kernel is Gaussian in ``log theta``.
+
+Switch-off (base :class:`~estimators.base.SwitchOff`): where the parameter filter
+is off the particles and weights stay frozen (their states still follow the data).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+from filterpy.monte_carlo import multinomial_resample, residual_resample, stratified_resample
+
+from .base import Estimator, repair_covariance, symmetrize
+from .gaussian import kalman_condition, sigma_weights, ukf_innovation, ukf_predict
+
+RESAMPLERS = ("systematic", "stratified", "residual", "multinomial")
+_FILTERPY = {"stratified": stratified_resample, "residual": residual_resample,
+             "multinomial": multinomial_resample}
+
+
+def liu_west_shrinkage(delta: float) -> tuple[float, float]:
+    """Liu & West's kernel shrinkage ``a = (3 delta - 1) / (2 delta)`` and ``h^2 = 1 - a^2`` for discount ``delta``."""
+    if not (1.0 / 3.0 < delta <= 1.0):
+        raise ValueError(f"Liu-West discount factor delta must be in (1/3, 1], got {delta!r}")
+    a = (3.0 * delta - 1.0) / (2.0 * delta)
+    return a, 1.0 - a * a
+
+
+def systematic_resample(weights: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Batched systematic resampling, identical to filterpy's ``systematic_resample`` per row.
+
+    Args:
+        weights: ``(B, M)`` normalised weights (each row sums to one).
+        offsets: ``(B,)`` uniform draws in ``[0, 1)``: filterpy's single ``random()`` per call.
+
+    Returns:
+        ``(B, M)`` int indices: ``idx[b, i]`` is the first ``j`` with ``cumsum(w[b])[j] > (U_b + i) / M``.
+        Computed with one stable merge sort of positions into the cumulative sums (no loop over runs).
+    """
+    w = np.asarray(weights, dtype=float)
+    B, M = w.shape
+    c = np.cumsum(w, axis=1)
+    pos = (np.asarray(offsets, dtype=float).reshape(B, 1) + np.arange(M)) / M
+    merged = np.concatenate([c, pos], axis=1)
+    order = np.argsort(merged, axis=1, kind="stable")      # ties: cumsum entries first (they come first)
+    is_c = order < M
+    n_c_before = np.cumsum(is_c, axis=1)                    # cumsum entries <= each merged element
+    counts = n_c_before[~is_c].reshape(B, M)                # positions appear in ascending (= original) order
+    return np.minimum(counts, M - 1)
+
+
+def resample_indices(weights: np.ndarray, method: str, rng: np.random.Generator) -> np.ndarray:
+    """Resampling indices ``(B, M)`` for normalised ``weights (B, M)`` with ``method`` in :data:`RESAMPLERS`.
+
+    ``"systematic"`` is batched (:func:`systematic_resample`, offsets from ``rng``); the other
+    methods call filterpy's function once per run (they draw from NumPy's global generator).
+    """
+    if method == "systematic":
+        return systematic_resample(weights, rng.random(weights.shape[0]))
+    if method not in _FILTERPY:
+        raise ValueError(f"unknown resampling method {method!r}; valid methods are {list(RESAMPLERS)}")
+    fn = _FILTERPY[method]
+    return np.stack([np.asarray(fn(wb), dtype=int) for wb in weights])
+
+
+def weighted_mean_cov(phi: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted mean ``(B, k)`` and covariance ``(B, k, k)`` of particles ``phi (B, M, k)``, weights ``w (B, M)``."""
+    mean = (w[:, None, :] @ phi)[:, 0, :]
+    d = phi - mean[:, None, :]
+    return mean, symmetrize(np.swapaxes(d * w[:, :, None], 1, 2) @ d)
+
+
+class LiuWestPFUKF(Estimator):
+    """Liu-West particle filter (log-parameters) + UKF (state); registered as ``"pf-ukf"``.
+
+    Args (besides those of :class:`~estimators.base.Estimator`):
+        num_particles: particles ``M`` per run (default 300).
+        delta: Liu-West discount factor in (1/3, 1] (default 0.9 -> a = 0.944, h^2 = 0.108; tuned:
+            0.995 collapsed the cloud on the four-wheel test, 0.8-0.9 kept it calibrated).
+        resample_threshold: resample (and apply the kernel move) when ESS < threshold * M (default 0.5).
+        resampler: ``"systematic"`` (batched, default), ``"stratified"``, ``"residual"``, ``"multinomial"``.
+        min_rel_spread: floor on the kernel standard deviation in log space (relative, default 1e-4) so a
+            collapsed cloud can still move.
+        alpha, beta, kappa, sigma_kind: sigma points of the state UKF (filterpy's Merwe by default).
+    """
+
+    name: ClassVar[str] = "pf-ukf"
+    default_param_noise: ClassVar[float] = 0.0
+
+    def __init__(self, *args, num_particles: int = 300, delta: float = 0.9, resample_threshold: float = 0.5,
+                 resampler: str = "systematic", min_rel_spread: float = 1e-4, alpha: float = 1.0,
+                 beta: float = 2.0, kappa: float = 0.0, sigma_kind: str = "merwe", **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        if int(num_particles) != num_particles or num_particles < 2:
+            raise ValueError(f"num_particles must be an integer >= 2, got {num_particles!r}")
+        self.M = int(num_particles)
+        self.delta = float(delta)
+        self.a, self.h2 = liu_west_shrinkage(self.delta)
+        if not (0.0 < resample_threshold <= 1.0):
+            raise ValueError(f"resample_threshold must be in (0, 1], got {resample_threshold!r}")
+        self.resample_threshold = float(resample_threshold)
+        if resampler not in RESAMPLERS:
+            raise ValueError(f"unknown resampler {resampler!r}; valid resamplers are {list(RESAMPLERS)}")
+        self.resampler = resampler
+        if not (np.isfinite(min_rel_spread) and min_rel_spread >= 0):
+            raise ValueError(f"min_rel_spread must be finite and >= 0, got {min_rel_spread!r}")
+        self.min_rel_spread = float(min_rel_spread)
+        self.sw = sigma_weights(self.model.nx, sigma_kind, alpha, beta, kappa)
+        self.resamples = np.zeros(self.B, dtype=int)
+
+    # ------------------------------------------------------------------ belief
+    def _init_belief(self, x, P, phi, Pphi) -> None:
+        B, M, k = self.B, self.M, self.k
+        self.x, self.P = x.copy(), P.copy()
+        L = np.linalg.cholesky(Pphi)
+        self.particles = phi[:, None, :] + self.rng.standard_normal((B, M, k)) @ np.swapaxes(L, 1, 2)
+        self.logw = np.full((B, M), -np.log(M))
+        self.xs = np.broadcast_to(x[:, None, :], (B, M, self.model.nx)).copy()
+        self.resamples = np.zeros(B, dtype=int)
+        self._cache = None
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Normalised particle weights ``(B, M)``."""
+        return np.exp(self.logw)
+
+    def _belief(self):
+        if self._cache is None:
+            self._cache = weighted_mean_cov(self.particles, self.weights)
+        return (self.x, self.P) + self._cache
+
+    def _snapshot(self):
+        return (self.x.copy(), self.P.copy(), self.particles.copy(), self.logw.copy(), self.xs.copy())
+
+    def _set_belief(self, x, P, particles, logw, xs, where) -> None:
+        w3 = where[:, None, None]
+        self.x = np.where(where[:, None], x, self.x)
+        self.P = np.where(w3, P, self.P)
+        self.particles = np.where(w3, particles, self.particles)
+        self.logw = np.where(where[:, None], logw, self.logw)
+        self.xs = np.where(w3, xs, self.xs)
+        self._cache = None
+
+    # ------------------------------------------------------------------ one step
+    def _step(self, u, z, observed, param_on):
+        m, B, M = self.model, self.B, self.M
+        self._cache = None
+        phi_bar = self._belief()[2]
+        th_bar = self.full_theta(phi_bar)                                  # (B, ntheta)
+
+        # 1. state UKF with the particle-weighted parameter mean
+        fx = lambda s: m.step(s, u[:, None, :], th_bar[:, None, :])        # noqa: E731
+        hx = lambda s: m.measure(s, u[:, None, :], th_bar[:, None, :])     # noqa: E731
+        xp, Pp, sig = ukf_predict(self.x, self.P, fx, self.Q, self.sw)
+        zp, S, C = ukf_innovation(xp, sig, hx, self.R, self.sw)
+        x_new, P_new, nis, K = kalman_condition(xp, Pp, z - zp, S, C, observed)
+        self.x = x_new
+        self.P, rep = repair_covariance(P_new)
+        self._count_repairs(rep)
+
+        # 2. particle likelihoods through per-particle state means (one model call for B x M)
+        th = self.full_theta(self.particles)                               # (B, M, ntheta)
+        ub = u[:, None, :]
+        xs_pred = m.step(self.xs, ub, th)
+        y = np.where(observed[:, None, :], z[:, None, :] - m.measure(xs_pred, ub, th), 0.0)
+        obs = observed.astype(float)
+        Sm = S * (obs[:, :, None] * obs[:, None, :]) + (1.0 - obs)[:, :, None] * np.eye(m.nz)
+        quad = np.sum((y @ np.linalg.inv(Sm)) * y, axis=-1)
+        self.xs = xs_pred + y @ np.swapaxes(K, 1, 2)
+
+        on = param_on[:, None]
+        logw = np.where(on, self.logw - 0.5 * quad, self.logw)
+        logw -= np.logaddexp.reduce(logw, axis=1, keepdims=True)
+        self.logw = logw
+        w = np.exp(logw)
+        ess = 1.0 / np.sum(w * w, axis=1)
+
+        # optional artificial evolution (base param_noise, default 0)
+        if np.any(self._qp > 0):
+            jit = np.sqrt(self._qp)[:, None, :] * self.rng.standard_normal(self.particles.shape)
+            self.particles = np.where(on[..., None], self.particles + jit, self.particles)
+
+        # 3. resampling + Liu-West kernel move
+        need = param_on & (ess < self.resample_threshold * M)
+        if need.any():
+            self._resample_move(need, w)
+        self._cache = None
+        return nis, np.asarray(observed.sum(axis=1)), ess
+
+    def _resample_move(self, need: np.ndarray, w: np.ndarray) -> None:
+        B, M, k = self.B, self.M, self.k
+        mean, V = weighted_mean_cov(self.particles, w)
+        V = V + (self.min_rel_spread**2) * np.eye(k)
+        V, _ = repair_covariance(V)
+        L = np.linalg.cholesky(V)
+        idx = resample_indices(w, self.resampler, self.rng)               # (B, M)
+        parents = np.take_along_axis(self.particles, idx[:, :, None], axis=1)
+        loc = self.a * parents + (1.0 - self.a) * mean[:, None, :]
+        new = loc + np.sqrt(self.h2) * (self.rng.standard_normal((B, M, k)) @ np.swapaxes(L, 1, 2))
+        xs = np.take_along_axis(self.xs, idx[:, :, None], axis=1)
+        sel = need[:, None, None]
+        self.particles = np.where(sel, new, self.particles)
+        self.xs = np.where(sel, xs, self.xs)
+        self.logw = np.where(need[:, None], -np.log(M), self.logw)
+        self.resamples += need.astype(int)

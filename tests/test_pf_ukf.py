@@ -1,0 +1,155 @@
+"""Liu-West PF + UKF: resampling against filterpy, the Liu-West kernel, convergence, robustness."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from filterpy.monte_carlo import systematic_resample as fp_systematic
+
+import estimators
+from estimators.base import SwitchOff
+from estimators.pf_ukf import LiuWestPFUKF, liu_west_shrinkage, resample_indices, systematic_resample
+
+from _pf_sim import simulate_four_wheel, simulate_kinematic
+
+PAPER_GUESS = {"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}
+
+
+# ------------------------------------------------------------------ resampling vs filterpy
+def test_batched_systematic_resample_equals_filterpy_per_run():
+    rng = np.random.default_rng(0)
+    B, M = 40, 257
+    w = rng.gamma(0.3, size=(B, M))            # very uneven weights
+    w[3] = 0.0
+    w[3, 17] = 1.0                              # a degenerate run
+    w[5, ::2] = 0.0                             # many zero weights (ties in the cumulative sum)
+    w /= w.sum(axis=1, keepdims=True)
+    offsets = np.empty(B)
+    expected = np.empty((B, M), dtype=int)
+    for b in range(B):
+        np.random.seed(100 + b)
+        expected[b] = fp_systematic(w[b])      # filterpy draws one np.random.random() offset
+        np.random.seed(100 + b)
+        offsets[b] = np.random.random()
+    np.testing.assert_array_equal(systematic_resample(w, offsets), expected)
+
+
+@pytest.mark.parametrize("method", ["stratified", "residual", "multinomial"])
+def test_other_resamplers_through_filterpy_keep_heavy_particles(method):
+    w = np.full((3, 50), 1e-6)
+    w[:, 7] = 1.0
+    w /= w.sum(axis=1, keepdims=True)
+    idx = resample_indices(w, method, np.random.default_rng(0))
+    assert idx.shape == (3, 50)
+    # particle 7 holds > 99.99 % of the weight: every method must pick it (nearly) always
+    assert (idx == 7).mean() > 0.95
+
+
+def test_unknown_resampler_is_rejected():
+    with pytest.raises(ValueError, match="resampler"):
+        LiuWestPFUKF("kinematic", resampler="bogus")
+    with pytest.raises(ValueError, match="delta"):
+        LiuWestPFUKF("kinematic", delta=0.2)
+
+
+# ------------------------------------------------------------------ Liu-West kernel
+def test_shrinkage_formula():
+    # Liu & West (2001): a = (3 delta - 1) / (2 delta), h^2 = 1 - a^2
+    a, h2 = liu_west_shrinkage(0.98)
+    assert a == pytest.approx(1.94 / 1.96) and h2 == pytest.approx(1 - (1.94 / 1.96) ** 2)
+    assert liu_west_shrinkage(1.0) == (1.0, 0.0)
+
+
+def test_kernel_move_preserves_mean_and_covariance():
+    """The kernel mixture sum w_i N(a phi_i + (1-a) phi_bar, h^2 V) has mean phi_bar and covariance V
+    (a^2 V + h^2 V = V). With 20000 particles the sample moments match to a few percent (std error of a
+    variance ~ sqrt(2/N) = 1 %)."""
+    B, M = 2, 20000
+    est = LiuWestPFUKF("four-wheel", batch_size=B, num_particles=M, delta=0.8, min_rel_spread=0.0)
+    est.reset(theta_std0=0.2, seed=1)
+    rng = np.random.default_rng(2)
+    w = rng.uniform(0.2, 1.0, (B, M))
+    w /= w.sum(1, keepdims=True)
+    est.logw = np.log(w)
+    mean0 = np.einsum("bm,bmk->bk", w, est.particles)
+    d = est.particles - mean0[:, None]
+    V0 = np.einsum("bm,bmi,bmj->bij", w, d, d)
+    est._resample_move(np.array([True, False]), w)
+    new = est.particles[0]
+    np.testing.assert_allclose(new.mean(0), mean0[0], atol=0.05 * np.sqrt(np.diag(V0[0])).max())
+    np.testing.assert_allclose(np.cov(new.T), V0[0], atol=0.05 * np.abs(V0[0]).max())
+    assert np.allclose(est.logw[0], -np.log(M))       # resampled run: uniform weights
+    np.testing.assert_array_equal(est.logw[1], np.log(w[1]))  # run not resampled: untouched
+
+
+# ------------------------------------------------------------------ convergence
+def _errors(est, data, true):
+    for i in range(len(data.t)):
+        e = est.step(data.u[i], data.z[i])
+    return e, e.theta / true - 1.0
+
+
+@pytest.mark.parametrize("geometry", [{"lf": 1.5, "lr": 1.5}, {"lf": 1.2, "lr": 1.6}])
+def test_four_wheel_convergence_from_paper_guess(geometry):
+    """m, Cx, Cy from the paper's initial guess [1500, 1.8e5, 4e4] (12 %, 20 %, 20 % off), 10 seeds in one
+    batch, default noise, 30 s of speed cycles 22 +- 7 m/s and multisine steering. Median |error| < 2 % (the
+    brief's target, the paper reports up to 20 %), worst run < 5 % (measured ~1.5-2 % at 30 s).
+    m is identified only through the air drag, so 30 s (1.5 speed cycles) is the shortest sensible run."""
+    data = simulate_four_wheel(geometry, steps=3000, batch=10, seed=1)
+    est = LiuWestPFUKF("four-wheel", known=geometry, batch_size=10)
+    est.reset(x0=data.x0, theta0=PAPER_GUESS, seed=0)
+    true = np.array([1700.0, 150000.0, 50000.0])
+    e, err = _errors(est, data, true)
+    assert np.all(np.median(np.abs(err), axis=0) < 0.02), err
+    assert np.all(np.abs(err).max(axis=0) < 0.05), err
+    assert not e.health.diverged.any()
+    assert np.all((e.health.ess > 0) & (e.health.ess <= est.M))
+
+
+def test_kinematic_convergence_lf_lr_30_percent_off():
+    """lf, lr from 30 % off (1.3 lf, 0.7 lr) on a vehicle with lf != lr, 200 s of sine steering; median < 2 %
+    (measured ~1 %), worst < 6 %. The split lf/lr is seen only through the side-slip in noisy (0.5 m)
+    positions, which limits the accuracy of a single run to ~1 % (posterior std)."""
+    lf, lr = 1.2, 1.6
+    data = simulate_kinematic({"lf": lf, "lr": lr}, steps=2000, batch=10, seed=3)
+    est = LiuWestPFUKF("kinematic", batch_size=10)
+    est.reset(x0=data.x0, theta0=[1.3 * lf, 0.7 * lr], seed=0)
+    e, err = _errors(est, data, np.array([lf, lr]))
+    assert np.all(np.median(np.abs(err), axis=0) < 0.02), err
+    assert np.all(np.abs(err).max(axis=0) < 0.06), err
+
+
+# ------------------------------------------------------------------ robustness and API
+def test_registered_name_missing_channels_and_switch_off():
+    data = simulate_four_wheel(None, steps=300, batch=2, seed=5)
+    est = estimators.make("pf-ukf", model="four-wheel", batch_size=2, num_particles=64,
+                          switch_off=SwitchOff(rel_std=10.0, hold=0.5))
+    assert isinstance(est, LiuWestPFUKF)
+    est.reset(x0=data.x0, seed=0)
+    z = data.z.copy()
+    z[::3, 0, 1] = np.nan                       # run 0 misses vy every third step
+    z[50:60, 1, :] = np.nan                     # run 1 misses everything for 0.1 s
+    frozen = None
+    for i in range(300):
+        e = est.step(data.u[i], z[i])
+        assert np.all(np.isfinite(e.x)) and np.all(np.isfinite(e.theta))
+        if frozen is None and not e.health.param_filter_on.any():
+            frozen = (est.particles.copy(), est.logw.copy())
+    assert e.health.missing[0] == 100 and e.health.missing[1] == 30
+    # switched off after 0.5 s (rel std below 1000 %): particles and weights frozen from then on
+    assert np.all(np.isfinite(e.health.switch_off_time)) and np.all(e.health.switch_off_time < 0.6)
+    np.testing.assert_array_equal(est.particles, frozen[0])
+    np.testing.assert_array_equal(est.logw, frozen[1])
+    assert np.all(np.isnan(e.health.nis) | (e.health.nis >= 0))
+
+
+def test_reset_is_seeded():
+    data = simulate_kinematic(None, steps=20, batch=1, seed=0)
+    out = []
+    for _ in range(2):
+        est = LiuWestPFUKF("kinematic", num_particles=50)
+        est.reset(seed=7)
+        for i in range(20):
+            e = est.step(data.u[i], data.z[i])
+        out.append(e.theta)
+    np.testing.assert_array_equal(out[0], out[1])
