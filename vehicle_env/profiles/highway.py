@@ -1,0 +1,447 @@
+r"""Profiles recorded from highway-env scenarios.
+
+A scenario (``highway-v0``, ``merge-v0``, ``roundabout-v0``, ``intersection-v0``,
+``racetrack-v0``, ``u-turn-v0``) is simulated, seeded, with its ego vehicle driven
+by highway-env's own behaviour, and the ego's *applied* steering angle,
+acceleration and kinematic state are recorded at every simulation step
+(``frequency`` Hz, default 20). The recording is then converted to the inputs of
+our models on the estimation environment's grid ``dt``.
+
+Ego behaviours (``behaviour=``):
+
+* ``"idm"`` (default): the ego is replaced by highway-env's ``IDMVehicle`` at the
+  same state, route and target speed (IDM longitudinal control and MOBIL lane
+  changes, lane-following steering controller). Works for every scenario,
+  including ``racetrack-v0`` whose ego is a bare continuous-action ``Vehicle``.
+* ``"planner"``: the scenario's own ``ControlledVehicle``/``MDPVehicle`` keeps
+  driving on its low-level controllers (lane keeping at its target speed, action
+  ``IDLE``). Not available for an ego that has no planner (racetrack).
+* ``policy=callable``: any policy ``obs -> action`` of the scenario's Gymnasium
+  action space (discrete or continuous) is applied through ``env.step``.
+
+What is recorded. highway-env's ``Vehicle.step(dt)`` is a kinematic bicycle with
+``lf = lr = LENGTH / 2`` (2.5 m) integrated by explicit Euler::
+
+    beta = atan(tan(delta) / 2)
+    position += speed [cos(heading + beta), sin(heading + beta)] dt
+    heading  += speed sin(beta) / (LENGTH / 2) dt
+    speed    += acceleration dt
+
+i.e. exactly our kinematic model's equations with ``lf = lr = 2.5`` (same
+``beta`` convention: the CG velocity direction is ``heading + beta``; highway-env's
+``heading`` is the body heading, its ``position`` the body centre = CG here; note
+that its ``Vehicle.velocity`` property ignores ``beta``, so we never use it), but
+Euler instead of RK4. The action is recorded *after* the step (highway-env clips
+it in place during the step: speed limits, crash override) and the state
+*before* it, so sample ``i`` is ``(t_i, delta_i, a_i, x_i, y_i, psi_i, v_i)`` and
+``u_i`` is held over ``[t_i, t_i + 1/frequency)``.
+
+Conversion to model inputs (:func:`convert`):
+
+* steering: highway-env's ego has a 5 m wheelbase; the steering given to our
+  vehicle is the one that produces the same path curvature with the simulated
+  vehicle's ``lf, lr`` (``steering="path"``, default; identity when
+  ``lf = lr = 2.5``), or the raw angle (``steering="raw"``);
+* kinematic ``[delta, a]``: window averages over ``[t_k, t_k + dt)`` (preserves
+  the speed change over every step); initial state ``[x0, y0, psi0, v0]`` of the ego;
+* four-wheel ``[s_FL, s_FR, s_RL, s_RR, delta]``: the driver of
+  :mod:`vehicle_env.profiles.driver` (inverse longitudinal tyre model, ``Fx = m a +
+  CA vx^2`` shared over the driven wheels, ``s = Fx / (n_driven Cx)``, with the
+  simulated vehicle's true parameters, plus the lateral-force/yaw coupling and a
+  weak speed feedback on an offline simulation); initial state ``[v0, 0, 0]``.
+  The four-wheel model needs ``vx >= 1 m/s``: a scenario in which the ego stops
+  is truncated there (``metadata["truncated_reason"]``).
+
+Steering beyond the linear-tyre range (four-wheel: ``|alpha| > 0.1 rad`` in the
+offline simulation) is reported in the metadata (``max_abs_slip_angle``,
+``linear_tyre_range``) and, according to ``nonlinear=``, warned about (default),
+raised, or the profile is truncated before it.
+
+Failure modes: an unknown scenario raises ``ValueError`` listing the valid ones;
+a crash, the ego leaving the road, or the scenario ending (arrival, end of the
+merge) truncates the profile and says why in ``metadata["truncated_reason"]``; an
+ego whose applied steering/acceleration highway-env cannot provide (no
+``action`` dict, a ``BicycleVehicle`` whose dynamics are not a kinematic bicycle,
+a ``"planner"`` request for an ego without planner) raises
+:class:`HighwayProfileError` instead of producing a wrong profile.
+
+Caching: the raw recording (not the conversion, which is cheap and depends on the
+vehicle) is stored as NPZ under ``$VEHICLE_ESTIMATION_CACHE`` (default
+``~/.cache/vehicle-estimation``)/``highway/``, keyed by scenario, seed, duration,
+frequency, behaviour and a hash of the config; a run is reproducible without
+re-simulating. Recordings driven by a user policy are not cached.
+
+Identifiability by scenario (as far as we can judge; four-wheel ``theta = [lf, lr, m, Cx, Cy]``):
+
+* ``highway-v0``: long, fast, nearly straight, IDM speed changes of a few m/s,
+  lane changes only if MOBIL decides so. Little steering: ``Cy`` and ``lf/lr``
+  poorly excited; ``m`` weakly through drag at 20-25 m/s; ``Cx`` from the
+  braking/acceleration events.
+* ``merge-v0``: 30 m/s with a merge manoeuvre and braking: the best drag
+  excitation (high speed, speed changes) for ``m``; a single lane change for ``Cy``.
+* ``roundabout-v0``, ``u-turn-v0``, ``intersection-v0``: strong steering (often beyond
+  the linear-tyre range, reported) at low speed (4-16 m/s): ``Cy``, ``lf, lr``
+  (and, kinematic, the wheelbase) well excited; the drag ``CA v^2`` is tiny at
+  these speeds, so ``m`` is practically unidentifiable (only ``Cx/m``, ``Cy/m``).
+* ``racetrack-v0``: sustained curves at ~10 m/s: ``Cy``, ``lf/lr``; ``m`` weak.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import warnings
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from ..defaults import MIN_SPEED
+from ..models.tyre import LINEAR_SLIP_ANGLE_LIMIT
+from ..params import VehicleParams
+from .base import Profile, check_model, window_average
+from .driver import four_wheel_inputs, tyre_report
+
+SCENARIOS: dict[str, str] = {
+    "highway-v0": "multi-lane highway traffic at 20-30 m/s",
+    "merge-v0": "highway merge with a slower merging vehicle, 30 m/s",
+    "roundabout-v0": "roundabout entry, circulation and exit at 8-16 m/s",
+    "intersection-v0": "unsignalised four-way intersection crossing/turning",
+    "racetrack-v0": "closed race track with sustained curves at ~10 m/s",
+    "u-turn-v0": "U-turn on a two-lane road with slower traffic",
+}
+BEHAVIOURS = ("idm", "planner")
+NONLINEAR = ("warn", "raise", "truncate")
+STEERING = ("path", "raw")
+DEFAULT_DURATION = 40.0
+DEFAULT_FREQUENCY = 20
+#: highway-env Vehicle.LENGTH; its kinematic bicycle has lf = lr = LENGTH / 2
+HIGHWAY_LENGTH = 5.0
+_CACHE_VERSION = 1
+
+
+class HighwayProfileError(ValueError):
+    """highway-env cannot provide a value the profile needs (wrong ego type, missing action...)."""
+
+
+def check_scenario(scenario: str) -> str:
+    if scenario not in SCENARIOS:
+        raise ValueError(f"unknown highway-env scenario {scenario!r}; valid scenarios are {list(SCENARIOS)}")
+    return scenario
+
+
+def cache_dir() -> Path:
+    """``$VEHICLE_ESTIMATION_CACHE`` or ``~/.cache/vehicle-estimation``, subfolder ``highway``."""
+    root = os.environ.get("VEHICLE_ESTIMATION_CACHE") or os.path.join(os.path.expanduser("~"), ".cache",
+                                                                      "vehicle-estimation")
+    return Path(root) / "highway"
+
+
+def cache_path(scenario: str, seed: int, duration: float, frequency: int, config: Mapping | None,
+               behaviour: str, target_speed: float | None) -> Path:
+    key = json.dumps({"scenario": scenario, "seed": int(seed), "duration": float(duration),
+                      "frequency": int(frequency), "config": dict(config or {}), "behaviour": behaviour,
+                      "target_speed": target_speed, "version": _CACHE_VERSION}, sort_keys=True, default=str)
+    h = hashlib.sha256(key.encode()).hexdigest()[:12]
+    return cache_dir() / f"{scenario}_seed{int(seed)}_{float(duration):g}s_{int(frequency)}Hz_{h}.npz"
+
+
+# --- simulation ----------------------------------------------------------------------------------
+def _make_env(scenario: str, frequency: int, policy_frequency: int, duration: float, config: Mapping | None,
+              own_behaviour: bool = True):
+    import gymnasium as gym
+    import highway_env  # noqa: F401  (registers the scenarios)
+
+    cfg = {"simulation_frequency": int(frequency), "policy_frequency": int(policy_frequency),
+           # the env's own time limit must not cut the recording: we stop ourselves
+           "duration": float(duration) + 2.0 / policy_frequency}
+    if own_behaviour:
+        # nobody reads the observation when highway-env drives the ego; a cheap one that works with any ego
+        # class (TimeToCollision needs an MDPVehicle, OccupancyGrid is slow)
+        cfg["observation"] = {"type": "Kinematics"}
+    cfg.update(dict(config or {}))
+    cfg["simulation_frequency"] = int(frequency)
+    return gym.make(scenario, render_mode=None, config=cfg)
+
+
+def _idle_action(env):
+    """A no-op action of the scenario's action space (the IDM ego ignores it)."""
+    import gymnasium as gym
+
+    at = env.unwrapped.action_type
+    if hasattr(at, "actions_indexes") and "IDLE" in at.actions_indexes:
+        return at.actions_indexes["IDLE"]
+    space = env.action_space
+    if isinstance(space, gym.spaces.Box):
+        return np.zeros(space.shape, dtype=space.dtype)
+    if isinstance(space, gym.spaces.Discrete):
+        return int(space.start)
+    raise HighwayProfileError(f"cannot build a no-op action for the action space {space!r}")
+
+
+def _install_ego(env, behaviour: str, target_speed: float | None, scenario: str):
+    from highway_env.vehicle.behavior import IDMVehicle
+    from highway_env.vehicle.controller import ControlledVehicle
+    from highway_env.vehicle.dynamics import BicycleVehicle
+
+    u = env.unwrapped
+    ego = u.vehicle
+    if isinstance(ego, BicycleVehicle):
+        raise HighwayProfileError(
+            f"{scenario}: the ego is a highway-env BicycleVehicle (dynamical model); its steering and acceleration "
+            "do not drive a kinematic bicycle, so no kinematic profile can be recorded (use dynamical=False)")
+    if behaviour == "planner":
+        if not isinstance(ego, ControlledVehicle):
+            raise HighwayProfileError(
+                f"{scenario}: the ego is a {type(ego).__name__} driven by a continuous action; it has no planner. "
+                "Use behaviour='idm' or pass a policy")
+        if target_speed is not None:
+            ego.target_speed = float(target_speed)
+        return ego
+    lane = getattr(ego, "target_lane_index", None) or ego.lane_index
+    idm = IDMVehicle(u.road, np.array(ego.position, dtype=float), heading=float(ego.heading),
+                     speed=float(ego.speed), target_lane_index=lane,
+                     target_speed=float(target_speed) if target_speed is not None
+                     else getattr(ego, "target_speed", None) or float(ego.speed),
+                     route=getattr(ego, "route", None))
+    if hasattr(ego, "target_speeds"):  # some observations (TimeToCollision) read the ego's speed grid
+        idm.target_speeds = ego.target_speeds
+    u.road.vehicles[u.road.vehicles.index(ego)] = idm
+    u.controlled_vehicles[u.controlled_vehicles.index(ego)] = idm
+    if hasattr(u.action_type, "controlled_vehicle"):
+        u.action_type.controlled_vehicle = idm
+    return idm
+
+
+def simulate_scenario(scenario: str, seed: int = 0, duration: float = DEFAULT_DURATION,
+                      frequency: int = DEFAULT_FREQUENCY, config: Mapping | None = None,
+                      behaviour: str = "idm", policy: Callable | None = None,
+                      target_speed: float | None = None) -> Profile:
+    """Run ``scenario`` and record the ego (no cache). Returns the raw recording.
+
+    The raw recording is a kinematic :class:`Profile` with ``dt = 1/frequency``,
+    ``u = [delta, a]`` as applied by highway-env, ``initial_state = [x0, y0,
+    heading0, speed0]`` and signals ``x, y, psi, v`` (state at each ``t_i``
+    before the step) plus ``x_end`` etc. in the metadata. A crash, the ego
+    leaving the road or the scenario ending truncate it
+    (``metadata["truncated_reason"]``).
+    """
+    check_scenario(scenario)
+    if behaviour not in BEHAVIOURS:
+        raise ValueError(f"unknown behaviour {behaviour!r}; valid behaviours are {list(BEHAVIOURS)} "
+                         "(or pass policy=)")
+    if int(frequency) != frequency or frequency < 1:
+        raise ValueError(f"frequency must be a positive integer number of Hz, got {frequency!r}")
+    frequency = int(frequency)
+    if not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    if policy is not None and not callable(policy):
+        raise ValueError(f"policy must be a callable obs -> action, got {policy!r}")
+    n_target = int(round(duration * frequency))
+    pf = 1
+    if policy is not None:
+        from highway_env.envs.common.abstract import AbstractEnv  # noqa: F401
+
+        pf = int((config or {}).get("policy_frequency", 5 if frequency % 5 == 0 else 1))
+    if frequency % pf:
+        raise ValueError(f"policy_frequency {pf} must divide the simulation frequency {frequency}")
+    env = _make_env(scenario, frequency, pf, duration, config, own_behaviour=policy is None)
+    try:
+        obs, _ = env.reset(seed=int(seed))
+        ego = env.unwrapped.vehicle if policy is not None else _install_ego(env, behaviour, target_speed, scenario)
+        if policy is not None and type(ego).__name__ == "BicycleVehicle":
+            raise HighwayProfileError(f"{scenario}: the ego is a BicycleVehicle; not a kinematic bicycle")
+        if not isinstance(getattr(ego, "action", None), dict):
+            raise HighwayProfileError(f"{scenario}: the ego {type(ego).__name__} has no action dict; highway-env "
+                                      "cannot provide its applied steering and acceleration")
+        rec: list[tuple] = []
+        stop: dict[str, Any] = {}
+        x_end = [None]
+        orig_step = ego.step
+
+        def hook(dt):
+            if stop or len(rec) >= n_target:
+                orig_step(dt)
+                return
+            if ego.crashed:
+                stop["reason"] = f"ego crashed at t={len(rec) / frequency:.2f} s"
+                orig_step(dt)
+                return
+            if not ego.on_road:
+                stop["reason"] = f"ego left the road at t={len(rec) / frequency:.2f} s"
+                orig_step(dt)
+                return
+            pre = (float(ego.position[0]), float(ego.position[1]), float(ego.heading), float(ego.speed))
+            orig_step(dt)
+            act = ego.action
+            try:
+                d, a = float(act["steering"]), float(act["acceleration"])
+            except (KeyError, TypeError, ValueError):
+                raise HighwayProfileError(
+                    f"{scenario}: the ego's action {act!r} has no numeric 'steering' and 'acceleration'; "
+                    "highway-env cannot provide the applied inputs") from None
+            if not (np.isfinite(d) and np.isfinite(a)):
+                raise HighwayProfileError(f"{scenario}: non-finite applied action {act!r} at t={len(rec) / frequency:.2f} s")
+            if ego.crashed:  # crashed during this step: its impact displaced the ego, drop the sample
+                stop["reason"] = f"ego crashed at t={len(rec) / frequency:.2f} s"
+                return
+            rec.append((d, a) + pre)
+            x_end[0] = (float(ego.position[0]), float(ego.position[1]), float(ego.heading), float(ego.speed))
+
+        ego.step = hook
+        noop = _idle_action(env) if policy is None else None
+        while len(rec) < n_target and not stop:
+            action = noop if policy is None else policy(obs)
+            obs, _, terminated, truncated, _ = env.unwrapped.step(action)
+            if (terminated or truncated) and len(rec) < n_target and not stop:
+                why = "terminated" if terminated else "truncated"
+                stop["reason"] = (f"scenario ended ({why} by highway-env) at t={len(rec) / frequency:.2f} s")
+        config_used = {k: env.unwrapped.config[k] for k in ("simulation_frequency", "policy_frequency", "duration")}
+        ego_type = type(ego).__name__
+        action_type = type(env.unwrapped.action_type).__name__
+    finally:
+        env.close()
+    if not rec:
+        raise HighwayProfileError(f"{scenario} (seed {seed}): no sample could be recorded "
+                                  f"({stop.get('reason', 'unknown reason')})")
+    arr = np.array(rec, dtype=float)
+    md = {"source": "highway-env", "raw_recording": True, "scenario": scenario, "seed": int(seed), "frequency": frequency,
+          "requested_duration": float(duration), "duration": len(rec) / frequency, "config": dict(config or {}),
+          "config_used": config_used, "behaviour": "policy" if policy is not None else behaviour,
+          "policy": repr(policy) if policy is not None else None, "target_speed": target_speed,
+          "ego_type": ego_type, "action_type": action_type, "x_end": list(x_end[0]),
+          "highway_length": HIGHWAY_LENGTH, "truncated_reason": stop.get("reason")}
+    if stop:
+        md["truncated_at"] = len(rec) / frequency
+    import highway_env
+
+    md["highway_env_version"] = getattr(highway_env, "__version__", "unknown")
+    signals = {"x": arr[:, 2], "y": arr[:, 3], "psi": arr[:, 4], "v": arr[:, 5]}
+    return Profile(f"highway:{scenario}", "kinematic", arr[:, :2], 1.0 / frequency, arr[0, 2:6], md, signals)
+
+
+def record_scenario(scenario: str, seed: int = 0, duration: float | None = None,
+                    frequency: int = DEFAULT_FREQUENCY, config: Mapping | None = None, behaviour: str = "idm",
+                    policy: Callable | None = None, target_speed: float | None = None,
+                    cache: bool = True) -> Profile:
+    """The raw recording of :func:`simulate_scenario`, read from / written to the disk cache."""
+    from .recorded import load_profile, save_profile
+
+    check_scenario(scenario)
+    duration = DEFAULT_DURATION if duration is None else float(duration)
+    if policy is not None or not cache:
+        return simulate_scenario(scenario, seed, duration, frequency, config, behaviour, policy, target_speed)
+    path = cache_path(scenario, seed, duration, frequency, config, behaviour, target_speed)
+    if path.exists():
+        return load_profile(path)
+    prof = simulate_scenario(scenario, seed, duration, frequency, config, behaviour, None, target_speed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    save_profile(prof, tmp)
+    os.replace(tmp, path)
+    return prof
+
+
+# --- conversion -------------------------------------------------------------------------------
+def _curvature_steering(delta_hw, lf, lr, length=HIGHWAY_LENGTH):
+    """Steering of the (lf, lr) kinematic bicycle with the same CG path curvature as highway-env's ego."""
+    beta_hw = np.arctan(0.5 * np.tan(delta_hw))
+    kappa = np.sin(beta_hw) / (length / 2.0)
+    beta = np.arcsin(np.clip(lr * kappa, -1.0, 1.0))
+    return np.arctan((lf + lr) / lr * np.tan(beta))
+
+
+def convert(raw: Profile, model: str, params=None, dt: float | None = None, drive: str = "front",
+            conversion: str = "tracking", steering: str = "path", nonlinear: str = "warn") -> Profile:
+    """Convert a raw ``[delta, a]`` recording (speed signal ``v``) to ``model`` inputs on the grid ``dt``.
+
+    See the module docstring. ``raw`` may be any kinematic profile with a ``"v"``
+    signal (a highway-env recording, or a loaded CSV/NPZ with the raw columns).
+    """
+    check_model(model)
+    if steering not in STEERING:
+        raise ValueError(f"unknown steering conversion {steering!r}; valid ones are {list(STEERING)}")
+    if nonlinear not in NONLINEAR:
+        raise ValueError(f"unknown nonlinear policy {nonlinear!r}; valid ones are {list(NONLINEAR)}")
+    if raw.model != "kinematic":
+        raise ValueError(f"profile {raw.name!r} is a {raw.model} profile; only [delta, a] recordings can be converted")
+    p = VehicleParams.from_any(params)
+    dt = {"kinematic": 0.1, "four-wheel": 0.01}[model] if dt is None else float(dt)
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive finite number, got {dt!r}")
+    length = float(raw.metadata.get("highway_length", HIGHWAY_LENGTH))
+    n = int(np.floor(raw.duration / dt + 1e-9))
+    if n < 1:
+        raise ValueError(f"profile {raw.name!r} ({raw.duration:g} s) is shorter than one step dt={dt:g} s")
+    delta_raw = raw.u[:, 0]
+    if steering == "path":
+        delta_raw = _curvature_steering(delta_raw, p.lf, p.lr, length)
+    delta = window_average(delta_raw, raw.dt, dt, n)
+    a = window_average(raw.u[:, 1], raw.dt, dt, n)
+    t = np.arange(n) * dt
+    sig_t = raw.t
+    md = dict(raw.metadata)
+    md.update(raw_recording=False, model=model, dt=dt, steering=steering, params=p.as_dict(), raw_dt=raw.dt,
+              max_abs_steering=float(np.abs(delta).max()))
+    signals = {}
+    for key in ("x", "y", "psi", "v"):
+        if key in raw.signals:
+            signals[f"{key}_ref"] = np.interp(t, sig_t, raw.signals[key])
+    if model == "kinematic":
+        x0 = np.array(raw.initial_state, dtype=float)
+        prof = Profile(raw.name, model, np.stack([delta, a], axis=-1), dt, x0, md, signals)
+        return prof
+
+    if "v_ref" not in signals:
+        if "v_ref" not in raw.signals:
+            raise ValueError(f"profile {raw.name!r} has no speed signal 'v' (or 'v_ref'); a four-wheel conversion "
+                             "needs the speed")
+        signals["v_ref"] = np.interp(t, sig_t, raw.signals["v_ref"])
+    v_ref = signals["v_ref"]
+    # the four-wheel model is only valid for vx >= MIN_SPEED: stop the profile before the ego gets that slow
+    slow = np.nonzero(v_ref < MIN_SPEED + 0.5)[0]
+    reason = None
+    if slow.size:
+        n_ok = int(slow[0])
+        if n_ok < 1:
+            raise HighwayProfileError(f"profile {raw.name!r} starts below {MIN_SPEED + 0.5:g} m/s; the four-wheel "
+                                      "model needs vx >= 1 m/s")
+        reason = (f"ego speed {v_ref[n_ok]:.2f} m/s below {MIN_SPEED + 0.5:g} m/s (four-wheel model valid for "
+                  f"vx >= {MIN_SPEED:g} m/s) at t={n_ok * dt:.2f} s")
+        delta, a, v_ref = delta[:n_ok], a[:n_ok], v_ref[:n_ok]
+        signals = {k: s[:n_ok] for k, s in signals.items()}
+    u, x, alpha = four_wheel_inputs(delta, v_ref, a, dt, p, drive=drive, conversion=conversion)
+    rep = tyre_report(alpha, u, dt)
+    md.update(drive=drive, conversion=conversion, **rep)
+    signals.update(vx_sim=x[:-1, 0], vy_sim=x[:-1, 1], r_sim=x[:-1, 2])
+    prof = Profile(raw.name, model, u, dt, x[0], md, signals)
+    if reason is not None:
+        prior = raw.metadata.get("truncated_reason")
+        prof = prof.truncated(prof.n_samples, reason if not prior else f"{prior}; {reason}")
+    if not rep["linear_tyre_range"]:
+        msg = (f"profile {raw.name!r}: slip angle reaches {rep['max_abs_slip_angle']:.3f} rad at "
+               f"t={rep['max_abs_slip_angle_at']:.2f} s, beyond the linear-tyre range "
+               f"(|alpha| < {LINEAR_SLIP_ANGLE_LIMIT} rad) on {100 * rep['fraction_beyond_linear_slip_angle']:.1f}% "
+               "of the samples")
+        if nonlinear == "raise":
+            raise HighwayProfileError(msg)
+        if nonlinear == "warn":
+            warnings.warn(msg + "; see metadata['linear_tyre_range'] (nonlinear='truncate' cuts it)", stacklevel=3)
+        else:
+            bad = int(np.nonzero(np.abs(alpha).max(axis=1) > LINEAR_SLIP_ANGLE_LIMIT)[0][0])
+            if bad < 1:
+                raise HighwayProfileError(msg + " from the first sample")
+            prof = prof.truncated(bad, f"slip angle beyond the linear-tyre range at t={bad * dt:.2f} s")
+    return prof
+
+
+def highway_profile(scenario: str, model: str, params=None, duration: float | None = None, seed: int = 0,
+                    dt: float | None = None, frequency: int = DEFAULT_FREQUENCY, config: Mapping | None = None,
+                    behaviour: str = "idm", policy: Callable | None = None, target_speed: float | None = None,
+                    drive: str = "front", conversion: str = "tracking", steering: str = "path",
+                    nonlinear: str = "warn", cache: bool = True) -> Profile:
+    """``make_profile("highway:<scenario>", model, ...)``: record (or load from cache) and convert."""
+    raw = record_scenario(scenario, seed, duration, frequency, config, behaviour, policy, target_speed, cache)
+    return convert(raw, model, params, dt, drive=drive, conversion=conversion, steering=steering,
+                   nonlinear=nonlinear)
