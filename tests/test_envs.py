@@ -251,6 +251,8 @@ def test_wrong_shape_action_raises():
     kin.reset(seed=0)
     with pytest.raises(ValueError, match=r"shape \(2,\)"):
         kin.step(0.1)
+    with pytest.raises(ValueError, match="array of numbers"):
+        kin.step(["left", "fast"])
 
 
 def test_out_of_bounds_action_clipped_and_flagged():
@@ -441,6 +443,11 @@ def test_vector_env_truncation_and_bad_actions():
         envs.step(a)
     with pytest.raises(ValueError, match="num_envs"):
         KinematicBicycleVectorEnv(num_envs=0)
+    # per-env initial states through reset options
+    x0 = np.array([[0.0, 0.0, 0.0, 5.0], [1.0, 2.0, 0.3, 7.0]])
+    np.testing.assert_array_equal(envs.reset(seed=0, options={"initial_state": x0})[1]["state"], x0)
+    with pytest.raises(ValueError, match=r"\(2, 4\)"):
+        envs.reset(options={"initial_state": np.zeros((3, 4))})
 
 
 # ---------------------------------------------------------------- rendering

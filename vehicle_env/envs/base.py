@@ -107,6 +107,9 @@ class VehicleSim:
     default_process_noise: tuple[float, ...]
     default_initial_state: tuple[float, ...]
     default_max_episode_steps: int
+    #: title and ``((label, state index), ...)`` time traces of the rgb_array frame
+    render_title: str = "vehicle"
+    render_traces: tuple[tuple[str, int], ...] = ()
 
     def __init__(
         self,
@@ -183,7 +186,10 @@ class VehicleSim:
         Raises ``ValueError`` on a wrong shape (expected vs got) or a non-finite
         entry (naming env index, channel and value).
         """
-        a = np.asarray(action, dtype=float)
+        try:
+            a = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be an array of numbers {list(self.input_names)}, got {action!r}") from None
         expected = (self.num, self.nu) if batched else (self.nu,)
         if a.shape != expected:
             raise ValueError(f"action must have shape {expected} {list(self.input_names)}, got shape {a.shape}")
@@ -319,6 +325,12 @@ class VehicleSim:
         }
 
 
+def _make_renderer(env):
+    from .rendering import VehicleRenderer  # matplotlib is imported only when rendering
+
+    return VehicleRenderer(env.sim, env.sim.render_title, env.sim.render_traces)
+
+
 def _check_render_mode(render_mode: str | None) -> str | None:
     if render_mode is not None and render_mode not in RENDER_MODES:
         raise ValueError(f"unknown render_mode {render_mode!r}; valid render modes are {[None] + RENDER_MODES}")
@@ -352,7 +364,6 @@ class VehicleEnv(gym.Env):
 
     metadata: dict[str, Any] = {"render_modes": RENDER_MODES, "render_fps": 10}
     sim_cls: type[VehicleSim] = VehicleSim
-    renderer_cls: Any = None
 
     def __init__(self, render_mode: str | None = None, **sim_kwargs: Any) -> None:
         self.render_mode = _check_render_mode(render_mode)
@@ -386,7 +397,7 @@ class VehicleEnv(gym.Env):
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to the constructor")
             return None
         if self._renderer is None:
-            self._renderer = self.renderer_cls(self.sim)
+            self._renderer = _make_renderer(self)
         t = np.array([h[0] for h in self._history])
         poses = np.array([h[1] for h in self._history])
         states = np.array([h[2] for h in self._history])
@@ -426,7 +437,6 @@ class VehicleVectorEnv(VectorEnv):
     metadata: dict[str, Any] = {"render_modes": RENDER_MODES, "render_fps": 10,
                                 "autoreset_mode": AutoresetMode.NEXT_STEP}
     sim_cls: type[VehicleSim] = VehicleSim
-    renderer_cls: Any = None
     #: at most this many vehicles are drawn by :meth:`render`
     render_max_vehicles: int = 16
 
@@ -482,7 +492,7 @@ class VehicleVectorEnv(VectorEnv):
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to the constructor")
             return None
         if self._renderer is None:
-            self._renderer = self.renderer_cls(self.sim)
+            self._renderer = _make_renderer(self)
         k = min(self.num_envs, self.render_max_vehicles)
         poses = np.array([h[1][:k] for h in self._history])   # (T, k, 3)
         paths = [poses[self._start[i]:, i] for i in range(k)]

@@ -116,7 +116,6 @@ from ..models.integrate import rk4_step
 from ..models.tyre import LINEAR_SLIP_RATIO_LIMIT
 from ..params import VehicleParams
 from .base import VehicleEnv, VehicleSim, VehicleVectorEnv
-from .rendering import VehicleRenderer
 
 __all__ = ["FourWheelSim", "FourWheelVehicleEnv", "FourWheelVehicleVectorEnv"]
 
@@ -137,6 +136,8 @@ class FourWheelSim(VehicleSim):
     default_process_noise = (5e-4, 5e-4, 1e-4)
     default_initial_state = (20.0, 0.0, 0.0)
     default_max_episode_steps = DEFAULT_MAX_EPISODE_STEPS
+    render_title = "four-wheel vehicle"
+    render_traces = (("vx [m/s]", 0), ("vy [m/s]", 1), ("r [rad/s]", 2))
 
     def __init__(self, num: int = 1, *, min_speed: float = 1.0, **kwargs: Any) -> None:
         try:
@@ -184,18 +185,11 @@ class FourWheelSim(VehicleSim):
         return self.x[:, 3:6]
 
 
-class FourWheelRenderer(VehicleRenderer):
-    title = "four-wheel vehicle"
-    trace_names = ("vx [m/s]", "vy [m/s]", "r [rad/s]")
-    trace_index = (0, 1, 2)
-
-
 class FourWheelVehicleEnv(VehicleEnv):
     __doc__ = __doc__
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
     sim_cls = FourWheelSim
-    renderer_cls = FourWheelRenderer
 
     def __init__(
         self,
@@ -228,7 +222,6 @@ class FourWheelVehicleVectorEnv(VehicleVectorEnv):
 
     metadata = {**VehicleVectorEnv.metadata, "render_fps": 100}
     sim_cls = FourWheelSim
-    renderer_cls = FourWheelRenderer
 
     def __init__(
         self,

@@ -95,7 +95,6 @@ import numpy as np
 from ..models import kinematic
 from ..params import VehicleParams
 from .base import VehicleEnv, VehicleSim, VehicleVectorEnv
-from .rendering import VehicleRenderer
 
 __all__ = ["KinematicSim", "KinematicBicycleEnv", "KinematicBicycleVectorEnv"]
 
@@ -114,6 +113,8 @@ class KinematicSim(VehicleSim):
     default_process_noise = (0.01, 0.01, 0.001, 0.01)
     default_initial_state = (0.0, 0.0, 0.0, 10.0)
     default_max_episode_steps = DEFAULT_MAX_EPISODE_STEPS
+    render_title = "kinematic bicycle"
+    render_traces = (("v [m/s]", 3), ("psi [rad]", 2))
 
     def _advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return kinematic.step(x, u, self.theta, self.dt, self.substeps)
@@ -123,18 +124,11 @@ class KinematicSim(VehicleSim):
         return self.x[:, :3]
 
 
-class KinematicRenderer(VehicleRenderer):
-    title = "kinematic bicycle"
-    trace_names = ("v [m/s]", "psi [rad]")
-    trace_index = (3, 2)
-
-
 class KinematicBicycleEnv(VehicleEnv):
     __doc__ = __doc__
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     sim_cls = KinematicSim
-    renderer_cls = KinematicRenderer
 
     def __init__(
         self,
@@ -165,7 +159,6 @@ class KinematicBicycleVectorEnv(VehicleVectorEnv):
 
     metadata = {**VehicleVectorEnv.metadata, "render_fps": 10}
     sim_cls = KinematicSim
-    renderer_cls = KinematicRenderer
 
     def __init__(
         self,

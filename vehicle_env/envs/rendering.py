@@ -19,17 +19,20 @@ OVERHANG = 0.5  # m, front and rear beyond the axles
 
 
 class VehicleRenderer:
-    """Draws frames for a :class:`~vehicle_env.envs.base.VehicleSim`; subclasses set the traces."""
+    """Draws frames for a :class:`~vehicle_env.envs.base.VehicleSim`.
 
-    title = "vehicle"
-    trace_names: tuple[str, ...] = ()
-    trace_index: tuple[int, ...] = ()
+    ``traces``: ``((label, state index), ...)`` plotted against time on the right.
+    """
+
     width_px = 800
     height_px = 400
     dpi = 80
 
-    def __init__(self, sim) -> None:
+    def __init__(self, sim, title: str = "vehicle", traces: tuple[tuple[str, int], ...] = ()) -> None:
         self.sim = sim
+        self.title = title
+        self.trace_names = tuple(name for name, _ in traces)
+        self.trace_index = tuple(j for _, j in traces)
         self.fig = Figure(figsize=(self.width_px / self.dpi, self.height_px / self.dpi), dpi=self.dpi)
         self.canvas = FigureCanvasAgg(self.fig)
         n = max(len(self.trace_names), 1)
