@@ -29,12 +29,12 @@ The returned ``nis (B,)`` is ``y' S^-1 y`` over the observed channels.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Callable, ClassVar, NamedTuple
 
 import numpy as np
 from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 
-from .base import gain_and_nis, mask_missing, symmetrize
+from .base import Estimator, gain_and_nis, mask_missing, repair_covariance, symmetrize
 
 SIGMA_KINDS = ("merwe", "julier")
 
@@ -192,3 +192,67 @@ def ekf_condition_on(x: np.ndarray, P: np.ndarray, z: np.ndarray, z_hat: np.ndar
     IKH = np.eye(x.shape[-1]) - K @ H
     Pn = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ R @ np.swapaxes(K, -1, -2)
     return xn, symmetrize(Pn), nis, K, S
+
+
+# --------------------------------------------------------------------------- shared estimator plumbing
+def _sane(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Replace non-finite matrices of ``P (B, n, n)`` by the identity; returns ``(P, broken (B,))``."""
+    broken = ~np.isfinite(P).all(axis=(-2, -1))
+    if broken.any():
+        P = np.where(broken[:, None, None], np.eye(P.shape[-1]), P)
+    return P, broken
+
+
+class GaussianEstimator(Estimator):
+    """Belief storage and robustness shared by the dual / joint EKF and UKF estimators.
+
+    Holds ``x (B, nx)``, ``P (B, nx, nx)``, ``phi (B, k)``, ``Pphi (B, k, k)``
+    (log-space parameters). Subclasses implement ``_step``. Log-parameters are
+    clipped to ``phi0 +- log(max_param_ratio)`` (a factor 1e4 around the prior by
+    default): a guard against absurd data, never active in normal operation.
+    """
+
+    max_param_ratio: ClassVar[float] = 1e4
+
+    def _init_belief(self, x, P, phi, Pphi) -> None:
+        self.x, self.P = x.copy(), symmetrize(P)
+        self.phi, self.Pphi = phi.copy(), symmetrize(Pphi)
+        lim = np.log(self.max_param_ratio)
+        self._phi_lo, self._phi_hi = phi - lim, phi + lim
+
+    def _belief(self):
+        return self.x, self.P, self.phi, self.Pphi
+
+    def _set_belief(self, x, P, phi, Pphi, where) -> None:
+        w = np.asarray(where, dtype=bool)
+        self.x[w], self.P[w], self.phi[w], self.Pphi[w] = x[w], P[w], phi[w], Pphi[w]
+
+    # -- helpers for subclasses -------------------------------------------------
+    def _repair(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Make ``P`` finite-symmetric-PD for a Cholesky; counts repairs; ``broken (B,)`` marks non-finite input."""
+        P, broken = _sane(P)
+        P, repaired = repair_covariance(P)
+        self._count_repairs(repaired & ~broken)
+        return P, broken
+
+    def _clip_phi(self, phi: np.ndarray) -> np.ndarray:
+        return np.clip(phi, self._phi_lo, self._phi_hi)
+
+    def _sigma(self, x, P, w: SigmaWeights):
+        """Sigma points, repairing ``P`` first if its Cholesky fails. Returns ``(sigmas, P, broken)``."""
+        try:
+            return sigma_points(x, P, w), P, np.zeros(self.B, dtype=bool)
+        except np.linalg.LinAlgError:
+            P, broken = self._repair(P)
+            x = np.where(broken[:, None], 0.0, np.nan_to_num(x))
+            return sigma_points(x, P, w), P, broken
+
+    def _condition(self, x, P, y, S, C, observed):
+        """``kalman_condition`` that survives a non-PD ``S`` (repaired and counted)."""
+        try:
+            return kalman_condition(x, P, y, S, C, observed) + (np.zeros(self.B, dtype=bool),)
+        except np.linalg.LinAlgError:
+            S, broken = self._repair(S)
+            y = np.nan_to_num(y)
+            C = np.nan_to_num(C)
+            return kalman_condition(x, P, y, S, C, observed) + (broken,)
