@@ -126,6 +126,7 @@ def test_param_ranges_draws():
         assert len(np.unique(d)) == 40
         # 40 uniform draws: P(all in one half) = 2 * 2^-40 -- they spread over the range
         assert d.min() < (lo + hi) / 2 < d.max()
+    assert env.params == VehicleParams.from_any({k: v for k, v in p.items() if k != "J"})
     # an explicit J stays fixed while m varies
     env = FourWheelVehicleEnv(params={"J": 3000.0}, param_ranges={"m": (1400, 2000)})
     assert env.reset(seed=1)[1]["params"]["J"] == 3000.0

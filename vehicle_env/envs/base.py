@@ -312,6 +312,13 @@ class VehicleSim:
             "termination_reason": self.reason.copy(),
         }
 
+    def params_row(self, i: int = 0) -> VehicleParams:
+        """True parameters of row ``i`` as a :class:`VehicleParams` (``J=None`` if derived)."""
+        d = {name: float(v[i]) for name, v in self.p.items()}
+        if self.params.J is None and "J" not in self.param_ranges:
+            d["J"] = None
+        return VehicleParams(**d)
+
     def info_row(self, i: int = 0) -> dict[str, Any]:
         """Info of row ``i`` (scalars as Python floats/bools/str)."""
         return {
@@ -422,6 +429,11 @@ class VehicleEnv(gym.Env):
     def theta(self) -> np.ndarray:
         """True parameters in the model's theta order ``(ntheta,)`` (a copy)."""
         return self.sim.theta[0].copy()
+
+    @property
+    def params(self) -> VehicleParams:
+        """True parameters of the current episode (``J=None`` when it is derived from ``lf, lr, m``)."""
+        return self.sim.params_row(0)
 
 
 class VehicleVectorEnv(VectorEnv):
