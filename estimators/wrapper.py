@@ -1,0 +1,214 @@
+"""Estimators subscribed to an environment: the Gymnasium wrapper and its vector-env counterpart.
+
+::
+
+    env = EstimatorSubscription(gym.make("FourWheelVehicle-v0"), {"dukf": est1, "pf": est2})
+    obs, info = env.reset(seed=0)                 # every estimator is reset too
+    obs, r, term, trunc, info = env.step(action)
+    info["estimates"]["pf"].params["m"]           # each subscriber's current Estimate
+
+    venv = subscribe(gym.make_vec("FourWheelVehicle-v0", num_envs=64, vectorization_mode="vector_entry_point"),
+                     "pf", estimators.make("pf-ukf", batch_size=64))
+
+On every step each subscriber receives exactly two things: the **applied** action
+(``info["applied_action"]``, i.e. after the env clipped it) and the observation.
+It never sees the hidden truth (``info["state"]``, ``info["params"]``).
+
+Reset: ``env.reset()`` resets every estimator with its reset keywords
+(:meth:`Estimator.reset`: ``x0, P0, theta0, theta_std0, seed``) given per name in
+``estimator_reset_kwargs`` -- a dict, or a callable ``(name, obs) -> dict`` that
+sees only the first observation. Defaults filled in when not given:
+
+* ``x0``: the first observation when the sensor measures the state directly
+  (``measurement_names == state_names``, e.g. the full-state sensors), with
+  ``P0`` the measurement noise std; otherwise the estimator's own default;
+* ``seed``: ``seed + i`` for the ``i``-th subscriber when ``reset(seed=seed)`` is given.
+
+Episode ends. Single env: on a terminated step the estimators are not stepped
+(the env returns the last valid observation again); ``info["estimates"]`` keeps
+the last estimate. Vector env (autoreset ``NEXT_STEP``): rows that terminated,
+and rows that restarted a new episode, are fed an all-NaN observation (all
+channels missing: prediction only) from then on, and ``info["estimates_valid"]``
+``(num_envs,)`` marks the rows whose estimate still belongs to the current
+episode; the estimators start afresh on the next ``reset()``. (Estimators run
+``B`` filters in lockstep and have no per-row reset.)
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Mapping
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import VectorEnv, VectorWrapper
+
+from .base import Estimator
+
+ResetKwargs = Mapping[str, Any] | Callable[[str, np.ndarray], Mapping[str, Any]]
+
+
+class _Subscriptions:
+    """Subscriber bookkeeping shared by the single and the vector wrapper."""
+
+    _batch: int = 1
+
+    def _init_subs(self, estimators, estimator_reset_kwargs) -> None:
+        self.estimators: dict[str, Estimator] = {}
+        self.estimator_reset_kwargs: dict[str, ResetKwargs] = {}
+        self._last_obs: np.ndarray | None = None
+        self._last_seed: int | None = None
+        self._estimates: dict[str, Any] = {}
+        kw = dict(estimator_reset_kwargs or {})
+        for name, est in dict(estimators or {}).items():
+            self.subscribe(name, est, kw.pop(name, None))
+        if kw:
+            raise ValueError(f"estimator_reset_kwargs names {sorted(kw)} are not subscribed estimators")
+
+    def subscribe(self, name: str, estimator: Estimator, reset_kwargs: ResetKwargs | None = None):
+        """Add ``estimator`` under ``name``; if the env was reset already, the estimator is reset now."""
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"subscriber name must be a non-empty string, got {name!r}")
+        if name in self.estimators:
+            raise ValueError(f"an estimator named {name!r} is already subscribed")
+        for attr in ("reset", "step"):
+            if not callable(getattr(estimator, attr, None)):
+                raise ValueError(f"subscriber {name!r} has no {attr}() method: {estimator!r}")
+        B = getattr(estimator, "B", None)
+        if B is not None and B != self._batch:
+            raise ValueError(f"estimator {name!r} runs batch_size={B} filters but the env has {self._batch} "
+                             f"vehicle(s); build it with batch_size={self._batch}")
+        self.estimators[name] = estimator
+        if reset_kwargs is not None:
+            self.estimator_reset_kwargs[name] = reset_kwargs
+        if self._last_obs is not None:
+            self._reset_one(len(self.estimators) - 1, name, estimator, self._last_obs, self._last_seed)
+        return self
+
+    def unsubscribe(self, name: str) -> Estimator:
+        """Remove and return the estimator ``name``."""
+        if name not in self.estimators:
+            raise ValueError(f"no estimator named {name!r} is subscribed; subscribed are {list(self.estimators)}")
+        self._estimates.pop(name, None)
+        self.estimator_reset_kwargs.pop(name, None)
+        return self.estimators.pop(name)
+
+    # ------------------------------------------------------------------ internals
+    def _reset_one(self, i: int, name: str, est, obs: np.ndarray, seed: int | None) -> None:
+        spec = self.estimator_reset_kwargs.get(name, {})
+        kw = dict(spec(name, np.array(obs, copy=True)) if callable(spec) else spec)
+        model = getattr(est, "model", None)
+        if "x0" not in kw and model is not None and tuple(model.measurement_names) == tuple(model.state_names):
+            x0 = np.asarray(obs, dtype=float).reshape(self._batch, -1)
+            if np.all(np.isfinite(x0)):
+                kw["x0"] = x0
+                R = getattr(est, "R", None)
+                if "P0" not in kw and R is not None:
+                    kw["P0"] = np.sqrt(np.diagonal(R, axis1=-2, axis2=-1))
+        if "seed" not in kw and seed is not None:
+            kw["seed"] = int(seed) + i
+        self._estimates[name] = est.reset(**kw)
+
+    def _reset_all(self, obs, seed) -> None:
+        self._last_obs = np.array(obs, dtype=float, copy=True)
+        self._last_seed = seed
+        for i, (name, est) in enumerate(self.estimators.items()):
+            self._reset_one(i, name, est, obs, seed)
+
+    def _step_all(self, u, z) -> None:
+        for name, est in self.estimators.items():
+            self._estimates[name] = est.step(u, z)
+
+    @property
+    def estimates(self) -> dict[str, Any]:
+        """Current estimate of every subscriber by name."""
+        return dict(self._estimates)
+
+
+class EstimatorSubscription(_Subscriptions, gym.Wrapper):
+    """Single-env wrapper; every subscribed estimator has ``batch_size=1``.
+
+    Args:
+        env: a single-vehicle env whose ``info`` carries ``"applied_action"``.
+        estimators: ``{name: estimator}`` to subscribe.
+        estimator_reset_kwargs: ``{name: dict | callable(name, obs) -> dict}`` (see module docstring).
+    """
+
+    def __init__(self, env: gym.Env, estimators: Mapping[str, Estimator] | None = None,
+                 estimator_reset_kwargs: Mapping[str, ResetKwargs] | None = None) -> None:
+        if isinstance(env, VectorEnv):
+            raise ValueError("EstimatorSubscription wraps a single env; use EstimatorSubscriptionVector "
+                             "(or subscribe()) for a vector env")
+        gym.Wrapper.__init__(self, env)
+        self._batch = 1
+        self._init_subs(estimators, estimator_reset_kwargs)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._reset_all(np.asarray(obs, dtype=float)[None], seed)
+        info = dict(info)
+        info["estimates"] = self.estimates
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if "applied_action" not in info:
+            raise ValueError("the wrapped env's info has no 'applied_action'; estimators need the action the "
+                             "vehicle received")
+        if not terminated:
+            self._step_all(np.asarray(info["applied_action"], dtype=float)[None],
+                           np.asarray(obs, dtype=float)[None])
+        info = dict(info)
+        info["estimates"] = self.estimates
+        return obs, reward, terminated, truncated, info
+
+
+class EstimatorSubscriptionVector(_Subscriptions, VectorWrapper):
+    """Vector-env wrapper (e.g. the native vector envs); every estimator has ``batch_size=num_envs``."""
+
+    def __init__(self, env: VectorEnv, estimators: Mapping[str, Estimator] | None = None,
+                 estimator_reset_kwargs: Mapping[str, ResetKwargs] | None = None) -> None:
+        if not isinstance(env, VectorEnv):
+            raise ValueError("EstimatorSubscriptionVector wraps a vector env; use EstimatorSubscription for a "
+                             "single env")
+        VectorWrapper.__init__(self, env)
+        self._batch = int(env.num_envs)
+        self._valid = np.ones(self._batch, dtype=bool)
+        self._init_subs(estimators, estimator_reset_kwargs)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._valid = np.ones(self._batch, dtype=bool)
+        self._reset_all(np.asarray(obs, dtype=float), seed)
+        info = dict(info)
+        info["estimates"] = self.estimates
+        info["estimates_valid"] = self._valid.copy()
+        return obs, info
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        if "applied_action" not in info:
+            raise ValueError("the wrapped env's info has no 'applied_action'; estimators need the action the "
+                             "vehicle received")
+        # rows that terminated now, or (NEXT_STEP autoreset) restarted after an earlier end, leave the estimate
+        self._valid &= ~np.asarray(terminated, dtype=bool)
+        z = np.where(self._valid[:, None], np.asarray(obs, dtype=float), np.nan)
+        u = np.asarray(info["applied_action"], dtype=float)
+        self._step_all(u, z)
+        self._valid &= ~np.asarray(truncated, dtype=bool)
+        info = dict(info)
+        info["estimates"] = self.estimates
+        info["estimates_valid"] = self._valid.copy()
+        return obs, reward, terminated, truncated, info
+
+
+def subscribe(env, name: str, estimator: Estimator, reset_kwargs: ResetKwargs | None = None):
+    """Subscribe ``estimator`` as ``name`` to ``env`` and return the subscription wrapper.
+
+    An env that is already a subscription wrapper gets the new subscriber; any other
+    env is wrapped (:class:`EstimatorSubscriptionVector` for a vector env,
+    :class:`EstimatorSubscription` otherwise).
+    """
+    if isinstance(env, _Subscriptions):
+        return env.subscribe(name, estimator, reset_kwargs)
+    cls = EstimatorSubscriptionVector if isinstance(env, VectorEnv) else EstimatorSubscription
+    return cls(env, {name: estimator}, None if reset_kwargs is None else {name: reset_kwargs})
