@@ -163,6 +163,32 @@ def gain_and_nis(y: np.ndarray, S: np.ndarray, C: np.ndarray):
     return np.swapaxes(Kt, -1, -2), np.einsum("bi,bi->b", w, w)
 
 
+def known_theta(known, names: Sequence[str], batch: int) -> np.ndarray:
+    """Full theta rows ``(batch, len(names))`` of the known (not estimated) parameters.
+
+    ``known`` is ``None`` (default vehicle), a ``VehicleParams``, or a mapping whose
+    values are scalars or ``(batch,)`` arrays (one vehicle per run, e.g. from an
+    env with ``param_ranges``); every row is validated as a ``VehicleParams``.
+    """
+    if known is None or isinstance(known, VehicleParams):
+        row = VehicleParams.from_any(known).theta(names)
+        return np.broadcast_to(row, (batch, len(names))).copy()
+    if not isinstance(known, Mapping):
+        raise TypeError(f"known must be a VehicleParams, a mapping or None, got {type(known).__name__}")
+    cols = {}
+    for k, v in known.items():
+        arr = np.asarray(v, dtype=float) if v is not None else None
+        if arr is not None and arr.ndim and arr.shape != (batch,):
+            raise ValueError(f"known value of {k!r} must be a scalar or have shape ({batch},), got {arr.shape}")
+        cols[k] = v if arr is None else np.broadcast_to(arr, (batch,))
+    if all(c is None or np.all(c == c[0]) for c in cols.values()):
+        row = VehicleParams.from_any({k: (None if c is None else float(c[0])) for k, c in cols.items()})
+        return np.broadcast_to(row.theta(names), (batch, len(names))).copy()
+    rows = [VehicleParams.from_any({k: (None if c is None else float(c[b])) for k, c in cols.items()})
+            for b in range(batch)]
+    return np.stack([r.theta(names) for r in rows])
+
+
 # --------------------------------------------------------------------------- config
 @dataclass(frozen=True)
 class SwitchOff:
@@ -239,8 +265,7 @@ class Estimator:
         self.param_names = names
         self.k = len(names)
         self._est_idx = np.array([m.param_names.index(n) for n in names])
-        self.known = VehicleParams.from_any(known)
-        self._theta_known = np.broadcast_to(self.known.theta(m.param_names), (B, m.ntheta)).copy()
+        self._theta_known = known_theta(known, m.param_names, B)
 
         self.Q = as_batch_cov(default_process_noise(m.name) if process_noise is None else process_noise,
                               B, m.nx, "process_noise")
