@@ -74,12 +74,14 @@ def _profile(profile, model: str, params: VehicleParams, duration: float | None,
 
 
 def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | None = None,
-             seeds: Sequence[int] = (0,), sensor: str = "full-state", duration: float | None = None,
-             **env_kwargs) -> Simulation:
-    """Drive one vehicle per seed with ``profile`` and record everything.
+             seeds: int | Sequence[int] = 1, seed: int = 0, sensor: str = "full-state",
+             duration: float | None = None, **env_kwargs) -> Simulation:
+    """Drive ``B`` vehicles with ``profile`` in one native vector env and record everything.
 
-    Run ``i`` uses the environment seed ``seeds[i]`` (noise and domain
-    randomisation), so a run is the same whether it is simulated alone or in a batch.
+    ``seeds`` is the number of runs ``B`` (or a sequence, whose length is used);
+    the vector env is reset with ``seed``, so the batch is reproducible as a
+    whole, and a batch of one equals the single environment ``reset(seed=seed)``.
+    ``env_kwargs`` go to the environment (``param_ranges``, noise levels, ...).
     """
     import gymnasium as gym
 
@@ -87,43 +89,44 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
 
     if model not in ENV_IDS:
         raise ValueError(f"unknown model {model!r}; valid models are {list(ENV_IDS)}")
+    B = seeds if isinstance(seeds, int) else len(seeds)
+    if B < 1:
+        raise ValueError(f"need at least one run, got seeds={seeds!r}")
     params = VehicleParams.from_any(true)
-    prof = _profile(profile, model, params, duration, int(seeds[0]))
+    prof = _profile(profile, model, params, duration, seed)
     dur = prof.duration if duration is None else float(duration)
     kwargs = dict(params=params, **env_kwargs)
     if model == "four-wheel":
         kwargs["sensor"] = sensor
     if getattr(prof, "initial_state", None) is not None and "initial_state" not in kwargs:
         kwargs["initial_state"] = prof.initial_state
-    B = len(seeds)
     dt = float(env_kwargs.get("dt") or DEFAULT_DT[model])
     T = int(round(dur / dt))
     kwargs["max_episode_steps"] = T + 1
-    envs = [gym.make(ENV_IDS[model], **kwargs) for _ in range(B)]
-    obs, infos = zip(*(e.reset(seed=int(s)) for e, s in zip(envs, seeds)))
-    x0 = np.stack([i["state"] for i in infos])
-    nu = envs[0].action_space.shape[0]
+    env = gym.make_vec(ENV_IDS[model], num_envs=B, vectorization_mode="vector_entry_point", **kwargs)
+    _, info = env.reset(seed=int(seed))
+    x0 = np.array(info["state"], dtype=float)
+    true_params = {n: np.asarray(v, float) for n, v in info["params"].items()}
     t = np.arange(1, T + 1) * dt
     actions = np.asarray(prof(t - dt), dtype=float)          # input held over [t_k, t_k + dt)
+    nu = actions.shape[-1]
     u = np.empty((T, B, nu))
-    z = np.empty((T, B) + obs[0].shape)
+    z = np.empty((T, B, env.single_observation_space.shape[0]))
     x = np.empty((T, B, x0.shape[1]))
     terminated = np.zeros(B, dtype=bool)
     reasons = [""] * B
-    for b, env in enumerate(envs):
-        for k in range(T):
-            if terminated[b]:
-                u[k, b], z[k, b], x[k, b] = u[k - 1, b], np.nan, x[k - 1, b]
-                continue
-            ob, _, term, trunc, info = env.step(actions[k])
-            u[k, b], z[k, b], x[k, b] = info["applied_action"], ob, info["state"]
-            if term:
-                terminated[b] = True
-                reasons[b] = str(info.get("termination_reason", "terminated"))
-        env.close()
-    true_params = envs[0].unwrapped.params if hasattr(envs[0].unwrapped, "params") else params
-    pdict = VehicleParams.from_any(true_params).as_dict()
-    return Simulation(model, sensor, dt, t, u, z, x, x0, pdict, tuple(int(s) for s in seeds), terminated, tuple(reasons))
+    for k in range(T):
+        ob, _, term, _, info = env.step(np.broadcast_to(actions[k], (B, nu)))
+        u[k], z[k], x[k] = info["applied_action"], ob, info["state"]
+        if terminated.any():  # after termination a run is over: keep its last state, observe nothing
+            u[k, terminated], z[k, terminated], x[k, terminated] = u[k - 1, terminated], np.nan, x[k - 1, terminated]
+        new = np.asarray(term, bool) & ~terminated
+        for b in np.flatnonzero(new):
+            reasons[b] = str(np.asarray(info.get("termination_reason", ["terminated"] * B))[b])
+        terminated |= new
+    env.close()
+    pdict = {n: (float(v[0]) if np.all(v == v[0]) else v) for n, v in true_params.items()}
+    return Simulation(model, sensor, dt, t, u, z, x, x0, pdict, tuple(range(B)), terminated, tuple(reasons))
 
 
 def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = None,
@@ -163,7 +166,7 @@ def summarize(sim: Simulation, trace: Trace, init: Mapping | None = None, tol: f
               run: int = 0) -> dict:
     """The JSON-able summary of run ``run`` of a batch (the ``vehicle-estimation run --json`` object)."""
     names = trace.param_names
-    true = {n: float(sim.params[n]) for n in names}
+    true = {n: float(np.broadcast_to(sim.params[n], (sim.u.shape[1],))[run]) for n in names}
     initial = {n: float((init or {}).get(n, getattr(DEFAULT_PARAMS, n))) for n in names}
     final = {n: float(trace.theta[-1, run, i]) for i, n in enumerate(names)}
     final_std = {n: float(trace.theta_std[-1, run, i]) for i, n in enumerate(names)}
