@@ -60,14 +60,14 @@ def test_internal_truncation_when_constructed_directly():
 
 def test_spaces_and_defaults():
     env = FourWheelVehicleEnv()
-    np.testing.assert_array_equal(env.action_space.high, [0.1, 0.1, 0.1, 0.1, 0.5])
+    np.testing.assert_array_equal(env.action_space.high, [0.2, 0.2, 0.2, 0.2, 1.0])
     np.testing.assert_array_equal(env.sim.measurement_noise, [0.1, 0.1, 0.01])
     np.testing.assert_array_equal(env.sim.process_noise, [5e-4, 5e-4, 1e-4])
     np.testing.assert_array_equal(env.sim.initial_state, [20.0, 0.0, 0.0])
     assert env.dt == 0.01 and env.sim.min_speed == 1.0
     np.testing.assert_array_equal(FourWheelVehicleEnv(sensor="imu").sim.measurement_noise, [0.1, 0.1, 0.01])
     kin = KinematicBicycleEnv()
-    np.testing.assert_array_equal(kin.action_space.low, [-0.6, -8.0])
+    np.testing.assert_array_equal(kin.action_space.low, [-1.0, -8.0])
     np.testing.assert_array_equal(kin.sim.measurement_noise, [0.5, 0.5, 0.01, 0.1])
     np.testing.assert_array_equal(kin.sim.process_noise, [0.01, 0.01, 0.001, 0.01])
     np.testing.assert_array_equal(kin.sim.initial_state, [0.0, 0.0, 0.0, 10.0])
@@ -259,10 +259,10 @@ def test_wrong_shape_action_raises():
 def test_out_of_bounds_action_clipped_and_flagged():
     env = FourWheelVehicleEnv(**QUIET)
     env.reset(seed=0)
-    _, _, _, _, info = env.step(np.array([0.5, -0.3, 0.0, 0.0, 1.0]))
+    _, _, _, _, info = env.step(np.array([0.5, -0.3, 0.0, 0.0, 1.2]))
     assert info["action_clipped"] is True
-    np.testing.assert_array_equal(info["applied_action"], [0.1, -0.1, 0.0, 0.0, 0.5])
-    x = make_model("four-wheel").step([20.0, 0, 0], [0.1, -0.1, 0.0, 0.0, 0.5], VehicleParams().theta())
+    np.testing.assert_array_equal(info["applied_action"], [0.2, -0.2, 0.0, 0.0, 1.0])
+    x = make_model("four-wheel").step([20.0, 0, 0], [0.2, -0.2, 0.0, 0.0, 1.0], VehicleParams().theta())
     np.testing.assert_array_equal(info["state"], x)
     _, _, _, _, info = env.step(np.array([0.05, 0.0, 0.0, 0.0, 0.1]))
     assert info["action_clipped"] is False

@@ -16,15 +16,19 @@ This is an estimation environment: there is no task and the reward is always
 
 | Num | Action  | Unit | Min  | Max |
 |-----|---------|------|------|-----|
-| 0   | s_FL    | -    | -0.1 | 0.1 |
-| 1   | s_FR    | -    | -0.1 | 0.1 |
-| 2   | s_RL    | -    | -0.1 | 0.1 |
-| 3   | s_RR    | -    | -0.1 | 0.1 |
-| 4   | delta   | rad  | -0.5 | 0.5 |
+| 0   | s_FL    | -    | -0.2 | 0.2 |
+| 1   | s_FR    | -    | -0.2 | 0.2 |
+| 2   | s_RL    | -    | -0.2 | 0.2 |
+| 3   | s_RR    | -    | -0.2 | 0.2 |
+| 4   | delta   | rad  | -1.0 | 1.0 |
 
-Slip ratios beyond 0.1 leave the linear range of the tyre model
-(:data:`~vehicle_env.models.tyre.LINEAR_SLIP_RATIO_LIMIT`); 0.5 rad (29 deg) is
-about the largest road-wheel angle of a passenger car. Out-of-bounds actions are
+Slip ratio 0.2 is about where a real tyre on dry asphalt passes its friction
+peak; the linear tyre model is accurate only up to ~0.1
+(:data:`~vehicle_env.models.tyre.LINEAR_SLIP_RATIO_LIMIT`) and overstates the
+force beyond. A passenger car's road-wheel angle stays below ~0.7 rad; the
+1 rad bound lets the highway-env scenarios (which clip at pi/3, and reach
+0.71 rad in ``roundabout-v0`` at low speed) replay unclipped, and keeps the Box
+inside gymnasium's recommended ``[-1, 1]``. Out-of-bounds actions are
 clipped (``info["action_clipped"]``, ``info["applied_action"]``); a NaN/inf or a
 wrong shape raises ``ValueError``.
 
@@ -113,13 +117,13 @@ import numpy as np
 
 from ..models import four_wheel
 from ..models.integrate import rk4_step
-from ..models.tyre import LINEAR_SLIP_RATIO_LIMIT
 from ..params import VehicleParams
 from .base import VehicleEnv, VehicleSim, VehicleVectorEnv
 
 __all__ = ["FourWheelSim", "FourWheelVehicleEnv", "FourWheelVehicleVectorEnv"]
 
-MAX_STEER = 0.5  # rad
+MAX_SLIP = 0.2  # slip ratio, about the friction peak of a real tyre
+MAX_STEER = 1.0  # rad, see the module docstring
 DEFAULT_MAX_EPISODE_STEPS = 3000
 
 
@@ -128,7 +132,7 @@ class FourWheelSim(VehicleSim):
 
     model_name = "four-wheel"
     n_extra = 3
-    action_low = np.array([-LINEAR_SLIP_RATIO_LIMIT] * 4 + [-MAX_STEER])
+    action_low = np.array([-MAX_SLIP] * 4 + [-MAX_STEER])
     action_high = -action_low
     obs_high = {"full-state": np.array([1000.0, 1000.0, 100.0]), "imu": np.array([1000.0, 1000.0, 100.0])}
     state_high = np.array([1000.0, 1000.0, 100.0])

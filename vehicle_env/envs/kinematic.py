@@ -15,10 +15,11 @@ estimation environment: the reward is always ``0.0`` (a later issue adds tasks).
 
 | Num | Action | Unit  | Min  | Max |
 |-----|--------|-------|------|-----|
-| 0   | delta  | rad   | -0.6 | 0.6 |
+| 0   | delta  | rad   | -1.0 | 1.0 |
 | 1   | a      | m/s^2 | -8   | 5   |
 
-0.6 rad (34 deg) is about the largest road-wheel angle of a passenger car;
+A passenger car's road-wheel angle stays below ~0.7 rad; the 1 rad bound (as
+in the four-wheel env) lets highway-env scenarios (clipped at pi/3 there) replay unclipped;
 -8 m/s^2 is emergency braking on dry asphalt (~0.8 g), +5 m/s^2 a strong
 acceleration. The bounds are physical, hence not the symmetric ``[-1, 1]``
 gymnasium's checker recommends for RL (it warns about that for ``a``).
@@ -105,8 +106,8 @@ class KinematicSim(VehicleSim):
     """Batched kinematic-bicycle simulator; the state ``[x, y, psi, v]`` carries the pose."""
 
     model_name = "kinematic"
-    action_low = np.array([-0.6, -8.0])
-    action_high = np.array([0.6, 5.0])
+    action_low = np.array([-1.0, -8.0])
+    action_high = np.array([1.0, 5.0])
     obs_high = {"full-state": np.array([1e7, 1e7, 1e6, 1000.0])}
     state_high = np.array([1e7, 1e7, 1e6, 1000.0])
     default_measurement_noise = {"full-state": (0.5, 0.5, 0.01, 0.1)}
