@@ -1,0 +1,130 @@
+"""Dual extended Kalman filter (the paper's Algorithm 1; Wan & Nelson's dual EKF).
+
+Two EKFs, ``B`` independent runs in lockstep, with the exact discrete Jacobians of the
+RK4 step (``model.step_jac``) and of the sensor (``model.measure_jac``; the ``"imu"``
+sensor's ``H`` depends on ``x``, ``u`` and ``theta``):
+
+1. parameter prediction (log-space random walk): ``phi^- = phi``, ``Pphi^- = Pphi + diag(q_p)``,
+   ``q_p <- gamma q_p`` each step (the base class keeps it in ``self._qp``);
+2. state EKF at ``theta = exp(phi^-)``: ``x^- = f(x, u, theta)``, ``F = df/dx`` at the previous
+   posterior ``x``, ``P^- = F P F^T + Q``; ``z_hat = h(x^-, u, theta)``, ``H_x = dh/dx`` at ``x^-``,
+   Joseph-form update with the innovation ``y = z - z_hat``;
+3. parameter EKF with the same innovation ``y`` and the parameter Jacobian
+   ``H_p = d z_hat / d phi = H_x D^- + (dh/dtheta) diag(theta)`` (chain rule into log space:
+   ``d/dphi = d/dtheta * theta``), with the recurrent state sensitivity
+   ``D^- = d x^- / d phi = F D^+ + (df/dtheta) diag(theta)`` and ``D^+ = D^- - K_x H_p``
+   (Wan & Nelson's total derivative; ``dK/dphi`` is neglected as usual).
+
+Departures from Algorithm 1 (the paper's pseudo-code is ambiguous or wrong here):
+
+* ``H_p = H_s df/dtheta`` in the paper is evaluated at the *predicted* state; the derivative of
+  ``x^- = f(x_{t-1}, theta)`` with respect to theta belongs at the previous posterior ``x_{t-1}``
+  (``step_jac(x_{t-1})`` gives ``F`` and ``df/dtheta`` at the right point together).
+* The paper's ``H_p`` is the one-step ("static") derivative. The predicted state depends on theta
+  through the whole filtered history; with the small state gains of a 100 Hz filter the one-step
+  derivative underestimates the innovation's sensitivity by roughly ``1 / K`` (a factor ~100), so
+  the parameter covariance hardly shrinks and the estimate stays noisy. The recurrent derivative
+  (``recurrent=True``, the default) fixes this; ``recurrent=False`` gives the paper's version.
+* The innovation ``z_t - H_s mu_hat`` of the paper is the linear-sensor form of ``z - h(x^-)``.
+* The parameter filter's innovation covariance is ``H_p Pphi^- H_p^T + S_x`` with the state filter's
+  ``S_x = H_x P^- H_x^T + R`` (``param_innovation="state"``, default): the innovation also carries
+  the state uncertainty. ``param_innovation="measurement"`` uses the paper's ``R`` (its ``Q_t``).
+* The paper's ``R_p <- gamma R_p`` is the base class's ``param_noise_decay``.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from .dual_ukf import default_decay, default_param_noise
+from .gaussian import GaussianEstimator, ekf_predict, symmetrize
+
+#: tuned parameter random walk (relative std per sqrt(second)) and its decay time (s) for the dual EKF
+DEFAULT_PARAM_RATE = {"kinematic": 2e-3, "four-wheel": 2e-3}
+DEFAULT_DECAY_TIME = {"kinematic": 20.0, "four-wheel": 20.0}
+
+
+class DualEKF(GaussianEstimator):
+    """Dual EKF: a state EKF and a parameter EKF sharing the innovation (Algorithm 1, corrected).
+
+    Args (beyond :class:`estimators.base.Estimator`):
+        param_noise: relative parameter random walk per step; default ``2e-3 * sqrt(dt)``.
+        param_noise_decay: ``gamma``; default ``exp(-dt / 20 s)``.
+        recurrent: use the recurrent (total) derivative ``d x^- / d phi`` (default True).
+        param_innovation: ``"state"`` (default) or ``"measurement"``, see the module docstring.
+    """
+
+    name: ClassVar[str] = "dekf"
+
+    def __init__(self, model="four-wheel", estimate=None, known=None, *, param_noise=None,
+                 param_noise_decay=None, recurrent: bool = True, param_innovation: str = "state",
+                 **kwargs) -> None:
+        super().__init__(model, estimate, known, param_noise=0.0 if param_noise is None else param_noise,
+                         param_noise_decay=1.0 if param_noise_decay is None else param_noise_decay, **kwargs)
+        if param_noise is None:
+            self.param_noise = np.full((self.B, self.k), default_param_noise(self.model, DEFAULT_PARAM_RATE))
+        if param_noise_decay is None:
+            self.gamma = default_decay(self.model, DEFAULT_DECAY_TIME)
+        if param_innovation not in ("state", "measurement"):
+            raise ValueError(f"param_innovation must be 'state' or 'measurement', got {param_innovation!r}")
+        self.param_innovation = param_innovation
+        self.recurrent = bool(recurrent)
+
+    def _init_belief(self, x, P, phi, Pphi) -> None:
+        super()._init_belief(x, P, phi, Pphi)
+        self.D = np.zeros((self.B, self.model.nx, self.k))
+
+    def _set_belief(self, x, P, phi, Pphi, where) -> None:
+        super()._set_belief(x, P, phi, Pphi, where)
+        self.D[np.asarray(where, bool)] = 0.0
+
+    def _step(self, u, z, observed, param_on):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return self._dual_step(u, z, observed, param_on)
+
+    def _dual_step(self, u, z, observed, param_on):
+        m, B, idx = self.model, self.B, self._est_idx
+        run_p = bool(param_on.any())
+        phi, Pphi = self.phi, self.Pphi
+        theta = self.full_theta(phi)
+        th_est = theta[:, idx]                                                      # (B, k)
+        # 2. state EKF
+        x_pred, F, G = m.step_jac(self.x, u, theta)
+        x_pred, P_pred = ekf_predict(x_pred, self.P, F, self.Q)
+        P_pred, broken = self._repair(P_pred)
+        z_hat, Hx, Ht = m.measure_jac(x_pred, u, theta)
+        Ht_phi = Ht[:, :, idx] * th_est[:, None, :]                                 # (B, nz, k)
+        Gphi = G[:, :, idx] * th_est[:, None, :]                                    # (B, nx, k)
+        D_pred = F @ self.D + Gphi if self.recurrent else Gphi
+        Hp = Hx @ D_pred + Ht_phi                                                   # d z_hat / d phi
+        Hxt = np.swapaxes(Hx, -1, -2)
+        C = P_pred @ Hxt
+        S = Hx @ C + self.R
+        y = z - z_hat
+        x_new, _, nis, K, b1 = self._condition(x_pred, P_pred, y, S, C, observed)
+        IKH = np.eye(m.nx) - K @ Hx
+        P_new = IKH @ P_pred @ np.swapaxes(IKH, -1, -2) + K @ self.R @ np.swapaxes(K, -1, -2)
+        P_new, b2 = self._repair(P_new)
+        broken |= b1 | b2
+        # 3. parameter EKF on the same innovation
+        if run_p:
+            Pphi_pred = Pphi + np.where(param_on[:, None], self._qp, 0.0)[:, :, None] * np.eye(self.k)
+            noise = S if self.param_innovation == "state" else self.R
+            Cp = Pphi_pred @ np.swapaxes(Hp, -1, -2)
+            Sp = Hp @ Cp + noise
+            phi_new, _, _, Kp, b3 = self._condition(phi, Pphi_pred, y, Sp, Cp, observed)
+            IKH = np.eye(self.k) - Kp @ Hp
+            Pphi_new = IKH @ Pphi_pred @ np.swapaxes(IKH, -1, -2) + Kp @ noise @ np.swapaxes(Kp, -1, -2)
+            Pphi_new, b4 = self._repair(Pphi_new)
+            on = param_on & ~(b3 | b4)
+            self.phi = np.where(on[:, None], self._clip_phi(phi_new), phi)
+            self.Pphi = np.where(on[:, None, None], symmetrize(Pphi_new), Pphi)
+            broken |= b3 | b4
+        if self.recurrent:
+            self.D = D_pred - K @ Hp
+        self.x, self.P = x_new, P_new
+        if broken.any():
+            self.x = np.where(broken[:, None], np.nan, self.x)
+        return nis, observed.sum(axis=1), np.full(B, np.nan)

@@ -1,0 +1,179 @@
+"""Dual unscented Kalman filter (the paper's Algorithm 2; Wan & van der Merwe's dual UKF).
+
+Two UKFs run side by side, ``B`` independent runs in lockstep:
+
+1. parameter prediction (random walk in log space): ``phi^- = phi``, ``Pphi^- = Pphi + diag(q_p)``,
+   ``q_p`` decaying by ``gamma`` each step (the base class keeps it in ``self._qp``);
+2. state UKF with the parameters fixed at ``theta = exp(phi^-)``: sigma points of ``(x, P)`` through
+   ``model.step``, unscented transform ``+ Q``, sigma points re-drawn from the predicted
+   ``(x^-, P^-)`` (Algorithm 2 and filterpy 2.0's ``UnscentedKalmanFilter.predict`` both re-draw),
+   measurement ``model.measure`` of those points, update;
+3. parameter UKF: sigma points of ``(phi^-, Pphi^-)``; each one pushes the *previous* state mean
+   through the model and the sensor, ``z_i = h(f(x_{t-1}, u, theta_i), u, theta_i)``; its innovation
+   ``z - z_hat_p`` updates ``phi``.
+
+All state sigma points and all parameter sigma points of all ``B`` runs go through the model in one
+call (one ``(B, S_x + S_p, nx)`` array) and through the sensor in a second one.
+
+Departures from the paper's pseudo-code (typos and ambiguities):
+
+* Algorithm 2 writes covariance sums for the predicted measurements ``z_hat_s`` and ``z_hat_p``; the
+  weighted means ``sum Wm_i Z_i`` are meant, with ``S = sum Wc_i (Z_i - z_hat)(Z_i - z_hat)^T + noise``.
+  It also mixes ``S_z, P_z, P_s`` for the innovation covariance; here the standard ``K = C S^-1``,
+  ``P <- P - K S K^T`` is used for both filters.
+* The noise term of the parameter filter's innovation covariance: Algorithm 2 adds the sensor noise
+  ``Q_t`` only. The innovation ``z - h(f(x_{t-1}, theta))`` also carries the uncertainty of
+  ``x_{t-1}`` and the process noise, which is exactly the state filter's innovation covariance
+  ``S_x = H P^- H^T + R``; by default (``param_innovation="state"``) the parameter filter uses
+  ``S_x`` (it is about ``R`` once the state has converged, but keeps the parameter filter from
+  over-reacting while the state is uncertain). ``param_innovation="measurement"`` gives the
+  paper's ``R``.
+* The sigma-point ``gamma`` of the paper's ``[alpha, beta, gamma]`` is filterpy's ``kappa``.
+* Parameters live in log space (``theta = exp(phi)``, always positive; the random walk is relative).
+
+Defaults (tuned on the four-wheel and kinematic models with the project's default noise): see
+:class:`DualUKF`.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from .gaussian import GaussianEstimator, sigma_weights, symmetrize, unscented_transform, cross_covariance
+
+#: tuned parameter random walk, relative std per sqrt(second), and its decay time constant (s), per model
+DEFAULT_PARAM_RATE = {"kinematic": 2e-3, "four-wheel": 2e-3}
+DEFAULT_DECAY_TIME = {"kinematic": 20.0, "four-wheel": 20.0}
+
+
+def default_param_noise(model, rate: dict = DEFAULT_PARAM_RATE) -> float:
+    """Relative parameter random walk per step: ``rate[model] * sqrt(dt)`` (a random walk per sqrt(second))."""
+    return float(rate[model.name] * np.sqrt(model.dt))
+
+
+def default_decay(model, tau: dict = DEFAULT_DECAY_TIME) -> float:
+    """``gamma = exp(-dt / tau)``: the random-walk variance decays with time constant ``tau`` seconds."""
+    return float(np.exp(-model.dt / tau[model.name]))
+
+
+class DualUKF(GaussianEstimator):
+    """Dual UKF: a state UKF and a parameter UKF (Algorithm 2, corrected).
+
+    Args (beyond :class:`estimators.base.Estimator`):
+        param_noise: relative parameter random walk per step; default
+            ``2e-3 * sqrt(dt)`` (0.2 % per sqrt-second: 2e-4 per step at dt 0.01 s, 6.3e-4 at 0.1 s).
+        param_noise_decay: ``gamma``; default ``exp(-dt / 20 s)`` (the random walk fades out over ~20 s,
+            as befits constant parameters).
+        sigma_kind, alpha, beta, kappa: state sigma points (``"merwe"`` or ``"julier"``), default
+            Merwe ``alpha=1, beta=2, kappa=0`` (all covariance weights non-negative).
+        param_sigma_kind, param_alpha, param_beta, param_kappa: the same for the parameter UKF.
+        redraw: re-draw the state sigma points after the prediction (default True, as filterpy).
+        param_innovation: ``"state"`` (default) or ``"measurement"``, see the module docstring.
+    """
+
+    name: ClassVar[str] = "dukf"
+
+    def __init__(self, model="four-wheel", estimate=None, known=None, *, param_noise=None,
+                 param_noise_decay=None, sigma_kind: str = "merwe", alpha: float = 1.0, beta: float = 2.0,
+                 kappa: float = 0.0, param_sigma_kind: str | None = None, param_alpha: float = 1.0,
+                 param_beta: float = 2.0, param_kappa: float = 0.0, redraw: bool = True,
+                 param_innovation: str = "state", recurrent: bool = True, **kwargs) -> None:
+        super().__init__(model, estimate, known, param_noise=0.0 if param_noise is None else param_noise,
+                         param_noise_decay=1.0 if param_noise_decay is None else param_noise_decay, **kwargs)
+        if param_noise is None:
+            self.param_noise = np.full((self.B, self.k), default_param_noise(self.model))
+        if param_noise_decay is None:
+            self.gamma = default_decay(self.model)
+        if param_innovation not in ("state", "measurement"):
+            raise ValueError(f"param_innovation must be 'state' or 'measurement', got {param_innovation!r}")
+        self.param_innovation = param_innovation
+        self.redraw = bool(redraw)
+        self.recurrent = bool(recurrent)
+        self.wx = sigma_weights(self.model.nx, sigma_kind, alpha, beta, kappa)
+        self.wp = sigma_weights(self.k, param_sigma_kind or sigma_kind, param_alpha, param_beta, param_kappa)
+
+    def _init_belief(self, x, P, phi, Pphi) -> None:
+        super()._init_belief(x, P, phi, Pphi)
+        self.D = np.zeros((self.B, self.model.nx, self.k))   # d x_post / d phi (recurrent sensitivity)
+
+    def _set_belief(self, x, P, phi, Pphi, where) -> None:
+        super()._set_belief(x, P, phi, Pphi, where)
+        self.D[np.asarray(where, bool)] = 0.0
+
+    # ------------------------------------------------------------------
+    def _step(self, u, z, observed, param_on):
+        m, B = self.model, self.B
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return self._dual_step(m, B, u, z, observed, param_on)
+
+    def _dual_step(self, m, B, u, z, observed, param_on):
+        wx, wp = self.wx, self.wp
+        Sx, Sp = wx.num, wp.num
+        run_p = bool(param_on.any())
+        x_prev = self.x
+        # 1. parameter prediction
+        phi = self.phi
+        Pphi = self.Pphi
+        if run_p:
+            Pphi_pred = Pphi + np.where(param_on[:, None], self._qp, 0.0)[:, :, None] * np.eye(self.k)
+            sp, Pphi_pred, broken_p = self._sigma(phi, Pphi_pred, wp)               # (B, Sp, k)
+        else:
+            broken_p = np.zeros(B, dtype=bool)
+        theta = self.full_theta(phi)                                                  # (B, ntheta)
+        # 2. state sigma points; one model call for state points and parameter points
+        sx, P, broken = self._sigma(x_prev, self.P, wx)                              # (B, Sx, nx)
+        ub = u[:, None, :]
+        if run_p:
+            th_p = self.full_theta(sp)                                                # (B, Sp, ntheta)
+            dphi = sp - phi[:, None, :]                                               # (B, Sp, k)
+            if self.recurrent:     # the previous state each parameter sigma point would have produced
+                xs_p = x_prev[:, None, :] + np.einsum("bik,bsk->bsi", self.D, dphi)
+            else:                  # Algorithm 2: the previous state mean for every point
+                xs_p = np.broadcast_to(x_prev[:, None, :], (B, Sp, m.nx))
+            X = np.concatenate([sx, xs_p], axis=1)
+            TH = np.concatenate([np.broadcast_to(theta[:, None, :], (B, Sx, m.ntheta)), th_p], axis=1)
+            Xn = m.step(X, ub, TH)
+            sf, xp_p = Xn[:, :Sx], Xn[:, Sx:]
+        else:
+            sf = m.step(sx, ub, theta[:, None, :])
+        x_pred, P_pred = unscented_transform(sf, wx, self.Q)
+        if self.redraw:
+            sf, P_pred, b2 = self._sigma(x_pred, P_pred, wx)
+            broken |= b2
+        # measurements: state points (mean theta) and parameter points in one sensor call
+        if run_p:
+            Zall = m.measure(np.concatenate([sf, xp_p], axis=1), ub, TH)
+            zs, zpp = Zall[:, :Sx], Zall[:, Sx:]
+        else:
+            zs = m.measure(sf, ub, theta[:, None, :])
+        zhat, S = unscented_transform(zs, wx, self.R)
+        C = cross_covariance(sf, x_pred, zs, zhat, wx)
+        x_new, P_new, nis, Ks, b3 = self._condition(x_pred, P_pred, z - zhat, S, C, observed)
+        P_new, b4 = self._repair(P_new)
+        broken |= b3 | b4
+        # 3. parameter update
+        if run_p:
+            zhat_p, Spz = unscented_transform(zpp, wp, S if self.param_innovation == "state" else self.R)
+            Cp = cross_covariance(sp, phi, zpp, zhat_p, wp)
+            phi_new, Pphi_new, _, _, b5 = self._condition(phi, Pphi_pred, z - zhat_p, Spz, Cp, observed)
+            Pphi_new, b6 = self._repair(Pphi_new)
+            if self.recurrent:
+                # statistical linearisation of x^-(phi) and z_hat(phi) around the parameter points:
+                # D^- = Cov(X, phi) Pphi^-1, D^+ = D^- - K_x Cov(Z, phi) Pphi^-1  (Wan & Nelson, dK/dphi ignored)
+                # (the centre point has dphi = 0; subtracting it only reduces cancellation)
+                Cx_ = np.einsum("bsi,s,bsj->bij", xp_p - xp_p[:, :1], wp.Wc, dphi)
+                Cz_ = np.einsum("bsi,s,bsj->bij", zpp - zpp[:, :1], wp.Wc, dphi)
+                Dm = np.linalg.solve(Pphi_pred, np.swapaxes(Cx_ - Ks @ Cz_, -1, -2))
+                D = np.swapaxes(Dm, -1, -2)
+                self.D = np.where((param_on & np.isfinite(D).all((1, 2)))[:, None, None], D, self.D)
+            broken_p |= b5 | b6
+            on = param_on & ~broken_p
+            self.phi = np.where(on[:, None], self._clip_phi(phi_new), phi)
+            self.Pphi = np.where(on[:, None, None], Pphi_new, Pphi)
+            broken |= broken_p
+        self.x, self.P = x_new, P_new
+        if broken.any():     # hand non-finite runs to the base class: it restores them and flags divergence
+            self.x = np.where(broken[:, None], np.nan, self.x)
+        return nis, observed.sum(axis=1), np.full(B, np.nan)
