@@ -117,6 +117,7 @@ import numpy as np
 
 from ..models import four_wheel
 from ..models.integrate import rk4_step
+from ..defaults import INITIAL_STATE, MEASUREMENT_NOISE, MIN_SPEED, PROCESS_NOISE
 from ..params import VehicleParams
 from .base import VehicleEnv, VehicleSim, VehicleVectorEnv
 
@@ -136,14 +137,14 @@ class FourWheelSim(VehicleSim):
     action_high = -action_low
     obs_high = {"full-state": np.array([1000.0, 1000.0, 100.0]), "imu": np.array([1000.0, 1000.0, 100.0])}
     state_high = np.array([1000.0, 1000.0, 100.0])
-    default_measurement_noise = {"full-state": (0.1, 0.1, 0.01), "imu": (0.1, 0.1, 0.01)}
-    default_process_noise = (5e-4, 5e-4, 1e-4)
-    default_initial_state = (20.0, 0.0, 0.0)
+    default_measurement_noise = MEASUREMENT_NOISE["four-wheel"]
+    default_process_noise = PROCESS_NOISE["four-wheel"]
+    default_initial_state = INITIAL_STATE["four-wheel"]
     default_max_episode_steps = DEFAULT_MAX_EPISODE_STEPS
     render_title = "four-wheel vehicle"
     render_traces = (("vx [m/s]", 0), ("vy [m/s]", 1), ("r [rad/s]", 2))
 
-    def __init__(self, num: int = 1, *, min_speed: float = 1.0, **kwargs: Any) -> None:
+    def __init__(self, num: int = 1, *, min_speed: float = MIN_SPEED, **kwargs: Any) -> None:
         try:
             ms = float(min_speed)
         except (TypeError, ValueError):
@@ -206,7 +207,7 @@ class FourWheelVehicleEnv(VehicleEnv):
         process_noise: float | Sequence[float] | None = None,
         initial_state: Sequence[float] | None = None,
         max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
-        min_speed: float = 1.0,
+        min_speed: float = MIN_SPEED,
         render_mode: str | None = None,
     ) -> None:
         super().__init__(render_mode=render_mode, params=params, param_ranges=param_ranges, dt=dt,
@@ -239,7 +240,7 @@ class FourWheelVehicleVectorEnv(VehicleVectorEnv):
         process_noise: float | Sequence[float] | None = None,
         initial_state: Sequence[float] | None = None,
         max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
-        min_speed: float = 1.0,
+        min_speed: float = MIN_SPEED,
         render_mode: str | None = None,
     ) -> None:
         super().__init__(num_envs=num_envs, render_mode=render_mode, params=params, param_ranges=param_ranges,

@@ -94,6 +94,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ..models import kinematic
+from ..defaults import INITIAL_STATE, MEASUREMENT_NOISE, PROCESS_NOISE
 from ..params import VehicleParams
 from .base import VehicleEnv, VehicleSim, VehicleVectorEnv
 
@@ -110,9 +111,9 @@ class KinematicSim(VehicleSim):
     action_high = np.array([1.0, 5.0])
     obs_high = {"full-state": np.array([1e7, 1e7, 1e6, 1000.0])}
     state_high = np.array([1e7, 1e7, 1e6, 1000.0])
-    default_measurement_noise = {"full-state": (0.5, 0.5, 0.01, 0.1)}
-    default_process_noise = (0.01, 0.01, 0.001, 0.01)
-    default_initial_state = (0.0, 0.0, 0.0, 10.0)
+    default_measurement_noise = MEASUREMENT_NOISE["kinematic"]
+    default_process_noise = PROCESS_NOISE["kinematic"]
+    default_initial_state = INITIAL_STATE["kinematic"]
     default_max_episode_steps = DEFAULT_MAX_EPISODE_STEPS
     render_title = "kinematic bicycle"
     render_traces = (("v [m/s]", 3), ("psi [rad]", 2))
