@@ -131,7 +131,7 @@ def _single(args, parsed, model: str) -> tuple[dict, object, object]:
     from estimators.experiments import runs
 
     with_sensor = args.sensor if model == "four-wheel" else "full-state"
-    sim = runs.simulate(model, args.profile, parsed["true"], seeds=(args.seed,), sensor=with_sensor,
+    sim = runs.simulate(model, args.profile, parsed["true"], seeds=1, seed=args.seed, sensor=with_sensor,
                         duration=args.duration)
     init = {n: parsed["init"][n] for n in parsed["estimate"][model] if n in parsed["init"]} or None
     trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed["estimate"][model])

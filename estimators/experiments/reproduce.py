@@ -129,6 +129,7 @@ def _tile(sim: runs.Simulation, G: int) -> runs.Simulation:
 
     rep = lambda a: np.tile(a, (1, G) + (1,) * (a.ndim - 2))  # noqa: E731
     return replace(sim, u=rep(sim.u), z=rep(sim.z), x=rep(sim.x), x0=np.tile(sim.x0, (G, 1)),
+                   z0=None if sim.z0 is None else np.tile(sim.z0, (G, 1)),
                    seeds=sim.seeds * G, terminated=np.tile(sim.terminated, G))
 
 

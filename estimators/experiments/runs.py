@@ -18,6 +18,7 @@ import numpy as np
 import estimators
 from estimators import metrics
 from estimators.base import DEFAULT_ESTIMATE
+from vehicle_env.defaults import INITIAL_STATE
 from vehicle_env.models import DEFAULT_DT
 from vehicle_env.params import DEFAULT_PARAMS, VehicleParams
 
@@ -44,6 +45,8 @@ class Simulation:
     seeds: tuple
     terminated: np.ndarray
     reason: tuple = ()
+    z0: np.ndarray | None = None      #: (B, nz) observation returned by reset
+    x_nominal: np.ndarray | None = None  #: (nx,) the nominal initial state (the profile's), known to the user
 
 
 @dataclass(frozen=True)
@@ -104,7 +107,7 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     T = int(round(dur / dt))
     kwargs["max_episode_steps"] = T + 1
     env = gym.make_vec(ENV_IDS[model], num_envs=B, vectorization_mode="vector_entry_point", **kwargs)
-    _, info = env.reset(seed=int(seed))
+    z0, info = env.reset(seed=int(seed))
     x0 = np.array(info["state"], dtype=float)
     true_params = {n: np.asarray(v, float) for n, v in info["params"].items()}
     t = np.arange(1, T + 1) * dt
@@ -126,7 +129,9 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
         terminated |= new
     env.close()
     pdict = {n: (float(v[0]) if np.all(v == v[0]) else v) for n, v in true_params.items()}
-    return Simulation(model, sensor, dt, t, u, z, x, x0, pdict, tuple(range(B)), terminated, tuple(reasons))
+    x_nom = np.asarray(kwargs.get("initial_state", INITIAL_STATE[model]), dtype=float)
+    return Simulation(model, sensor, dt, t, u, z, x, x0, pdict, tuple(range(B)), terminated, tuple(reasons),
+                      np.asarray(z0, float), x_nom)
 
 
 def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = None,
@@ -139,11 +144,16 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     known.pop("J", None)  # J is derived from the estimated m, lf, lr unless set explicitly
     est = estimators.make(estimator, model=sim.model, sensor=sim.sensor, dt=sim.dt, estimate=names,
                           known={k_: v for k_, v in known.items() if k_ not in names}, batch_size=B, **est_kwargs)
-    # initial state belief: the first observation where the state is measured, else the nominal start
-    x_init = sim.x0 + 0.0 if x0 is None else x0
+    # initial state belief (never the hidden truth): the first observation where the sensor measures the
+    # state directly (P0 = its noise), else the nominal initial state of the profile with the default P0
     rk = dict(reset_kwargs or {})
     rk.setdefault("theta0", init)
-    est.reset(x0=x_init, **rk)
+    if x0 is None and est.model.measurement_names == est.model.state_names and sim.z0 is not None:
+        x0 = sim.z0
+        rk.setdefault("P0", np.sqrt(np.diagonal(est.R, axis1=1, axis2=2)))
+    elif x0 is None:
+        x0 = sim.x_nominal
+    est.reset(x0=x0, **rk)
     k = len(names)
     nx = sim.x.shape[2]
     xs, xsd = np.empty((T, B, nx)), np.empty((T, B, nx))
