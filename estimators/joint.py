@@ -1,0 +1,166 @@
+"""Joint EKF and joint UKF baselines (Wan & Nelson): one filter on the augmented state ``a = [x, phi]``.
+
+``phi = log(theta)`` of the estimated parameters follows a random walk (variance ``q_p``, decaying by
+``gamma`` per step, kept by the base class in ``self._qp``); the augmented transition is
+``a' = [f(x, u, exp(phi)), phi]`` with process noise ``blockdiag(Q, diag(q_p))`` and the measurement
+``h(x, u, exp(phi))``. The full augmented covariance (with the state-parameter cross terms) is kept.
+
+* :class:`JointEKF`: ``F_a = [[F, (df/dtheta) diag(theta)], [0, I]]``, ``H_a = [H_x, (dh/dtheta) diag(theta)]``
+  from the exact discrete Jacobians ``model.step_jac`` / ``model.measure_jac``; Joseph-form update.
+* :class:`JointUKF`: sigma points of the augmented belief (``2 (nx + k) + 1`` points, one model call
+  for all points of all runs), re-drawn after the prediction as in filterpy 2.0.
+
+Where the parameter filter of a run is switched off its parameters are frozen: for that step the
+cross covariance and the parameter block are replaced by zero / a negligible ``1e-30 I`` (so the
+filter is the state filter with known parameters) and the stored parameter belief is put back.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from .dual_ukf import default_decay, default_param_noise
+from .gaussian import GaussianEstimator, cross_covariance, sigma_weights, symmetrize, unscented_transform
+
+#: tuned parameter random walk (relative std per sqrt(second)) and its decay time (s)
+DEFAULT_PARAM_RATE = {"kinematic": 2e-3, "four-wheel": 2e-3}
+DEFAULT_DECAY_TIME = {"kinematic": 20.0, "four-wheel": 20.0}
+_FROZEN_VAR = 1e-30
+
+
+class _Joint(GaussianEstimator):
+    """Augmented-state belief ``a (B, n)``, ``Pa (B, n, n)``, ``n = nx + k``."""
+
+    def __init__(self, model="four-wheel", estimate=None, known=None, *, param_noise=None,
+                 param_noise_decay=None, **kwargs) -> None:
+        super().__init__(model, estimate, known, param_noise=0.0 if param_noise is None else param_noise,
+                         param_noise_decay=1.0 if param_noise_decay is None else param_noise_decay, **kwargs)
+        if param_noise is None:
+            self.param_noise = np.full((self.B, self.k), default_param_noise(self.model, DEFAULT_PARAM_RATE))
+        if param_noise_decay is None:
+            self.gamma = default_decay(self.model, DEFAULT_DECAY_TIME)
+        self.n = self.model.nx + self.k
+
+    def _init_belief(self, x, P, phi, Pphi) -> None:
+        super()._init_belief(x, P, phi, Pphi)
+        nx = self.model.nx
+        self.Pa = np.zeros((self.B, self.n, self.n))
+        self.Pa[:, :nx, :nx] = self.P
+        self.Pa[:, nx:, nx:] = self.Pphi
+
+    def _sync(self) -> None:
+        nx = self.model.nx
+        self.P = self.Pa[:, :nx, :nx].copy()
+        self.Pphi = self.Pa[:, nx:, nx:].copy()
+
+    def _snapshot(self):
+        return super()._snapshot() + (self.Pa.copy(),)
+
+    def _set_belief(self, x, P, phi, Pphi, Pa=None, *, where) -> None:
+        super()._set_belief(x, P, phi, Pphi, where)
+        w = np.asarray(where, bool)
+        if Pa is None:           # restore from blocks only: cross terms dropped
+            nx = self.model.nx
+            Pa = np.zeros_like(self.Pa)
+            Pa[:, :nx, :nx], Pa[:, nx:, nx:] = P, Pphi
+        self.Pa[w] = Pa[w]
+
+    def _augmented_prior(self, param_on):
+        """``(a (B, n), Pa (B, n, n), Qa (B, n, n))`` for this step (frozen runs decoupled)."""
+        nx, k = self.model.nx, self.k
+        a = np.concatenate([self.x, self.phi], axis=1)
+        Pa = self.Pa
+        off = ~param_on
+        if off.any():
+            Pa = Pa.copy()
+            Pa[off, :nx, nx:] = 0.0
+            Pa[off, nx:, :nx] = 0.0
+            Pa[off, nx:, nx:] = _FROZEN_VAR * np.eye(k)
+        Qa = np.zeros((self.B, self.n, self.n))
+        Qa[:, :nx, :nx] = self.Q
+        Qa[:, nx:, nx:] = np.where(param_on[:, None], self._qp, 0.0)[:, :, None] * np.eye(k)
+        return a, Pa, Qa
+
+    def _finish(self, a, Pa, param_on, broken):
+        nx = self.model.nx
+        Pa, b = self._repair(Pa)
+        broken = broken | b
+        phi = self._clip_phi(a[:, nx:])
+        off = ~param_on
+        if off.any():   # frozen parameters: keep the stored parameter belief, no cross terms
+            phi = np.where(off[:, None], self.phi, phi)
+            Pa = Pa.copy()
+            Pa[off, :nx, nx:] = 0.0
+            Pa[off, nx:, :nx] = 0.0
+            Pa[off, nx:, nx:] = self.Pphi[off]
+        self.x, self.phi, self.Pa = a[:, :nx], phi, Pa
+        self._sync()
+        if broken.any():
+            self.x = np.where(broken[:, None], np.nan, self.x)
+
+    def _step(self, u, z, observed, param_on):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return self._joint_step(u, z, observed, param_on)
+
+
+class JointEKF(_Joint):
+    """Joint EKF on ``[x, log theta]`` (Wan & Nelson's baseline). Same arguments as the base class
+    (``param_noise`` default ``2e-3 sqrt(dt)``, ``param_noise_decay`` default ``exp(-dt / 20 s)``)."""
+
+    name: ClassVar[str] = "jekf"
+
+    def _joint_step(self, u, z, observed, param_on):
+        m, nx, idx = self.model, self.model.nx, self._est_idx
+        a, Pa, Qa = self._augmented_prior(param_on)
+        theta = self.full_theta(a[:, nx:])
+        th = theta[:, idx]
+        x_pred, F, G = m.step_jac(a[:, :nx], u, theta)
+        Fa = np.zeros((self.B, self.n, self.n))
+        Fa[:, :nx, :nx] = F
+        Fa[:, :nx, nx:] = G[:, :, idx] * th[:, None, :]
+        Fa[:, nx:, nx:] = np.eye(self.k)
+        a_pred = np.concatenate([x_pred, a[:, nx:]], axis=1)
+        P_pred, broken = self._repair(Fa @ Pa @ np.swapaxes(Fa, -1, -2) + Qa)
+        z_hat, Hx, Ht = m.measure_jac(x_pred, u, theta)
+        H = np.concatenate([Hx, Ht[:, :, idx] * th[:, None, :]], axis=2)           # (B, nz, n)
+        C = P_pred @ np.swapaxes(H, -1, -2)
+        S = H @ C + self.R
+        a_new, _, nis, K, b1 = self._condition(a_pred, P_pred, z - z_hat, S, C, observed)
+        IKH = np.eye(self.n) - K @ H
+        Pa_new = IKH @ P_pred @ np.swapaxes(IKH, -1, -2) + K @ self.R @ np.swapaxes(K, -1, -2)
+        self._finish(a_new, symmetrize(Pa_new), param_on, broken | b1)
+        return nis, observed.sum(axis=1), np.full(self.B, np.nan)
+
+
+class JointUKF(_Joint):
+    """Joint UKF on ``[x, log theta]``.
+
+    Args (beyond the base class): ``sigma_kind`` (``"merwe"``/``"julier"``), ``alpha=1, beta=2,
+    kappa=0`` of the augmented sigma points; ``param_noise`` default ``2e-3 sqrt(dt)``,
+    ``param_noise_decay`` default ``exp(-dt / 20 s)``.
+    """
+
+    name: ClassVar[str] = "jukf"
+
+    def __init__(self, model="four-wheel", estimate=None, known=None, *, sigma_kind: str = "merwe",
+                 alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, **kwargs) -> None:
+        super().__init__(model, estimate, known, **kwargs)
+        self.w = sigma_weights(self.n, sigma_kind, alpha, beta, kappa)
+
+    def _joint_step(self, u, z, observed, param_on):
+        m, nx = self.model, self.model.nx
+        a, Pa, Qa = self._augmented_prior(param_on)
+        sa, Pa, broken = self._sigma(a, Pa, self.w)                                  # (B, S, n)
+        ub = u[:, None, :]
+        th = self.full_theta(sa[:, :, nx:])
+        sf = np.concatenate([m.step(sa[:, :, :nx], ub, th), sa[:, :, nx:]], axis=2)
+        a_pred, P_pred = unscented_transform(sf, self.w, Qa)
+        sf, P_pred, b0 = self._sigma(a_pred, P_pred, self.w)
+        zs = m.measure(sf[:, :, :nx], ub, self.full_theta(sf[:, :, nx:]))
+        zhat, S = unscented_transform(zs, self.w, self.R)
+        C = cross_covariance(sf, a_pred, zs, zhat, self.w)
+        a_new, Pa_new, nis, _, b1 = self._condition(a_pred, P_pred, z - zhat, S, C, observed)
+        self._finish(a_new, Pa_new, param_on, broken | b0 | b1)
+        return nis, observed.sum(axis=1), np.full(self.B, np.nan)
