@@ -27,8 +27,8 @@ class FilterpyDualUKF:
     """
 
     def __init__(self, model: VehicleModel, estimate: Sequence[str], theta_known: np.ndarray,
-                 x0, P0, phi0, Pphi0, Q, R, Qphi, alpha: float = 1e-3, beta: float = 2.0, kappa: float = 0.0,
-                 alpha_p: float = 1e-3, kappa_p: float = 0.0):
+                 x0, P0, phi0, Pphi0, Q, R, Qphi, alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0,
+                 alpha_p: float = 1.0, kappa_p: float = 0.0):
         self.model = model
         self.idx = np.array([model.param_names.index(n) for n in estimate])
         self.theta_known = np.asarray(theta_known, float)

@@ -5,7 +5,8 @@ as ratios:
 
 (a) ``dukf_step_speedup``: time of one Dual UKF step on the four-wheel model
     (B = 1) of :class:`~estimators.experiments.baseline.FilterpyDualUKF` (two
-    interlinked filterpy UKFs) divided by ours;
+    interlinked filterpy UKFs) divided by ours, ours configured to compute exactly
+    the same numbers (:data:`BASELINE_EQUIVALENT`, checked in ``tests/test_baseline.py``);
 (b) ``<name>_batch_speedup``: estimator-steps per second at B = 1024 for each
     estimator, divided by the baseline's steps per second (``dukf_batch_speedup``
     for the Dual UKF);
@@ -62,8 +63,12 @@ def _time_per_call(fn: Callable[[int], None], n: int, repeats: int = 3) -> float
     return best
 
 
-def _make_ours(name: str, batch: int):
-    est = estimators.make(name, model="four-wheel", batch_size=batch)
+#: options under which our dukf computes exactly what FilterpyDualUKF computes (tests/test_baseline.py)
+BASELINE_EQUIVALENT = {"recurrent": False, "param_innovation": "measurement", "param_noise_decay": 1.0}
+
+
+def _make_ours(name: str, batch: int, **kwargs):
+    est = estimators.make(name, model="four-wheel", batch_size=batch, **kwargs)
     est.reset(theta0=PAPER_GUESS)
     return est
 
@@ -71,7 +76,7 @@ def _make_ours(name: str, batch: int):
 def bench_dual_step(steps: int = 300, progress=print) -> dict:
     """(a): one dual UKF step (B = 1), ours vs two interlinked filterpy UKFs."""
     model, us, zs = synthetic_four_wheel_data(steps, 1)
-    ours = _make_ours("dukf", 1)
+    ours = _make_ours("dukf", 1, **BASELINE_EQUIVALENT)
     phi0, Pphi0 = ours._prior(PAPER_GUESS, None)
     base = FilterpyDualUKF(model, ours.param_names, DEFAULT_PARAMS.theta(model.param_names),
                            x0=INITIAL_STATE["four-wheel"], P0=np.eye(3), phi0=phi0[0], Pphi0=Pphi0[0],

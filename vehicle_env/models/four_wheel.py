@@ -87,14 +87,26 @@ def _forces(x, u, theta, CA):
 
 
 def ode(x, u, theta, CA: float = 0.5, J: float | None = None):
-    """Continuous-time dynamics ``x_dot (..., 3)``."""
+    """Continuous-time dynamics ``x_dot (..., 3)``.
+
+    Written out with as few array operations as possible: estimators call it
+    four times per RK4 step on every sigma point or particle.
+    """
     x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
     theta = np.asarray(theta, dtype=float)
-    X, Y, N = _forces(x, u, theta, CA)
     vx, vy, r = x[..., 0], x[..., 1], x[..., 2]
+    delta = u[..., 4]
     lf, lr, m = theta[..., 0], theta[..., 1], theta[..., 2]
+    Cx, Cy2 = theta[..., 3], 2.0 * theta[..., 4]
+    c, s = np.cos(delta), np.sin(delta)
+    FxF = Cx * (u[..., 0] + u[..., 1])
+    FyF = Cy2 * (delta - np.arctan2(vy + lf * r, vx))       # 2 Cy alpha_F  (tyre.slip_angles)
+    FyR = Cy2 * np.arctan2(lr * r - vy, vx)                 # 2 Cy alpha_R
+    lat_f = FxF * s + FyF * c
+    X = FxF * c - FyF * s + Cx * (u[..., 2] + u[..., 3]) - CA * vx * vx
     Jv = _inertia(lf, lr, m, J)
-    return np.stack([vy * r + X / m, -vx * r + Y / m, N / Jv], axis=-1)
+    return np.stack([vy * r + X / m, (lat_f + FyR) / m - vx * r, (lf * lat_f - lr * FyR) / Jv], axis=-1)
 
 
 def ode_jac(x, u, theta, CA: float = 0.5, J: float | None = None):
