@@ -1,0 +1,31 @@
+"""Every example runs (shortened) and does what it says, so the examples cannot rot."""
+
+import runpy
+from pathlib import Path
+
+import numpy as np
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def _main(name):
+    return runpy.run_path(str(EXAMPLES / name), run_name="example")["main"]
+
+
+def test_online_loop_estimates_move_towards_the_hidden_truth(capsys):
+    estimates = _main("online_loop.py")(["--duration", "12", "--seed", "2"])
+    out = capsys.readouterr().out
+    assert "true: m 1700 kg" in out and "dukf" in out and "pf-ukf" in out
+    for name, est in estimates.items():
+        # from the paper's guess (m 11.8 %, Cx 20 %, Cy 20 % off) to within 5 % after 12 s
+        for p, true in (("m", 1700.0), ("Cx", 1.5e5), ("Cy", 5e4)):
+            assert abs(est.params[p][0] / true - 1) < 0.05, (name, p, est.params[p][0])
+        assert not est.health.diverged[0]
+
+
+def test_plot_run_writes_a_figure(tmp_path, capsys):
+    out = tmp_path / "run.png"
+    summary = _main("plot_run.py")(["--duration", "8", "--out", str(out)])
+    assert out.read_bytes()[:4] == b"\x89PNG"
+    assert summary["true"]["m"] == 1900.0
+    assert np.isfinite(list(summary["final"].values())).all()
