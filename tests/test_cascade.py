@@ -1,0 +1,70 @@
+"""The cascade: lf, lr from the kinematic model, then m, Cx, Cy with lf, lr fixed at the estimate."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from estimators.cascade import CascadeResult, run_cascade
+from estimators.base import Estimator
+from estimators.registry import register
+from estimators.dual_ukf import DualUKF
+
+#: kinematic phase: 0.3 rad sine steering for 600 s (6000 steps). The lf/lr split is seen only through the
+#: side slip in 0.5 m-noise positions; the default 0.1 rad / 100 s sine-steer leaves a posterior std of
+#: ~3.5 % (the particle filter's and the dual UKF's own reported std agree), far from the 1-2 % target.
+KIN = dict(kinematic_duration=600.0, profile_kwargs=({"amplitude": 0.3}, None))
+
+
+def _init(lf, lr):
+    # lf, lr 30 % off; m, Cx, Cy at the paper's initial guess (12 %, 20 %, 20 % off)
+    return {"lf": 1.3 * lf, "lr": 0.7 * lr, "m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}
+
+
+@pytest.mark.parametrize("geometry", [{"lf": 1.5, "lr": 1.5}, {"lf": 1.2, "lr": 1.6}])
+def test_dukf_cascade_recovers_all_five(geometry):
+    """Medians over 10 noise realisations (one batched run each phase) of |relative error|:
+    lf, lr < 2 % (measured 0.9-1.3 %; the kinematic phase's posterior std is ~0.7 %, and the worst of the
+    10 dual-UKF runs is still 5-7 % off after 600 s);
+    m, Cx < 2 % (measured ~0.3 %: they are set by the drag and the slips, which hardly involve lf, lr);
+    Cy < 3 % (measured 0.5-1.3 %): the cornering stiffness absorbs the lf, lr error through the yaw moment
+    lf F_yF - lr F_yR (the run with lf 5 % off gets Cy ~10 % off), so its tolerance is wider."""
+    res = run_cascade(geometry, "dukf", batch_size=10, seed=0, init=_init(**geometry), trace_every=50, **KIN)
+    assert isinstance(res, CascadeResult)
+    med = res.median_abs_error
+    assert med["lf"] < 0.02 and med["lr"] < 0.02, med
+    assert med["m"] < 0.02 and med["Cx"] < 0.02, med
+    assert med["Cy"] < 0.03, med
+    # phase 2 really used each run's own phase-1 lf, lr
+    np.testing.assert_array_equal(res.four_wheel.known["lf"], res.params["lf"])
+    assert res.kinematic.valid.all() and res.four_wheel.valid.all()
+    assert res.kinematic.mean.shape == (len(res.kinematic.t), 10, 2)
+    assert res.four_wheel.mean.shape == (len(res.four_wheel.t), 10, 3)
+    assert res.truth["lf"] == geometry["lf"]
+    np.testing.assert_allclose(res.errors["m"], res.params["m"] / 1700.0 - 1.0)
+
+
+class _Plugin(DualUKF):
+    """A third-party estimator (registered by name, as an entry point would be)."""
+
+    name = "plugin-dukf"
+
+
+def test_cascade_accepts_registered_plugin_and_per_phase_estimators():
+    register("plugin-dukf", _Plugin, overwrite=True)
+    res = run_cascade(None, ("plugin-dukf", "pf-ukf"), batch_size=2, seed=1, kinematic_duration=5.0,
+                      four_wheel_duration=1.0, estimator_kwargs=(None, {"num_particles": 32}))
+    assert res.kinematic.estimator == "plugin-dukf" and res.four_wheel.estimator == "pf-ukf"
+    assert isinstance(res.kinematic.estimate.theta, np.ndarray)
+    assert set(res.params) == {"lf", "lr", "m", "Cx", "Cy"}
+    assert all(v.shape == (2,) and np.all(np.isfinite(v)) for v in res.params.values())
+
+
+def test_cascade_bad_arguments():
+    with pytest.raises(ValueError, match="unknown estimator"):
+        run_cascade(estimator="nope", kinematic_duration=1.0, four_wheel_duration=0.1)
+    with pytest.raises(ValueError, match="init"):
+        run_cascade(init={"mass": 1.0}, kinematic_duration=1.0, four_wheel_duration=0.1)
+    with pytest.raises(ValueError, match="batch_size"):
+        run_cascade(batch_size=0)
+    assert issubclass(_Plugin, Estimator)
