@@ -118,11 +118,34 @@ def test_four_wheel_profiles_in_band_and_linear_range(fw_profiles):
         assert np.all(np.abs(p.u[:, 4][v > 19.0]) <= 0.05 + 1e-12), name
         np.testing.assert_array_equal(p.u[:, 2:4], 0.0)   # front-wheel drive
         assert np.abs(p.u[:, :2]).max() < 0.05             # small slip ratios
-        # the env speed follows the plan: the noise-free model tracks v_ref within 0.05 m/s
-        # (the offline driver's feedback residual; nothing else differs from the env's model)
+        # the noise-free model follows the plan: the offline driver is dead-beat on the same RK4 step
+        # (secant residual ~1e-6 m/s); 1e-3 m/s leaves room for round-off only
         vr = p.signals["v_ref"][1:]
-        assert np.abs(v[:-1] - vr).max() < 0.05, name
+        assert np.abs(v[:-1] - vr).max() < 1e-3, name
         assert name == "constant" or np.abs(p.u[:, 4]).max() > 0.01, name
+
+
+def test_driver_matches_four_wheel_model_and_simple_conversion():
+    from vehicle_env.profiles.driver import four_wheel_inputs
+    from vehicle_env.models.tyre import slips_for_acceleration
+
+    T, dt = 300, 0.01
+    t = np.arange(T) * dt
+    delta = 0.03 * np.sin(2 * t)
+    v_ref = 20 + 0.5 * t
+    a_ref = np.full(T, 0.5)
+    u, x, _ = four_wheel_inputs(delta, v_ref, a_ref, dt, P)
+    # its internal fast RK4 is the model's step
+    model = make_model("four-wheel", dt=dt)
+    np.testing.assert_allclose(model.step(x[:-1], u, THETA_FW), x[1:], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.hypot(x[1:, 0], x[1:, 1]), v_ref + a_ref * dt, atol=1e-6)
+    # without steering, the tracking slips are the inverse tyre model Fx = m a + CA vx^2
+    u0, x0, _ = four_wheel_inputs(np.zeros(T), v_ref, a_ref, dt, P)
+    np.testing.assert_allclose(u0[:, :4], slips_for_acceleration(a_ref, x0[:-1, 0], P.m, P.Cx, P.CA), rtol=1e-3)
+    us, _, _ = four_wheel_inputs(delta, v_ref, a_ref, dt, P, conversion="simple")
+    np.testing.assert_allclose(us[:, :4], slips_for_acceleration(a_ref, v_ref, P.m, P.Cx, P.CA))
+    ur, _, _ = four_wheel_inputs(np.zeros(T), v_ref, a_ref, dt, P, drive="all")
+    np.testing.assert_allclose(ur[:, 0], ur[:, 3])
 
 
 def test_speed_plan_coast_phase_matches_analytic_drag():

@@ -34,6 +34,16 @@ MODEL_INPUTS: dict[str, tuple[str, ...]] = {"kinematic": _kin.INPUT_NAMES, "four
 MODEL_STATES: dict[str, tuple[str, ...]] = {"kinematic": _kin.STATE_NAMES, "four-wheel": _fw.STATE_NAMES}
 
 
+def action_bounds(model: str) -> tuple[np.ndarray, np.ndarray]:
+    """The environment's action box ``(low (nu,), high (nu,))``: actions outside are clipped by the env."""
+    check_model(model)
+    if model == "kinematic":
+        from ..envs.kinematic import KinematicSim as Sim
+    else:
+        from ..envs.four_wheel import FourWheelSim as Sim
+    return np.array(Sim.action_low, dtype=float), np.array(Sim.action_high, dtype=float)
+
+
 def check_model(model: str) -> str:
     if model not in MODEL_INPUTS:
         raise ValueError(f"unknown model {model!r}; valid models are {list(MODEL_INPUTS)}")

@@ -10,11 +10,15 @@ the driver, who knows the car), plus two corrections that make the open-loop
 inputs actually reproduce the plan in the four-wheel model:
 
 * the front lateral tyre forces, rotated by ``delta``, brake the car by
-  ``F_yF sin(delta)``, and the body-frame term ``vy r`` adds to ``vx_dot``; the
-  required force is ``Fx = m (a - vy r) + F_yF sin(delta) + CA vx^2`` and the
-  front share is divided by ``cos(delta)`` (``conversion="tracking"``, default);
-* a proportional speed feedback ``a_cmd = a_ref + gain (v_ref - v)`` (1/s)
-  removes the slow drift of an open-loop integration.
+  ``F_yF sin(delta)``, and with side slip the speed is ``|v| = hypot(vx, vy)``, not
+  ``vx``: the common slip ``s`` of the driven wheels is solved from
+  ``d|v|/dt = (vx X + vy Y) / (m |v|) = a`` with the body forces ``X, Y`` of the
+  model, both linear in ``s`` (``conversion="tracking"``, default; without steering
+  and side slip this is exactly ``s = (m a + CA vx^2) / (n_driven Cx)``);
+* the slip so obtained (from the derivative at the start of the step) is refined
+  by one secant iteration on the RK4 step itself so that the simulated speed at
+  the end of the step is the planned ``v_ref[k] + a_ref[k] dt`` (dead-beat: no
+  drift of the open-loop integration, exact through fast lateral transients).
 
 Both use the state of an offline simulation of the noise-free four-wheel model
 with the true parameters (same RK4 step as the environment), so the profile is
@@ -25,17 +29,19 @@ still open loop: the environment's own state never enters. With
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from ..models import make_model
-from ..models.tyre import DRIVES, LINEAR_SLIP_ANGLE_LIMIT, slip_angles, slips_for_acceleration
+from ..models.tyre import (DRIVES, LINEAR_SLIP_ANGLE_LIMIT, LINEAR_SLIP_RATIO_LIMIT, slips_for_acceleration)
 from ..params import VehicleParams
+from .base import action_bounds
 
 CONVERSIONS = ("tracking", "simple")
 
 
 def four_wheel_inputs(delta, v_ref, a_ref, dt: float, params=None, drive: str = "front",
-                      conversion: str = "tracking", gain: float = 1.0, x0=None):
+                      conversion: str = "tracking", x0=None):
     """Slips for a speed plan, and the resulting noise-free four-wheel trajectory.
 
     Parameters
@@ -49,8 +55,6 @@ def four_wheel_inputs(delta, v_ref, a_ref, dt: float, params=None, drive: str = 
         the simulated vehicle's true parameters (default vehicle if None)
     drive : "front" | "rear" | "all"
     conversion : "tracking" | "simple" (see the module docstring)
-    gain : float
-        speed feedback gain (1/s) of the tracking conversion
     x0 : array (3,), optional
         initial ``[vx, vy, r]``; default ``[v_ref[0], 0, 0]``
 
@@ -75,34 +79,87 @@ def four_wheel_inputs(delta, v_ref, a_ref, dt: float, params=None, drive: str = 
     if v_ref.shape != (T,) or a_ref.shape != (T,):
         raise ValueError(f"delta, v_ref, a_ref must have the same length, got {delta.shape}, {v_ref.shape}, "
                          f"{a_ref.shape}")
-    model = make_model("four-wheel", dt=dt, CA=p.CA, J=p.J)
-    theta = model.theta_from(p)
+    J = p.inertia
+    consts = (p.lf, p.lr, p.m, p.Cx, p.Cy, p.CA, J)
     x = np.zeros((T + 1, 3))
     x[0] = [v_ref[0], 0.0, 0.0] if x0 is None else np.asarray(x0, dtype=float).reshape(3)
     u = np.zeros((T, 5))
     u[:, 4] = delta
     alpha = np.zeros((T, 2))
     mask = np.asarray(DRIVES[drive])
-    n_front, n_rear = mask[:2].sum(), mask[2:].sum()
+    n_front, n_rear = float(mask[:2].sum()), float(mask[2:].sum())
+    lo, hi = action_bounds("four-wheel")
+    s_lo, s_hi = float(lo[0]), float(hi[0])
     if conversion == "simple":
-        u[:, :4] = slips_for_acceleration(a_ref, v_ref, p.m, p.Cx, p.CA, drive)
+        u[:, :4] = np.clip(slips_for_acceleration(a_ref, v_ref, p.m, p.Cx, p.CA, drive), s_lo, s_hi)
+    lf, lr, m, Cx, Cy, CA = p.lf, p.lr, p.m, p.Cx, p.Cy, p.CA
+    xs = (float(x[0, 0]), float(x[0, 1]), float(x[0, 2]))
     for k in range(T):
-        vx, vy, r = x[k]
-        aF, aR = slip_angles(vx, vy, r, delta[k], p.lf, p.lr)
+        vx, vy, r = xs
+        d = float(delta[k])
+        aF = d - math.atan2(vy + lf * r, vx)
+        aR = -math.atan2(vy - lr * r, vx)
         alpha[k] = aF, aR
         if conversion == "tracking":
-            speed = np.hypot(vx, vy)
-            a_cmd = a_ref[k] + gain * (v_ref[k] - speed)
-            fyf = 2.0 * p.Cy * aF
-            fx = p.m * (a_cmd - vy * r) + fyf * np.sin(delta[k]) + p.CA * vx * vx
-            s = fx / (p.Cx * (n_front * np.cos(delta[k]) + n_rear))
-            u[k, :4] = s * mask
-        x[k + 1] = model.step(x[k], u[k], theta)
+            # make the *speed* |v| follow the plan: d|v|/dt = (vx X + vy Y) / (m |v|) (the r terms cancel),
+            # with X = s c1 + X0, Y = s c2 + Y0 linear in the common slip s of the driven wheels
+            speed = math.hypot(vx, vy)
+            target = float(v_ref[k] + a_ref[k] * dt)
+            a_cmd = (target - speed) / dt
+            c, sn = math.cos(d), math.sin(d)
+            fyf, fyr = 2.0 * Cy * aF, 2.0 * Cy * aR
+            X0 = -fyf * sn - CA * vx * vx
+            Y0 = fyf * c + fyr
+            c1 = Cx * (n_front * c + n_rear)
+            c2 = Cx * n_front * sn
+            s = (m * speed * a_cmd - vx * X0 - vy * Y0) / (vx * c1 + vy * c2)
+            # secant refinement on the RK4 step itself: end-of-step speed = target
+            eps = 1e-4
+            g0 = math.hypot(*_rk4(xs, n_front * s, n_rear * s, d, dt, consts)[:2]) - target
+            g1 = math.hypot(*_rk4(xs, n_front * (s + eps), n_rear * (s + eps), d, dt, consts)[:2]) - target
+            if g1 != g0:
+                s = s - g0 * eps / (g1 - g0)
+            # the environment clips the slips to its action box: simulate what it applies
+            u[k, :4] = min(max(s, s_lo), s_hi) * mask
+        xs = _rk4(xs, float(u[k, 0] + u[k, 1]), float(u[k, 2] + u[k, 3]), d, dt, consts)
+        x[k + 1] = xs
     return u, x, alpha
 
 
+def _ode(vx, vy, r, sF, sR, d, consts):
+    """Scalar four-wheel ODE (same equations as :func:`vehicle_env.models.four_wheel.ode`), for speed."""
+    lf, lr, m, Cx, Cy, CA, J = consts
+    aF = d - math.atan2(vy + lf * r, vx)
+    aR = -math.atan2(vy - lr * r, vx)
+    c, s = math.cos(d), math.sin(d)
+    FxF, FxR = Cx * sF, Cx * sR
+    FyF, FyR = 2.0 * Cy * aF, 2.0 * Cy * aR
+    lat_f = FxF * s + FyF * c
+    X = FxF * c - FyF * s + FxR - CA * vx * vx
+    Y = lat_f + FyR
+    N = lf * lat_f - lr * FyR
+    return vy * r + X / m, -vx * r + Y / m, N / J
+
+
+def _rk4(x, sF, sR, d, dt, consts):
+    """One scalar RK4 step (zero-order-hold input), as :func:`vehicle_env.models.integrate.rk4_step`."""
+    vx, vy, r = x
+    k1 = _ode(vx, vy, r, sF, sR, d, consts)
+    k2 = _ode(vx + dt / 2 * k1[0], vy + dt / 2 * k1[1], r + dt / 2 * k1[2], sF, sR, d, consts)
+    k3 = _ode(vx + dt / 2 * k2[0], vy + dt / 2 * k2[1], r + dt / 2 * k2[2], sF, sR, d, consts)
+    k4 = _ode(vx + dt * k3[0], vy + dt * k3[1], r + dt * k3[2], sF, sR, d, consts)
+    return (vx + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]),
+            vy + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]),
+            r + dt / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2]))
+
+
 def tyre_report(alpha: np.ndarray, u: np.ndarray, dt: float) -> dict:
-    """Metadata entries describing how far a four-wheel profile goes into the tyres' nonlinear range."""
+    """Metadata entries describing how far a four-wheel profile goes into the tyres' nonlinear range.
+
+    ``linear_tyre_range`` is False when a slip angle or a slip ratio exceeds 0.1;
+    ``fraction_slip_at_limit``: samples where the slips hit the environment's
+    action box (the driver clips them there, as the environment would).
+    """
     a = np.abs(np.asarray(alpha))
     k = int(np.argmax(a.max(axis=1)))
     s = np.abs(u[:, :4]).max()
@@ -110,7 +167,10 @@ def tyre_report(alpha: np.ndarray, u: np.ndarray, dt: float) -> dict:
         "max_abs_slip_angle": float(a.max()),
         "max_abs_slip_angle_at": k * dt,
         "max_abs_slip_ratio": float(s),
+        "fraction_slip_at_limit": float(np.mean(np.abs(u[:, :4]).max(axis=1) >= action_bounds("four-wheel")[1][0]
+                                                - 1e-12)),
+        "fraction_slip_beyond_linear": float(np.mean(np.abs(u[:, :4]).max(axis=1) > LINEAR_SLIP_RATIO_LIMIT)),
         "max_abs_steering": float(np.abs(u[:, 4]).max()),
         "fraction_beyond_linear_slip_angle": float(np.mean(a.max(axis=1) > LINEAR_SLIP_ANGLE_LIMIT)),
-        "linear_tyre_range": bool(a.max() <= LINEAR_SLIP_ANGLE_LIMIT),
+        "linear_tyre_range": bool(a.max() <= LINEAR_SLIP_ANGLE_LIMIT and s <= LINEAR_SLIP_RATIO_LIMIT),
     }

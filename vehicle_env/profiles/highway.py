@@ -52,7 +52,9 @@ Conversion to model inputs (:func:`convert`):
   The four-wheel model needs ``vx >= 1 m/s``: a scenario in which the ego stops
   is truncated there (``metadata["truncated_reason"]``).
 
-Steering beyond the linear-tyre range (four-wheel: ``|alpha| > 0.1 rad`` in the
+Actions outside the environment's action box are clipped as the environment
+would, and reported (``fraction_steering_clipped``, ...). Driving beyond the
+linear-tyre range (four-wheel: ``|alpha| > 0.1 rad`` or ``|s| > 0.1`` in the
 offline simulation) is reported in the metadata (``max_abs_slip_angle``,
 ``linear_tyre_range``) and, according to ``nonlinear=``, warned about (default),
 raised, or the profile is truncated before it.
@@ -64,6 +66,12 @@ ego whose applied steering/acceleration highway-env cannot provide (no
 ``action`` dict, a ``BicycleVehicle`` whose dynamics are not a kinematic bicycle,
 a ``"planner"`` request for an ego without planner) raises
 :class:`HighwayProfileError` instead of producing a wrong profile.
+
+Reproducibility: highway-env's ``intersection-v0`` overwrites class attributes of
+``IDMVehicle`` (``DISTANCE_WANTED``, ``COMFORT_ACC_MAX/MIN``) at every reset, so in
+one process the result of a scenario would depend on whether intersection-v0 ran
+before; :func:`simulate_scenario` restores the library defaults before and after
+every simulation.
 
 Caching: the raw recording (not the conversion, which is cheap and depends on the
 vehicle) is stored as NPZ under ``$VEHICLE_ESTIMATION_CACHE`` (default
@@ -98,9 +106,9 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from ..defaults import MIN_SPEED
-from ..models.tyre import LINEAR_SLIP_ANGLE_LIMIT
+from ..models.tyre import LINEAR_SLIP_ANGLE_LIMIT, LINEAR_SLIP_RATIO_LIMIT
 from ..params import VehicleParams
-from .base import Profile, check_model, window_average
+from .base import Profile, action_bounds, check_model, window_average
 from .driver import four_wheel_inputs, tyre_report
 
 SCENARIOS: dict[str, str] = {
@@ -118,7 +126,7 @@ DEFAULT_DURATION = 40.0
 DEFAULT_FREQUENCY = 20
 #: highway-env Vehicle.LENGTH; its kinematic bicycle has lf = lr = LENGTH / 2
 HIGHWAY_LENGTH = 5.0
-_CACHE_VERSION = 1
+_CACHE_VERSION = 2
 
 
 class HighwayProfileError(ValueError):
@@ -163,6 +171,18 @@ def _make_env(scenario: str, frequency: int, policy_frequency: int, duration: fl
     cfg.update(dict(config or {}))
     cfg["simulation_frequency"] = int(frequency)
     return gym.make(scenario, render_mode=None, config=cfg)
+
+
+#: highway-env's IDM class defaults (highway_env/vehicle/behavior.py); intersection-v0 overwrites them on the
+#: class at every reset, which would leak into every later scenario of the process: we restore them.
+_IDM_CLASS_DEFAULTS = {"COMFORT_ACC_MAX": 3.0, "COMFORT_ACC_MIN": -5.0, "DISTANCE_WANTED": 5.0 + 5.0}
+
+
+def _restore_idm_class_defaults() -> None:
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    for k, v in _IDM_CLASS_DEFAULTS.items():
+        setattr(IDMVehicle, k, v)
 
 
 def _idle_action(env):
@@ -246,6 +266,7 @@ def simulate_scenario(scenario: str, seed: int = 0, duration: float = DEFAULT_DU
         pf = int((config or {}).get("policy_frequency", 5 if frequency % 5 == 0 else 1))
     if frequency % pf:
         raise ValueError(f"policy_frequency {pf} must divide the simulation frequency {frequency}")
+    _restore_idm_class_defaults()
     env = _make_env(scenario, frequency, pf, duration, config, own_behaviour=policy is None)
     try:
         obs, _ = env.reset(seed=int(seed))
@@ -302,6 +323,7 @@ def simulate_scenario(scenario: str, seed: int = 0, duration: float = DEFAULT_DU
         action_type = type(env.unwrapped.action_type).__name__
     finally:
         env.close()
+        _restore_idm_class_defaults()
     if not rec:
         raise HighwayProfileError(f"{scenario} (seed {seed}): no sample could be recorded "
                                   f"({stop.get('reason', 'unknown reason')})")
@@ -379,25 +401,50 @@ def convert(raw: Profile, model: str, params=None, dt: float | None = None, driv
         delta_raw = _curvature_steering(delta_raw, p.lf, p.lr, length)
     delta = window_average(delta_raw, raw.dt, dt, n)
     a = window_average(raw.u[:, 1], raw.dt, dt, n)
+    # the environment clips actions to its box: apply the same clipping here, and report it
+    lo, hi = action_bounds(model)
+    d_lo, d_hi = (lo[0], hi[0]) if model == "kinematic" else (lo[4], hi[4])
+    clipped_steer = (delta < d_lo) | (delta > d_hi)
+    delta = np.clip(delta, d_lo, d_hi)
+    clipped_acc = np.zeros(n, dtype=bool)
+    if model == "kinematic":
+        clipped_acc = (a < lo[1]) | (a > hi[1])
+        a = np.clip(a, lo[1], hi[1])
     t = np.arange(n) * dt
     sig_t = raw.t
     md = dict(raw.metadata)
     md.update(raw_recording=False, model=model, dt=dt, steering=steering, params=p.as_dict(), raw_dt=raw.dt,
-              max_abs_steering=float(np.abs(delta).max()))
+              max_abs_steering=float(np.abs(delta).max()), fraction_steering_clipped=float(clipped_steer.mean()),
+              fraction_acceleration_clipped=float(clipped_acc.mean()))
+    if clipped_steer.any() or clipped_acc.any():
+        k = int(np.argmax(clipped_steer | clipped_acc))
+        msg = (f"profile {raw.name!r}: the {model} environment's action box clips the steering on "
+               f"{100 * clipped_steer.mean():.1f}% and the acceleration on {100 * clipped_acc.mean():.1f}% of the "
+               f"samples (first at t={k * dt:.2f} s); the clipped values are used")
+        if nonlinear == "raise":
+            raise HighwayProfileError(msg)
+        if nonlinear == "warn":
+            warnings.warn(msg, stacklevel=3)
+    # the signals hold the state at the start of each raw sample; append the state at the end of the last
+    # one (stored by the recorder, else the speed extrapolated with the last acceleration) so that the
+    # last raw interval is interpolated, not held
+    sig_t = np.append(sig_t, raw.duration)
+    x_end = raw.metadata.get("x_end")
+    end = dict(zip(("x", "y", "psi", "v"), x_end)) if x_end is not None and len(x_end) == 4 else {}
     signals = {}
-    for key in ("x", "y", "psi", "v"):
+    for key in ("x", "y", "psi", "v", "v_ref"):
         if key in raw.signals:
-            signals[f"{key}_ref"] = np.interp(t, sig_t, raw.signals[key])
+            tr = raw.signals[key]
+            last = end.get(key, tr[-1] + raw.u[-1, 1] * raw.dt if key in ("v", "v_ref") else tr[-1])
+            signals[key if key.endswith("_ref") else f"{key}_ref"] = np.interp(t, sig_t, np.append(tr, last))
     if model == "kinematic":
         x0 = np.array(raw.initial_state, dtype=float)
         prof = Profile(raw.name, model, np.stack([delta, a], axis=-1), dt, x0, md, signals)
         return prof
 
     if "v_ref" not in signals:
-        if "v_ref" not in raw.signals:
-            raise ValueError(f"profile {raw.name!r} has no speed signal 'v' (or 'v_ref'); a four-wheel conversion "
-                             "needs the speed")
-        signals["v_ref"] = np.interp(t, sig_t, raw.signals["v_ref"])
+        raise ValueError(f"profile {raw.name!r} has no speed signal 'v' (or 'v_ref'); a four-wheel conversion "
+                         "needs the speed")
     v_ref = signals["v_ref"]
     # the four-wheel model is only valid for vx >= MIN_SPEED: stop the profile before the ego gets that slow
     slow = np.nonzero(v_ref < MIN_SPEED + 0.5)[0]
@@ -420,7 +467,8 @@ def convert(raw: Profile, model: str, params=None, dt: float | None = None, driv
         prior = raw.metadata.get("truncated_reason")
         prof = prof.truncated(prof.n_samples, reason if not prior else f"{prior}; {reason}")
     if not rep["linear_tyre_range"]:
-        msg = (f"profile {raw.name!r}: slip angle reaches {rep['max_abs_slip_angle']:.3f} rad at "
+        msg = (f"profile {raw.name!r}: slip ratio reaches {rep['max_abs_slip_ratio']:.3f}, slip angle "
+               f"{rep['max_abs_slip_angle']:.3f} rad at "
                f"t={rep['max_abs_slip_angle_at']:.2f} s, beyond the linear-tyre range "
                f"(|alpha| < {LINEAR_SLIP_ANGLE_LIMIT} rad) on {100 * rep['fraction_beyond_linear_slip_angle']:.1f}% "
                "of the samples")
@@ -429,7 +477,8 @@ def convert(raw: Profile, model: str, params=None, dt: float | None = None, driv
         if nonlinear == "warn":
             warnings.warn(msg + "; see metadata['linear_tyre_range'] (nonlinear='truncate' cuts it)", stacklevel=3)
         else:
-            bad = int(np.nonzero(np.abs(alpha).max(axis=1) > LINEAR_SLIP_ANGLE_LIMIT)[0][0])
+            bad = int(np.nonzero((np.abs(alpha).max(axis=1) > LINEAR_SLIP_ANGLE_LIMIT)
+                                 | (np.abs(u[:, :4]).max(axis=1) > LINEAR_SLIP_RATIO_LIMIT))[0][0])
             if bad < 1:
                 raise HighwayProfileError(msg + " from the first sample")
             prof = prof.truncated(bad, f"slip angle beyond the linear-tyre range at t={bad * dt:.2f} s")
