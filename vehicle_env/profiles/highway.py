@@ -47,8 +47,9 @@ Conversion to model inputs (:func:`convert`):
 * four-wheel ``[s_FL, s_FR, s_RL, s_RR, delta]``: the driver of
   :mod:`vehicle_env.profiles.driver` (inverse longitudinal tyre model, ``Fx = m a +
   CA vx^2`` shared over the driven wheels, ``s = Fx / (n_driven Cx)``, with the
-  simulated vehicle's true parameters, plus the lateral-force/yaw coupling and a
-  weak speed feedback on an offline simulation); initial state ``[v0, 0, 0]``.
+  simulated vehicle's true parameters, corrected for the lateral-force coupling
+  and side slip and made dead-beat on an offline noise-free simulation, so the
+  environment's speed follows the recorded one); initial state ``[v0, 0, 0]``.
   The four-wheel model needs ``vx >= 1 m/s``: a scenario in which the ego stops
   is truncated there (``metadata["truncated_reason"]``).
 
