@@ -129,7 +129,7 @@ class DualUKF(GaussianEstimator):
             th_p = self.full_theta(sp)                                                # (B, Sp, ntheta)
             dphi = sp - phi[:, None, :]                                               # (B, Sp, k)
             if self.recurrent:     # the previous state each parameter sigma point would have produced
-                xs_p = x_prev[:, None, :] + np.einsum("bik,bsk->bsi", self.D, dphi)
+                xs_p = x_prev[:, None, :] + dphi @ np.swapaxes(self.D, -1, -2)
             else:                  # Algorithm 2: the previous state mean for every point
                 xs_p = np.broadcast_to(x_prev[:, None, :], (B, Sp, m.nx))
             X = np.concatenate([sx, xs_p], axis=1)
@@ -151,24 +151,25 @@ class DualUKF(GaussianEstimator):
         zhat, S = unscented_transform(zs, wx, self.R)
         C = cross_covariance(sf, x_pred, zs, zhat, wx)
         x_new, P_new, nis, Ks, b3 = self._condition(x_pred, P_pred, z - zhat, S, C, observed)
-        P_new, b4 = self._repair(P_new)
-        broken |= b3 | b4
+        P_new = symmetrize(P_new)    # a non-PD P is repaired (and counted) at the next sigma-point draw
+        broken |= b3
         # 3. parameter update
         if run_p:
             zhat_p, Spz = unscented_transform(zpp, wp, S if self.param_innovation == "state" else self.R)
             Cp = cross_covariance(sp, phi, zpp, zhat_p, wp)
             phi_new, Pphi_new, _, _, b5 = self._condition(phi, Pphi_pred, z - zhat_p, Spz, Cp, observed)
-            Pphi_new, b6 = self._repair(Pphi_new)
+            Pphi_new = symmetrize(Pphi_new)
             if self.recurrent:
                 # statistical linearisation of x^-(phi) and z_hat(phi) around the parameter points:
                 # D^- = Cov(X, phi) Pphi^-1, D^+ = D^- - K_x Cov(Z, phi) Pphi^-1  (Wan & Nelson, dK/dphi ignored)
                 # (the centre point has dphi = 0; subtracting it only reduces cancellation)
-                Cx_ = np.einsum("bsi,s,bsj->bij", xp_p - xp_p[:, :1], wp.Wc, dphi)
-                Cz_ = np.einsum("bsi,s,bsj->bij", zpp - zpp[:, :1], wp.Wc, dphi)
+                Wd = dphi * wp.Wc[:, None]
+                Cx_ = np.swapaxes(xp_p - xp_p[:, :1], -1, -2) @ Wd
+                Cz_ = np.swapaxes(zpp - zpp[:, :1], -1, -2) @ Wd
                 Dm = np.linalg.solve(Pphi_pred, np.swapaxes(Cx_ - Ks @ Cz_, -1, -2))
                 D = np.swapaxes(Dm, -1, -2)
                 self.D = np.where((param_on & np.isfinite(D).all((1, 2)))[:, None, None], D, self.D)
-            broken_p |= b5 | b6
+            broken_p |= b5
             on = param_on & ~broken_p
             self.phi = np.where(on[:, None], self._clip_phi(phi_new), phi)
             self.Pphi = np.where(on[:, None, None], Pphi_new, Pphi)

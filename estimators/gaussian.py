@@ -34,7 +34,7 @@ from typing import Callable, ClassVar, NamedTuple
 import numpy as np
 from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 
-from .base import Estimator, gain_and_nis, mask_missing, repair_covariance, symmetrize
+from .base import Estimator, mask_missing, repair_covariance, symmetrize
 
 SIGMA_KINDS = ("merwe", "julier")
 
@@ -98,9 +98,9 @@ def sigma_points(x: np.ndarray, P: np.ndarray, w: SigmaWeights) -> np.ndarray:
 
 def unscented_transform(sigmas: np.ndarray, w: SigmaWeights, noise: np.ndarray | None = None):
     """Mean ``(B, m)`` and covariance ``(B, m, m)`` of transformed sigma points ``(B, S, m)`` (+ ``noise``)."""
-    mean = np.einsum("s,bsm->bm", w.Wm, sigmas)
+    mean = w.Wm @ sigmas                                     # (B, m)
     d = sigmas - mean[:, None, :]
-    cov = np.einsum("bsi,s,bsj->bij", d, w.Wc, d)
+    cov = np.swapaxes(d * w.Wc[:, None], -1, -2) @ d
     if noise is not None:
         cov = cov + noise
     return mean, cov
@@ -108,7 +108,7 @@ def unscented_transform(sigmas: np.ndarray, w: SigmaWeights, noise: np.ndarray |
 
 def cross_covariance(sx: np.ndarray, mx: np.ndarray, sz: np.ndarray, mz: np.ndarray, w: SigmaWeights) -> np.ndarray:
     """``sum_i Wc_i (sx_i - mx)(sz_i - mz)^T``: ``(B, n, m)`` from ``sx (B, S, n)``, ``sz (B, S, m)``."""
-    return np.einsum("bsi,s,bsj->bij", sx - mx[:, None, :], w.Wc, sz - mz[:, None, :])
+    return np.swapaxes((sx - mx[:, None, :]) * w.Wc[:, None], -1, -2) @ (sz - mz[:, None, :])
 
 
 # --------------------------------------------------------------------------- UKF
@@ -152,10 +152,22 @@ def kalman_condition(x: np.ndarray, P: np.ndarray, y: np.ndarray, S: np.ndarray,
     ``observed (B, m)`` bool. Returns ``(x_post, P_post, nis (B,), K (B, n, m))``.
     """
     y, S, C = mask_missing(y, S, C, observed)
-    K, nis = gain_and_nis(y, S, C)
-    xn = x + np.einsum("bij,bj->bi", K, y)
+    K, nis = solve_gain(y, S, C)
+    xn = x + (K @ y[..., None])[..., 0]
     Pn = P - K @ S @ np.swapaxes(K, -1, -2)
     return xn, Pn, nis, K
+
+
+def solve_gain(y: np.ndarray, S: np.ndarray, C: np.ndarray):
+    """Gain ``K = C S^-1 (B, n, m)`` and NIS ``y' S^-1 y (B,)`` from ONE batched solve ``S [K^T, w] = [C^T, y]``.
+
+    (One LAPACK call instead of a Cholesky and three triangular solves: the per-step cost at small
+    ``B`` is dominated by call overhead.) Raises ``LinAlgError`` for a singular ``S``.
+    """
+    n = C.shape[-2]
+    X = np.linalg.solve(S, np.concatenate([np.swapaxes(C, -1, -2), y[..., None]], axis=-1))
+    nis = (y[:, None, :] @ X[..., n:])[:, 0, 0]
+    return np.swapaxes(X[..., :n], -1, -2), nis
 
 
 def ukf_condition_on(x: np.ndarray, P: np.ndarray, sigmas: np.ndarray, hx: Callable[[np.ndarray], np.ndarray],
@@ -187,8 +199,8 @@ def ekf_condition_on(x: np.ndarray, P: np.ndarray, z: np.ndarray, z_hat: np.ndar
     C = P @ Ht
     S = H @ C + R
     y, Sm, Cm = mask_missing(z - z_hat, S, C, observed)
-    K, nis = gain_and_nis(y, Sm, Cm)
-    xn = x + np.einsum("bij,bj->bi", K, y)
+    K, nis = solve_gain(y, Sm, Cm)
+    xn = x + (K @ y[..., None])[..., 0]
     IKH = np.eye(x.shape[-1]) - K @ H
     Pn = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ R @ np.swapaxes(K, -1, -2)
     return xn, symmetrize(Pn), nis, K, S
