@@ -54,7 +54,7 @@ def test_single_env_spy_sees_clipped_action_and_observation_only():
     assert spy.resets[-1]["seed"] == 3
     rng = np.random.default_rng(0)
     for i in range(20):
-        action = np.array([0.3, 0.3, -0.4, 0.0, 1.0]) if i % 2 else rng.uniform(-0.05, 0.05, 5)
+        action = np.array([0.5, 0.5, -0.5, 0.0, 2.0]) if i % 2 else rng.uniform(-0.05, 0.05, 5)
         obs, _, term, trunc, info = env.step(action)
         u_seen, z_seen = spy.inputs[-1]
         np.testing.assert_array_equal(u_seen[0], info["applied_action"])
@@ -62,8 +62,11 @@ def test_single_env_spy_sees_clipped_action_and_observation_only():
         # the truth differs from the observation by the sensor noise: the spy never got info["state"]
         assert not np.array_equal(z_seen[0], info["state"])
         assert info["estimates"]["spy"].t == pytest.approx(0.01 * (i + 1))
-    # clipping really happened: the odd actions were outside the box (slips +-0.1, delta +-0.5)
-    np.testing.assert_array_equal(spy.inputs[-1][0][0], [0.1, 0.1, -0.1, 0.0, 0.5])
+    # clipping really happened: the odd actions were outside the env's action box
+    box = env.action_space
+    expected = np.clip([0.5, 0.5, -0.5, 0.0, 2.0], box.low, box.high)
+    assert not np.array_equal(expected, [0.5, 0.5, -0.5, 0.0, 2.0])
+    np.testing.assert_array_equal(spy.inputs[-1][0][0], expected)
     assert len(spy.inputs) == 20
     # everything the estimator ever received is one of the arrays above: u (1, 5), z (1, 3)
     assert all(u.shape == (1, 5) and z.shape == (1, 3) for u, z in spy.inputs)
