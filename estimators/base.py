@@ -38,6 +38,8 @@ from vehicle_env.defaults import process_noise as default_process_noise
 from vehicle_env.models import VehicleModel, make_model
 from vehicle_env.params import DEFAULT_PARAMS, VehicleParams
 
+#: an estimate more than this factor away from its initial guess is flagged as diverged
+MAX_PARAM_RATIO = 100.0
 #: which parameters an estimator estimates by default, per model (the paper's split)
 DEFAULT_ESTIMATE = {"kinematic": ("lf", "lr"), "four-wheel": ("m", "Cx", "Cy")}
 
@@ -50,7 +52,8 @@ class Health(NamedTuple):
     nis_mean: np.ndarray        #: moving mean of NIS / dof over about ``window`` steps
     nis_bound: float            #: upper 99.9 % chi-square bound of ``nis_mean``
     inconsistent: np.ndarray    #: bool, ``nis_mean`` above ``nis_bound`` persistently (filter over-confident)
-    diverged: np.ndarray        #: bool, non-finite numbers appeared or the filter stayed inconsistent; sticky
+    diverged: np.ndarray        #: bool, sticky: non-finite numbers appeared, the filter stayed inconsistent, or a
+                                #: parameter left a factor MAX_PARAM_RATIO (100) around its initial guess
     repairs: np.ndarray         #: int, covariance repairs (symmetry / positive definiteness) so far
     missing: np.ndarray         #: int, missing measurement channels so far
     param_filter_on: np.ndarray  #: bool, False once the parameter filter was switched off
@@ -350,6 +353,7 @@ class Estimator:
         self._param_on = np.ones(self.B, dtype=bool)
         self._below_since = np.full(self.B, np.nan)
         self._switch_time = np.full(self.B, np.nan)
+        self._phi0 = phi.copy()
         self._init_belief(x, P, phi, Pphi)
         zeros = np.zeros(self.B)
         self._estimate = self._make_estimate(zeros, zeros.astype(int), np.full(self.B, np.nan))
@@ -434,6 +438,8 @@ class Estimator:
         self._incons_steps = np.where(over, self._incons_steps + 1, 0)
         # persistently inconsistent: over the bound for five windows in a row
         self._diverged |= self._incons_steps > 5 * self.nis_window
+        # physically implausible: a parameter more than a factor MAX_PARAM_RATIO away from its prior
+        self._diverged |= (np.abs(phi - self._phi0) > np.log(MAX_PARAM_RATIO)).any(axis=1)
 
     def _update_switch_off(self) -> None:
         if self.switch_off is None:

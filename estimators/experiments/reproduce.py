@@ -48,20 +48,30 @@ How the paper's settings are read (they are partly ambiguous):
 - Parameter noise is converted to our log-parameter space relative to the initial guess: std(log theta) = std / theta0.
 - dt is not given: 0.1 s for the kinematic model (1000 iterations = 100 s) and 0.01 s for the four-wheel model.
 - "simulation noise = 0.1" (experiment A) is the std of every measured channel of the simulated data; experiments
-  B/C state no simulation noise and use this project's default sensor noise.
+  B/C state no simulation noise and use this project's default (automotive-grade) sensor noise.
+- The paper's input signals are not given: experiment A uses a 0.2 rad sine steer at 8-16 m/s, B/C the
+  speed-varying multisine profile (15-29 m/s; the mass is only identifiable through the air drag).
+- Both settings run on the same simulated data; "tuned" means this project's estimator defaults, told the
+  sensor's noise level (experiment A: 0.1 on every channel).
 - The MATLAB vehicledata input set is not redistributable: experiments B/C use the built-in speed-varying profiles.
 - The paper initialises PF+UKF "from zero", impossible for positive parameters: it starts from the same guess.
 - gamma (parameter-noise decay) is not given: each estimator's default is used."""
 
 DURATION = {"kinematic": 100.0, "four-wheel": 60.0}
-PROFILE = {"kinematic": "sine-steer", "four-wheel": "multisine"}
+PROFILE = {"kinematic": ("sine-steer", {"amplitude": 0.2}), "four-wheel": ("multisine", {})}
+#: the simulated data of each experiment (both settings use the same data)
+ENV_KWARGS = {"kinematic": {"measurement_noise": 0.1}, "four-wheel": {}}
+#: what "tuned" tells the estimators beyond their defaults: the sensor noise of the data
+TUNED_KWARGS = {"kinematic": {"measurement_noise": 0.1}, "four-wheel": {}}
 ROC_OFFSETS = (-0.5, -0.3, -0.15, 0.15, 0.3, 0.6, 1.0)
+#: runs per offset in the region-of-convergence sweep (the first ones of the experiment's seeds)
+ROC_SEEDS = 5
 #: targets with the project's defaults (median |error| over seeds, percent)
 TARGET_PCT = {"dukf": 1.0, "dekf": 2.0, "pf-ukf": 2.0}
 
 
-def paper_settings(model: str) -> tuple[dict, dict, dict]:
-    """``(estimator kwargs, reset kwargs, env kwargs)`` reproducing the paper's set-up for ``model``."""
+def paper_settings(model: str) -> tuple[dict, dict]:
+    """``(estimator kwargs, reset kwargs)`` of the paper's filter settings for ``model`` (see :data:`PAPER_READING`)."""
     init = runs.PAPER_INIT[model]
     names = tuple(init)
     theta0 = np.array([init[n] for n in names])
@@ -69,13 +79,11 @@ def paper_settings(model: str) -> tuple[dict, dict, dict]:
         est = {"process_noise": [0.5, 0.5, 0.2, 1.0], "measurement_noise": [1.0, 1.0, 1.5, 0.1],
                "param_noise": list(np.array([1.25, 1.25]) / theta0)}
         reset = {"P0": [1.0, 1.0, 0.2, 2.0], "theta_std0": list(np.array([5.0, 5.0]) / theta0)}
-        env = {"measurement_noise": 0.1}
     else:
         est = {"process_noise": [1.2, 1.2, 0.45], "measurement_noise": [0.2, 0.2, 0.5],
                "param_noise": list(np.array([5.0, 575.0, 275.0]) / theta0)}
         reset = {"P0": [1.0, 1.0, 0.2], "theta_std0": list(np.array([200.0, 2e4, 1.5e4]) / theta0)}
-        env = {}
-    return est, reset, env
+    return est, reset
 
 
 def _downsample(T: int, points: int = 600) -> np.ndarray:
@@ -93,10 +101,11 @@ def _run_job(job: Job, sim: runs.Simulation, roc_offsets=ROC_OFFSETS) -> dict:
     """Run one estimator on one recorded data set; returns small, picklable arrays."""
     model = sim.model
     init = dict(runs.PAPER_INIT[model])
-    est_kw, reset_kw = ({}, {}) if job.setting == "tuned" else paper_settings(model)[:2]
+    est_kw, reset_kw = (dict(TUNED_KWARGS[model]), {}) if job.setting == "tuned" else paper_settings(model)
     start = time.perf_counter()
     if job.experiment == "ROC":
         true = np.array([sim.params[n] for n in init])
+        sim = _select(sim, min(ROC_SEEDS, sim.u.shape[1]))
         G, S = len(roc_offsets), sim.u.shape[1]
         tiled = _tile(sim, G)
         starts = (true[None, :] * (1.0 + np.asarray(roc_offsets))[:, None])      # (G, k)
@@ -123,6 +132,14 @@ def _run_job(job: Job, sim: runs.Simulation, roc_offsets=ROC_OFFSETS) -> dict:
     }
 
 
+def _select(sim: runs.Simulation, n: int) -> runs.Simulation:
+    """The first ``n`` runs of ``sim``."""
+    from dataclasses import replace
+
+    return replace(sim, u=sim.u[:, :n], z=sim.z[:, :n], x=sim.x[:, :n], x0=sim.x0[:n],
+                   z0=None if sim.z0 is None else sim.z0[:n], seeds=sim.seeds[:n], terminated=sim.terminated[:n])
+
+
 def _tile(sim: runs.Simulation, G: int) -> runs.Simulation:
     """The same recorded runs repeated ``G`` times along the batch axis."""
     from dataclasses import replace
@@ -139,23 +156,25 @@ def reproduce(out: str | Path = "results", seeds: int = 10, estimators_: tuple =
     """Run everything, write tables (Markdown + CSV) and figures to ``out``; return the results."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    seed_list = tuple(range(seeds))
     t0 = time.perf_counter()
+    from vehicle_env.profiles import make_profile
+
     sims = {}
-    for setting in settings:
-        for model in ("kinematic", "four-wheel"):
-            env_kw = {} if setting == "tuned" else paper_settings(model)[2]
-            progress(f"simulating {model} data for the {setting} settings ({seeds} seeds, "
-                     f"{DURATION[model] * duration_scale:g} s)")
-            sims[(setting, model)] = runs.simulate(model, PROFILE[model], None, seeds=seed_list,
-                                                   duration=DURATION[model] * duration_scale, **env_kw)
+    for model in ("kinematic", "four-wheel"):
+        dur = DURATION[model] * duration_scale
+        name, pkw = PROFILE[model]
+        progress(f"simulating {model} data: {seeds} runs of {dur:g} s, profile {name} {pkw or ''}")
+        sim = runs.simulate(model, make_profile(name, model, duration=dur, **pkw), None, seeds=seeds,
+                            duration=dur, **ENV_KWARGS[model])
+        for setting in settings:
+            sims[(setting, model)] = sim
     job_list = []
+    if roc and "tuned" in settings:   # the longest jobs first, so the pool stays busy to the end
+        job_list += [(Job("ROC", est, "tuned"), sims[("tuned", "four-wheel")]) for est in estimators_]
     for setting in settings:
         for est in estimators_:
             job_list.append((Job("A", est, setting), sims[(setting, "kinematic")]))
             job_list.append((Job("C", est, setting), sims[(setting, "four-wheel")]))
-            if roc and setting == "tuned":
-                job_list.append((Job("ROC", est, setting), sims[(setting, "four-wheel")]))
     results: dict = {}
     n_jobs = jobs or min(len(job_list), os.cpu_count() or 1)
     progress(f"running {len(job_list)} estimation jobs on {n_jobs} process(es)")
@@ -232,6 +251,12 @@ def write_report(out: Path, results: dict, sims: dict, estimators_, settings, se
             for i, n in enumerate(("vx", "vy", "r")):
                 csv_rows.append(("II", setting, est, n, mae[:, i].mean(), mae[:, i].std(), "",
                                  p[i], "", int(r["diverged"].sum())))
+            if setting == "tuned":
+                ref = PAPER_TABLE_II["dukf"]
+                worse = [n for n, v, pv in zip(("vx", "vy", "r"), mae.mean(axis=0), ref) if v > pv]
+                summary["targets"].append(
+                    f"Table II, {est}: mean state errors {'at or below' if not worse else 'ABOVE'} the paper's "
+                    f"Dual UKF row" + (f" ({', '.join(worse)})" if worse else ""))
         md.append("")
         # Table III
         md += [f"## Table III: m, Cx, Cy from the four-wheel model, {label}", "",
@@ -259,8 +284,8 @@ def write_report(out: Path, results: dict, sims: dict, estimators_, settings, se
     roc = {j.estimator: r for j, r in results.items() if j.experiment == "ROC"}
     if roc:
         offs = next(iter(roc.values()))["offsets"]
-        md += ["## Region of convergence (four-wheel, m, Cx, Cy all offset by the same factor; success = all "
-               "within ±2 % at the end), this project's defaults", "",
+        md += [f"## Region of convergence (four-wheel, m, Cx, Cy all offset by the same factor; success = all "
+               f"within ±2 % at the end; {ROC_SEEDS} runs per offset), this project's defaults", "",
                "| estimator | " + " | ".join(f"{o:+.0%}" for o in offs) + " |", "|---|" + "---|" * len(offs)]
         for est, r in roc.items():
             md.append(f"| {est} | " + " | ".join(f"{s:.0%}" for s in r["success"]) + " |")
@@ -276,7 +301,8 @@ def write_report(out: Path, results: dict, sims: dict, estimators_, settings, se
         md.append(f"| {est} | " + " | ".join(cells) + " |")
     md.append("")
     if summary["targets"]:
-        md += ["## Targets (project defaults: median |error| below 1 % for dukf, 2 % for dekf and pf-ukf)", ""]
+        md += ["## Targets (project defaults: median |error| below 1 % for dukf, 2 % for dekf and pf-ukf; "
+               "state errors at or below the paper's Dual UKF row)", ""]
         md += [f"- {t}" for t in summary["targets"]]
         md.append("")
     figs = figures.write_all(out, results, sims, estimators_, settings)
