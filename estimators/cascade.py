@@ -17,11 +17,9 @@ Gymnasium API and the subscription wrapper (:mod:`estimators.wrapper`): the
 estimators see the applied action and the observation only. Any registered
 estimator name works (plugins too), one for both phases or one per phase.
 
-Per-run known parameters: the base :class:`~estimators.base.Estimator` takes a
-single ``known`` vehicle; the cascade sets the per-run ``lf, lr`` in the
-estimator's ``_theta_known (B, ntheta)`` when it has one (every estimator built
-on the base class), and otherwise falls back to the median of the phase-1
-estimates for all runs (a plugin with its own machinery).
+Per-run known parameters: phase 2 passes ``known={"lf": (B,), "lr": (B,)}``, run
+``b``'s phase-1 estimates, which :class:`~estimators.base.Estimator` accepts as
+per-run values (a plugin must accept the same ``known`` argument).
 """
 
 from __future__ import annotations
@@ -114,12 +112,8 @@ def _run_phase(model: str, est_name: str, names: tuple, truth: VehicleParams, pr
         kw.setdefault("CA", truth.CA)
         kw.setdefault("J", truth.J)
         kw.setdefault("sensor", env_kwargs.get("sensor", "full-state"))
-        kw.setdefault("known", {n: float(np.median(v)) for n, v in known.items()})
+        kw.setdefault("known", {n: np.asarray(v, dtype=float) for n, v in known.items()})   # (B,) per run
     est = make(est_name, model=model, estimate=names, batch_size=batch, **kw)
-    tk = getattr(est, "_theta_known", None)
-    if known and isinstance(tk, np.ndarray) and tk.shape == (batch, est.model.ntheta):
-        for n, v in known.items():
-            tk[:, est.model.param_names.index(n)] = v
     steps = int(round(float(profile.duration) / est.model.dt))
     venv = gym.make_vec(ENV_IDS[model], num_envs=batch, vectorization_mode="vector_entry_point",
                         params=truth, initial_state=profile.initial_state, max_episode_steps=None, **env_kwargs)

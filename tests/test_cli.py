@@ -81,3 +81,14 @@ def test_help_lists_every_subcommand(capsys):
     text = capsys.readouterr().out
     for cmd in ("run", "reproduce", "bench", "profiles"):
         assert cmd in text
+
+
+def test_run_cascade_reports_all_five(capsys):
+    out = _run_json(capsys, "--model", "cascade", "--estimator", "jukf", "--duration", "4",
+                    "--true", "lf=1.3,lr=1.7", "--init", "lf=1.2,lr=1.8,m=1500")
+    assert RUN_KEYS <= set(out)
+    assert set(out["final"]) == {"lf", "lr", "m", "Cx", "Cy"}
+    assert out["true"]["lf"] == 1.3 and out["initial"]["m"] == 1500.0 and out["initial"]["Cx"] == 150000.0
+    assert out["steps"] == 40 + 400            # 4 s of each phase: kinematic dt 0.1 s, four-wheel 0.01 s
+    for n in out["final"]:
+        assert out["error_pct"][n] == pytest.approx(100 * (out["final"][n] / out["true"][n] - 1))

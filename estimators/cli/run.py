@@ -140,6 +140,37 @@ def _single(args, parsed, model: str) -> tuple[dict, object, object]:
     return summary, sim, trace
 
 
+def _cascade(args, parsed) -> dict:
+    """Both phases of the paper's cascade on one run (B = 1); the JSON keys of a single run, for all five."""
+    import numpy as np
+
+    from estimators import metrics
+    from estimators.cascade import run_cascade
+    from vehicle_env.params import DEFAULT_PARAMS
+
+    res = run_cascade(true_params=parsed["true"], estimator=args.estimator, kinematic_profile=args.profile,
+                      four_wheel_profile=args.profile, kinematic_duration=args.duration,
+                      four_wheel_duration=args.duration, seed=args.seed, batch_size=1,
+                      init=parsed["init"] or None, sensor=args.sensor)
+    names = ("lf", "lr", "m", "Cx", "Cy")
+    conv = {}
+    for phase in (res.kinematic, res.four_wheel):
+        for i, n in enumerate(phase.param_names):
+            ct = float(metrics.convergence_time(phase.t, phase.mean[:, 0, i], res.truth[n]))
+            conv[n] = None if np.isnan(ct) else round(ct, 6)
+    return {
+        "steps": int(len(res.kinematic.t) - 1 + len(res.four_wheel.t) - 1),
+        "true": {n: res.truth[n] for n in names},
+        "initial": {n: float(parsed["init"].get(n, getattr(DEFAULT_PARAMS, n))) for n in names},
+        "final": {n: float(res.params[n][0]) for n in names},
+        "final_std": {n: float(res.params_std[n][0]) for n in names},
+        "error_pct": {n: float(100 * res.errors[n][0]) for n in names},
+        "convergence_time_s": conv,
+        "state_rmse": None,   # the cascade does not record the true states
+        "diverged": bool(res.kinematic.estimate.health.diverged[0] or res.four_wheel.estimate.health.diverged[0]),
+    }
+
+
 def main(args: argparse.Namespace) -> int:
     try:
         parsed = validate(args)
@@ -148,11 +179,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     start = time.perf_counter()
     if args.model == "cascade":
-        from estimators.cascade import run_cascade
-
-        res = run_cascade(true_params=parsed["true"], estimator=args.estimator, profile=args.profile,
-                          seed=args.seed, init=parsed["init"] or None, sensor=args.sensor, duration=args.duration)
-        summary = res.summary() if hasattr(res, "summary") else dict(res)
+        summary = _cascade(args, parsed)
         sims = None
     else:
         summary, sim, trace = _single(args, parsed, args.model)
