@@ -30,6 +30,17 @@ Departures from Algorithm 1 (the paper's pseudo-code is ambiguous or wrong here)
   ``S_x = H_x P^- H_x^T + R`` (``param_innovation="state"``, default): the innovation also carries
   the state uncertainty. ``param_innovation="measurement"`` uses the paper's ``R`` (its ``Q_t``).
 * The paper's ``R_p <- gamma R_p`` is the base class's ``param_noise_decay``.
+
+State-parameter cross covariance (``cross_covariance``, default on with ``recurrent``): as in the dual
+UKF (see :mod:`estimators.dual_ukf`), ``(x, P)`` is the state belief *conditional* on ``phi``, ``D`` the
+regression of ``x`` on ``phi`` (cross covariance ``D Pphi``). The random walk shrinks the regression,
+``D' = D Pphi (Pphi^-)^-1``, and widens the conditional covariance by ``D' Q_p D^T``; then
+``D^- = F D' + (df/dtheta) diag(theta)``, ``P^- = F P' F^T + Q``, and after both updates the state is
+re-anchored at the new parameter mean, ``x^+ = x_c + D^+ (phi^+ - phi)``. This is the exact two-filter
+factorisation of the joint EKF on ``[x, phi]`` (tested against filterpy's EKF on the augmented state);
+without the re-anchoring (the classic dual EKF, ``cross_covariance=False``) the parameter filter
+re-uses information the state filter already absorbed and becomes over-confident on integrating states
+(kinematic positions).
 """
 
 from __future__ import annotations
@@ -38,15 +49,15 @@ from typing import ClassVar
 
 import numpy as np
 
-from .dual_ukf import default_decay, default_param_noise
-from .gaussian import GaussianEstimator, ekf_predict, symmetrize
+from .dual_ukf import _DualBase, default_decay, default_param_noise
+from .gaussian import ekf_predict, symmetrize
 
 #: tuned parameter random walk (relative std per sqrt(second)) and its decay time (s) for the dual EKF
 DEFAULT_PARAM_RATE = {"kinematic": 2e-3, "four-wheel": 2e-3}
 DEFAULT_DECAY_TIME = {"kinematic": 20.0, "four-wheel": 20.0}
 
 
-class DualEKF(GaussianEstimator):
+class DualEKF(_DualBase):
     """Dual EKF: a state EKF and a parameter EKF sharing the innovation (Algorithm 1, corrected).
 
     Args (beyond :class:`estimators.base.Estimator`):
@@ -54,31 +65,21 @@ class DualEKF(GaussianEstimator):
         param_noise_decay: ``gamma``; default ``exp(-dt / 20 s)``.
         recurrent: use the recurrent (total) derivative ``d x^- / d phi`` (default True).
         param_innovation: ``"state"`` (default) or ``"measurement"``, see the module docstring.
+        cross_covariance: keep the state-parameter cross covariance ``D Pphi`` (default: ``recurrent``).
     """
 
     name: ClassVar[str] = "dekf"
 
     def __init__(self, model="four-wheel", estimate=None, known=None, *, param_noise=None,
                  param_noise_decay=None, recurrent: bool = True, param_innovation: str = "state",
-                 **kwargs) -> None:
+                 cross_covariance: bool | None = None, **kwargs) -> None:
         super().__init__(model, estimate, known, param_noise=0.0 if param_noise is None else param_noise,
                          param_noise_decay=1.0 if param_noise_decay is None else param_noise_decay, **kwargs)
         if param_noise is None:
             self.param_noise = np.full((self.B, self.k), default_param_noise(self.model, DEFAULT_PARAM_RATE))
         if param_noise_decay is None:
             self.gamma = default_decay(self.model, DEFAULT_DECAY_TIME)
-        if param_innovation not in ("state", "measurement"):
-            raise ValueError(f"param_innovation must be 'state' or 'measurement', got {param_innovation!r}")
-        self.param_innovation = param_innovation
-        self.recurrent = bool(recurrent)
-
-    def _init_belief(self, x, P, phi, Pphi) -> None:
-        super()._init_belief(x, P, phi, Pphi)
-        self.D = np.zeros((self.B, self.model.nx, self.k))
-
-    def _set_belief(self, x, P, phi, Pphi, where) -> None:
-        super()._set_belief(x, P, phi, Pphi, where)
-        self.D[np.asarray(where, bool)] = 0.0
+        self._init_dual_options(param_innovation, recurrent, cross_covariance)
 
     def _step(self, u, z, observed, param_on):
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -88,16 +89,17 @@ class DualEKF(GaussianEstimator):
         m, B, idx = self.model, self.B, self._est_idx
         run_p = bool(param_on.any())
         phi, Pphi = self.phi, self.Pphi
+        P_prev, Dp, Pphi_pred = self._prepare(param_on)
         theta = self.full_theta(phi)
         th_est = theta[:, idx]                                                      # (B, k)
         # 2. state EKF
         x_pred, F, G = m.step_jac(self.x, u, theta)
-        x_pred, P_pred = ekf_predict(x_pred, self.P, F, self.Q)
+        x_pred, P_pred = ekf_predict(x_pred, P_prev, F, self.Q)
         P_pred, broken = self._repair(P_pred)
         z_hat, Hx, Ht = m.measure_jac(x_pred, u, theta)
         Ht_phi = Ht[:, :, idx] * th_est[:, None, :]                                 # (B, nz, k)
         Gphi = G[:, :, idx] * th_est[:, None, :]                                    # (B, nx, k)
-        D_pred = F @ self.D + Gphi if self.recurrent else Gphi
+        D_pred = F @ Dp + Gphi if self.recurrent else Gphi
         Hp = Hx @ D_pred + Ht_phi                                                   # d z_hat / d phi
         Hxt = np.swapaxes(Hx, -1, -2)
         C = P_pred @ Hxt
@@ -108,22 +110,28 @@ class DualEKF(GaussianEstimator):
         P_new = IKH @ P_pred @ np.swapaxes(IKH, -1, -2) + K @ self.R @ np.swapaxes(K, -1, -2)
         P_new, b2 = self._repair(P_new)
         broken |= b1 | b2
+        D_new = D_pred - K @ Hp
         # 3. parameter EKF on the same innovation
         if run_p:
-            Pphi_pred = Pphi + np.where(param_on[:, None], self._qp, 0.0)[:, :, None] * np.eye(self.k)
             noise = S if self.param_innovation == "state" else self.R
             Cp = Pphi_pred @ np.swapaxes(Hp, -1, -2)
             Sp = Hp @ Cp + noise
-            phi_new, _, _, Kp, b3 = self._condition(phi, Pphi_pred, y, Sp, Cp, observed)
+            phi_new, _, nis_p, Kp, b3 = self._condition(phi, Pphi_pred, y, Sp, Cp, observed)
             IKH = np.eye(self.k) - Kp @ Hp
             Pphi_new = IKH @ Pphi_pred @ np.swapaxes(IKH, -1, -2) + Kp @ noise @ np.swapaxes(Kp, -1, -2)
             Pphi_new, b4 = self._repair(Pphi_new)
             on = param_on & ~(b3 | b4)
-            self.phi = np.where(on[:, None], self._clip_phi(phi_new), phi)
+            phi_new = np.where(on[:, None], self._clip_phi(phi_new), phi)
+            if self.cross:
+                # re-anchor the conditional state mean at the updated parameter mean
+                x_new = x_new + ((phi_new - phi)[:, None, :] * D_new).sum(-1)
+                if self.param_innovation == "state":
+                    nis = np.where(on, nis_p, nis)     # NIS against the joint predictive covariance
+            self.phi = phi_new
             self.Pphi = np.where(on[:, None, None], symmetrize(Pphi_new), Pphi)
             broken |= b3 | b4
         if self.recurrent:
-            self.D = D_pred - K @ Hp
+            self.D = D_new if not self.cross else np.where(param_on[:, None, None], D_new, 0.0)
         self.x, self.P = x_new, P_new
         if broken.any():
             self.x = np.where(broken[:, None], np.nan, self.x)

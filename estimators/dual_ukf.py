@@ -25,11 +25,48 @@ Departures from the paper's pseudo-code (typos and ambiguities):
   ``Q_t`` only. The innovation ``z - h(f(x_{t-1}, theta))`` also carries the uncertainty of
   ``x_{t-1}`` and the process noise, which is exactly the state filter's innovation covariance
   ``S_x = H P^- H^T + R``; by default (``param_innovation="state"``) the parameter filter uses
-  ``S_x`` (it is about ``R`` once the state has converged, but keeps the parameter filter from
-  over-reacting while the state is uncertain). ``param_innovation="measurement"`` gives the
-  paper's ``R``.
+  ``S_x``. ``param_innovation="measurement"`` gives the paper's ``R``.
 * The sigma-point ``gamma`` of the paper's ``[alpha, beta, gamma]`` is filterpy's ``kappa``.
 * Parameters live in log space (``theta = exp(phi)``, always positive; the random walk is relative).
+
+Recurrent sensitivity and the state-parameter cross covariance (``recurrent=True``, default)
+---------------------------------------------------------------------------------------------
+The state filter runs *conditionally* on the parameters: ``(x, P)`` is the mean and covariance of
+``x | phi`` at ``phi = phi_mean``, and ``D = d x / d phi`` (statistically linearised, Wan & Nelson's
+recurrent derivative) is how that conditional mean moves with ``phi``. The parameter filter sees
+``z_t`` through ``x^-(phi)``: ``z_i = h(f(x + D (phi_i - phi), u, theta_i), u, theta_i)``.
+
+The classic dual filter stops there. But ``(x, D, P, phi, Pphi)`` *is* a factorisation of the joint
+Gaussian, ``p(phi) p(x | phi)`` with ``E[x | phi] = x + D (phi - phi_mean)``: the cross covariance
+is ``P_xphi = D Pphi`` and the marginal state covariance ``P + D Pphi D^T``. For the linearised model
+the joint (augmented-state) filter factorises exactly into (Friedland's two-stage / bias-separated
+Kalman filter; Hsieh & Chen 1999 for a random-walk bias):
+
+* random walk: ``Pphi^- = Pphi + Q_p``; the regression of ``x`` on ``phi^-`` shrinks to
+  ``D' = D Pphi (Pphi^-)^-1`` and ``P' = P + D' Q_p D^T`` (``= P + D (Pphi^-1 + Q_p^-1)^-1 D^T``);
+* state filter on ``(x, P')`` with ``theta = exp(phi)``, gain ``K_x = C_x S_x^-1`` -> ``x_c, P^+``;
+* ``D^- = d x^- / d phi`` and ``H_p = d z_hat / d phi`` from the parameter points,
+  ``D^+ = D^- - K_x H_p`` (the derivative of the state update);
+* parameter filter with the innovation covariance ``H_p Pphi^- H_p^T + S_x`` (the joint predictive
+  covariance of ``z``) -> ``phi^+``;
+* **the state is re-anchored at the new parameter mean: ``x^+ = x_c + D^+ (phi^+ - phi^-)``.**
+
+The last step is what the classic dual filter misses, and it is the cause of its over-confidence on
+integrating states: ``x_c`` was computed with the *old* parameters, so after a parameter step the next
+innovations show the same discrepancy again and the parameter filter counts the same information
+over and over (the position states of the kinematic model integrate, ``D`` grows to metres per unit
+log-parameter, and dukf / dekf overshot and collapsed their covariance in half of the runs). With
+the re-anchoring the dual EKF equals the joint EKF on ``[x, phi]`` to rounding (tested against
+filterpy's EKF on the augmented state); the two filters stay separate (the parameter filter can be
+switched off, its sigma points stay ``2k + 1``). The reported state covariance is the marginal
+``P + D Pphi D^T``; where the parameter filter is switched off ``D Pphi D^T`` is absorbed into ``P``
+and ``D`` is reset (the parameters are then known). ``cross_covariance=False`` gives the classic dual
+filter (recurrent derivative, no re-anchoring, conditional ``P``); ``recurrent=False`` the paper's
+one-step derivative (no cross covariance, exactly the filter of ``tests/test_baseline.py``).
+
+With the cross covariance the reported NIS is that of the state filter's innovation ``z - z_hat``
+against its joint predictive covariance ``S_x + H_p Pphi^- H_p^T`` (so the health check sees the
+parameter uncertainty).
 
 Defaults (tuned on the four-wheel and kinematic models with the project's default noise): see
 :class:`DualUKF`.
@@ -41,6 +78,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from .base import mask_missing
 from .gaussian import GaussianEstimator, sigma_weights, symmetrize, unscented_transform, cross_covariance
 
 #: tuned parameter random walk, relative std per sqrt(second), and its decay time constant (s), per model
@@ -58,8 +96,94 @@ def default_decay(model, tau: dict = DEFAULT_DECAY_TIME) -> float:
     return float(np.exp(-model.dt / tau[model.name]))
 
 
-class DualUKF(GaussianEstimator):
-    """Dual UKF: a state UKF and a parameter UKF (Algorithm 2, corrected).
+def _T(a: np.ndarray) -> np.ndarray:
+    return np.swapaxes(a, -1, -2)
+
+
+def random_walk_regression(D: np.ndarray, Pphi: np.ndarray, Pphi_pred: np.ndarray, qp: np.ndarray):
+    """Conditional state belief given the *random-walked* parameters ``phi^- = phi + w``, ``w ~ N(0, diag(qp))``.
+
+    With ``E[x | phi] = x + D (phi - phi_mean)`` and ``Cov(x | phi) = P``, the regression of ``x`` on
+    ``phi^-`` is ``D' = D Pphi (Pphi^-)^-1`` and the conditional covariance grows by
+    ``D' diag(qp) D^T``. ``D (B, nx, k)``, ``Pphi, Pphi_pred (B, k, k)``, ``qp (B, k)``.
+    Returns ``(D' (B, nx, k), dP (B, nx, nx))``.
+    """
+    Dp = _T(np.linalg.solve(Pphi_pred, Pphi @ _T(D)))
+    return Dp, symmetrize((Dp * qp[:, None, :]) @ _T(D))
+
+
+def joint_nis(y: np.ndarray, S_joint: np.ndarray, observed: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """``y' S_joint^-1 y (B,)`` over the observed channels (``fallback`` where ``S_joint`` is singular or not finite).
+
+    ``y (B, m)`` the state filter's innovation, ``S_joint (B, m, m)`` its joint predictive covariance
+    ``S_x + H_p Pphi^- H_p^T``.
+    """
+    ok = np.isfinite(S_joint).all((1, 2)) & np.isfinite(y).all(1)
+    if not ok.any():
+        return fallback
+    ym, Sm, _ = mask_missing(np.where(ok[:, None], y, 0.0), np.where(ok[:, None, None], S_joint, np.eye(y.shape[1])),
+                             np.zeros(y.shape + (1,)), observed)
+    try:
+        w = np.linalg.solve(Sm, ym[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return fallback
+    return np.where(ok, np.einsum("bi,bi->b", ym, w), fallback)
+
+
+class _DualBase(GaussianEstimator):
+    """Belief ``(x, P | phi)``, ``D = dx/dphi``, ``(phi, Pphi)`` shared by the dual UKF and dual EKF.
+
+    ``_belief`` reports the marginal state covariance ``P + D Pphi D^T`` when the cross covariance is
+    kept; restoring a belief (``_set_belief``) sets ``D = 0`` with that marginal ``P`` (a valid joint
+    belief without cross covariance).
+    """
+
+    def _init_dual_options(self, param_innovation: str, recurrent: bool, cross_covariance) -> None:
+        if param_innovation not in ("state", "measurement"):
+            raise ValueError(f"param_innovation must be 'state' or 'measurement', got {param_innovation!r}")
+        self.param_innovation = param_innovation
+        self.recurrent = bool(recurrent)
+        if cross_covariance is None:
+            cross_covariance = self.recurrent
+        if cross_covariance and not self.recurrent:
+            raise ValueError("cross_covariance=True needs the recurrent sensitivity (recurrent=True), "
+                             f"got recurrent={recurrent!r}")
+        self.cross = bool(cross_covariance)
+
+    def _init_belief(self, x, P, phi, Pphi) -> None:
+        super()._init_belief(x, P, phi, Pphi)
+        self.D = np.zeros((self.B, self.model.nx, self.k))   # d x_post / d phi (recurrent sensitivity)
+
+    def _belief(self):
+        if not self.cross:
+            return self.x, self.P, self.phi, self.Pphi
+        return self.x, symmetrize(self.P + self.D @ self.Pphi @ _T(self.D)), self.phi, self.Pphi
+
+    def _set_belief(self, x, P, phi, Pphi, where) -> None:
+        super()._set_belief(x, P, phi, Pphi, where)
+        self.D[np.asarray(where, bool)] = 0.0
+
+    def _prepare(self, param_on):
+        """Start of a step: absorb ``D Pphi D^T`` into ``P`` where the parameter filter is off; the random walk.
+
+        Returns ``(P', D', Pphi^-)``: the conditional state belief given ``phi^-`` and the predicted
+        parameter covariance (``Pphi`` where the parameter filter is off).
+        """
+        off = ~param_on
+        if self.cross and off.any() and np.any(self.D[off] != 0):
+            marg = self.P + self.D @ self.Pphi @ _T(self.D)
+            self.P = np.where(off[:, None, None], symmetrize(marg), self.P)
+            self.D = np.where(off[:, None, None], 0.0, self.D)
+        qp = np.where(param_on[:, None], self._qp, 0.0)
+        Pphi_pred = self.Pphi + qp[:, :, None] * np.eye(self.k)
+        if not self.cross:
+            return self.P, self.D, Pphi_pred
+        Dp, dP = random_walk_regression(self.D, self.Pphi, Pphi_pred, qp)
+        return self.P + dP, Dp, Pphi_pred
+
+
+class DualUKF(_DualBase):
+    """Dual UKF: a state UKF and a parameter UKF (Algorithm 2, corrected; see the module docstring).
 
     Args (beyond :class:`estimators.base.Estimator`):
         param_noise: relative parameter random walk per step; default
@@ -71,6 +195,10 @@ class DualUKF(GaussianEstimator):
         param_sigma_kind, param_alpha, param_beta, param_kappa: the same for the parameter UKF.
         redraw: re-draw the state sigma points after the prediction (default True, as filterpy).
         param_innovation: ``"state"`` (default) or ``"measurement"``, see the module docstring.
+        recurrent: recurrent sensitivity ``D = dx/dphi`` (default True) or the paper's one-step one.
+        cross_covariance: keep the state-parameter cross covariance ``D Pphi`` (re-anchor the state at
+            the updated parameters; default: the value of ``recurrent``). ``False`` with ``recurrent=True``
+            is the classic (over-confident on integrating states) dual filter.
     """
 
     name: ClassVar[str] = "dukf"
@@ -79,28 +207,18 @@ class DualUKF(GaussianEstimator):
                  param_noise_decay=None, sigma_kind: str = "merwe", alpha: float = 1.0, beta: float = 2.0,
                  kappa: float = 0.0, param_sigma_kind: str | None = None, param_alpha: float = 1.0,
                  param_beta: float = 2.0, param_kappa: float = 0.0, redraw: bool = True,
-                 param_innovation: str = "state", recurrent: bool = True, **kwargs) -> None:
+                 param_innovation: str = "state", recurrent: bool = True, cross_covariance: bool | None = None,
+                 **kwargs) -> None:
         super().__init__(model, estimate, known, param_noise=0.0 if param_noise is None else param_noise,
                          param_noise_decay=1.0 if param_noise_decay is None else param_noise_decay, **kwargs)
         if param_noise is None:
             self.param_noise = np.full((self.B, self.k), default_param_noise(self.model))
         if param_noise_decay is None:
             self.gamma = default_decay(self.model)
-        if param_innovation not in ("state", "measurement"):
-            raise ValueError(f"param_innovation must be 'state' or 'measurement', got {param_innovation!r}")
-        self.param_innovation = param_innovation
+        self._init_dual_options(param_innovation, recurrent, cross_covariance)
         self.redraw = bool(redraw)
-        self.recurrent = bool(recurrent)
         self.wx = sigma_weights(self.model.nx, sigma_kind, alpha, beta, kappa)
         self.wp = sigma_weights(self.k, param_sigma_kind or sigma_kind, param_alpha, param_beta, param_kappa)
-
-    def _init_belief(self, x, P, phi, Pphi) -> None:
-        super()._init_belief(x, P, phi, Pphi)
-        self.D = np.zeros((self.B, self.model.nx, self.k))   # d x_post / d phi (recurrent sensitivity)
-
-    def _set_belief(self, x, P, phi, Pphi, where) -> None:
-        super()._set_belief(x, P, phi, Pphi, where)
-        self.D[np.asarray(where, bool)] = 0.0
 
     # ------------------------------------------------------------------
     def _step(self, u, z, observed, param_on):
@@ -113,23 +231,23 @@ class DualUKF(GaussianEstimator):
         Sx, Sp = wx.num, wp.num
         run_p = bool(param_on.any())
         x_prev = self.x
-        # 1. parameter prediction
+        # 1. parameter prediction (and the conditional state belief given the random-walked parameters)
         phi = self.phi
         Pphi = self.Pphi
+        P_prev, Dp, Pphi_pred = self._prepare(param_on)
         if run_p:
-            Pphi_pred = Pphi + np.where(param_on[:, None], self._qp, 0.0)[:, :, None] * np.eye(self.k)
             sp, Pphi_pred, broken_p = self._sigma(phi, Pphi_pred, wp)               # (B, Sp, k)
         else:
             broken_p = np.zeros(B, dtype=bool)
         theta = self.full_theta(phi)                                                  # (B, ntheta)
         # 2. state sigma points; one model call for state points and parameter points
-        sx, P, broken = self._sigma(x_prev, self.P, wx)                              # (B, Sx, nx)
+        sx, _, broken = self._sigma(x_prev, P_prev, wx)                              # (B, Sx, nx)
         ub = u[:, None, :]
         if run_p:
             th_p = self.full_theta(sp)                                                # (B, Sp, ntheta)
             dphi = sp - phi[:, None, :]                                               # (B, Sp, k)
             if self.recurrent:     # the previous state each parameter sigma point would have produced
-                xs_p = x_prev[:, None, :] + dphi @ np.swapaxes(self.D, -1, -2)
+                xs_p = x_prev[:, None, :] + dphi @ _T(Dp)
             else:                  # Algorithm 2: the previous state mean for every point
                 xs_p = np.broadcast_to(x_prev[:, None, :], (B, Sp, m.nx))
             X = np.concatenate([sx, xs_p], axis=1)
@@ -159,19 +277,25 @@ class DualUKF(GaussianEstimator):
             Cp = cross_covariance(sp, phi, zpp, zhat_p, wp)
             phi_new, Pphi_new, _, _, b5 = self._condition(phi, Pphi_pred, z - zhat_p, Spz, Cp, observed)
             Pphi_new = symmetrize(Pphi_new)
+            broken_p |= b5
+            on = param_on & ~broken_p
+            phi_new = np.where(on[:, None], self._clip_phi(phi_new), phi)
             if self.recurrent:
                 # statistical linearisation of x^-(phi) and z_hat(phi) around the parameter points:
                 # D^- = Cov(X, phi) Pphi^-1, D^+ = D^- - K_x Cov(Z, phi) Pphi^-1  (Wan & Nelson, dK/dphi ignored)
                 # (the centre point has dphi = 0; subtracting it only reduces cancellation)
                 Wd = dphi * wp.Wc[:, None]
-                Cx_ = np.swapaxes(xp_p - xp_p[:, :1], -1, -2) @ Wd
-                Cz_ = np.swapaxes(zpp - zpp[:, :1], -1, -2) @ Wd
-                Dm = np.linalg.solve(Pphi_pred, np.swapaxes(Cx_ - Ks @ Cz_, -1, -2))
-                D = np.swapaxes(Dm, -1, -2)
-                self.D = np.where((param_on & np.isfinite(D).all((1, 2)))[:, None, None], D, self.D)
-            broken_p |= b5
-            on = param_on & ~broken_p
-            self.phi = np.where(on[:, None], self._clip_phi(phi_new), phi)
+                Cx_ = _T(xp_p - xp_p[:, :1]) @ Wd
+                Cz_ = _T(zpp - zpp[:, :1]) @ Wd
+                D = _T(np.linalg.solve(Pphi_pred, _T(Cx_ - Ks @ Cz_)))
+                ok = on & np.isfinite(D).all((1, 2))
+                self.D = np.where(ok[:, None, None], D, self.D)
+                if self.cross:
+                    # re-anchor the conditional state mean at the updated parameter mean
+                    x_new = np.where(ok[:, None], x_new + ((phi_new - phi)[:, None, :] * self.D).sum(-1), x_new)
+                    if self.param_innovation == "state":   # NIS against the joint predictive covariance
+                        nis = np.where(on, joint_nis(z - zhat, Spz, observed, nis), nis)
+            self.phi = phi_new
             self.Pphi = np.where(on[:, None, None], Pphi_new, Pphi)
             broken |= broken_p
         self.x, self.P = x_new, P_new
