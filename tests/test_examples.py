@@ -29,3 +29,13 @@ def test_plot_run_writes_a_figure(tmp_path, capsys):
     assert out.read_bytes()[:4] == b"\x89PNG"
     assert summary["true"]["m"] == 1900.0
     assert np.isfinite(list(summary["final"].values())).all()
+
+
+def test_cascade_example_returns_all_five(capsys):
+    res = _main("cascade.py")(["--runs", "2", "--scale", "0.1"])
+    out = capsys.readouterr().out
+    for n in ("lf", "lr", "m", "Cx", "Cy"):
+        assert n in out
+        assert res.params[n].shape == (2,)
+    # even 30 s of the kinematic phase moves lf, lr from 1.6 / 1.4 towards 1.3 / 1.7
+    assert np.all(res.params["lf"] < 1.5) and np.all(res.params["lr"] > 1.5)
