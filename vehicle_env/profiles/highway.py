@@ -80,19 +80,19 @@ vehicle) is stored as NPZ under ``$VEHICLE_ESTIMATION_CACHE`` (default
 frequency, behaviour and a hash of the config; a run is reproducible without
 re-simulating. Recordings driven by a user policy are not cached.
 
-Identifiability by scenario (as far as we can judge; four-wheel ``theta = [lf, lr, m, Cx, Cy]``):
+Identifiability by scenario (measured, ``docs/scenarios.md``; kinematic ``theta = [lf, lr]``, four-wheel
+``[m, Cx, Cy]`` with ``lf, lr`` known). All four-wheel forces are divided by ``m`` and ``J ~ m``, so the
+dynamics see ``Cx/m``, ``Cy/m`` and the drag ``CA vx^2 / m``: ``m`` itself only through the drag.
 
-* ``highway-v0``: long, fast, nearly straight, IDM speed changes of a few m/s,
-  lane changes only if MOBIL decides so. Little steering: ``Cy`` and ``lf/lr``
-  poorly excited; ``m`` weakly through drag at 20-25 m/s; ``Cx`` from the
-  braking/acceleration events.
-* ``merge-v0``: 30 m/s with a merge manoeuvre and braking: the best drag
-  excitation (high speed, speed changes) for ``m``; a single lane change for ``Cy``.
-* ``roundabout-v0``, ``u-turn-v0``, ``intersection-v0``: strong steering (often beyond
-  the linear-tyre range, reported) at low speed (4-16 m/s): ``Cy``, ``lf, lr``
-  (and, kinematic, the wheelbase) well excited; the drag ``CA v^2`` is tiny at
-  these speeds, so ``m`` is practically unidentifiable (only ``Cx/m``, ``Cy/m``).
-* ``racetrack-v0``: sustained curves at ~10 m/s: ``Cy``, ``lf/lr``; ``m`` weak.
+* ``highway-v0``: 20-25 m/s, IDM speed changes: ``m`` (0.5 %, drag) and ``Cx``; ``Cy`` and the kinematic
+  ``lf + lr`` only if MOBIL changes lane (seed 1: ~1 %). A straight cruise (seed 3: steering exactly 0)
+  leaves ``lf, lr`` and ``Cy`` at their prior (the likelihood does not depend on them).
+* ``merge-v0``: 30 m/s, braking and one lane change: ``m``, ``Cx``, ``Cy`` to ~1 %; kinematic wheelbase
+  ~2 %, the ``lf/lr`` split not at all.
+* ``roundabout-v0``, ``u-turn-v0``, ``intersection-v0``, ``racetrack-v0``: strong steering at 5-16 m/s
+  (beyond the linear-tyre range on 2-4 % of the samples, reported): ``Cx/m``, ``Cy/m`` to < 1 % and the
+  kinematic wheelbase to < 1 %; ``m`` only weakly (1.4-6.5 %, drag ~0.02-0.06 m/s^2), the ``lf/lr`` split
+  weakly (2-13 %: side slip against 0.5 m position noise).
 """
 
 from __future__ import annotations
