@@ -107,6 +107,62 @@ def test_state_filter_nees_nis_inside_chi2_bounds(name, model_name):
         assert lo_t <= avg.mean() <= hi_t, (dof, avg.mean(), lo_t, hi_t)
 
 
+@pytest.mark.parametrize("model_name,sensor,duration", [("kinematic", "full-state", 20.0), ("four-wheel", "imu", 1.0)])
+def test_dekf_equals_filterpy_ekf_on_augmented_state(model_name, sensor, duration):
+    """With the cross covariance the dual EKF is the exact two-filter factorisation of the joint EKF.
+
+    Oracle: filterpy's ExtendedKalmanFilter on ``a = [x, log theta]``, ``F_a = [[F, G diag(theta)], [0, I]]``,
+    ``H_a = [H_x, H_theta diag(theta)]``; the parameter random walk comes first (Algorithms 1 and 2:
+    ``phi^- = phi + w``, then ``x^- = f(x, phi^-)``), i.e. ``Q_a = F_a blockdiag(0, q_p) F_a^T + blockdiag(Q, 0)``.
+    From 30 % off, with the default random walk and its decay; the imu sensor has ``H_theta != 0``.
+    """
+    d = simulate(model_name, sensor=sensor, duration=duration)
+    est = estimators.make("dekf", model=model_name, sensor=sensor)
+    m, idx, nx, k = est.model, est._est_idx, est.model.nx, est.k
+    th0 = d.theta[idx] * np.where(np.arange(k) % 2 == 0, 1.3, 0.7)
+    e = est.reset(x0=d.x[0, 0], P0=0.3, theta0=th0)
+
+    def full(phi):
+        th = d.theta.copy()
+        th[idx] = np.exp(phi)
+        return th
+
+    f = ExtendedKalmanFilter(nx + k, m.nz)
+    f.x = np.concatenate([d.x[0, 0], np.log(th0)])
+    f.P = np.zeros((nx + k, nx + k))
+    f.P[:nx, :nx], f.P[nx:, nx:] = e.P[0], est.Pphi[0]
+    f.R = np.diag(measurement_noise(model_name, sensor) ** 2)
+    Q = np.diag(process_noise(model_name) ** 2)
+    for t in range(d.u.shape[0]):
+        u = d.u[t, 0]
+        th = full(f.x[nx:])
+        _, F, G = m.step_jac(f.x[:nx], u, th)
+        f.F = np.eye(nx + k)
+        f.F[:nx, :nx], f.F[:nx, nx:] = F, G[:, idx] * th[idx]
+        Qrw = np.zeros((nx + k, nx + k))
+        Qrw[nx:, nx:] = np.diag(est._qp[0])
+        f.Q = f.F @ Qrw @ f.F.T
+        f.Q[:nx, :nx] += Q
+        f.predict_x = lambda u_=0, _u=u: setattr(f, "x", np.concatenate([m.step(f.x[:nx], _u, full(f.x[nx:])),
+                                                                         f.x[nx:]]))
+        f.predict()
+
+        def HJ(s, _u=u):
+            _, Hx, Ht = m.measure_jac(s[:nx], _u, full(s[nx:]))
+            return np.concatenate([Hx, Ht[:, idx] * np.exp(s[nx:])], axis=1)
+
+        f.update(d.z[t, 0], HJacobian=HJ, Hx=lambda s, _u=u: m.measure(s[:nx], _u, full(s[nx:])))
+        e = est.step(d.u[t, :1], d.z[t, :1])
+        # the same algebra in another order (two gains + re-anchoring vs one augmented gain): round-off only
+        # (measured max relative deviations ~1e-13)
+        np.testing.assert_allclose(e.x[0], f.x[:nx], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(np.log(e.theta[0]), f.x[nx:], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(e.P[0], f.P[:nx, :nx], rtol=1e-7, atol=1e-9 * np.abs(f.P[:nx, :nx]).max())
+        np.testing.assert_allclose(est.Pphi[0], f.P[nx:, nx:], rtol=1e-7, atol=1e-9 * np.abs(f.P[nx:, nx:]).max())
+        np.testing.assert_allclose(e.health.nis[0], f.y @ f.SI @ f.y, rtol=1e-7)
+    assert np.abs(e.theta[0] / th0 - 1).max() > 0.01          # and the parameters did move
+
+
 # --------------------------------------------------------------------------- convergence
 def _four_wheel_errors(name, lf=1.5, lr=1.5, duration=60.0):
     d = simulate("four-wheel", duration=duration, lf=lf, lr=lr)
@@ -324,3 +380,58 @@ def test_julier_points_selectable():
     est.reset(x0=d.x[0, 0])
     e = run(est, type(d)(d.u[:, :1], d.z[:, :1], d.x[:, :1], d.theta))
     assert np.all(np.isfinite(e.theta))
+
+
+# --------------------------------------------------------------------------- kinematic regression (CLI pipeline)
+@pytest.fixture(scope="module")
+def kinematic_sine_sims():
+    """``runs.simulate`` of the sine-steer profile, 10 seeds x 100 s, position/heading/speed noise 0.1."""
+    from estimators.experiments import runs
+    from vehicle_env.profiles import make_profile
+
+    return {amp: runs.simulate("kinematic", make_profile("sine-steer", "kinematic", amplitude=amp), None, seeds=10,
+                               duration=100, measurement_noise=0.1) for amp in (0.1, 0.2, 0.3)}
+
+
+# Bounds: the filters' final std is ~1.35 / 0.71 / 0.51 % (amplitude 0.1 / 0.2 / 0.3); a consistent
+# filter has median |error| ~0.67 std. Measured (dukf, dekf): medians 0.9-1.1 / 0.67-0.82 / 0.41-0.45 %,
+# worst 4.2 / 2.4 / 1.6 %, as the joint UKF / EKF on the same data (1.0-1.1 / 0.6-0.8 / 0.3-0.5 %).
+# The bounds are ~1.5-2 std for the median and ~5 std for the worst run. The classic dual filters
+# (before the cross covariance) had medians 1.9-2.7 / 12-13 / 6-9 %, 5-7 of 10 runs diverged.
+KIN_SINE = {0.1: (0.02, 0.065), 0.2: (0.015, 0.035), 0.3: (0.01, 0.025)}
+
+
+@pytest.mark.parametrize("name", ["dukf", "dekf"])
+def test_kinematic_sine_steer_consistent_no_divergence(kinematic_sine_sims, name):
+    from estimators.experiments import runs
+
+    for amp, (tol_med, tol_max) in KIN_SINE.items():
+        tr = runs.estimate(kinematic_sine_sims[amp], name, init={"lf": 1.05, "lr": 1.95}, measurement_noise=0.1)
+        err = np.abs(tr.theta[-1] / 1.5 - 1.0)
+        sd = tr.theta_std[-1] / 1.5
+        assert not tr.diverged.any(), (amp, tr.diverged)
+        # consistency: 3 std covers both errors in >= 9 of 10 runs (a consistent filter: ~99 %)
+        assert (err < 3 * sd).all(axis=1).sum() >= 9, (amp, err / sd)
+        assert np.all(np.median(err, axis=0) < tol_med), (amp, np.median(err, axis=0))
+        assert np.all(err.max(axis=0) < tol_max), (amp, err.max(axis=0))
+
+
+def test_classic_dual_without_cross_covariance_is_overconfident(kinematic_sine_sims):
+    """The regression test above can fail: the classic dual UKF (no cross covariance) on the same data."""
+    from estimators.experiments import runs
+
+    tr = runs.estimate(kinematic_sine_sims[0.2], "dukf", init={"lf": 1.05, "lr": 1.95}, measurement_noise=0.1,
+                       cross_covariance=False)
+    err = np.abs(tr.theta[-1] / 1.5 - 1.0)
+    sd = tr.theta_std[-1] / 1.5
+    # measured: 5 of 10 diverged, median 12 %, 1 of 10 consistent
+    assert tr.diverged.sum() >= 3 and np.all(np.median(err, axis=0) > 0.05)
+    assert (err < 3 * sd).all(axis=1).sum() <= 5
+
+
+def test_cross_covariance_needs_recurrent():
+    for name in ("dukf", "dekf"):
+        with pytest.raises(ValueError, match="cross_covariance"):
+            estimators.make(name, recurrent=False, cross_covariance=True)
+        assert not estimators.make(name, recurrent=False).cross
+        assert estimators.make(name).cross
