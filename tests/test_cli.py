@@ -92,3 +92,9 @@ def test_run_cascade_reports_all_five(capsys):
     assert out["steps"] == 40 + 400            # 4 s of each phase: kinematic dt 0.1 s, four-wheel 0.01 s
     for n in out["final"]:
         assert out["error_pct"][n] == pytest.approx(100 * (out["final"][n] / out["true"][n] - 1))
+
+
+def test_particle_filter_runs_are_reproducible(capsys):
+    first = _run_json(capsys, "--estimator", "pf-ukf", "--duration", "1", "--seed", "5")
+    second = _run_json(capsys, "--estimator", "pf-ukf", "--duration", "1", "--seed", "5")
+    assert first["final"] == second["final"]

@@ -134,7 +134,7 @@ def _single(args, parsed, model: str) -> tuple[dict, object, object]:
     sim = runs.simulate(model, args.profile, parsed["true"], seeds=1, seed=args.seed, sensor=with_sensor,
                         duration=args.duration)
     init = {n: parsed["init"][n] for n in parsed["estimate"][model] if n in parsed["init"]} or None
-    trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed["estimate"][model])
+    trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed["estimate"][model], seed=args.seed)
     summary = runs.summarize(sim, trace, init=init)
     summary["steps"] = int(sim.t.shape[0])
     return summary, sim, trace

@@ -136,8 +136,11 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
 
 def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = None,
              estimate_names: Sequence[str] | None = None, known: Mapping | None = None,
-             x0=None, reset_kwargs: Mapping | None = None, **est_kwargs) -> Trace:
-    """Run ``estimator`` over the recorded data of ``sim``, all runs in lockstep."""
+             x0=None, reset_kwargs: Mapping | None = None, seed: int = 0, **est_kwargs) -> Trace:
+    """Run ``estimator`` over the recorded data of ``sim``, all runs in lockstep.
+
+    ``seed`` seeds the estimator's own generator (particle filters), so a run is reproducible.
+    """
     T, B = sim.u.shape[:2]
     names = tuple(DEFAULT_ESTIMATE[sim.model] if estimate_names is None else estimate_names)
     known = dict(sim.params if known is None else known)
@@ -148,6 +151,7 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     # state directly (P0 = its noise), else the nominal initial state of the profile with the default P0
     rk = dict(reset_kwargs or {})
     rk.setdefault("theta0", init)
+    rk.setdefault("seed", seed)
     if x0 is None and est.model.measurement_names == est.model.state_names and sim.z0 is not None:
         x0 = sim.z0
         rk.setdefault("P0", np.sqrt(np.diagonal(est.R, axis1=1, axis2=2)))
