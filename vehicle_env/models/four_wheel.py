@@ -73,7 +73,8 @@ def _inertia(lf, lr, m, J):
     return derived_inertia(lf, lr, m) if J is None else J + 0.0 * m
 
 
-def _forces(x, u, theta, CA):
+def _terms(x, u, theta, CA):
+    """Every intermediate quantity of the equations (shared by the forces and the Jacobians)."""
     vx, vy, r, sF, sR, delta, lf, lr, m, Cx, Cy = _unpack(x, u, theta)
     aF, aR = slip_angles(vx, vy, r, delta, lf, lr)
     c, s = np.cos(delta), np.sin(delta)
@@ -83,7 +84,12 @@ def _forces(x, u, theta, CA):
     X = FxF * c - FyF * s + FxR - CA * vx**2
     Y = lat_f + FyR
     N = lf * lat_f - lr * FyR
-    return X, Y, N
+    return vx, vy, r, sF, sR, delta, lf, lr, m, Cx, Cy, aF, aR, c, s, FyR, lat_f, X, Y, N
+
+
+def _forces(x, u, theta, CA):
+    """Body-frame force sums ``(X, Y, N)`` (see the module docstring)."""
+    return _terms(x, u, theta, CA)[-3:]
 
 
 def ode(x, u, theta, CA: float = 0.5, J: float | None = None):
@@ -111,15 +117,7 @@ def ode(x, u, theta, CA: float = 0.5, J: float | None = None):
 
 def ode_jac(x, u, theta, CA: float = 0.5, J: float | None = None):
     """``(x_dot (..., 3), df/dx (..., 3, 3), df/dtheta (..., 3, 5))``, analytic."""
-    vx, vy, r, sF, sR, delta, lf, lr, m, Cx, Cy = _unpack(x, u, theta)
-    aF, aR = slip_angles(vx, vy, r, delta, lf, lr)
-    c, s = np.cos(delta), np.sin(delta)
-    FxF, FxR = Cx * sF, Cx * sR
-    FyF, FyR = 2.0 * Cy * aF, 2.0 * Cy * aR
-    lat_f = FxF * s + FyF * c
-    X = FxF * c - FyF * s + FxR - CA * vx**2
-    Y = lat_f + FyR
-    N = lf * lat_f - lr * FyR
+    vx, vy, r, sF, sR, delta, lf, lr, m, Cx, Cy, aF, aR, c, s, FyR, lat_f, X, Y, N = _terms(x, u, theta, CA)
     Jv = _inertia(lf, lr, m, J)
 
     # d arctan2(a, vx): d/da = vx / (a^2 + vx^2), d/dvx = -a / (a^2 + vx^2)

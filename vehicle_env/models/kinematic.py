@@ -38,14 +38,19 @@ def slip_angle(delta, lf, lr):
     return np.arctan(lr / (lf + lr) * np.tan(delta))
 
 
-def ode(x, u, theta):
-    """Continuous-time dynamics ``x_dot (..., 4)``."""
+def _terms(x, u, theta):
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
     theta = np.asarray(theta, dtype=float)
     psi, v = x[..., 2], x[..., 3]
     delta, a = u[..., 0], u[..., 1]
     lf, lr = theta[..., 0], theta[..., 1]
+    return psi, v, delta, a, lf, lr
+
+
+def ode(x, u, theta):
+    """Continuous-time dynamics ``x_dot (..., 4)``."""
+    psi, v, delta, a, lf, lr = _terms(x, u, theta)
     beta = slip_angle(delta, lf, lr)
     heading = psi + beta
     out = np.stack(
@@ -57,12 +62,7 @@ def ode(x, u, theta):
 
 def ode_jac(x, u, theta):
     """``(x_dot (..., 4), df/dx (..., 4, 4), df/dtheta (..., 4, 2))``, analytic."""
-    x = np.asarray(x, dtype=float)
-    u = np.asarray(u, dtype=float)
-    theta = np.asarray(theta, dtype=float)
-    psi, v = x[..., 2], x[..., 3]
-    delta, a = u[..., 0], u[..., 1]
-    lf, lr = theta[..., 0], theta[..., 1]
+    psi, v, delta, a, lf, lr = _terms(x, u, theta)
     L = lf + lr
     t = np.tan(delta)
     rho = lr / L
