@@ -225,15 +225,21 @@ class Estimator:
         batch_size: number ``B`` of independent filters.
         process_noise: state random-walk std per step ``(nx,)`` or ``(B, nx)``; default the env's.
         measurement_noise: std per channel ``(nz,)`` or ``(B, nz)``; default the env's.
-        param_noise: parameter random-walk, relative std per step (log space) ``(k,)`` or scalar.
-        param_noise_decay: ``gamma``: the parameter random-walk *variance* is multiplied by it each step.
+        param_noise: parameter random-walk, relative std per step (log space) ``(k,)`` or scalar;
+            default :attr:`param_rate` ``* sqrt(dt)``.
+        param_noise_decay: ``gamma``: the parameter random-walk *variance* is multiplied by it each step;
+            default ``exp(-dt / decay_time)``.
         switch_off: a :class:`SwitchOff` (or ``True`` for the default one) to freeze converged parameters.
         nis_window: steps of the moving NIS mean used for the consistency flag.
     """
 
     name: ClassVar[str] = "base"
-    #: default parameter random walk (relative std per step) when not given
-    default_param_noise: ClassVar[float] = 2.5e-3
+    #: default parameter random walk when ``param_noise`` is not given: relative std per sqrt(second),
+    #: by model (per step ``rate * sqrt(dt)``: 0.2 %/sqrt(s) is 2e-4 per step at 0.01 s, 6.3e-4 at 0.1 s)
+    param_rate: ClassVar[Mapping[str, float]] = {"kinematic": 2e-3, "four-wheel": 2e-3}
+    #: time constant (s) over which the random-walk variance fades when ``param_noise_decay`` is not
+    #: given, ``gamma = exp(-dt / tau)``, by model; ``None`` means no decay
+    decay_time: ClassVar[Mapping[str, float] | None] = {"kinematic": 20.0, "four-wheel": 20.0}
 
     def __init__(
         self,
@@ -250,7 +256,7 @@ class Estimator:
         process_noise=None,
         measurement_noise=None,
         param_noise=None,
-        param_noise_decay: float = 1.0,
+        param_noise_decay: float | None = None,
         switch_off: SwitchOff | bool | None = None,
         nis_window: int = 100,
     ) -> None:
@@ -274,10 +280,12 @@ class Estimator:
                               B, m.nx, "process_noise")
         self.R = as_batch_cov(default_measurement_noise(m.name, m.sensor) if measurement_noise is None
                               else measurement_noise, B, m.nz, "measurement_noise")
-        pn = self.default_param_noise if param_noise is None else param_noise
+        pn = self.param_rate[m.name] * np.sqrt(m.dt) if param_noise is None else param_noise
         self.param_noise = as_batch(pn, B, self.k, "param_noise")
         if np.any(self.param_noise < 0):
             raise ValueError(f"param_noise must be non-negative, got {param_noise!r}")
+        if param_noise_decay is None:
+            param_noise_decay = 1.0 if self.decay_time is None else float(np.exp(-m.dt / self.decay_time[m.name]))
         if not (0.0 < param_noise_decay <= 1.0):
             raise ValueError(f"param_noise_decay must be in (0, 1], got {param_noise_decay!r}")
         self.gamma = float(param_noise_decay)

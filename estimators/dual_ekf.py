@@ -49,12 +49,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from .dual_ukf import _DualBase, default_decay, default_param_noise
+from .dual_ukf import _DualBase
 from .gaussian import ekf_predict, symmetrize
 
 #: tuned parameter random walk (relative std per sqrt(second)) and its decay time (s) for the dual EKF
-DEFAULT_PARAM_RATE = {"kinematic": 2e-3, "four-wheel": 2e-3}
-DEFAULT_DECAY_TIME = {"kinematic": 20.0, "four-wheel": 20.0}
 
 
 class DualEKF(_DualBase):
@@ -70,15 +68,9 @@ class DualEKF(_DualBase):
 
     name: ClassVar[str] = "dekf"
 
-    def __init__(self, model="four-wheel", estimate=None, known=None, *, param_noise=None,
-                 param_noise_decay=None, recurrent: bool = True, param_innovation: str = "state",
-                 cross_covariance: bool | None = None, **kwargs) -> None:
-        super().__init__(model, estimate, known, param_noise=0.0 if param_noise is None else param_noise,
-                         param_noise_decay=1.0 if param_noise_decay is None else param_noise_decay, **kwargs)
-        if param_noise is None:
-            self.param_noise = np.full((self.B, self.k), default_param_noise(self.model, DEFAULT_PARAM_RATE))
-        if param_noise_decay is None:
-            self.gamma = default_decay(self.model, DEFAULT_DECAY_TIME)
+    def __init__(self, model="four-wheel", estimate=None, known=None, *, recurrent: bool = True,
+                 param_innovation: str = "state", cross_covariance: bool | None = None, **kwargs) -> None:
+        super().__init__(model, estimate, known, **kwargs)
         self._init_dual_options(param_innovation, recurrent, cross_covariance)
 
     def _step(self, u, z, observed, param_on):

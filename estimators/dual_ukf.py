@@ -81,21 +81,6 @@ import numpy as np
 from .base import mask_missing
 from .gaussian import GaussianEstimator, sigma_weights, symmetrize, unscented_transform, cross_covariance
 
-#: tuned parameter random walk, relative std per sqrt(second), and its decay time constant (s), per model
-DEFAULT_PARAM_RATE = {"kinematic": 2e-3, "four-wheel": 2e-3}
-DEFAULT_DECAY_TIME = {"kinematic": 20.0, "four-wheel": 20.0}
-
-
-def default_param_noise(model, rate: dict = DEFAULT_PARAM_RATE) -> float:
-    """Relative parameter random walk per step: ``rate[model] * sqrt(dt)`` (a random walk per sqrt(second))."""
-    return float(rate[model.name] * np.sqrt(model.dt))
-
-
-def default_decay(model, tau: dict = DEFAULT_DECAY_TIME) -> float:
-    """``gamma = exp(-dt / tau)``: the random-walk variance decays with time constant ``tau`` seconds."""
-    return float(np.exp(-model.dt / tau[model.name]))
-
-
 def _T(a: np.ndarray) -> np.ndarray:
     return np.swapaxes(a, -1, -2)
 
@@ -203,18 +188,12 @@ class DualUKF(_DualBase):
 
     name: ClassVar[str] = "dukf"
 
-    def __init__(self, model="four-wheel", estimate=None, known=None, *, param_noise=None,
-                 param_noise_decay=None, sigma_kind: str = "merwe", alpha: float = 1.0, beta: float = 2.0,
-                 kappa: float = 0.0, param_sigma_kind: str | None = None, param_alpha: float = 1.0,
-                 param_beta: float = 2.0, param_kappa: float = 0.0, redraw: bool = True,
+    def __init__(self, model="four-wheel", estimate=None, known=None, *, sigma_kind: str = "merwe",
+                 alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, param_sigma_kind: str | None = None,
+                 param_alpha: float = 1.0, param_beta: float = 2.0, param_kappa: float = 0.0, redraw: bool = True,
                  param_innovation: str = "state", recurrent: bool = True, cross_covariance: bool | None = None,
                  **kwargs) -> None:
-        super().__init__(model, estimate, known, param_noise=0.0 if param_noise is None else param_noise,
-                         param_noise_decay=1.0 if param_noise_decay is None else param_noise_decay, **kwargs)
-        if param_noise is None:
-            self.param_noise = np.full((self.B, self.k), default_param_noise(self.model))
-        if param_noise_decay is None:
-            self.gamma = default_decay(self.model)
+        super().__init__(model, estimate, known, **kwargs)
         self._init_dual_options(param_innovation, recurrent, cross_covariance)
         self.redraw = bool(redraw)
         self.wx = sigma_weights(self.model.nx, sigma_kind, alpha, beta, kappa)

@@ -21,26 +21,17 @@ from typing import ClassVar
 
 import numpy as np
 
-from .dual_ukf import default_decay, default_param_noise
 from .gaussian import GaussianEstimator, cross_covariance, sigma_weights, symmetrize, unscented_transform
 
 #: tuned parameter random walk (relative std per sqrt(second)) and its decay time (s)
-DEFAULT_PARAM_RATE = {"kinematic": 2e-3, "four-wheel": 2e-3}
-DEFAULT_DECAY_TIME = {"kinematic": 20.0, "four-wheel": 20.0}
 _FROZEN_VAR = 1e-30
 
 
 class _Joint(GaussianEstimator):
     """Augmented-state belief ``a (B, n)``, ``Pa (B, n, n)``, ``n = nx + k``."""
 
-    def __init__(self, model="four-wheel", estimate=None, known=None, *, param_noise=None,
-                 param_noise_decay=None, **kwargs) -> None:
-        super().__init__(model, estimate, known, param_noise=0.0 if param_noise is None else param_noise,
-                         param_noise_decay=1.0 if param_noise_decay is None else param_noise_decay, **kwargs)
-        if param_noise is None:
-            self.param_noise = np.full((self.B, self.k), default_param_noise(self.model, DEFAULT_PARAM_RATE))
-        if param_noise_decay is None:
-            self.gamma = default_decay(self.model, DEFAULT_DECAY_TIME)
+    def __init__(self, model="four-wheel", estimate=None, known=None, **kwargs) -> None:
+        super().__init__(model, estimate, known, **kwargs)
         self.n = self.model.nx + self.k
 
     def _init_belief(self, x, P, phi, Pphi) -> None:

@@ -51,7 +51,7 @@ is off the particles and weights stay frozen (their states still follow the data
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import ClassVar, Mapping
 
 import numpy as np
 from filterpy.monte_carlo import multinomial_resample, residual_resample, stratified_resample
@@ -131,7 +131,8 @@ class LiuWestPFUKF(Estimator):
     """
 
     name: ClassVar[str] = "pf-ukf"
-    default_param_noise: ClassVar[float] = 0.0
+    param_rate: ClassVar[Mapping[str, float]] = {"kinematic": 0.0, "four-wheel": 0.0}   # the kernel moves instead
+    decay_time: ClassVar[Mapping[str, float] | None] = None
 
     def __init__(self, *args, num_particles: int = 300, delta: float = 0.9, resample_threshold: float = 0.5,
                  resampler: str = "systematic", min_rel_spread: float = 1e-4, alpha: float = 1.0,
