@@ -40,6 +40,7 @@ from vehicle_env.params import DEFAULT_PARAMS, VehicleParams
 
 #: an estimate more than this factor away from its initial guess is flagged as diverged
 MAX_PARAM_RATIO = 100.0
+_LOG_MAX_RATIO = float(np.log(MAX_PARAM_RATIO))
 #: which parameters an estimator estimates by default, per model (the paper's split)
 DEFAULT_ESTIMATE = {"kinematic": ("lf", "lr"), "four-wheel": ("m", "Cx", "Cy")}
 
@@ -91,7 +92,9 @@ class Estimate(NamedTuple):
 
 # --------------------------------------------------------------------------- helpers
 def as_batch(value, batch: int, size: int, name: str) -> np.ndarray:
-    """Broadcast ``value`` (scalar, ``(size,)`` or ``(batch, size)``) to ``(batch, size)`` floats."""
+    """Broadcast ``value`` (scalar, ``(size,)`` or ``(batch, size)``) to ``(batch, size)`` floats (a new array)."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (batch, size):
+        return value.copy()   # the common case in the step loop, without the generic conversion
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
         arr = np.full((size,), float(arr))
@@ -302,8 +305,8 @@ class Estimator:
         lead = phi.shape[:-1]
         if not lead or lead[0] != self.B:
             raise ValueError(f"phi must be batch-first (B={self.B}, ..., k), got shape {phi.shape}")
-        base = self._theta_known.reshape((self.B,) + (1,) * (len(lead) - 1) + (self.model.ntheta,))
-        theta = np.broadcast_to(base, lead + (self.model.ntheta,)).copy()
+        theta = np.empty(lead + (self.model.ntheta,))
+        theta[...] = self._theta_known.reshape((self.B,) + (1,) * (len(lead) - 1) + (self.model.ntheta,))
         theta[..., self._est_idx] = np.exp(phi)
         return theta
 
@@ -377,14 +380,17 @@ class Estimator:
             raise RuntimeError(f"{type(self).__name__}.step() called before reset()")
         m = self.model
         u = as_batch(u, self.B, m.nu, "u")
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u.sum()):
             raise ValueError(f"input u must be finite, got {u!r}")
-        z = np.asarray(z, dtype=float)
         z = as_batch(z, self.B, m.nz, "z")
-        if np.isinf(z).any():
+        missing = np.isnan(z)
+        if missing.any():
+            if np.isinf(z).any():
+                raise ValueError("observation z contains inf; use NaN for a missing channel")
+            self._missing += missing.sum(axis=1)
+        elif not np.isfinite(z.sum()):
             raise ValueError("observation z contains inf; use NaN for a missing channel")
-        observed = ~np.isnan(z)
-        self._missing += (~observed).sum(axis=1)
+        observed = ~missing
         prev = self._snapshot()
         nis, dof, ess = self._step(u, np.where(observed, z, 0.0), observed, self._param_on.copy())
         self.t += m.dt
@@ -432,8 +438,8 @@ class Estimator:
     # ------------------------------------------------------------------ health, switch-off
     def _check_health(self, prev, nis, dof) -> None:
         x, P, phi, Pphi = self._belief()
-        finite = (np.isfinite(x).all(1) & np.isfinite(P).all((1, 2)) & np.isfinite(phi).all(1)
-                  & np.isfinite(Pphi).all((1, 2)) & np.isfinite(nis))
+        with np.errstate(over="ignore", invalid="ignore"):   # a sum is finite iff all its terms are (or it overflows)
+            finite = np.isfinite(x.sum(1) + P.sum((1, 2)) + phi.sum(1) + Pphi.sum((1, 2)) + nis)
         if not finite.all():
             bad = ~finite
             self._diverged |= bad
@@ -445,9 +451,9 @@ class Estimator:
         over = self._nis_mean > self.nis_bound
         self._incons_steps = np.where(over, self._incons_steps + 1, 0)
         # persistently inconsistent: over the bound for five windows in a row
-        self._diverged |= self._incons_steps > 5 * self.nis_window
         # physically implausible: a parameter more than a factor MAX_PARAM_RATIO away from its prior
-        self._diverged |= (np.abs(phi - self._phi0) > np.log(MAX_PARAM_RATIO)).any(axis=1)
+        self._diverged |= ((self._incons_steps > 5 * self.nis_window)
+                           | (np.abs(phi - self._phi0) > _LOG_MAX_RATIO).any(axis=1))
 
     def _update_switch_off(self) -> None:
         if self.switch_off is None:

@@ -288,3 +288,16 @@ def test_kinematic_straight_line_and_constant_acceleration():
         x = model.step(x, np.array([0.0, a]), TH2)
     s = v0 * 5.0 + 0.5 * a * 25.0
     np.testing.assert_allclose(x, [s * np.cos(psi0), s * np.sin(psi0), psi0, v0 + a * 5.0], rtol=1e-12)
+
+
+def test_four_wheel_frozen_ode_equals_ode():
+    """The per-step specialisation used by ``step`` computes exactly the model's ODE."""
+    from vehicle_env.models import four_wheel as fw
+
+    rng = np.random.default_rng(7)
+    x = np.array([20.0, 0.3, 0.1]) + rng.normal(size=(4, 6, 3))
+    u = rng.normal(size=(4, 1, 5)) * 0.02
+    theta = np.array([1.3, 1.7, 1800.0, 1.4e5, 5.5e4]) * (1 + 0.1 * rng.normal(size=(4, 6, 5)))
+    for J in (None, 4100.0):
+        np.testing.assert_allclose(fw._frozen_ode(u, theta, 0.5, J)(x), fw.ode(x, u, theta, 0.5, J),
+                                   rtol=1e-13, atol=1e-13)

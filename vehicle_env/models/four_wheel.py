@@ -185,9 +185,42 @@ def ode_jac(x, u, theta, CA: float = 0.5, J: float | None = None):
     return f, A, B
 
 
+def _frozen_ode(u, theta, CA: float = 0.5, J: float | None = None):
+    """``ode`` with the input and the parameters held fixed: ``x -> x_dot``.
+
+    The terms that depend only on ``u`` and ``theta`` (steering trigonometry,
+    longitudinal forces, ``1/m``, ``1/J``) are computed once per step instead of
+    once per RK4 stage. Same equations as :func:`ode` (tested to round-off).
+    """
+    u = np.asarray(u, dtype=float)
+    theta = np.asarray(theta, dtype=float)
+    delta = u[..., 4]
+    lf, lr, m = theta[..., 0], theta[..., 1], theta[..., 2]
+    Cx, Cy2 = theta[..., 3], 2.0 * theta[..., 4]
+    c, s = np.cos(delta), np.sin(delta)
+    FxF = Cx * (u[..., 0] + u[..., 1])
+    X0 = FxF * c + Cx * (u[..., 2] + u[..., 3])      # longitudinal force without front lateral force and drag
+    lat0 = FxF * s                                   # front lateral force from traction
+    Cy2c, Cy2s = Cy2 * c, Cy2 * s
+    inv_m = 1.0 / m
+    inv_J = 1.0 / _inertia(lf, lr, m, J)
+
+    def f(x):
+        vx, vy, r = x[..., 0], x[..., 1], x[..., 2]
+        aF = delta - np.arctan2(vy + lf * r, vx)       # alpha_F
+        FyR = Cy2 * np.arctan2(lr * r - vy, vx)        # 2 Cy alpha_R
+        lat_f = lat0 + Cy2c * aF
+        X = X0 - Cy2s * aF - CA * vx * vx
+        return np.stack([vy * r + X * inv_m, (lat_f + FyR) * inv_m - vx * r, (lf * lat_f - lr * FyR) * inv_J],
+                        axis=-1)
+
+    return f
+
+
 def step(x, u, theta, dt: float = 0.01, substeps: int = 1, CA: float = 0.5, J: float | None = None):
     """One discrete step (RK4, zero-order-hold input) ``x_next (..., 3)``."""
-    return rk4_step(lambda x_, u_, p_: ode(x_, u_, p_, CA, J), np.asarray(x, float), u, theta, dt, substeps)
+    f = _frozen_ode(u, theta, CA, J)
+    return rk4_step(lambda x_, u_, p_: f(x_), np.asarray(x, float), u, theta, dt, substeps)
 
 
 def step_jac(x, u, theta, dt: float = 0.01, substeps: int = 1, CA: float = 0.5, J: float | None = None):
