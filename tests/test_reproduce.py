@@ -72,3 +72,14 @@ def test_reproduce_table_means_are_the_estimates(quick_report):
         rows = {(r["table"], r["setting"], r["estimator"], r["quantity"]): r for r in csv.DictReader(fh)}
     for i, n in enumerate(("m", "Cx", "Cy")):
         assert float(rows[("III", "tuned", "dukf", n)]["mean"]) == pytest.approx(trace.theta[-1, :, i].mean(), rel=1e-9)
+
+
+def test_reproduce_cli_rejects_bad_arguments(capsys, tmp_path):
+    from estimators.cli import main
+
+    assert main(["reproduce", "--out", str(tmp_path / "r"), "--four-wheel-profile", "zigzag"]) == 2
+    assert "zigzag" in capsys.readouterr().err
+    assert main(["reproduce", "--out", str(tmp_path / "r"), "--estimators", "dukf,kalman9000"]) == 2
+    assert "kalman9000" in capsys.readouterr().err
+    assert main(["reproduce", "--out", str(tmp_path / "r"), "--seeds", "0"]) == 2
+    assert not (tmp_path / "r").exists()

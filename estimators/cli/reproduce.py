@@ -23,6 +23,10 @@ def add_parser(sub) -> None:
     p.add_argument("--quick", action="store_true",
                    help="shortened runs (a fifth of the duration) for a smoke test; numbers are not the paper's")
     p.add_argument("--no-roc", action="store_true", help="skip the region-of-convergence sweep")
+    p.add_argument("--kinematic-profile", default=None, metavar="NAME",
+                   help="input profile of experiment A (default: sine-steer, 0.2 rad)")
+    p.add_argument("--four-wheel-profile", default=None, metavar="NAME",
+                   help="input profile of experiments B/C (default: multisine), e.g. highway:merge-v0")
     p.set_defaults(func=main)
 
 
@@ -44,8 +48,20 @@ def main(args: argparse.Namespace) -> int:
             print(f"vehicle-estimation reproduce: unknown estimator {', '.join(bad) or '(none)'}; "
                   f"available: {', '.join(estimators.available())}", file=sys.stderr)
             return 2
+    from vehicle_env.profiles import make_profile
+
+    profiles = {}
+    for model, name in (("kinematic", args.kinematic_profile), ("four-wheel", args.four_wheel_profile)):
+        if name is None:
+            continue
+        try:
+            profiles[model] = make_profile(name, model)
+        except (ValueError, FileNotFoundError) as exc:
+            print(f"vehicle-estimation reproduce: --{model}-profile: {exc}", file=sys.stderr)
+            return 2
     progress = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     report = reproduce(out=args.out, seeds=args.seeds, estimators_=names, jobs=args.jobs,
-                       duration_scale=0.2 if args.quick else 1.0, roc=not args.no_roc, progress=progress)
+                       duration_scale=0.2 if args.quick else 1.0, roc=not args.no_roc, profiles=profiles,
+                       progress=progress)
     print(report["markdown"])
     return 0

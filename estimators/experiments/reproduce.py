@@ -152,8 +152,12 @@ def _tile(sim: runs.Simulation, G: int) -> runs.Simulation:
 
 def reproduce(out: str | Path = "results", seeds: int = 10, estimators_: tuple = ESTIMATORS,
               settings: tuple = SETTINGS, jobs: int | None = None, duration_scale: float = 1.0,
-              roc: bool = True, progress: Callable[[str], None] = print) -> dict:
-    """Run everything, write tables (Markdown + CSV) and figures to ``out``; return the results."""
+              roc: bool = True, profiles: dict | None = None, progress: Callable[[str], None] = print) -> dict:
+    """Run everything, write tables (Markdown + CSV) and figures to ``out``; return the results.
+
+    ``profiles`` overrides the input profile per model, e.g. ``{"four-wheel": "highway:merge-v0"}``
+    (a profile name, a recorded file or a profile object); the default is :data:`PROFILE`.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -162,10 +166,12 @@ def reproduce(out: str | Path = "results", seeds: int = 10, estimators_: tuple =
     sims = {}
     for model in ("kinematic", "four-wheel"):
         dur = DURATION[model] * duration_scale
-        name, pkw = PROFILE[model]
-        progress(f"simulating {model} data: {seeds} runs of {dur:g} s, profile {name} {pkw or ''}")
-        sim = runs.simulate(model, make_profile(name, model, duration=dur, **pkw), None, seeds=seeds,
-                            duration=dur, **ENV_KWARGS[model])
+        name, pkw = PROFILE[model] if not (profiles or {}).get(model) else (profiles[model], {})
+        prof = make_profile(name, model, duration=dur, **pkw) if isinstance(name, str) else name
+        dur = min(dur, float(prof.duration))           # a recorded scenario may be shorter
+        progress(f"simulating {model} data: {seeds} runs of {dur:g} s, profile {getattr(prof, 'name', name)} "
+                 f"{pkw or ''}")
+        sim = runs.simulate(model, prof, None, seeds=seeds, duration=dur, **ENV_KWARGS[model])
         for setting in settings:
             sims[(setting, model)] = sim
     job_list = []
