@@ -47,6 +47,14 @@ from .base import Estimator
 ResetKwargs = Mapping[str, Any] | Callable[[str, np.ndarray], Mapping[str, Any]]
 
 
+def _applied_action(info) -> np.ndarray:
+    """The action the vehicle received (after clipping), from the env's ``info``."""
+    if "applied_action" not in info:
+        raise ValueError("the wrapped env's info has no 'applied_action'; estimators need the action the "
+                         "vehicle received")
+    return np.asarray(info["applied_action"], dtype=float)
+
+
 class _Subscriptions:
     """Subscriber bookkeeping shared by the single and the vector wrapper."""
 
@@ -151,12 +159,8 @@ class EstimatorSubscription(_Subscriptions, gym.Wrapper):
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        if "applied_action" not in info:
-            raise ValueError("the wrapped env's info has no 'applied_action'; estimators need the action the "
-                             "vehicle received")
         if not terminated:
-            self._step_all(np.asarray(info["applied_action"], dtype=float)[None],
-                           np.asarray(obs, dtype=float)[None])
+            self._step_all(_applied_action(info)[None], np.asarray(obs, dtype=float)[None])
         info = dict(info)
         info["estimates"] = self.estimates
         return obs, reward, terminated, truncated, info
@@ -186,13 +190,10 @@ class EstimatorSubscriptionVector(_Subscriptions, VectorWrapper):
 
     def step(self, actions):
         obs, reward, terminated, truncated, info = self.env.step(actions)
-        if "applied_action" not in info:
-            raise ValueError("the wrapped env's info has no 'applied_action'; estimators need the action the "
-                             "vehicle received")
+        u = _applied_action(info)
         # rows that terminated now, or (NEXT_STEP autoreset) restarted after an earlier end, leave the estimate
         self._valid &= ~np.asarray(terminated, dtype=bool)
         z = np.where(self._valid[:, None], np.asarray(obs, dtype=float), np.nan)
-        u = np.asarray(info["applied_action"], dtype=float)
         self._step_all(u, z)
         self._valid &= ~np.asarray(truncated, dtype=bool)
         info = dict(info)
