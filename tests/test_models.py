@@ -290,7 +290,7 @@ def test_kinematic_straight_line_and_constant_acceleration():
     np.testing.assert_allclose(x, [s * np.cos(psi0), s * np.sin(psi0), psi0, v0 + a * 5.0], rtol=1e-12)
 
 
-def test_four_wheel_frozen_ode_equals_ode():
+def test_four_wheelfrozen_ode_equals_ode():
     """The per-step specialisation used by ``step`` computes exactly the model's ODE."""
     from vehicle_env.models import four_wheel as fw
 
@@ -299,5 +299,5 @@ def test_four_wheel_frozen_ode_equals_ode():
     u = rng.normal(size=(4, 1, 5)) * 0.02
     theta = np.array([1.3, 1.7, 1800.0, 1.4e5, 5.5e4]) * (1 + 0.1 * rng.normal(size=(4, 6, 5)))
     for J in (None, 4100.0):
-        np.testing.assert_allclose(fw._frozen_ode(u, theta, 0.5, J)(x), fw.ode(x, u, theta, 0.5, J),
+        np.testing.assert_allclose(fw.frozen_ode(u, theta, 0.5, J)(x), fw.ode(x, u, theta, 0.5, J),
                                    rtol=1e-13, atol=1e-13)

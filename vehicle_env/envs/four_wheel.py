@@ -164,11 +164,10 @@ class FourWheelSim(VehicleSim):
         return {"CA": self.p["CA"], "J": self.p["J"]}
 
     def _advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        CA, J = self.p["CA"], self.p["J"]
+        ode = four_wheel.frozen_ode(u, self.theta, self.p["CA"], self.p["J"])   # the model's own step ODE
 
         def f(xe, u_, th):
-            v = xe[..., :3]
-            dv = four_wheel.ode(v, u_, th, CA, J)
+            dv = ode(xe[..., :3])
             vx, vy, r, psi = xe[..., 0], xe[..., 1], xe[..., 2], xe[..., 5]
             c, s = np.cos(psi), np.sin(psi)
             return np.concatenate([dv, np.stack([vx * c - vy * s, vx * s + vy * c, r], axis=-1)], axis=-1)

@@ -185,7 +185,7 @@ def ode_jac(x, u, theta, CA: float = 0.5, J: float | None = None):
     return f, A, B
 
 
-def _frozen_ode(u, theta, CA: float = 0.5, J: float | None = None):
+def frozen_ode(u, theta, CA: float = 0.5, J: float | None = None):
     """``ode`` with the input and the parameters held fixed: ``x -> x_dot``.
 
     The terms that depend only on ``u`` and ``theta`` (steering trigonometry,
@@ -219,7 +219,7 @@ def _frozen_ode(u, theta, CA: float = 0.5, J: float | None = None):
 
 def step(x, u, theta, dt: float = 0.01, substeps: int = 1, CA: float = 0.5, J: float | None = None):
     """One discrete step (RK4, zero-order-hold input) ``x_next (..., 3)``."""
-    f = _frozen_ode(u, theta, CA, J)
+    f = frozen_ode(u, theta, CA, J)
     return rk4_step(lambda x_, u_, p_: f(x_), np.asarray(x, float), u, theta, dt, substeps)
 
 
