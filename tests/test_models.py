@@ -162,6 +162,16 @@ def _elementwise(fun, X, U, T):
     return out
 
 
+def _assert_batch_equals_elementwise(model, X, U, T):
+    """Every model function on a (2, 3) batch equals its element-by-element calls."""
+    for fun in (model.ode, model.step, model.step_jac, model.measure, model.measure_jac):
+        batched = fun(X, U, T)
+        batched = batched if isinstance(batched, tuple) else (batched,)
+        for b, e in zip(batched, _elementwise(fun, X, U, T)):
+            assert b.shape == e.shape
+            np.testing.assert_allclose(b, e, rtol=1e-13, atol=1e-13)
+
+
 @pytest.mark.parametrize("sensor", ["full-state", "imu"])
 def test_four_wheel_batch_equals_elementwise(sensor):
     rng = np.random.default_rng(0)
@@ -170,12 +180,7 @@ def test_four_wheel_batch_equals_elementwise(sensor):
     U = rng.uniform(-0.05, 0.05, size=shape + (5,))
     T = TH4 * rng.uniform(0.8, 1.2, size=shape + (5,))
     model = make_model("four-wheel", sensor=sensor, substeps=2)
-    for fun in (model.ode, model.step, model.step_jac, model.measure, model.measure_jac):
-        batched = fun(X, U, T)
-        batched = batched if isinstance(batched, tuple) else (batched,)
-        for b, e in zip(batched, _elementwise(fun, X, U, T)):
-            assert b.shape == e.shape
-            np.testing.assert_allclose(b, e, rtol=1e-13, atol=1e-13)
+    _assert_batch_equals_elementwise(model, X, U, T)
     # broadcasting one theta over the batch
     np.testing.assert_allclose(model.step(X, U, TH4), model.step(X, U, np.broadcast_to(TH4, shape + (5,))))
 
@@ -187,12 +192,7 @@ def test_kinematic_batch_equals_elementwise():
     U = rng.uniform([-0.5, -3], [0.5, 3], size=shape + (2,))
     T = rng.uniform(1.0, 2.0, size=shape + (2,))
     model = make_model("kinematic")
-    for fun in (model.ode, model.step, model.step_jac, model.measure, model.measure_jac):
-        batched = fun(X, U, T)
-        batched = batched if isinstance(batched, tuple) else (batched,)
-        for b, e in zip(batched, _elementwise(fun, X, U, T)):
-            assert b.shape == e.shape
-            np.testing.assert_allclose(b, e, rtol=1e-13, atol=1e-13)
+    _assert_batch_equals_elementwise(model, X, U, T)
 
 
 # ---------------------------------------------------------------- physics

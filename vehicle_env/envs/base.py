@@ -332,10 +332,22 @@ class VehicleSim:
         }
 
 
-def _make_renderer(env):
-    from .rendering import VehicleRenderer  # matplotlib is imported only when rendering
+def _renderer(env):
+    """The env's renderer (made on first use), or ``None`` with a warning when it has no render mode."""
+    if env.render_mode is None:
+        gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to the constructor")
+        return None
+    if env._renderer is None:
+        from .rendering import VehicleRenderer  # matplotlib is imported only when rendering
 
-    return VehicleRenderer(env.sim, env.sim.render_title, env.sim.render_traces)
+        env._renderer = VehicleRenderer(env.sim, env.sim.render_title, env.sim.render_traces)
+    return env._renderer
+
+
+def _close_renderer(env) -> None:
+    if env._renderer is not None:
+        env._renderer.close()
+        env._renderer = None
 
 
 def _check_render_mode(render_mode: str | None) -> str | None:
@@ -400,20 +412,16 @@ class VehicleEnv(gym.Env):
         return obs, 0.0, bool(terminated[0]), bool(truncated[0]), self.sim.info_row(0)
 
     def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to the constructor")
+        renderer = _renderer(self)
+        if renderer is None:
             return None
-        if self._renderer is None:
-            self._renderer = _make_renderer(self)
         t = np.array([h[0] for h in self._history])
         poses = np.array([h[1] for h in self._history])
         states = np.array([h[2] for h in self._history])
-        return self._renderer.draw([poses], t, states)
+        return renderer.draw([poses], t, states)
 
     def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        _close_renderer(self)
 
     # helpers -------------------------------------------------------------
     def _record(self) -> None:
@@ -500,22 +508,18 @@ class VehicleVectorEnv(VectorEnv):
 
     def render(self):
         """One overview frame ``(H, W, 3) uint8`` of the first :attr:`render_max_vehicles` vehicles, as a 1-tuple."""
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to the constructor")
+        renderer = _renderer(self)
+        if renderer is None:
             return None
-        if self._renderer is None:
-            self._renderer = _make_renderer(self)
         k = min(self.num_envs, self.render_max_vehicles)
         poses = np.array([h[1][:k] for h in self._history])   # (T, k, 3)
         paths = [poses[self._start[i]:, i] for i in range(k)]
         t = np.array([h[0][0] for h in self._history])[self._start[0]:]
         states = np.array([h[2][0] for h in self._history])[self._start[0]:]
-        return (self._renderer.draw(paths, t, states),)
+        return (renderer.draw(paths, t, states),)
 
     def close_extras(self, **kwargs: Any) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        _close_renderer(self)
 
     def _record(self) -> None:
         if self.render_mode is not None:
