@@ -78,6 +78,7 @@ def validate(args) -> dict:
     """Check every argument before anything runs; returns the parsed pieces."""
     import estimators
     from estimators.base import DEFAULT_ESTIMATE
+    from vehicle_env.models import make_model
     from vehicle_env.params import VehicleParams
 
     if args.model not in MODELS:
@@ -103,8 +104,6 @@ def validate(args) -> dict:
             est = tuple(s.strip() for s in args.estimate.split(",") if s.strip())
         else:
             est = DEFAULT_ESTIMATE[m]
-        from vehicle_env.models import make_model
-
         valid = make_model(m).param_names
         bad = [n for n in est if n not in valid]
         if bad or not est:
@@ -117,22 +116,24 @@ def validate(args) -> dict:
         raise UsageError(f"--init: {', '.join(extra)} is not estimated (estimated: {', '.join(sorted(all_est))})")
     from vehicle_env.profiles import make_profile
 
-    for m in models:
+    profiles = {}
+    for m in models:   # built once here, used by the run (a highway-env scenario may take seconds)
         try:
-            make_profile(args.profile, m, params=VehicleParams.from_any(true), duration=args.duration, seed=args.seed)
+            profiles[m] = make_profile(args.profile, m, params=VehicleParams.from_any(true), duration=args.duration,
+                                       seed=args.seed)
         except (ValueError, FileNotFoundError) as exc:
             raise UsageError(f"--profile: {exc}") from None
     if args.plot is not None and not args.plot.lower().endswith(".png"):
         raise UsageError(f"--plot: expected a .png path, got {args.plot!r}")
-    return {"true": true, "init": init, "estimate": est_names}
+    return {"true": true, "init": init, "estimate": est_names, "profiles": profiles}
 
 
 def _single(args, parsed, model: str) -> tuple[dict, object, object]:
     from estimators.experiments import runs
 
     with_sensor = args.sensor if model == "four-wheel" else "full-state"
-    sim = runs.simulate(model, args.profile, parsed["true"], seeds=1, seed=args.seed, sensor=with_sensor,
-                        duration=args.duration)
+    sim = runs.simulate(model, parsed["profiles"][model], parsed["true"], seeds=1, seed=args.seed,
+                        sensor=with_sensor, duration=args.duration)
     init = {n: parsed["init"][n] for n in parsed["estimate"][model] if n in parsed["init"]} or None
     trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed["estimate"][model], seed=args.seed)
     summary = runs.summarize(sim, trace, init=init)
@@ -148,8 +149,9 @@ def _cascade(args, parsed) -> dict:
     from estimators.cascade import run_cascade
     from vehicle_env.params import DEFAULT_PARAMS
 
-    res = run_cascade(true_params=parsed["true"], estimator=args.estimator, kinematic_profile=args.profile,
-                      four_wheel_profile=args.profile, kinematic_duration=args.duration,
+    res = run_cascade(true_params=parsed["true"], estimator=args.estimator,
+                      kinematic_profile=parsed["profiles"]["kinematic"],
+                      four_wheel_profile=parsed["profiles"]["four-wheel"], kinematic_duration=args.duration,
                       four_wheel_duration=args.duration, seed=args.seed, batch_size=1,
                       init=parsed["init"] or None, sensor=args.sensor)
     names = ("lf", "lr", "m", "Cx", "Cy")
