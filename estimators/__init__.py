@@ -5,7 +5,8 @@
 >>> estimate = est.reset(theta0={"m": 1500, "Cx": 1.8e5, "Cy": 4e4})
 """
 
-from .base import DEFAULT_ESTIMATE, Estimate, Estimator, Health, SwitchOff
+from .base import DEFAULT_ESTIMATE, Estimate, Estimator
+from .health import Health, SwitchOff
 from .registry import ENTRY_POINT_GROUP, available, get, make, register
 
 __all__ = ["Estimate", "Estimator", "Health", "SwitchOff", "DEFAULT_ESTIMATE", "make", "get", "register",

@@ -49,13 +49,12 @@ from typing import ClassVar
 
 import numpy as np
 
-from .dual_ukf import _DualBase
-from .gaussian import ekf_predict, symmetrize
+from .dual import DualFilterBase, joint_nis
+from .gaussian import ekf_predict
+from .linalg import T, joseph_update, symmetrize
 
-#: tuned parameter random walk (relative std per sqrt(second)) and its decay time (s) for the dual EKF
 
-
-class DualEKF(_DualBase):
+class DualEKF(DualFilterBase):
     """Dual EKF: a state EKF and a parameter EKF sharing the innovation (Algorithm 1, corrected).
 
     Args (beyond :class:`estimators.base.Estimator`):
@@ -93,38 +92,43 @@ class DualEKF(_DualBase):
         Gphi = G[:, :, idx] * th_est[:, None, :]                                    # (B, nx, k)
         D_pred = F @ Dp + Gphi if self.recurrent else Gphi
         Hp = Hx @ D_pred + Ht_phi                                                   # d z_hat / d phi
-        Hxt = np.swapaxes(Hx, -1, -2)
-        C = P_pred @ Hxt
+        C = P_pred @ T(Hx)
         S = Hx @ C + self.R
         y = z - z_hat
+        noise = S if self.param_innovation == "state" else self.R
+        if run_p:
+            Cp = Pphi_pred @ T(Hp)
+            Sp = Hp @ Cp + noise
         x_new, _, nis, K, b1 = self._condition(x_pred, P_pred, y, S, C, observed)
-        IKH = np.eye(m.nx) - K @ Hx
-        P_new = IKH @ P_pred @ np.swapaxes(IKH, -1, -2) + K @ self.R @ np.swapaxes(K, -1, -2)
-        P_new, b2 = self._repair(P_new)
+        joint = run_p and self.cross and self.param_innovation == "state"
+        if joint:   # NIS against the joint predictive covariance (Sp = S + H_p Pphi^- H_p^T)
+            nis = np.where(param_on, joint_nis(y, Sp, observed), nis)
+        dof = observed.sum(axis=1)
+        accepted = self._gate(nis, dof)
+        used = observed
+        if not accepted.all():   # a rejected measurement is treated as missing (prediction only)
+            used = observed & accepted[:, None]
+            x_new, _, _, K, b1b = self._condition(x_pred, P_pred, y, S, C, used)
+            b1 = b1 | b1b
+        P_new, b2 = self._repair(joseph_update(P_pred, K, Hx, self.R))
         broken |= b1 | b2
         D_new = D_pred - K @ Hp
         # 3. parameter EKF on the same innovation
         if run_p:
-            noise = S if self.param_innovation == "state" else self.R
-            Cp = Pphi_pred @ np.swapaxes(Hp, -1, -2)
-            Sp = Hp @ Cp + noise
-            phi_new, _, nis_p, Kp, b3 = self._condition(phi, Pphi_pred, y, Sp, Cp, observed)
-            IKH = np.eye(self.k) - Kp @ Hp
-            Pphi_new = IKH @ Pphi_pred @ np.swapaxes(IKH, -1, -2) + Kp @ noise @ np.swapaxes(Kp, -1, -2)
-            Pphi_new, b4 = self._repair(Pphi_new)
+            phi_new, _, _, Kp, b3 = self._condition(phi, Pphi_pred, y, Sp, Cp, used)
+            Pphi_new, b4 = self._repair(joseph_update(Pphi_pred, Kp, Hp, noise))
             on = param_on & ~(b3 | b4)
             phi_new = np.where(on[:, None], self._clip_phi(phi_new), phi)
             if self.cross:
                 # re-anchor the conditional state mean at the updated parameter mean
                 x_new = x_new + ((phi_new - phi)[:, None, :] * D_new).sum(-1)
-                if self.param_innovation == "state":
-                    nis = np.where(on, nis_p, nis)     # NIS against the joint predictive covariance
             self.phi = phi_new
             self.Pphi = np.where(on[:, None, None], symmetrize(Pphi_new), Pphi)
             broken |= b3 | b4
         if self.recurrent:
             self.D = D_new if not self.cross else np.where(param_on[:, None, None], D_new, 0.0)
         self.x, self.P = x_new, P_new
+        self._marg = None
         if broken.any():
             self.x = np.where(broken[:, None], np.nan, self.x)
-        return nis, observed.sum(axis=1), np.full(B, np.nan)
+        return nis, dof, np.full(B, np.nan), accepted

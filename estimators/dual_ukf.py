@@ -78,96 +78,13 @@ from typing import ClassVar
 
 import numpy as np
 
-from .base import mask_missing
-from .gaussian import GaussianEstimator, sigma_weights, symmetrize, unscented_transform, cross_covariance
-
-def _T(a: np.ndarray) -> np.ndarray:
-    return np.swapaxes(a, -1, -2)
-
-
-def random_walk_regression(D: np.ndarray, Pphi: np.ndarray, Pphi_pred: np.ndarray, qp: np.ndarray):
-    """Conditional state belief given the *random-walked* parameters ``phi^- = phi + w``, ``w ~ N(0, diag(qp))``.
-
-    With ``E[x | phi] = x + D (phi - phi_mean)`` and ``Cov(x | phi) = P``, the regression of ``x`` on
-    ``phi^-`` is ``D' = D Pphi (Pphi^-)^-1`` and the conditional covariance grows by
-    ``D' diag(qp) D^T``. ``D (B, nx, k)``, ``Pphi, Pphi_pred (B, k, k)``, ``qp (B, k)``.
-    Returns ``(D' (B, nx, k), dP (B, nx, nx))``.
-    """
-    Dp = _T(np.linalg.solve(Pphi_pred, Pphi @ _T(D)))
-    return Dp, symmetrize((Dp * qp[:, None, :]) @ _T(D))
+from .dual import DualFilterBase, joint_nis
+from .gaussian import cross_covariance, sigma_weights, unscented_transform
+from .linalg import T as _T
+from .linalg import symmetrize
 
 
-def joint_nis(y: np.ndarray, S_joint: np.ndarray, observed: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """``y' S_joint^-1 y (B,)`` over the observed channels (``fallback`` where ``S_joint`` is singular or not finite).
-
-    ``y (B, m)`` the state filter's innovation, ``S_joint (B, m, m)`` its joint predictive covariance
-    ``S_x + H_p Pphi^- H_p^T``.
-    """
-    ok = np.isfinite(S_joint).all((1, 2)) & np.isfinite(y).all(1)
-    if not ok.any():
-        return fallback
-    ym, Sm, _ = mask_missing(np.where(ok[:, None], y, 0.0), np.where(ok[:, None, None], S_joint, np.eye(y.shape[1])),
-                             np.zeros(y.shape + (1,)), observed)
-    try:
-        w = np.linalg.solve(Sm, ym[..., None])[..., 0]
-    except np.linalg.LinAlgError:
-        return fallback
-    return np.where(ok, np.einsum("bi,bi->b", ym, w), fallback)
-
-
-class _DualBase(GaussianEstimator):
-    """Belief ``(x, P | phi)``, ``D = dx/dphi``, ``(phi, Pphi)`` shared by the dual UKF and dual EKF.
-
-    ``_belief`` reports the marginal state covariance ``P + D Pphi D^T`` when the cross covariance is
-    kept; restoring a belief (``_set_belief``) sets ``D = 0`` with that marginal ``P`` (a valid joint
-    belief without cross covariance).
-    """
-
-    def _init_dual_options(self, param_innovation: str, recurrent: bool, cross_covariance) -> None:
-        if param_innovation not in ("state", "measurement"):
-            raise ValueError(f"param_innovation must be 'state' or 'measurement', got {param_innovation!r}")
-        self.param_innovation = param_innovation
-        self.recurrent = bool(recurrent)
-        if cross_covariance is None:
-            cross_covariance = self.recurrent
-        if cross_covariance and not self.recurrent:
-            raise ValueError("cross_covariance=True needs the recurrent sensitivity (recurrent=True), "
-                             f"got recurrent={recurrent!r}")
-        self.cross = bool(cross_covariance)
-
-    def _init_belief(self, x, P, phi, Pphi) -> None:
-        super()._init_belief(x, P, phi, Pphi)
-        self.D = np.zeros((self.B, self.model.nx, self.k))   # d x_post / d phi (recurrent sensitivity)
-
-    def _belief(self):
-        if not self.cross:
-            return self.x, self.P, self.phi, self.Pphi
-        return self.x, symmetrize(self.P + self.D @ self.Pphi @ _T(self.D)), self.phi, self.Pphi
-
-    def _set_belief(self, x, P, phi, Pphi, where) -> None:
-        super()._set_belief(x, P, phi, Pphi, where)
-        self.D[np.asarray(where, bool)] = 0.0
-
-    def _prepare(self, param_on):
-        """Start of a step: absorb ``D Pphi D^T`` into ``P`` where the parameter filter is off; the random walk.
-
-        Returns ``(P', D', Pphi^-)``: the conditional state belief given ``phi^-`` and the predicted
-        parameter covariance (``Pphi`` where the parameter filter is off).
-        """
-        off = ~param_on
-        if self.cross and off.any() and np.any(self.D[off] != 0):
-            marg = self.P + self.D @ self.Pphi @ _T(self.D)
-            self.P = np.where(off[:, None, None], symmetrize(marg), self.P)
-            self.D = np.where(off[:, None, None], 0.0, self.D)
-        qp = np.where(param_on[:, None], self._qp, 0.0)
-        Pphi_pred = self.Pphi + qp[:, :, None] * np.eye(self.k)
-        if not self.cross:
-            return self.P, self.D, Pphi_pred
-        Dp, dP = random_walk_regression(self.D, self.Pphi, Pphi_pred, qp)
-        return self.P + dP, Dp, Pphi_pred
-
-
-class DualUKF(_DualBase):
+class DualUKF(DualFilterBase):
     """Dual UKF: a state UKF and a parameter UKF (Algorithm 2, corrected; see the module docstring).
 
     Args (beyond :class:`estimators.base.Estimator`):
@@ -207,7 +124,7 @@ class DualUKF(_DualBase):
 
     def _dual_step(self, m, B, u, z, observed, param_on):
         wx, wp = self.wx, self.wp
-        Sx, Sp = wx.num, wp.num
+        Sx = wx.num
         run_p = bool(param_on.any())
         x_prev = self.x
         # 1. parameter prediction (and the conditional state belief given the random-walked parameters)
@@ -228,7 +145,7 @@ class DualUKF(_DualBase):
             if self.recurrent:     # the previous state each parameter sigma point would have produced
                 xs_p = x_prev[:, None, :] + dphi @ _T(Dp)
             else:                  # Algorithm 2: the previous state mean for every point
-                xs_p = np.broadcast_to(x_prev[:, None, :], (B, Sp, m.nx))
+                xs_p = np.broadcast_to(x_prev[:, None, :], (B, wp.num, m.nx))
             X = np.concatenate([sx, xs_p], axis=1)
             TH = np.concatenate([np.broadcast_to(theta[:, None, :], (B, Sx, m.ntheta)), th_p], axis=1)
             Xn = m.step(X, ub, TH)
@@ -247,14 +164,27 @@ class DualUKF(_DualBase):
             zs = m.measure(sf, ub, theta[:, None, :])
         zhat, S = unscented_transform(zs, wx, self.R)
         C = cross_covariance(sf, x_pred, zs, zhat, wx)
-        x_new, P_new, nis, Ks, b3 = self._condition(x_pred, P_pred, z - zhat, S, C, observed)
+        y = z - zhat
+        x_new, P_new, nis, Ks, b3 = self._condition(x_pred, P_pred, y, S, C, observed)
+        joint = run_p and self.cross and self.param_innovation == "state"
+        if run_p:
+            zhat_p, Spz = unscented_transform(zpp, wp, S if self.param_innovation == "state" else self.R)
+            if joint:      # NIS against the joint predictive covariance S_x + H_p Pphi^- H_p^T
+                nis = np.where(param_on, joint_nis(y, Spz, observed), nis)
+        # outlier gate: a rejected measurement is treated as missing (prediction only)
+        dof = observed.sum(axis=1)
+        accepted = self._gate(nis, dof)
+        used = observed
+        if not accepted.all():
+            used = observed & accepted[:, None]
+            x_new, P_new, _, Ks, b4 = self._condition(x_pred, P_pred, y, S, C, used)
+            b3 = b3 | b4
         P_new = symmetrize(P_new)    # a non-PD P is repaired (and counted) at the next sigma-point draw
         broken |= b3
         # 3. parameter update
         if run_p:
-            zhat_p, Spz = unscented_transform(zpp, wp, S if self.param_innovation == "state" else self.R)
             Cp = cross_covariance(sp, phi, zpp, zhat_p, wp)
-            phi_new, Pphi_new, _, _, b5 = self._condition(phi, Pphi_pred, z - zhat_p, Spz, Cp, observed)
+            phi_new, Pphi_new, _, _, b5 = self._condition(phi, Pphi_pred, z - zhat_p, Spz, Cp, used)
             Pphi_new = symmetrize(Pphi_new)
             broken_p |= b5
             on = param_on & ~broken_p
@@ -268,16 +198,16 @@ class DualUKF(_DualBase):
                 Cz_ = _T(zpp - zpp[:, :1]) @ Wd
                 D = _T(np.linalg.solve(Pphi_pred, _T(Cx_ - Ks @ Cz_)))
                 ok = on & np.isfinite(D).all((1, 2))
-                self.D = np.where(ok[:, None, None], D, self.D)
+                D = np.where(ok[:, None, None], D, self.D)
                 if self.cross:
                     # re-anchor the conditional state mean at the updated parameter mean
-                    x_new = np.where(ok[:, None], x_new + ((phi_new - phi)[:, None, :] * self.D).sum(-1), x_new)
-                    if self.param_innovation == "state":   # NIS against the joint predictive covariance
-                        nis = np.where(on, joint_nis(z - zhat, Spz, observed, nis), nis)
+                    x_new = np.where(ok[:, None], x_new + ((phi_new - phi)[:, None, :] * D).sum(-1), x_new)
+                self.D = D
             self.phi = phi_new
             self.Pphi = np.where(on[:, None, None], Pphi_new, Pphi)
             broken |= broken_p
         self.x, self.P = x_new, P_new
+        self._marg = None
         if broken.any():     # hand non-finite runs to the base class: it restores them and flags divergence
             self.x = np.where(broken[:, None], np.nan, self.x)
-        return nis, observed.sum(axis=1), np.full(B, np.nan)
+        return nis, dof, np.full(B, np.nan), accepted

@@ -23,8 +23,9 @@ Conventions (filterpy's, so filterpy is the oracle of the tests):
   uses ``P - K S K^T`` as filterpy's UKF does.
 
 Missing measurement channels: every ``*_condition_on`` takes ``observed (B, nz)``
-(bool) and conditions on the observed channels only (:func:`estimators.base.mask_missing`).
-The returned ``nis (B,)`` is ``y' S^-1 y`` over the observed channels.
+(bool) and conditions on the observed channels only (:func:`estimators.linalg.mask_missing`).
+The returned ``nis (B,)`` is ``y' S^-1 y`` over the observed channels. The linear algebra of the
+updates (gain, Joseph form, repairs) lives in :mod:`estimators.linalg`.
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ from typing import Callable, ClassVar, NamedTuple
 import numpy as np
 from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 
-from .base import Estimator, mask_missing, repair_covariance, symmetrize
+from .base import Estimator
+from .linalg import T, joseph_update, kalman_condition, mask_missing, repair_covariance, sane, solve_gain, symmetrize
 
 SIGMA_KINDS = ("merwe", "julier")
 
@@ -144,32 +146,6 @@ def ukf_innovation(x: np.ndarray, sigmas: np.ndarray, hx: Callable[[np.ndarray],
     return zp, S, cross_covariance(sigmas, x, sz, zp, w)
 
 
-def kalman_condition(x: np.ndarray, P: np.ndarray, y: np.ndarray, S: np.ndarray, C: np.ndarray,
-                     observed: np.ndarray):
-    """Generic Gaussian update ``x + K y``, ``P - K S K^T`` with ``K = C S^-1`` on the observed channels.
-
-    ``x (B, n)``, ``P (B, n, n)``, ``y (B, m)`` innovation, ``S (B, m, m)``, ``C (B, n, m)``,
-    ``observed (B, m)`` bool. Returns ``(x_post, P_post, nis (B,), K (B, n, m))``.
-    """
-    y, S, C = mask_missing(y, S, C, observed)
-    K, nis = solve_gain(y, S, C)
-    xn = x + (K @ y[..., None])[..., 0]
-    Pn = P - K @ S @ np.swapaxes(K, -1, -2)
-    return xn, Pn, nis, K
-
-
-def solve_gain(y: np.ndarray, S: np.ndarray, C: np.ndarray):
-    """Gain ``K = C S^-1 (B, n, m)`` and NIS ``y' S^-1 y (B,)`` from ONE batched solve ``S [K^T, w] = [C^T, y]``.
-
-    (One LAPACK call instead of a Cholesky and three triangular solves: the per-step cost at small
-    ``B`` is dominated by call overhead.) Raises ``LinAlgError`` for a singular ``S``.
-    """
-    n = C.shape[-2]
-    X = np.linalg.solve(S, np.concatenate([np.swapaxes(C, -1, -2), y[..., None]], axis=-1))
-    nis = (y[:, None, :] @ X[..., n:])[:, 0, 0]
-    return np.swapaxes(X[..., :n], -1, -2), nis
-
-
 def ukf_condition_on(x: np.ndarray, P: np.ndarray, sigmas: np.ndarray, hx: Callable[[np.ndarray], np.ndarray],
                      z: np.ndarray, R: np.ndarray, observed: np.ndarray, w: SigmaWeights):
     """UKF update on ``z (B, m)`` (missing channels: ``observed`` False).
@@ -201,48 +177,50 @@ def ekf_condition_on(x: np.ndarray, P: np.ndarray, z: np.ndarray, z_hat: np.ndar
     y, Sm, Cm = mask_missing(z - z_hat, S, C, observed)
     K, nis = solve_gain(y, Sm, Cm)
     xn = x + (K @ y[..., None])[..., 0]
-    IKH = np.eye(x.shape[-1]) - K @ H
-    Pn = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ R @ np.swapaxes(K, -1, -2)
-    return xn, symmetrize(Pn), nis, K, S
+    return xn, joseph_update(P, K, H, R), nis, K, S
 
 
 # --------------------------------------------------------------------------- shared estimator plumbing
-def _sane(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Replace non-finite matrices of ``P (B, n, n)`` by the identity; returns ``(P, broken (B,))``."""
-    broken = ~np.isfinite(P).all(axis=(-2, -1))
-    if broken.any():
-        P = np.where(broken[:, None, None], np.eye(P.shape[-1]), P)
-    return P, broken
-
-
 class GaussianEstimator(Estimator):
     """Belief storage and robustness shared by the dual / joint EKF and UKF estimators.
 
     Holds ``x (B, nx)``, ``P (B, nx, nx)``, ``phi (B, k)``, ``Pphi (B, k, k)``
     (log-space parameters). Subclasses implement ``_step``. Log-parameters are
     clipped to ``phi0 +- log(max_param_ratio)`` (a factor 1e4 around the prior by
-    default): a guard against absurd data, never active in normal operation.
+    default): a guard against absurd data, never active in normal operation (the
+    health monitor flags a parameter long before, see :mod:`estimators.health`).
     """
 
     max_param_ratio: ClassVar[float] = 1e4
 
-    def _init_belief(self, x, P, phi, Pphi) -> None:
-        self.x, self.P = x.copy(), symmetrize(P)
-        self.phi, self.Pphi = phi.copy(), symmetrize(Pphi)
+    def _init_belief(self, x, P, phi, Pphi, rows) -> None:
         lim = np.log(self.max_param_ratio)
-        self._phi_lo, self._phi_hi = phi - lim, phi + lim
+        if rows.all() or not hasattr(self, "x"):
+            self.x, self.P, self.phi, self.Pphi = x.copy(), symmetrize(P), phi.copy(), symmetrize(Pphi)
+            self._phi_lo, self._phi_hi = phi - lim, phi + lim
+            return
+        r1, r2 = rows[:, None], rows[:, None, None]
+        self.x = np.where(r1, x, self.x)
+        self.P = np.where(r2, symmetrize(P), self.P)
+        self.phi = np.where(r1, phi, self.phi)
+        self.Pphi = np.where(r2, symmetrize(Pphi), self.Pphi)
+        self._phi_lo = np.where(r1, phi - lim, self._phi_lo)
+        self._phi_hi = np.where(r1, phi + lim, self._phi_hi)
 
     def _belief(self):
         return self.x, self.P, self.phi, self.Pphi
 
-    def _set_belief(self, x, P, phi, Pphi, where) -> None:
+    def _set_belief(self, x, P, phi, Pphi, *, where) -> None:
         w = np.asarray(where, dtype=bool)
-        self.x[w], self.P[w], self.phi[w], self.Pphi[w] = x[w], P[w], phi[w], Pphi[w]
+        self.x = np.where(w[:, None], x, self.x)
+        self.P = np.where(w[:, None, None], P, self.P)
+        self.phi = np.where(w[:, None], phi, self.phi)
+        self.Pphi = np.where(w[:, None, None], Pphi, self.Pphi)
 
     # -- helpers for subclasses -------------------------------------------------
     def _repair(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Make ``P`` finite-symmetric-PD for a Cholesky; counts repairs; ``broken (B,)`` marks non-finite input."""
-        P, broken = _sane(P)
+        P, broken = sane(P)
         P, repaired = repair_covariance(P)
         self._count_repairs(repaired & ~broken)
         return P, broken
@@ -260,7 +238,9 @@ class GaussianEstimator(Estimator):
             return sigma_points(x, P, w), P, broken
 
     def _condition(self, x, P, y, S, C, observed):
-        """``kalman_condition`` that survives a non-PD ``S`` (repaired and counted)."""
+        """``kalman_condition`` that survives a non-PD ``S`` (repaired and counted).
+
+        Returns ``(x_post, P_post, nis, K, broken)``."""
         try:
             return kalman_condition(x, P, y, S, C, observed) + (np.zeros(self.B, dtype=bool),)
         except np.linalg.LinAlgError:
@@ -268,3 +248,16 @@ class GaussianEstimator(Estimator):
             y = np.nan_to_num(y)
             C = np.nan_to_num(C)
             return kalman_condition(x, P, y, S, C, observed) + (broken,)
+
+    def _gated_condition(self, x, P, y, S, C, observed):
+        """:meth:`_condition` with the outlier gate: a run whose NIS fails the gate is conditioned on nothing
+        (prediction only). Returns ``(x_post, P_post, nis, K, broken, accepted, observed_used)``; ``nis`` is
+        that of the measurement, rejected or not."""
+        xn, Pn, nis, K, broken = self._condition(x, P, y, S, C, observed)
+        dof = observed.sum(axis=1)
+        accepted = self._gate(nis, dof)
+        if accepted.all():
+            return xn, Pn, nis, K, broken, accepted, observed
+        used = observed & accepted[:, None]
+        xn, Pn, _, K, b2 = self._condition(x, P, y, S, C, used)
+        return xn, Pn, nis, K, broken | b2, accepted, used

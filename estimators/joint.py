@@ -21,9 +21,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from .gaussian import GaussianEstimator, cross_covariance, sigma_weights, symmetrize, unscented_transform
+from .gaussian import GaussianEstimator, cross_covariance, sigma_weights, unscented_transform
+from .linalg import T, joseph_update
 
-#: tuned parameter random walk (relative std per sqrt(second)) and its decay time (s)
+#: variance standing in for a frozen (switched-off) parameter block
 _FROZEN_VAR = 1e-30
 
 
@@ -34,29 +35,31 @@ class _Joint(GaussianEstimator):
         super().__init__(model, estimate, known, **kwargs)
         self.n = self.model.nx + self.k
 
-    def _init_belief(self, x, P, phi, Pphi) -> None:
-        super()._init_belief(x, P, phi, Pphi)
+    def _init_belief(self, x, P, phi, Pphi, rows) -> None:
+        super()._init_belief(x, P, phi, Pphi, rows)
         nx = self.model.nx
-        self.Pa = np.zeros((self.B, self.n, self.n))
-        self.Pa[:, :nx, :nx] = self.P
-        self.Pa[:, nx:, nx:] = self.Pphi
+        Pa = np.zeros((self.B, self.n, self.n))
+        Pa[:, :nx, :nx] = self.P
+        Pa[:, nx:, nx:] = self.Pphi
+        self.Pa = Pa if rows.all() or not hasattr(self, "Pa") else np.where(rows[:, None, None], Pa, self.Pa)
 
     def _sync(self) -> None:
         nx = self.model.nx
-        self.P = self.Pa[:, :nx, :nx].copy()
-        self.Pphi = self.Pa[:, nx:, nx:].copy()
+        self.P = self.Pa[:, :nx, :nx]
+        self.Pphi = self.Pa[:, nx:, nx:]
 
     def _snapshot(self):
-        return super()._snapshot() + (self.Pa.copy(),)
+        return self.x, self.P, self.phi, self.Pphi, self.Pa
 
     def _set_belief(self, x, P, phi, Pphi, Pa=None, *, where) -> None:
-        super()._set_belief(x, P, phi, Pphi, where)
+        super()._set_belief(x, P, phi, Pphi, where=where)
         w = np.asarray(where, bool)
         if Pa is None:           # restore from blocks only: cross terms dropped
             nx = self.model.nx
             Pa = np.zeros_like(self.Pa)
             Pa[:, :nx, :nx], Pa[:, nx:, nx:] = P, Pphi
-        self.Pa[w] = Pa[w]
+        self.Pa = np.where(w[:, None, None], Pa, self.Pa)
+        self._sync()
 
     def _augmented_prior(self, param_on):
         """``(a (B, n), Pa (B, n, n), Qa (B, n, n))`` for this step (frozen runs decoupled)."""
@@ -113,16 +116,14 @@ class JointEKF(_Joint):
         Fa[:, :nx, nx:] = G[:, :, idx] * th[:, None, :]
         Fa[:, nx:, nx:] = np.eye(self.k)
         a_pred = np.concatenate([x_pred, a[:, nx:]], axis=1)
-        P_pred, broken = self._repair(Fa @ Pa @ np.swapaxes(Fa, -1, -2) + Qa)
+        P_pred, broken = self._repair(Fa @ Pa @ T(Fa) + Qa)
         z_hat, Hx, Ht = m.measure_jac(x_pred, u, theta)
         H = np.concatenate([Hx, Ht[:, :, idx] * th[:, None, :]], axis=2)           # (B, nz, n)
-        C = P_pred @ np.swapaxes(H, -1, -2)
+        C = P_pred @ T(H)
         S = H @ C + self.R
-        a_new, _, nis, K, b1 = self._condition(a_pred, P_pred, z - z_hat, S, C, observed)
-        IKH = np.eye(self.n) - K @ H
-        Pa_new = IKH @ P_pred @ np.swapaxes(IKH, -1, -2) + K @ self.R @ np.swapaxes(K, -1, -2)
-        self._finish(a_new, symmetrize(Pa_new), param_on, broken | b1)
-        return nis, observed.sum(axis=1), np.full(self.B, np.nan)
+        a_new, _, nis, K, b1, accepted, _ = self._gated_condition(a_pred, P_pred, z - z_hat, S, C, observed)
+        self._finish(a_new, joseph_update(P_pred, K, H, self.R), param_on, broken | b1)
+        return nis, observed.sum(axis=1), np.full(self.B, np.nan), accepted
 
 
 class JointUKF(_Joint):
@@ -152,6 +153,6 @@ class JointUKF(_Joint):
         zs = m.measure(sf[:, :, :nx], ub, self.full_theta(sf[:, :, nx:]))
         zhat, S = unscented_transform(zs, self.w, self.R)
         C = cross_covariance(sf, a_pred, zs, zhat, self.w)
-        a_new, Pa_new, nis, _, b1 = self._condition(a_pred, P_pred, z - zhat, S, C, observed)
+        a_new, Pa_new, nis, _, b1, accepted, _ = self._gated_condition(a_pred, P_pred, z - zhat, S, C, observed)
         self._finish(a_new, Pa_new, param_on, broken | b0 | b1)
-        return nis, observed.sum(axis=1), np.full(self.B, np.nan)
+        return nis, observed.sum(axis=1), np.full(self.B, np.nan), accepted

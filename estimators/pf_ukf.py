@@ -21,9 +21,9 @@ r"""Liu-West particle filter for the parameters + UKF for the state (the paper's
    The shared ``S`` and ``K`` are exact when the state covariance does not depend
    on the parameters (full-state sensor) and an approximation otherwise.
 3. **Resampling + Liu-West kernel** when the effective sample size drops below
-   ``resample_threshold * M``: indices from batched systematic resampling
-   (default; ``"stratified"``, ``"residual"``, ``"multinomial"`` use filterpy per
-   run), then each resampled particle moves to its shrunk kernel location
+   ``resample_threshold * M``: indices from batched resampling (``"systematic"``,
+   default; ``"stratified"``, ``"residual"``, ``"multinomial"``), every run drawing
+   its uniforms from its own stream (:mod:`vehicle_env.streams`), then each resampled particle moves to its shrunk kernel location
    ``m_i = a phi_i + (1 - a) phi_bar`` plus a draw from ``N(0, h^2 V)`` with
    ``V`` the weighted particle covariance, ``a = (3 delta - 1) / (2 delta)``,
    ``h^2 = 1 - a^2`` (Liu & West 2001): the kernel mixture keeps the mean and
@@ -54,14 +54,12 @@ from __future__ import annotations
 from typing import ClassVar, Mapping
 
 import numpy as np
-from filterpy.monte_carlo import multinomial_resample, residual_resample, stratified_resample
 
-from .base import Estimator, repair_covariance, symmetrize
-from .gaussian import kalman_condition, sigma_weights, ukf_innovation, ukf_predict
+from .base import Estimator
+from .gaussian import sigma_weights, ukf_innovation, ukf_predict
+from .linalg import kalman_condition, repair_covariance, symmetrize
 
 RESAMPLERS = ("systematic", "stratified", "residual", "multinomial")
-_FILTERPY = {"stratified": stratified_resample, "residual": residual_resample,
-             "multinomial": multinomial_resample}
 
 
 def liu_west_shrinkage(delta: float) -> tuple[float, float]:
@@ -72,41 +70,94 @@ def liu_west_shrinkage(delta: float) -> tuple[float, float]:
     return a, 1.0 - a * a
 
 
+def _count_below(c: np.ndarray, pos: np.ndarray, strict: bool) -> np.ndarray:
+    """Per row, for each of the ascending ``pos (B, M)``: the number of entries of the ascending ``c (B, N)``
+    that are ``<= pos`` (``strict=False``) or ``< pos`` (``strict=True``). One stable merge sort, no loop."""
+    B, N = c.shape
+    M = pos.shape[1]
+    # stable sort: on ties the first block comes first; c first counts c <= pos, pos first counts c < pos
+    merged = np.concatenate([pos, c], axis=1) if strict else np.concatenate([c, pos], axis=1)
+    order = np.argsort(merged, axis=1, kind="stable")
+    is_c = order >= M if strict else order < N
+    n_c_before = np.cumsum(is_c, axis=1)
+    return n_c_before[~is_c].reshape(B, M)
+
+
 def systematic_resample(weights: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """Batched systematic resampling, identical to filterpy's ``systematic_resample`` per row.
 
-    Args:
-        weights: ``(B, M)`` normalised weights (each row sums to one).
-        offsets: ``(B,)`` uniform draws in ``[0, 1)``: filterpy's single ``random()`` per call.
-
-    Returns:
-        ``(B, M)`` int indices: ``idx[b, i]`` is the first ``j`` with ``cumsum(w[b])[j] > (U_b + i) / M``.
-        Computed with one stable merge sort of positions into the cumulative sums (no loop over runs).
+    ``weights (B, M)`` normalised, ``offsets (B,)`` uniforms in ``[0, 1)`` (filterpy's single ``random()``).
+    Returns ``(B, M)`` indices: ``idx[b, i]`` is the first ``j`` with ``cumsum(w[b])[j] > (U_b + i) / M``.
     """
     w = np.asarray(weights, dtype=float)
     B, M = w.shape
-    c = np.cumsum(w, axis=1)
     pos = (np.asarray(offsets, dtype=float).reshape(B, 1) + np.arange(M)) / M
-    merged = np.concatenate([c, pos], axis=1)
-    order = np.argsort(merged, axis=1, kind="stable")      # ties: cumsum entries first (they come first)
-    is_c = order < M
-    n_c_before = np.cumsum(is_c, axis=1)                    # cumsum entries <= each merged element
-    counts = n_c_before[~is_c].reshape(B, M)                # positions appear in ascending (= original) order
-    return np.minimum(counts, M - 1)
+    return np.minimum(_count_below(np.cumsum(w, axis=1), pos, strict=False), M - 1)
 
 
-def resample_indices(weights: np.ndarray, method: str, rng: np.random.Generator) -> np.ndarray:
-    """Resampling indices ``(B, M)`` for normalised ``weights (B, M)`` with ``method`` in :data:`RESAMPLERS`.
+def stratified_resample(weights: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+    """Batched stratified resampling, identical to filterpy's ``stratified_resample`` per row given its
+    ``random(M)`` draws ``uniforms (B, M)``: ``idx[b, i]`` = first ``j`` with ``cumsum(w[b])[j] > (U_bi + i) / M``."""
+    w = np.asarray(weights, dtype=float)
+    B, M = w.shape
+    pos = (np.asarray(uniforms, dtype=float) + np.arange(M)) / M
+    return np.minimum(_count_below(np.cumsum(w, axis=1), pos, strict=False), M - 1)
 
-    ``"systematic"`` is batched (:func:`systematic_resample`, offsets from ``rng``); the other
-    methods call filterpy's function once per run (they draw from NumPy's global generator).
+
+def multinomial_resample(weights: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+    """Batched multinomial resampling, identical to filterpy's ``multinomial_resample`` per row given its
+    ``random(M)`` draws ``uniforms (B, M)`` (``searchsorted(cumsum(w), u)`` with the last sum set to 1)."""
+    w = np.asarray(weights, dtype=float)
+    B, M = w.shape
+    c = np.cumsum(w, axis=1)
+    c[:, -1] = 1.0
+    u = np.asarray(uniforms, dtype=float)
+    order = np.argsort(u, axis=1, kind="stable")
+    us = np.take_along_axis(u, order, axis=1)
+    idx_sorted = _count_below(c, us, strict=True)          # searchsorted side="left": number of c < u
+    idx = np.empty_like(idx_sorted)
+    np.put_along_axis(idx, order, idx_sorted, axis=1)
+    return np.minimum(idx, M - 1)
+
+
+def residual_resample(weights: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+    """Batched residual resampling (Liu & Chen 1998): ``floor(M w_i)`` copies of each particle, the remaining
+    ``R = M - sum floor(M w)`` drawn multinomially from the residuals ``M w - floor(M w)``.
+
+    ``uniforms (B, M)``: the first ``R_b`` of row ``b`` are used. Note: filterpy's ``residual_resample``
+    computes the residuals as ``w - floor(M w)`` (filterpy issue #290), which is wrong whenever a weight
+    exceeds ``1/M``; this is the textbook form.
     """
+    w = np.asarray(weights, dtype=float)
+    B, M = w.shape
+    copies = np.floor(M * w).astype(np.int64)
+    n_det = copies.sum(axis=1)                                   # (B,) deterministic part
+    # deterministic part: particle j repeated copies[j] times, in order
+    ends = np.cumsum(copies, axis=1)
+    slot = np.arange(M)
+    det_idx = _count_below(ends.astype(float), slot[None, :].astype(float) + np.zeros((B, 1)), strict=False)
+    resid = M * w - copies
+    tot = resid.sum(axis=1, keepdims=True)
+    resid = np.where(tot > 0, resid / np.where(tot > 0, tot, 1.0), 1.0 / M)
+    rnd_idx = multinomial_resample(resid, uniforms)
+    # slots beyond the deterministic copies take the random draws (the first R_b uniforms of each row)
+    k = slot[None, :] - n_det[:, None]
+    take = np.take_along_axis(rnd_idx, np.clip(k, 0, M - 1), axis=1)
+    return np.where(slot[None, :] < n_det[:, None], np.minimum(det_idx, M - 1), take)
+
+
+def resample_indices(weights: np.ndarray, method: str, uniforms: np.ndarray) -> np.ndarray:
+    """Resampling indices ``(B, M)`` for normalised ``weights (B, M)`` with ``method`` in :data:`RESAMPLERS`;
+    ``uniforms (B, M)`` are the runs' own draws (``"systematic"`` uses the first of each row)."""
     if method == "systematic":
-        return systematic_resample(weights, rng.random(weights.shape[0]))
-    if method not in _FILTERPY:
-        raise ValueError(f"unknown resampling method {method!r}; valid methods are {list(RESAMPLERS)}")
-    fn = _FILTERPY[method]
-    return np.stack([np.asarray(fn(wb), dtype=int) for wb in weights])
+        return systematic_resample(weights, uniforms[:, 0])
+    if method == "stratified":
+        return stratified_resample(weights, uniforms)
+    if method == "multinomial":
+        return multinomial_resample(weights, uniforms)
+    if method == "residual":
+        return residual_resample(weights, uniforms)
+    raise ValueError(f"unknown resampling method {method!r}; valid methods are {list(RESAMPLERS)}")
 
 
 def weighted_mean_cov(phi: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -153,17 +204,19 @@ class LiuWestPFUKF(Estimator):
             raise ValueError(f"min_rel_spread must be finite and >= 0, got {min_rel_spread!r}")
         self.min_rel_spread = float(min_rel_spread)
         self.sw = sigma_weights(self.model.nx, sigma_kind, alpha, beta, kappa)
-        self.resamples = np.zeros(self.B, dtype=int)
 
     # ------------------------------------------------------------------ belief
-    def _init_belief(self, x, P, phi, Pphi) -> None:
-        B, M, k = self.B, self.M, self.k
-        self.x, self.P = x.copy(), P.copy()
+    def _init_belief(self, x, P, phi, Pphi, rows) -> None:
+        B, M, k, nx = self.B, self.M, self.k, self.model.nx
         L = np.linalg.cholesky(Pphi)
-        self.particles = phi[:, None, :] + self.rng.standard_normal((B, M, k)) @ np.swapaxes(L, 1, 2)
-        self.logw = np.full((B, M), -np.log(M))
-        self.xs = np.broadcast_to(x[:, None, :], (B, M, self.model.nx)).copy()
-        self.resamples = np.zeros(B, dtype=int)
+        draws = self.streams.normal(M * k, rows).reshape(B, M, k)
+        particles = phi[:, None, :] + draws @ np.swapaxes(L, 1, 2)
+        logw = np.full((B, M), -np.log(M))
+        xs = np.broadcast_to(x[:, None, :], (B, M, nx))
+        if rows.all() or not hasattr(self, "particles"):
+            self.x, self.P, self.particles, self.logw, self.xs = x.copy(), P.copy(), particles, logw, xs.copy()
+        else:
+            self._set_belief(x, P, particles, logw, xs, where=rows)
         self._cache = None
 
     @property
@@ -171,21 +224,29 @@ class LiuWestPFUKF(Estimator):
         """Normalised particle weights ``(B, M)``."""
         return np.exp(self.logw)
 
+    def _ess(self) -> np.ndarray:
+        w = self.weights
+        return 1.0 / np.sum(w * w, axis=1)
+
     def _belief(self):
         if self._cache is None:
             self._cache = weighted_mean_cov(self.particles, self.weights)
         return (self.x, self.P) + self._cache
 
     def _snapshot(self):
-        return (self.x.copy(), self.P.copy(), self.particles.copy(), self.logw.copy(), self.xs.copy())
+        return self.x, self.P, self.particles, self.logw, self.xs
 
-    def _set_belief(self, x, P, particles, logw, xs, where) -> None:
-        w3 = where[:, None, None]
-        self.x = np.where(where[:, None], x, self.x)
-        self.P = np.where(w3, P, self.P)
-        self.particles = np.where(w3, particles, self.particles)
-        self.logw = np.where(where[:, None], logw, self.logw)
-        self.xs = np.where(w3, xs, self.xs)
+    def _belief_finite(self, nis) -> np.ndarray:
+        return np.isfinite(self.x.sum(1) + self.P.sum((1, 2)) + self.particles.sum((1, 2)) + self.logw.sum(1)
+                           + self.xs.sum((1, 2)) + nis)
+
+    def _set_belief(self, x, P, particles, logw, xs, *, where) -> None:
+        w1, w2 = where[:, None], where[:, None, None]
+        self.x = np.where(w1, x, self.x)
+        self.P = np.where(w2, P, self.P)
+        self.particles = np.where(w2, particles, self.particles)
+        self.logw = np.where(w1, logw, self.logw)
+        self.xs = np.where(w2, xs, self.xs)
         self._cache = None
 
     # ------------------------------------------------------------------ one step
@@ -195,58 +256,68 @@ class LiuWestPFUKF(Estimator):
         phi_bar = self._belief()[2]
         th_bar = self.full_theta(phi_bar)                                  # (B, ntheta)
 
-        # 1. state UKF with the particle-weighted parameter mean
+        # 1. state UKF with the particle-weighted parameter mean (outlier-gated)
         fx = lambda s: m.step(s, u[:, None, :], th_bar[:, None, :])        # noqa: E731
         hx = lambda s: m.measure(s, u[:, None, :], th_bar[:, None, :])     # noqa: E731
         xp, Pp, sig = ukf_predict(self.x, self.P, fx, self.Q, self.sw)
         zp, S, C = ukf_innovation(xp, sig, hx, self.R, self.sw)
         x_new, P_new, nis, K = kalman_condition(xp, Pp, z - zp, S, C, observed)
+        dof = observed.sum(axis=1)
+        accepted = self._gate(nis, dof)
+        used = observed
+        if not accepted.all():      # a rejected measurement is treated as missing
+            used = observed & accepted[:, None]
+            x_new, P_new, _, K = kalman_condition(xp, Pp, z - zp, S, C, used)
         self.x = x_new
-        self.P, rep = repair_covariance(P_new)
+        P_new, rep = repair_covariance(P_new)
+        self.P = P_new
         self._count_repairs(rep)
 
         # 2. particle likelihoods through per-particle state means (one model call for B x M)
         th = self.full_theta(self.particles)                               # (B, M, ntheta)
         ub = u[:, None, :]
         xs_pred = m.step(self.xs, ub, th)
-        y = np.where(observed[:, None, :], z[:, None, :] - m.measure(xs_pred, ub, th), 0.0)
-        obs = observed.astype(float)
+        y = np.where(used[:, None, :], z[:, None, :] - m.measure(xs_pred, ub, th), 0.0)
+        obs = used.astype(float)
         Sm = S * (obs[:, :, None] * obs[:, None, :]) + (1.0 - obs)[:, :, None] * np.eye(m.nz)
         quad = np.sum((y @ np.linalg.inv(Sm)) * y, axis=-1)
         self.xs = xs_pred + y @ np.swapaxes(K, 1, 2)
 
         on = param_on[:, None]
         logw = np.where(on, self.logw - 0.5 * quad, self.logw)
-        logw -= np.logaddexp.reduce(logw, axis=1, keepdims=True)
+        logw = logw - np.logaddexp.reduce(logw, axis=1, keepdims=True)
         self.logw = logw
         w = np.exp(logw)
         ess = 1.0 / np.sum(w * w, axis=1)
 
         # optional artificial evolution (base param_noise, default 0)
         if np.any(self._qp > 0):
-            jit = np.sqrt(self._qp)[:, None, :] * self.rng.standard_normal(self.particles.shape)
-            self.particles = np.where(on[..., None], self.particles + jit, self.particles)
+            rows = param_on & (self._qp > 0).any(axis=1)
+            jit = np.sqrt(self._qp)[:, None, :] * self.streams.normal(M * self.k, rows).reshape(self.particles.shape)
+            self.particles = np.where(rows[:, None, None], self.particles + jit, self.particles)
 
-        # 3. resampling + Liu-West kernel move
-        need = param_on & (ess < self.resample_threshold * M)
+        # 3. resampling + Liu-West kernel move (finite runs only: a broken run is restored by the base class)
+        need = param_on & (ess < self.resample_threshold * M) & np.isfinite(ess)
         if need.any():
             self._resample_move(need, w)
         self._cache = None
-        return nis, np.asarray(observed.sum(axis=1)), ess
+        return nis, dof, ess, accepted
 
     def _resample_move(self, need: np.ndarray, w: np.ndarray) -> None:
         B, M, k = self.B, self.M, self.k
         mean, V = weighted_mean_cov(self.particles, w)
         V = V + (self.min_rel_spread**2) * np.eye(k)
-        V, _ = repair_covariance(V)
+        V, _ = repair_covariance(np.where(need[:, None, None], V, np.eye(k)))
         L = np.linalg.cholesky(V)
-        idx = resample_indices(w, self.resampler, self.rng)               # (B, M)
+        n_unif = 1 if self.resampler == "systematic" else M
+        uniforms = self.streams.uniform(n_unif, need)
+        idx = resample_indices(np.where(need[:, None], w, 1.0 / M), self.resampler, uniforms)     # (B, M)
         parents = np.take_along_axis(self.particles, idx[:, :, None], axis=1)
         loc = self.a * parents + (1.0 - self.a) * mean[:, None, :]
-        new = loc + np.sqrt(self.h2) * (self.rng.standard_normal((B, M, k)) @ np.swapaxes(L, 1, 2))
+        draws = self.streams.normal(M * k, need).reshape(B, M, k)
+        new = loc + np.sqrt(self.h2) * (draws @ np.swapaxes(L, 1, 2))
         xs = np.take_along_axis(self.xs, idx[:, :, None], axis=1)
         sel = need[:, None, None]
         self.particles = np.where(sel, new, self.particles)
         self.xs = np.where(sel, xs, self.xs)
         self.logw = np.where(need[:, None], -np.log(M), self.logw)
-        self.resamples += need.astype(int)

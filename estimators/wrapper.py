@@ -21,7 +21,7 @@ sees only the first observation. Defaults filled in when not given:
 
 * ``x0``: the first observation when the sensor measures the state directly
   (``measurement_names == state_names``, e.g. the full-state sensors), with
-  ``P0`` the measurement noise std; otherwise the estimator's own default;
+  ``x_std0`` the measurement noise std; otherwise the estimator's own default;
 * ``seed``: ``seed + i`` for the ``i``-th subscriber when ``reset(seed=seed)`` is given.
 
 Episode ends. Single env: on a terminated step the estimators are not stepped
@@ -110,8 +110,8 @@ class _Subscriptions:
             if np.all(np.isfinite(x0)):
                 kw["x0"] = x0
                 R = getattr(est, "R", None)
-                if "P0" not in kw and R is not None:
-                    kw["P0"] = np.sqrt(np.diagonal(R, axis1=-2, axis2=-1))
+                if "P0" not in kw and "x_std0" not in kw and R is not None:
+                    kw["x_std0"] = np.sqrt(np.diagonal(R, axis1=-2, axis2=-1))
         if "seed" not in kw and seed is not None:
             kw["seed"] = int(seed) + i
         self._estimates[name] = est.reset(**kw)

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 import estimators
-from estimators.base import MAX_PARAM_RATIO, known_theta
+from estimators.base import known_theta
+from estimators.health import IMPLAUSIBLE, divergence_reasons
 from estimators.experiments import runs
 
 
@@ -23,22 +24,26 @@ def test_per_run_known_parameters_equal_separate_runs():
 def test_known_theta_validates_each_run():
     rows = known_theta({"lf": [1.2, 1.4], "m": 1800.0}, ("lf", "lr", "m"), 2)
     np.testing.assert_allclose(rows, [[1.2, 1.5, 1800.0], [1.4, 1.5, 1800.0]])
-    with pytest.raises(ValueError, match="'lf'.*-1"):
+    with pytest.raises(ValueError, match="'lf'.*run 1.*-1"):
         known_theta({"lf": [1.2, -1.0]}, ("lf", "lr"), 2)
     with pytest.raises(ValueError, match=r"shape \(2,\)"):
         known_theta({"lf": [1.2, 1.3, 1.4]}, ("lf", "lr"), 2)
+    with pytest.raises(ValueError, match="unknown parameter"):
+        known_theta({"mass": 1.0}, ("lf", "lr"), 2)
 
 
 def test_implausible_parameter_is_flagged_diverged():
-    """A run fed data of a vehicle far outside 100x of its guess reports divergence instead of a silent value."""
-    est = estimators.make("jukf", model="four-wheel", batch_size=2)
-    est.reset(x0=[20.0, 0.0, 0.0], theta0=[1700.0, 1.5e5, 5e4], theta_std0=[0.3, 30.0, 0.3])
-    assert MAX_PARAM_RATIO == 100.0
-    # push the belief of run 1 far away by hand and take one step
-    est.phi[1, 1] += np.log(1e3)
-    e = est.step(np.zeros((2, 5)) + [0, 0, 0, 0, 0.0], np.array([[20.0, 0.0, 0.0], [20.0, 0.0, 0.0]]))
-    assert not e.health.diverged[0]
-    assert e.health.diverged[1]
+    """A parameter that moved more than 4 prior standard deviations (log space) from its guess is flagged:
+    with a 30 % prior (log std 0.29) a factor 4 away is 4.8 sigma, implausible under the user's own prior
+    (the 100x-only rule let a 386 % error pass as healthy)."""
+    est = estimators.make("jukf", model="four-wheel", batch_size=3)
+    est.reset(x0=[20.0, 0.0, 0.0], theta0=[1700.0, 1.5e5, 5e4], theta_std0=[[0.3] * 3, [0.3] * 3, [3.0, 3.0, 3.0]])
+    # push Cx of runs 1 and 2 a factor 4 away by hand and take one step
+    est.phi = est.phi + np.array([[0.0, 0.0, 0.0], [0.0, np.log(4.0), 0.0], [0.0, np.log(4.0), 0.0]])
+    e = est.step(np.zeros((3, 5)), np.tile([20.0, 0.0, 0.0], (3, 1)))
+    assert e.health.diverged.tolist() == [False, True, False]       # run 2's prior is wide: 4x is 1.1 sigma
+    assert e.health.divergence[1] & IMPLAUSIBLE
+    assert "a parameter implausibly far from its prior" in divergence_reasons(e.health.divergence[1])
 
 
 def test_unknown_estimator_lists_the_valid_ones():

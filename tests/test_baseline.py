@@ -24,7 +24,7 @@ def test_dukf_equals_two_interlinked_filterpy_ukfs(batch):
     ours = estimators.make("dukf", model="four-wheel", batch_size=batch, recurrent=False,
                            param_innovation="measurement", param_noise_decay=1.0, param_noise=3e-4)
     ours.reset(theta0=PAPER_GUESS)
-    phi0, Pphi0 = ours._prior(PAPER_GUESS, None)
+    phi0, Pphi0 = ours.prior(PAPER_GUESS)
     bases = [FilterpyDualUKF(model, ours.param_names, DEFAULT_PARAMS.theta(model.param_names),
                              x0=INITIAL_STATE["four-wheel"], P0=np.eye(3), phi0=phi0[0], Pphi0=Pphi0[0],
                              Q=ours.Q[0], R=ours.R[0], Qphi=np.diag(ours.param_noise[0] ** 2))

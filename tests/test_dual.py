@@ -32,7 +32,7 @@ def test_dukf_state_filter_reproduces_filterpy_ukf(model_name, sensor):
     m = est.model
     theta = d.theta
     x0, P0 = d.x[0, 0] + 0.05, 0.3 * np.ones(m.nx)
-    est.reset(x0=x0, P0=P0, theta0=theta[est._est_idx], theta_std0=TINY)
+    est.reset(x0=x0, x_std0=P0, theta0=theta[est._est_idx], theta_std0=TINY)
     f = UnscentedKalmanFilter(m.nx, m.nz, m.dt, hx=lambda x, u: m.measure(x, u, theta),
                               fx=lambda x, dt, u: m.step(x, u, theta), points=MerweScaledSigmaPoints(m.nx, 0.5, 2.0, 0.0))
     f.x, f.P = x0.copy(), np.diag(P0**2)
@@ -55,7 +55,7 @@ def test_dekf_state_filter_reproduces_filterpy_ekf(model_name, sensor):
     est = _known_state_filter("dekf", model_name, sensor)
     m, theta = est.model, d.theta
     x0, P0 = d.x[0, 0] - 0.05, 0.3 * np.ones(m.nx)
-    est.reset(x0=x0, P0=P0, theta0=theta[est._est_idx], theta_std0=TINY)
+    est.reset(x0=x0, x_std0=P0, theta0=theta[est._est_idx], theta_std0=TINY)
     f = ExtendedKalmanFilter(m.nx, m.nz)
     f.x, f.P = x0.copy(), np.diag(P0**2)
     f.Q = np.diag(process_noise(model_name) ** 2)
@@ -89,7 +89,7 @@ def test_state_filter_nees_nis_inside_chi2_bounds(name, model_name):
     m = est.model
     P0 = np.sqrt(np.diag(est.Q[0])) * 10.0
     x0 = d.x[0] + np.random.default_rng(7).standard_normal((N, m.nx)) * P0      # x0 ~ N(truth, P0)
-    est.reset(x0=x0, P0=P0, theta0=d.theta[est._est_idx], theta_std0=TINY)
+    est.reset(x0=x0, x_std0=P0, theta0=d.theta[est._est_idx], theta_std0=TINY)
     T = d.u.shape[0]
     nees, nis = np.empty((T, N)), np.empty((T, N))
     for k in range(T):
@@ -120,7 +120,7 @@ def test_dekf_equals_filterpy_ekf_on_augmented_state(model_name, sensor, duratio
     est = estimators.make("dekf", model=model_name, sensor=sensor)
     m, idx, nx, k = est.model, est._est_idx, est.model.nx, est.k
     th0 = d.theta[idx] * np.where(np.arange(k) % 2 == 0, 1.3, 0.7)
-    e = est.reset(x0=d.x[0, 0], P0=0.3, theta0=th0)
+    e = est.reset(x0=d.x[0, 0], x_std0=0.3, theta0=th0)
 
     def full(phi):
         th = d.theta.copy()
@@ -252,7 +252,7 @@ def test_dual_missing_channel_equals_reduced_sensor_linear(name):
     """All-NaN channel: equals the filter on a model without that channel (kinematic: state-only via TINY)."""
     d = simulate("kinematic", duration=3.0)
     est = estimators.make(name, model="kinematic", param_noise=0.0)
-    est.reset(x0=d.x[0, 0], P0=0.5, theta0=d.theta, theta_std0=TINY)
+    est.reset(x0=d.x[0, 0], x_std0=0.5, theta0=d.theta, theta_std0=TINY)
     # analytic reference: the EKF/UKF with the psi row removed, by filterpy
     m, theta = est.model, d.theta
     keep = [0, 1, 3]
@@ -285,9 +285,11 @@ def test_covariance_repair_counted(name):
     est = estimators.make(name, batch_size=2)
     bad = np.diag([1.0, 1.0, 1.0])
     bad[0, 1] = bad[1, 0] = 2.0           # symmetric, indefinite (eigenvalue -1)
-    P0 = np.stack([np.eye(3), bad])
-    est.reset(P0=P0, theta0=PAPER_GUESS)
-    e = est.step(np.array([0.01, 0.01, 0, 0, 0.01]), np.array([20.0, 0.0, 0.0]))
+    est.reset(theta0=PAPER_GUESS)
+    with pytest.raises(ValueError, match="P0 must be positive definite"):   # bad input is refused ...
+        est.reset(P0=np.stack([np.eye(3), bad]), theta0=PAPER_GUESS)
+    est.P = np.stack([np.eye(3), bad])                                     # ... a bad belief is repaired
+    e = est.step(np.tile([0.01, 0.01, 0, 0, 0.01], (2, 1)), np.tile([20.0, 0.0, 0.0], (2, 1)))
     assert e.health.repairs.tolist()[0] == 0 and e.health.repairs.tolist()[1] >= 1
     assert np.all(np.linalg.eigvalsh(e.P) > 0)
     assert not e.health.diverged.any()
@@ -350,9 +352,9 @@ def test_bad_inputs_raise(name):
         est.reset(theta0=[1.0, 2.0])
     est.reset()
     with pytest.raises(ValueError, match="u must have shape"):
-        est.step(np.zeros(4), np.zeros(3))
+        est.step(np.zeros((2, 4)), np.zeros((2, 3)))
     with pytest.raises(ValueError, match="z must have shape"):
-        est.step(np.zeros(5), np.zeros((3, 3)))
+        est.step(np.zeros((2, 5)), np.zeros((3, 3)))
     with pytest.raises(ValueError):
         estimators.make(name, param_innovation="nope")
     if name == "dukf":

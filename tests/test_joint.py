@@ -21,7 +21,7 @@ def _setup(name, model_name, sensor, **kw):
     m, idx = est.model, est._est_idx
     th0 = d.theta[idx] * 1.1
     x0 = d.x[0, 0] + 0.05
-    est.reset(x0=x0, P0=0.3, theta0=th0, theta_std0=0.2)
+    est.reset(x0=x0, x_std0=0.3, theta0=th0, theta_std0=0.2)
     nx, k = m.nx, len(idx)
     theta_full = d.theta.copy()
 

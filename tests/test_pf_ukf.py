@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from filterpy.monte_carlo import multinomial_resample as fp_multinomial
+from filterpy.monte_carlo import stratified_resample as fp_stratified
 from filterpy.monte_carlo import systematic_resample as fp_systematic
 
 import estimators
-from estimators.base import SwitchOff
-from estimators.pf_ukf import LiuWestPFUKF, liu_west_shrinkage, resample_indices, systematic_resample
+from estimators.health import SwitchOff
+from estimators.pf_ukf import RESAMPLERS, LiuWestPFUKF, liu_west_shrinkage, resample_indices, systematic_resample
 
 from _pf_sim import simulate_four_wheel, simulate_kinematic
 
@@ -34,15 +36,69 @@ def test_batched_systematic_resample_equals_filterpy_per_run():
     np.testing.assert_array_equal(systematic_resample(w, offsets), expected)
 
 
-@pytest.mark.parametrize("method", ["stratified", "residual", "multinomial"])
-def test_other_resamplers_through_filterpy_keep_heavy_particles(method):
-    w = np.full((3, 50), 1e-6)
-    w[:, 7] = 1.0
-    w /= w.sum(axis=1, keepdims=True)
-    idx = resample_indices(w, method, np.random.default_rng(0))
-    assert idx.shape == (3, 50)
-    # particle 7 holds > 99.99 % of the weight: every method must pick it (nearly) always
-    assert (idx == 7).mean() > 0.95
+def _uneven_weights(B=30, M=211, seed=0):
+    rng = np.random.default_rng(seed)
+    w = rng.gamma(0.3, size=(B, M))
+    w[3] = 0.0
+    w[3, 17] = 1.0                              # a degenerate run
+    w[5, ::2] = 0.0                             # ties in the cumulative sum
+    return w / w.sum(axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("method, fp", [("stratified", fp_stratified), ("multinomial", fp_multinomial)])
+def test_batched_resamplers_equal_filterpy_given_the_same_uniforms(method, fp, monkeypatch):
+    """filterpy draws its uniforms from numpy.random.random; fed the same uniforms, ours gives its indices."""
+    import filterpy.monte_carlo.resampling as fpr
+
+    w = _uneven_weights()
+    B, M = w.shape
+    u = np.random.default_rng(1).random((B, M))
+    expected = np.empty((B, M), dtype=int)
+    for b in range(B):
+        monkeypatch.setattr(fpr, "random", lambda n, b=b: u[b, :n])
+        expected[b] = fp(w[b])
+    np.testing.assert_array_equal(resample_indices(w, method, u), expected)
+
+
+def test_residual_resampling_is_the_textbook_one():
+    """floor(M w) deterministic copies, the rest multinomial on the residuals M w - floor(M w) (Liu & Chen 1998).
+    filterpy's residual_resample uses w - floor(M w) (its issue #290), so it is not the oracle here: the
+    deterministic part is checked exactly and the random part's counts against their expectation."""
+    w = _uneven_weights(B=6, M=50)
+    M = w.shape[1]
+    rng = np.random.default_rng(2)
+    n_draws = 4000
+    counts = np.zeros_like(w)
+    floor = np.floor(M * w)
+    for _ in range(n_draws // 50):
+        u = rng.random((50 * 6, M))
+        idx = resample_indices(np.repeat(w, 50, axis=0), "residual", u)
+        c = np.stack([np.bincount(r, minlength=M) for r in idx]).reshape(6, 50, M)
+        assert np.all(c >= floor[:, None, :])                          # every deterministic copy is there
+        counts += c.sum(axis=1)
+    mean = counts / n_draws
+    # E[count] = M w exactly; the random part is multinomial with R draws: var <= R p (1 - p) <= R / 4
+    R = M - floor.sum(axis=1, keepdims=True)
+    sd = np.sqrt(R * 0.25 / n_draws)
+    assert np.all(np.abs(mean - M * w) <= 5 * sd + 1e-12)
+
+
+def test_per_run_resampling_streams_do_not_depend_on_the_batch():
+    """pf-ukf with B = 3 equals three runs alone, seeded s + i, for every resampler (the same draws)."""
+    from _sim import simulate, run
+
+    d = simulate("four-wheel", seeds=(0, 1, 2), duration=0.5)
+    for method in RESAMPLERS:
+        kw = dict(num_particles=40, resampler=method, resample_threshold=0.9)
+        together = estimators.make("pf-ukf", batch_size=3, **kw)
+        together.reset(x0=d.x[0], theta0=PAPER_GUESS, seed=5)
+        e3 = run(together, d)
+        for b in range(3):
+            alone = estimators.make("pf-ukf", batch_size=1, **kw)
+            alone.reset(x0=d.x[0, b:b + 1], theta0=PAPER_GUESS, seed=5 + b)
+            e1 = run(alone, type(d)(d.u[:, b:b + 1], d.z[:, b:b + 1], d.x[:, b:b + 1], d.theta))
+            np.testing.assert_allclose(e3.theta[b], e1.theta[0], rtol=1e-12, err_msg=method)
+            np.testing.assert_allclose(e3.theta_cov[b], e1.theta_cov[0], rtol=1e-10, atol=1e-300, err_msg=method)
 
 
 def test_unknown_resampler_is_rejected():

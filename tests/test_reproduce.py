@@ -21,7 +21,7 @@ def test_paper_settings_reading():
     est_k, reset_k = rep.paper_settings("kinematic")
     assert est_k["measurement_noise"] == [1.0, 1.0, 1.5, 0.1]
     np.testing.assert_allclose(est_k["param_noise"], [1.25 / 1.05, 1.25 / 1.95])
-    assert reset_k["P0"] == [1.0, 1.0, 0.2, 2.0]
+    assert reset_k["x_std0"] == [1.0, 1.0, 0.2, 2.0]
 
 
 @pytest.fixture(scope="module")

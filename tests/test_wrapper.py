@@ -30,7 +30,7 @@ class Spy(Estimator):
         self.inputs.append((np.array(u, copy=True), np.array(z, copy=True)))
         return super().step(u, z)
 
-    def _init_belief(self, x, P, phi, Pphi):
+    def _init_belief(self, x, P, phi, Pphi, rows):
         self.b = (x, P, phi, Pphi)
 
     def _step(self, u, z, observed, param_on):
@@ -39,7 +39,7 @@ class Spy(Estimator):
     def _belief(self):
         return self.b
 
-    def _set_belief(self, x, P, phi, Pphi, where):
+    def _set_belief(self, x, P, phi, Pphi, *, where):
         self.b = (x, P, phi, Pphi)
 
 
@@ -50,7 +50,7 @@ def test_single_env_spy_sees_clipped_action_and_observation_only():
     assert isinstance(info["estimates"]["spy"], Estimate)
     # x0 from the first (full-state) observation, P0 = measurement noise std, seed passed on
     np.testing.assert_array_equal(spy.resets[-1]["x0"], obs[None])
-    np.testing.assert_allclose(spy.resets[-1]["P0"], [[0.1, 0.1, 0.01]])
+    np.testing.assert_allclose(spy.resets[-1]["x_std0"], [[0.1, 0.1, 0.01]])
     assert spy.resets[-1]["seed"] == 3
     rng = np.random.default_rng(0)
     for i in range(20):

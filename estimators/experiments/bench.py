@@ -77,7 +77,7 @@ def bench_dual_step(steps: int = 300, progress=print) -> dict:
     """(a): one dual UKF step (B = 1), ours vs two interlinked filterpy UKFs."""
     model, us, zs = synthetic_four_wheel_data(steps, 1)
     ours = _make_ours("dukf", 1, **BASELINE_EQUIVALENT)
-    phi0, Pphi0 = ours._prior(PAPER_GUESS, None)
+    phi0, Pphi0 = ours.prior(PAPER_GUESS)
     base = FilterpyDualUKF(model, ours.param_names, DEFAULT_PARAMS.theta(model.param_names),
                            x0=INITIAL_STATE["four-wheel"], P0=np.eye(3), phi0=phi0[0], Pphi0=Pphi0[0],
                            Q=ours.Q[0], R=ours.R[0], Qphi=np.diag(ours.param_noise[0] ** 2))

@@ -78,11 +78,11 @@ def paper_settings(model: str) -> tuple[dict, dict]:
     if model == "kinematic":
         est = {"process_noise": [0.5, 0.5, 0.2, 1.0], "measurement_noise": [1.0, 1.0, 1.5, 0.1],
                "param_noise": list(np.array([1.25, 1.25]) / theta0)}
-        reset = {"P0": [1.0, 1.0, 0.2, 2.0], "theta_std0": list(np.array([5.0, 5.0]) / theta0)}
+        reset = {"x_std0": [1.0, 1.0, 0.2, 2.0], "theta_std0": list(np.array([5.0, 5.0]) / theta0)}
     else:
         est = {"process_noise": [1.2, 1.2, 0.45], "measurement_noise": [0.2, 0.2, 0.5],
                "param_noise": list(np.array([5.0, 575.0, 275.0]) / theta0)}
-        reset = {"P0": [1.0, 1.0, 0.2], "theta_std0": list(np.array([200.0, 2e4, 1.5e4]) / theta0)}
+        reset = {"x_std0": [1.0, 1.0, 0.2], "theta_std0": list(np.array([200.0, 2e4, 1.5e4]) / theta0)}
     return est, reset
 
 

@@ -154,7 +154,7 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     rk.setdefault("seed", seed)
     if x0 is None and est.model.measurement_names == est.model.state_names and sim.z0 is not None:
         x0 = sim.z0
-        rk.setdefault("P0", np.sqrt(np.diagonal(est.R, axis1=1, axis2=2)))
+        rk.setdefault("x_std0", np.sqrt(np.diagonal(est.R, axis1=1, axis2=2)))
     elif x0 is None:
         x0 = sim.x_nominal
     est.reset(x0=x0, **rk)
