@@ -132,3 +132,20 @@ class DualEKF(DualFilterBase):
         if broken.any():
             self.x = np.where(broken[:, None], np.nan, self.x)
         return nis, dof, np.full(B, np.nan), accepted
+
+
+class PaperDualEKF(DualEKF):
+    """The paper's Algorithm 1 with only its typos corrected (registered as ``"dekf-paper"``).
+
+    The parameter Jacobian is the one-step derivative ``H_p = H_x (df/dtheta) diag(theta)`` (no recurrent
+    sensitivity), there is no state-parameter cross covariance, and the parameter innovation covariance is
+    ``H_p Pphi H_p^T + R`` (the paper's ``Q_t``, the measurement noise). Equivalent to
+    ``DualEKF(recurrent=False, cross_covariance=False, param_innovation="measurement")``.
+    """
+
+    name: ClassVar[str] = "dekf-paper"
+
+    def __init__(self, model="four-wheel", estimate=None, known=None, *, recurrent: bool = False,
+                 param_innovation: str = "measurement", cross_covariance: bool | None = False, **kwargs) -> None:
+        super().__init__(model, estimate, known, recurrent=recurrent, param_innovation=param_innovation,
+                         cross_covariance=cross_covariance, **kwargs)

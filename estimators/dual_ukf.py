@@ -211,3 +211,22 @@ class DualUKF(DualFilterBase):
         if broken.any():     # hand non-finite runs to the base class: it restores them and flags divergence
             self.x = np.where(broken[:, None], np.nan, self.x)
         return nis, dof, np.full(B, np.nan), accepted
+
+
+class PaperDualUKF(DualUKF):
+    """The paper's Algorithm 2 with only its typos corrected (registered as ``"dukf-paper"``).
+
+    Two UKFs that share nothing but the current means: the parameter filter pushes the *previous state
+    mean* through the model once per parameter sigma point (the one-step derivative, no recurrent
+    sensitivity), no state-parameter cross covariance, and the parameter innovation covariance of the
+    paper, ``sum Wc (Z - z_hat)(Z - z_hat)^T + R`` (the measurement noise only). Equivalent to
+    ``DualUKF(recurrent=False, cross_covariance=False, param_innovation="measurement")``; kept to
+    reproduce the paper, not for use (it is over-confident: see ``vehicle-estimation reproduce``).
+    """
+
+    name: ClassVar[str] = "dukf-paper"
+
+    def __init__(self, model="four-wheel", estimate=None, known=None, *, recurrent: bool = False,
+                 param_innovation: str = "measurement", cross_covariance: bool | None = False, **kwargs) -> None:
+        super().__init__(model, estimate, known, recurrent=recurrent, param_innovation=param_innovation,
+                         cross_covariance=cross_covariance, **kwargs)

@@ -28,6 +28,8 @@ _BUILTINS: dict[str, str] = {
     "pf-ukf": "estimators.pf_ukf:LiuWestPFUKF",
     "jekf": "estimators.joint:JointEKF",
     "jukf": "estimators.joint:JointUKF",
+    "dekf-paper": "estimators.dual_ekf:PaperDualEKF",
+    "dukf-paper": "estimators.dual_ukf:PaperDualUKF",
 }
 _registered: dict[str, Callable] = {}
 _plugins_loaded = False

@@ -17,12 +17,15 @@ from vehicle_env.defaults import INITIAL_STATE
 from vehicle_env.params import DEFAULT_PARAMS
 
 
+@pytest.mark.parametrize("name, kw", [("dukf", dict(recurrent=False, param_innovation="measurement")),
+                                      ("dukf-paper", {})])
 @pytest.mark.parametrize("batch", [1, 3])
-def test_dukf_equals_two_interlinked_filterpy_ukfs(batch):
+def test_dukf_equals_two_interlinked_filterpy_ukfs(batch, name, kw):
+    """``dukf`` with the paper's options, and the registered ``dukf-paper``, are the filterpy baseline."""
     steps = 150
     model, us, zs = synthetic_four_wheel_data(steps, batch, seed=4)
-    ours = estimators.make("dukf", model="four-wheel", batch_size=batch, recurrent=False,
-                           param_innovation="measurement", param_noise_decay=1.0, param_noise=3e-4)
+    ours = estimators.make(name, model="four-wheel", batch_size=batch, param_noise_decay=1.0, param_noise=3e-4,
+                           **kw)
     ours.reset(theta0=PAPER_GUESS)
     phi0, Pphi0 = ours.prior(PAPER_GUESS)
     bases = [FilterpyDualUKF(model, ours.param_names, DEFAULT_PARAMS.theta(model.param_names),
