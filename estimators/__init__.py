@@ -6,7 +6,8 @@
 """
 
 from .base import DEFAULT_ESTIMATE, Estimate, Estimator, Health, SwitchOff
+from .fisher import FisherResult, crlb_for_simulation, fisher_information
 from .registry import ENTRY_POINT_GROUP, available, get, make, register
 
 __all__ = ["Estimate", "Estimator", "Health", "SwitchOff", "DEFAULT_ESTIMATE", "make", "get", "register",
-           "available", "ENTRY_POINT_GROUP"]
+           "available", "ENTRY_POINT_GROUP", "FisherResult", "fisher_information", "crlb_for_simulation"]
