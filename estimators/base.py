@@ -155,11 +155,15 @@ class Estimator:
 
     name: ClassVar[str] = "base"
     #: default parameter random walk when ``param_noise`` is not given: relative std per sqrt(second),
-    #: by model (per step ``rate * sqrt(dt)``: 0.2 %/sqrt(s) is 2e-4 per step at 0.01 s, 6.3e-4 at 0.1 s)
-    param_rate: ClassVar[Mapping[str, float]] = {"kinematic": 2e-3, "four-wheel": 2e-3}
+    #: by model (per step ``rate * sqrt(dt)``). Four-wheel 0.2 %/sqrt(s) (2e-4 per step at 0.01 s). Kinematic
+    #: 2 %/sqrt(s) (6.3e-3 per step at 0.1 s), fading over 50 s: with a smaller walk the filters carry the
+    #: linearisation error of the first seconds (prior 30 % off, the lf/lr split weakly observed) as if it were
+    #: information, and ended over-confident (|error|/std up to 7, +-2 std covering 50-80 % of held-out runs);
+    #: with it they cover 96-97 % (``tests/test_calibration.py``, ``vehicle-estimation calibrate``).
+    param_rate: ClassVar[Mapping[str, float]] = {"kinematic": 2e-2, "four-wheel": 2e-3}
     #: time constant (s) over which the random-walk variance fades when ``param_noise_decay`` is not
     #: given, ``gamma = exp(-dt / tau)``, by model; ``None`` means no decay
-    decay_time: ClassVar[Mapping[str, float] | None] = {"kinematic": 20.0, "four-wheel": 20.0}
+    decay_time: ClassVar[Mapping[str, float] | None] = {"kinematic": 50.0, "four-wheel": 20.0}
 
     def __init__(
         self,

@@ -9,13 +9,10 @@ without the CLI::
     metrics.convergence_time(t, trace, true, tol=0.02)  # first time after which |rel. error| <= tol
     metrics.nees(x_est, P, x_true)                      # (T, B)
     metrics.chi2_interval(dof, n_samples)               # bounds of an averaged NEES/NIS
+    metrics.coverage(errors, stds, levels)              # empirical vs nominal coverage (calibration)
 """
 
 from __future__ import annotations
-
-import time
-from contextlib import contextmanager
-from typing import Iterator
 
 import numpy as np
 from scipy.stats import chi2
@@ -116,12 +113,17 @@ def chi2_interval(dof: int, n_samples: int, confidence: float = 0.95) -> tuple[f
     return float(lo / n_samples), float(hi / n_samples)
 
 
-@contextmanager
-def wall_timer() -> Iterator[dict]:
-    """``with wall_timer() as w: ...`` then ``w["seconds"]`` holds the elapsed wall time."""
-    out = {"seconds": float("nan")}
-    start = time.perf_counter()
-    try:
-        yield out
-    finally:
-        out["seconds"] = time.perf_counter() - start
+def coverage(errors, stds, levels=(0.5, 0.68, 0.8, 0.9, 0.95, 0.99)) -> np.ndarray:
+    """Empirical coverage of the nominal Gaussian intervals ``|error| <= z_level * std``.
+
+    ``errors``, ``stds``: broadcastable arrays over runs (first axis) and anything else (e.g. parameters);
+    ``levels (L,)`` nominal two-sided probabilities. Returns ``(L, ...)``: for each level the fraction of
+    runs (along axis 0) inside the interval. A calibrated estimator gives ``coverage ~ levels``.
+    """
+    from scipy.stats import norm
+
+    e = np.abs(np.asarray(errors, dtype=float))
+    s = np.asarray(stds, dtype=float)
+    q = norm.ppf(0.5 + 0.5 * np.asarray(levels, dtype=float))
+    inside = e[None] <= q.reshape((-1,) + (1,) * e.ndim) * s[None]
+    return inside.mean(axis=1)

@@ -57,6 +57,7 @@ import numpy as np
 
 from .base import Estimator
 from .gaussian import sigma_weights, ukf_innovation, ukf_predict
+from .dual import joint_nis
 from .linalg import kalman_condition, repair_covariance, symmetrize
 
 RESAMPLERS = ("systematic", "stratified", "residual", "multinomial")
@@ -160,18 +161,28 @@ def resample_indices(weights: np.ndarray, method: str, uniforms: np.ndarray) -> 
     raise ValueError(f"unknown resampling method {method!r}; valid methods are {list(RESAMPLERS)}")
 
 
-def weighted_mean_cov(phi: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted mean ``(B, k)`` and covariance ``(B, k, k)`` of particles ``phi (B, M, k)``, weights ``w (B, M)``."""
+def weighted_mean_cov(phi: np.ndarray, w: np.ndarray, unbiased: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted mean ``(B, k)`` and covariance ``(B, k, k)`` of particles ``phi (B, M, k)``, weights ``w (B, M)``.
+
+    ``unbiased``: divide by ``1 - sum w^2`` (the weighted analogue of Bessel's correction; the plain weighted
+    covariance underestimates by that factor, which compounds over repeated resampling into a collapse of
+    the cloud in weakly identified directions).
+    """
     mean = (w[:, None, :] @ phi)[:, 0, :]
     d = phi - mean[:, None, :]
-    return mean, symmetrize(np.swapaxes(d * w[:, :, None], 1, 2) @ d)
+    V = symmetrize(np.swapaxes(d * w[:, :, None], 1, 2) @ d)
+    if unbiased:
+        V = V / np.maximum(1.0 - np.sum(w * w, axis=1), 1e-12)[:, None, None]
+    return mean, V
 
 
 class LiuWestPFUKF(Estimator):
     """Liu-West particle filter (log-parameters) + UKF (state); registered as ``"pf-ukf"``.
 
     Args (besides those of :class:`~estimators.base.Estimator`):
-        num_particles: particles ``M`` per run (default 300).
+        num_particles: particles ``M`` per run (default 1000: with 300 the cloud collapsed in the weakly
+            identified mass direction of the four-wheel model in 1 of 32 held-out runs, ~0.5 % of the prior
+            std left, 4-20 % off; see ``tests/test_calibration.py``).
         delta: Liu-West discount factor in (1/3, 1] (default 0.9 -> a = 0.944, h^2 = 0.108; tuned:
             0.995 collapsed the cloud on the four-wheel test, 0.8-0.9 kept it calibrated).
         resample_threshold: resample (and apply the kernel move) when ESS < threshold * M (default 0.5).
@@ -182,10 +193,12 @@ class LiuWestPFUKF(Estimator):
     """
 
     name: ClassVar[str] = "pf-ukf"
-    param_rate: ClassVar[Mapping[str, float]] = {"kinematic": 0.0, "four-wheel": 0.0}   # the kernel moves instead
-    decay_time: ClassVar[Mapping[str, float] | None] = None
+    #: the kernel moves the particles; a decaying random walk on top only for the kinematic model, where the
+    #: early, strongly nonlinear phase otherwise leaves the lf/lr split over-confident (as in the Gaussian filters)
+    param_rate: ClassVar[Mapping[str, float]] = {"kinematic": 2e-2, "four-wheel": 0.0}
+    decay_time: ClassVar[Mapping[str, float] | None] = {"kinematic": 50.0, "four-wheel": 50.0}
 
-    def __init__(self, *args, num_particles: int = 300, delta: float = 0.9, resample_threshold: float = 0.5,
+    def __init__(self, *args, num_particles: int = 1000, delta: float = 0.9, resample_threshold: float = 0.5,
                  resampler: str = "systematic", min_rel_spread: float = 1e-4, alpha: float = 1.0,
                  beta: float = 2.0, kappa: float = 0.0, sigma_kind: str = "merwe", **kwargs) -> None:
         super().__init__(*args, **kwargs)
@@ -229,9 +242,14 @@ class LiuWestPFUKF(Estimator):
         return 1.0 / np.sum(w * w, axis=1)
 
     def _belief(self):
+        """The mixture over the particles: state mean ``sum w_i x_i`` and covariance ``P + Cov_w(x_i)`` (the
+        state filter's covariance plus the spread the parameter uncertainty causes), parameter mean and
+        covariance of the cloud."""
         if self._cache is None:
-            self._cache = weighted_mean_cov(self.particles, self.weights)
-        return (self.x, self.P) + self._cache
+            w = self.weights
+            xm, Px = weighted_mean_cov(self.xs, w)
+            self._cache = (xm, symmetrize(self.P + Px)) + weighted_mean_cov(self.particles, w)
+        return self._cache
 
     def _snapshot(self):
         return self.x, self.P, self.particles, self.logw, self.xs
@@ -253,39 +271,44 @@ class LiuWestPFUKF(Estimator):
     def _step(self, u, z, observed, param_on):
         m, B, M = self.model, self.B, self.M
         self._cache = None
-        phi_bar = self._belief()[2]
+        w_prev = self.weights
+        phi_bar = (w_prev[:, None, :] @ self.particles)[:, 0, :]
         th_bar = self.full_theta(phi_bar)                                  # (B, ntheta)
 
-        # 1. state UKF with the particle-weighted parameter mean (outlier-gated)
+        # 1. state UKF with the particle-weighted parameter mean
         fx = lambda s: m.step(s, u[:, None, :], th_bar[:, None, :])        # noqa: E731
         hx = lambda s: m.measure(s, u[:, None, :], th_bar[:, None, :])     # noqa: E731
         xp, Pp, sig = ukf_predict(self.x, self.P, fx, self.Q, self.sw)
         zp, S, C = ukf_innovation(xp, sig, hx, self.R, self.sw)
-        x_new, P_new, nis, K = kalman_condition(xp, Pp, z - zp, S, C, observed)
+        # the particles' own predictions (one model call for B x M): the predictive distribution of z is the
+        # mixture of N(h(x_i^-), S) over the particles, covariance S + Cov_w(h(x_i^-)); NIS and gate use it
+        th = self.full_theta(self.particles)                               # (B, M, ntheta)
+        ub = u[:, None, :]
+        xs_pred = m.step(self.xs, ub, th)
+        zs_pred = m.measure(xs_pred, ub, th)                               # (B, M, nz)
+        zbar = (w_prev[:, None, :] @ zs_pred)[:, 0, :]
+        dz = zs_pred - zbar[:, None, :]
+        S_mix = S + np.swapaxes(dz * w_prev[:, :, None], 1, 2) @ dz
+        nis = joint_nis(z - zbar, S_mix, observed)
         dof = observed.sum(axis=1)
         accepted = self._gate(nis, dof)
-        used = observed
-        if not accepted.all():      # a rejected measurement is treated as missing
-            used = observed & accepted[:, None]
-            x_new, P_new, _, K = kalman_condition(xp, Pp, z - zp, S, C, used)
+        used = observed if accepted.all() else observed & accepted[:, None]   # a rejected measurement: missing
+        x_new, P_new, _, K = kalman_condition(xp, Pp, z - zp, S, C, used)
         self.x = x_new
         P_new, rep = repair_covariance(P_new)
         self.P = P_new
         self._count_repairs(rep)
 
-        # 2. particle likelihoods through per-particle state means (one model call for B x M)
-        th = self.full_theta(self.particles)                               # (B, M, ntheta)
-        ub = u[:, None, :]
-        xs_pred = m.step(self.xs, ub, th)
-        y = np.where(used[:, None, :], z[:, None, :] - m.measure(xs_pred, ub, th), 0.0)
+        # 2. particle likelihoods through per-particle state means, filtered with the shared gain
+        y = np.where(used[:, None, :], z[:, None, :] - zs_pred, 0.0)
         obs = used.astype(float)
         Sm = S * (obs[:, :, None] * obs[:, None, :]) + (1.0 - obs)[:, :, None] * np.eye(m.nz)
         quad = np.sum((y @ np.linalg.inv(Sm)) * y, axis=-1)
         self.xs = xs_pred + y @ np.swapaxes(K, 1, 2)
 
         on = param_on[:, None]
-        logw = np.where(on, self.logw - 0.5 * quad, self.logw)
-        logw = logw - np.logaddexp.reduce(logw, axis=1, keepdims=True)
+        logw = self.logw - 0.5 * quad
+        logw = np.where(on, logw - np.logaddexp.reduce(logw, axis=1, keepdims=True), self.logw)   # frozen: as is
         self.logw = logw
         w = np.exp(logw)
         ess = 1.0 / np.sum(w * w, axis=1)
@@ -305,10 +328,16 @@ class LiuWestPFUKF(Estimator):
 
     def _resample_move(self, need: np.ndarray, w: np.ndarray) -> None:
         B, M, k = self.B, self.M, self.k
-        mean, V = weighted_mean_cov(self.particles, w)
+        mean, V = weighted_mean_cov(self.particles, w, unbiased=True)
         V = V + (self.min_rel_spread**2) * np.eye(k)
         V, _ = repair_covariance(np.where(need[:, None, None], V, np.eye(k)))
         L = np.linalg.cholesky(V)
+        # regression of the particles' states on their parameters, D = Cov(xs, phi) Cov(phi)^-1 (B, nx, k):
+        # a particle moved by the kernel takes the state its new parameters would have produced
+        xbar = (w[:, None, :] @ self.xs)[:, 0, :]
+        Cxp = np.swapaxes((self.xs - xbar[:, None, :]) * w[:, :, None], 1, 2) @ (self.particles - mean[:, None, :])
+        D = np.swapaxes(np.linalg.solve(V, np.swapaxes(Cxp, 1, 2)), 1, 2) / np.maximum(
+            1.0 - np.sum(w * w, axis=1), 1e-12)[:, None, None]
         n_unif = 1 if self.resampler == "systematic" else M
         uniforms = self.streams.uniform(n_unif, need)
         idx = resample_indices(np.where(need[:, None], w, 1.0 / M), self.resampler, uniforms)     # (B, M)
@@ -316,7 +345,7 @@ class LiuWestPFUKF(Estimator):
         loc = self.a * parents + (1.0 - self.a) * mean[:, None, :]
         draws = self.streams.normal(M * k, need).reshape(B, M, k)
         new = loc + np.sqrt(self.h2) * (draws @ np.swapaxes(L, 1, 2))
-        xs = np.take_along_axis(self.xs, idx[:, :, None], axis=1)
+        xs = np.take_along_axis(self.xs, idx[:, :, None], axis=1) + (new - parents) @ np.swapaxes(D, 1, 2)
         sel = need[:, None, None]
         self.particles = np.where(sel, new, self.particles)
         self.xs = np.where(sel, xs, self.xs)

@@ -9,8 +9,10 @@ realisations in one batch (vector-env seed 0), scenario seeds fixed:
   or two; seed 3 used here is a *pure straight cruise*: the recorded steering is exactly 0 for 40 s,
   speed 21.4-25 m/s (IDM following).
 
-Tolerances come from the measurements in ``docs/scenarios.md`` (noise seeds 0 and 1 of the vector
-env, 8 runs each): each bound is about 2x the worst measured median (never tuned to one seed).
+Accuracy is judged against the Cramér-Rao bound of the same drive (``estimators.fisher``, computed along the
+noise-free trajectory with the default sensor and process noise): the rms error over the ``B`` runs may not be
+significantly more than :data:`EFFICIENCY` times the bound (one-sided chi-square(B), alpha = 1e-3), and the
+reported std must cover the errors (binomial / 3-sigma). Identifiability statements rest on the bound too.
 
 Physics the assertions rest on (facts independent of our estimators):
 
@@ -30,8 +32,10 @@ import warnings
 
 import numpy as np
 import pytest
+from scipy.stats import chi2
 
 from estimators.experiments import runs
+from estimators.fisher import crlb_for_simulation
 from vehicle_env.profiles import make_profile
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -91,6 +95,29 @@ def _final(trace):
     return trace.theta[-1], trace.theta_std[-1]
 
 
+#: requirement: rms error within this factor of the Cramér-Rao bound
+EFFICIENCY = 2.0
+_CRLB: dict = {}
+
+
+def _crlb(sim, names):
+    """Cramér-Rao covariance ``(k, k)`` of ``names`` on the drive of ``sim`` (run 0: all runs share the drive)."""
+    from dataclasses import replace
+
+    key = (id(sim), tuple(names))
+    if key not in _CRLB:
+        one = replace(sim, u=sim.u[:, :1], z=sim.z[:, :1], x=sim.x[:, :1], x0=sim.x0[:1],
+                      z0=None if sim.z0 is None else sim.z0[:1], terminated=sim.terminated[:1])
+        _CRLB[key] = crlb_for_simulation(one, names).crlb_cov[0]
+    return _CRLB[key]
+
+
+def _efficient(err, bound_std):
+    """rms of ``err / bound_std`` over the B runs not significantly above EFFICIENCY (alpha = 1e-3)."""
+    ms = np.mean((np.asarray(err) / bound_std) ** 2, axis=0)
+    return np.all(ms <= EFFICIENCY**2 * chi2.ppf(1 - 1e-3, B) / B), np.sqrt(ms)
+
+
 # --------------------------------------------------------------------------- roundabout-v0
 def test_roundabout_profile_is_the_full_drive(cache):
     prof, sim = _sim(cache, ROUNDABOUT, "four-wheel", {})
@@ -104,66 +131,64 @@ def test_roundabout_profile_is_the_full_drive(cache):
 
 @pytest.mark.parametrize("case", list(KIN_CASES))
 def test_roundabout_kinematic_wheelbase_converges(cache, case):
+    """The wheelbase lf + lr is well identified on the roundabout (yaw rate against 0.01 rad heading noise):
+    its error is within a factor 2 of its Cramér-Rao bound, starting 0 % (sym) / 4.3 % (asym) off with the
+    split 30 % off."""
     true, init = KIN_CASES[case]
     _, sim = _sim(cache, ROUNDABOUT, "kinematic", true)
     tr = runs.estimate(sim, "dukf", init=init)
     th, _ = _final(tr)
-    L_err = np.abs(th.sum(axis=1) / sum(true.values()) - 1.0)
-    # measured medians 0.5-0.7 %, worst run 2.0 % (sym/asym, noise seeds 0/1); start 0 % (sym) / 4.3 %
-    # (asym) off but the split 30 % off: the wheelbase must converge and stay converged
-    assert np.median(L_err) < 0.015, L_err
-    assert L_err.max() < 0.04, L_err
+    C = _crlb(sim, ("lf", "lr"))
+    L_bound = np.sqrt(C.sum())
+    ok, ratio = _efficient(th.sum(axis=1) - sum(true.values()), L_bound)
+    assert ok, (ratio, L_bound)
+    assert L_bound / sum(true.values()) < 0.01          # the fact behind "well identified": a < 1 % bound
     assert not tr.diverged.any()
 
 
 @pytest.mark.parametrize("case", list(KIN_CASES))
 def test_roundabout_kinematic_lf_lr_with_pf_ukf(cache, case):
-    # the split lf / (lf + lr) is information-limited on 30 s (side-slip vs 0.5 m position noise).
-    # pf-ukf: measured median |error| 2.2-5.4 % (lf, lr), posterior std 4.5-7 %, calibrated
-    # (median |error| / std < 1). (dukf/dekf reach only 6-14 % here and are over-confident, see docs.)
+    """The split is information-limited on 30 s (side-slip vs 0.5 m position noise): the particle filter must
+    come within a factor 2 of the bound and its std must cover its error (3 std, every run)."""
     true, init = KIN_CASES[case]
     _, sim = _sim(cache, ROUNDABOUT, "kinematic", true)
     tr = runs.estimate(sim, "pf-ukf", init=init, reset_kwargs={"seed": 0})
     th, sd = _final(tr)
     tv = _true(sim, ("lf", "lr"))
-    err = np.abs(th / tv - 1.0)
-    assert np.all(np.median(err, axis=0) < 0.10), err          # from 30 % off
-    assert np.all(np.median(np.abs(th - tv) / sd, axis=0) < 2.0), np.abs(th - tv) / sd
+    ok, ratio = _efficient(th - tv, np.sqrt(np.diag(_crlb(sim, ("lf", "lr")))))
+    assert ok, ratio
+    assert np.all(np.abs(th - tv) <= 3 * sd), np.abs(th - tv) / sd
 
 
 def test_roundabout_four_wheel_ratios_converge_not_mass(cache):
+    """Only Cx/m and Cy/m are identifiable at 8 m/s (drag ~0.02 m/s^2): the bound says so, and the filter's
+    ratios are within a factor 2 of their bounds while m itself is not pinned down."""
     _, sim = _sim(cache, ROUNDABOUT, "four-wheel", {})
     tr = _estimate(sim, "dukf", FW_INIT)
     th, sd = _final(tr)
-    m, Cx, Cy = _true(sim, ("m", "Cx", "Cy"))
-    cx_m = np.abs(th[:, 1] / th[:, 0] / (Cx / m) - 1.0)
-    cy_m = np.abs(th[:, 2] / th[:, 0] / (Cy / m) - 1.0)
-    # identifiable combinations (all forces / m); the paper guess starts them 35 % / 3 % off.
-    # measured medians Cx/m 1.0-1.1 %, Cy/m 0.25-0.45 % (every run, including the flagged ones)
-    assert np.median(cx_m) < 0.025, cx_m
-    assert np.median(cy_m) < 0.01, cy_m
-    # the scale m itself is only weakly identifiable at 8 m/s (drag ~0.02 m/s^2): the three parameters
-    # move together; their relative errors agree far better than any one of them is known (measured
-    # median |m error| 3.1-4.1 % vs ratios <= 0.3 %)
-    rel = th / np.array([m, Cx, Cy]) - 1.0
-    assert np.median(np.abs(rel[:, 0])) > 5 * np.median(np.maximum(cx_m, cy_m)), rel
+    tv = _true(sim, ("m", "Cx", "Cy"))
+    C = _crlb(sim, ("m", "Cx", "Cy"))
+    Crel = C / np.outer(tv, tv)                          # covariance of the relative (log) errors
+    ratio_dirs = np.array([[-1.0, 1.0, 0.0], [-1.0, 0.0, 1.0]])      # log(Cx/m), log(Cy/m)
+    ratio_bound = np.sqrt(np.einsum("ij,jk,ik->i", ratio_dirs, Crel, ratio_dirs))
+    m_bound = np.sqrt(Crel[0, 0])
+    assert np.all(ratio_bound < 0.1 * m_bound), (ratio_bound, m_bound)     # the physics: ratios >> m
+    log_err = np.log(th / tv)
+    ok, r = _efficient(log_err @ ratio_dirs.T, ratio_bound)
+    assert ok, r
 
 
 def test_roundabout_four_wheel_mass_confidence_is_flagged(cache):
-    """No *silent* false confidence: a run whose m is off by more than 3 std must be flagged diverged.
-
-    m is only weakly identifiable on the roundabout (drag ~0.02 m/s^2): what is required is that every
-    run either covers its m error with 3 std or says it is not healthy (``Health.diverged``). Measured
-    with the cross-covariance dual filter: |error| / std <= 1.5 on every run. (The classic dual UKF of
-    commit 1048757 failed this: it drifted along the scale direction m, Cx, Cy by 20-650 % with a 1.5-5 %
-    std, |error| / std 4-25 on 6 of 8 runs, only 3 flagged; see docs/scenarios.md.)
-    """
+    """No *silent* false confidence: every run either covers its m error with 3 std or is flagged by health.
+    (The classic dual UKF drifted along the scale direction m, Cx, Cy by 20-650 % with a 1.5-5 % std,
+    |error| / std 4-25 on 6 of 8 runs, only 3 flagged; see docs/scenarios.md.)"""
     _, sim = _sim(cache, ROUNDABOUT, "four-wheel", {})
     tr = _estimate(sim, "dukf", FW_INIT)
     th, sd = _final(tr)
     m = _true(sim, ("m",))[0]
-    overconfident = np.abs(th[:, 0] - m) > 3 * sd[:, 0]
-    assert np.all(tr.diverged[overconfident]), (np.abs(th[:, 0] - m) / sd[:, 0], tr.diverged)
+    h = tr.final.health
+    confidently_wrong = (np.abs(th[:, 0] - m) > 3 * sd[:, 0]) & ~(h.diverged | h.inconsistent)
+    assert not confidently_wrong.any(), (np.abs(th[:, 0] - m) / sd[:, 0], h.divergence)
 
 
 # --------------------------------------------------------------------------- highway-v0 (straight)
@@ -176,37 +201,42 @@ def test_straight_highway_has_no_steering(cache):
 @pytest.mark.parametrize("est", ["dukf", "dekf", "pf-ukf"])
 @pytest.mark.parametrize("case", list(KIN_CASES))
 def test_straight_highway_kinematic_lf_lr_stay_at_prior(cache, case, est):
-    # delta = 0: the likelihood is independent of lf, lr, so the exact posterior is the prior. A Gaussian
-    # filter must not move at all; the particle filter only by its kernel jitter (measured <= 5.2 %).
+    """delta = 0: the likelihood is independent of lf, lr, so the exact posterior is the prior. A Gaussian filter
+    must not move at all and its std may only grow (the random walk); the particle filter's cloud mean moves
+    only by Monte-Carlo noise (5 standard errors of a 1000-particle mean of the (random-walk widened) cloud),
+    and its std stays at least the prior's up to the same finite-particle error."""
     true, init = KIN_CASES[case]
     _, sim = _sim(cache, STRAIGHT_HIGHWAY, "kinematic", true)
     tr = runs.estimate(sim, est, init=init, reset_kwargs={"seed": 0})
     th, sd = _final(tr)
     th0 = np.array([init["lf"], init["lr"]])
     prior_sd = th0 * PRIOR_REPORTED_REL_STD
-    moved = np.abs(th / th0 - 1.0)
-    # Gaussian filters: exactly unmoved (round-off), std >= prior (the random walk only adds to it);
-    # pf-ukf: measured moves <= 5.2 %, std >= 0.92 prior (finite-particle spread of 300 particles)
-    tol_move, sd_frac = (1e-9, 1.0 - 1e-9) if est != "pf-ukf" else (0.1, 0.8)
-    assert moved.max() < tol_move, moved
-    assert np.all(sd >= sd_frac * prior_sd), (sd, prior_sd)
+    moved = np.abs(th - th0)
+    if est == "pf-ukf":
+        M = 1000
+        assert np.all(moved <= 5 * sd / np.sqrt(M) + 5 * prior_sd / np.sqrt(M)), moved / sd
+        assert np.all(sd >= prior_sd * (1 - 5 / np.sqrt(2 * M))), (sd, prior_sd)
+    else:
+        assert np.all(moved <= 1e-9 * th0), moved
+        assert np.all(sd >= prior_sd * (1 - 1e-9)), (sd, prior_sd)
     # consistency: the reported std covers the (prior's) 30 % error
     tv = _true(sim, ("lf", "lr"))
     assert np.all(np.abs(th - tv) < 3 * sd), np.abs(th - tv) / sd
 
 
 def test_straight_highway_four_wheel_mass_and_cx_not_cy(cache):
+    """21-25 m/s with IDM speed changes and no steering: the drag CA vx^2 / m (~0.15 m/s^2) identifies m, then Cx
+    (errors within a factor 2 of their bounds); Cy is (nearly) unobservable (vy = r = 0: its bound exceeds the
+    prior) and must stay uncertain, its std covering its error."""
     _, sim = _sim(cache, STRAIGHT_HIGHWAY, "four-wheel", {})
     tr = runs.estimate(sim, "dukf", init=FW_INIT)
     th, sd = _final(tr)
     tv = _true(sim, ("m", "Cx", "Cy"))
-    err = np.abs(th / tv - 1.0)
-    # 21-25 m/s with IDM speed changes: the drag CA vx^2 / m (~0.15 m/s^2) identifies m, then Cx.
-    # measured median m 1.4-3.4 %, Cx 0.8-1.1 % (from 12 % / 20 % off)
-    assert np.median(err[:, 0]) < 0.07, err
-    assert np.median(err[:, 1]) < 0.025, err
-    # no steering: vy = r = 0, Cy is (nearly) unobservable; it must stay uncertain (prior 24 % of the
-    # true value, measured >= 22 %) and its std must cover its error
-    assert np.all(sd[:, 2] / tv[2] > 0.15), sd[:, 2] / tv[2]
+    C = _crlb(sim, ("m", "Cx", "Cy"))
+    bound = np.sqrt(np.diag(C))
+    ok, r = _efficient((th - tv)[:, :2], bound[:2])
+    assert ok, r
+    assert bound[2] / tv[2] > PRIOR_REPORTED_REL_STD, bound / tv
+    assert np.all(sd[:, 2] / tv[2] > 0.5 * PRIOR_REPORTED_REL_STD), sd[:, 2] / tv[2]
     assert np.all(np.abs(th[:, 2] - tv[2]) < 3 * sd[:, 2]), np.abs(th[:, 2] - tv[2]) / sd[:, 2]
     assert not tr.diverged.any()

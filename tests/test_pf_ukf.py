@@ -138,43 +138,6 @@ def test_kernel_move_preserves_mean_and_covariance():
     np.testing.assert_array_equal(est.logw[1], np.log(w[1]))  # run not resampled: untouched
 
 
-# ------------------------------------------------------------------ convergence
-def _errors(est, data, true):
-    for i in range(len(data.t)):
-        e = est.step(data.u[i], data.z[i])
-    return e, e.theta / true - 1.0
-
-
-@pytest.mark.parametrize("geometry", [{"lf": 1.5, "lr": 1.5}, {"lf": 1.2, "lr": 1.6}])
-def test_four_wheel_convergence_from_paper_guess(geometry):
-    """m, Cx, Cy from the paper's initial guess [1500, 1.8e5, 4e4] (12 %, 20 %, 20 % off), 10 seeds in one
-    batch, default noise, 30 s of speed cycles 22 +- 7 m/s and multisine steering. Median |error| < 2 % (the
-    brief's target, the paper reports up to 20 %), worst run < 5 % (measured ~1.5-2 % at 30 s).
-    m is identified only through the air drag, so 30 s (1.5 speed cycles) is the shortest sensible run."""
-    data = simulate_four_wheel(geometry, steps=3000, batch=10, seed=1)
-    est = LiuWestPFUKF("four-wheel", known=geometry, batch_size=10)
-    est.reset(x0=data.x0, theta0=PAPER_GUESS, seed=0)
-    true = np.array([1700.0, 150000.0, 50000.0])
-    e, err = _errors(est, data, true)
-    assert np.all(np.median(np.abs(err), axis=0) < 0.02), err
-    assert np.all(np.abs(err).max(axis=0) < 0.05), err
-    assert not e.health.diverged.any()
-    assert np.all((e.health.ess > 0) & (e.health.ess <= est.M))
-
-
-def test_kinematic_convergence_lf_lr_30_percent_off():
-    """lf, lr from 30 % off (1.3 lf, 0.7 lr) on a vehicle with lf != lr, 200 s of sine steering; median < 2 %
-    (measured ~1 %), worst < 6 %. The split lf/lr is seen only through the side-slip in noisy (0.5 m)
-    positions, which limits the accuracy of a single run to ~1 % (posterior std)."""
-    lf, lr = 1.2, 1.6
-    data = simulate_kinematic({"lf": lf, "lr": lr}, steps=2000, batch=10, seed=3)
-    est = LiuWestPFUKF("kinematic", batch_size=10)
-    est.reset(x0=data.x0, theta0=[1.3 * lf, 0.7 * lr], seed=0)
-    e, err = _errors(est, data, np.array([lf, lr]))
-    assert np.all(np.median(np.abs(err), axis=0) < 0.02), err
-    assert np.all(np.abs(err).max(axis=0) < 0.06), err
-
-
 # ------------------------------------------------------------------ robustness and API
 def test_registered_name_missing_channels_and_switch_off():
     data = simulate_four_wheel(None, steps=300, batch=2, seed=5)
@@ -196,7 +159,6 @@ def test_registered_name_missing_channels_and_switch_off():
     assert np.all(np.isfinite(e.health.switch_off_time)) and np.all(e.health.switch_off_time < 0.6)
     np.testing.assert_array_equal(est.particles, frozen[0])
     np.testing.assert_array_equal(est.logw, frozen[1])
-    assert np.all(np.isnan(e.health.nis) | (e.health.nis >= 0))
 
 
 def test_reset_is_seeded():

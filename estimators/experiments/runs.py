@@ -66,6 +66,7 @@ class Trace:
     repairs: np.ndarray      #: (B,)
     wall_time_s: float
     final: Any = field(default=None, repr=False)   #: the last Estimate
+    inconsistent_steps: np.ndarray | None = None   #: (B,) steps the health monitor flagged inconsistent
 
 
 def _profile(profile, model: str, params: VehicleParams, duration: float | None, seed: int):
@@ -165,15 +166,17 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     nis, nees = np.empty((T, B)), np.empty((T, B))
     start = time.perf_counter()
     e = None
+    incons = np.zeros(B, dtype=np.int64)
     for i in range(T):
         e = est.step(sim.u[i], sim.z[i])
+        incons += e.health.inconsistent
         xs[i], xsd[i] = e.x, np.sqrt(np.diagonal(e.P, axis1=1, axis2=2))
         th[i], thsd[i] = e.theta, np.sqrt(np.diagonal(e.theta_cov, axis1=1, axis2=2))
         nis[i] = e.health.nis
         nees[i] = metrics.nees(e.x, e.P, sim.x[i])
     wall = time.perf_counter() - start
     return Trace(estimator, names, xs, xsd, th, thsd, nis, nees, e.health.diverged.copy(),
-                 e.health.switch_off_time.copy(), e.health.repairs.copy(), wall, e)
+                 e.health.switch_off_time.copy(), e.health.repairs.copy(), wall, e, incons)
 
 
 def summarize(sim: Simulation, trace: Trace, init: Mapping | None = None, tol: float = metrics.CONVERGENCE_TOL,

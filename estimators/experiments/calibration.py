@@ -1,0 +1,176 @@
+"""Calibration of an estimator's uncertainty over a Monte Carlo of held-out runs.
+
+An estimator's standard deviation is a promise: ``|error| <= 2 std`` in about
+95 % of runs, ``|error| > 3 std`` in fewer than 1 %, and where it cannot keep the
+promise its ``health`` must say so. :func:`calibrate` checks the promise the way
+a user meets it: vehicles drawn from wide passenger-car ranges
+(:data:`PASSENGER_CAR_RANGES`, never the default vehicle), several built-in
+profiles, the default sensor and process noise, and a prior that is itself a
+draw from the prior the estimator is told (``theta0 = truth * exp(s eps)``,
+``s^2 = log(1 + theta_std0^2)``, so the filter's Bayesian promise applies).
+
+The result holds, per run, the final normalised errors ``z = (estimate - truth)
+/ std`` of every estimated parameter and the health flags, from which
+:class:`Calibration` derives the coverage of nominal intervals, the rate of
+"confidently wrong" runs (some ``|z| > 3`` while ``health`` is clear: neither
+diverged nor inconsistent at the end) and the false-alarm rates of ``health``
+on runs that are fine (every ``|z| <= 3``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+from scipy.stats import binom
+
+from estimators import metrics
+from estimators.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
+
+__all__ = ["PASSENGER_CAR_RANGES", "DEFAULT_PROFILES", "Calibration", "calibrate", "binomial_bounds",
+           "NOMINAL_LEVELS"]
+
+#: hidden-parameter ranges of passenger cars (compact to large SUV): the held-out vehicles of the calibration
+#: Monte Carlo, and a reasonable ``param_ranges`` for domain randomisation
+PASSENGER_CAR_RANGES: dict[str, tuple[float, float]] = {
+    "m": (1100.0, 2200.0), "lf": (1.0, 1.6), "lr": (1.2, 1.8), "Cx": (1.0e5, 2.0e5), "Cy": (3.0e4, 9.0e4)}
+DEFAULT_PROFILES: dict[str, tuple[str, ...]] = {
+    "four-wheel": ("multisine", "sine-steer", "chirp", "double-lane-change"),
+    "kinematic": ("sine-steer", "multisine", "chirp", "double-lane-change")}
+#: nominal two-sided levels of the calibration plot
+NOMINAL_LEVELS = (0.5, 0.68, 0.8, 0.9, 0.95, 0.99)
+
+
+def binomial_bounds(n: int, p: float, alpha: float = 1e-3) -> tuple[int, int]:
+    """Counts ``(lo, hi)`` outside which ``Binomial(n, p)`` falls with probability at most ``alpha`` (two-sided)."""
+    return int(binom.ppf(alpha / 2, n, p)), int(binom.isf(alpha / 2, n, p))
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Final-estimate statistics of ``N`` held-out runs of one estimator on one model."""
+
+    estimator: str
+    model: str
+    param_names: tuple
+    profile: np.ndarray             #: (N,) profile of each run
+    z: np.ndarray                   #: (N, k) (estimate - truth) / reported std, final
+    rel_error: np.ndarray           #: (N, k) estimate / truth - 1
+    rel_std: np.ndarray             #: (N, k) reported std / estimate
+    diverged: np.ndarray            #: (N,) health.diverged at the end
+    inconsistent: np.ndarray        #: (N,) health.inconsistent at the end
+    inconsistent_steps: np.ndarray  #: (N,) steps flagged inconsistent during the run
+    steps: int                      #: steps per run
+    wall_time_s: float = 0.0
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(self.z.shape[0])
+
+    @property
+    def flagged(self) -> np.ndarray:
+        """(N,) health not clear at the end: diverged or inconsistent."""
+        return self.diverged | self.inconsistent
+
+    def coverage(self, levels=NOMINAL_LEVELS) -> np.ndarray:
+        """``(L, k)`` empirical coverage of the nominal Gaussian intervals (:func:`estimators.metrics.coverage`)."""
+        return metrics.coverage(self.z, np.ones_like(self.z), levels)
+
+    @property
+    def covered2(self) -> np.ndarray:
+        """``(k,)`` number of runs with ``|z| <= 2`` per parameter."""
+        return (np.abs(self.z) <= 2.0).sum(axis=0)
+
+    @property
+    def confidently_wrong(self) -> np.ndarray:
+        """(N,) some ``|z| > 3`` while health is clear."""
+        return (np.abs(self.z) > 3.0).any(axis=1) & ~self.flagged
+
+    @property
+    def fine(self) -> np.ndarray:
+        """(N,) every ``|z| <= 3`` (the runs on which a health flag is a false alarm)."""
+        return ~(np.abs(self.z) > 3.0).any(axis=1)
+
+    def summary(self) -> dict:
+        """JSON-able summary (one record)."""
+        fine = self.fine
+        nf = max(int(fine.sum()), 1)
+        cov = self.coverage()
+        return {
+            "estimator": self.estimator, "model": self.model, "runs": self.n, "steps": self.steps,
+            "param_names": list(self.param_names),
+            "coverage_2sigma": {p: float(c) for p, c in zip(self.param_names, self.covered2 / self.n)},
+            "coverage": {f"{lvl:g}": {p: float(c) for p, c in zip(self.param_names, row)}
+                         for lvl, row in zip(NOMINAL_LEVELS, cov)},
+            "max_abs_z": {p: float(v) for p, v in zip(self.param_names, np.abs(self.z).max(axis=0))},
+            "median_abs_error_pct": {p: float(v) for p, v in
+                                     zip(self.param_names, 100 * np.median(np.abs(self.rel_error), axis=0))},
+            "median_rel_std_pct": {p: float(v) for p, v in zip(self.param_names, 100 * np.median(self.rel_std, 0))},
+            "confidently_wrong_rate": float(self.confidently_wrong.mean()),
+            "flagged_rate": float(self.flagged.mean()),
+            "false_alarm_end_rate": float((self.flagged & fine).sum() / nf),
+            "false_alarm_ever_rate": float(((self.inconsistent_steps > 0) & fine).sum() / nf),
+            "false_alarm_step_rate": float(self.inconsistent_steps[fine].sum() / (nf * self.steps)),
+            "diverged_rate": float(self.diverged.mean()),
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def _prior_draw(truth: Mapping[str, np.ndarray], names: Sequence[str], std0: float, seed: int) -> dict:
+    s = np.sqrt(np.log1p(std0**2))
+    rng = np.random.default_rng(seed)
+    return {n: truth[n] * np.exp(s * rng.standard_normal(truth[n].shape)) for n in names}
+
+
+def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: Sequence[str] | None = None,
+              duration: float | None = None, seed: int = 0, theta_std0: float = DEFAULT_THETA_STD0,
+              ranges: Mapping[str, tuple[float, float]] | None = None, estimate: Sequence[str] | None = None,
+              progress: Callable[[str], None] | None = None, **est_kwargs) -> Calibration:
+    """Run ``estimator`` on ``runs_per_profile`` held-out vehicles per profile and collect the final statistics.
+
+    Every run: a vehicle drawn from ``ranges`` (default :data:`PASSENGER_CAR_RANGES`) by the vector env, the
+    profile driven open loop, default noise; the known parameters told exactly; the prior drawn from the
+    prior (``theta_std0``, relative). ``duration`` defaults to each profile's. Runs of one profile go through
+    the estimator as one batch.
+    """
+    from estimators.experiments import runs
+    from vehicle_env.profiles import make_profile
+
+    names = tuple(DEFAULT_ESTIMATE[model] if estimate is None else estimate)
+    profiles = tuple(DEFAULT_PROFILES[model] if profiles is None else profiles)
+    ranges = dict(PASSENGER_CAR_RANGES if ranges is None else ranges)
+    if model == "kinematic":
+        ranges = {k: v for k, v in ranges.items() if k in ("lf", "lr")}
+    zs, errs, sds, div, inc, incs, prof_of = [], [], [], [], [], [], []
+    steps = 0
+    wall = 0.0
+    for i, pname in enumerate(profiles):
+        prof = make_profile(pname, model, duration=duration, seed=seed + i)
+        sim = runs.simulate(model, prof, None, seeds=runs_per_profile, seed=seed * 7919 + 1000 * i,
+                            duration=duration, param_ranges=ranges)
+        B = sim.u.shape[1]
+        truth = {n: np.broadcast_to(np.asarray(sim.params[n], float), (B,)) for n in names}
+        init = _prior_draw(truth, names, theta_std0, seed * 104729 + i)
+        tr = runs.estimate(sim, estimator, init=init, estimate_names=names, seed=seed + 31 * i,
+                           reset_kwargs={"theta_std0": theta_std0}, **est_kwargs)
+        th, sd = tr.theta[-1], tr.theta_std[-1]
+        tv = np.stack([truth[n] for n in names], axis=1)
+        zs.append((th - tv) / sd)
+        errs.append(th / tv - 1.0)
+        sds.append(sd / th)
+        h = tr.final.health
+        div.append(np.asarray(h.diverged, bool))
+        inc.append(np.asarray(h.inconsistent, bool))
+        incs.append(np.asarray(tr.inconsistent_steps))
+        prof_of += [pname] * B
+        steps = sim.u.shape[0]
+        wall += tr.wall_time_s
+        if progress:
+            progress(f"  {estimator} {model} {pname}: {B} runs, ±2σ covers "
+                     f"{np.round((np.abs(zs[-1]) <= 2).mean(axis=0), 2).tolist()}")
+    return Calibration(estimator, model, names, np.array(prof_of), np.concatenate(zs), np.concatenate(errs),
+                       np.concatenate(sds), np.concatenate(div), np.concatenate(inc), np.concatenate(incs), steps,
+                       wall, {"profiles": list(profiles), "duration": duration, "seed": seed,
+                              "theta_std0": theta_std0, "ranges": ranges})
