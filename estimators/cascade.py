@@ -37,7 +37,7 @@ from .wrapper import EstimatorSubscriptionVector
 
 KINEMATIC_PARAMS = ("lf", "lr")
 FOUR_WHEEL_PARAMS = ("m", "Cx", "Cy")
-ENV_IDS = {"kinematic": "KinematicBicycle-v0", "four-wheel": "FourWheelVehicle-v0"}
+from vehicle_env.models import ENV_IDS
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,24 @@ def test_registration_and_time_limit():
     vehicle_env.register_envs()                                  # idempotent
 
 
+def test_one_table_of_model_defaults():
+    """The README's numbers (kinematic 10 Hz, 1000 steps, 100 s profiles; four-wheel 100 Hz, 3000 steps,
+    60 s profiles) come from vehicle_env.MODELS, and every consumer reads them there."""
+    from vehicle_env.profiles import make_profile
+
+    expected = {"kinematic": ("KinematicBicycle-v0", 0.1, 100.0, 1000),
+                "four-wheel": ("FourWheelVehicle-v0", 0.01, 60.0, 3000)}
+    assert {m: (i.env_id, i.dt, i.duration, i.max_episode_steps) for m, i in vehicle_env.MODELS.items()} == expected
+    for model, (env_id, dt, duration, steps) in expected.items():
+        assert vehicle_env.ENV_IDS[model] == env_id and gym.spec(env_id).max_episode_steps == steps
+        assert make_model(model).dt == dt and gym.make(env_id).unwrapped.dt == dt
+        assert make_profile("constant", model, duration=None).duration == pytest.approx(duration)
+        assert vehicle_env.model_info(env_id) is vehicle_env.model_info(f"vehicle_env:{env_id}") \
+            is vehicle_env.MODELS[model]
+    with pytest.raises(ValueError, match="'bike'.*four-wheel"):
+        vehicle_env.model_info("bike")
+
+
 def test_internal_truncation_when_constructed_directly():
     env = KinematicBicycleEnv(max_episode_steps=3, **QUIET)
     env.reset(seed=0)

@@ -7,8 +7,8 @@
 
 work (``gym.make("vehicle_env:FourWheelVehicle-v0")`` imports the package itself).
 
-Truncation: the specs carry ``max_episode_steps`` (3000 four-wheel, 1000
-kinematic), so ``gym.make`` adds gymnasium's ``TimeLimit`` (overridable with
+Truncation: the specs carry ``max_episode_steps`` (the models' table
+:data:`~vehicle_env.models.spec.MODELS`: 3000 four-wheel, 1000 kinematic), so ``gym.make`` adds gymnasium's ``TimeLimit`` (overridable with
 ``gym.make(id, max_episode_steps=...)``); the single-env entry points are small
 factories that build the env with ``max_episode_steps=None`` (no internal
 limit) so that only one limit applies. ``gym.make_vec`` in
@@ -26,12 +26,11 @@ from typing import Any
 
 import gymnasium as gym
 
-from .envs.four_wheel import DEFAULT_MAX_EPISODE_STEPS as FOUR_WHEEL_STEPS
 from .envs.four_wheel import FourWheelVehicleEnv
-from .envs.kinematic import DEFAULT_MAX_EPISODE_STEPS as KINEMATIC_STEPS
 from .envs.kinematic import KinematicBicycleEnv
+from .models.spec import ENV_IDS, MODELS
 
-__all__ = ["register_envs", "ENV_IDS", "make_four_wheel_env", "make_kinematic_env"]
+__all__ = ["register_envs", "make_four_wheel_env", "make_kinematic_env"]
 
 
 def make_four_wheel_env(**kwargs: Any) -> FourWheelVehicleEnv:
@@ -49,24 +48,25 @@ def make_kinematic_env(**kwargs: Any) -> KinematicBicycleEnv:
 make_four_wheel_env.metadata = FourWheelVehicleEnv.metadata  # type: ignore[attr-defined]
 make_kinematic_env.metadata = KinematicBicycleEnv.metadata  # type: ignore[attr-defined]
 
-ENV_IDS = ("FourWheelVehicle-v0", "KinematicBicycle-v0")
-
-_SPECS = {
-    "FourWheelVehicle-v0": ("vehicle_env.registration:make_four_wheel_env",
-                            "vehicle_env.envs.four_wheel:FourWheelVehicleVectorEnv", FOUR_WHEEL_STEPS),
-    "KinematicBicycle-v0": ("vehicle_env.registration:make_kinematic_env",
-                            "vehicle_env.envs.kinematic:KinematicBicycleVectorEnv", KINEMATIC_STEPS),
+#: model name -> (entry point, vector entry point)
+_ENTRY_POINTS = {
+    "four-wheel": ("vehicle_env.registration:make_four_wheel_env",
+                   "vehicle_env.envs.four_wheel:FourWheelVehicleVectorEnv"),
+    "kinematic": ("vehicle_env.registration:make_kinematic_env",
+                  "vehicle_env.envs.kinematic:KinematicBicycleVectorEnv"),
 }
 
 
 def register_envs(*_: Any, **__: Any) -> None:
-    """Register :data:`ENV_IDS` with gymnasium (idempotent: already registered ids are skipped)."""
-    for env_id, (entry, vector_entry, steps) in _SPECS.items():
+    """Register the ids of :data:`~vehicle_env.models.spec.ENV_IDS` with gymnasium, each with its model's
+    ``max_episode_steps`` (idempotent: already registered ids are skipped)."""
+    for model, (entry, vector_entry) in _ENTRY_POINTS.items():
+        env_id = ENV_IDS[model]
         if env_id in gym.envs.registry:
             continue
         gym.register(
             id=env_id,
             entry_point=entry,
             vector_entry_point=vector_entry,
-            max_episode_steps=steps,
+            max_episode_steps=MODELS[model].max_episode_steps,
         )

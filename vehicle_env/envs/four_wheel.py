@@ -117,6 +117,7 @@ import numpy as np
 
 from ..models import four_wheel
 from ..models.integrate import rk4_step
+from ..models.spec import MODELS
 from ..defaults import INITIAL_STATE, MEASUREMENT_NOISE, MIN_SPEED, PROCESS_NOISE
 from ..params import VehicleParams
 from .base import VehicleEnv, VehicleSim, VehicleVectorEnv
@@ -125,7 +126,7 @@ __all__ = ["FourWheelSim", "FourWheelVehicleEnv", "FourWheelVehicleVectorEnv"]
 
 MAX_SLIP = 0.2  # slip ratio, about the friction peak of a real tyre
 MAX_STEER = 1.0  # rad, see the module docstring
-DEFAULT_MAX_EPISODE_STEPS = 3000
+DEFAULT_MAX_EPISODE_STEPS = MODELS["four-wheel"].max_episode_steps
 
 
 class FourWheelSim(VehicleSim):

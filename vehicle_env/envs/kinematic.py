@@ -94,13 +94,14 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ..models import kinematic
+from ..models.spec import MODELS
 from ..defaults import INITIAL_STATE, MEASUREMENT_NOISE, PROCESS_NOISE
 from ..params import VehicleParams
 from .base import VehicleEnv, VehicleSim, VehicleVectorEnv
 
 __all__ = ["KinematicSim", "KinematicBicycleEnv", "KinematicBicycleVectorEnv"]
 
-DEFAULT_MAX_EPISODE_STEPS = 1000
+DEFAULT_MAX_EPISODE_STEPS = MODELS["kinematic"].max_episode_steps
 
 
 class KinematicSim(VehicleSim):

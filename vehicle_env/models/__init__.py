@@ -2,7 +2,7 @@
 
 from . import four_wheel, kinematic, tyre
 from .integrate import rk4_step, rk4_step_jac
-from .spec import DEFAULT_DT, MODEL_NAMES, VehicleModel, make_model
+from .spec import DEFAULT_DT, ENV_IDS, MODEL_NAMES, MODELS, ModelInfo, VehicleModel, make_model, model_info
 
 __all__ = ["four_wheel", "kinematic", "tyre", "rk4_step", "rk4_step_jac", "VehicleModel", "make_model",
-           "MODEL_NAMES", "DEFAULT_DT"]
+           "MODEL_NAMES", "MODELS", "ModelInfo", "model_info", "ENV_IDS", "DEFAULT_DT"]

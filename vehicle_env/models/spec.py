@@ -12,6 +12,11 @@ interface, so a filter is written once for both models::
 ``theta`` always holds the model's *full* parameter vector in
 ``model.param_names`` order (kinematic: ``lf, lr``; four-wheel:
 ``lf, lr, m, Cx, Cy``); an estimator that estimates a subset fills the rest in.
+
+:data:`MODELS` is the one table of what each model's simulation defaults to:
+its time step, the default duration of a built-in input profile, the
+environments' default episode length and the Gymnasium id of its environment
+(:class:`ModelInfo`; :data:`ENV_IDS` and :data:`DEFAULT_DT` are views of it).
 """
 
 from __future__ import annotations
@@ -23,8 +28,43 @@ import numpy as np
 
 from . import four_wheel, kinematic
 
-MODEL_NAMES = ("kinematic", "four-wheel")
-DEFAULT_DT = {"kinematic": 0.1, "four-wheel": 0.01}
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """Defaults of one model's simulation (one row of :data:`MODELS`)."""
+
+    name: str                 #: model name (``"kinematic"``, ``"four-wheel"``)
+    env_id: str               #: Gymnasium id of its environment
+    dt: float                 #: time step (s) of the model, its environment and its profiles
+    duration: float           #: default duration (s) of a built-in input profile
+    max_episode_steps: int    #: default episode length (steps) of its environment
+
+
+#: the models and their defaults: kinematic at 10 Hz (a GNSS rate; the paper's 1000 iterations = 100 s),
+#: four-wheel at 100 Hz (an automotive CAN/IMU rate), 30 s episodes
+MODELS: dict[str, ModelInfo] = {
+    "kinematic": ModelInfo("kinematic", "KinematicBicycle-v0", dt=0.1, duration=100.0, max_episode_steps=1000),
+    "four-wheel": ModelInfo("four-wheel", "FourWheelVehicle-v0", dt=0.01, duration=60.0, max_episode_steps=3000),
+}
+MODEL_NAMES = tuple(MODELS)
+#: model name -> Gymnasium env id
+ENV_IDS: dict[str, str] = {name: info.env_id for name, info in MODELS.items()}
+#: model name -> default time step (s)
+DEFAULT_DT: dict[str, float] = {name: info.dt for name, info in MODELS.items()}
+
+
+def model_info(model: str) -> ModelInfo:
+    """The :class:`ModelInfo` of ``model``, or of the model whose env id is ``model``
+    (``"FourWheelVehicle-v0"``, also with a ``"module:"`` prefix); ``ValueError`` listing the valid names."""
+    if model in MODELS:
+        return MODELS[model]
+    env_id = model.rpartition(":")[2] if isinstance(model, str) else model
+    for info in MODELS.values():
+        if info.env_id == env_id:
+            return info
+    raise ValueError(f"unknown model {model!r}; valid models are {list(MODELS)} (or their env ids "
+                     f"{list(ENV_IDS.values())})")
 
 
 @dataclass(frozen=True)
@@ -107,8 +147,9 @@ class VehicleModel:
 
 def make_model(name: str, dt: float | None = None, sensor: str = "full-state", substeps: int = 1,
                CA: float = 0.5, J: float | None = None) -> VehicleModel:
-    """Build a :class:`VehicleModel`; ``dt`` defaults to 0.1 s (kinematic) or 0.01 s (four-wheel)."""
-    if name not in MODEL_NAMES:
+    """Build a :class:`VehicleModel`; ``dt`` defaults to the model's (:data:`MODELS`: 0.1 s kinematic, 0.01 s
+    four-wheel)."""
+    if name not in MODELS:
         raise ValueError(f"unknown model {name!r}; valid models are {list(MODEL_NAMES)}")
-    return VehicleModel(name=name, dt=DEFAULT_DT[name] if dt is None else float(dt), substeps=substeps,
+    return VehicleModel(name=name, dt=MODELS[name].dt if dt is None else float(dt), substeps=substeps,
                         sensor=sensor, CA=CA, J=J)

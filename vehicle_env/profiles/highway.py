@@ -107,6 +107,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from ..defaults import MIN_SPEED
+from ..models.spec import model_info
 from ..models.tyre import LINEAR_SLIP_ANGLE_LIMIT, LINEAR_SLIP_RATIO_LIMIT
 from ..params import VehicleParams
 from .base import Profile, action_bounds, check_model, window_average
@@ -390,7 +391,7 @@ def convert(raw: Profile, model: str, params=None, dt: float | None = None, driv
     if raw.model != "kinematic":
         raise ValueError(f"profile {raw.name!r} is a {raw.model} profile; only [delta, a] recordings can be converted")
     p = VehicleParams.from_any(params)
-    dt = {"kinematic": 0.1, "four-wheel": 0.01}[model] if dt is None else float(dt)
+    dt = model_info(model).dt if dt is None else float(dt)
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive finite number, got {dt!r}")
     length = float(raw.metadata.get("highway_length", HIGHWAY_LENGTH))

@@ -12,6 +12,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..models.spec import model_info
 from .base import MODEL_INPUTS
 
 
@@ -60,8 +61,10 @@ def rollout(env_or_id: Any, profile, seed: int | None = 0, steps: int | None = N
     env_or_id : str | gymnasium.Env
         an env id (``"FourWheelVehicle-v0"``, ``"KinematicBicycle-v0"``), built with
         ``gym.make(env_or_id, **env_kwargs)`` (``max_episode_steps`` defaults to the
-        number of steps, so the profile is not cut by the registered limit), or an
-        env instance (``env_kwargs`` must then be empty; it is not closed)
+        number of steps, so the profile is not cut by the registered limit; without
+        ``steps`` the id must be one of :data:`~vehicle_env.models.spec.ENV_IDS`, whose
+        model's ``dt`` sets the number of steps), or an env instance (``env_kwargs``
+        must then be empty; it is not closed)
     profile : callable t -> action, with ``initial_state`` (e.g. a :class:`Profile`)
     seed : int | None
         ``reset(seed=seed)``
@@ -77,7 +80,7 @@ def rollout(env_or_id: Any, profile, seed: int | None = 0, steps: int | None = N
     own = isinstance(env_or_id, str)
     if own:
         if steps is None:
-            dt = env_kwargs.get("dt") or (0.1 if "Kinematic" in env_or_id else 0.01)
+            dt = env_kwargs.get("dt") or model_info(env_or_id).dt
             steps = int(round(float(profile.duration) / float(dt)))
         env_kwargs.setdefault("max_episode_steps", int(steps) + 1)  # finishing the profile is not a truncation
         env = gym.make(env_or_id, **env_kwargs)

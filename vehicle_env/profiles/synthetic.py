@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..models.spec import model_info
 from ..models.tyre import DRIVES
 from ..params import VehicleParams
 from .base import Profile, check_model
@@ -58,8 +59,6 @@ DESCRIPTIONS: dict[str, str] = {
     "double-lane-change": "ISO 3888-1-like 3.5 m double lane change, repeated",
     "multisine": "random-phase multisine steering, 8 tones in 0.05-1 Hz (seeded)",
 }
-DEFAULT_DURATION = {"kinematic": 100.0, "four-wheel": 60.0}
-DEFAULT_DT = {"kinematic": 0.1, "four-wheel": 0.01}
 DEFAULT_SPEED = {"kinematic": (8.0, 16.0), "four-wheel": (15.0, 29.0)}
 DEFAULT_STEER = {"kinematic": 0.1, "four-wheel": 0.05}
 
@@ -237,8 +236,9 @@ def make_synthetic(name: str, model: str, params=None, duration: float | None = 
     if conversion not in CONVERSIONS:
         raise ValueError(f"unknown conversion {conversion!r}; valid conversions are {list(CONVERSIONS)}")
     p = VehicleParams.from_any(params)
-    duration = DEFAULT_DURATION[model] if duration is None else float(duration)
-    dt = DEFAULT_DT[model] if dt is None else float(dt)
+    info = model_info(model)
+    duration = info.duration if duration is None else float(duration)
+    dt = info.dt if dt is None else float(dt)
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
     if not (np.isfinite(dt) and 0 < dt <= duration):
