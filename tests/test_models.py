@@ -8,6 +8,8 @@
   coast-down under air drag, kinematic small-angle limits and straight motion.
 """
 
+import math
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -290,14 +292,39 @@ def test_kinematic_straight_line_and_constant_acceleration():
     np.testing.assert_allclose(x, [s * np.cos(psi0), s * np.sin(psi0), psi0, v0 + a * 5.0], rtol=1e-12)
 
 
-def test_four_wheelfrozen_ode_equals_ode():
-    """The per-step specialisation used by ``step`` computes exactly the model's ODE."""
-    from vehicle_env.models import four_wheel as fw
+def _readme_four_wheel_ode(x, u, theta, CA, J):
+    """The README's four-wheel equations, transcribed independently of the model code (scalars, math)."""
+    vx, vy, r = x
+    s_fl, s_fr, s_rl, s_rr, d = u
+    lf, lr, m, Cx, Cy = theta
+    J = ((lf + lr) / 2) ** 2 * m if J is None else J
+    a_f = d - math.atan((vy + lf * r) / vx)
+    a_r = -math.atan((vy - lr * r) / vx)
+    fx_f, fx_r = Cx * (s_fl + s_fr), Cx * (s_rl + s_rr)
+    fy_f, fy_r = Cy * a_f + Cy * a_f, Cy * a_r + Cy * a_r                 # two tyres per axle
+    vx_dot = vy * r + (fx_f * math.cos(d) - fy_f * math.sin(d) + fx_r - CA * vx**2) / m
+    vy_dot = -vx * r + (fx_f * math.sin(d) + fy_f * math.cos(d) + fy_r) / m
+    r_dot = (lf * (fx_f * math.sin(d) + fy_f * math.cos(d)) - lr * fy_r) / J
+    return np.array([vx_dot, vy_dot, r_dot])
+
+
+def test_four_wheel_ode_is_the_readme_equations():
+    """The batched ODE (one definition, shared by ``step``, ``step_jac`` and the profile driver) equals the
+    README's equations evaluated one point at a time; and the driver's scalar RK4 equals ``step``."""
+    from vehicle_env.profiles.driver import _rk4
 
     rng = np.random.default_rng(7)
     x = np.array([20.0, 0.3, 0.1]) + rng.normal(size=(4, 6, 3))
     u = rng.normal(size=(4, 1, 5)) * 0.02
     theta = np.array([1.3, 1.7, 1800.0, 1.4e5, 5.5e4]) * (1 + 0.1 * rng.normal(size=(4, 6, 5)))
-    for J in (None, 4100.0):
-        np.testing.assert_allclose(fw.frozen_ode(u, theta, 0.5, J)(x), fw.ode(x, u, theta, 0.5, J),
-                                   rtol=1e-13, atol=1e-13)
+    for J, CA in ((None, 0.5), (4100.0, 0.8)):
+        got = four_wheel.ode(x, u, theta, CA, J)
+        for idx in np.ndindex(4, 6):
+            ref = _readme_four_wheel_ode(x[idx], u[idx[0], 0], theta[idx], CA, J)
+            # same formulas in another order of operations: a few ulps of the largest term (~1e3 m/s^2)
+            np.testing.assert_allclose(got[idx], ref, rtol=1e-12, atol=1e-10)
+        lf, lr, m, Cx, Cy = theta[1, 2]
+        s = u[1, 0]
+        scalar = _rk4(tuple(x[1, 2]), s[0] + s[1], s[2] + s[3], s[4], 0.01, (lf, lr, m, Cx, Cy, CA, J))
+        np.testing.assert_allclose(scalar, four_wheel.step(x[1, 2], s, theta[1, 2], 0.01, 1, CA, J),
+                                   rtol=1e-14, atol=1e-14)

@@ -37,10 +37,19 @@ Identifiability note: every force appears divided by ``m`` (and ``J`` scales wit
 ``m``), so the dynamics fix ``Cx/m``, ``Cy/m`` and ``CA/m``; since ``CA`` is known,
 the mass is identified through the air drag, which needs speed variation.
 
+The equations are written once: :func:`step_terms` (what depends only on the
+input and the parameters, computed once per step) and :func:`forces` (slip
+angles, forces and the state derivative at a state). :func:`ode`,
+:func:`frozen_ode` (the per-step ODE that :func:`step` integrates), the
+Jacobians of :func:`ode_jac`, the ``"imu"`` measurement and the scalar offline
+driver of :mod:`vehicle_env.profiles.driver` all evaluate them.
+
 All functions take arbitrary leading batch dimensions and are pure.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 
@@ -56,68 +65,100 @@ SENSORS = {
     "imu": ("vx", "ay", "r"),
 }
 
-_IDX = {n: i for i, n in enumerate(PARAM_ORDER)}
-
-
-def _unpack(x, u, theta):
-    x = np.asarray(x, dtype=float)
-    u = np.asarray(u, dtype=float)
-    theta = np.asarray(theta, dtype=float)
-    vx, vy, r = x[..., 0], x[..., 1], x[..., 2]
-    s_fl, s_fr, s_rl, s_rr, delta = (u[..., i] for i in range(5))
-    lf, lr, m, Cx, Cy = (theta[..., i] for i in range(5))
-    return vx, vy, r, s_fl + s_fr, s_rl + s_rr, delta, lf, lr, m, Cx, Cy
-
 
 def _inertia(lf, lr, m, J):
     return derived_inertia(lf, lr, m) if J is None else J + 0.0 * m
 
 
-def _terms(x, u, theta, CA):
-    """Every intermediate quantity of the equations (shared by the forces and the Jacobians)."""
-    vx, vy, r, sF, sR, delta, lf, lr, m, Cx, Cy = _unpack(x, u, theta)
-    aF, aR = slip_angles(vx, vy, r, delta, lf, lr)
-    c, s = np.cos(delta), np.sin(delta)
-    FxF, FxR = Cx * sF, Cx * sR
-    FyF, FyR = 2.0 * Cy * aF, 2.0 * Cy * aR
-    lat_f = FxF * s + FyF * c
-    X = FxF * c - FyF * s + FxR - CA * vx**2
+class StepTerms(NamedTuple):
+    """The parts of the equations that depend only on the input and the parameters (constant over a step).
+
+    Arrays with the batch shape of ``u`` and ``theta`` broadcast together (or Python floats, see
+    :func:`step_terms`).
+    """
+
+    delta: object       #: steering angle
+    lf: object
+    lr: object
+    CA: object
+    Cy2: object         #: axle cornering stiffness 2 Cy (two tyres per axle)
+    X0: object          #: longitudinal force from traction: F_xF cos(delta) + F_xR
+    lat0: object        #: front lateral force from traction: F_xF sin(delta)
+    Cy2c: object        #: 2 Cy cos(delta)
+    Cy2s: object        #: 2 Cy sin(delta)
+    inv_m: object       #: 1 / m
+    inv_J: object       #: 1 / J (``J`` derived from ``lf, lr, m`` when ``None``)
+
+
+def step_terms(sF, sR, delta, lf, lr, m, Cx, Cy, CA=0.5, J=None, cos=np.cos, sin=np.sin) -> StepTerms:
+    """:class:`StepTerms` from the front and rear slip sums ``sF = s_FL + s_FR``, ``sR = s_RL + s_RR``, the
+    steering and the parameters (longitudinal tyre forces ``F_x = Cx s``, paper eq. 9).
+
+    Generic over arrays and Python floats: with ``cos=math.cos, sin=math.sin`` it serves the scalar
+    offline driver (:mod:`vehicle_env.profiles.driver`) with the same equations.
+    """
+    c, s = cos(delta), sin(delta)
+    FxF = Cx * sF
+    Cy2 = 2.0 * Cy
+    return StepTerms(delta, lf, lr, CA, Cy2, FxF * c + Cx * sR, FxF * s, Cy2 * c, Cy2 * s, 1.0 / m,
+                     1.0 / _inertia(lf, lr, m, J))
+
+
+def _step_terms(u, theta, CA, J) -> StepTerms:
+    u = np.asarray(u, dtype=float)
+    theta = np.asarray(theta, dtype=float)
+    return step_terms(u[..., 0] + u[..., 1], u[..., 2] + u[..., 3], u[..., 4], theta[..., 0], theta[..., 1],
+                      theta[..., 2], theta[..., 3], theta[..., 4], CA, J)
+
+
+def forces(vx, vy, r, k: StepTerms, atan2=np.arctan2):
+    """The equations of the module docstring, written once: ``(alpha_F, alpha_R, lat_f, X, Y, N)`` and the
+    state derivative ``(vx_dot, vy_dot, r_dot)`` at the state components ``vx, vy, r``.
+
+    ``lat_f = F_xF sin(delta) + F_yF cos(delta)`` is the front axle's lateral force in the body frame.
+    Generic over arrays and Python floats (``atan2=math.atan2``), like :func:`step_terms`.
+    """
+    aF, aR = slip_angles(vx, vy, r, k.delta, k.lf, k.lr, atan2)
+    FyR = k.Cy2 * aR
+    lat_f = k.lat0 + k.Cy2c * aF
+    X = k.X0 - k.Cy2s * aF - k.CA * vx * vx
     Y = lat_f + FyR
-    N = lf * lat_f - lr * FyR
-    return vx, vy, r, sF, sR, delta, lf, lr, m, Cx, Cy, aF, aR, c, s, FyR, lat_f, X, Y, N
+    N = k.lf * lat_f - k.lr * FyR
+    return (aF, aR, lat_f, X, Y, N), (vy * r + X * k.inv_m, Y * k.inv_m - vx * r, N * k.inv_J)
 
 
-def _forces(x, u, theta, CA):
-    """Body-frame force sums ``(X, Y, N)`` (see the module docstring)."""
-    return _terms(x, u, theta, CA)[-3:]
+def frozen_ode(u, theta, CA: float = 0.5, J: float | None = None):
+    """The dynamics with the input and the parameters held fixed: ``x -> x_dot (..., 3)``.
+
+    The terms that depend only on ``u`` and ``theta`` (:class:`StepTerms`) are computed once per step
+    instead of once per RK4 stage; estimators run it four times per step on every sigma point or particle.
+    """
+    k = _step_terms(u, theta, CA, J)
+
+    def f(x):
+        x = np.asarray(x, dtype=float)
+        return np.stack(forces(x[..., 0], x[..., 1], x[..., 2], k)[1], axis=-1)
+
+    return f
 
 
 def ode(x, u, theta, CA: float = 0.5, J: float | None = None):
-    """Continuous-time dynamics ``x_dot (..., 3)``.
-
-    Written out with as few array operations as possible: estimators call it
-    four times per RK4 step on every sigma point or particle.
-    """
-    x = np.asarray(x, dtype=float)
-    u = np.asarray(u, dtype=float)
-    theta = np.asarray(theta, dtype=float)
-    vx, vy, r = x[..., 0], x[..., 1], x[..., 2]
-    delta = u[..., 4]
-    lf, lr, m = theta[..., 0], theta[..., 1], theta[..., 2]
-    Cx, Cy2 = theta[..., 3], 2.0 * theta[..., 4]
-    c, s = np.cos(delta), np.sin(delta)
-    FxF = Cx * (u[..., 0] + u[..., 1])
-    FyF = Cy2 * (delta - np.arctan2(vy + lf * r, vx))       # 2 Cy alpha_F  (tyre.slip_angles)
-    FyR = Cy2 * np.arctan2(lr * r - vy, vx)                 # 2 Cy alpha_R
-    lat_f = FxF * s + FyF * c
-    X = FxF * c - FyF * s + Cx * (u[..., 2] + u[..., 3]) - CA * vx * vx
-    Jv = _inertia(lf, lr, m, J)
-    return np.stack([vy * r + X / m, (lat_f + FyR) / m - vx * r, (lf * lat_f - lr * FyR) / Jv], axis=-1)
+    """Continuous-time dynamics ``x_dot (..., 3)``."""
+    return frozen_ode(u, theta, CA, J)(x)
 
 
 def ode_jac(x, u, theta, CA: float = 0.5, J: float | None = None):
     """``(x_dot (..., 3), df/dx (..., 3, 3), df/dtheta (..., 3, 5))``, analytic."""
-    vx, vy, r, sF, sR, delta, lf, lr, m, Cx, Cy, aF, aR, c, s, FyR, lat_f, X, Y, N = _terms(x, u, theta, CA)
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    theta = np.asarray(theta, dtype=float)
+    k = _step_terms(u, theta, CA, J)
+    vx, vy, r = x[..., 0], x[..., 1], x[..., 2]
+    (aF, aR, lat_f, X, Y, N), xdot = forces(vx, vy, r, k)
+    sF, sR, delta = u[..., 0] + u[..., 1], u[..., 2] + u[..., 3], u[..., 4]
+    lf, lr, m, Cx, Cy = (theta[..., i] for i in range(5))
+    c, s = np.cos(delta), np.sin(delta)
+    FyR = k.Cy2 * aR
     Jv = _inertia(lf, lr, m, J)
 
     # d arctan2(a, vx): d/da = vx / (a^2 + vx^2), d/dvx = -a / (a^2 + vx^2)
@@ -159,8 +200,8 @@ def ode_jac(x, u, theta, CA: float = 0.5, J: float | None = None):
     else:
         dJ = {}
 
-    f = np.stack([vy * r + X / m, -vx * r + Y / m, N / Jv], axis=-1)
-    shape = vx.shape
+    f = np.stack(np.broadcast_arrays(*xdot), axis=-1)
+    shape = f.shape[:-1]
     A = np.empty(shape + (3, 3))
     B = np.empty(shape + (3, 5))
     for j, name in enumerate(STATE_NAMES):
@@ -185,38 +226,6 @@ def ode_jac(x, u, theta, CA: float = 0.5, J: float | None = None):
     return f, A, B
 
 
-def frozen_ode(u, theta, CA: float = 0.5, J: float | None = None):
-    """``ode`` with the input and the parameters held fixed: ``x -> x_dot``.
-
-    The terms that depend only on ``u`` and ``theta`` (steering trigonometry,
-    longitudinal forces, ``1/m``, ``1/J``) are computed once per step instead of
-    once per RK4 stage. Same equations as :func:`ode` (tested to round-off).
-    """
-    u = np.asarray(u, dtype=float)
-    theta = np.asarray(theta, dtype=float)
-    delta = u[..., 4]
-    lf, lr, m = theta[..., 0], theta[..., 1], theta[..., 2]
-    Cx, Cy2 = theta[..., 3], 2.0 * theta[..., 4]
-    c, s = np.cos(delta), np.sin(delta)
-    FxF = Cx * (u[..., 0] + u[..., 1])
-    X0 = FxF * c + Cx * (u[..., 2] + u[..., 3])      # longitudinal force without front lateral force and drag
-    lat0 = FxF * s                                   # front lateral force from traction
-    Cy2c, Cy2s = Cy2 * c, Cy2 * s
-    inv_m = 1.0 / m
-    inv_J = 1.0 / _inertia(lf, lr, m, J)
-
-    def f(x):
-        vx, vy, r = x[..., 0], x[..., 1], x[..., 2]
-        aF = delta - np.arctan2(vy + lf * r, vx)       # alpha_F
-        FyR = Cy2 * np.arctan2(lr * r - vy, vx)        # 2 Cy alpha_R
-        lat_f = lat0 + Cy2c * aF
-        X = X0 - Cy2s * aF - CA * vx * vx
-        return np.stack([vy * r + X * inv_m, (lat_f + FyR) * inv_m - vx * r, (lf * lat_f - lr * FyR) * inv_J],
-                        axis=-1)
-
-    return f
-
-
 def step(x, u, theta, dt: float = 0.01, substeps: int = 1, CA: float = 0.5, J: float | None = None):
     """One discrete step (RK4, zero-order-hold input) ``x_next (..., 3)``."""
     f = frozen_ode(u, theta, CA, J)
@@ -234,9 +243,10 @@ def measure(x, u, theta, sensor: str = "full-state", CA: float = 0.5, J: float |
     if sensor == "full-state":
         return x.copy()
     if sensor == "imu":
-        _, Y, _ = _forces(x, u, theta, CA)
-        m = np.asarray(theta, dtype=float)[..., 2]
-        return np.stack([x[..., 0], Y / m, x[..., 2]], axis=-1)
+        k = _step_terms(u, theta, CA, J)
+        (_, _, _, _, Y, _), _ = forces(x[..., 0], x[..., 1], x[..., 2], k)
+        ay = Y * k.inv_m                                    # = vy_dot + vx r
+        return np.stack(np.broadcast_arrays(x[..., 0], ay, x[..., 2]), axis=-1)
     raise ValueError(f"unknown sensor {sensor!r}; valid sensors are {sorted(SENSORS)}")
 
 

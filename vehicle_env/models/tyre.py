@@ -15,6 +15,11 @@ planar model, which neglects the track width):
 ``atan(a / vx)`` is evaluated as ``arctan2(a, vx)``: identical for ``vx > 0``
 (the model's domain) and finite elsewhere, so sigma points or particles that
 stray below zero speed never produce NaN.
+
+The four-wheel model applies the force laws per axle in
+:func:`vehicle_env.models.four_wheel.step_terms` and
+:func:`~vehicle_env.models.four_wheel.forces`; :func:`slips_for_acceleration`
+inverts the longitudinal one.
 """
 
 from __future__ import annotations
@@ -27,20 +32,10 @@ LINEAR_SLIP_ANGLE_LIMIT = 0.1
 LINEAR_SLIP_RATIO_LIMIT = 0.1
 
 
-def longitudinal_force(slip, Cx):
-    """``F_x = Cx * s`` (broadcasts)."""
-    return Cx * slip
-
-
-def lateral_force(alpha, Cy):
-    """``F_y = Cy * alpha`` (broadcasts)."""
-    return Cy * alpha
-
-
-def slip_angles(vx, vy, r, delta, lf, lr):
-    """Front and rear slip angles ``(alpha_F, alpha_R)`` (broadcasts)."""
-    alpha_f = delta - np.arctan2(vy + lf * r, vx)
-    alpha_r = -np.arctan2(vy - lr * r, vx)
+def slip_angles(vx, vy, r, delta, lf, lr, atan2=np.arctan2):
+    """Front and rear slip angles ``(alpha_F, alpha_R)`` (broadcasts; ``atan2=math.atan2`` for floats)."""
+    alpha_f = delta - atan2(vy + lf * r, vx)
+    alpha_r = -atan2(vy - lr * r, vx)
     return alpha_f, alpha_r
 
 

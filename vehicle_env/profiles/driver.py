@@ -33,6 +33,7 @@ import math
 
 import numpy as np
 
+from ..models import four_wheel
 from ..models.tyre import (DRIVES, LINEAR_SLIP_ANGLE_LIMIT, LINEAR_SLIP_RATIO_LIMIT, slips_for_acceleration)
 from ..params import VehicleParams
 from .base import action_bounds
@@ -79,8 +80,7 @@ def four_wheel_inputs(delta, v_ref, a_ref, dt: float, params=None, drive: str = 
     if v_ref.shape != (T,) or a_ref.shape != (T,):
         raise ValueError(f"delta, v_ref, a_ref must have the same length, got {delta.shape}, {v_ref.shape}, "
                          f"{a_ref.shape}")
-    J = p.inertia
-    consts = (p.lf, p.lr, p.m, p.Cx, p.Cy, p.CA, J)
+    consts = (p.lf, p.lr, p.m, p.Cx, p.Cy, p.CA, p.J)
     x = np.zeros((T + 1, 3))
     x[0] = [v_ref[0], 0.0, 0.0] if x0 is None else np.asarray(x0, dtype=float).reshape(3)
     u = np.zeros((T, 5))
@@ -126,31 +126,31 @@ def four_wheel_inputs(delta, v_ref, a_ref, dt: float, params=None, drive: str = 
     return u, x, alpha
 
 
-def _ode(vx, vy, r, sF, sR, d, consts):
-    """Scalar four-wheel ODE (same equations as :func:`vehicle_env.models.four_wheel.ode`), for speed."""
-    lf, lr, m, Cx, Cy, CA, J = consts
-    aF = d - math.atan2(vy + lf * r, vx)
-    aR = -math.atan2(vy - lr * r, vx)
-    c, s = math.cos(d), math.sin(d)
-    FxF, FxR = Cx * sF, Cx * sR
-    FyF, FyR = 2.0 * Cy * aF, 2.0 * Cy * aR
-    lat_f = FxF * s + FyF * c
-    X = FxF * c - FyF * s + FxR - CA * vx * vx
-    Y = lat_f + FyR
-    N = lf * lat_f - lr * FyR
-    return vy * r + X / m, -vx * r + Y / m, N / J
-
-
 def _rk4(x, sF, sR, d, dt, consts):
-    """One scalar RK4 step (zero-order-hold input), as :func:`vehicle_env.models.integrate.rk4_step`."""
+    """One RK4 step (zero-order-hold input) of the four-wheel model on Python floats.
+
+    The equations are the model's own (:func:`~vehicle_env.models.four_wheel.step_terms` and
+    :func:`~vehicle_env.models.four_wheel.forces` with the ``math`` functions); only the RK4 stages are
+    written out here, because the driver simulates one vehicle sample by sample (sequential: each slip
+    depends on the state it produced) and numpy's per-call overhead makes the array path
+    (:func:`vehicle_env.models.four_wheel.step`) about 20x slower on one vehicle. Tested equal to that
+    path to round-off.
+    """
+    k = four_wheel.step_terms(sF, sR, d, *consts, cos=math.cos, sin=math.sin)
+
+    def f(vx, vy, r):
+        return four_wheel.forces(vx, vy, r, k, math.atan2)[1]
+
     vx, vy, r = x
-    k1 = _ode(vx, vy, r, sF, sR, d, consts)
-    k2 = _ode(vx + dt / 2 * k1[0], vy + dt / 2 * k1[1], r + dt / 2 * k1[2], sF, sR, d, consts)
-    k3 = _ode(vx + dt / 2 * k2[0], vy + dt / 2 * k2[1], r + dt / 2 * k2[2], sF, sR, d, consts)
-    k4 = _ode(vx + dt * k3[0], vy + dt * k3[1], r + dt * k3[2], sF, sR, d, consts)
-    return (vx + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]),
-            vy + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]),
-            r + dt / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2]))
+    h = 0.5 * dt
+    k1 = f(vx, vy, r)
+    k2 = f(vx + h * k1[0], vy + h * k1[1], r + h * k1[2])
+    k3 = f(vx + h * k2[0], vy + h * k2[1], r + h * k2[2])
+    k4 = f(vx + dt * k3[0], vy + dt * k3[1], r + dt * k3[2])
+    w = dt / 6.0
+    return (vx + w * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
+            vy + w * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
+            r + w * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]))
 
 
 def tyre_report(alpha: np.ndarray, u: np.ndarray, dt: float) -> dict:

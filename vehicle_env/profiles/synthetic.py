@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..models.integrate import rk4_step
 from ..models.spec import model_info
 from ..models.tyre import DRIVES
 from ..params import VehicleParams
@@ -91,7 +92,6 @@ def four_wheel_speed_plan(T: int, dt: float, params=None, speed=(15.0, 29.0), ac
     v[0] = (lo + hi) / 2.0 if v0 is None else float(v0)
     phase = np.zeros(T, dtype=int)
     mode, t_mode = 0, 0.0
-    h = dt / substeps
     k_drag = p.CA / p.m
     for k in range(T):
         if mode == 0 and v[k] >= hi:
@@ -104,12 +104,7 @@ def four_wheel_speed_plan(T: int, dt: float, params=None, speed=(15.0, 29.0), ac
             mode, t_mode = 0, 0.0
         phase[k] = mode
         a_tr = accel if mode == 0 else (-accel if mode == 2 else 0.0)
-        vv = v[k]
-        for _ in range(substeps):
-            f = lambda s: a_tr - k_drag * s * s  # noqa: E731
-            k1 = f(vv); k2 = f(vv + h / 2 * k1); k3 = f(vv + h / 2 * k2); k4 = f(vv + h * k3)  # noqa: E702
-            vv = vv + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        v[k + 1] = vv
+        v[k + 1] = rk4_step(lambda s, _u, _p: a_tr - k_drag * s * s, float(v[k]), None, None, dt, substeps)
         t_mode += dt
     return v[:-1], np.diff(v) / dt, phase
 
