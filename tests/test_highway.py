@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from vehicle_env.models import make_model
-from vehicle_env.profiles import (SCENARIOS, HighwayProfileError, convert, load_profile, make_profile,
+from vehicle_env.profiles import (SCENARIOS, ConversionError, HighwayProfileError, convert, load_profile, make_profile,
                                   record_scenario, rollout)
 from vehicle_env.profiles import highway as hw
 from vehicle_env.profiles.base import action_bounds
@@ -178,7 +178,7 @@ def test_linear_tyre_range_reported(raws, cache):
     with pytest.warns(UserWarning, match="linear-tyre range"):
         prof = convert(raw, "four-wheel")
     assert prof.metadata["linear_tyre_range"] is False and prof.metadata["max_abs_slip_angle"] > 0.1
-    with pytest.raises(HighwayProfileError, match="linear-tyre"):
+    with pytest.raises(ConversionError, match="linear-tyre"):
         convert(raw, "four-wheel", nonlinear="raise")
     cut = convert(raw, "four-wheel", nonlinear="truncate")
     assert "linear-tyre" in cut.metadata["truncated_reason"] and cut.n_samples < prof.n_samples

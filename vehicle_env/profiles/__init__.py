@@ -22,8 +22,8 @@ from pathlib import Path
 
 from .base import MODEL_INPUTS, Profile, window_average
 from .driver import four_wheel_inputs
-from .highway import (SCENARIOS, HighwayProfileError, cache_dir, convert, highway_profile, record_scenario,
-                      simulate_scenario)
+from .conversion import ConversionError, convert
+from .highway import SCENARIOS, HighwayProfileError, cache_dir, highway_profile, record_scenario, simulate_scenario
 from .recorded import load_profile, save_profile
 from .rollout import Rollout, rollout
 from .synthetic import DESCRIPTIONS as BUILTIN_PROFILES
@@ -31,7 +31,7 @@ from .synthetic import make_synthetic
 
 __all__ = ["Profile", "make_profile", "list_profiles", "profile_names", "rollout", "Rollout", "load_profile",
            "save_profile", "make_synthetic", "highway_profile", "record_scenario", "simulate_scenario", "convert",
-           "four_wheel_inputs", "window_average", "HighwayProfileError", "SCENARIOS", "BUILTIN_PROFILES",
+           "four_wheel_inputs", "window_average", "HighwayProfileError", "ConversionError", "SCENARIOS", "BUILTIN_PROFILES",
            "cache_dir", "MODEL_INPUTS"]
 
 HIGHWAY_PREFIX = "highway:"

@@ -21,7 +21,6 @@ times after the end hold the last sample.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -185,9 +184,6 @@ class Profile:
         md["truncated_at"] = n * self.dt
         return Profile(self.name, self.model, self.u[:n], self.dt, self.initial_state, md,
                        {k: v[:n] for k, v in self.signals.items()})
-
-    def metadata_json(self) -> str:
-        return json.dumps(self.metadata, sort_keys=True)
 
     def __repr__(self) -> str:
         return (f"Profile(name={self.name!r}, model={self.model!r}, duration={self.duration:g} s, dt={self.dt:g}, "
