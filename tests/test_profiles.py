@@ -218,6 +218,78 @@ def test_plain_csv_and_bad_files(tmp_path):
         save_profile(p, tmp_path / "x.txt")
 
 
+def _bad_files(tmp_path):
+    """(file name, content writer, what the one-line error must say)."""
+    good = make_profile("chirp", "kinematic", duration=1.0)
+    meta_ok = '{"name": "x", "model": "kinematic", "dt": 0.1, "metadata": {}}'
+
+    def text(s):
+        return lambda p: p.write_text(s, encoding="utf-8")
+
+    def npz(**arrays):
+        return lambda p: np.savez(p, **arrays)
+
+    def truncated_npz(p):
+        save_profile(good, p)
+        data = p.read_bytes()
+        p.write_bytes(data[: len(data) // 2])
+
+    def npy_renamed(p):
+        with open(p, "wb") as fh:
+            np.save(fh, np.zeros(3))
+
+    u, x0 = np.zeros((3, 2)), np.zeros(4)
+    return [
+        ("cell.csv", text("t,delta,a\n0,0,0\n0.1,abc,0\n0.2,0,0\n"), r"line 3, column 'delta': 'abc' is not a number"),
+        ("ragged.csv", text("t,delta,a\n0,0,0\n0.1,0\n0.2,0,0\n"), r"line 3: 2 values for the 3 columns"),
+        ("notes.csv", text("Shopping list\nmilk and eggs\n"), r"not a profile CSV.*line 1.*time column 't'"),
+        ("binary.csv", lambda p: p.write_bytes(bytes(range(256))), "not a text file"),
+        ("empty.csv", text(""), "is empty"),
+        ("comments.csv", text("# nothing here\n\n"), "is empty"),
+        ("header.csv", text("t,delta,a\n"), "no data rows"),
+        ("json.csv", text("# vehicle-estimation-profile {oops\nt,delta,a\n0,0,0\n"), "metadata is not valid JSON"),
+        ("nan_t.csv", text("t,delta,a\n0,0,0\nnan,0,0\n"), "time column has a non-finite value at sample 1"),
+        ("garbage.npz", lambda p: p.write_bytes(b"this is not a zip archive"), "not an NPZ archive"),
+        ("empty.npz", lambda p: p.write_bytes(b""), "not an NPZ archive"),
+        ("cut.npz", truncated_npz, "NPZ archive|cannot be read"),
+        ("single.npz", npy_renamed, "single array"),
+        ("missing.npz", npz(x=np.zeros(3)), r"lacks the array\(s\) \['u', 'initial_state', 'metadata'\]"),
+        ("badjson.npz", npz(u=u, initial_state=x0, metadata=np.array("{not json")), "metadata is not valid JSON"),
+        ("nokeys.npz", npz(u=u, initial_state=x0, metadata=np.array('{"name": "x"}')), r"lacks \['model', 'dt'"),
+        ("numeric_meta.npz", npz(u=u, initial_state=x0, metadata=np.zeros(2)), "one JSON string"),
+        ("model.npz", npz(u=u, initial_state=x0, metadata=np.array(meta_ok.replace("kinematic", "bike"))),
+         "unknown model 'bike'"),
+        ("shape.npz", npz(u=np.zeros((3, 5)), initial_state=x0, metadata=np.array(meta_ok)), "u must have shape"),
+    ]
+
+
+def test_bad_profile_files_raise_one_line_naming_the_file(tmp_path):
+    import warnings
+
+    for name, write, match in _bad_files(tmp_path):
+        path = tmp_path / name
+        write(path)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            with pytest.raises(ValueError, match=match) as exc:
+                load_profile(path)
+        msg = str(exc.value)
+        assert caught == [], (name, [str(w.message) for w in caught])      # e.g. numpy's "Empty input file"
+        assert "\n" not in msg and repr(str(path)) in msg, (name, msg)
+        for numpy_text in ("could not convert", "allow_pickle", "loadtxt", "inhomogeneous", "Traceback"):
+            assert numpy_text not in msg, (name, msg)
+        with pytest.raises(ValueError, match=match):                       # the same through make_profile
+            make_profile(str(path), "kinematic")
+
+
+def test_csv_comments_and_blank_lines_are_ignored(tmp_path):
+    f = tmp_path / "commented.csv"
+    f.write_text("# a drive recorded by hand\n\nt,delta,a\n0,0.01,0  # start\n\n0.1,0.02,0.5\n0.2,0.03,0\n")
+    p = load_profile(f)
+    np.testing.assert_array_equal(p.u, [[0.01, 0.0], [0.02, 0.5], [0.03, 0.0]])
+    assert p.dt == pytest.approx(0.1)
+
+
 def test_rollout_kinematic_alignment():
     p = make_profile("sine-steer", "kinematic", duration=5.0)
     ro = rollout("KinematicBicycle-v0", p, seed=0)
