@@ -51,7 +51,7 @@ def test_from_any_fills_defaults_and_accepts_overrides():
     assert p.m == 1500.0 and p.Cy == 50000.0
     assert VehicleParams.from_any(None) == DEFAULT_PARAMS
     assert VehicleParams.from_any(p, Cy=40000.0).Cy == 40000.0
-    assert VehicleParams.from_any(p) == p
+    assert VehicleParams.from_any(p) is p                       # no copy, no re-validation
     with pytest.raises(TypeError):
         VehicleParams.from_any([1, 2, 3])
 

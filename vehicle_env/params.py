@@ -85,8 +85,12 @@ class VehicleParams:
         """Build from ``None`` (default vehicle), a mapping or a ``VehicleParams``.
 
         Names missing from a mapping take the default vehicle's values. An
-        unknown name raises ``ValueError`` listing the valid ones.
+        unknown name raises ``ValueError`` listing the valid ones. A
+        ``VehicleParams`` without overrides is returned as it is (it is
+        immutable and already valid).
         """
+        if isinstance(params, VehicleParams) and not overrides:
+            return params
         if params is None:
             data: dict[str, Any] = {}
         elif isinstance(params, VehicleParams):
