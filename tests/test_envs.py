@@ -79,15 +79,15 @@ def test_internal_truncation_when_constructed_directly():
 def test_spaces_and_defaults():
     env = FourWheelVehicleEnv()
     np.testing.assert_array_equal(env.action_space.high, [0.2, 0.2, 0.2, 0.2, 1.0])
-    np.testing.assert_array_equal(env.sim.measurement_noise, [0.1, 0.1, 0.01])
-    np.testing.assert_array_equal(env.sim.process_noise, [5e-4, 5e-4, 1e-4])
+    np.testing.assert_array_equal(env.measurement_noise, [0.1, 0.1, 0.01])
+    np.testing.assert_array_equal(env.process_noise, [5e-4, 5e-4, 1e-4])
     np.testing.assert_array_equal(env.sim.initial_state, [20.0, 0.0, 0.0])
     assert env.dt == 0.01 and env.sim.min_speed == 1.0
-    np.testing.assert_array_equal(FourWheelVehicleEnv(sensor="imu").sim.measurement_noise, [0.1, 0.1, 0.01])
+    np.testing.assert_array_equal(FourWheelVehicleEnv(sensor="imu").measurement_noise, [0.1, 0.1, 0.01])
     kin = KinematicBicycleEnv()
     np.testing.assert_array_equal(kin.action_space.low, [-1.0, -8.0])
-    np.testing.assert_array_equal(kin.sim.measurement_noise, [0.5, 0.5, 0.01, 0.1])
-    np.testing.assert_array_equal(kin.sim.process_noise, [0.01, 0.01, 0.001, 0.01])
+    np.testing.assert_array_equal(kin.measurement_noise, [0.5, 0.5, 0.01, 0.1])
+    np.testing.assert_array_equal(kin.process_noise, [0.01, 0.01, 0.001, 0.01])
     np.testing.assert_array_equal(kin.sim.initial_state, [0.0, 0.0, 0.0, 10.0])
     assert kin.dt == 0.1
 

@@ -122,6 +122,58 @@ class VehicleParams:
         return np.array([getattr(self, n) for n in names], dtype=float)
 
 
+def param_columns(params: "VehicleParams | Mapping[str, Any] | None", num: int,
+                  per_row: bool = True) -> tuple[dict[str, np.ndarray], bool]:
+    """One value per row for every parameter: ``({name: (num,) float array}, J_derived)``.
+
+    ``params`` is ``None`` (default vehicle), a :class:`VehicleParams`, or a mapping ``name -> value`` whose
+    values are scalars or, when ``per_row``, ``(num,)`` arrays (one vehicle per row); names missing from
+    the mapping take the default vehicle's values. Every row is checked as a :class:`VehicleParams` would
+    be: ``ValueError`` naming the parameter, the row and the value (or the shape). ``J`` may be ``None``
+    (derived from ``lf, lr, m`` per row: ``J_derived`` is True and the ``J`` column holds the derived
+    inertia).
+    """
+    if isinstance(params, Mapping) and not per_row:
+        for name, value in params.items():
+            if np.ndim(value) > 0:
+                raise ValueError(f"parameter {name!r} must be one number for a single env (per-row values need "
+                                 f"a vector env), got shape {np.shape(value)}")
+    if params is None or isinstance(params, VehicleParams) or not per_row:
+        p = VehicleParams.from_any(params)
+        cols = {name: np.full(num, float(value)) for name, value in p.as_dict().items()}
+        return cols, p.J is None
+    if not isinstance(params, Mapping):
+        raise ValueError(f"params must be a VehicleParams, a mapping name -> value or None, got {params!r}")
+    unknown = sorted(set(params) - set(ALL_PARAM_NAMES))
+    if unknown:
+        raise ValueError(f"unknown parameter name(s) {unknown}; valid names are {list(ALL_PARAM_NAMES)}")
+    data = DEFAULT_PARAMS.as_dict(include_derived=False)
+    data.update(params)
+    J_derived = data.get("J") is None
+    cols: dict[str, np.ndarray] = {}
+    for name in ALL_PARAM_NAMES:
+        if name == "J" and J_derived:
+            continue
+        value = data[name]
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"parameter {name!r} must be a positive finite number, got {value!r}") from None
+        if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (num,)):
+            raise ValueError(f"parameter {name!r} must be a number or an array of shape ({num},) (one value per "
+                             f"row), got shape {arr.shape}")
+        col = np.array(np.broadcast_to(arr, (num,)), dtype=float)
+        bad = ~(np.isfinite(col) & (col > 0.0))
+        if bad.any():
+            i = int(np.argmax(bad))
+            row = f" of row {i}" if arr.ndim == 1 else ""
+            raise ValueError(f"parameter {name!r}{row} must be a positive finite number, got {float(col[i])!r}")
+        cols[name] = col
+    if J_derived:
+        cols["J"] = derived_inertia(cols["lf"], cols["lr"], cols["m"])
+    return {name: cols[name] for name in ALL_PARAM_NAMES}, J_derived
+
+
 def derived_inertia(lf, lr, m):
     """Yaw inertia approximation ``((lf + lr) / 2)**2 * m`` (works on arrays)."""
     return ((lf + lr) / 2.0) ** 2 * m

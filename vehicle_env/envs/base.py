@@ -1,18 +1,18 @@
-"""Shared machinery of the vehicle environments.
+"""The Gymnasium side of the vehicle environments, on top of the simulator core.
 
 Three layers, so that no logic is written twice:
 
-* :class:`VehicleSim` -- ``N`` vehicles in numpy arrays, stepped in ONE batched
-  call: argument validation, hidden-parameter draws, RK4 step, process noise,
-  validity checks (termination), measurement and measurement noise, info.
-  Model-specific subclasses (:class:`~vehicle_env.envs.four_wheel.FourWheelSim`,
-  :class:`~vehicle_env.envs.kinematic.KinematicSim`) only say how to advance the
-  state and what "valid" means.
+* :class:`~vehicle_env.envs.sim.VehicleSim` -- ``N`` vehicles in numpy arrays,
+  stepped in ONE batched call (:mod:`vehicle_env.envs.sim`), configured by a
+  :class:`~vehicle_env.envs.config.SimConfig` (:mod:`vehicle_env.envs.config`).
 * :class:`VehicleEnv` -- a :class:`gymnasium.Env` that steps a batch of ONE
-  vehicle through the same :class:`VehicleSim`.
+  vehicle through the same simulator.
 * :class:`VehicleVectorEnv` -- a native :class:`gymnasium.vector.VectorEnv`
-  that steps ``num_envs`` vehicles through the same :class:`VehicleSim`
+  that steps ``num_envs`` vehicles through the same simulator
   (next-step autoreset, the gymnasium 1.x default).
+
+Both take the keywords of :class:`~vehicle_env.envs.config.SimConfig` (or
+``config=``), plus ``render_mode`` (and ``num_envs``).
 
 Randomness comes only from the environment's ``np_random`` (seeded by
 ``reset(seed=...)``). Per reset the draws happen in this order: hidden
@@ -23,8 +23,7 @@ draws nothing.
 
 from __future__ import annotations
 
-import math
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 import gymnasium as gym
@@ -32,304 +31,13 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ..models import make_model
-from ..params import ALL_PARAM_NAMES, VehicleParams, derived_inertia
+from ..params import VehicleParams
+from .config import SimConfig
+from .sim import VehicleSim
 
-__all__ = ["VehicleSim", "VehicleEnv", "VehicleVectorEnv", "validate_param_ranges"]
+__all__ = ["VehicleEnv", "VehicleVectorEnv"]
 
 RENDER_MODES = ["rgb_array"]
-
-
-def validate_param_ranges(param_ranges: Mapping[str, Any] | None) -> dict[str, tuple[float, float]]:
-    """Check ``{name: (low, high)}``; raise ``ValueError`` naming the offender.
-
-    Valid names are :data:`~vehicle_env.params.ALL_PARAM_NAMES`; ``low`` and
-    ``high`` must be finite, positive and ``low <= high`` (``low == high`` pins
-    the parameter).
-    """
-    if param_ranges is None:
-        return {}
-    if not isinstance(param_ranges, Mapping):
-        raise ValueError(f"param_ranges must be a mapping name -> (low, high), got {param_ranges!r}")
-    out: dict[str, tuple[float, float]] = {}
-    for name, rng in param_ranges.items():
-        if name not in ALL_PARAM_NAMES:
-            raise ValueError(
-                f"unknown parameter name {name!r} in param_ranges; valid names are {list(ALL_PARAM_NAMES)}"
-            )
-        try:
-            low, high = (float(v) for v in rng)
-        except (TypeError, ValueError):
-            raise ValueError(f"param_ranges[{name!r}] must be a pair (low, high) of numbers, got {rng!r}") from None
-        if not (math.isfinite(low) and math.isfinite(high)):
-            raise ValueError(f"param_ranges[{name!r}] must be finite, got {rng!r}")
-        if low <= 0.0:
-            raise ValueError(f"param_ranges[{name!r}] must be positive (parameters are positive), got {rng!r}")
-        if low > high:
-            raise ValueError(f"param_ranges[{name!r}] has low > high: {rng!r}")
-        out[name] = (low, high)
-    return out
-
-
-def _per_channel(value: Any, names: Sequence[str], what: str) -> np.ndarray:
-    """A non-negative finite std per channel from a scalar or a sequence."""
-    n = len(names)
-    arr = np.asarray(value, dtype=float) if not isinstance(value, str) else None
-    if arr is None or arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != n):
-        raise ValueError(f"{what} must be a scalar or a sequence of {n} values {list(names)}, got {value!r}")
-    arr = np.broadcast_to(arr, (n,)).astype(float)
-    for i, name in enumerate(names):
-        if not (math.isfinite(arr[i]) and arr[i] >= 0.0):
-            raise ValueError(f"{what} for channel {name!r} must be a finite number >= 0, got {arr[i]!r}")
-    return arr
-
-
-class VehicleSim:
-    """``num`` vehicles of one model, as batched numpy arrays.
-
-    Subclasses set the class attributes below and implement :meth:`_advance`
-    (one noise-free step of the extended state) and may extend :meth:`_invalid`.
-
-    Arrays (``N = num``): ``x (N, nxe)`` extended state (model state first,
-    then any extra integrated quantities, e.g. the four-wheel pose);
-    ``u (N, nu)`` last applied action; ``t (N,)``; ``steps (N,)``;
-    ``p[name] (N,)`` true parameters by name (``J`` resolved); ``theta (N, ntheta)``.
-    """
-
-    model_name: str = ""
-    action_low: np.ndarray
-    action_high: np.ndarray
-    #: sensor range per measurement channel, by sensor (observations saturate here)
-    obs_high: dict[str, np.ndarray]
-    #: validity range per state channel (leaving it terminates the episode)
-    state_high: np.ndarray
-    default_measurement_noise: dict[str, tuple[float, ...]]
-    default_process_noise: tuple[float, ...]
-    default_initial_state: tuple[float, ...]
-    default_max_episode_steps: int
-    #: title and ``((label, state index), ...)`` time traces of the rgb_array frame
-    render_title: str = "vehicle"
-    render_traces: tuple[tuple[str, int], ...] = ()
-
-    def __init__(
-        self,
-        num: int = 1,
-        params: VehicleParams | Mapping[str, Any] | None = None,
-        param_ranges: Mapping[str, Any] | None = None,
-        dt: float | None = None,
-        substeps: int = 1,
-        sensor: str = "full-state",
-        measurement_noise: float | Sequence[float] | None = None,
-        process_noise: float | Sequence[float] | None = None,
-        initial_state: Sequence[float] | None = None,
-        max_episode_steps: int | None = None,
-    ) -> None:
-        if int(num) != num or num < 1:
-            raise ValueError(f"num_envs must be a positive integer, got {num!r}")
-        self.num = int(num)
-        self.params = VehicleParams.from_any(params)
-        self.param_ranges = validate_param_ranges(param_ranges)
-        self.model = make_model(self.model_name, dt=dt, sensor=sensor, substeps=substeps,
-                                CA=self.params.CA, J=self.params.J)
-        self.dt = self.model.dt
-        self.substeps = self.model.substeps
-        self.sensor = sensor
-        self.nx, self.nu, self.nz = self.model.nx, self.model.nu, self.model.nz
-        self.state_names = self.model.state_names
-        self.input_names = self.model.input_names
-        self.measurement_names = self.model.measurement_names
-        self.param_names = self.model.param_names
-        if measurement_noise is None:
-            measurement_noise = self.default_measurement_noise[sensor]
-        if process_noise is None:
-            process_noise = self.default_process_noise
-        self.measurement_noise = _per_channel(measurement_noise, self.measurement_names, "measurement_noise")
-        self.process_noise = _per_channel(process_noise, self.state_names, "process_noise")
-        self._meas_noisy = bool(np.any(self.measurement_noise > 0))
-        self._proc_noisy = bool(np.any(self.process_noise > 0))
-        self.initial_state = self.check_state(
-            self.default_initial_state if initial_state is None else initial_state, "initial_state")
-        if max_episode_steps is not None and (int(max_episode_steps) != max_episode_steps or max_episode_steps < 1):
-            raise ValueError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}")
-        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
-        self.obs_hi = self.obs_high[sensor]
-
-        N = self.num
-        self.x = np.zeros((N, self.nx + self.n_extra))
-        self.u = np.zeros((N, self.nu))
-        self.t = np.zeros(N)
-        self.steps = np.zeros(N, dtype=np.int64)
-        self.p = {name: np.full(N, float(value)) for name, value in self.params.as_dict().items()}
-        self.theta = np.stack([self.p[n] for n in self.param_names], axis=-1)
-        self.clipped = np.zeros(N, dtype=bool)
-        self.reason = np.full(N, "", dtype=object)
-
-    n_extra: int = 0  # extra integrated quantities appended to the state
-
-    # --- validation ------------------------------------------------------
-    def check_state(self, state: Any, what: str) -> np.ndarray:
-        """Validate one initial state ``(nx,)``; ``ValueError`` naming channel and value."""
-        arr = np.asarray(state, dtype=float)
-        if arr.shape != (self.nx,):
-            raise ValueError(f"{what} must have shape ({self.nx},) {list(self.state_names)}, got shape {arr.shape}")
-        for i, name in enumerate(self.state_names):
-            if not math.isfinite(arr[i]):
-                raise ValueError(f"{what} channel {name!r} (index {i}) is not finite: {arr[i]!r}")
-            if abs(arr[i]) > self.state_high[i]:
-                raise ValueError(f"{what} channel {name!r} = {arr[i]!r} is outside the valid range "
-                                 f"[-{self.state_high[i]:g}, {self.state_high[i]:g}]")
-        return arr
-
-    def check_action(self, action: Any, batched: bool) -> tuple[np.ndarray, np.ndarray]:
-        """Validate and clip. Returns ``(clipped (N, nu), was_clipped (N,))``.
-
-        Raises ``ValueError`` on a wrong shape (expected vs got) or a non-finite
-        entry (naming env index, channel and value).
-        """
-        try:
-            a = np.asarray(action, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"action must be an array of numbers {list(self.input_names)}, got {action!r}") from None
-        expected = (self.num, self.nu) if batched else (self.nu,)
-        if a.shape != expected:
-            raise ValueError(f"action must have shape {expected} {list(self.input_names)}, got shape {a.shape}")
-        a = a.reshape(self.num, self.nu)
-        finite = np.isfinite(a)
-        if not finite.all():
-            i, j = np.argwhere(~finite)[0]
-            where = f"env {i}, " if batched else ""
-            raise ValueError(f"action is not finite: {where}channel {self.input_names[j]!r} (index {j}) "
-                             f"is {a[i, j]!r}")
-        c = np.clip(a, self.action_low, self.action_high)
-        return c, (c != a).any(axis=-1)
-
-    # --- resets ----------------------------------------------------------
-    def reset_rows(self, rows: np.ndarray | None, rng: np.random.Generator,
-                   initial_state: np.ndarray | None = None) -> None:
-        """Reset the rows ``rows`` (bool mask ``(N,)`` or ``None`` = all): draw params, set state."""
-        idx = np.arange(self.num) if rows is None else np.flatnonzero(rows)
-        k = idx.size
-        if k == 0:
-            return
-        for name in ALL_PARAM_NAMES:
-            if name in self.param_ranges:
-                low, high = self.param_ranges[name]
-                self.p[name][idx] = rng.uniform(low, high, size=k)
-        if self.params.J is None and "J" not in self.param_ranges:
-            self.p["J"][idx] = derived_inertia(self.p["lf"][idx], self.p["lr"][idx], self.p["m"][idx])
-        for j, name in enumerate(self.param_names):
-            self.theta[idx, j] = self.p[name][idx]
-        x0 = self.initial_state if initial_state is None else initial_state
-        self.x[idx, :self.nx] = x0
-        self.x[idx, self.nx:] = 0.0
-        self.u[idx] = 0.0
-        self.t[idx] = 0.0
-        self.steps[idx] = 0
-        self.clipped[idx] = False
-        self.reason[idx] = ""
-
-    # --- dynamics ---------------------------------------------------------
-    def _advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Noise-free step of the extended state ``(N, nxe)``."""
-        raise NotImplementedError
-
-    def _invalid(self, x_new: np.ndarray) -> tuple[np.ndarray, list]:
-        """Rows whose new state is invalid, and a function building the reason of one row."""
-        state = x_new[:, :self.nx]
-        bad_finite = ~np.isfinite(x_new).all(axis=-1)
-        bad_range = (np.abs(state) > self.state_high).any(axis=-1) & ~bad_finite
-        return bad_finite | bad_range, [(bad_finite, self._reason_nonfinite), (bad_range, self._reason_range)]
-
-    def _reason_nonfinite(self, i: int, x_old: np.ndarray, x_new: np.ndarray) -> str:
-        return (f"non-finite state after the step ({dict(zip(self.state_names, x_new[:self.nx].tolist()))}); "
-                "the returned state is the last valid one")
-
-    def _reason_range(self, i: int, x_old: np.ndarray, x_new: np.ndarray) -> str:
-        j = int(np.argmax(np.abs(x_new[:self.nx]) > self.state_high))
-        return (f"state left the valid range: {self.state_names[j]}={x_new[j]:.6g} outside "
-                f"[-{self.state_high[j]:g}, {self.state_high[j]:g}]; the returned state is the last valid one")
-
-    def step(self, u: np.ndarray, clipped: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Advance all rows by one step with the (validated, clipped) action ``u (N, nu)``.
-
-        Returns ``(terminated (N,), truncated (N,))``. Invalid rows keep their
-        last valid state and time, and get a termination reason.
-        """
-        x_old = self.x
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            x_new = self._advance(x_old, u)
-            if self._proc_noisy:
-                x_new[:, :self.nx] += self.process_noise * rng.standard_normal((self.num, self.nx))
-            bad, kinds = self._invalid(x_new)
-        self.u = u
-        self.clipped = clipped
-        self.steps += 1
-        if bad.any():
-            self.reason = np.full(self.num, "", dtype=object)
-            for mask, fn in kinds:
-                for i in np.flatnonzero(mask):
-                    if not self.reason[i]:
-                        self.reason[i] = fn(int(i), x_old[i], x_new[i])
-            x_new[bad] = x_old[bad]
-            self.x = x_new
-            self.t = np.where(bad, self.t, self.t + self.dt)
-        else:
-            if self.reason.any():
-                self.reason = np.full(self.num, "", dtype=object)
-            self.x = x_new
-            self.t = self.t + self.dt
-        if self.max_episode_steps is None:
-            truncated = np.zeros(self.num, dtype=bool)
-        else:
-            truncated = self.steps >= self.max_episode_steps
-        return bad, truncated
-
-    # --- measurement and info -------------------------------------------
-    def observe(self, rng: np.random.Generator) -> np.ndarray:
-        """Noisy measurement ``(N, nz)`` of the current state (saturated to the sensor range)."""
-        z = self.model._mod.measure(self.x[:, :self.nx], self.u, self.theta, self.sensor, **self._consts())
-        if self._meas_noisy:
-            z = z + self.measurement_noise * rng.standard_normal((self.num, self.nz))
-        return np.clip(z, -self.obs_hi, self.obs_hi)
-
-    def _consts(self) -> dict:
-        return {}
-
-    @property
-    def pose(self) -> np.ndarray:
-        """``(N, 3)`` planar pose ``[X, Y, psi]``."""
-        raise NotImplementedError
-
-    def info(self) -> dict[str, Any]:
-        """Info of all rows as a dict of fresh arrays."""
-        return {
-            "state": self.x[:, :self.nx].copy(),
-            "pose": self.pose.copy(),
-            "params": {name: v.copy() for name, v in self.p.items()},
-            "t": self.t.copy(),
-            "action_clipped": self.clipped.copy(),
-            "applied_action": self.u.copy(),
-            "termination_reason": self.reason.copy(),
-        }
-
-    def params_row(self, i: int = 0) -> VehicleParams:
-        """True parameters of row ``i`` as a :class:`VehicleParams` (``J=None`` if derived)."""
-        d = {name: float(v[i]) for name, v in self.p.items()}
-        if self.params.J is None and "J" not in self.param_ranges:
-            d["J"] = None
-        return VehicleParams(**d)
-
-    def info_row(self, i: int = 0) -> dict[str, Any]:
-        """Info of row ``i`` (scalars as Python floats/bools/str)."""
-        return {
-            "state": self.x[i, :self.nx].copy(),
-            "pose": self.pose[i].copy(),
-            "params": {name: float(v[i]) for name, v in self.p.items()},
-            "t": float(self.t[i]),
-            "action_clipped": bool(self.clipped[i]),
-            "applied_action": self.u[i].copy(),
-            "termination_reason": str(self.reason[i]),
-        }
 
 
 def _renderer(env):
@@ -384,9 +92,10 @@ class VehicleEnv(gym.Env):
     metadata: dict[str, Any] = {"render_modes": RENDER_MODES, "render_fps": 10}
     sim_cls: type[VehicleSim] = VehicleSim
 
-    def __init__(self, render_mode: str | None = None, **sim_kwargs: Any) -> None:
+    def __init__(self, *, config: SimConfig | None = None, render_mode: str | None = None,
+                 **keywords: Any) -> None:
         self.render_mode = _check_render_mode(render_mode)
-        self.sim = self.sim_cls(num=1, **sim_kwargs)
+        self.sim = self.sim_cls(1, SimConfig.build(config, **keywords), per_row=False)
         self.model = self.sim.model
         self.dt = self.sim.dt
         self.action_space = spaces.Box(self.sim.action_low, self.sim.action_high, dtype=np.float64)
@@ -443,6 +152,16 @@ class VehicleEnv(gym.Env):
         """True parameters of the current episode (``J=None`` when it is derived from ``lf, lr, m``)."""
         return self.sim.params_row(0)
 
+    @property
+    def measurement_noise(self) -> np.ndarray:
+        """Measurement noise std per channel ``(nz,)`` in use (read-only)."""
+        return self.sim.measurement_noise[0]
+
+    @property
+    def process_noise(self) -> np.ndarray:
+        """Process noise std per state channel and step ``(nx,)`` in use (read-only)."""
+        return self.sim.process_noise[0]
+
 
 class VehicleVectorEnv(VectorEnv):
     """Base of the native vector environments: ``num_envs`` vehicles in one batched :class:`VehicleSim`.
@@ -460,9 +179,10 @@ class VehicleVectorEnv(VectorEnv):
     #: at most this many vehicles are drawn by :meth:`render`
     render_max_vehicles: int = 16
 
-    def __init__(self, num_envs: int = 1, render_mode: str | None = None, **sim_kwargs: Any) -> None:
+    def __init__(self, num_envs: int = 1, *, config: SimConfig | None = None, render_mode: str | None = None,
+                 **keywords: Any) -> None:
         self.render_mode = _check_render_mode(render_mode)
-        self.sim = self.sim_cls(num=num_envs, **sim_kwargs)
+        self.sim = self.sim_cls(num_envs, SimConfig.build(config, **keywords))
         self.num_envs = self.sim.num
         self.model = self.sim.model
         self.dt = self.sim.dt
@@ -517,6 +237,16 @@ class VehicleVectorEnv(VectorEnv):
         t = np.array([h[0][0] for h in self._history])[self._start[0]:]
         states = np.array([h[2][0] for h in self._history])[self._start[0]:]
         return (renderer.draw(paths, t, states),)
+
+    @property
+    def measurement_noise(self) -> np.ndarray:
+        """Measurement noise std ``(num_envs, nz)`` in use, one row per env (read-only)."""
+        return self.sim.measurement_noise
+
+    @property
+    def process_noise(self) -> np.ndarray:
+        """Process noise std per step ``(num_envs, nx)`` in use, one row per env (read-only)."""
+        return self.sim.process_noise
 
     def close_extras(self, **kwargs: Any) -> None:
         _close_renderer(self)

@@ -111,22 +111,21 @@ vectorization_mode="vector_entry_point")``).
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
+from ..defaults import MIN_SPEED
 from ..models import four_wheel
 from ..models.integrate import rk4_step
-from ..models.spec import MODELS
-from ..defaults import INITIAL_STATE, MEASUREMENT_NOISE, MIN_SPEED, PROCESS_NOISE
-from ..params import VehicleParams
-from .base import VehicleEnv, VehicleSim, VehicleVectorEnv
+from .base import VehicleEnv, VehicleVectorEnv
+from .config import SimConfig
+from .sim import VehicleSim
 
 __all__ = ["FourWheelSim", "FourWheelVehicleEnv", "FourWheelVehicleVectorEnv"]
 
 MAX_SLIP = 0.2  # slip ratio, about the friction peak of a real tyre
 MAX_STEER = 1.0  # rad, see the module docstring
-DEFAULT_MAX_EPISODE_STEPS = MODELS["four-wheel"].max_episode_steps
 
 
 class FourWheelSim(VehicleSim):
@@ -138,14 +137,11 @@ class FourWheelSim(VehicleSim):
     action_high = -action_low
     obs_high = {"full-state": np.array([1000.0, 1000.0, 100.0]), "imu": np.array([1000.0, 1000.0, 100.0])}
     state_high = np.array([1000.0, 1000.0, 100.0])
-    default_measurement_noise = MEASUREMENT_NOISE["four-wheel"]
-    default_process_noise = PROCESS_NOISE["four-wheel"]
-    default_initial_state = INITIAL_STATE["four-wheel"]
-    default_max_episode_steps = DEFAULT_MAX_EPISODE_STEPS
     render_title = "four-wheel vehicle"
     render_traces = (("vx [m/s]", 0), ("vy [m/s]", 1), ("r [rad/s]", 2))
 
-    def __init__(self, num: int = 1, *, min_speed: float = MIN_SPEED, **kwargs: Any) -> None:
+    def _configure(self, cfg: SimConfig) -> None:
+        min_speed = MIN_SPEED if cfg.min_speed is None else cfg.min_speed
         try:
             ms = float(min_speed)
         except (TypeError, ValueError):
@@ -153,7 +149,6 @@ class FourWheelSim(VehicleSim):
         if not (math.isfinite(ms) and ms > 0.0):
             raise ValueError(f"min_speed must be a finite number > 0, got {min_speed!r}")
         self.min_speed = ms
-        super().__init__(num, **kwargs)
 
     def check_state(self, state: Any, what: str) -> np.ndarray:
         arr = super().check_state(state, what)
@@ -196,54 +191,16 @@ class FourWheelVehicleEnv(VehicleEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
     sim_cls = FourWheelSim
 
-    def __init__(
-        self,
-        params: VehicleParams | Mapping[str, Any] | None = None,
-        param_ranges: Mapping[str, tuple[float, float]] | None = None,
-        dt: float = 0.01,
-        substeps: int = 1,
-        sensor: str = "full-state",
-        measurement_noise: float | Sequence[float] | None = None,
-        process_noise: float | Sequence[float] | None = None,
-        initial_state: Sequence[float] | None = None,
-        max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
-        min_speed: float = MIN_SPEED,
-        render_mode: str | None = None,
-    ) -> None:
-        super().__init__(render_mode=render_mode, params=params, param_ranges=param_ranges, dt=dt,
-                         substeps=substeps, sensor=sensor, measurement_noise=measurement_noise,
-                         process_noise=process_noise, initial_state=initial_state,
-                         max_episode_steps=max_episode_steps, min_speed=min_speed)
-
 
 class FourWheelVehicleVectorEnv(VehicleVectorEnv):
     """``num_envs`` four-wheel vehicles stepped in one batched call (see :class:`FourWheelVehicleEnv`).
 
-    Each sub-env draws its own hidden parameters from ``param_ranges`` at its
-    resets. Info: ``"state" (N, 3)``, ``"pose" (N, 3)``, ``"params"`` dict of
-    ``(N,)`` arrays, ``"t" (N,)``, ``"action_clipped" (N,)``, ``"applied_action"
-    (N, 5)``, ``"termination_reason" (N,)`` object array of str.
+    Keywords: those of :class:`FourWheelVehicleEnv` (per-row ``params`` values and per-row
+    ``(num_envs, nz)`` / ``(num_envs, nx)`` noise tables allowed), plus ``num_envs``. Each sub-env draws
+    its own hidden parameters from ``param_ranges`` at its resets. Info: ``"state" (N, 3)``,
+    ``"pose" (N, 3)``, ``"params"`` dict of ``(N,)`` arrays, ``"t" (N,)``, ``"action_clipped" (N,)``,
+    ``"applied_action" (N, 5)``, ``"termination_reason" (N,)`` object array of str.
     """
 
     metadata = {**VehicleVectorEnv.metadata, "render_fps": 100}
     sim_cls = FourWheelSim
-
-    def __init__(
-        self,
-        num_envs: int = 1,
-        params: VehicleParams | Mapping[str, Any] | None = None,
-        param_ranges: Mapping[str, tuple[float, float]] | None = None,
-        dt: float = 0.01,
-        substeps: int = 1,
-        sensor: str = "full-state",
-        measurement_noise: float | Sequence[float] | None = None,
-        process_noise: float | Sequence[float] | None = None,
-        initial_state: Sequence[float] | None = None,
-        max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
-        min_speed: float = MIN_SPEED,
-        render_mode: str | None = None,
-    ) -> None:
-        super().__init__(num_envs=num_envs, render_mode=render_mode, params=params, param_ranges=param_ranges,
-                         dt=dt, substeps=substeps, sensor=sensor, measurement_noise=measurement_noise,
-                         process_noise=process_noise, initial_state=initial_state,
-                         max_episode_steps=max_episode_steps, min_speed=min_speed)

@@ -89,19 +89,15 @@ gym.make("KinematicBicycle-v0", params=None, param_ranges=None, dt=0.1, substeps
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
-
 import numpy as np
 
 from ..models import kinematic
-from ..models.spec import MODELS
-from ..defaults import INITIAL_STATE, MEASUREMENT_NOISE, PROCESS_NOISE
-from ..params import VehicleParams
-from .base import VehicleEnv, VehicleSim, VehicleVectorEnv
+from .base import VehicleEnv, VehicleVectorEnv
+from .config import SimConfig
+from .sim import VehicleSim
 
 __all__ = ["KinematicSim", "KinematicBicycleEnv", "KinematicBicycleVectorEnv"]
 
-DEFAULT_MAX_EPISODE_STEPS = MODELS["kinematic"].max_episode_steps
 
 
 class KinematicSim(VehicleSim):
@@ -112,12 +108,13 @@ class KinematicSim(VehicleSim):
     action_high = np.array([1.0, 5.0])
     obs_high = {"full-state": np.array([1e7, 1e7, 1e6, 1000.0])}
     state_high = np.array([1e7, 1e7, 1e6, 1000.0])
-    default_measurement_noise = MEASUREMENT_NOISE["kinematic"]
-    default_process_noise = PROCESS_NOISE["kinematic"]
-    default_initial_state = INITIAL_STATE["kinematic"]
-    default_max_episode_steps = DEFAULT_MAX_EPISODE_STEPS
     render_title = "kinematic bicycle"
     render_traces = (("v [m/s]", 3), ("psi [rad]", 2))
+
+    def _configure(self, cfg: SimConfig) -> None:
+        if cfg.min_speed is not None:
+            raise ValueError(f"min_speed applies to the four-wheel model only (the kinematic bicycle is valid at "
+                             f"any speed, reversing included), got min_speed={cfg.min_speed!r}")
 
     def _advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return kinematic.step(x, u, self.theta, self.dt, self.substeps)
@@ -133,51 +130,15 @@ class KinematicBicycleEnv(VehicleEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     sim_cls = KinematicSim
 
-    def __init__(
-        self,
-        params: VehicleParams | Mapping[str, Any] | None = None,
-        param_ranges: Mapping[str, tuple[float, float]] | None = None,
-        dt: float = 0.1,
-        substeps: int = 1,
-        sensor: str = "full-state",
-        measurement_noise: float | Sequence[float] | None = None,
-        process_noise: float | Sequence[float] | None = None,
-        initial_state: Sequence[float] | None = None,
-        max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
-        render_mode: str | None = None,
-    ) -> None:
-        super().__init__(render_mode=render_mode, params=params, param_ranges=param_ranges, dt=dt,
-                         substeps=substeps, sensor=sensor, measurement_noise=measurement_noise,
-                         process_noise=process_noise, initial_state=initial_state,
-                         max_episode_steps=max_episode_steps)
-
 
 class KinematicBicycleVectorEnv(VehicleVectorEnv):
     """``num_envs`` kinematic bicycles stepped in one batched call (see :class:`KinematicBicycleEnv`).
 
-    Info: ``"state" (N, 4)``, ``"pose" (N, 3)``, ``"params"`` dict of ``(N,)``
+    Keywords: those of :class:`KinematicBicycleEnv` (per-row values allowed, as in the four-wheel vector
+    env), plus ``num_envs``. Info: ``"state" (N, 4)``, ``"pose" (N, 3)``, ``"params"`` dict of ``(N,)``
     arrays, ``"t" (N,)``, ``"action_clipped" (N,)``, ``"applied_action" (N, 2)``,
     ``"termination_reason" (N,)``.
     """
 
     metadata = {**VehicleVectorEnv.metadata, "render_fps": 10}
     sim_cls = KinematicSim
-
-    def __init__(
-        self,
-        num_envs: int = 1,
-        params: VehicleParams | Mapping[str, Any] | None = None,
-        param_ranges: Mapping[str, tuple[float, float]] | None = None,
-        dt: float = 0.1,
-        substeps: int = 1,
-        sensor: str = "full-state",
-        measurement_noise: float | Sequence[float] | None = None,
-        process_noise: float | Sequence[float] | None = None,
-        initial_state: Sequence[float] | None = None,
-        max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
-        render_mode: str | None = None,
-    ) -> None:
-        super().__init__(num_envs=num_envs, render_mode=render_mode, params=params, param_ranges=param_ranges,
-                         dt=dt, substeps=substeps, sensor=sensor, measurement_noise=measurement_noise,
-                         process_noise=process_noise, initial_state=initial_state,
-                         max_episode_steps=max_episode_steps)

@@ -1,0 +1,268 @@
+"""The simulator core of the environments: ``N`` vehicles of one model in numpy arrays, stepped in one call.
+
+:class:`VehicleSim` does what the single and the vector environments share:
+it resolves and validates a :class:`~vehicle_env.envs.config.SimConfig` for
+``N`` rows (per-row parameters and noise levels), draws hidden parameters,
+advances all rows with the model's RK4 step, adds process noise, checks
+validity (termination), measures with measurement noise, and builds the info.
+Model-specific subclasses (:class:`~vehicle_env.envs.four_wheel.FourWheelSim`,
+:class:`~vehicle_env.envs.kinematic.KinematicSim`) only say how to advance the
+state and what "valid" means.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ..defaults import INITIAL_STATE, MEASUREMENT_NOISE, PROCESS_NOISE
+from ..models import make_model
+from ..models.spec import MODELS
+from ..params import VehicleParams, derived_inertia, param_columns
+from .config import MODEL_DEFAULT, SimConfig, noise_table, validate_param_ranges
+
+__all__ = ["VehicleSim"]
+
+
+class VehicleSim:
+    """``num`` vehicles of one model, as batched numpy arrays.
+
+    Subclasses set the class attributes below and implement :meth:`_advance`
+    (one noise-free step of the extended state) and may extend :meth:`_invalid`.
+
+    ``per_row``: the configuration may hold per-row values (vector env); a
+    single env passes ``False`` and gets the scalar / per-channel forms only.
+
+    Arrays (``N = num``): ``x (N, nxe)`` extended state (model state first,
+    then any extra integrated quantities, e.g. the four-wheel pose);
+    ``u (N, nu)`` last applied action; ``t (N,)``; ``steps (N,)``;
+    ``p[name] (N,)`` true parameters by name (``J`` resolved); ``theta (N, ntheta)``;
+    ``measurement_noise (N, nz)`` and ``process_noise (N, nx)`` the standard deviations in use
+    (read-only).
+    """
+
+    model_name: str = ""
+    action_low: np.ndarray
+    action_high: np.ndarray
+    #: sensor range per measurement channel, by sensor (observations saturate here)
+    obs_high: dict[str, np.ndarray]
+    #: validity range per state channel (leaving it terminates the episode)
+    state_high: np.ndarray
+    #: title and ``((label, state index), ...)`` time traces of the rgb_array frame
+    render_title: str = "vehicle"
+    render_traces: tuple[tuple[str, int], ...] = ()
+    n_extra: int = 0  # extra integrated quantities appended to the state
+
+    def __init__(self, num: int = 1, config: SimConfig | None = None, per_row: bool = True) -> None:
+        if int(num) != num or num < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num!r}")
+        cfg = SimConfig() if config is None else config
+        self.config = cfg
+        self.num = N = int(num)
+        self.p, self.J_derived = param_columns(cfg.params, N, per_row)
+        self.param_ranges = validate_param_ranges(cfg.param_ranges)
+        if "J" in self.param_ranges:
+            self.J_derived = False
+        # the model object: dt, substeps and sensor; CA and J of row 0 (the rows' own constants are in self.p)
+        self.model = make_model(self.model_name, dt=cfg.dt, sensor=cfg.sensor, substeps=cfg.substeps,
+                                CA=float(self.p["CA"][0]), J=None if self.J_derived else float(self.p["J"][0]))
+        self.dt = self.model.dt
+        self.substeps = self.model.substeps
+        self.sensor = cfg.sensor
+        self.nx, self.nu, self.nz = self.model.nx, self.model.nu, self.model.nz
+        self.state_names = self.model.state_names
+        self.input_names = self.model.input_names
+        self.measurement_names = self.model.measurement_names
+        self.param_names = self.model.param_names
+        meas = MEASUREMENT_NOISE[self.model_name][cfg.sensor] if cfg.measurement_noise is None \
+            else cfg.measurement_noise
+        proc = PROCESS_NOISE[self.model_name] if cfg.process_noise is None else cfg.process_noise
+        self.measurement_noise = noise_table(meas, self.measurement_names, N, per_row, "measurement_noise")
+        self.process_noise = noise_table(proc, self.state_names, N, per_row, "process_noise")
+        self._meas_rows = (self.measurement_noise > 0).any(axis=1)   # rows that draw measurement noise
+        self._proc_rows = (self.process_noise > 0).any(axis=1)       # rows that draw process noise
+        self._configure(cfg)
+        self.initial_state = self.check_state(
+            INITIAL_STATE[self.model_name] if cfg.initial_state is None else cfg.initial_state, "initial_state")
+        steps = MODELS[self.model_name].max_episode_steps if cfg.max_episode_steps is MODEL_DEFAULT \
+            else cfg.max_episode_steps
+        if steps is not None and (isinstance(steps, bool) or int(steps) != steps or steps < 1):
+            raise ValueError(f"max_episode_steps must be a positive integer or None, got {steps!r}")
+        self.max_episode_steps = None if steps is None else int(steps)
+        self.obs_hi = self.obs_high[cfg.sensor]
+
+        self.x = np.zeros((N, self.nx + self.n_extra))
+        self.u = np.zeros((N, self.nu))
+        self.t = np.zeros(N)
+        self.steps = np.zeros(N, dtype=np.int64)
+        self.theta = np.stack([self.p[n] for n in self.param_names], axis=-1)
+        self.clipped = np.zeros(N, dtype=bool)
+        self.reason = np.full(N, "", dtype=object)
+
+    def _configure(self, cfg: SimConfig) -> None:
+        """Model-specific options of ``cfg`` (before the initial state is checked)."""
+
+    # --- validation ------------------------------------------------------
+    def check_state(self, state: Any, what: str) -> np.ndarray:
+        """Validate one initial state ``(nx,)``; ``ValueError`` naming channel and value."""
+        arr = np.asarray(state, dtype=float)
+        if arr.shape != (self.nx,):
+            raise ValueError(f"{what} must have shape ({self.nx},) {list(self.state_names)}, got shape {arr.shape}")
+        for i, name in enumerate(self.state_names):
+            if not math.isfinite(arr[i]):
+                raise ValueError(f"{what} channel {name!r} (index {i}) is not finite: {arr[i]!r}")
+            if abs(arr[i]) > self.state_high[i]:
+                raise ValueError(f"{what} channel {name!r} = {arr[i]!r} is outside the valid range "
+                                 f"[-{self.state_high[i]:g}, {self.state_high[i]:g}]")
+        return arr
+
+    def check_action(self, action: Any, batched: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Validate and clip. Returns ``(clipped (N, nu), was_clipped (N,))``.
+
+        Raises ``ValueError`` on a wrong shape (expected vs got) or a non-finite
+        entry (naming env index, channel and value).
+        """
+        try:
+            a = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be an array of numbers {list(self.input_names)}, got {action!r}") from None
+        expected = (self.num, self.nu) if batched else (self.nu,)
+        if a.shape != expected:
+            raise ValueError(f"action must have shape {expected} {list(self.input_names)}, got shape {a.shape}")
+        a = a.reshape(self.num, self.nu)
+        finite = np.isfinite(a)
+        if not finite.all():
+            i, j = np.argwhere(~finite)[0]
+            where = f"env {i}, " if batched else ""
+            raise ValueError(f"action is not finite: {where}channel {self.input_names[j]!r} (index {j}) "
+                             f"is {a[i, j]!r}")
+        c = np.clip(a, self.action_low, self.action_high)
+        return c, (c != a).any(axis=-1)
+
+    # --- resets ----------------------------------------------------------
+    def reset_rows(self, rows: np.ndarray | None, rng: np.random.Generator,
+                   initial_state: np.ndarray | None = None) -> None:
+        """Reset the rows ``rows`` (bool mask ``(N,)`` or ``None`` = all): draw params, set state."""
+        idx = np.arange(self.num) if rows is None else np.flatnonzero(rows)
+        k = idx.size
+        if k == 0:
+            return
+        for name, (low, high) in self.param_ranges.items():
+            self.p[name][idx] = rng.uniform(low, high, size=k)
+        if self.J_derived:
+            self.p["J"][idx] = derived_inertia(self.p["lf"][idx], self.p["lr"][idx], self.p["m"][idx])
+        for j, name in enumerate(self.param_names):
+            self.theta[idx, j] = self.p[name][idx]
+        x0 = self.initial_state if initial_state is None else initial_state
+        self.x[idx, :self.nx] = x0
+        self.x[idx, self.nx:] = 0.0
+        self.u[idx] = 0.0
+        self.t[idx] = 0.0
+        self.steps[idx] = 0
+        self.clipped[idx] = False
+        self.reason[idx] = ""
+
+    # --- dynamics ---------------------------------------------------------
+    def _advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Noise-free step of the extended state ``(N, nxe)``."""
+        raise NotImplementedError
+
+    def _invalid(self, x_new: np.ndarray) -> tuple[np.ndarray, list]:
+        """Rows whose new state is invalid, and a function building the reason of one row."""
+        state = x_new[:, :self.nx]
+        bad_finite = ~np.isfinite(x_new).all(axis=-1)
+        bad_range = (np.abs(state) > self.state_high).any(axis=-1) & ~bad_finite
+        return bad_finite | bad_range, [(bad_finite, self._reason_nonfinite), (bad_range, self._reason_range)]
+
+    def _reason_nonfinite(self, i: int, x_old: np.ndarray, x_new: np.ndarray) -> str:
+        return (f"non-finite state after the step ({dict(zip(self.state_names, x_new[:self.nx].tolist()))}); "
+                "the returned state is the last valid one")
+
+    def _reason_range(self, i: int, x_old: np.ndarray, x_new: np.ndarray) -> str:
+        j = int(np.argmax(np.abs(x_new[:self.nx]) > self.state_high))
+        return (f"state left the valid range: {self.state_names[j]}={x_new[j]:.6g} outside "
+                f"[-{self.state_high[j]:g}, {self.state_high[j]:g}]; the returned state is the last valid one")
+
+    def step(self, u: np.ndarray, clipped: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Advance all rows by one step with the (validated, clipped) action ``u (N, nu)``.
+
+        Returns ``(terminated (N,), truncated (N,))``. Invalid rows keep their
+        last valid state and time, and get a termination reason.
+        """
+        x_old = self.x
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            x_new = self._advance(x_old, u)
+            if self._proc_rows.any():
+                x_new[:, :self.nx] += self.process_noise * rng.standard_normal((self.num, self.nx))
+            bad, kinds = self._invalid(x_new)
+        self.u = u
+        self.clipped = clipped
+        self.steps += 1
+        if bad.any():
+            self.reason = np.full(self.num, "", dtype=object)
+            for mask, fn in kinds:
+                for i in np.flatnonzero(mask):
+                    if not self.reason[i]:
+                        self.reason[i] = fn(int(i), x_old[i], x_new[i])
+            x_new[bad] = x_old[bad]
+            self.x = x_new
+            self.t = np.where(bad, self.t, self.t + self.dt)
+        else:
+            if self.reason.any():
+                self.reason = np.full(self.num, "", dtype=object)
+            self.x = x_new
+            self.t = self.t + self.dt
+        if self.max_episode_steps is None:
+            truncated = np.zeros(self.num, dtype=bool)
+        else:
+            truncated = self.steps >= self.max_episode_steps
+        return bad, truncated
+
+    # --- measurement and info -------------------------------------------
+    def observe(self, rng: np.random.Generator) -> np.ndarray:
+        """Noisy measurement ``(N, nz)`` of the current state (saturated to the sensor range)."""
+        z = self.model._mod.measure(self.x[:, :self.nx], self.u, self.theta, self.sensor, **self._consts())
+        if self._meas_rows.any():
+            z = z + self.measurement_noise * rng.standard_normal((self.num, self.nz))
+        return np.clip(z, -self.obs_hi, self.obs_hi)
+
+    def _consts(self) -> dict:
+        return {}
+
+    @property
+    def pose(self) -> np.ndarray:
+        """``(N, 3)`` planar pose ``[X, Y, psi]``."""
+        raise NotImplementedError
+
+    def info(self) -> dict[str, Any]:
+        """Info of all rows as a dict of fresh arrays."""
+        return {
+            "state": self.x[:, :self.nx].copy(),
+            "pose": self.pose.copy(),
+            "params": {name: v.copy() for name, v in self.p.items()},
+            "t": self.t.copy(),
+            "action_clipped": self.clipped.copy(),
+            "applied_action": self.u.copy(),
+            "termination_reason": self.reason.copy(),
+        }
+
+    def params_row(self, i: int = 0) -> VehicleParams:
+        """True parameters of row ``i`` as a :class:`VehicleParams` (``J=None`` if derived)."""
+        d = {name: float(v[i]) for name, v in self.p.items()}
+        if self.J_derived:
+            d["J"] = None
+        return VehicleParams(**d)
+
+    def info_row(self, i: int = 0) -> dict[str, Any]:
+        """Info of row ``i`` (scalars as Python floats/bools/str)."""
+        return {
+            "state": self.x[i, :self.nx].copy(),
+            "pose": self.pose[i].copy(),
+            "params": {name: float(v[i]) for name, v in self.p.items()},
+            "t": float(self.t[i]),
+            "action_clipped": bool(self.clipped[i]),
+            "applied_action": self.u[i].copy(),
+            "termination_reason": str(self.reason[i]),
+        }
