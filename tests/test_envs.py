@@ -390,8 +390,8 @@ def test_vector_env_equals_single_envs_without_noise(vcls, scls, nu):
     envs = vcls(num_envs=N, **QUIET)
     singles = [scls(**QUIET) for _ in range(N)]
     obs, _ = envs.reset(seed=0)
-    for s, o in zip(singles, obs):
-        np.testing.assert_array_equal(s.reset(seed=0)[0], o)
+    for i, (s, o) in enumerate(zip(singles, obs)):
+        np.testing.assert_array_equal(s.reset(seed=i)[0], o)
     for _ in range(50):
         a = rng.uniform(envs.single_action_space.low, envs.single_action_space.high, size=(N, nu)) * 0.3
         obs, rew, term, trunc, info = envs.step(a)
@@ -500,8 +500,9 @@ def test_vector_render():
 
 
 def test_native_vector_env_equals_gymnasium_sync_vector_env():
-    # the benchmark baseline (SyncVectorEnv of gym.make envs) simulates the same plant
-    kw = dict(QUIET, max_episode_steps=5)
+    # the benchmark baseline (SyncVectorEnv of gym.make envs, TimeLimit-truncated) simulates the same plant with
+    # the same noise (tests/test_env_streams.py has the thorough comparison)
+    kw = dict(max_episode_steps=5, param_ranges={"m": (1500, 1900)})
     native = gym.make_vec(FW, num_envs=2, vectorization_mode="vector_entry_point", **kw)
     sync = gym.make_vec(FW, num_envs=2, vectorization_mode="sync", **kw)
     a = np.array([[0.01, 0.01, 0.0, 0.0, 0.05], [-0.01, -0.01, 0.0, 0.0, -0.05]])

@@ -64,3 +64,4 @@ def test_row_seeds():
     assert row_seeds(5, 3) == [5, 6, 7]
     assert row_seeds([9, 1], 2) == [9, 1]
     assert row_seeds(None, 2) == [None, None]
+    assert row_seeds([3, None], 2) == [3, None]                  # SyncVectorEnv's per-row form

@@ -33,7 +33,8 @@ __all__ = ["RowStreams", "row_seeds", "child_generators"]
 
 def row_seeds(seed, batch: int, what: str = "seed") -> list[int | None]:
     """Per-row seeds: ``None`` -> ``[None] * batch`` (fresh entropy per row), an int ``s`` ->
-    ``[s, s + 1, ..., s + batch - 1]``, a sequence of ``batch`` ints -> itself.
+    ``[s, s + 1, ..., s + batch - 1]``, a sequence of ``batch`` ints or ``None`` -> itself (as
+    ``gymnasium.vector.SyncVectorEnv.reset`` takes them).
 
     Raises ``ValueError`` naming ``what`` for a negative seed, a non-integer or a sequence of the wrong length.
     """
@@ -53,10 +54,13 @@ def row_seeds(seed, batch: int, what: str = "seed") -> list[int | None]:
                          f"got {seed!r}") from None
     if len(seeds) != batch:
         raise ValueError(f"{what} must have one seed per run ({batch}), got {len(seeds)}")
-    out = []
+    out: list[int | None] = []
     for s in seeds:
+        if s is None:
+            out.append(None)
+            continue
         if isinstance(s, (bool, np.bool_)) or not isinstance(s, (int, np.integer)) or int(s) < 0:
-            raise ValueError(f"{what} must hold non-negative integers, got {s!r}")
+            raise ValueError(f"{what} must hold non-negative integers (or None), got {s!r}")
         out.append(int(s))
     return out
 
@@ -120,27 +124,44 @@ class RowStreams:
         n = int(n)
         if n < 0:
             raise ValueError(f"cannot draw a negative number of values, got {n}")
-        sel = np.ones(self.B, dtype=bool) if rows is None else np.asarray(rows, dtype=bool)
-        if sel.shape != (self.B,):
-            raise ValueError(f"rows must be a bool mask of shape ({self.B},), got shape {sel.shape}")
-        out = np.zeros((self.B, n))
-        if n == 0 or not sel.any():
-            return out
+        if rows is None:
+            idx = None                                   # all rows
+        else:
+            sel = np.asarray(rows, dtype=bool)
+            if sel.shape != (self.B,):
+                raise ValueError(f"rows must be a bool mask of shape ({self.B},), got shape {sel.shape}")
+            idx = np.flatnonzero(sel)
+            if idx.size == self.B:
+                idx = None
+            elif n == 0 or idx.size == 0:
+                return np.zeros((self.B, n))
         st = self._state[method]
         buf, ptr, end = st
-        short = np.flatnonzero(sel & (ptr + n > end))
+        short = np.flatnonzero(ptr + n > end) if idx is None else idx[ptr[idx] + n > end[idx]]
         if short.size:
             width = max(buf.shape[1], self.block, 4 * n)
             if width > buf.shape[1]:
                 grown = np.full((self.B, width), np.nan)
                 grown[:, :buf.shape[1]] = buf
                 buf = st[0] = grown
-            for i in short:             # once per block and row: keep the unread numbers, then refill
-                k = int(end[i] - ptr[i])
-                buf[i, :k] = buf[i, ptr[i]:end[i]]
-                buf[i, k:] = getattr(gens[i], method)(width - k)
-                ptr[i], end[i] = 0, width
-        idx = np.flatnonzero(sel)
-        out[idx] = buf[idx[:, None], ptr[idx, None] + np.arange(n)]
+            # once per block and row: keep the unread numbers, then refill the rest of the row in place
+            for i, p, k in zip(short.tolist(), ptr[short].tolist(), (end[short] - ptr[short]).tolist()):
+                row = buf[i]
+                if k:
+                    row[:k] = row[p:p + k]
+                getattr(gens[i], method)(out=row[k:])
+            ptr[short] = 0
+            end[short] = width
+        flat, width = buf.reshape(-1), buf.shape[1]
+        if idx is None:
+            p0 = ptr[0]
+            if p0 + n <= width and (ptr == p0).all():    # rows in lockstep (the common case): one slice
+                out = buf[:, p0:p0 + n].copy()
+            else:
+                out = flat[(np.arange(self.B) * width + ptr)[:, None] + np.arange(n)]
+            ptr += n
+            return out
+        out = np.zeros((self.B, n))
+        out[idx] = flat[(idx * width + ptr[idx])[:, None] + np.arange(n)]
         ptr[idx] += n
         return out

@@ -32,6 +32,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ..params import VehicleParams
+from ..streams import RowStreams, row_seeds
 from .config import SimConfig
 from .sim import VehicleSim
 
@@ -87,6 +88,12 @@ class VehicleEnv(gym.Env):
     """Base of the single-vehicle environments: a batch of one through :class:`VehicleSim`.
 
     Subclasses set :attr:`sim_cls` and the metadata. Reward is always ``0.0``.
+
+    Randomness: the hidden parameters are drawn from ``self.np_random`` at every reset; all noise (the
+    first observation's at reset, then per step process noise and measurement noise) comes from the
+    streams of :class:`~vehicle_env.streams.RowStreams` on the spawned children of ``self.np_random``,
+    re-derived whenever ``reset(seed=...)`` (or an assignment) replaced ``self.np_random``; a reset without
+    seed continues them (as a sub-env of ``SyncVectorEnv`` does on autoreset).
     """
 
     metadata: dict[str, Any] = {"render_modes": RENDER_MODES, "render_fps": 10}
@@ -102,21 +109,28 @@ class VehicleEnv(gym.Env):
         self.observation_space = spaces.Box(-self.sim.obs_hi, self.sim.obs_hi, dtype=np.float64)
         self._renderer = None
         self._history: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self._streams: RowStreams | None = None
+        self._streams_of: np.random.Generator | None = None   # the generator the streams were derived from
 
     # gymnasium API ---------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        gen = self.np_random
+        if gen is not self._streams_of:
+            self._streams, self._streams_of = RowStreams([gen]), gen
         x0 = _reset_options(self.sim, options, batched=False)
-        self.sim.reset_rows(None, self.np_random, x0)
-        obs = self.sim.observe(self.np_random)[0]
+        self.sim.reset_rows(None, [gen], x0)
+        obs = self.sim.observe(self._streams)[0]
         self._history = []
         self._record()
         return obs, self.sim.info_row(0)
 
     def step(self, action):
+        if self._streams is None:
+            raise gym.error.ResetNeeded("step() called before reset(); call reset() first")
         u, clipped = self.sim.check_action(action, batched=False)
-        terminated, truncated = self.sim.step(u, clipped, self.np_random)
-        obs = self.sim.observe(self.np_random)[0]
+        terminated, truncated = self.sim.step(u, clipped, self._streams)
+        obs = self.sim.observe(self._streams)[0]
         self._record()
         return obs, 0.0, bool(terminated[0]), bool(truncated[0]), self.sim.info_row(0)
 
@@ -167,10 +181,19 @@ class VehicleVectorEnv(VectorEnv):
     """Base of the native vector environments: ``num_envs`` vehicles in one batched :class:`VehicleSim`.
 
     Autoreset: :attr:`gymnasium.vector.AutoresetMode.NEXT_STEP` -- the step
-    after a sub-env terminated or truncated resets it (its action is ignored,
-    reward 0, terminated/truncated False, ``applied_action`` 0) and returns its
-    first observation of the new episode. Info is a dict of arrays with leading
-    dim ``num_envs``.
+    after a sub-env terminated or truncated resets it instead of stepping it (its
+    action is ignored and it draws no process noise; reward 0, terminated/truncated
+    False, ``applied_action`` 0) and returns its first observation of the new
+    episode. Info is a dict of arrays with leading dim ``num_envs``.
+
+    Per-run random streams (Gymnasium's ``SyncVectorEnv`` convention): row ``i``
+    has its own generator ``G_i``; ``reset(seed=s)`` makes it
+    ``gymnasium.utils.seeding.np_random(s + i)[0]`` (``= numpy.random.default_rng(s + i)``),
+    ``reset(seed=[s_0, s_1, ...])`` gives row ``i`` the seed ``s_i`` (``None``: keep its generator),
+    ``seed=None`` keeps every row's generator (fresh entropy per row on the first reset). Row ``i``
+    draws its hidden parameters from ``G_i`` and its noise from the children of ``G_i``
+    (:class:`~vehicle_env.streams.RowStreams`), exactly as a single env reset with seed ``s + i`` does,
+    so row ``i`` equals that single env whatever the other rows and the batch size.
     """
 
     metadata: dict[str, Any] = {"render_modes": RENDER_MODES, "render_fps": 10,
@@ -194,35 +217,54 @@ class VehicleVectorEnv(VectorEnv):
         self._renderer = None
         self._history: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._start = np.zeros(self.num_envs, dtype=np.int64)
+        self._generators: list[np.random.Generator] | None = None   # G_i, one per row
+        self._streams: RowStreams | None = None
+        # buffer per row and stream: up to 1024 numbers, at most ~16 MB for the whole batch
+        self._block = int(np.clip(2**21 // self.num_envs, 64, 1024))
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
-        x0 = _reset_options(self.sim, options, batched=True)
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        seeds = row_seeds(seed, self.num_envs, "seed")
+        if isinstance(seed, (int, np.integer)):
+            super().reset(seed=int(seed))
+        x0 = _reset_options(self.sim, options, batched=True)    # check the options before any state changes
+        if self._generators is None:
+            self._generators = [np.random.default_rng(s) for s in seeds]
+            self._streams = RowStreams(self._generators, self._block)
+        else:
+            fresh = np.array([s is not None for s in seeds])
+            gens = [np.random.default_rng(s) for s in seeds if s is not None]
+            for i, g in zip(np.flatnonzero(fresh), gens):
+                self._generators[i] = g
+            self._streams.reseed(fresh, gens)
         if x0 is not None and x0.ndim == 2:
-            self.sim.reset_rows(None, self.np_random, self.sim.initial_state)
+            self.sim.reset_rows(None, self._generators, self.sim.initial_state)
             self.sim.x[:, :self.sim.nx] = x0
         else:
-            self.sim.reset_rows(None, self.np_random, x0)
+            self.sim.reset_rows(None, self._generators, x0)
         self._prev_done = np.zeros(self.num_envs, dtype=bool)
-        obs = self.sim.observe(self.np_random)
+        obs = self.sim.observe(self._streams)
         self._history = []
         self._start[:] = 0
         self._record()
         return obs, self.sim.info()
 
     def step(self, actions):
+        if self._streams is None:
+            raise gym.error.ResetNeeded("step() called before reset(); call reset() first")
         sim = self.sim
         u, clipped = sim.check_action(actions, batched=True)
         done = self._prev_done
-        terminated, truncated = sim.step(u, clipped, self.np_random)
-        if done.any():
-            sim.reset_rows(done, self.np_random)
+        if done.any():                      # those rows are reset, not stepped (no process noise drawn)
+            terminated, truncated = sim.step(u, clipped, self._streams, ~done)
+            sim.reset_rows(done, self._generators)
             terminated[done] = False
             truncated[done] = False
             if self.render_mode is not None:
                 self._start[done] = len(self._history)
+        else:
+            terminated, truncated = sim.step(u, clipped, self._streams)
         self._prev_done = terminated | truncated
-        obs = sim.observe(self.np_random)
+        obs = sim.observe(self._streams)
         self._record()
         return obs, np.zeros(self.num_envs), terminated, truncated, sim.info()
 

@@ -13,7 +13,7 @@ state and what "valid" means.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -21,6 +21,7 @@ from ..defaults import INITIAL_STATE, MEASUREMENT_NOISE, PROCESS_NOISE
 from ..models import make_model
 from ..models.spec import MODELS
 from ..params import VehicleParams, derived_inertia, param_columns
+from ..streams import RowStreams
 from .config import MODEL_DEFAULT, SimConfig, noise_table, validate_param_ranges
 
 __all__ = ["VehicleSim"]
@@ -142,15 +143,22 @@ class VehicleSim:
         return c, (c != a).any(axis=-1)
 
     # --- resets ----------------------------------------------------------
-    def reset_rows(self, rows: np.ndarray | None, rng: np.random.Generator,
+    def reset_rows(self, rows: np.ndarray | None, generators: Sequence[np.random.Generator],
                    initial_state: np.ndarray | None = None) -> None:
-        """Reset the rows ``rows`` (bool mask ``(N,)`` or ``None`` = all): draw params, set state."""
+        """Reset the rows ``rows`` (bool mask ``(N,)`` or ``None`` = all): draw params, set state.
+
+        Row ``i`` draws its ``param_ranges`` from ``generators[i]`` (one generator per row, all ``N``),
+        uniformly, one number per ranged parameter in ``ALL_PARAM_NAMES`` order.
+        """
         idx = np.arange(self.num) if rows is None else np.flatnonzero(rows)
-        k = idx.size
-        if k == 0:
+        if idx.size == 0:
             return
-        for name, (low, high) in self.param_ranges.items():
-            self.p[name][idx] = rng.uniform(low, high, size=k)
+        if self.param_ranges:
+            names = list(self.param_ranges)
+            low, high = np.array(list(self.param_ranges.values())).T
+            draws = np.array([generators[i].uniform(low, high) for i in idx])      # (k, n_ranged)
+            for j, name in enumerate(names):
+                self.p[name][idx] = draws[:, j]
         if self.J_derived:
             self.p["J"][idx] = derived_inertia(self.p["lf"][idx], self.p["lr"][idx], self.p["m"][idx])
         for j, name in enumerate(self.param_names):
@@ -185,18 +193,26 @@ class VehicleSim:
         return (f"state left the valid range: {self.state_names[j]}={x_new[j]:.6g} outside "
                 f"[-{self.state_high[j]:g}, {self.state_high[j]:g}]; the returned state is the last valid one")
 
-    def step(self, u: np.ndarray, clipped: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Advance all rows by one step with the (validated, clipped) action ``u (N, nu)``.
+    def step(self, u: np.ndarray, clipped: np.ndarray, streams: RowStreams,
+             rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Advance the rows by one step with the (validated, clipped) action ``u (N, nu)``.
 
+        Process noise comes from each row's normal stream of ``streams``, only for the rows in ``rows``
+        (bool ``(N,)``, ``None`` = all) whose process noise is not all zero. Rows outside ``rows`` are
+        about to be reset (vector-env autoreset): they draw nothing and get no termination.
         Returns ``(terminated (N,), truncated (N,))``. Invalid rows keep their
         last valid state and time, and get a termination reason.
         """
         x_old = self.x
+        noisy = self._proc_rows if rows is None else self._proc_rows & rows
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             x_new = self._advance(x_old, u)
-            if self._proc_rows.any():
-                x_new[:, :self.nx] += self.process_noise * rng.standard_normal((self.num, self.nx))
+            if noisy.any():
+                x_new[:, :self.nx] += self.process_noise * streams.normal(self.nx, noisy)
             bad, kinds = self._invalid(x_new)
+        if rows is not None:
+            bad &= rows
+            kinds = [(mask & rows, fn) for mask, fn in kinds]
         self.u = u
         self.clipped = clipped
         self.steps += 1
@@ -221,11 +237,12 @@ class VehicleSim:
         return bad, truncated
 
     # --- measurement and info -------------------------------------------
-    def observe(self, rng: np.random.Generator) -> np.ndarray:
-        """Noisy measurement ``(N, nz)`` of the current state (saturated to the sensor range)."""
+    def observe(self, streams: RowStreams) -> np.ndarray:
+        """Noisy measurement ``(N, nz)`` of the current state (saturated to the sensor range); the noise
+        comes from each row's normal stream, for the rows whose measurement noise is not all zero."""
         z = self.model._mod.measure(self.x[:, :self.nx], self.u, self.theta, self.sensor, **self._consts())
         if self._meas_rows.any():
-            z = z + self.measurement_noise * rng.standard_normal((self.num, self.nz))
+            z = z + self.measurement_noise * streams.normal(self.nz, self._meas_rows)
         return np.clip(z, -self.obs_hi, self.obs_hi)
 
     def _consts(self) -> dict:
