@@ -95,7 +95,8 @@ def test_spaces_and_defaults():
 def test_info_contents():
     env = FourWheelVehicleEnv(params={"m": 1500.0})
     obs, info = env.reset(seed=0)
-    assert set(info) == {"state", "pose", "params", "t", "action_clipped", "applied_action", "termination_reason"}
+    assert set(info) == {"state", "pose", "params", "t", "action_clipped", "action_clipped_channels", "applied_action",
+                         "termination_reason"}
     assert info["params"]["m"] == 1500.0 and info["params"]["J"] == pytest.approx(2.25 * 1500.0)
     assert set(info["params"]) == {"m", "lf", "lr", "Cx", "Cy", "CA", "J"}
     obs, reward, term, trunc, info = env.step(np.zeros(5))
@@ -279,15 +280,49 @@ def test_out_of_bounds_action_clipped_and_flagged():
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([0.5, -0.3, 0.0, 0.0, 1.2]))
     assert info["action_clipped"] is True
+    np.testing.assert_array_equal(info["action_clipped_channels"], [True, True, False, False, True])
     np.testing.assert_array_equal(info["applied_action"], [0.2, -0.2, 0.0, 0.0, 1.0])
     x = make_model("four-wheel").step([20.0, 0, 0], [0.2, -0.2, 0.0, 0.0, 1.0], VehicleParams().theta())
     np.testing.assert_array_equal(info["state"], x)
     _, _, _, _, info = env.step(np.array([0.05, 0.0, 0.0, 0.0, 0.1]))
-    assert info["action_clipped"] is False
+    assert info["action_clipped"] is False and not info["action_clipped_channels"].any()
     kin = KinematicBicycleEnv()
     kin.reset(seed=0)
     info = kin.step(np.array([0.0, -20.0]))[4]
     assert info["action_clipped"] and info["applied_action"][1] == -8.0
+    np.testing.assert_array_equal(info["action_clipped_channels"], [False, True])
+    # vector env: per row and channel, against the action box itself
+    envs = FourWheelVehicleVectorEnv(num_envs=3, **QUIET)
+    envs.reset(seed=0)
+    a = np.array([[0.0, 0.0, 0.0, 0.0, 0.0], [0.3, 0.0, 0.0, -0.25, 0.0], [0.0, 0.0, 0.0, 0.0, -3.0]])
+    info = envs.step(a)[4]
+    box = envs.single_action_space
+    np.testing.assert_array_equal(info["action_clipped_channels"], (a < box.low) | (a > box.high))
+    np.testing.assert_array_equal(info["action_clipped"], [False, True, True])
+
+
+def test_step_after_terminated_warns_like_gymnasium():
+    env = FourWheelVehicleEnv(initial_state=[1.5, 0.0, 0.0], **QUIET)
+    env.reset(seed=0)
+    brake = np.array([-0.1, -0.1, -0.1, -0.1, 0.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                  # no warning while the episode runs
+        while not env.step(brake)[2]:
+            pass
+    with pytest.warns(UserWarning, match="already returned terminated = True"):
+        env.step(brake)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                  # once per episode, like CartPole; a reset clears it
+        env.step(brake)
+        env.reset(seed=0)
+        env.step(brake)
+    # truncation alone does not warn (gymnasium's habit: stepping on after a time limit is the caller's call)
+    kin = KinematicBicycleEnv(max_episode_steps=1, **QUIET)
+    kin.reset(seed=0)
+    assert kin.step(np.zeros(2))[3]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        kin.step(np.zeros(2))
 
 
 @pytest.mark.parametrize("kwargs,match", [

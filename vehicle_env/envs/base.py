@@ -111,6 +111,8 @@ class VehicleEnv(gym.Env):
         self._history: list[tuple[float, np.ndarray, np.ndarray]] = []
         self._streams: RowStreams | None = None
         self._streams_of: np.random.Generator | None = None   # the generator the streams were derived from
+        self._terminated = False          # the episode returned terminated=True and was not reset since
+        self._warned_terminated = False
 
     # gymnasium API ---------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -122,14 +124,21 @@ class VehicleEnv(gym.Env):
         self.sim.reset_rows(None, [gen], x0)
         obs = self.sim.observe(self._streams)[0]
         self._history = []
+        self._terminated = self._warned_terminated = False
         self._record()
         return obs, self.sim.info_row(0)
 
     def step(self, action):
         if self._streams is None:
             raise gym.error.ResetNeeded("step() called before reset(); call reset() first")
+        if self._terminated and not self._warned_terminated:      # as gymnasium's own envs do, once
+            gym.logger.warn("You are calling 'step()' even though this environment has already returned "
+                            "terminated = True. You should always call 'reset()' once you receive "
+                            "'terminated = True' -- any further steps are undefined behavior.")
+            self._warned_terminated = True
         u, clipped = self.sim.check_action(action, batched=False)
         terminated, truncated = self.sim.step(u, clipped, self._streams)
+        self._terminated |= bool(terminated[0])
         obs = self.sim.observe(self._streams)[0]
         self._record()
         return obs, 0.0, bool(terminated[0]), bool(truncated[0]), self.sim.info_row(0)

@@ -99,7 +99,7 @@ class VehicleSim:
         self.t = np.zeros(N)
         self.steps = np.zeros(N, dtype=np.int64)
         self.theta = np.stack([self.p[n] for n in self.param_names], axis=-1)
-        self.clipped = np.zeros(N, dtype=bool)
+        self.clipped = np.zeros((N, self.nu), dtype=bool)   # per channel: was the last action clipped there
         self.reason = np.full(N, "", dtype=object)
 
     def _configure(self, cfg: SimConfig) -> None:
@@ -120,7 +120,7 @@ class VehicleSim:
         return arr
 
     def check_action(self, action: Any, batched: bool) -> tuple[np.ndarray, np.ndarray]:
-        """Validate and clip. Returns ``(clipped (N, nu), was_clipped (N,))``.
+        """Validate and clip. Returns ``(clipped action (N, nu), clipped channels (N, nu) bool)``.
 
         Raises ``ValueError`` on a wrong shape (expected vs got) or a non-finite
         entry (naming env index, channel and value).
@@ -140,7 +140,7 @@ class VehicleSim:
             raise ValueError(f"action is not finite: {where}channel {self.input_names[j]!r} (index {j}) "
                              f"is {a[i, j]!r}")
         c = np.clip(a, self.action_low, self.action_high)
-        return c, (c != a).any(axis=-1)
+        return c, c != a
 
     # --- resets ----------------------------------------------------------
     def reset_rows(self, rows: np.ndarray | None, generators: Sequence[np.random.Generator],
@@ -195,7 +195,8 @@ class VehicleSim:
 
     def step(self, u: np.ndarray, clipped: np.ndarray, streams: RowStreams,
              rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Advance the rows by one step with the (validated, clipped) action ``u (N, nu)``.
+        """Advance the rows by one step with the (validated, clipped) action ``u (N, nu)``; ``clipped (N, nu)``
+        says which channels were clipped.
 
         Process noise comes from each row's normal stream of ``streams``, only for the rows in ``rows``
         (bool ``(N,)``, ``None`` = all) whose process noise is not all zero. Rows outside ``rows`` are
@@ -260,7 +261,8 @@ class VehicleSim:
             "pose": self.pose.copy(),
             "params": {name: v.copy() for name, v in self.p.items()},
             "t": self.t.copy(),
-            "action_clipped": self.clipped.copy(),
+            "action_clipped": self.clipped.any(axis=-1),
+            "action_clipped_channels": self.clipped.copy(),
             "applied_action": self.u.copy(),
             "termination_reason": self.reason.copy(),
         }
@@ -279,7 +281,8 @@ class VehicleSim:
             "pose": self.pose[i].copy(),
             "params": {name: float(v[i]) for name, v in self.p.items()},
             "t": float(self.t[i]),
-            "action_clipped": bool(self.clipped[i]),
+            "action_clipped": bool(self.clipped[i].any()),
+            "action_clipped_channels": self.clipped[i].copy(),
             "applied_action": self.u[i].copy(),
             "termination_reason": str(self.reason[i]),
         }
