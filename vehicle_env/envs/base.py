@@ -161,11 +161,6 @@ class VehicleEnv(gym.Env):
             self._history.append((float(self.sim.t[0]), self.sim.pose[0].copy(), self.sim.x[0, :self.sim.nx].copy()))
 
     @property
-    def state(self) -> np.ndarray:
-        """True state ``(nx,)`` (a copy)."""
-        return self.sim.x[0, :self.sim.nx].copy()
-
-    @property
     def theta(self) -> np.ndarray:
         """True parameters in the model's theta order ``(ntheta,)`` (a copy)."""
         return self.sim.theta[0].copy()

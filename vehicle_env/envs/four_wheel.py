@@ -29,8 +29,8 @@ force beyond. A passenger car's road-wheel angle stays below ~0.7 rad; the
 1 rad bound lets the highway-env scenarios (which clip at pi/3, and reach
 0.71 rad in ``roundabout-v0`` at low speed) replay unclipped, and keeps the Box
 inside gymnasium's recommended ``[-1, 1]``. Out-of-bounds actions are
-clipped (``info["action_clipped"]``, ``info["applied_action"]``); a NaN/inf or a
-wrong shape raises ``ValueError``.
+clipped (``info["action_clipped"]``, ``info["action_clipped_channels"]``,
+``info["applied_action"]``); a NaN/inf or a wrong shape raises ``ValueError``.
 
 ## Observation Space
 
@@ -56,7 +56,9 @@ Always ``0.0``.
 ``initial_state`` (default ``[20, 0, 0]``: 20 m/s straight ahead), pose
 ``[X, Y, psi] = [0, 0, 0]``, last action 0 (which the imu's first ``ay`` uses).
 Hidden parameters: ``params`` with the names of ``param_ranges`` drawn uniformly
-from ``self.np_random`` at every reset. ``reset(options={"initial_state": x0})``
+from ``self.np_random`` at every reset (in ``ALL_PARAM_NAMES`` order); the noise
+comes from streams on the children of ``self.np_random`` (see
+:class:`~vehicle_env.envs.base.VehicleEnv`). ``reset(options={"initial_state": x0})``
 overrides the initial state for one episode.
 
 ## Episode End
@@ -66,7 +68,9 @@ overrides the initial state for one episode.
    outside the sensor range. ``info["termination_reason"]`` says which (``""``
    otherwise). The returned observation and ``info["state"]`` are those of the
    **last valid state** (the state before the failing step; ``info["t"]`` is its
-   time), so they are always finite and ``vx >= min_speed``.
+   time), so they are always finite and ``vx >= min_speed``. Stepping on after
+   ``terminated=True`` without a reset warns (``gymnasium.logger.warn``), as
+   gymnasium's own environments do.
 2. Truncation: ``max_episode_steps`` steps (default 3000 = 30 s at 0.01 s).
 
 ## Info
@@ -75,21 +79,26 @@ overrides the initial state for one episode.
 body velocities (``X_dot = vx cos psi - vy sin psi``, ``Y_dot = vx sin psi + vy
 cos psi``, ``psi_dot = r``) in the same RK4 step; ``"params"`` true parameters
 by name (``m, lf, lr, Cx, Cy, CA, J``, ``J`` as in use); ``"t"``;
-``"action_clipped"``; ``"applied_action"``; ``"termination_reason"``.
+``"action_clipped"`` (bool); ``"action_clipped_channels"`` (bool per action
+channel); ``"applied_action"``; ``"termination_reason"``.
 
 ## Arguments
 
+The fields of :class:`~vehicle_env.envs.config.SimConfig` (the same for all four
+environments), or ``config=SimConfig(...)`` with keywords overriding its fields:
+
 ```python
-gym.make("FourWheelVehicle-v0", params=None, param_ranges=None, dt=0.01, substeps=1,
+gym.make("FourWheelVehicle-v0", params=None, param_ranges=None, dt=None, substeps=1,
          sensor="full-state", measurement_noise=None, process_noise=None,
-         initial_state=None, min_speed=1.0, render_mode=None)
+         initial_state=None, max_episode_steps=MODEL_DEFAULT, min_speed=None,
+         config=None, render_mode=None)
 ```
 
 * ``params``: dict or :class:`~vehicle_env.params.VehicleParams`; missing names
   take the default vehicle (paper Table III "actual": m 1700, lf = lr = 1.5,
   Cx 150000, Cy 50000, CA 0.5).
 * ``param_ranges``: ``{name: (low, high)}``, drawn uniformly per reset.
-* ``dt`` (0.01 s, a 100 Hz automotive CAN/IMU rate), ``substeps`` (RK4 substeps per step).
+* ``dt`` (``None``: 0.01 s, a 100 Hz automotive CAN/IMU rate), ``substeps`` (RK4 substeps per step).
 * ``measurement_noise``: std per channel (scalar or sequence). Default
   ``[0.1, 0.1, 0.01]`` for both sensors: 0.1 m/s on speeds (wheel-speed/GNSS
   velocity grade), 0.1 m/s^2 on ``ay`` (automotive MEMS accelerometer noise
@@ -97,15 +106,22 @@ gym.make("FourWheelVehicle-v0", params=None, param_ranges=None, dt=0.01, substep
 * ``process_noise``: std per state per step, added after each RK4 step (default
   ``[5e-4, 5e-4, 1e-4]``: unmodelled road/wind disturbances, small against the
   sensor noise; ``0.0`` gives a deterministic plant).
-* ``initial_state``, ``min_speed`` (1.0 m/s), ``max_episode_steps`` (3000;
-  ``None`` = no internal limit; ``gym.make`` truncates with its ``TimeLimit``
-  instead, so ``gym.make(id, max_episode_steps=...)`` works), ``render_mode``
-  (``None`` | ``"rgb_array"``: top-down path with the car as an oriented
-  rectangle, and ``vx, vy, r`` traces).
+* ``initial_state``, ``min_speed`` (``None``: 1.0 m/s), ``max_episode_steps``
+  (default 3000; ``None`` = no internal limit; ``gym.make`` truncates with its
+  ``TimeLimit`` instead, so ``gym.make(id, max_episode_steps=...)`` works),
+  ``render_mode`` (``None`` | ``"rgb_array"``: top-down path with the car as an
+  oriented rectangle, and ``vx, vy, r`` traces).
+
+The noise in use is on the env: ``env.measurement_noise`` ``(3,)`` and
+``env.process_noise`` ``(3,)`` (standard deviations).
 
 :class:`FourWheelVehicleVectorEnv` takes the same arguments plus ``num_envs``
 and steps all vehicles in one batched numpy call (``gym.make_vec(id, num_envs=N,
-vectorization_mode="vector_entry_point")``).
+vectorization_mode="vector_entry_point")``); there ``params`` may hold per-row
+values (``{"m": (N,) array, ...}``), the noise may be ``(N, 3)`` tables (one row
+per env; a 1-D value is always per channel), and ``measurement_noise`` /
+``process_noise`` are ``(N, 3)``. Row ``i`` of a vector env reset with ``seed=s``
+equals this env reset with ``seed=s + i``.
 """
 
 from __future__ import annotations

@@ -24,7 +24,8 @@ in the four-wheel env) lets highway-env scenarios (clipped at pi/3 there) replay
 acceleration. The bounds are physical, hence not the symmetric ``[-1, 1]``
 gymnasium's checker recommends for RL (it warns about that for ``a``).
 Out-of-bounds actions are clipped (``info["action_clipped"]``,
-``info["applied_action"]``); NaN/inf or a wrong shape raises ``ValueError``.
+``info["action_clipped_channels"]``, ``info["applied_action"]``); NaN/inf or a
+wrong shape raises ``ValueError``.
 
 ## Observation Space
 
@@ -49,42 +50,50 @@ Always ``0.0``.
 
 ``initial_state`` (default ``[0, 0, 0, 10]``: at the origin heading along x at
 10 m/s). Hidden parameters: ``params``, with the names of ``param_ranges``
-drawn uniformly from ``self.np_random`` at every reset.
+drawn uniformly from ``self.np_random`` at every reset (the noise comes from
+streams on its children, as in the four-wheel env).
 ``reset(options={"initial_state": x0})`` overrides the state for one episode.
 
 ## Episode End
 
 1. Termination: a non-finite state or a state outside the sensor range
    (``info["termination_reason"]``; the returned state is the last valid one).
-   Negative speed is allowed (reversing).
+   Negative speed is allowed (reversing). Stepping on after ``terminated=True``
+   warns, as in the four-wheel env.
 2. Truncation: ``max_episode_steps`` steps (default 1000 = 100 s at 0.1 s).
 
 ## Info
 
 ``"state"`` true ``[x, y, psi, v]``; ``"pose"`` ``[x, y, psi]``; ``"params"``
 true parameters by name (``lf, lr`` are used; ``m, Cx, Cy, CA, J`` listed for
-uniformity); ``"t"``; ``"action_clipped"``; ``"applied_action"``;
-``"termination_reason"``.
+uniformity); ``"t"``; ``"action_clipped"``; ``"action_clipped_channels"``;
+``"applied_action"``; ``"termination_reason"``.
 
 ## Arguments
 
+The fields of :class:`~vehicle_env.envs.config.SimConfig`, as for the four-wheel env
+(``min_speed`` does not apply here and must stay ``None``):
+
 ```python
-gym.make("KinematicBicycle-v0", params=None, param_ranges=None, dt=0.1, substeps=1,
-         measurement_noise=None, process_noise=None, initial_state=None, render_mode=None)
+gym.make("KinematicBicycle-v0", params=None, param_ranges=None, dt=None, substeps=1,
+         sensor="full-state", measurement_noise=None, process_noise=None, initial_state=None,
+         max_episode_steps=MODEL_DEFAULT, config=None, render_mode=None)
 ```
 
 * ``params`` / ``param_ranges``: as in the four-wheel env (default lf = lr = 1.5 m).
-* ``dt`` 0.1 s (10 Hz, a typical GNSS position rate).
+* ``dt`` (``None``: 0.1 s, 10 Hz, a typical GNSS position rate).
 * ``measurement_noise`` default ``[0.5, 0.5, 0.01, 0.1]``: 0.5 m position
   (automotive GNSS with SBAS), 0.01 rad (0.6 deg) heading (dual-antenna GNSS or
   fused INS), 0.1 m/s speed (wheel odometry).
 * ``process_noise`` default ``[0.01, 0.01, 0.001, 0.01]`` per step (unmodelled
   disturbances, ~10x below the sensor noise); ``0.0`` = deterministic.
-* ``initial_state``, ``max_episode_steps`` (1000; ``None`` = no internal limit),
-  ``render_mode`` (``None`` | ``"rgb_array"``: top-down path and car, ``v`` and
-  ``psi`` traces). ``sensor`` must be ``"full-state"``.
+* ``initial_state``, ``max_episode_steps`` (default 1000; ``None`` = no internal
+  limit), ``render_mode`` (``None`` | ``"rgb_array"``: top-down path and car, ``v``
+  and ``psi`` traces). ``sensor`` must be ``"full-state"``.
 
-:class:`KinematicBicycleVectorEnv` takes the same arguments plus ``num_envs``.
+The noise in use: ``env.measurement_noise`` ``(4,)``, ``env.process_noise`` ``(4,)``.
+:class:`KinematicBicycleVectorEnv` takes the same arguments plus ``num_envs``, with
+per-row ``params`` values and ``(N, 4)`` noise tables, like the four-wheel vector env.
 """
 
 from __future__ import annotations

@@ -8,6 +8,14 @@ validity (termination), measures with measurement noise, and builds the info.
 Model-specific subclasses (:class:`~vehicle_env.envs.four_wheel.FourWheelSim`,
 :class:`~vehicle_env.envs.kinematic.KinematicSim`) only say how to advance the
 state and what "valid" means.
+
+The simulator owns no randomness: the environments pass it one generator per
+row for the hidden-parameter draws (uniform over ``param_ranges``, one number
+per ranged parameter in ``ALL_PARAM_NAMES`` order, at every reset of the row)
+and a :class:`~vehicle_env.streams.RowStreams` for the noise (per row: the
+first observation's measurement noise at a reset; per step process noise, then
+measurement noise; a row whose std is all zero draws nothing, and a row that is
+being reset instead of stepped draws no process noise).
 """
 
 from __future__ import annotations
