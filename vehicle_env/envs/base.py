@@ -116,11 +116,11 @@ class VehicleEnv(gym.Env):
 
     # gymnasium API ---------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        x0 = _reset_options(self.sim, options, batched=False)   # check the options before any state changes
         super().reset(seed=seed)
         gen = self.np_random
         if gen is not self._streams_of:
             self._streams, self._streams_of = RowStreams([gen]), gen
-        x0 = _reset_options(self.sim, options, batched=False)
         self.sim.reset_rows(None, [gen], x0)
         obs = self.sim.observe(self._streams)[0]
         self._history = []
@@ -223,7 +223,7 @@ class VehicleVectorEnv(VectorEnv):
         self._start = np.zeros(self.num_envs, dtype=np.int64)
         self._generators: list[np.random.Generator] | None = None   # G_i, one per row
         self._streams: RowStreams | None = None
-        # buffer per row and stream: up to 1024 numbers, at most ~16 MB for the whole batch
+        # refill block per row: up to 1024 numbers, at most 2**21 numbers (16 MB) per stream for the whole batch
         self._block = int(np.clip(2**21 // self.num_envs, 64, 1024))
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):

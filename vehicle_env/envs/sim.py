@@ -68,7 +68,6 @@ class VehicleSim:
         if int(num) != num or num < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num!r}")
         cfg = SimConfig() if config is None else config
-        self.config = cfg
         self.num = N = int(num)
         self.p, self.J_derived = param_columns(cfg.params, N, per_row)
         self.param_ranges = validate_param_ranges(cfg.param_ranges)
