@@ -52,8 +52,8 @@ from vehicle_env.streams import RowStreams, row_seeds
 from .arguments import covariance, names_arg, per_name, rows_arg
 from .health import Health, HealthMonitor, SwitchOff
 
-__all__ = ["Estimate", "Estimator", "Health", "SwitchOff", "DEFAULT_ESTIMATE", "DEFAULT_THETA_STD0",
-           "known_theta"]
+__all__ = ["Estimate", "EstimateSequence", "Estimator", "Health", "SwitchOff", "DEFAULT_ESTIMATE",
+           "DEFAULT_THETA_STD0", "known_theta"]
 
 #: which parameters an estimator estimates by default, per model (the paper's split)
 DEFAULT_ESTIMATE = {"kinematic": ("lf", "lr"), "four-wheel": ("m", "Cx", "Cy")}
@@ -94,6 +94,59 @@ class Estimate(NamedTuple):
     @property
     def batch_size(self) -> int:
         return self.x.shape[0]
+
+
+class EstimateSequence(NamedTuple):
+    """Beliefs after every step of a recorded sequence (:meth:`Estimator.filter`): the fields of
+    :class:`Estimate` with a leading time axis ``T``; ``health`` is a :class:`Health` of ``(T, B)`` arrays."""
+
+    t: np.ndarray               #: (T,) time of each estimate (s)
+    x: np.ndarray               #: (T, B, nx)
+    P: np.ndarray               #: (T, B, nx, nx)
+    theta: np.ndarray           #: (T, B, k)
+    theta_cov: np.ndarray       #: (T, B, k, k)
+    param_names: tuple
+    state_names: tuple
+    health: Health
+
+    @property
+    def params(self) -> dict[str, np.ndarray]:
+        """Estimated parameters by name, each ``(T, B)``."""
+        return {n: self.theta[..., i] for i, n in enumerate(self.param_names)}
+
+    @property
+    def params_std(self) -> dict[str, np.ndarray]:
+        sd = np.sqrt(np.maximum(np.diagonal(self.theta_cov, axis1=-2, axis2=-1), 0.0))
+        return {n: sd[..., i] for i, n in enumerate(self.param_names)}
+
+    @property
+    def x_std(self) -> np.ndarray:
+        return np.sqrt(np.maximum(np.diagonal(self.P, axis1=-2, axis2=-1), 0.0))
+
+    def at(self, i: int) -> Estimate:
+        """The :class:`Estimate` after step ``i``."""
+        h = Health(*[a[i] if isinstance(a, np.ndarray) else a for a in self.health])
+        return Estimate(float(self.t[i]), self.x[i], self.P[i], self.theta[i], self.theta_cov[i], self.param_names,
+                        self.state_names, h)
+
+    @staticmethod
+    def from_chunks(chunks, param_names, state_names, window: int) -> "EstimateSequence":
+        """From ``[(t (n,), (x, P, theta, theta_cov, hf (n, 6, B), hi (n, 5, B), hb (n, 5, B))), ...]``."""
+        t = np.concatenate([c[0] for c in chunks])
+        cat = [np.concatenate([c[1][j] for c in chunks]) for j in range(7)]
+        hf, hi, hb = (np.moveaxis(a, 1, 0) for a in cat[4:])
+        h = Health(hf[0], hi[0], hf[1], hf[2], hf[3], hb[0], hb[1], hb[2], hb[3], hi[1], hi[2], hi[3], hi[4], hb[4],
+                   hf[4], hf[5], window)
+        return EstimateSequence(t, cat[0], cat[1], cat[2], cat[3], tuple(param_names), tuple(state_names), h)
+
+
+def estimate_outputs(e: Estimate) -> tuple:
+    """One step of :meth:`EstimateSequence.from_chunks`'s outputs from an :class:`Estimate`."""
+    h = e.health
+    hf = np.stack([h.nis, h.nis_mean, h.nis_low, h.nis_high, h.switch_off_time, h.ess])[None]
+    hi = np.stack([h.dof, h.divergence, h.repairs, h.missing, h.rejected]).astype(np.int64)[None]
+    hb = np.stack([h.inconsistent, h.overconfident, h.underconfident, h.diverged, h.param_filter_on])[None]
+    return (e.x[None], e.P[None], e.theta[None], e.theta_cov[None], hf, hi, hb)
 
 
 def known_theta(known, names: Sequence[str], batch: int) -> np.ndarray:
@@ -151,6 +204,9 @@ class Estimator:
         switch_off: a :class:`SwitchOff` (or ``True`` for the default one) to freeze converged parameters.
         nis_window, nis_alpha: window (steps) and two-sided level of the NIS consistency test.
         gate_alpha: level of the outlier gate (``None``: no gating); see :mod:`estimators.health`.
+        backend: ``"numba"`` (compiled kernels, the default for the built-in estimators when numba is
+            installed and ``VEHICLE_ESTIMATION_NUMBA`` is not ``0``) or ``"numpy"`` (the readable reference;
+            always used by plugins). Both give the same numbers (to rounding, tested to 1e-9).
     """
 
     name: ClassVar[str] = "base"
@@ -164,6 +220,8 @@ class Estimator:
     #: time constant (s) over which the random-walk variance fades when ``param_noise_decay`` is not
     #: given, ``gamma = exp(-dt / tau)``, by model; ``None`` means no decay
     decay_time: ClassVar[Mapping[str, float] | None] = {"kinematic": 50.0, "four-wheel": 20.0}
+    #: True where a compiled kernel does the steps (set by :class:`estimators.compiled.backend.CompiledMixin`)
+    _fast: bool = False
 
     def __init__(
         self,
@@ -187,6 +245,7 @@ class Estimator:
         nis_window: int = 100,
         nis_alpha: float = 1e-3,
         gate_alpha: float | None = 1e-9,
+        backend: str | None = None,
     ) -> None:
         self.model = model if isinstance(model, VehicleModel) else make_model(model, dt=dt, sensor=sensor,
                                                                                 substeps=substeps, CA=CA, J=J)
@@ -222,6 +281,16 @@ class Estimator:
         self.nis_window = self.health_monitor.window
         self._estimate: Estimate | None = None
         self._u_shape, self._z_shape = (B, m.nu), (B, m.nz)
+        self._init_backend(backend)
+
+    def _init_backend(self, backend) -> None:
+        """A plugin (or an estimator without compiled kernel) runs the numpy reference."""
+        from .compiled.backend import resolve_backend
+
+        if backend is not None and resolve_backend(backend) != "numpy":
+            raise ValueError(f"backend={backend!r}: the {self.name!r} estimator has no compiled kernel; "
+                             "use backend='numpy' (or None)")
+        self.backend = "numpy"
 
     def _noise_cov(self, std, cov, std_name, cov_name, channels, default, definite=False) -> np.ndarray:
         if std is not None and cov is not None:
@@ -337,6 +406,42 @@ class Estimator:
         A NaN in ``z`` means that channel is missing this step; the update uses the rest (all NaN:
         prediction only). ``(nu,)`` / ``(nz,)`` are accepted when ``B = 1``.
         """
+        if self._fast:
+            return self._fast_step(u, z)
+        return self._reference_step(u, z)
+
+    def filter(self, u, z) -> EstimateSequence:
+        """Filter a whole recorded sequence: ``u (T, B, nu)`` applied inputs, ``z (T, B, nz)`` observations
+        (``(T, nu)`` / ``(T, nz)`` when ``B = 1``); the same as ``T`` calls of :meth:`step` (the compiled
+        backend does them in one kernel call). Continues from the current belief; returns every step's belief."""
+        u, z = self._parse_sequence(u, z)
+        chunks = []
+        for i in range(u.shape[0]):
+            e = self.step(u[i], z[i])
+            chunks.append((np.array([e.t]), estimate_outputs(e)))
+        return EstimateSequence.from_chunks(chunks, self.param_names, self.model.state_names, self.nis_window)
+
+    def _parse_sequence(self, u, z):
+        if self._estimate is None:
+            raise RuntimeError(f"{type(self).__name__}.filter() called before reset()")
+        out = []
+        for what, value, shape in (("u", u, self._u_shape), ("z", z, self._z_shape)):
+            try:
+                arr = np.array(value, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"{what} must be an array of numbers of shape (T,) + {shape}, got {value!r}") from None
+            if arr.ndim == 2 and self.B == 1:
+                arr = arr[:, None, :]
+            if arr.ndim != 3 or arr.shape[1:] != shape or arr.shape[0] < 1:
+                raise ValueError(f"{what} must have shape (T,) + {shape} with T >= 1, got shape {arr.shape}")
+            out.append(np.ascontiguousarray(arr))
+        if out[0].shape[0] != out[1].shape[0]:
+            raise ValueError(f"u and z must have the same number of steps, got {out[0].shape[0]} and "
+                             f"{out[1].shape[0]}")
+        return out
+
+    def _reference_step(self, u, z) -> Estimate:
+        """:meth:`step` in numpy (the reference; plugins always take it)."""
         if self._estimate is None:
             raise RuntimeError(f"{type(self).__name__}.step() called before reset()")
         m, B = self.model, self.B

@@ -21,6 +21,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from .compiled.backend import CompiledMixin
 from .gaussian import GaussianEstimator, cross_covariance, sigma_weights, unscented_transform
 from .linalg import T, joseph_update
 
@@ -99,11 +100,35 @@ class _Joint(GaussianEstimator):
             return self._joint_step(u, z, observed, param_on)
 
 
-class JointEKF(_Joint):
+class _CompiledJoint(CompiledMixin):
+    """Packing of the augmented belief ``[a (n) | Pa (n*n)]`` for :mod:`estimators.compiled.joint`."""
+
+    _synced = ("x", "phi", "Pa", "P", "Pphi", "_qp", "_t_run", "health_monitor")
+
+    def _bel_pack(self):
+        return np.concatenate([self.x, self.phi, self.Pa.reshape(self.B, -1)], axis=1)
+
+    def _bel_unpack(self, bel):
+        nx, n, d = self.model.nx, self.n, self.__dict__
+        d["x"], d["phi"] = bel[:, :nx], bel[:, nx:n]
+        Pa = d["Pa"] = bel[:, n:].reshape(self.B, n, n)
+        d["P"], d["Pphi"] = Pa[:, :nx, :nx], Pa[:, nx:, nx:]
+
+    def _kernel(self, parallel: bool):
+        from .compiled.joint import joint_parallel, joint_serial
+
+        return joint_parallel if parallel else joint_serial
+
+
+class JointEKF(_CompiledJoint, _Joint):
     """Joint EKF on ``[x, log theta]`` (Wan & Nelson's baseline). Same arguments as the base class
     (``param_noise`` default ``2e-3 sqrt(dt)``, ``param_noise_decay`` default ``exp(-dt / 20 s)``)."""
 
     name: ClassVar[str] = "jekf"
+    _kind: ClassVar[int] = 1
+
+    def _kernel_options(self, head):
+        return []
 
     def _joint_step(self, u, z, observed, param_on):
         m, nx, idx = self.model, self.model.nx, self._est_idx
@@ -126,7 +151,7 @@ class JointEKF(_Joint):
         return nis, observed.sum(axis=1), np.full(self.B, np.nan), accepted
 
 
-class JointUKF(_Joint):
+class JointUKF(_CompiledJoint, _Joint):
     """Joint UKF on ``[x, log theta]``.
 
     Args (beyond the base class): ``sigma_kind`` (``"merwe"``/``"julier"``), ``alpha=1, beta=2,
@@ -140,6 +165,12 @@ class JointUKF(_Joint):
                  alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, **kwargs) -> None:
         super().__init__(model, estimate, known, **kwargs)
         self.w = sigma_weights(self.n, sigma_kind, alpha, beta, kappa)
+
+    def _kernel_options(self, head):
+        from .compiled import layout as L
+
+        head[L.G_SCALE], head[L.G_NS] = self.w.scale, self.w.num
+        return [("wm", self.w.Wm), ("wc", self.w.Wc)]
 
     def _joint_step(self, u, z, observed, param_on):
         m, nx = self.model, self.model.nx

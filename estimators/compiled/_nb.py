@@ -1,0 +1,43 @@
+"""The one place numba is imported: availability, the backend switch and the ``njit`` flavour every kernel uses."""
+
+from __future__ import annotations
+
+import os
+
+__all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR"]
+
+#: environment variable that selects the numpy reference for every built-in estimator when set to ``0``
+ENV_SWITCH = "VEHICLE_ESTIMATION_NUMBA"
+
+try:  # numba is a dependency; the numpy reference stays usable without it (and for plugins)
+    import numba as _numba
+
+    AVAILABLE = True
+    IMPORT_ERROR = None
+    prange = _numba.prange
+except ImportError as exc:  # pragma: no cover - exercised only without numba
+    _numba = None
+    AVAILABLE = False
+    IMPORT_ERROR = exc
+    prange = range
+
+
+def default_backend() -> str:
+    """``"numba"`` unless numba is missing or ``VEHICLE_ESTIMATION_NUMBA=0`` is set, then ``"numpy"``."""
+    flag = os.environ.get(ENV_SWITCH, "1").strip().lower()
+    if flag in ("0", "false", "no", "off") or not AVAILABLE:
+        return "numpy"
+    return "numba"
+
+
+def njit(*args, parallel: bool = False, **kwargs):
+    """``numba.njit`` with the project's settings: cached on disk (compiled once per install), numpy's
+    floating-point error model (a division by zero gives inf / nan, as in the numpy reference), no fastmath
+    (results must equal the reference's to rounding)."""
+    if _numba is None:  # pragma: no cover
+        raise ImportError("numba is not installed") from IMPORT_ERROR
+    opts = dict(cache=True, error_model="numpy", fastmath=False, parallel=parallel, nogil=True)
+    opts.update(kwargs)
+    if args and callable(args[0]):
+        return _numba.njit(**opts)(args[0])
+    return _numba.njit(*args, **opts)

@@ -1,0 +1,91 @@
+"""Pieces every compiled filter shares: reading a run's constants, full theta, inputs, the estimate outputs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._nb import njit
+from .layout import G_K, G_NTH, G_NX, G_NZ, G_OFF_IDX, ST_BAD_U, ST_INF_Z, ST_OK
+
+
+@njit
+def sizes(g):
+    return int(g[G_NX]), int(g[G_NZ]), int(g[G_K]), int(g[G_NTH])
+
+
+@njit
+def row_constants(g, cst_row):
+    """Views of one run's constants: ``Q (nx, nx)``, ``R (nz, nz)``, ``theta_known (ntheta,)``, ``phi_lo``,
+    ``phi_hi (k,)``."""
+    nx, nz, k, nth = sizes(g)
+    o = 0
+    Q = cst_row[o:o + nx * nx].reshape((nx, nx))
+    o += nx * nx
+    R = cst_row[o:o + nz * nz].reshape((nz, nz))
+    o += nz * nz
+    thk = cst_row[o:o + nth]
+    o += nth
+    lo = cst_row[o:o + k]
+    hi = cst_row[o + k:o + 2 * k]
+    return Q, R, thk, lo, hi
+
+
+@njit
+def est_index(g):
+    k = int(g[G_K])
+    o = int(g[G_OFF_IDX])
+    idx = np.empty(k, dtype=np.int64)
+    for j in range(k):
+        idx[j] = int(g[o + j])
+    return idx
+
+
+@njit
+def full_theta(thk, idx, phi, out):
+    """``out = theta_known`` with ``exp(phi)`` at the estimated indices."""
+    for i in range(thk.shape[0]):
+        out[i] = thk[i]
+    for j in range(idx.shape[0]):
+        out[idx[j]] = np.exp(phi[j])
+
+
+@njit
+def check_inputs(u, z):
+    """``(code, channel)``: ``ST_BAD_U`` for a non-finite input, ``ST_INF_Z`` for an infinite observation."""
+    for j in range(u.shape[0]):
+        if not math.isfinite(u[j]):
+            return ST_BAD_U, j
+    for j in range(z.shape[0]):
+        if math.isinf(z[j]):
+            return ST_INF_Z, j
+    return ST_OK, 0
+
+
+@njit
+def write_params(phi, Pphi, th_o, thc_o):
+    """``theta = exp(phi)``, ``theta_cov = diag(theta) Pphi diag(theta)`` (``Estimator._make_estimate``)."""
+    k = phi.shape[0]
+    for i in range(k):
+        th_o[i] = np.exp(phi[i])
+    for i in range(k):
+        for j in range(k):
+            thc_o[i, j] = th_o[i] * Pphi[i, j] * th_o[j]
+
+
+@njit
+def all_finite2(A):
+    for i in range(A.shape[0]):
+        for j in range(A.shape[1]):
+            if not math.isfinite(A[i, j]):
+                return False
+    return True
+
+
+@njit
+def all_finite1(a):
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return False
+    return True

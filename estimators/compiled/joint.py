@@ -1,0 +1,277 @@
+"""Compiled joint UKF / joint EKF (:mod:`estimators.joint` is the reference): one run per call of a row
+function, over ``T`` steps, fused with the outlier gate, the health monitor and the estimate outputs.
+
+Belief row: ``[a (n) | Pa (n*n)]``, ``a = [x, phi]``, ``n = nx + k``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import model as M
+from ._nb import njit, prange
+from .common import all_finite1, check_inputs, est_index, full_theta, row_constants, sizes, write_params
+from .health import gate_passes, health_step
+from .layout import (DI_PON, G_GAMMA, G_NS, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W, ST_FALLBACK)
+from .linalg import (condition, cross_covariance, is_pd, joseph, mm, mm_bt, sandwich, sigma_points, symmetrize,
+                     unscented_transform)
+
+FROZEN_VAR = 1e-30
+UKF, EKF = 0, 1
+
+
+@njit
+def _prior(a, Pa, qp, Q, nx, k, on, Pa0, Qa):
+    n = nx + k
+    Pa0[:, :] = Pa
+    if not on:
+        for i in range(nx):
+            for j in range(k):
+                Pa0[i, nx + j] = 0.0
+                Pa0[nx + j, i] = 0.0
+        for i in range(k):
+            for j in range(k):
+                Pa0[nx + i, nx + j] = FROZEN_VAR if i == j else 0.0
+    Qa[:, :] = 0.0
+    for i in range(nx):
+        for j in range(nx):
+            Qa[i, j] = Q[i, j]
+    for j in range(k):
+        Qa[nx + j, nx + j] = qp[j] if on else 0.0
+
+
+@njit
+def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new):
+    """Joint UKF predict + gated update of one run. Returns ``(ok, nis, accepted)``."""
+    n = nx + k
+    nz = z.shape[0]
+    S = int(g[G_NS])
+    Wm = g[int(g[G_OFF_WM]):int(g[G_OFF_WM]) + S]
+    Wc = g[int(g[G_OFF_WC]):int(g[G_OFF_WC]) + S]
+    scale = g[G_SCALE]
+    sa = np.empty((S, n))
+    if not sigma_points(a, Pa0, scale, sa):
+        return False, 0.0, True
+    th = np.empty(thk.shape[0])
+    sf = np.empty((S, n))
+    xo = np.empty(nx)
+    for i in range(S):
+        full_theta(thk, idx, sa[i, nx:], th)
+        M.step(sa[i, :nx], u, th, mc, xo)
+        for j in range(nx):
+            sf[i, j] = xo[j]
+        for j in range(k):
+            sf[i, nx + j] = sa[i, nx + j]
+    a_pred = np.empty(n)
+    P_pred = np.empty((n, n))
+    unscented_transform(sf, Wm, Wc, a_pred, P_pred)
+    P_pred += Qa
+    if not sigma_points(a_pred, P_pred, scale, sf):
+        return False, 0.0, True
+    zs = np.empty((S, nz))
+    zo = np.empty(nz)
+    for i in range(S):
+        full_theta(thk, idx, sf[i, nx:], th)
+        M.measure(sf[i, :nx], u, th, mc, zo)
+        for j in range(nz):
+            zs[i, j] = zo[j]
+    zhat = np.empty(nz)
+    Sz = np.empty((nz, nz))
+    unscented_transform(zs, Wm, Wc, zhat, Sz)
+    Sz += R
+    C = np.empty((n, nz))
+    cross_covariance(sf, a_pred, zs, zhat, Wc, C)
+    K = np.empty((n, nz))
+    return _gated(g, a_pred, P_pred, z - zhat, Sz, C, obs, a_new, Pa_new, K)
+
+
+@njit
+def _gated(g, a_pred, P_pred, y, Sz, C, obs, a_new, Pa_new, K):
+    """Condition, gate, and condition on nothing when rejected (``GaussianEstimator._gated_condition``).
+    Returns ``(ok, nis, accepted)``; ``K`` the gain used."""
+    nz = y.shape[0]
+    dof = 0
+    for j in range(nz):
+        dof += 1 if obs[j] else 0
+    use = obs.copy()
+    nis = 0.0
+    accepted = True
+    for attempt in range(2):
+        ok, q = condition(a_pred, P_pred, y, Sz, C, use, a_new, Pa_new, K)
+        if not ok:
+            return False, 0.0, True
+        if attempt == 0:
+            nis = q
+            accepted = gate_passes(g, nis, dof)
+            if accepted:
+                break
+            use[:] = False
+    return True, nis, accepted
+
+
+@njit
+def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new):
+    """Joint EKF predict + gated update (Joseph form) of one run. Returns ``(ok, nis, accepted)``."""
+    n = nx + k
+    nz = z.shape[0]
+    nth = thk.shape[0]
+    th = np.empty(nth)
+    full_theta(thk, idx, a[nx:], th)
+    x_pred = np.empty(nx)
+    F = np.empty((nx, nx))
+    G = np.empty((nx, nth))
+    M.step_jac(a[:nx], u, th, mc, x_pred, F, G)
+    Fa = np.zeros((n, n))
+    Fa[:nx, :nx] = F
+    for j in range(k):
+        for i in range(nx):
+            Fa[i, nx + j] = G[i, idx[j]] * th[idx[j]]
+        Fa[nx + j, nx + j] = 1.0
+    a_pred = np.empty(n)
+    a_pred[:nx] = x_pred
+    a_pred[nx:] = a[nx:]
+    P_pred = np.empty((n, n))
+    sandwich(Fa, Pa0, P_pred)
+    P_pred += Qa
+    symmetrize(P_pred)
+    if not all_finite1(P_pred.ravel()) or not is_pd(P_pred):
+        return False, 0.0, True
+    zh = np.empty(nz)
+    Hx = np.empty((nz, nx))
+    Ht = np.empty((nz, nth))
+    M.measure_jac(x_pred, u, th, mc, zh, Hx, Ht)
+    H = np.empty((nz, n))
+    H[:, :nx] = Hx
+    for j in range(k):
+        for i in range(nz):
+            H[i, nx + j] = Ht[i, idx[j]] * th[idx[j]]
+    C = np.empty((n, nz))
+    mm_bt(P_pred, H, C)
+    Sz = np.empty((nz, nz))
+    mm(H, C, Sz)
+    Sz += R
+    K = np.empty((n, nz))
+    ok, nis, accepted = _gated(g, a_pred, P_pred, z - zh, Sz, C, obs, a_new, Pa_new, K)
+    if not ok:
+        return False, 0.0, True
+    joseph(P_pred, K, H, R, Pa_new)
+    return True, nis, accepted
+
+
+@njit
+def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
+    nx, nz, k, nth = sizes(g)
+    n = nx + k
+    Lb = n + n * n
+    W = int(g[G_W])
+    mc = g[int(g[G_OFF_MC]):int(g[G_OFF_MC]) + M.MC_LEN]
+    idx = est_index(g)
+    gamma = g[G_GAMMA]
+    dt = mc[2]
+    Q, R, thk, lo, hi = row_constants(g, cst[b])
+    a = sf_in[b, :n].copy()
+    Pa = sf_in[b, n:Lb].copy().reshape((n, n))
+    df = sf_in[b, Lb:].copy()
+    di = si_in[b].copy()
+    Pa0 = np.empty((n, n))
+    Qa = np.empty((n, n))
+    a_new = np.empty(n)
+    Pa_new = np.empty((n, n))
+    obs = np.empty(nz, dtype=np.bool_)
+    zz = np.empty(nz)
+    stop, stop_code, stop_ch = T, 0, 0
+    for t in range(T):
+        u = us[t, b]
+        z = zs[t, b]
+        code, ch = check_inputs(u, z)
+        if code != 0:
+            stop, stop_code, stop_ch = t, code, ch
+            break
+        nmiss = 0
+        for j in range(nz):
+            obs[j] = not math.isnan(z[j])
+            zz[j] = z[j] if obs[j] else 0.0
+            nmiss += 0 if obs[j] else 1
+        on = di[DI_PON] != 0
+        _prior(a, Pa, df[:k], Q, nx, k, on, Pa0, Qa)
+        if kind == UKF:
+            ok, nis, accepted = _ukf(g, mc, idx, u, zz, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new)
+        else:
+            ok, nis, accepted = _ekf(g, mc, idx, u, zz, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new)
+        if ok:     # JointUKF._finish: repair (here: only check), clip, frozen parameters put back
+            symmetrize(Pa_new)
+            ok = all_finite1(Pa_new.ravel()) and is_pd(Pa_new)
+        if ok:
+            for j in range(k):
+                v = a_new[nx + j]
+                a_new[nx + j] = min(max(v, lo[j]), hi[j])
+            if not on:
+                for j in range(k):
+                    a_new[nx + j] = a[nx + j]
+                for i in range(nx):
+                    for j in range(k):
+                        Pa_new[i, nx + j] = 0.0
+                        Pa_new[nx + j, i] = 0.0
+                for i in range(k):
+                    for j in range(k):
+                        Pa_new[nx + i, nx + j] = Pa[nx + i, nx + j]
+            # Estimator._belief_finite: a sum is finite iff all its terms are
+            tot = nis
+            for i in range(nx):
+                tot += a_new[i]
+            for i in range(nx):
+                for j in range(nx):
+                    tot += Pa_new[i, j]
+            for i in range(k):
+                tot += a_new[nx + i]
+                for j in range(k):
+                    tot += Pa_new[nx + i, nx + j]
+            ok = math.isfinite(tot)
+        if not ok:
+            stop, stop_code, stop_ch = t, ST_FALLBACK, 0
+            break
+        a[:] = a_new
+        Pa[:, :] = Pa_new
+        for j in range(k):
+            df[j] = df[j] * gamma
+        rel_max = 0.0
+        if g[G_SWON] != 0.0:
+            for j in range(k):
+                rel_max = max(rel_max, math.sqrt(Pa[nx + j, nx + j]))
+        dof = nz - nmiss
+        health_step(g, df, di, (pos0 + t) % W, nis, dof, accepted, nmiss, a[nx:], rel_max, dt, 0.0,
+                    hfo[t, :, b], hio[t, :, b], hbo[t, :, b])
+        hfo[t, 5, b] = math.nan
+        xo[t, b] = a[:nx]
+        Po[t, b] = Pa[:nx, :nx]
+        write_params(a[nx:], Pa[nx:, nx:], tho[t, b], thco[t, b])
+    sf_out[b, :n] = a
+    sf_out[b, n:Lb] = Pa.ravel()
+    sf_out[b, Lb:] = df
+    si_out[b] = di
+    st[b, 0], st[b, 1], st[b, 2] = stop, stop_code, stop_ch
+
+
+@njit
+def joint_serial(kind, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
+    for b in range(sf_in.shape[0]):
+        joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
+                  st)
+    done = T
+    for b in range(sf_in.shape[0]):
+        done = min(done, st[b, 0])
+    return done
+
+
+@njit(parallel=True)
+def joint_parallel(kind, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
+                   st):
+    for b in prange(sf_in.shape[0]):
+        joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
+                  st)
+    done = T
+    for b in range(sf_in.shape[0]):
+        done = min(done, st[b, 0])
+    return done

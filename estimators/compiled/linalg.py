@@ -1,0 +1,293 @@
+"""Compiled small dense linear algebra of the Gaussian updates (one filter at a time).
+
+Ports of :mod:`estimators.linalg` and of the sigma-point helpers of :mod:`estimators.gaussian`. A kernel
+never repairs anything: where the numpy reference would repair a covariance or catch a
+``LinAlgError`` (a failed Cholesky, an exactly singular innovation covariance) these functions report
+failure and the caller hands the whole step to the numpy reference, so the rare paths are the
+reference's by construction.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._nb import njit
+
+
+@njit
+def cholesky(A, L):
+    """Lower Cholesky factor of ``A (n, n)`` into ``L``; False where LAPACK's ``potrf`` fails (a pivot
+    ``<= 0`` or NaN)."""
+    n = A.shape[0]
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not (s > 0.0):
+            return False
+        d = math.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            t = A[i, j]
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t / d
+        for i in range(j):
+            L[i, j] = 0.0
+    return True
+
+
+@njit
+def is_pd(A):
+    """True where ``numpy.linalg.cholesky(A)`` succeeds."""
+    n = A.shape[0]
+    L = np.empty((n, n))
+    return cholesky(A, L)
+
+
+@njit
+def lu_solve(A, Bm):
+    """Solve ``A X = Bm`` in place (``Bm (n, r)`` becomes ``X``) by LU with partial pivoting (LAPACK
+    ``gesv``); False for an exactly singular ``A`` (where numpy raises ``LinAlgError``)."""
+    n = A.shape[0]
+    r = Bm.shape[1]
+    M = A.copy()
+    for j in range(n):
+        p = j
+        best = abs(M[j, j])
+        for i in range(j + 1, n):
+            v = abs(M[i, j])
+            if v > best:
+                best = v
+                p = i
+        if M[p, j] == 0.0:
+            return False
+        if p != j:
+            for c in range(n):
+                t = M[j, c]
+                M[j, c] = M[p, c]
+                M[p, c] = t
+            for c in range(r):
+                t = Bm[j, c]
+                Bm[j, c] = Bm[p, c]
+                Bm[p, c] = t
+        piv = M[j, j]
+        for i in range(j + 1, n):
+            f = M[i, j] / piv
+            M[i, j] = f
+            for c in range(j + 1, n):
+                M[i, c] -= f * M[j, c]
+            for c in range(r):
+                Bm[i, c] -= f * Bm[j, c]
+    for c in range(r):
+        for i in range(n - 1, -1, -1):
+            s = Bm[i, c]
+            for k in range(i + 1, n):
+                s -= M[i, k] * Bm[k, c]
+            Bm[i, c] = s / M[i, i]
+    return True
+
+
+@njit
+def symmetrize(P):
+    """In place ``(P + P^T) / 2``."""
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            v = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = v
+            P[j, i] = v
+
+
+@njit
+def sigma_points(x, P, scale, out):
+    """``out (2n+1, n)``: ``[x, x + L_i, x - L_i]`` with ``L`` the lower Cholesky factor of ``scale P``;
+    False where the Cholesky fails."""
+    n = x.shape[0]
+    A = scale * P
+    L = np.empty((n, n))
+    if not cholesky(A, L):
+        return False
+    for j in range(n):
+        out[0, j] = x[j]
+    for i in range(n):
+        for j in range(n):
+            out[1 + i, j] = x[j] + L[j, i]
+            out[1 + n + i, j] = x[j] - L[j, i]
+    return True
+
+
+@njit
+def unscented_transform(s, Wm, Wc, mean, cov):
+    """Weighted mean ``(m,)`` and covariance ``(m, m)`` (without noise) of points ``s (S, m)``."""
+    S, m = s.shape
+    for j in range(m):
+        acc = 0.0
+        for i in range(S):
+            acc += Wm[i] * s[i, j]
+        mean[j] = acc
+    d = np.empty((S, m))
+    for i in range(S):
+        for j in range(m):
+            d[i, j] = s[i, j] - mean[j]
+    for a in range(m):
+        for b in range(m):
+            acc = 0.0
+            for i in range(S):
+                acc += d[i, a] * Wc[i] * d[i, b]
+            cov[a, b] = acc
+
+
+@njit
+def cross_covariance(sx, mx, sz, mz, Wc, C):
+    """``C (n, m) = sum_i Wc_i (sx_i - mx)(sz_i - mz)^T``."""
+    S, n = sx.shape
+    m = sz.shape[1]
+    for a in range(n):
+        for b in range(m):
+            acc = 0.0
+            for i in range(S):
+                acc += (sx[i, a] - mx[a]) * Wc[i] * (sz[i, b] - mz[b])
+            C[a, b] = acc
+
+
+@njit
+def condition(x, P, y, S, C, obs, xn, Pn, K):
+    """:func:`estimators.linalg.kalman_condition` of one filter on the channels ``obs (m,)`` (bool):
+    ``xn = x + K y``, ``Pn = P - K S K^T``, ``K = C S^-1`` into ``xn, Pn, K (n, m)``.
+
+    Returns ``(ok, nis)``; ``ok`` False for an exactly singular (masked) ``S``.
+    """
+    n = x.shape[0]
+    m = y.shape[0]
+    ym = np.empty(m)
+    Sm = np.empty((m, m))
+    X = np.empty((m, n + 1))
+    for i in range(m):
+        ym[i] = y[i] if obs[i] else 0.0
+        for j in range(m):
+            if obs[i] and obs[j]:
+                Sm[i, j] = S[i, j]
+            elif i == j:
+                Sm[i, j] = 1.0
+            else:
+                Sm[i, j] = 0.0
+        for a in range(n):
+            X[i, a] = C[a, i] if obs[i] else 0.0
+        X[i, n] = ym[i]
+    if not lu_solve(Sm, X):
+        return False, 0.0
+    nis = 0.0
+    for i in range(m):
+        nis += ym[i] * X[i, n]
+    for a in range(n):
+        for i in range(m):
+            K[a, i] = X[i, a]
+    for a in range(n):
+        acc = 0.0
+        for i in range(m):
+            acc += K[a, i] * ym[i]
+        xn[a] = x[a] + acc
+    KS = np.empty((n, m))
+    for a in range(n):
+        for j in range(m):
+            acc = 0.0
+            for i in range(m):
+                acc += K[a, i] * Sm[i, j]
+            KS[a, j] = acc
+    for a in range(n):
+        for b in range(n):
+            acc = 0.0
+            for j in range(m):
+                acc += KS[a, j] * K[b, j]
+            Pn[a, b] = P[a, b] - acc
+    return True, nis
+
+
+@njit
+def quad_form(y, S, obs):
+    """:func:`estimators.dual.joint_nis` of one filter: ``y' S^-1 y`` on the channels ``obs``; ``inf`` for a
+    non-finite or exactly singular ``S``."""
+    m = y.shape[0]
+    Sm = np.empty((m, m))
+    w = np.empty((m, 1))
+    fin = True
+    for i in range(m):
+        if not math.isfinite(y[i]):
+            fin = False
+        for j in range(m):
+            if not math.isfinite(S[i, j]):
+                fin = False
+    if not fin:
+        return math.inf
+    for i in range(m):
+        w[i, 0] = y[i] if obs[i] else 0.0
+        for j in range(m):
+            if obs[i] and obs[j]:
+                Sm[i, j] = S[i, j]
+            elif i == j:
+                Sm[i, j] = 1.0
+            else:
+                Sm[i, j] = 0.0
+    ym = w[:, 0].copy()
+    if not lu_solve(Sm, w):
+        return math.inf
+    acc = 0.0
+    for i in range(m):
+        acc += ym[i] * w[i, 0]
+    return acc
+
+
+@njit
+def mm(A, B, out):
+    """``out = A @ B`` (explicit loops: small matrices, and fast to compile)."""
+    n, p = A.shape
+    q = B.shape[1]
+    for i in range(n):
+        for j in range(q):
+            acc = 0.0
+            for k in range(p):
+                acc += A[i, k] * B[k, j]
+            out[i, j] = acc
+
+
+@njit
+def mm_bt(A, B, out):
+    """``out = A @ B^T``."""
+    n, p = A.shape
+    q = B.shape[0]
+    for i in range(n):
+        for j in range(q):
+            acc = 0.0
+            for k in range(p):
+                acc += A[i, k] * B[j, k]
+            out[i, j] = acc
+
+
+@njit
+def sandwich(A, P, out):
+    """``out = A P A^T``."""
+    n, m = A.shape
+    AP = np.empty((n, m))
+    mm(A, P, AP)
+    mm_bt(AP, A, out)
+
+
+@njit
+def joseph(P, K, H, R, out):
+    """Joseph form ``(I - K H) P (I - K H)^T + K R K^T`` symmetrised, into ``out``."""
+    n = P.shape[0]
+    IKH = np.empty((n, n))
+    mm(K, H, IKH)
+    for i in range(n):
+        for j in range(n):
+            IKH[i, j] = (1.0 if i == j else 0.0) - IKH[i, j]
+    sandwich(IKH, P, out)
+    KRK = np.empty((n, n))
+    sandwich(K, R, KRK)
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = out[i, j] + KRK[i, j]
+    symmetrize(out)

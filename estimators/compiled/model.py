@@ -1,0 +1,363 @@
+"""Compiled per-sample kernels of the vehicle models: RK4 step, its exact Jacobians, the sensors.
+
+Ports of :mod:`vehicle_env.models.four_wheel`, :mod:`vehicle_env.models.kinematic` and
+:mod:`vehicle_env.models.integrate` (the readable numpy reference) to scalar numba code, one sample at
+a time, in the same order of floating-point operations where that is natural; ``tests/test_compiled.py``
+checks every function against the reference to 1e-12.
+
+A model is described to a kernel by the float vector ``mc`` (:func:`model_config`):
+``[model id (0 kinematic, 1 four-wheel), sensor id (0 full-state, 1 imu), dt, substeps, CA, J]``
+with ``J = NaN`` for the derived inertia ``((lf + lr) / 2)^2 m``. A four-wheel ``theta`` of length 7
+(``lf, lr, m, Cx, Cy, CA, J``) carries ``CA`` and ``J`` itself (a NaN ``J`` is derived).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._nb import njit
+from .linalg import mm
+
+KINEMATIC, FOUR_WHEEL = 0, 1
+FULL_STATE, IMU = 0, 1
+MC_LEN = 6
+
+
+def model_config(model) -> np.ndarray:
+    """``mc`` of a :class:`~vehicle_env.models.VehicleModel` (see the module docstring)."""
+    mid = KINEMATIC if model.name == "kinematic" else FOUR_WHEEL
+    sid = IMU if model.sensor == "imu" else FULL_STATE
+    CA = getattr(model, "CA", 0.5)
+    J = getattr(model, "J", None)
+    return np.array([mid, sid, model.dt, model.substeps, 0.5 if CA is None else CA,
+                     np.nan if J is None else J], dtype=np.float64)
+
+
+# --------------------------------------------------------------------------- four-wheel
+@njit
+def fw_params(th, mc):
+    """``(lf, lr, m, Cx, Cy, CA, J)``; ``J`` resolved (derived where NaN)."""
+    lf, lr, m, Cx, Cy = th[0], th[1], th[2], th[3], th[4]
+    if th.shape[0] >= 7:
+        CA, J = th[5], th[6]
+    else:
+        CA, J = mc[4], mc[5]
+    derived = math.isnan(J)
+    if derived:
+        J = ((lf + lr) / 2.0) ** 2 * m
+    else:
+        J = J + 0.0 * m
+    return lf, lr, m, Cx, Cy, CA, J, derived
+
+
+@njit
+def fw_terms(u, th, mc):
+    """:func:`vehicle_env.models.four_wheel.step_terms` of one sample."""
+    lf, lr, m, Cx, Cy, CA, J, derived = fw_params(th, mc)
+    sF = u[0] + u[1]
+    sR = u[2] + u[3]
+    delta = u[4]
+    c = np.cos(delta)
+    s = np.sin(delta)
+    FxF = Cx * sF
+    Cy2 = 2.0 * Cy
+    return (delta, lf, lr, CA, Cy2, FxF * c + Cx * sR, FxF * s, Cy2 * c, Cy2 * s, 1.0 / m, 1.0 / J)
+
+
+@njit
+def fw_forces(vx, vy, r, k):
+    """:func:`vehicle_env.models.four_wheel.forces`: ``(aF, aR, lat_f, X, Y, N, vx_dot, vy_dot, r_dot)``."""
+    delta, lf, lr, CA, Cy2, X0, lat0, Cy2c, Cy2s, inv_m, inv_J = k
+    aF = delta - np.arctan2(vy + lf * r, vx)
+    aR = -np.arctan2(vy - lr * r, vx)
+    FyR = Cy2 * aR
+    lat_f = lat0 + Cy2c * aF
+    X = X0 - Cy2s * aF - CA * vx * vx
+    Y = lat_f + FyR
+    N = lf * lat_f - lr * FyR
+    return aF, aR, lat_f, X, Y, N, vy * r + X * inv_m, Y * inv_m - vx * r, N * inv_J
+
+
+@njit
+def fw_f(vx, vy, r, k):
+    o = fw_forces(vx, vy, r, k)
+    return o[6], o[7], o[8]
+
+
+@njit
+def fw_step(x, u, th, mc, out):
+    k = fw_terms(u, th, mc)
+    h = mc[2] / mc[3]
+    vx, vy, r = x[0], x[1], x[2]
+    for _ in range(int(mc[3])):
+        a1, b1, c1 = fw_f(vx, vy, r, k)
+        a2, b2, c2 = fw_f(vx + 0.5 * h * a1, vy + 0.5 * h * b1, r + 0.5 * h * c1, k)
+        a3, b3, c3 = fw_f(vx + 0.5 * h * a2, vy + 0.5 * h * b2, r + 0.5 * h * c2, k)
+        a4, b4, c4 = fw_f(vx + h * a3, vy + h * b3, r + h * c3, k)
+        vx = vx + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        vy = vy + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        r = r + (h / 6.0) * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+    out[0], out[1], out[2] = vx, vy, r
+
+
+@njit
+def fw_ode_jac(x, u, th, mc, f, A, Bm):
+    """:func:`vehicle_env.models.four_wheel.ode_jac` of one sample into ``f (3,)``, ``A (3, 3)``, ``Bm (3, ntheta)``."""
+    lf, lr, m, Cx, Cy, CA, Jv, derived = fw_params(th, mc)
+    k = fw_terms(u, th, mc)
+    vx, vy, r = x[0], x[1], x[2]
+    aF, aR, lat_f, X, Y, N, f0, f1, f2 = fw_forces(vx, vy, r, k)
+    f[0], f[1], f[2] = f0, f1, f2
+    sF = u[0] + u[1]
+    sR = u[2] + u[3]
+    delta = u[4]
+    c = np.cos(delta)
+    s = np.sin(delta)
+    FyR = k[4] * aR
+    nf = vy + lf * r
+    nr = vy - lr * r
+    qf = 1.0 / (nf ** 2 + vx ** 2)
+    qr = 1.0 / (nr ** 2 + vx ** 2)
+    Cy2 = 2.0 * Cy
+    # columns: vx, vy, r | lf, lr, m, Cx, Cy (, CA, J)
+    daF = (nf * qf, -vx * qf, -lf * vx * qf, -r * vx * qf, 0.0, 0.0, 0.0, 0.0)
+    daR = (nr * qr, -vx * qr, lr * vx * qr, 0.0, r * vx * qr, 0.0, 0.0, 0.0)
+    half = (lf + lr) / 2.0
+    nth = Bm.shape[1]
+    for j in range(3 + nth):
+        if j == 5:        # m: no force derivative
+            dX = 0.0
+            dY = 0.0
+            dN = 0.0
+        elif j >= 8:      # CA, J
+            dX = -vx * vx if j == 8 else 0.0
+            dY = 0.0
+            dN = 0.0
+        else:
+            dFyF = Cy2 * daF[j]
+            dFyR = Cy2 * daR[j]
+            dX = -dFyF * s
+            dY = dFyF * c + dFyR
+            dN = lf * dFyF * c - lr * dFyR
+            if j == 0:
+                dX = dX - 2.0 * CA * vx
+            elif j == 3:
+                dN = dN + lat_f
+            elif j == 4:
+                dN = dN - FyR
+            elif j == 6:
+                dX = dX + sF * c + sR
+                dY = dY + sF * s
+                dN = dN + lf * sF * s
+            elif j == 7:
+                dX = dX - 2.0 * aF * s
+                dY = dY + 2.0 * aF * c + 2.0 * aR
+                dN = dN + lf * 2.0 * aF * c - lr * 2.0 * aR
+        if j < 3:
+            A[0, j] = dX / m
+            A[1, j] = dY / m
+            A[2, j] = dN / Jv
+        else:
+            p = j - 3
+            if derived:
+                dJ = half * m if p < 2 else (half ** 2 if p == 2 else 0.0)
+            else:
+                dJ = 1.0 if p == 6 else 0.0
+            Bm[0, p] = dX / m
+            Bm[1, p] = dY / m
+            Bm[2, p] = dN / Jv - N / Jv ** 2 * dJ
+    A[0, 1] += r
+    A[0, 2] += vy
+    A[1, 0] -= r
+    A[1, 2] -= vx
+    Bm[0, 2] = -X / m ** 2
+    Bm[1, 2] = -Y / m ** 2
+
+
+@njit
+def fw_measure(x, u, th, mc, out):
+    out[0] = x[0]
+    out[2] = x[2]
+    if int(mc[1]) == IMU:
+        k = fw_terms(u, th, mc)
+        o = fw_forces(x[0], x[1], x[2], k)
+        out[1] = o[4] * k[9]
+    else:
+        out[1] = x[1]
+
+
+# --------------------------------------------------------------------------- kinematic
+@njit
+def kin_f(psi, v, delta, a, lf, lr):
+    beta = np.arctan(lr / (lf + lr) * np.tan(delta))
+    heading = psi + beta
+    return v * np.cos(heading), v * np.sin(heading), v / lr * np.sin(beta), a
+
+
+@njit
+def kin_step(x, u, th, mc, out):
+    h = mc[2] / mc[3]
+    delta, a = u[0], u[1]
+    lf, lr = th[0], th[1]
+    p0, p1, p2, p3 = x[0], x[1], x[2], x[3]
+    for _ in range(int(mc[3])):
+        a1, b1, c1, d1 = kin_f(p2, p3, delta, a, lf, lr)
+        a2, b2, c2, d2 = kin_f(p2 + 0.5 * h * c1, p3 + 0.5 * h * d1, delta, a, lf, lr)
+        a3, b3, c3, d3 = kin_f(p2 + 0.5 * h * c2, p3 + 0.5 * h * d2, delta, a, lf, lr)
+        a4, b4, c4, d4 = kin_f(p2 + h * c3, p3 + h * d3, delta, a, lf, lr)
+        p0 = p0 + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        p1 = p1 + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        p2 = p2 + (h / 6.0) * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+        p3 = p3 + (h / 6.0) * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+    out[0], out[1], out[2], out[3] = p0, p1, p2, p3
+
+
+@njit
+def kin_ode_jac(x, u, th, mc, f, A, Bm):
+    """:func:`vehicle_env.models.kinematic.ode_jac` of one sample."""
+    psi, v = x[2], x[3]
+    delta, a = u[0], u[1]
+    lf, lr = th[0], th[1]
+    L = lf + lr
+    t = np.tan(delta)
+    rho = lr / L
+    beta = np.arctan(rho * t)
+    heading = psi + beta
+    ch, sh = np.cos(heading), np.sin(heading)
+    cb, sb = np.cos(beta), np.sin(beta)
+    f[0], f[1], f[2], f[3] = v * ch, v * sh, v / lr * sb, a
+    A[:, :] = 0.0
+    A[0, 2] = -v * sh
+    A[0, 3] = ch
+    A[1, 2] = v * ch
+    A[1, 3] = sh
+    A[2, 3] = sb / lr
+    dbeta_drho = t / (1.0 + (rho * t) ** 2)
+    Bm[:, :] = 0.0
+    for j in range(2):
+        db = dbeta_drho * (-lr / L ** 2) if j == 0 else dbeta_drho * (lf / L ** 2)
+        Bm[0, j] = -v * sh * db
+        Bm[1, j] = v * ch * db
+        Bm[2, j] = v / lr * cb * db
+    Bm[2, 1] -= v * sb / lr ** 2
+
+
+# --------------------------------------------------------------------------- generic
+@njit
+def step(x, u, th, mc, out):
+    """One discrete RK4 step of the model ``mc``: ``out (nx,) = f(x, u, theta)``."""
+    if int(mc[0]) == FOUR_WHEEL:
+        fw_step(x, u, th, mc, out)
+    else:
+        kin_step(x, u, th, mc, out)
+
+
+@njit
+def measure(x, u, th, mc, out):
+    """Noise-free measurement ``out (nz,)``."""
+    if int(mc[0]) == FOUR_WHEEL:
+        fw_measure(x, u, th, mc, out)
+    else:
+        for i in range(x.shape[0]):
+            out[i] = x[i]
+
+
+@njit
+def ode_jac(x, u, th, mc, f, A, Bm):
+    if int(mc[0]) == FOUR_WHEEL:
+        fw_ode_jac(x, u, th, mc, f, A, Bm)
+    else:
+        kin_ode_jac(x, u, th, mc, f, A, Bm)
+
+
+@njit
+def _stage(Ak, prev_x, prev_p, Bk, c, dkx, dkp, tmp, tmpp):
+    """``dkx = Ak (I + c prev_x)``, ``dkp = Bk + c Ak prev_p`` (one RK4 stage of the chain rule)."""
+    n = Ak.shape[0]
+    for i in range(n):
+        for j in range(n):
+            tmp[i, j] = (1.0 if i == j else 0.0) + c * prev_x[i, j]
+    mm(Ak, tmp, dkx)
+    mm(Ak, prev_p, tmpp)
+    for i in range(n):
+        for j in range(Bk.shape[1]):
+            dkp[i, j] = Bk[i, j] + c * tmpp[i, j]
+
+
+@njit
+def step_jac(x, u, th, mc, xo, F, G):
+    """RK4 step with its exact Jacobians (:func:`vehicle_env.models.integrate.rk4_step_jac`) of one sample:
+    ``xo (nx,)``, ``F (nx, nx)``, ``G (nx, ntheta)``. The four stages go through one call site of the model
+    Jacobian (a small compiled function and a short compile)."""
+    nx = x.shape[0]
+    npar = G.shape[1]
+    h = mc[2] / mc[3]
+    xc = x.copy()
+    xs = np.empty(nx)
+    kk = np.empty((4, nx))
+    A = np.empty((4, nx, nx))
+    Bs = np.empty((4, nx, npar))
+    dx = np.empty((4, nx, nx))
+    dp = np.empty((4, nx, npar))
+    tmp = np.empty((nx, nx))
+    tmpp = np.empty((nx, npar))
+    Fs = np.empty((nx, nx))
+    Gs = np.empty((nx, npar))
+    cs = (0.0, 0.5 * h, 0.5 * h, h)
+    for step_i in range(int(mc[3])):
+        for s in range(4):
+            c = cs[s]
+            for i in range(nx):
+                xs[i] = xc[i] if s == 0 else xc[i] + c * kk[s - 1, i]
+            ode_jac(xs, u, th, mc, kk[s], A[s], Bs[s])
+            if s == 0:
+                dx[0] = A[0]
+                dp[0] = Bs[0]
+            else:   # dk_s/dx = A_s (I + c dk_{s-1}/dx), dk_s/dp = B_s + c A_s dk_{s-1}/dp
+                _stage(A[s], dx[s - 1], dp[s - 1], Bs[s], c, dx[s], dp[s], tmp, tmpp)
+        for i in range(nx):
+            xc[i] = xc[i] + (h / 6.0) * (kk[0, i] + 2.0 * kk[1, i] + 2.0 * kk[2, i] + kk[3, i])
+        for i in range(nx):
+            for j in range(nx):
+                Fs[i, j] = (1.0 if i == j else 0.0) + (h / 6.0) * (dx[0, i, j] + 2.0 * dx[1, i, j] + 2.0 * dx[2, i, j]
+                                                                   + dx[3, i, j])
+            for j in range(npar):
+                Gs[i, j] = (h / 6.0) * (dp[0, i, j] + 2.0 * dp[1, i, j] + 2.0 * dp[2, i, j] + dp[3, i, j])
+        if step_i == 0:
+            F[:, :] = Fs
+            G[:, :] = Gs
+        else:
+            mm(Fs, G, tmpp)
+            for i in range(nx):
+                for j in range(npar):
+                    G[i, j] = tmpp[i, j] + Gs[i, j]
+            mm(Fs, F, tmp)
+            F[:, :] = tmp
+    xo[:] = xc
+
+
+@njit
+def measure_jac(x, u, th, mc, z, Hx, Ht):
+    """``z (nz,)``, ``Hx = dz/dx (nz, nx)``, ``Ht = dz/dtheta (nz, ntheta)`` of one sample."""
+    nx = x.shape[0]
+    Hx[:, :] = 0.0
+    Ht[:, :] = 0.0
+    for i in range(nx):
+        Hx[i, i] = 1.0
+    if int(mc[0]) == FOUR_WHEEL and int(mc[1]) == IMU:
+        f = np.empty(3)
+        A = np.empty((3, 3))
+        Bm = np.empty((3, Ht.shape[1]))
+        fw_ode_jac(x, u, th, mc, f, A, Bm)
+        vx, r = x[0], x[2]
+        z[0], z[1], z[2] = vx, f[1] + vx * r, r
+        Hx[1, 0] = A[1, 0] + r
+        Hx[1, 1] = A[1, 1]
+        Hx[1, 2] = A[1, 2] + vx
+        for j in range(Ht.shape[1]):
+            Ht[1, j] = Bm[1, j]
+    else:
+        for i in range(nx):
+            z[i] = x[i]

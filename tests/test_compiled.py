@@ -1,0 +1,192 @@
+"""The compiled (numba) backend against the numpy reference: the model kernels, every built-in estimator's
+fused step (per-run settings, missing channels, an outlier, switch-off, the parallel path, the reference
+fallback) and the offline ``filter`` path, to 1e-9."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import estimators
+from estimators.base import Estimator
+from estimators.compiled import AVAILABLE, default_backend
+from vehicle_env.models import make_model
+
+from _sim import simulate
+
+pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba not installed")
+
+COMPILED = ["jukf", "jekf"]
+RTOL = 1e-9
+PRIOR = {"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}
+
+
+def _states(model, n, rng):
+    if model.name == "four-wheel":
+        x = np.column_stack([rng.uniform(5, 30, n), rng.normal(0, 0.5, n), rng.normal(0, 0.2, n)])
+        u = np.column_stack([rng.normal(0, 0.02, (n, 4)), rng.normal(0, 0.1, n)])
+        th = np.column_stack([rng.uniform(1, 2, n), rng.uniform(1, 2, n), rng.uniform(1000, 2500, n),
+                              rng.uniform(1e5, 2e5, n), rng.uniform(3e4, 8e4, n)])
+    else:
+        x = np.column_stack([rng.normal(0, 10, n), rng.normal(0, 10, n), rng.normal(0, 1, n), rng.uniform(1, 20, n)])
+        u = np.column_stack([rng.normal(0, 0.3, n), rng.normal(0, 1, n)])
+        th = rng.uniform(1, 2, (n, 2))
+    return x, u, th
+
+
+@pytest.mark.parametrize("name, kw", [("four-wheel", {}), ("four-wheel", {"sensor": "imu"}),
+                                      ("four-wheel", {"substeps": 3, "J": 2500.0}), ("kinematic", {}),
+                                      ("kinematic", {"substeps": 2})])
+def test_model_kernels_equal_the_numpy_models(name, kw):
+    from estimators.compiled import model as K
+
+    model = make_model(name, **kw)
+    mc = K.model_config(model)
+    x, u, th = _states(model, 20, np.random.default_rng(0))
+    xn, F, G = model.step_jac(x, u, th)
+    z, Hx, Ht = model.measure_jac(x, u, th)
+    np.testing.assert_allclose(xn, model.step(x, u, th), rtol=1e-14)
+    for i in range(len(x)):
+        o = np.empty(model.nx)
+        K.step(x[i], u[i], th[i], mc, o)
+        np.testing.assert_allclose(o, xn[i], rtol=1e-13)
+        Fi, Gi = np.empty((model.nx, model.nx)), np.empty((model.nx, model.ntheta))
+        K.step_jac(x[i], u[i], th[i], mc, o, Fi, Gi)
+        np.testing.assert_allclose(o, xn[i], rtol=1e-13)
+        np.testing.assert_allclose(Fi, F[i], rtol=1e-11, atol=1e-14)
+        np.testing.assert_allclose(Gi, G[i], rtol=1e-11, atol=1e-14 * np.abs(G[i]).max())
+        zi = np.empty(model.nz)
+        K.measure(x[i], u[i], th[i], mc, zi)
+        np.testing.assert_allclose(zi, z[i], rtol=1e-13)
+        Hxi, Hti = np.empty((model.nz, model.nx)), np.empty((model.nz, model.ntheta))
+        K.measure_jac(x[i], u[i], th[i], mc, zi, Hxi, Hti)
+        np.testing.assert_allclose(zi, z[i], rtol=1e-13)
+        np.testing.assert_allclose(Hxi, Hx[i], rtol=1e-11, atol=1e-14)
+        np.testing.assert_allclose(Hti, Ht[i], rtol=1e-11, atol=1e-14 * max(np.abs(Ht[i]).max(), 1.0))
+
+
+def _compare(a, b, what=""):
+    """Estimates (or sequences) ``a`` (numpy) and ``b`` (numba) agree to RTOL; health flags exactly."""
+    scale = lambda v: np.abs(v).max() + 1e-300  # noqa: E731
+    np.testing.assert_allclose(b.x, a.x, rtol=RTOL, atol=RTOL * scale(a.x), err_msg=what)
+    np.testing.assert_allclose(b.P, a.P, rtol=RTOL, atol=RTOL * scale(a.P), err_msg=what)
+    np.testing.assert_allclose(b.theta, a.theta, rtol=RTOL, err_msg=what)
+    np.testing.assert_allclose(b.theta_cov, a.theta_cov, rtol=RTOL, atol=RTOL * scale(a.theta_cov), err_msg=what)
+    for f in a.health._fields[:-1]:
+        va, vb = np.asarray(getattr(a.health, f)), np.asarray(getattr(b.health, f))
+        assert va.dtype == vb.dtype, (f, va.dtype, vb.dtype)
+        if va.dtype.kind == "f":
+            np.testing.assert_allclose(vb, va, rtol=RTOL, atol=1e-12, err_msg=f"{what} {f}")
+        else:
+            np.testing.assert_array_equal(vb, va, err_msg=f"{what} {f}")
+
+
+def _data(model, B, duration):
+    d = simulate(model, seeds=tuple(range(B)), duration=duration)
+    z = np.array(d.z)
+    z[5, 0, 1] = np.nan                           # a missing channel
+    z[7, -1] = np.nan                             # a whole missing measurement
+    z[9, 0] = 1e6                                 # an outlier (gated)
+    return d, z
+
+
+def _pair(name, model, B, **kw):
+    names = ("m", "Cx", "Cy") if model == "four-wheel" else ("lf", "lr")
+    common = dict(model=model, batch_size=B, estimate=names, **kw)
+    if name == "pf-ukf":
+        common.setdefault("num_particles", 50)
+    return [estimators.make(name, backend=be, **common) for be in ("numpy", "numba")]
+
+
+def _reset(est, d, model, B):
+    theta0 = PRIOR if model == "four-wheel" else {"lf": np.linspace(1.2, 1.9, B), "lr": 1.8}
+    k = len(est.param_names)
+    return est.reset(x0=d.x[0], theta0=theta0, theta_std0=np.linspace(0.2, 0.4, B)[:, None] * np.ones(k), seed=3)
+
+
+@pytest.mark.parametrize("name", COMPILED)
+@pytest.mark.parametrize("model, B, duration", [("four-wheel", 3, 1.5), ("kinematic", 2, 10.0),
+                                                ("four-wheel", 9, 0.5)])
+def test_compiled_step_equals_the_numpy_reference(name, model, B, duration):
+    """Stepping: every estimate of the compiled backend equals the reference's (B = 9: the parallel path),
+    with per-run priors and noise, a missing channel, a missing measurement and a gated outlier."""
+    d, z = _data(model, B, duration)
+    noise = (np.array([0.1, 0.1, 0.01]) if model == "four-wheel" else np.array([0.5, 0.5, 0.01, 0.1]))
+    ref, fast = _pair(name, model, B, measurement_noise=np.linspace(1.0, 1.4, B)[:, None] * noise)
+    assert ref.backend == "numpy" and fast.backend == "numba" and fast._fast
+    _compare(_reset(ref, d, model, B), _reset(fast, d, model, B), "reset")
+    for k in range(d.u.shape[0]):
+        a, b = ref.step(d.u[k], z[k]), fast.step(d.u[k], z[k])
+        _compare(a, b, f"step {k}")
+    assert b.health.rejected[0] == 1 and b.health.missing[0] >= 1
+    # the reference attributes stay readable and equal
+    np.testing.assert_allclose(fast.x, ref.x, rtol=RTOL)
+    np.testing.assert_allclose(fast._qp, ref._qp, rtol=1e-14)
+
+
+@pytest.mark.parametrize("name", COMPILED)
+def test_offline_filter_equals_stepping(name):
+    """``filter`` over a recorded sequence (one kernel call) equals stepping, in both backends; a reset of one
+    row in between and the estimator continuing afterwards as well."""
+    B = 3
+    d, z = _data("four-wheel", B, 1.0)
+    T = d.u.shape[0]
+    ref, fast = _pair(name, "four-wheel", B)
+    _reset(ref, d, "four-wheel", B)
+    _reset(fast, d, "four-wheel", B)
+    steps = [ref.step(d.u[k], z[k]) for k in range(T // 2)]
+    seq = fast.filter(d.u[:T // 2], z[:T // 2])
+    assert seq.x.shape == (T // 2, B, 3) and seq.health.nis.shape == (T // 2, B)
+    for k in (0, 7, 9, T // 2 - 1):
+        _compare(steps[k], seq.at(k), f"step {k}")
+    np.testing.assert_allclose(seq.t, [e.t for e in steps], rtol=0, atol=0)
+    ref.reset(rows=[1], x0=d.x[T // 2], theta0=PRIOR, seed=5)
+    fast.reset(rows=[1], x0=d.x[T // 2], theta0=PRIOR, seed=5)
+    seq2 = ref.filter(d.u[T // 2:], z[T // 2:])         # the numpy backend's filter: a loop of steps
+    seq3 = fast.filter(d.u[T // 2:], z[T // 2:])
+    _compare(seq2, seq3, "second half")
+    _compare(ref.step(d.u[-1], z[-1]), fast.step(d.u[-1], z[-1]), "a step after filter")
+
+
+@pytest.mark.parametrize("name", COMPILED)
+def test_rare_paths_go_to_the_reference(name):
+    """A singular initial covariance (the reference repairs it: counted in health.repairs) and bad inputs
+    (the reference's errors, nothing changed) are handled by the numpy reference inside the compiled backend."""
+    B = 2
+    d, z = _data("four-wheel", B, 0.3)
+    ref, fast = _pair(name, "four-wheel", B)
+    for est in (ref, fast):
+        est.reset(x0=d.x[0], theta0=PRIOR)
+        x, P, phi, Pphi = est._belief()[:4]
+        est._set_belief(x, np.broadcast_to(np.diag([1.0, 0.0, 1.0]), P.shape), phi, Pphi, where=np.ones(B, bool))
+    seq_ref = ref.filter(d.u, z)
+    seq_fast = fast.filter(d.u, z)
+    _compare(seq_ref, seq_fast, "repair")
+    if name.endswith("ukf"):      # the sigma points need a Cholesky: the reference repaired, and counted it
+        assert seq_fast.health.repairs[-1].min() >= 1
+    bad = np.array(d.u[0])
+    bad[1, 4] = np.nan
+    before = fast.estimate
+    with pytest.raises(ValueError, match="input u must be finite.*run 1.*'delta'"):
+        fast.step(bad, z[0])
+    with pytest.raises(ValueError, match="use NaN"):
+        fast.step(d.u[0], np.full((B, 3), np.inf))
+    assert fast.estimate is before
+    _compare(ref.step(d.u[0], z[0]), fast.step(d.u[0], z[0]), "after the errors")
+
+
+def test_backend_switch(monkeypatch):
+    monkeypatch.setenv("VEHICLE_ESTIMATION_NUMBA", "0")
+    assert default_backend() == "numpy"
+    assert estimators.make("jukf").backend == "numpy"
+    monkeypatch.setenv("VEHICLE_ESTIMATION_NUMBA", "1")
+    assert default_backend() == "numba"
+    with pytest.raises(ValueError, match="backend must be one of"):
+        estimators.make("jukf", backend="jax")
+
+    class Plugin(Estimator):   # a third-party estimator (no compiled kernel)
+        name = "plugin"
+
+    with pytest.raises(ValueError, match="no compiled kernel"):
+        Plugin(backend="numba")
+    assert Plugin().backend == "numpy"
