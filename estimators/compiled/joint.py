@@ -15,7 +15,7 @@ from ._nb import njit, prange
 from .common import all_finite1, check_inputs, est_index, full_theta, row_constants, sizes, write_params
 from .health import gate_passes, health_step
 from .layout import (DI_PON, G_GAMMA, G_NS, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W, ST_FALLBACK)
-from .linalg import (condition, cross_covariance, is_pd, joseph, mm, mm_bt, sandwich, sigma_points, symmetrize,
+from .linalg import (condition, condition_work, cross_covariance, is_pd, joseph, mm, mm_bt, sandwich, sigma_points, symmetrize,
                      unscented_transform)
 
 FROZEN_VAR = 1e-30
@@ -43,7 +43,15 @@ def _prior(a, Pa, qp, Q, nx, k, on, Pa0, Qa):
 
 
 @njit
-def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new):
+def ukf_work(g, n, nz, nth):
+    S = int(g[G_NS])
+    return (np.empty((S, n)), np.empty(nth), np.empty((S, n)), np.empty(n), np.empty(n), np.empty((n, n)),
+            np.empty((S, nz)), np.empty(nz), np.empty(nz), np.empty((nz, nz)), np.empty((n, nz)), np.empty((n, nz)),
+            np.empty((n, n)), np.empty((n, n)), np.empty(nz))
+
+
+@njit
+def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, uw, cw):
     """Joint UKF predict + gated update of one run. Returns ``(ok, nis, accepted)``."""
     n = nx + k
     nz = z.shape[0]
@@ -51,12 +59,9 @@ def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new):
     Wm = g[int(g[G_OFF_WM]):int(g[G_OFF_WM]) + S]
     Wc = g[int(g[G_OFF_WC]):int(g[G_OFF_WC]) + S]
     scale = g[G_SCALE]
-    sa = np.empty((S, n))
-    if not sigma_points(a, Pa0, scale, sa):
+    sa, th, sf, xo, a_pred, P_pred, zs, zo, zhat, Sz, C, K, A, L, y = uw
+    if not sigma_points(a, Pa0, scale, sa, A, L):
         return False, 0.0, True
-    th = np.empty(thk.shape[0])
-    sf = np.empty((S, n))
-    xo = np.empty(nx)
     for i in range(S):
         full_theta(thk, idx, sa[i, nx:], th)
         M.step(sa[i, :nx], u, th, mc, xo)
@@ -64,42 +69,39 @@ def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new):
             sf[i, j] = xo[j]
         for j in range(k):
             sf[i, nx + j] = sa[i, nx + j]
-    a_pred = np.empty(n)
-    P_pred = np.empty((n, n))
     unscented_transform(sf, Wm, Wc, a_pred, P_pred)
-    P_pred += Qa
-    if not sigma_points(a_pred, P_pred, scale, sf):
+    for i in range(n):
+        for j in range(n):
+            P_pred[i, j] += Qa[i, j]
+    if not sigma_points(a_pred, P_pred, scale, sf, A, L):
         return False, 0.0, True
-    zs = np.empty((S, nz))
-    zo = np.empty(nz)
     for i in range(S):
         full_theta(thk, idx, sf[i, nx:], th)
         M.measure(sf[i, :nx], u, th, mc, zo)
         for j in range(nz):
             zs[i, j] = zo[j]
-    zhat = np.empty(nz)
-    Sz = np.empty((nz, nz))
     unscented_transform(zs, Wm, Wc, zhat, Sz)
-    Sz += R
-    C = np.empty((n, nz))
+    for i in range(nz):
+        y[i] = z[i] - zhat[i]
+        for j in range(nz):
+            Sz[i, j] += R[i, j]
     cross_covariance(sf, a_pred, zs, zhat, Wc, C)
-    K = np.empty((n, nz))
-    return _gated(g, a_pred, P_pred, z - zhat, Sz, C, obs, a_new, Pa_new, K)
+    return _gated(g, a_pred, P_pred, y, Sz, C, obs, a_new, Pa_new, K, cw)
 
 
 @njit
-def _gated(g, a_pred, P_pred, y, Sz, C, obs, a_new, Pa_new, K):
+def _gated(g, a_pred, P_pred, y, Sz, C, obs, a_new, Pa_new, K, cw):
     """Condition, gate, and condition on nothing when rejected (``GaussianEstimator._gated_condition``).
     Returns ``(ok, nis, accepted)``; ``K`` the gain used."""
     nz = y.shape[0]
     dof = 0
     for j in range(nz):
         dof += 1 if obs[j] else 0
-    use = obs.copy()
+    use = cw[0]
     nis = 0.0
     accepted = True
     for attempt in range(2):
-        ok, q = condition(a_pred, P_pred, y, Sz, C, use, a_new, Pa_new, K)
+        ok, q = condition(a_pred, P_pred, y, Sz, C, obs if attempt == 0 else use, a_new, Pa_new, K, cw[1])
         if not ok:
             return False, 0.0, True
         if attempt == 0:
@@ -107,12 +109,12 @@ def _gated(g, a_pred, P_pred, y, Sz, C, obs, a_new, Pa_new, K):
             accepted = gate_passes(g, nis, dof)
             if accepted:
                 break
-            use[:] = False
+            use[:] = False     # rejected: condition on nothing
     return True, nis, accepted
 
 
 @njit
-def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new):
+def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw):
     """Joint EKF predict + gated update (Joseph form) of one run. Returns ``(ok, nis, accepted)``."""
     n = nx + k
     nz = z.shape[0]
@@ -136,7 +138,7 @@ def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new):
     sandwich(Fa, Pa0, P_pred)
     P_pred += Qa
     symmetrize(P_pred)
-    if not all_finite1(P_pred.ravel()) or not is_pd(P_pred):
+    if not all_finite1(P_pred.ravel()) or not is_pd(P_pred, np.empty((n, n))):
         return False, 0.0, True
     zh = np.empty(nz)
     Hx = np.empty((nz, nx))
@@ -153,7 +155,7 @@ def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new):
     mm(H, C, Sz)
     Sz += R
     K = np.empty((n, nz))
-    ok, nis, accepted = _gated(g, a_pred, P_pred, z - zh, Sz, C, obs, a_new, Pa_new, K)
+    ok, nis, accepted = _gated(g, a_pred, P_pred, z - zh, Sz, C, obs, a_new, Pa_new, K, cw)
     if not ok:
         return False, 0.0, True
     joseph(P_pred, K, H, R, Pa_new)
@@ -181,6 +183,9 @@ def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
     Pa_new = np.empty((n, n))
     obs = np.empty(nz, dtype=np.bool_)
     zz = np.empty(nz)
+    cw = (np.empty(nz, dtype=np.bool_), condition_work(n, nz))
+    uw = ukf_work(g, n, nz, nth)
+    Lw = np.empty((n, n))
     stop, stop_code, stop_ch = T, 0, 0
     for t in range(T):
         u = us[t, b]
@@ -197,12 +202,12 @@ def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
         on = di[DI_PON] != 0
         _prior(a, Pa, df[:k], Q, nx, k, on, Pa0, Qa)
         if kind == UKF:
-            ok, nis, accepted = _ukf(g, mc, idx, u, zz, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new)
+            ok, nis, accepted = _ukf(g, mc, idx, u, zz, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, uw, cw)
         else:
-            ok, nis, accepted = _ekf(g, mc, idx, u, zz, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new)
+            ok, nis, accepted = _ekf(g, mc, idx, u, zz, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw)
         if ok:     # JointUKF._finish: repair (here: only check), clip, frozen parameters put back
             symmetrize(Pa_new)
-            ok = all_finite1(Pa_new.ravel()) and is_pd(Pa_new)
+            ok = all_finite1(Pa_new.ravel()) and is_pd(Pa_new, Lw)
         if ok:
             for j in range(k):
                 v = a_new[nx + j]

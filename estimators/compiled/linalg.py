@@ -40,20 +40,18 @@ def cholesky(A, L):
 
 
 @njit
-def is_pd(A):
-    """True where ``numpy.linalg.cholesky(A)`` succeeds."""
-    n = A.shape[0]
-    L = np.empty((n, n))
+def is_pd(A, L):
+    """True where ``numpy.linalg.cholesky(A)`` succeeds (``L (n, n)`` scratch)."""
     return cholesky(A, L)
 
 
 @njit
-def lu_solve(A, Bm):
-    """Solve ``A X = Bm`` in place (``Bm (n, r)`` becomes ``X``) by LU with partial pivoting (LAPACK
-    ``gesv``); False for an exactly singular ``A`` (where numpy raises ``LinAlgError``)."""
+def lu_solve(A, Bm, M):
+    """Solve ``A X = Bm`` in place (``Bm (n, r)`` becomes ``X``; ``M (n, n)`` scratch) by LU with partial
+    pivoting (LAPACK ``gesv``); False for an exactly singular ``A`` (where numpy raises ``LinAlgError``)."""
     n = A.shape[0]
     r = Bm.shape[1]
-    M = A.copy()
+    M[:, :] = A
     for j in range(n):
         p = j
         best = abs(M[j, j])
@@ -102,12 +100,13 @@ def symmetrize(P):
 
 
 @njit
-def sigma_points(x, P, scale, out):
+def sigma_points(x, P, scale, out, A, L):
     """``out (2n+1, n)``: ``[x, x + L_i, x - L_i]`` with ``L`` the lower Cholesky factor of ``scale P``;
-    False where the Cholesky fails."""
+    False where the Cholesky fails (``A, L (n, n)`` scratch)."""
     n = x.shape[0]
-    A = scale * P
-    L = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            A[i, j] = scale * P[i, j]
     if not cholesky(A, L):
         return False
     for j in range(n):
@@ -128,16 +127,13 @@ def unscented_transform(s, Wm, Wc, mean, cov):
         for i in range(S):
             acc += Wm[i] * s[i, j]
         mean[j] = acc
-    d = np.empty((S, m))
-    for i in range(S):
-        for j in range(m):
-            d[i, j] = s[i, j] - mean[j]
     for a in range(m):
-        for b in range(m):
+        for b in range(a, m):
             acc = 0.0
             for i in range(S):
-                acc += d[i, a] * Wc[i] * d[i, b]
+                acc += (s[i, a] - mean[a]) * Wc[i] * (s[i, b] - mean[b])
             cov[a, b] = acc
+            cov[b, a] = acc
 
 
 @njit
@@ -154,17 +150,16 @@ def cross_covariance(sx, mx, sz, mz, Wc, C):
 
 
 @njit
-def condition(x, P, y, S, C, obs, xn, Pn, K):
+def condition(x, P, y, S, C, obs, xn, Pn, K, wk):
     """:func:`estimators.linalg.kalman_condition` of one filter on the channels ``obs (m,)`` (bool):
-    ``xn = x + K y``, ``Pn = P - K S K^T``, ``K = C S^-1`` into ``xn, Pn, K (n, m)``.
+    ``xn = x + K y``, ``Pn = P - K S K^T``, ``K = C S^-1`` into ``xn, Pn, K (n, m)``; ``wk``: scratch of
+    :func:`condition_work`.
 
     Returns ``(ok, nis)``; ``ok`` False for an exactly singular (masked) ``S``.
     """
     n = x.shape[0]
     m = y.shape[0]
-    ym = np.empty(m)
-    Sm = np.empty((m, m))
-    X = np.empty((m, n + 1))
+    ym, Sm, X, KS, M = wk
     for i in range(m):
         ym[i] = y[i] if obs[i] else 0.0
         for j in range(m):
@@ -177,7 +172,7 @@ def condition(x, P, y, S, C, obs, xn, Pn, K):
         for a in range(n):
             X[i, a] = C[a, i] if obs[i] else 0.0
         X[i, n] = ym[i]
-    if not lu_solve(Sm, X):
+    if not lu_solve(Sm, X, M):
         return False, 0.0
     nis = 0.0
     for i in range(m):
@@ -190,7 +185,6 @@ def condition(x, P, y, S, C, obs, xn, Pn, K):
         for i in range(m):
             acc += K[a, i] * ym[i]
         xn[a] = x[a] + acc
-    KS = np.empty((n, m))
     for a in range(n):
         for j in range(m):
             acc = 0.0
@@ -204,6 +198,12 @@ def condition(x, P, y, S, C, obs, xn, Pn, K):
                 acc += KS[a, j] * K[b, j]
             Pn[a, b] = P[a, b] - acc
     return True, nis
+
+
+@njit
+def condition_work(n, m):
+    """Scratch arrays of :func:`condition` for a state of ``n`` and a measurement of ``m``."""
+    return np.empty(m), np.empty((m, m)), np.empty((m, n + 1)), np.empty((n, m)), np.empty((m, m))
 
 
 @njit
@@ -232,7 +232,7 @@ def quad_form(y, S, obs):
             else:
                 Sm[i, j] = 0.0
     ym = w[:, 0].copy()
-    if not lu_solve(Sm, w):
+    if not lu_solve(Sm, w, np.empty((m, m))):
         return math.inf
     acc = 0.0
     for i in range(m):
