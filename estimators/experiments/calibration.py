@@ -174,3 +174,100 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
                        np.concatenate(sds), np.concatenate(div), np.concatenate(inc), np.concatenate(incs), steps,
                        wall, {"profiles": list(profiles), "duration": duration, "seed": seed,
                               "theta_std0": theta_std0, "ranges": ranges})
+
+
+# --------------------------------------------------------------------------- report
+def tidy_rows(results: Sequence[Calibration]) -> list[dict]:
+    """One row per (estimator, model, parameter): coverage at every nominal level, max |z|, errors, and the
+    run-level rates (confidently wrong, flagged, false alarms) repeated on each parameter's row."""
+    rows = []
+    for c in results:
+        s = c.summary()
+        cov = c.coverage()
+        for j, p in enumerate(c.param_names):
+            row = {"estimator": c.estimator, "model": c.model, "parameter": p, "runs": c.n,
+                   "coverage_2sigma": float(c.covered2[j] / c.n)}
+            row.update({f"coverage_{lvl:g}": float(cov[i, j]) for i, lvl in enumerate(NOMINAL_LEVELS)})
+            row.update(max_abs_z=s["max_abs_z"][p], median_abs_error_pct=s["median_abs_error_pct"][p],
+                       median_rel_std_pct=s["median_rel_std_pct"][p],
+                       confidently_wrong_rate=s["confidently_wrong_rate"], flagged_rate=s["flagged_rate"],
+                       false_alarm_end_rate=s["false_alarm_end_rate"], false_alarm_ever_rate=s["false_alarm_ever_rate"],
+                       false_alarm_step_rate=s["false_alarm_step_rate"], diverged_rate=s["diverged_rate"])
+            rows.append(row)
+    return rows
+
+
+def _verdict(c: Calibration) -> str:
+    lo, hi = binomial_bounds(c.n, 0.90), binomial_bounds(c.n, 0.99)
+    ok_cov = all(lo[0] <= k <= hi[1] for k in c.covered2)
+    ok_wrong = c.confidently_wrong.sum() <= binomial_bounds(c.n, 0.01)[1]
+    return "calibrated" if ok_cov and ok_wrong else "NOT calibrated"
+
+
+def write_report(out, results: Sequence[Calibration]) -> dict:
+    """Write ``calibration.md``, ``calibration.csv`` and ``calibration.png`` to ``out``; returns their paths."""
+    import csv
+    from pathlib import Path
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = tidy_rows(results)
+    with open(out / "calibration.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    md = ["# Calibration on held-out vehicles", "",
+          "Vehicles drawn uniformly from passenger-car ranges "
+          + ", ".join(f"{k} {lo:g}-{hi:g}" for k, (lo, hi) in PASSENGER_CAR_RANGES.items())
+          + "; default sensor and process noise; prior = truth x exp(s eps) with the relative prior std the filter "
+            "is told; profiles per model: " + "; ".join(f"{m}: {', '.join(p)}" for m, p in DEFAULT_PROFILES.items())
+          + ". A calibrated estimator covers the truth with +-2 std in 95.4 % of runs (accepted: binomially "
+            "compatible with 90-99 %, alpha = 1e-3) and is wrong by more than 3 std with health clear in fewer than "
+            "1 % (binomially compatible).", "",
+          "| estimator | model | runs | ±2σ coverage per parameter | max \\|z\\| | >3σ with health clear | "
+          "flagged at the end | false alarms (healthy runs: ever / per step) | median \\|error\\| | verdict |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
+    for c in results:
+        s = c.summary()
+        cov = ", ".join(f"{p} {v:.1%}" for p, v in s["coverage_2sigma"].items())
+        mz = ", ".join(f"{v:.1f}" for v in s["max_abs_z"].values())
+        err = ", ".join(f"{v:.2f} %" for v in s["median_abs_error_pct"].values())
+        md.append(f"| {c.estimator} | {c.model} | {c.n} | {cov} | {mz} | {s['confidently_wrong_rate']:.1%} | "
+                  f"{s['flagged_rate']:.1%} | {s['false_alarm_ever_rate']:.1%} / {s['false_alarm_step_rate']:.2%} | "
+                  f"{err} | {_verdict(c)} |")
+    md += ["", "The NIS window test runs at a two-sided level of 0.1 % per step: on healthy runs about that fraction "
+           "of steps is flagged, which over a drive of thousands of steps makes a flag at some moment common "
+           "(the 'ever' column); `health.inconsistent` is the current state, divergence is sticky.", "",
+           "![calibration](calibration.png)", ""]
+    (out / "calibration.md").write_text("\n".join(md))
+    fig_path = out / "calibration.png"
+    plot_calibration(results, fig_path)
+    return {"markdown": out / "calibration.md", "csv": out / "calibration.csv", "figure": fig_path,
+            "text": "\n".join(md)}
+
+
+def plot_calibration(results: Sequence[Calibration], path) -> None:
+    """Empirical against nominal coverage, one panel per model, one line per estimator (all parameters pooled)."""
+    from estimators.experiments.plots import COLORS, _plt
+
+    plt = _plt()
+    models = sorted({c.model for c in results})
+    fig, axes = plt.subplots(1, len(models), figsize=(5.2 * len(models), 4.2), squeeze=False)
+    levels = np.asarray(NOMINAL_LEVELS)
+    for ax, model in zip(axes[0], models):
+        ax.plot([0.4, 1.0], [0.4, 1.0], color="k", lw=1, ls="--", label="calibrated")
+        for c in results:
+            if c.model != model:
+                continue
+            pooled = metrics.coverage(c.z.reshape(-1), np.ones(c.z.size), levels)
+            ax.plot(levels, pooled, "o-", lw=1.3, ms=4, color=COLORS.get(c.estimator), label=c.estimator)
+        ax.set_xlabel("nominal coverage")
+        ax.set_ylabel("empirical coverage")
+        ax.set_title(f"{model}: held-out vehicles")
+        ax.set_xlim(0.45, 1.0)
+        ax.set_ylim(0.3, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,42 @@
+"""``vehicle-estimation calibrate``: error paths, and its table equals the Python API's numbers."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from estimators.cli import main
+from estimators.experiments.calibration import calibrate
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--estimators", "nope"], "--estimators: unknown estimator nope"),
+    (["--estimators", "dukf,dukf"], "twice"),
+    (["--estimators", "dukf,"], "empty name"),
+    (["--model", "tricycle"], "--model: unknown model"),
+    (["--runs", "1"], "--runs must be >= 2"),
+    (["--duration", "0"], "--duration"),
+    (["--seed", "-3"], "--seed"),
+    (["--out", "/nonexistent/dir/x"], "--out"),
+])
+def test_bad_arguments_exit_2_with_one_line(argv, match, capsys, tmp_path):
+    assert main(["calibrate", "--quiet", *argv]) == 2
+    err = capsys.readouterr().err
+    assert match in err and err.count("\n") == 1, err
+
+
+def test_json_and_files_equal_the_python_api(capsys, tmp_path):
+    out = tmp_path / "cal"
+    assert main(["calibrate", "--estimators", "jekf", "--model", "kinematic", "--runs", "3", "--duration", "10",
+                 "--out", str(out), "--json", "--quiet"]) == 0
+    res = json.loads(capsys.readouterr().out)["results"]
+    ref = calibrate("jekf", "kinematic", 3, duration=10.0, seed=0).summary()
+    assert res[0]["coverage_2sigma"] == ref["coverage_2sigma"]
+    assert res[0]["max_abs_z"] == pytest.approx(ref["max_abs_z"], rel=1e-12)
+    with open(out / "calibration.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["parameter"] for r in rows] == ["lf", "lr"]
+    assert float(rows[0]["coverage_2sigma"]) == pytest.approx(ref["coverage_2sigma"]["lf"])
+    assert (out / "calibration.png").stat().st_size > 1000 and "| jekf | kinematic | 12 |" in \
+        (out / "calibration.md").read_text()
