@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from estimators.cascade import CascadeResult, run_cascade
-from estimators.base import Estimator
 from estimators.registry import register
 from estimators.dual_ukf import DualUKF
 
@@ -31,7 +30,8 @@ def test_dukf_cascade_recovers_all_five(geometry):
     lf F_yF - lr F_yR (the run with lf 5 % off gets Cy ~10 % off), so its tolerance is wider."""
     res = run_cascade(geometry, "dukf", batch_size=10, seed=0, init=_init(**geometry), trace_every=50, **KIN)
     assert isinstance(res, CascadeResult)
-    med = res.median_abs_error
+    truth = {**geometry, "m": 1700.0, "Cx": 1.5e5, "Cy": 5e4}            # the default vehicle with this geometry
+    med = {n: float(np.median(np.abs(res.params[n] / truth[n] - 1.0))) for n in truth}
     assert med["lf"] < 0.02 and med["lr"] < 0.02, med
     assert med["m"] < 0.02 and med["Cx"] < 0.02, med
     assert med["Cy"] < 0.03, med
@@ -40,8 +40,7 @@ def test_dukf_cascade_recovers_all_five(geometry):
     assert res.kinematic.valid.all() and res.four_wheel.valid.all()
     assert res.kinematic.mean.shape == (len(res.kinematic.t), 10, 2)
     assert res.four_wheel.mean.shape == (len(res.four_wheel.t), 10, 3)
-    assert res.truth["lf"] == geometry["lf"]
-    np.testing.assert_allclose(res.errors["m"], res.params["m"] / 1700.0 - 1.0)
+    assert res.truth == truth
 
 
 class _Plugin(DualUKF):
@@ -55,7 +54,7 @@ def test_cascade_accepts_registered_plugin_and_per_phase_estimators():
     res = run_cascade(None, ("plugin-dukf", "pf-ukf"), batch_size=2, seed=1, kinematic_duration=5.0,
                       four_wheel_duration=1.0, estimator_kwargs=(None, {"num_particles": 32}))
     assert res.kinematic.estimator == "plugin-dukf" and res.four_wheel.estimator == "pf-ukf"
-    assert isinstance(res.kinematic.estimate.theta, np.ndarray)
+    assert res.four_wheel.estimate.health.ess[0] <= 32                  # really the 32-particle filter
     assert set(res.params) == {"lf", "lr", "m", "Cx", "Cy"}
     assert all(v.shape == (2,) and np.all(np.isfinite(v)) for v in res.params.values())
 
@@ -67,4 +66,3 @@ def test_cascade_bad_arguments():
         run_cascade(init={"mass": 1.0}, kinematic_duration=1.0, four_wheel_duration=0.1)
     with pytest.raises(ValueError, match="batch_size"):
         run_cascade(batch_size=0)
-    assert issubclass(_Plugin, Estimator)
