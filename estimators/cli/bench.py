@@ -4,8 +4,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 def add_parser(sub) -> None:
@@ -13,11 +25,16 @@ def add_parser(sub) -> None:
         "bench", help="measure speed against a filterpy baseline and SyncVectorEnv",
         description=__doc__ + "\n\n(a) one Dual UKF step at B=1 against two interlinked filterpy UKFs; "
         "(b) estimator-steps/s at B=1024 per estimator against that baseline; "
-        "(c) the native vector env against gymnasium.vector.SyncVectorEnv.",
+        "(c) the native vector env against gymnasium.vector.SyncVectorEnv; "
+        "(d) the joint UKF against dynamax (JAX) online at B=1, batched at B=1024 and over a whole sequence "
+        "(needs pip install \".[peers]\"; skipped with a note otherwise). Also the compile time of the kernels "
+        "(first step with a cold and a warm numba cache).",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object with the raw figures")
     p.add_argument("--batch", type=int, default=1024, help="batch size for (b) (default 1024)")
     p.add_argument("--quick", action="store_true", help="fewer steps (noisier figures)")
+    p.add_argument("--no-compile-time", action="store_true",
+                   help="skip measuring the kernels' compile time (two fresh processes per kernel)")
     p.set_defaults(func=main)
 
 
@@ -28,14 +45,18 @@ def main(args: argparse.Namespace) -> int:
         print(f"vehicle-estimation bench: --batch must be >= 1, got {args.batch}", file=sys.stderr)
         return 2
     progress = (lambda msg: print(msg, file=sys.stderr)) if args.json else print
-    res = run_bench(batch=args.batch, quick=args.quick, progress=progress)
+    res = run_bench(batch=args.batch, quick=args.quick, progress=progress,
+                    compile_time=not args.no_compile_time)
     res["python"] = platform.python_version()
     res["machine"] = platform.machine()
+    res["cpu"] = _cpu_name()
+    res["cores"] = os.cpu_count()
     if args.json:
         print(json.dumps(res))
     else:
         print()
         print(format_table(res))
+        print(f"\nmachine: {res['cpu']}, {res['cores']} cores, Python {res['python']}")
         missed = [k for k, v in TARGETS.items() if res.get(k, 0) < v]
         print("\nall targets met" if not missed else f"\ntargets missed: {', '.join(missed)}")
     return 0

@@ -9,6 +9,10 @@ __all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPO
 #: environment variable that selects the numpy reference for every built-in estimator when set to ``0``
 ENV_SWITCH = "VEHICLE_ESTIMATION_NUMBA"
 
+# numba's OpenMP threads spin at their barriers by default; on a busy machine (more runnable threads than
+# cores) that costs more than the parallel region gains. Passive waiting, unless the user chose otherwise.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 try:  # numba is a dependency; the numpy reference stays usable without it (and for plugins)
     import numba as _numba
 

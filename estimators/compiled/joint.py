@@ -163,29 +163,42 @@ def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw):
 
 
 @njit
-def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
+def joint_work(g):
+    """Scratch arrays of one run (reused over the runs of a chunk)."""
+    nx, nz, k, nth = sizes(g)
+    n = nx + k
+    return (np.empty(n), np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty((n, n)),
+            np.empty(nz, dtype=np.bool_), np.empty(nz), np.empty((n, n)),
+            (np.empty(nz, dtype=np.bool_), condition_work(n, nz)), ukf_work(g, n, nz, nth))
+
+
+@njit
+def joint_rows(kind, b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
+               st):
+    """Runs ``b0 .. b1 - 1`` (one workspace for all of them)."""
+    wk = joint_work(g)
+    idx = est_index(g)
+    for b in range(b0, b1):
+        joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
+                  st, wk, idx)
+
+
+@njit
+def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st,
+              wk, idx):
     nx, nz, k, nth = sizes(g)
     n = nx + k
     Lb = n + n * n
     W = int(g[G_W])
     mc = g[int(g[G_OFF_MC]):int(g[G_OFF_MC]) + M.MC_LEN]
-    idx = est_index(g)
     gamma = g[G_GAMMA]
     dt = mc[2]
     Q, R, thk, lo, hi = row_constants(g, cst[b])
-    a = sf_in[b, :n].copy()
-    Pa = sf_in[b, n:Lb].copy().reshape((n, n))
+    a, Pa, Pa0, Qa, a_new, Pa_new, obs, zz, Lw, cw, uw = wk
+    a[:] = sf_in[b, :n]
+    Pa.ravel()[:] = sf_in[b, n:Lb]
     df = sf_in[b, Lb:].copy()
     di = si_in[b].copy()
-    Pa0 = np.empty((n, n))
-    Qa = np.empty((n, n))
-    a_new = np.empty(n)
-    Pa_new = np.empty((n, n))
-    obs = np.empty(nz, dtype=np.bool_)
-    zz = np.empty(nz)
-    cw = (np.empty(nz, dtype=np.bool_), condition_work(n, nz))
-    uw = ukf_work(g, n, nz, nth)
-    Lw = np.empty((n, n))
     stop, stop_code, stop_ch = T, 0, 0
     for t in range(T):
         u = us[t, b]
@@ -261,11 +274,10 @@ def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
 
 @njit
 def joint_serial(kind, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
-    for b in range(sf_in.shape[0]):
-        joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
-                  st)
+    B = sf_in.shape[0]
+    joint_rows(kind, 0, B, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st)
     done = T
-    for b in range(sf_in.shape[0]):
+    for b in range(B):
         done = min(done, st[b, 0])
     return done
 
@@ -273,10 +285,12 @@ def joint_serial(kind, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
 @njit(parallel=True)
 def joint_parallel(kind, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
                    st):
-    for b in prange(sf_in.shape[0]):
-        joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
-                  st)
+    B = sf_in.shape[0]
+    nchunk = min(B, 64)
+    for c in prange(nchunk):
+        joint_rows(kind, c * B // nchunk, (c + 1) * B // nchunk, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g,
+                   pos0, xo, Po, tho, thco, hfo, hio, hbo, st)
     done = T
-    for b in range(sf_in.shape[0]):
+    for b in range(B):
         done = min(done, st[b, 0])
     return done

@@ -11,11 +11,21 @@ as ratios:
     estimator, divided by the baseline's steps per second (``dukf_batch_speedup``
     for the Dual UKF);
 (c) ``vector_env_speedup``: environment steps per second of the native vector env
-    against ``gymnasium.vector.SyncVectorEnv`` over the same number of single envs.
+    against ``gymnasium.vector.SyncVectorEnv`` over the same number of single envs;
+(d) ``dynamax_step_ratio``, ``dynamax_batch_ratio``, ``dynamax_sequence_ratio``: the joint UKF against
+    dynamax (JAX) in three modes (:mod:`estimators.experiments.peers`), when the ``peers`` extra is installed.
+
+Also reported: the compile time of the compiled kernels (:func:`compile_times`): the first step in a fresh
+process with an empty numba cache (a fresh install) and with the cache warm.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from typing import Callable
 
@@ -126,15 +136,57 @@ def bench_vector_env(num_envs: int = 256, steps: int = 200, progress=print) -> d
             "vector_env_speedup": results["native"] / results["sync"], "vector_env_num_envs": num_envs}
 
 
-def run_bench(batch: int = 1024, quick: bool = False, progress=print) -> dict:
+_FIRST_STEP = """
+import json, time
+t0 = time.perf_counter()
+import estimators
+est = estimators.make({name!r}, batch_size={batch})
+est.reset()
+t1 = time.perf_counter()
+est.step([[0.01, 0.01, 0.0, 0.0, 0.01]] * {batch}, [[20.0, 0.0, 0.0]] * {batch})
+t2 = time.perf_counter()
+print(json.dumps({{"import_s": t1 - t0, "first_step_s": t2 - t1}}))
+"""
+
+
+def compile_times(names=("jukf", "jekf"), batches=(1, 1024), progress=print) -> dict:
+    """Seconds of the first ``step`` in a fresh process: with an empty numba cache (what a fresh install pays
+    once; ``NUMBA_CACHE_DIR`` set to a new directory) and again with that cache warm."""
+    out: dict = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for name in names:
+            for batch in batches:
+                for label in ("cold", "warm"):
+                    progress(f"  compile time: {name}, B={batch}, {label} cache")
+                    r = subprocess.run([sys.executable, "-c", _FIRST_STEP.format(name=name, batch=batch)], env=env,
+                                       capture_output=True, text=True, check=True)
+                    out[f"compile_{name}_B{batch}_{label}_s"] = json.loads(r.stdout.strip().splitlines()[-1])[
+                        "first_step_s"]
+    return out
+
+
+def run_bench(batch: int = 1024, quick: bool = False, progress=print, compile_time: bool = True) -> dict:
     steps_a, steps_b, steps_c = (60, 10, 40) if quick else (300, 50, 200)
     res = bench_dual_step(steps_a, progress)
     res.update(bench_batch(batch, steps_b, baseline_step_s=res["filterpy_dual_ukf_step_s"], progress=progress))
     res.update(bench_vector_env(256, steps_c, progress))
+    from .peers import bench_dynamax, peers_available
+
+    skipped = peers_available()
+    if skipped:
+        res["dynamax_skipped"] = skipped
+        progress("  " + skipped)
+    else:
+        res.update(bench_dynamax(steps=600 if quick else 6000, batch=batch, batch_steps=5 if quick else 20,
+                                 online_steps=200 if quick else 1000, progress=progress))
+    if compile_time:
+        res.update(compile_times(batches=(1, batch), progress=progress))
     return res
 
 
-TARGETS = {"dukf_step_speedup": 5.0, "dukf_batch_speedup": 100.0, "vector_env_speedup": 50.0}
+TARGETS = {"dukf_step_speedup": 20.0, "dukf_batch_speedup": 100.0, "vector_env_speedup": 50.0,
+           "dynamax_step_ratio": 2.0, "dynamax_batch_ratio": 1.5, "dynamax_sequence_ratio": 1.0}
 
 
 def format_table(res: dict) -> str:
@@ -152,4 +204,25 @@ def format_table(res: dict) -> str:
     lines.append(f"| (c) env-steps/s, {res['vector_env_num_envs']} vehicles | {res['vector_env_native_steps_per_s']:,.0f} "
                  f"(native) | {res['vector_env_sync_steps_per_s']:,.0f} (SyncVectorEnv) | "
                  f"{res['vector_env_speedup']:.0f}x | ≥ {TARGETS['vector_env_speedup']:.0f}x |")
+    if "dynamax_step_ratio" in res:
+        for key, label, ours, dyn in (
+                ("dynamax_step_ratio", "(d) joint UKF online, B=1, per step", "ours_jukf_step_s", "dynamax_step_s"),
+                ("dynamax_batch_ratio", f"(d) joint UKF batched, B={res['dynamax_batch']}, per step",
+                 "ours_jukf_batch_step_s", "dynamax_batch_step_s"),
+                ("dynamax_sequence_ratio", "(d) joint UKF offline sequence, B=1, per step",
+                 "ours_jukf_sequence_step_s", "dynamax_sequence_step_s")):
+            lines.append(f"| {label} | {_fmt_s(res[ours])} | {_fmt_s(res[dyn])} (dynamax) | {res[key]:.2f}x | "
+                         f"≥ {TARGETS[key]:g}x |")
+        lines.append(f"| (d) estimates, ours vs dynamax | | | max rel. diff {res['dynamax_max_rel_diff']:.1e} | ≤ 1e-6 |")
+    elif "dynamax_skipped" in res:
+        lines.append(f"| (d) {res['dynamax_skipped']} | | | | |")
+    comp = sorted(k for k in res if k.startswith("compile_") and k.endswith("_cold_s"))
+    for key in comp:
+        warm = key.replace("_cold_s", "_warm_s")
+        lines.append(f"| first step ({key[len('compile_'):-len('_cold_s')]}): compile, cold / warm cache | "
+                     f"{res[key]:.1f} s / {res[warm]:.2f} s | | | |")
     return "\n".join(lines)
+
+
+def _fmt_s(sec: float) -> str:
+    return f"{sec * 1e3:.2f} ms" if sec >= 1e-3 else f"{sec * 1e6:.1f} µs"
