@@ -126,6 +126,9 @@ class JointEKF(_CompiledJoint, _Joint):
 
     name: ClassVar[str] = "jekf"
     _kind: ClassVar[int] = 1
+    #: the compiled EKF kernel still allocates its Jacobian work arrays per run and step: at B = 1024 it ran
+    #: at a fifth of the numpy reference's throughput (``vehicle-estimation bench``), so large batches keep numpy
+    _compiled_max_batch: ClassVar[int | None] = 64
 
     def _kernel_options(self, head):
         return []

@@ -47,11 +47,14 @@ class CompiledMixin:
     #: attribute names that live in the packed state while it is the truth
     _synced: ClassVar[tuple[str, ...]] = ()
     _kind: ClassVar[int] = 0
+    #: largest batch the kernel is used for (``None``: any); above it the numpy reference is faster
+    _compiled_max_batch: ClassVar[int | None] = None
 
     # ------------------------------------------------------------------ set-up
     def _init_backend(self, backend) -> None:
         self.backend = resolve_backend(backend)
-        self._fast = self.backend == "numba" and self._compiled_supported()
+        self._fast = self.backend == "numba" and self._compiled_supported() and (
+            self._compiled_max_batch is None or self.B <= self._compiled_max_batch)
         self._packed = None
         self._stale = False
         self._g = None

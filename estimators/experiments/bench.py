@@ -149,7 +149,7 @@ print(json.dumps({{"import_s": t1 - t0, "first_step_s": t2 - t1}}))
 """
 
 
-def compile_times(names=("jukf", "jekf"), batches=(1, 1024), progress=print) -> dict:
+def compile_times(names=("jukf",), batches=(1, 1024), progress=print) -> dict:
     """Seconds of the first ``step`` in a fresh process: with an empty numba cache (what a fresh install pays
     once; ``NUMBA_CACHE_DIR`` set to a new directory) and again with that cache warm."""
     out: dict = {}

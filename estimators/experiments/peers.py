@@ -51,7 +51,10 @@ def _dynamax_filter(est):
     m = est.model
     nx, k = m.nx, est.k
     n = nx + k
-    dt, CA = m.dt, m.CA
+    dt = m.dt
+    tk = est._theta_known[0]
+    CA = float(tk[5]) if tk.size >= 7 else float(getattr(m, "CA", 0.5))     # CA: a parameter (or model constant)
+    J_given = float(tk[6]) if tk.size >= 7 and np.isfinite(tk[6]) else (getattr(m, "J", None) if tk.size < 7 else None)
     idx = tuple(int(i) for i in est._est_idx)
     theta_known = jnp.asarray(est._theta_known[0])
     lamb = _compute_lambda(1.0, 0.0, n)
@@ -72,7 +75,7 @@ def _dynamax_filter(est):
         X = FxF * c + Cx * sR - 2.0 * Cy * s * aF - CA * vx * vx
         Y = lat_f + FyR
         N = lf * lat_f - lr * FyR
-        J = ((lf + lr) / 2.0) ** 2 * mass
+        J = ((lf + lr) / 2.0) ** 2 * mass if J_given is None else J_given
         return jnp.stack([vy * r + X / mass, Y / mass - vx * r, N / J])
 
     def f(a, u):
