@@ -53,7 +53,7 @@ from .arguments import covariance, names_arg, per_name, rows_arg
 from .health import Health, HealthMonitor, SwitchOff
 
 __all__ = ["Estimate", "Estimator", "Health", "SwitchOff", "DEFAULT_ESTIMATE", "DEFAULT_THETA_STD0",
-           "known_theta"]
+           "known_theta", "default_theta"]
 
 #: which parameters an estimator estimates by default, per model (the paper's split)
 DEFAULT_ESTIMATE = {"kinematic": ("lf", "lr"), "four-wheel": ("m", "Cx", "Cy")}
@@ -96,13 +96,20 @@ class Estimate(NamedTuple):
         return self.x.shape[0]
 
 
+def default_theta(names: Sequence[str]) -> np.ndarray:
+    """The default vehicle's values of ``names`` ``(len(names),)``; ``J`` its inertia (3825 kg m^2), not NaN."""
+    d = DEFAULT_PARAMS.as_dict()
+    return np.array([d[n] for n in names], dtype=float)
+
+
 def known_theta(known, names: Sequence[str], batch: int) -> np.ndarray:
     """Full theta rows ``(batch, len(names))`` of the known (not estimated) parameters.
 
     ``known`` is ``None`` (default vehicle), a ``VehicleParams``, or a mapping whose
     values are scalars or ``(batch,)`` arrays (one vehicle per run); missing names
     take the default vehicle. Every value must be positive and finite (the error
-    names the parameter, the run and the value).
+    names the parameter, the run and the value), except ``J``: absent, ``None`` or NaN
+    means "derived from ``lf, lr, m``" (NaN in the returned column, per run).
     """
     names = tuple(names)
     if known is None or isinstance(known, VehicleParams):
@@ -115,8 +122,28 @@ def known_theta(known, names: Sequence[str], batch: int) -> np.ndarray:
     unknown = [n for n in known if n not in ALL_PARAM_NAMES]
     if unknown:
         raise ValueError(f"known: unknown parameter name(s) {unknown}; valid names are {list(ALL_PARAM_NAMES)}")
-    sub = {n: v for n, v in known.items() if n in names and v is not None}
-    return per_name(sub, batch, names, "known", default=DEFAULT_PARAMS.theta(names), positive=True)
+    plain = tuple(n for n in names if n != "J")
+    sub = {n: v for n, v in known.items() if n in plain and v is not None}
+    out = np.full((batch, len(names)), np.nan)
+    cols = [names.index(n) for n in plain]
+    out[:, cols] = per_name(sub, batch, plain, "known", default=DEFAULT_PARAMS.theta(plain), positive=True)
+    if "J" in names and known.get("J") is not None:
+        J = known["J"]
+        try:
+            arr = np.asarray(J, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"known['J'] must be a number, NaN (derived) or a ({batch},) array, got {J!r}") from None
+        if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (batch,)):
+            raise ValueError(f"known['J'] must be a scalar or have shape ({batch},) (one value per run), "
+                             f"got shape {arr.shape}")
+        col = np.broadcast_to(arr, (batch,))
+        bad = ~np.isnan(col) & ~(np.isfinite(col) & (col > 0))
+        if bad.any():
+            b = int(np.argmax(bad))
+            where = f", run {b}" if batch > 1 else ""
+            raise ValueError(f"known of 'J'{where} must be positive and finite (or NaN: derived), got {col[b]!r}")
+        out[:, names.index("J")] = col
+    return out
 
 
 # --------------------------------------------------------------------------- the base class
@@ -133,11 +160,14 @@ class Estimator:
         model: ``"kinematic"``, ``"four-wheel"`` or a :class:`~vehicle_env.models.VehicleModel`
             (the model the filter assumes).
         estimate: name or names of the parameters to estimate (any subset of the model's
-            ``param_names``; ``"Cx"`` means ``("Cx",)``); default ``lf, lr`` (kinematic) /
-            ``m, Cx, Cy`` (four-wheel).
+            ``param_names``, four-wheel ``lf, lr, m, Cx, Cy, CA, J``; ``"Cx"`` means ``("Cx",)``); default
+            ``lf, lr`` (kinematic) / ``m, Cx, Cy`` (four-wheel). An estimated ``J`` is a parameter of its
+            own, independent of ``m, lf, lr``.
         known: values of the parameters not estimated (dict of scalars or ``(B,)`` arrays, or a
-            VehicleParams; default vehicle for missing names).
-        sensor, dt, substeps, CA, J: build the model when ``model`` is a name.
+            VehicleParams; default vehicle for missing names). This is where the four-wheel constants
+            ``CA`` (default 0.5) and ``J`` go; ``J`` absent (or ``None``/NaN) means derived,
+            ``((lf + lr) / 2)^2 m`` with the current ``lf, lr, m`` of each run.
+        sensor, dt, substeps: build the model when ``model`` is a name.
         batch_size: number ``B`` of independent filters.
         process_noise: state random-walk std per step (per state name; scalar, ``(nx,)``, ``(B, nx)`` or
             dict); default the env's (:mod:`vehicle_env.defaults`). ``process_cov``: the covariance
@@ -174,8 +204,6 @@ class Estimator:
         sensor: str = "full-state",
         dt: float | None = None,
         substeps: int = 1,
-        CA: float = 0.5,
-        J: float | None = None,
         batch_size: int = 1,
         process_noise=None,
         process_cov=None,
@@ -187,9 +215,16 @@ class Estimator:
         nis_window: int = 100,
         nis_alpha: float = 1e-3,
         gate_alpha: float | None = 1e-9,
+        **removed,
     ) -> None:
+        if "CA" in removed or "J" in removed:
+            raise TypeError(f"{type(self).__name__}: CA= and J= are no longer estimator arguments; they are "
+                            "parameters: pass known={'CA': ..., 'J': ...} (J absent = derived from lf, lr, m) "
+                            "or estimate them (estimate=(..., 'CA'))")
+        if removed:
+            raise TypeError(f"{type(self).__name__}: unexpected keyword argument(s) {sorted(removed)}")
         self.model = model if isinstance(model, VehicleModel) else make_model(model, dt=dt, sensor=sensor,
-                                                                                substeps=substeps, CA=CA, J=J)
+                                                                                substeps=substeps)
         m = self.model
         if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
             raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
@@ -249,11 +284,12 @@ class Estimator:
     def prior(self, theta0=None, theta_std0=None) -> tuple[np.ndarray, np.ndarray]:
         """Log-space prior mean ``(B, k)`` and covariance ``(B, k, k)`` from a guess and its relative std.
 
-        ``theta0``: per-name forms, default the default vehicle (names a dict leaves out too);
+        ``theta0``: per-name forms, default the default vehicle (names a dict leaves out too; ``J``: its
+        inertia ``((lf + lr) / 2)^2 m`` = 3825 kg m^2);
         ``theta_std0``: relative std, per-name forms, default :data:`DEFAULT_THETA_STD0`. A relative std
         ``s`` becomes the log-normal with the same relative spread, ``var(log theta) = log(1 + s^2)``.
         """
-        th = per_name(theta0, self.B, self.param_names, "theta0", default=DEFAULT_PARAMS.theta(self.param_names),
+        th = per_name(theta0, self.B, self.param_names, "theta0", default=default_theta(self.param_names),
                       positive=True)
         rel = per_name(theta_std0, self.B, self.param_names, "theta_std0 (relative prior std)",
                        default=DEFAULT_THETA_STD0, positive=True)

@@ -30,13 +30,15 @@ from typing import Any, Mapping, Sequence
 import gymnasium as gym
 import numpy as np
 
-from vehicle_env.params import PARAM_NAMES, VehicleParams
+from vehicle_env.params import VehicleParams
 
 from .registry import make
 from .wrapper import EstimatorSubscriptionVector
 
 KINEMATIC_PARAMS = ("lf", "lr")
 FOUR_WHEEL_PARAMS = ("m", "Cx", "Cy")
+#: the five parameters the cascade estimates
+PARAM_NAMES = KINEMATIC_PARAMS + FOUR_WHEEL_PARAMS
 from vehicle_env.models import ENV_IDS
 
 
@@ -109,10 +111,11 @@ def _run_phase(model: str, est_name: str, names: tuple, truth: VehicleParams, pr
     kw = dict(est_kwargs)
     if model == "four-wheel":
         # the known constants of the true vehicle (CA; J only if the vehicle has an explicit one), the sensor
-        kw.setdefault("CA", truth.CA)
-        kw.setdefault("J", truth.J)
         kw.setdefault("sensor", env_kwargs.get("sensor", "full-state"))
-        kw.setdefault("known", {n: np.asarray(v, dtype=float) for n, v in known.items()})   # (B,) per run
+        consts = {"CA": truth.CA} if truth.J is None else {"CA": truth.CA, "J": truth.J}
+        given = kw.get("known")
+        kw["known"] = {**consts, **(dict(given) if given is not None else
+                                    {n: np.asarray(v, dtype=float) for n, v in known.items()})}   # (B,) per run
     est = make(est_name, model=model, estimate=names, batch_size=batch, **kw)
     steps = int(round(float(profile.duration) / est.model.dt))
     venv = gym.make_vec(ENV_IDS[model], num_envs=batch, vectorization_mode="vector_entry_point",

@@ -466,7 +466,8 @@ def fisher_information(model: VehicleModel, u, x0, theta, estimate_names: Sequen
     model : VehicleModel (any model, any sensor; ``make_model(name, dt, sensor)``)
     u : (T, B, nu) inputs; ``u[k]`` is applied over step ``k`` and ``z_k`` measures ``x_{k+1}``
     x0 : (B, nx) or (nx,) true initial state
-    theta : (B, ntheta) or (ntheta,) true full parameter vector in ``model.param_names`` order
+    theta : (B, ntheta) or (ntheta,) true full parameter vector in ``model.param_names`` order (four-wheel:
+        ``CA``, ``J`` included; NaN ``J`` = derived from ``lf, lr, m``, then ``J`` cannot be estimated)
     estimate_names : the ``k`` estimated parameters, a subset of ``model.param_names`` (the others known)
     measurement_noise : (nz,) or (B, nz) measurement noise std per channel (> 0)
     process_noise : None, or (nx,) / (B, nx) process noise std per state per step (>= 0). ``None`` or
@@ -526,6 +527,13 @@ def fisher_information(model: VehicleModel, u, x0, theta, estimate_names: Sequen
                          f"got shape {theta.shape}")
     theta = np.array(np.broadcast_to(theta, (B, ntheta)))
     bad = ~(np.isfinite(theta) & (theta > 0))
+    if "J" in model.param_names:               # NaN J = derived from lf, lr, m: fine unless J is estimated
+        jj = model.param_names.index("J")
+        derived = np.isnan(theta[:, jj])
+        if "J" in names and derived.any():
+            raise ValueError(f"J is estimated but derived (NaN) in run {int(np.argmax(derived))}: a derived J "
+                             "has no parameter of its own; give the true J explicitly")
+        bad[:, jj] &= ~derived
     if bad.any():
         b_, j_ = np.argwhere(bad)[0]
         raise ValueError(f"theta must be positive and finite: run {b_}, parameter {model.param_names[j_]!r} "
@@ -720,12 +728,14 @@ def crlb_for_simulation(sim, estimate_names: Sequence[str] | None = None, proces
     linearises along the noise-free trajectory from ``sim.x0``, ``"recorded"`` along ``sim.x``.
     Missing observations (NaN in ``sim.z``) and, for a terminated run, its termination step and
     everything after are left out. ``model`` overrides the one built from ``sim`` (e.g. other
-    ``substeps``: a simulation does not record them). ``J`` is derived from ``m, lf, lr`` (as the
-    estimators assume) unless the simulated ``J`` differs from the derived one.
+    ``substeps``: a simulation does not record them). The true ``CA`` and ``J`` come from ``sim.params``
+    per run; ``J`` is derived from ``m, lf, lr`` (as the estimators assume) where the simulated ``J``
+    equals the derived one, and is a parameter of its own (independent of ``m``) elsewhere or when it is
+    among ``estimate_names`` (then its true value is the plant's inertia).
     """
     from vehicle_env import defaults
     from vehicle_env.models import make_model
-    from vehicle_env.params import derived_inertia
+    from vehicle_env.params import explicit_inertia
 
     from .base import DEFAULT_ESTIMATE
 
@@ -737,24 +747,12 @@ def crlb_for_simulation(sim, estimate_names: Sequence[str] | None = None, proces
     T, B = u.shape[:2]
     params = dict(sim.params)
     if model is None:
-        consts = {}
-        if sim.model == "four-wheel":
-            CA = np.asarray(params.get("CA", 0.5), dtype=float)
-            if CA.ndim and not np.all(CA == CA.flat[0]):
-                raise ValueError(f"CA must be the same for every run of sim (one model), got {CA!r}")
-            consts["CA"] = float(CA.flat[0])
-            if "J" in params:
-                J = np.broadcast_to(np.asarray(params["J"], float), (B,))
-                Jd = np.broadcast_to(derived_inertia(np.asarray(params["lf"], float), np.asarray(params["lr"], float),
-                                                     np.asarray(params["m"], float)), (B,))
-                if not np.allclose(J, Jd, rtol=1e-12, atol=0.0):
-                    if not np.all(J == J[0]):
-                        raise ValueError(f"an explicit J must be the same for every run of sim, got {J!r}")
-                    consts["J"] = float(J[0])
-        model = make_model(sim.model, dt=sim.dt, sensor=sim.sensor, **consts)
+        model = make_model(sim.model, dt=sim.dt, sensor=sim.sensor)
     elif not isinstance(model, VehicleModel):
         raise ValueError(f"model must be a VehicleModel or None, got {model!r}")
     names = DEFAULT_ESTIMATE[model.name] if estimate_names is None else estimate_names
+    if "J" in model.param_names and "J" in params and "J" not in names:
+        params["J"] = explicit_inertia(params)          # NaN (derived) where it equals ((lf + lr) / 2)^2 m
     missing = [n for n in model.param_names if n not in params]
     if missing:
         raise ValueError(f"sim.params lacks the true value of {missing}")

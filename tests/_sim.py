@@ -83,7 +83,7 @@ def simulate(model_name: str = "four-wheel", seeds: tuple = tuple(range(10)), du
     for k in range(T):
         t = k * model.dt
         if model_name == "four-wheel":
-            u[k] = _four_wheel_input(t, x[k, :, 0], phases.T, params, model.CA)
+            u[k] = _four_wheel_input(t, x[k, :, 0], phases.T, params, params.CA)
         else:
             u[k] = _kinematic_input(t, phases.T)
         x[k + 1] = model.step(x[k], u[k], theta) + w[k]

@@ -32,6 +32,47 @@ def test_known_theta_validates_each_run():
         known_theta({"mass": 1.0}, ("lf", "lr"), 2)
 
 
+FW_NAMES = ("lf", "lr", "m", "Cx", "Cy", "CA", "J")
+
+
+def test_known_fills_CA_and_J_and_a_missing_J_is_derived():
+    rows = known_theta({"CA": 0.6, "J": [3000.0, np.nan]}, FW_NAMES, 2)
+    np.testing.assert_array_equal(rows[:, 5], [0.6, 0.6])
+    np.testing.assert_array_equal(rows[:, 6], [3000.0, np.nan])             # NaN: derived in run 1
+    for known in (None, {}, {"m": 1600.0}, {"J": None}):
+        assert np.isnan(known_theta(known, FW_NAMES, 2)[:, 6]).all()       # J absent = derived
+        assert (known_theta(known, FW_NAMES, 2)[:, 5] == 0.5).all()       # CA: the default vehicle's
+    with pytest.raises(ValueError, match="'J'.*run 1.*-3"):
+        known_theta({"J": [3000.0, -3.0]}, FW_NAMES, 2)
+    with pytest.raises(ValueError, match="'CA'.*0"):
+        known_theta({"CA": 0.0}, FW_NAMES, 2)
+
+
+def test_estimated_CA_and_J_go_into_theta_and_an_estimated_J_is_independent_of_m():
+    est = estimators.make("dekf", estimate=("m", "CA", "J"), known={"J": 3000.0}, batch_size=2)
+    e = est.reset(theta0={"m": 1600.0, "CA": 0.6})
+    np.testing.assert_allclose(e.params["J"], 3825.0)                       # default guess: the default inertia
+    phi = np.log([[1600.0, 0.6, 3500.0], [2000.0, 0.6, 3500.0]])
+    th = est.full_theta(phi)
+    np.testing.assert_allclose(th[:, 5], 0.6)
+    np.testing.assert_allclose(th[:, 6], 3500.0)                            # the same J whatever m
+    np.testing.assert_allclose(th[:, 2], [1600.0, 2000.0])
+    # the model sees it: r_dot = N / J with the estimated J, not ((lf + lr) / 2)^2 m
+    x, u = np.array([[20.0, 0.3, 0.1]] * 2), np.array([[0.01, 0.01, 0, 0, 0.05]] * 2)
+    f = est.model.ode(x, u, th)
+    np.testing.assert_allclose(f[0, 2], f[1, 2], rtol=1e-14)
+    assert abs(f[0, 1] - f[1, 1]) > 1e-3 * abs(f[0, 1])                     # while vy_dot does see m
+
+
+def test_CA_and_J_are_no_longer_model_or_estimator_constants():
+    from vehicle_env.models import make_model
+
+    with pytest.raises(TypeError, match="known="):
+        make_model("four-wheel", CA=0.5)
+    with pytest.raises(TypeError, match="known="):
+        estimators.make("dukf", J=3000.0)
+
+
 def test_implausible_parameter_is_flagged_diverged():
     """A parameter that moved more than 4 prior standard deviations (log space) from its guess is flagged:
     with a 30 % prior (log std 0.29) a factor 4 away is 4.8 sigma, implausible under the user's own prior

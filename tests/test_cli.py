@@ -52,7 +52,7 @@ def test_run_equals_the_python_api(capsys):
     (["--true", "m1700"], "m1700"),
     (["--true", "m=abc"], "abc"),
     (["--init", "lf=1.2"], "lf"),           # lf is not estimated by default on the four-wheel model
-    (["--estimate", "m,J"], "J"),
+    (["--estimate", "m,Jz"], "Jz"),
     (["--model", "boat"], "boat"),
     (["--sensor", "lidar"], "lidar"),
     (["--duration", "-1"], "-1"),

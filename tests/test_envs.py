@@ -138,7 +138,7 @@ def test_param_ranges_draws():
         p = info["params"]
         assert p["J"] == pytest.approx(((p["lf"] + p["lr"]) / 2) ** 2 * p["m"], rel=1e-14)   # J follows
         assert p["lr"] == 1.5 and p["Cx"] == 150000.0                                         # others fixed
-        np.testing.assert_array_equal(env.theta, [p["lf"], p["lr"], p["m"], p["Cx"], p["Cy"]])
+        np.testing.assert_array_equal(env.theta, [p["lf"], p["lr"], p["m"], p["Cx"], p["Cy"], p["CA"], np.nan])
     for k, (lo, hi) in ranges.items():
         d = np.array(draws[k])
         assert d.min() >= lo and d.max() <= hi
@@ -443,7 +443,7 @@ def test_vector_env_param_draws_and_batched_model_consistency():
     obs, info = envs.reset(seed=2)
     m = info["params"]["m"]
     assert m.shape == (N,) and len(np.unique(m)) == N and m.min() >= 1400 and m.max() <= 2000
-    theta = np.stack([info["params"][k] for k in ("lf", "lr", "m", "Cx", "Cy")], axis=-1)
+    theta = np.stack([info["params"][k] for k in ("lf", "lr", "m", "Cx", "Cy", "CA", "J")], axis=-1)
     model = make_model("four-wheel")
     x = info["state"]
     a = np.tile([0.01, 0.01, 0.0, 0.0, 0.03], (N, 1))

@@ -113,13 +113,29 @@ def test_four_wheel_information_equals_nll_hessian(sensor):
     np.testing.assert_allclose(res.crlb_std, np.sqrt(np.diagonal(res.crlb_cov, axis1=1, axis2=2)))
 
 
+def test_four_wheel_information_with_CA_and_an_explicit_J_equals_nll_hessian():
+    """The new parameters: CA estimated, J given independently of m (and estimated): against the NLL Hessian;
+    a derived J cannot be estimated (it has no parameter of its own)."""
+    sig = measurement_noise("four-wheel", "imu")
+    model = make_model("four-wheel", sensor="imu")
+    th = TH4.copy()
+    th[6] = 3400.0
+    names = ("m", "Cx", "CA", "J")
+    u = four_wheel_drive()[:, None]
+    res = fisher_information(model, u, [20.0, 0, 0], th, names, sig)
+    assert_info_close(res.info[0], nll_hessian(model, u[:, 0], np.array([20.0, 0, 0]), th, names, sig), 1e-4)
+    assert res.identifiable.all()
+    with pytest.raises(ValueError, match="derived"):
+        fisher_information(model, u, [20.0, 0, 0], TH4, names, sig)
+
+
 def test_four_wheel_subset_information_is_the_submatrix():
     sig = measurement_noise("four-wheel", "full-state")
     u = four_wheel_drive()[:, None]
     full = fisher_information(FW, u, [20.0, 0, 0], TH4, ALL4, sig).info[0]
     sub = fisher_information(FW, u, [20.0, 0, 0], TH4, ("m", "Cx", "Cy"), sig)
     np.testing.assert_allclose(sub.info[0], full[2:, 2:], rtol=1e-13)
-    np.testing.assert_allclose(sub.theta[0], TH4[2:])
+    np.testing.assert_allclose(sub.theta[0], TH4[2:5])
 
 
 def test_kinematic_information_equals_nll_hessian():
@@ -417,7 +433,7 @@ def test_unobserved_tail_equals_shorter_drive(stochastic):
 def test_relative_and_log_space_bounds():
     u = four_wheel_drive()[:, None]
     res = fisher_information(FW, u, [20.0, 0, 0], TH4, ("m", "Cx", "Cy"), measurement_noise("four-wheel"))
-    np.testing.assert_allclose(res.crlb_rel_std, res.crlb_std / TH4[2:], rtol=1e-15)
+    np.testing.assert_allclose(res.crlb_rel_std, res.crlb_std / TH4[2:5], rtol=1e-15)
     np.testing.assert_allclose(res.crlb_log_std, np.sqrt(np.diag(np.linalg.inv(res.log_info[0])))[None],
                                rtol=1e-8)
     np.testing.assert_allclose(res.std("Cx"), res.crlb_std[:, 1])
@@ -437,6 +453,7 @@ def test_crlb_for_simulation_matches_direct_call():
     for pn in (False, True):
         res = crlb_for_simulation(sim, ("m", "Cx", "Cy"), process_noise=pn)
         theta = np.stack([np.broadcast_to(sim.params[n], (2,)) for n in FW.param_names], axis=-1)
+        theta[:, 6] = np.nan                     # the simulated J is the derived one: it moves with m
         ref = fisher_information(FW, sim.u, sim.x0, theta, ("m", "Cx", "Cy"), measurement_noise("four-wheel"),
                                  process_noise("four-wheel") if pn else None)
         np.testing.assert_array_equal(res.info, ref.info)

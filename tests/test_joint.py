@@ -128,6 +128,6 @@ def test_missing_channel_and_bad_inputs(name):
     e = run(est, type(d)(d.u[:, :1], z[:, None], d.x[:, :1], d.theta))
     assert e.health.missing[0] == d.u.shape[0] and np.all(np.isfinite(e.x))
     with pytest.raises(ValueError, match="cannot estimate"):
-        estimators.make(name, estimate=("J",))
+        estimators.make(name, estimate=("Jz",))
     with pytest.raises(ValueError, match="positive"):
         est.reset(theta0={"Cy": 0.0})

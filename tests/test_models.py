@@ -18,8 +18,8 @@ from vehicle_env.models import four_wheel, kinematic, make_model
 from vehicle_env.params import VehicleParams
 
 P = VehicleParams()
-TH4 = P.theta()                  # [lf, lr, m, Cx, Cy]
-TH4_ASYM = VehicleParams(lf=1.2, lr=1.8, m=1500.0, Cx=120000.0, Cy=45000.0).theta()
+TH4 = P.theta()                  # [lf, lr, m, Cx, Cy, CA, J], J NaN: derived
+TH4_ASYM = VehicleParams(lf=1.2, lr=1.8, m=1500.0, Cx=120000.0, Cy=45000.0, CA=0.7).theta()
 TH2 = np.array([1.2, 1.8])
 
 
@@ -95,6 +95,30 @@ def _fd(fun, v, rel=1e-6):
     return np.stack(cols, axis=-1)
 
 
+def _fd_theta(fun, th, rel=1e-6):
+    """:func:`_fd` over the finite entries of ``th``; a NaN entry (a derived J) gets a zero column (the
+    spec: a derived J has no parameter of its own, its dependence is in the lf, lr, m columns)."""
+    th = np.asarray(th, float)
+    ok = np.isfinite(th)
+    base = th.copy()
+
+    def sub(v):
+        full = base.copy()
+        full[ok] = v
+        return fun(full)
+
+    d = _fd(sub, th[ok], rel)
+    out = np.zeros(d.shape[:-1] + (th.size,))
+    out[..., ok] = d
+    return out
+
+
+def _with_J(th, J):
+    th = np.array(th, float)
+    th[6] = np.nan if J is None else J
+    return th
+
+
 def _close(a, b, scale_rows=None):
     # central FD error ~ h^2 f''' + eps f / h ~ 1e-8 relative: compare at 1e-5 of each row's scale
     scale = np.maximum(np.abs(b).max(axis=-1, keepdims=True), 1e-9)
@@ -110,23 +134,39 @@ FW_POINTS = [
 @pytest.mark.parametrize("substeps", [1, 3])
 @pytest.mark.parametrize("x,u,th", FW_POINTS)
 def test_four_wheel_step_jacobians(x, u, th, substeps):
+    """All seven columns of G (CA, and J where given) against central differences; where J is derived its
+    column is zero and the derived inertia's dependence sits in the lf, lr, m columns (the FD moves it)."""
+    model = make_model("four-wheel", dt=0.01, substeps=substeps)
     for J in (None, 3000.0):
-        model = make_model("four-wheel", dt=0.01, substeps=substeps, J=J)
-        xn, F, G = model.step_jac(x, u, th)
-        np.testing.assert_array_equal(xn, model.step(x, u, th))
-        _close(F, _fd(lambda v: model.step(v, u, th), x))
-        _close(G, _fd(lambda v: model.step(x, u, v), th))
+        thJ = _with_J(th, J)
+        xn, F, G = model.step_jac(x, u, thJ)
+        assert G.shape == (3, 7)
+        np.testing.assert_array_equal(xn, model.step(x, u, thJ))
+        _close(F, _fd(lambda v: model.step(v, u, thJ), x))
+        _close(G, _fd_theta(lambda v: model.step(x, u, v), thJ))
+        assert np.abs(G[:, 5]).max() > 0 and (np.abs(G[:, 6]).max() > 0) == (J is not None)
+    # the derived J moves with m: G's m column differs between a derived J and the same J given explicitly
+    Jd = ((th[0] + th[1]) / 2) ** 2 * th[2]
+    _, _, Gd = model.step_jac(x, u, _with_J(th, None))
+    _, _, Ge = model.step_jac(x, u, _with_J(th, Jd))
+    np.testing.assert_allclose(model.step(x, u, _with_J(th, None)), model.step(x, u, _with_J(th, Jd)), rtol=1e-15)
+    assert abs(Gd[2, 2] - Ge[2, 2]) > 1e-3 * abs(Gd[2, 2])
+    # m's derived-inertia share equals J's column times dJ/dm: G_m(derived) = G_m(given) + G_J(given) (L/2)^2
+    np.testing.assert_allclose(Gd[:, 2], Ge[:, 2] + Ge[:, 6] * ((th[0] + th[1]) / 2) ** 2, rtol=1e-10, atol=1e-16)
 
 
 @pytest.mark.parametrize("sensor", ["full-state", "imu"])
 @pytest.mark.parametrize("x,u,th", FW_POINTS)
 def test_four_wheel_measure_jacobians(x, u, th, sensor):
     model = make_model("four-wheel", sensor=sensor)
-    z, Hx, Hp = model.measure_jac(x, u, th)
-    np.testing.assert_allclose(z, model.measure(x, u, th), rtol=1e-14)
-    _close(Hx, _fd(lambda v: model.measure(v, u, th), x))
-    fd_p = _fd(lambda v: model.measure(x, u, v), th)
-    np.testing.assert_allclose(Hp, fd_p, rtol=1e-5, atol=1e-9 * np.abs(fd_p).max() + 1e-12)
+    for J in (None, 3000.0):
+        thJ = _with_J(th, J)
+        z, Hx, Hp = model.measure_jac(x, u, thJ)
+        assert Hp.shape == (3, 7)
+        np.testing.assert_allclose(z, model.measure(x, u, thJ), rtol=1e-14)
+        _close(Hx, _fd(lambda v: model.measure(v, u, thJ), x))
+        fd_p = _fd_theta(lambda v: model.measure(x, u, v), thJ)
+        np.testing.assert_allclose(Hp, fd_p, rtol=1e-5, atol=1e-9 * np.abs(fd_p).max() + 1e-12)
 
 
 def test_imu_ay_is_lateral_acceleration():
@@ -180,11 +220,13 @@ def test_four_wheel_batch_equals_elementwise(sensor):
     shape = (2, 3)
     X = np.array([20.0, 0.0, 0.0]) + rng.normal(size=shape + (3,)) * [3.0, 0.3, 0.1]
     U = rng.uniform(-0.05, 0.05, size=shape + (5,))
-    T = TH4 * rng.uniform(0.8, 1.2, size=shape + (5,))
+    T = TH4 * rng.uniform(0.8, 1.2, size=shape + (7,))
+    T[..., 6] = np.where(rng.uniform(size=shape) < 0.5, np.nan, rng.uniform(3000, 4500, size=shape))  # mixed J
+    assert np.isnan(T[..., 6]).any() and np.isfinite(T[..., 6]).any()
     model = make_model("four-wheel", sensor=sensor, substeps=2)
     _assert_batch_equals_elementwise(model, X, U, T)
     # broadcasting one theta over the batch
-    np.testing.assert_allclose(model.step(X, U, TH4), model.step(X, U, np.broadcast_to(TH4, shape + (5,))))
+    np.testing.assert_allclose(model.step(X, U, TH4), model.step(X, U, np.broadcast_to(TH4, shape + (7,))))
 
 
 def test_kinematic_batch_equals_elementwise():
@@ -220,9 +262,10 @@ def test_steady_state_cornering_yaw_gain():
     lr = np.array([c[1] for c in cases])
     v_ref = np.array([c[2] for c in cases])
     m, Cx, Cy, CA = 1700.0, 150000.0, 50000.0, 0.5
-    theta = np.stack([lf, lr, np.full_like(lf, m), np.full_like(lf, Cx), np.full_like(lf, Cy)], axis=-1)
+    theta = np.stack([lf, lr, np.full_like(lf, m), np.full_like(lf, Cx), np.full_like(lf, Cy), np.full_like(lf, CA),
+                      np.full_like(lf, np.nan)], axis=-1)
     delta = 0.005
-    model = make_model("four-wheel", dt=0.01, CA=CA)
+    model = make_model("four-wheel", dt=0.01)
     x = np.stack([v_ref, 0 * v_ref, 0 * v_ref], axis=-1)
     for _ in range(1500):   # 15 s: the lateral/yaw modes settle within ~1 s, the speed loop ~3 s
         vx = x[:, 0]
@@ -247,8 +290,8 @@ def test_steady_state_cornering_yaw_gain():
 def test_coast_down_under_drag():
     # all slips 0, delta 0, vy = r = 0: m vx_dot = -CA vx^2  =>  vx(t) = vx0 / (1 + CA vx0 t / m)
     for CA, m, vx0 in [(0.5, 1700.0, 30.0), (0.9, 1200.0, 40.0)]:
-        th = VehicleParams(m=m).theta()
-        model = make_model("four-wheel", dt=0.1, CA=CA)
+        th = VehicleParams(m=m, CA=CA).theta()
+        model = make_model("four-wheel", dt=0.1)
         x = np.array([vx0, 0.0, 0.0])
         u = np.zeros(5)
         xs = [x]
@@ -292,12 +335,12 @@ def test_kinematic_straight_line_and_constant_acceleration():
     np.testing.assert_allclose(x, [s * np.cos(psi0), s * np.sin(psi0), psi0, v0 + a * 5.0], rtol=1e-12)
 
 
-def _readme_four_wheel_ode(x, u, theta, CA, J):
+def _readme_four_wheel_ode(x, u, theta):
     """The README's four-wheel equations, transcribed independently of the model code (scalars, math)."""
     vx, vy, r = x
     s_fl, s_fr, s_rl, s_rr, d = u
-    lf, lr, m, Cx, Cy = theta
-    J = ((lf + lr) / 2) ** 2 * m if J is None else J
+    lf, lr, m, Cx, Cy, CA, J = theta
+    J = ((lf + lr) / 2) ** 2 * m if math.isnan(J) else J
     a_f = d - math.atan((vy + lf * r) / vx)
     a_r = -math.atan((vy - lr * r) / vx)
     fx_f, fx_r = Cx * (s_fl + s_fr), Cx * (s_rl + s_rr)
@@ -316,15 +359,17 @@ def test_four_wheel_ode_is_the_readme_equations():
     rng = np.random.default_rng(7)
     x = np.array([20.0, 0.3, 0.1]) + rng.normal(size=(4, 6, 3))
     u = rng.normal(size=(4, 1, 5)) * 0.02
-    theta = np.array([1.3, 1.7, 1800.0, 1.4e5, 5.5e4]) * (1 + 0.1 * rng.normal(size=(4, 6, 5)))
-    for J, CA in ((None, 0.5), (4100.0, 0.8)):
-        got = four_wheel.ode(x, u, theta, CA, J)
+    theta = np.array([1.3, 1.7, 1800.0, 1.4e5, 5.5e4, 0.5, 1.0]) * (1 + 0.1 * rng.normal(size=(4, 6, 7)))
+    for J, CA in ((np.nan, 0.5), (4100.0, 0.8)):
+        theta[..., 5], theta[..., 6] = CA * (1 + 0.1 * rng.normal(size=(4, 6))), J
+        got = four_wheel.ode(x, u, theta)
         for idx in np.ndindex(4, 6):
-            ref = _readme_four_wheel_ode(x[idx], u[idx[0], 0], theta[idx], CA, J)
+            ref = _readme_four_wheel_ode(x[idx], u[idx[0], 0], theta[idx])
             # same formulas in another order of operations: a few ulps of the largest term (~1e3 m/s^2)
             np.testing.assert_allclose(got[idx], ref, rtol=1e-12, atol=1e-10)
-        lf, lr, m, Cx, Cy = theta[1, 2]
+        lf, lr, m, Cx, Cy, CA_, J_ = theta[1, 2]
         s = u[1, 0]
-        scalar = _rk4(tuple(x[1, 2]), s[0] + s[1], s[2] + s[3], s[4], 0.01, (lf, lr, m, Cx, Cy, CA, J))
-        np.testing.assert_allclose(scalar, four_wheel.step(x[1, 2], s, theta[1, 2], 0.01, 1, CA, J),
+        scalar = _rk4(tuple(x[1, 2]), s[0] + s[1], s[2] + s[3], s[4], 0.01,
+                      (lf, lr, m, Cx, Cy, CA_, None if math.isnan(J_) else J_))
+        np.testing.assert_allclose(scalar, four_wheel.step(x[1, 2], s, theta[1, 2], 0.01, 1),
                                    rtol=1e-14, atol=1e-14)

@@ -56,11 +56,22 @@ def test_from_any_fills_defaults_and_accepts_overrides():
         VehicleParams.from_any([1, 2, 3])
 
 
+def test_explicit_inertia_marks_the_derived_J():
+    from vehicle_env.params import explicit_inertia
+
+    assert math.isnan(explicit_inertia({"m": 1700.0, "lf": 1.5, "lr": 1.5, "J": 2.25 * 1700.0}))
+    assert explicit_inertia({"m": 1700.0, "lf": 1.5, "lr": 1.5, "J": 3000.0}) == 3000.0
+    rows = explicit_inertia({"m": np.array([1500.0, 1700.0]), "lf": 1.5, "lr": 1.5, "J": np.array([3375.0, 3000.0])})
+    assert math.isnan(rows[0]) and rows[1] == 3000.0
+    assert explicit_inertia({"m": 1700.0}) is None
+
+
 def test_theta_order_and_immutability():
     p = VehicleParams(lf=1.1, lr=1.9, m=1600, Cx=1e5, Cy=4e4)
-    np.testing.assert_array_equal(p.theta(), [1.1, 1.9, 1600, 1e5, 4e4])
-    assert PARAM_NAMES == ("lf", "lr", "m", "Cx", "Cy")
+    np.testing.assert_array_equal(p.theta(), [1.1, 1.9, 1600, 1e5, 4e4, 0.5, np.nan])   # derived J: NaN
+    assert PARAM_NAMES == ("lf", "lr", "m", "Cx", "Cy", "CA", "J")
     np.testing.assert_array_equal(p.theta(("m", "CA")), [1600, 0.5])
+    np.testing.assert_array_equal(p.replace(J=3000.0).theta(("m", "J")), [1600, 3000.0])
     with pytest.raises(AttributeError):
         p.m = 1.0  # frozen
     assert math.isfinite(p.inertia)

@@ -27,8 +27,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-#: Names of the parameters an estimator may estimate, in the model's theta order.
-PARAM_NAMES: tuple[str, ...] = ("lf", "lr", "m", "Cx", "Cy")
+#: Names of the parameters an estimator may estimate, in the four-wheel model's theta order (``J`` NaN in a
+#: theta vector means "derived from ``lf, lr, m``").
+PARAM_NAMES: tuple[str, ...] = ("lf", "lr", "m", "Cx", "Cy", "CA", "J")
 #: Every field of :class:`VehicleParams`.
 ALL_PARAM_NAMES: tuple[str, ...] = ("m", "lf", "lr", "Cx", "Cy", "CA", "J")
 UNITS: dict[str, str] = {
@@ -118,8 +119,9 @@ class VehicleParams:
         return d
 
     def theta(self, names: tuple[str, ...] | list[str] = PARAM_NAMES) -> np.ndarray:
-        """The parameters ``names`` as a float array (model theta order by default)."""
-        return np.array([getattr(self, n) for n in names], dtype=float)
+        """The parameters ``names`` as a float array (four-wheel theta order by default); a derived ``J`` is
+        NaN (the models derive it from ``lf, lr, m`` per row)."""
+        return np.array([np.nan if getattr(self, n) is None else getattr(self, n) for n in names], dtype=float)
 
 
 def param_columns(params: "VehicleParams | Mapping[str, Any] | None", num: int,
@@ -177,6 +179,19 @@ def param_columns(params: "VehicleParams | Mapping[str, Any] | None", num: int,
 def derived_inertia(lf, lr, m):
     """Yaw inertia approximation ``((lf + lr) / 2)**2 * m`` (works on arrays)."""
     return ((lf + lr) / 2.0) ** 2 * m
+
+
+def explicit_inertia(params: Mapping[str, Any]):
+    """``J`` of a parameter record whose ``J`` is resolved (an env's ``info["params"]``, a simulation's
+    ``params``: scalars or per-row arrays), with NaN where it equals the derived ``((lf + lr) / 2)**2 m``
+    (to 1e-12 relative): "derived" for the models and the estimators. ``None`` if ``J`` is absent."""
+    if params.get("J") is None:
+        return None
+    J = np.asarray(params["J"], dtype=float)
+    d = np.asarray(params.get("lf", DEFAULT_PARAMS.lf), float), np.asarray(params.get("lr", DEFAULT_PARAMS.lr), float)
+    Jd = derived_inertia(d[0], d[1], np.asarray(params.get("m", DEFAULT_PARAMS.m), float))
+    out = np.where(np.isclose(J, Jd, rtol=1e-12, atol=0.0), np.nan, J)
+    return float(out) if out.ndim == 0 else out
 
 
 DEFAULT_PARAMS = VehicleParams()

@@ -20,7 +20,7 @@ from estimators import metrics
 from estimators.base import DEFAULT_ESTIMATE
 from vehicle_env.defaults import INITIAL_STATE
 from vehicle_env.models import DEFAULT_DT
-from vehicle_env.params import DEFAULT_PARAMS, VehicleParams
+from vehicle_env.params import DEFAULT_PARAMS, VehicleParams, explicit_inertia
 
 from vehicle_env.models import ENV_IDS
 #: the paper's initial guesses (Table III set-up; kinematic: 30 % off)
@@ -145,7 +145,8 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     T, B = sim.u.shape[:2]
     names = tuple(DEFAULT_ESTIMATE[sim.model] if estimate_names is None else estimate_names)
     known = dict(sim.params if known is None else known)
-    known.pop("J", None)  # J is derived from the estimated m, lf, lr unless set explicitly
+    if "J" in known:      # a resolved J equal to the derived one is "derived": it follows the estimated m, lf, lr
+        known["J"] = explicit_inertia(known)
     est = estimators.make(estimator, model=sim.model, sensor=sim.sensor, dt=sim.dt, estimate=names,
                           known={k_: v for k_, v in known.items() if k_ not in names}, batch_size=B, **est_kwargs)
     # initial state belief (never the hidden truth): the first observation where the sensor measures the

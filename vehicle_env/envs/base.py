@@ -162,7 +162,7 @@ class VehicleEnv(gym.Env):
 
     @property
     def theta(self) -> np.ndarray:
-        """True parameters in the model's theta order ``(ntheta,)`` (a copy)."""
+        """True parameters in the model's theta order ``(ntheta,)`` (a copy; four-wheel ``J`` NaN when derived)."""
         return self.sim.theta[0].copy()
 
     @property

@@ -5,7 +5,7 @@ r"""Four-wheel planar vehicle (3 DOF) as a Gymnasium environment for state and p
 A road vehicle driven open loop by its tyre slips and steering angle, simulated
 with the four-wheel planar model of :mod:`vehicle_env.models.four_wheel`
 (paper eq. 6-10, linear tyres, air drag ``CA vx^2``) and RK4 integration. The
-physical parameters ``[lf, lr, m, Cx, Cy]`` (and ``CA``, ``J``) are *hidden*: the
+physical parameters ``[lf, lr, m, Cx, Cy, CA, J]`` are *hidden*: the
 agent (an estimator) sees only noisy sensor readings; the truth is in ``info``.
 This is an estimation environment: there is no task and the reward is always
 ``0.0`` (a later issue adds tasks).
@@ -172,11 +172,8 @@ class FourWheelSim(VehicleSim):
             raise ValueError(f"{what} channel 'vx' = {arr[0]!r} is below min_speed = {self.min_speed!r} m/s")
         return arr
 
-    def _consts(self) -> dict:
-        return {"CA": self.p["CA"], "J": self.p["J"]}
-
     def _advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        ode = four_wheel.frozen_ode(u, self.theta, self.p["CA"], self.p["J"])   # the model's own step ODE
+        ode = four_wheel.frozen_ode(u, self.theta)   # the model's own step ODE (CA, J per row in theta)
 
         def f(xe, u_, th):
             dv = ode(xe[..., :3])

@@ -47,7 +47,8 @@ class VehicleSim:
     Arrays (``N = num``): ``x (N, nxe)`` extended state (model state first,
     then any extra integrated quantities, e.g. the four-wheel pose);
     ``u (N, nu)`` last applied action; ``t (N,)``; ``steps (N,)``;
-    ``p[name] (N,)`` true parameters by name (``J`` resolved); ``theta (N, ntheta)``;
+    ``p[name] (N,)`` true parameters by name (``J`` resolved); ``theta (N, ntheta)`` the model's
+    parameter vectors (four-wheel: ``CA`` and ``J`` per row, ``J`` NaN where it is derived);
     ``measurement_noise (N, nz)`` and ``process_noise (N, nx)`` the standard deviations in use
     (read-only).
     """
@@ -73,9 +74,8 @@ class VehicleSim:
         self.param_ranges = validate_param_ranges(cfg.param_ranges)
         if "J" in self.param_ranges:
             self.J_derived = False
-        # the model object: dt, substeps and sensor; CA and J of row 0 (the rows' own constants are in self.p)
-        self.model = make_model(self.model_name, dt=cfg.dt, sensor=cfg.sensor, substeps=cfg.substeps,
-                                CA=float(self.p["CA"][0]), J=None if self.J_derived else float(self.p["J"][0]))
+        # the model object: dt, substeps and sensor (the rows' parameters, CA and J included, are in self.theta)
+        self.model = make_model(self.model_name, dt=cfg.dt, sensor=cfg.sensor, substeps=cfg.substeps)
         self.dt = self.model.dt
         self.substeps = self.model.substeps
         self.sensor = cfg.sensor
@@ -105,7 +105,8 @@ class VehicleSim:
         self.u = np.zeros((N, self.nu))
         self.t = np.zeros(N)
         self.steps = np.zeros(N, dtype=np.int64)
-        self.theta = np.stack([self.p[n] for n in self.param_names], axis=-1)
+        self.theta = np.stack([np.full(N, np.nan) if n == "J" and self.J_derived else self.p[n]
+                               for n in self.param_names], axis=-1)
         self.clipped = np.zeros((N, self.nu), dtype=bool)   # per channel: was the last action clipped there
         self.reason = np.full(N, "", dtype=object)
 
@@ -169,7 +170,7 @@ class VehicleSim:
         if self.J_derived:
             self.p["J"][idx] = derived_inertia(self.p["lf"][idx], self.p["lr"][idx], self.p["m"][idx])
         for j, name in enumerate(self.param_names):
-            self.theta[idx, j] = self.p[name][idx]
+            self.theta[idx, j] = np.nan if name == "J" and self.J_derived else self.p[name][idx]
         x0 = self.initial_state if initial_state is None else initial_state
         self.x[idx, :self.nx] = x0
         self.x[idx, self.nx:] = 0.0
@@ -248,13 +249,10 @@ class VehicleSim:
     def observe(self, streams: RowStreams) -> np.ndarray:
         """Noisy measurement ``(N, nz)`` of the current state (saturated to the sensor range); the noise
         comes from each row's normal stream, for the rows whose measurement noise is not all zero."""
-        z = self.model._mod.measure(self.x[:, :self.nx], self.u, self.theta, self.sensor, **self._consts())
+        z = self.model.measure(self.x[:, :self.nx], self.u, self.theta)
         if self._meas_rows.any():
             z = z + self.measurement_noise * streams.normal(self.nz, self._meas_rows)
         return np.clip(z, -self.obs_hi, self.obs_hi)
-
-    def _consts(self) -> dict:
-        return {}
 
     @property
     def pose(self) -> np.ndarray:

@@ -11,7 +11,10 @@ interface, so a filter is written once for both models::
 
 ``theta`` always holds the model's *full* parameter vector in
 ``model.param_names`` order (kinematic: ``lf, lr``; four-wheel:
-``lf, lr, m, Cx, Cy``); an estimator that estimates a subset fills the rest in.
+``lf, lr, m, Cx, Cy, CA, J``, a NaN ``J`` meaning "derived from ``lf, lr, m``");
+an estimator that estimates a subset fills the rest in. The air drag ``CA`` and
+the yaw inertia ``J`` are parameters, not model constants: a ``VehicleModel``
+holds only the time step, the substeps and the sensor.
 
 :data:`MODELS` is the one table of what each model's simulation defaults to:
 its time step, the default duration of a built-in input profile, the
@@ -67,7 +70,21 @@ def model_info(model: str) -> ModelInfo:
                      f"{list(ENV_IDS.values())})")
 
 
-@dataclass(frozen=True)
+_REMOVED = ("CA", "J")
+
+
+def _removed_constants(where: str, given) -> None:
+    bad = [n for n in _REMOVED if n in given]
+    if bad:
+        raise TypeError(f"{where}: {', '.join(bad)} {'is' if len(bad) == 1 else 'are'} no longer a model "
+                        f"constant; CA and J are parameters (theta[..., 5], theta[..., 6] of the four-wheel "
+                        f"model; NaN J = derived from lf, lr, m): put them in theta, or pass "
+                        f"known={{'CA': ..., 'J': ...}} to an estimator")
+    if given:
+        raise TypeError(f"{where}: unexpected keyword argument(s) {sorted(given)}")
+
+
+@dataclass(frozen=True, init=False)
 class VehicleModel:
     """A vehicle model bound to a time step, a number of RK4 substeps and a sensor."""
 
@@ -75,9 +92,15 @@ class VehicleModel:
     dt: float
     substeps: int = 1
     sensor: str = "full-state"
-    CA: float = 0.5
-    J: float | None = None
-    _mod: Any = field(default=None, repr=False, compare=False)
+    _mod: Any = field(default=None, init=False, repr=False, compare=False)
+
+    def __init__(self, name: str, dt: float, substeps: int = 1, sensor: str = "full-state", **removed) -> None:
+        _removed_constants("VehicleModel", removed)
+        object.__setattr__(self, "name", name)
+        object.__setattr__(self, "dt", dt)
+        object.__setattr__(self, "substeps", substeps)
+        object.__setattr__(self, "sensor", sensor)
+        self.__post_init__()
 
     def __post_init__(self) -> None:
         if self.name not in MODEL_NAMES:
@@ -92,10 +115,6 @@ class VehicleModel:
             raise ValueError(f"dt must be a positive finite number, got {self.dt!r}")
         if int(self.substeps) != self.substeps or self.substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
-        if not (np.isfinite(self.CA) and self.CA > 0):
-            raise ValueError(f"parameter 'CA' must be a positive finite number, got {self.CA!r}")
-        if self.J is not None and not (np.isfinite(self.J) and self.J > 0):
-            raise ValueError(f"parameter 'J' must be a positive finite number, got {self.J!r}")
 
     # --- names and sizes -------------------------------------------------
     @property
@@ -119,37 +138,36 @@ class VehicleModel:
     ntheta = property(lambda self: len(self.param_names))
     nz = property(lambda self: len(self.measurement_names))
 
-    def _consts(self) -> dict:
-        return {"CA": self.CA, "J": self.J} if self.name == "four-wheel" else {}
-
     # --- dynamics and measurement ---------------------------------------
     def ode(self, x, u, theta):
-        return self._mod.ode(x, u, theta, **self._consts())
+        return self._mod.ode(x, u, theta)
 
     def step(self, x, u, theta):
-        return self._mod.step(x, u, theta, self.dt, self.substeps, **self._consts())
+        return self._mod.step(x, u, theta, self.dt, self.substeps)
 
     def step_jac(self, x, u, theta):
-        return self._mod.step_jac(x, u, theta, self.dt, self.substeps, **self._consts())
+        return self._mod.step_jac(x, u, theta, self.dt, self.substeps)
 
     def measure(self, x, u, theta):
-        return self._mod.measure(x, u, theta, self.sensor, **self._consts())
+        return self._mod.measure(x, u, theta, self.sensor)
 
     def measure_jac(self, x, u, theta):
-        return self._mod.measure_jac(x, u, theta, self.sensor, **self._consts())
+        return self._mod.measure_jac(x, u, theta, self.sensor)
 
     def theta_from(self, params) -> np.ndarray:
-        """Full theta ``(ntheta,)`` from a :class:`~vehicle_env.params.VehicleParams` or mapping."""
+        """Full theta ``(ntheta,)`` from a :class:`~vehicle_env.params.VehicleParams` or mapping (NaN ``J``:
+        derived)."""
         from ..params import VehicleParams
 
         return VehicleParams.from_any(params).theta(self.param_names)
 
 
 def make_model(name: str, dt: float | None = None, sensor: str = "full-state", substeps: int = 1,
-               CA: float = 0.5, J: float | None = None) -> VehicleModel:
+               **removed) -> VehicleModel:
     """Build a :class:`VehicleModel`; ``dt`` defaults to the model's (:data:`MODELS`: 0.1 s kinematic, 0.01 s
-    four-wheel)."""
+    four-wheel). ``CA=`` / ``J=`` raise ``TypeError``: they are parameters now (in ``theta``)."""
+    _removed_constants("make_model", removed)
     if name not in MODELS:
         raise ValueError(f"unknown model {name!r}; valid models are {list(MODEL_NAMES)}")
     return VehicleModel(name=name, dt=MODELS[name].dt if dt is None else float(dt), substeps=substeps,
-                        sensor=sensor, CA=CA, J=J)
+                        sensor=sensor)
