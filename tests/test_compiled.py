@@ -27,6 +27,9 @@ def _states(model, n, rng):
         u = np.column_stack([rng.normal(0, 0.02, (n, 4)), rng.normal(0, 0.1, n)])
         th = np.column_stack([rng.uniform(1, 2, n), rng.uniform(1, 2, n), rng.uniform(1000, 2500, n),
                               rng.uniform(1e5, 2e5, n), rng.uniform(3e4, 8e4, n)])
+        if model.ntheta == 7:      # CA, J (NaN: derived) are parameters
+            J = np.where(np.arange(n) % 2 == 0, np.nan, rng.uniform(2000, 5000, n))
+            th = np.column_stack([th, rng.uniform(0.3, 0.7, n), J])
     else:
         x = np.column_stack([rng.normal(0, 10, n), rng.normal(0, 10, n), rng.normal(0, 1, n), rng.uniform(1, 20, n)])
         u = np.column_stack([rng.normal(0, 0.3, n), rng.normal(0, 1, n)])
@@ -35,7 +38,7 @@ def _states(model, n, rng):
 
 
 @pytest.mark.parametrize("name, kw", [("four-wheel", {}), ("four-wheel", {"sensor": "imu"}),
-                                      ("four-wheel", {"substeps": 3, "J": 2500.0}), ("kinematic", {}),
+                                      ("four-wheel", {"substeps": 3}), ("kinematic", {}),
                                       ("kinematic", {"substeps": 2})])
 def test_model_kernels_equal_the_numpy_models(name, kw):
     from estimators.compiled import model as K
