@@ -13,10 +13,6 @@ without the CLI::
 
 from __future__ import annotations
 
-import time
-from contextlib import contextmanager
-from typing import Iterator
-
 import numpy as np
 from scipy.stats import chi2
 
@@ -114,14 +110,3 @@ def chi2_interval(dof: int, n_samples: int, confidence: float = 0.95) -> tuple[f
     a = 1.0 - confidence
     lo, hi = chi2.ppf([a / 2, 1 - a / 2], n_samples * dof)
     return float(lo / n_samples), float(hi / n_samples)
-
-
-@contextmanager
-def wall_timer() -> Iterator[dict]:
-    """``with wall_timer() as w: ...`` then ``w["seconds"]`` holds the elapsed wall time."""
-    out = {"seconds": float("nan")}
-    start = time.perf_counter()
-    try:
-        yield out
-    finally:
-        out["seconds"] = time.perf_counter() - start

@@ -20,6 +20,8 @@ import argparse
 import sys
 import warnings
 
+from .common import UsageError, fail, writable_file
+
 MODELS = ("raw", "kinematic", "four-wheel")
 
 
@@ -45,8 +47,7 @@ def add_parser(sub) -> None:
 
 
 def _fail(msg: str) -> int:
-    print(f"vehicle-estimation profiles: error: {msg}", file=sys.stderr)
-    return 2
+    return fail("profiles", msg)
 
 
 def list_main(args) -> int:
@@ -60,8 +61,6 @@ def list_main(args) -> int:
 
 
 def record_main(args) -> int:
-    from pathlib import Path
-
     from vehicle_env.profiles import SCENARIOS, convert, record_scenario, save_profile
     from vehicle_env.profiles.highway import DEFAULT_FREQUENCY
 
@@ -70,9 +69,6 @@ def record_main(args) -> int:
         return _fail(f"unknown scenario {args.scenario!r}; valid scenarios are {', '.join(SCENARIOS)}")
     if args.model not in MODELS:
         return _fail(f"unknown --model {args.model!r}; valid models are {', '.join(MODELS)}")
-    out = Path(args.out)
-    if out.suffix.lower() not in (".csv", ".npz"):
-        return _fail(f"--out {args.out!r} must end in .csv or .npz")
     if args.duration is not None and not args.duration > 0:
         return _fail(f"--duration must be positive, got {args.duration!r}")
     freq = DEFAULT_FREQUENCY if args.frequency is None else args.frequency
@@ -80,8 +76,10 @@ def record_main(args) -> int:
         return _fail(f"--frequency must be a positive integer, got {freq!r}")
     if args.dt is not None and not args.dt > 0:
         return _fail(f"--dt must be positive, got {args.dt!r}")
-    if not out.parent.exists():
-        return _fail(f"--out {args.out!r}: directory {str(out.parent)!r} does not exist")
+    try:
+        out = writable_file(args.out, "--out", (".csv", ".npz"))
+    except UsageError as exc:
+        return _fail(str(exc))
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UserWarning)

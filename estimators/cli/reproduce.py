@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .common import UsageError, build_profile, fail, names_list, writable_dir
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("reproduce", help="reproduce the paper's Tables I-III and figures",
@@ -31,37 +33,33 @@ def add_parser(sub) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    import estimators
-    from estimators.experiments.reproduce import ESTIMATORS, reproduce
+    try:
+        kw = validate(args)
+    except UsageError as exc:
+        return fail("reproduce", exc)
+    from estimators.experiments.reproduce import reproduce
 
-    if args.seeds < 1:
-        print(f"vehicle-estimation reproduce: --seeds must be >= 1, got {args.seeds}", file=sys.stderr)
-        return 2
-    if args.jobs is not None and args.jobs < 1:
-        print(f"vehicle-estimation reproduce: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
-        return 2
-    names = ESTIMATORS
-    if args.estimators:
-        names = tuple(s.strip() for s in args.estimators.split(",") if s.strip())
-        bad = [n for n in names if n not in estimators.available()]
-        if bad or not names:
-            print(f"vehicle-estimation reproduce: unknown estimator {', '.join(bad) or '(none)'}; "
-                  f"available: {', '.join(estimators.available())}", file=sys.stderr)
-            return 2
-    from vehicle_env.profiles import make_profile
-
-    profiles = {}
-    for model, name in (("kinematic", args.kinematic_profile), ("four-wheel", args.four_wheel_profile)):
-        if name is None:
-            continue
-        try:
-            profiles[model] = make_profile(name, model)
-        except (ValueError, FileNotFoundError) as exc:
-            print(f"vehicle-estimation reproduce: --{model}-profile: {exc}", file=sys.stderr)
-            return 2
     progress = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
-    report = reproduce(out=args.out, seeds=args.seeds, estimators_=names, jobs=args.jobs,
-                       duration_scale=0.2 if args.quick else 1.0, roc=not args.no_roc, profiles=profiles,
-                       progress=progress)
+    report = reproduce(out=args.out, seeds=args.seeds, jobs=args.jobs, duration_scale=0.2 if args.quick else 1.0,
+                       roc=not args.no_roc, progress=progress, **kw)
     print(report["markdown"])
     return 0
+
+
+def validate(args) -> dict:
+    """Check every argument (and that ``--out`` can be written) before anything runs."""
+    import estimators
+    from estimators.experiments.reproduce import ESTIMATORS
+    from vehicle_env.profiles import make_profile
+
+    if args.seeds < 1:
+        raise UsageError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.jobs is not None and args.jobs < 1:
+        raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
+    names = names_list(args.estimators, "--estimators", estimators.available(), "estimator") or ESTIMATORS
+    writable_dir(args.out, "--out")
+    profiles = {}
+    for model, name in (("kinematic", args.kinematic_profile), ("four-wheel", args.four_wheel_profile)):
+        if name is not None:
+            profiles[model], _ = build_profile(lambda: make_profile(name, model), name, f"--{model}-profile")
+    return {"estimators_": names, "profiles": profiles}

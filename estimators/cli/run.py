@@ -8,8 +8,12 @@ Example::
 
 ``--model cascade`` runs the paper's method: a kinematic phase for ``lf, lr``,
 then a four-wheel phase for ``m, Cx, Cy`` with ``lf, lr`` fixed at the kinematic
-estimate. Invalid arguments exit with status 2 and a one-line message naming
-the offender; nothing is written then.
+estimate. A run whose episode ends early (e.g. the speed fell below the
+four-wheel model's ``min_speed``) is scored on the steps it lasted, and the
+summary says when and why it ended; inputs the environment had to clip are
+reported too. Invalid arguments exit with status 2 and a one-line message naming
+the offender; nothing is written then, and everything is checked before the run
+starts.
 """
 
 from __future__ import annotations
@@ -19,12 +23,12 @@ import json
 import math
 import sys
 import time
+from dataclasses import dataclass
+
+from .common import UsageError, build_profile, check_fits, fail, names_list, writable_file
 
 MODELS = ("kinematic", "four-wheel", "cascade")
-
-
-class UsageError(Exception):
-    """An invalid argument: exit status 2, one line on stderr."""
+SENSORS = ("full-state", "imu")
 
 
 def add_parser(sub) -> None:
@@ -41,8 +45,9 @@ def add_parser(sub) -> None:
     p.add_argument("--estimate", default=None, metavar="NAMES",
                    help="comma-separated parameters to estimate (default lf,lr kinematic; m,Cx,Cy four-wheel)")
     p.add_argument("--duration", type=float, default=None, help="seconds to simulate (default: the profile's)")
-    p.add_argument("--seed", type=int, default=0, help="environment seed (noise)")
-    p.add_argument("--sensor", default="full-state", help="four-wheel sensor: full-state or imu")
+    p.add_argument("--seed", type=int, default=0, help="seed of the noise and of the estimator (>= 0; default 0)")
+    p.add_argument("--sensor", default=None,
+                   help="four-wheel sensor: full-state (default) or imu; the kinematic model measures its state")
     p.add_argument("--plot", default=None, metavar="PNG", help="write a figure of the run")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     p.set_defaults(func=main)
@@ -74,10 +79,24 @@ def parse_assignments(text: str, option: str) -> dict[str, float]:
     return out
 
 
-def validate(args) -> dict:
+@dataclass(frozen=True)
+class Parsed:
+    """The validated arguments of one ``run``: parsed once here, passed on as objects."""
+
+    models: tuple            #: the phases' models (two for the cascade)
+    true: object             #: the simulated vehicle (a VehicleParams)
+    init: dict               #: initial guesses by name
+    estimate: dict           #: model -> estimated names
+    profiles: dict           #: model -> the profile the run uses
+    sensor: str
+    warnings: tuple          #: the profile builder's warnings, reported before the run
+
+
+def validate(args) -> Parsed:
     """Check every argument before anything runs; returns the parsed pieces."""
     import estimators
     from estimators.base import DEFAULT_ESTIMATE
+    from estimators.experiments.runs import recorded_bytes
     from vehicle_env.models import make_model
     from vehicle_env.params import VehicleParams
 
@@ -86,62 +105,87 @@ def validate(args) -> dict:
     names = estimators.available()
     if args.estimator not in names:
         raise UsageError(f"--estimator: unknown estimator {args.estimator!r}; available: {', '.join(names)}")
-    if args.sensor not in ("full-state", "imu"):
-        raise UsageError(f"--sensor: unknown sensor {args.sensor!r}; valid sensors are full-state, imu")
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
-    true = parse_assignments(args.true, "--true")
+    if args.sensor is not None and args.sensor not in SENSORS:
+        raise UsageError(f"--sensor: unknown sensor {args.sensor!r}; valid sensors are {', '.join(SENSORS)}")
+    if args.sensor not in (None, "full-state") and args.model == "kinematic":
+        raise UsageError(f"--sensor {args.sensor} applies to the four-wheel model only; the kinematic model "
+                         "measures its full state (x, y, psi, v)")
+    sensor = args.sensor or "full-state"
+    if args.seed < 0:
+        raise UsageError(f"--seed must be a non-negative integer, got {args.seed}")
+    models = ("kinematic", "four-wheel") if args.model == "cascade" else (args.model,)
+    if args.duration is not None:
+        if not (math.isfinite(args.duration) and args.duration > 0):
+            raise UsageError(f"--duration must be a positive number of seconds, got {args.duration:g}")
+        for m in models:
+            dt = make_model(m).dt
+            if args.duration < dt:
+                raise UsageError(f"--duration {args.duration:g} s is shorter than one time step of the {m} model "
+                                 f"({dt:g} s)")
+            steps = round(args.duration / dt)
+            check_fits(recorded_bytes(m, steps), "--duration", f"{args.duration:g}", f"a {steps:.3g}-step {m} run")
+    true_d = parse_assignments(args.true, "--true")
     init = parse_assignments(args.init, "--init")
     try:
-        VehicleParams.from_any(true)
+        true = VehicleParams.from_any(true_d)
     except ValueError as exc:
         raise UsageError(f"--true: {exc}") from None
-    models = ("kinematic", "four-wheel") if args.model == "cascade" else (args.model,)
-    all_est = set()
+    if args.model == "cascade" and args.estimate is not None:
+        raise UsageError("--estimate does not apply to --model cascade (it estimates lf,lr on the kinematic model, "
+                         "then m,Cx,Cy on the four-wheel model)")
     est_names = {}
     for m in models:
-        if args.estimate and args.model != "cascade":
-            est = tuple(s.strip() for s in args.estimate.split(",") if s.strip())
-        else:
-            est = DEFAULT_ESTIMATE[m]
         valid = make_model(m).param_names
-        bad = [n for n in est if n not in valid]
-        if bad or not est:
-            raise UsageError(f"--estimate: {','.join(bad) or '(empty)'} cannot be estimated with the {m} model; "
-                             f"choose from {', '.join(valid)}")
-        est_names[m] = est
-        all_est.update(est)
+        est = names_list(args.estimate, "--estimate", valid, "parameter") or DEFAULT_ESTIMATE[m]
+        est_names[m] = tuple(est)
+    all_est = {n for est in est_names.values() for n in est}
     extra = [n for n in init if n not in all_est]
     if extra:
         raise UsageError(f"--init: {', '.join(extra)} is not estimated (estimated: {', '.join(sorted(all_est))})")
+    if args.plot is not None:
+        if args.model == "cascade":
+            raise UsageError("--plot is not available with --model cascade (plot each phase with its own run)")
+        writable_file(args.plot, "--plot", (".png",))
+    profiles, notes = {}, []
+    for m in models:   # built once here, used by the run (a highway-env scenario may take seconds)
+        profiles[m], w = _profile(args, m, true, true_d)
+        notes += w
+        steps = round(float(profiles[m].duration if args.duration is None else args.duration) / make_model(m).dt)
+        check_fits(recorded_bytes(m, steps), "--profile", repr(args.profile), f"a {steps:.3g}-step {m} run")
+    return Parsed(models, true, init, est_names, profiles, sensor, tuple(notes))
+
+
+def _profile(args, model: str, true, true_given: dict):
     from vehicle_env.profiles import make_profile
 
-    profiles = {}
-    for m in models:   # built once here, used by the run (a highway-env scenario may take seconds)
+    def blame(exc):
+        """A profile that builds for the default vehicle but not for ``--true``: the vehicle is the offender."""
+        if not true_given:
+            return
         try:
-            profiles[m] = make_profile(args.profile, m, params=VehicleParams.from_any(true), duration=args.duration,
-                                       seed=args.seed)
-        except (ValueError, FileNotFoundError) as exc:
-            raise UsageError(f"--profile: {exc}") from None
-    if args.plot is not None and not args.plot.lower().endswith(".png"):
-        raise UsageError(f"--plot: expected a .png path, got {args.plot!r}")
-    return {"true": true, "init": init, "estimate": est_names, "profiles": profiles}
+            build_profile(lambda: make_profile(args.profile, model, duration=args.duration, seed=args.seed),
+                          args.profile)
+        except UsageError:
+            return
+        raise UsageError(f"--true {args.true}: the {args.profile!r} profile cannot drive this vehicle "
+                         f"({' '.join(str(exc).split()) or type(exc).__name__})")
+
+    return build_profile(lambda: make_profile(args.profile, model, params=true, duration=args.duration,
+                                              seed=args.seed), args.profile, blame=blame)
 
 
-def _single(args, parsed, model: str) -> tuple[dict, object, object]:
+def _single(args, parsed: Parsed, model: str) -> tuple[dict, object, object]:
     from estimators.experiments import runs
 
-    with_sensor = args.sensor if model == "four-wheel" else "full-state"
-    sim = runs.simulate(model, parsed["profiles"][model], parsed["true"], seeds=1, seed=args.seed,
-                        sensor=with_sensor, duration=args.duration)
-    init = {n: parsed["init"][n] for n in parsed["estimate"][model] if n in parsed["init"]} or None
-    trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed["estimate"][model], seed=args.seed)
+    sim = runs.simulate(model, parsed.profiles[model], parsed.true, seeds=1, seed=args.seed,
+                        sensor=parsed.sensor if model == "four-wheel" else "full-state", duration=args.duration)
+    init = {n: parsed.init[n] for n in parsed.estimate[model] if n in parsed.init} or None
+    trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed.estimate[model], seed=args.seed)
     summary = runs.summarize(sim, trace, init=init)
-    summary["steps"] = int(sim.t.shape[0])
     return summary, sim, trace
 
 
-def _cascade(args, parsed) -> dict:
+def _cascade(args, parsed: Parsed) -> dict:
     """Both phases of the paper's cascade on one run (B = 1); the JSON keys of a single run, for all five."""
     import numpy as np
 
@@ -149,27 +193,36 @@ def _cascade(args, parsed) -> dict:
     from estimators.cascade import run_cascade
     from vehicle_env.params import DEFAULT_PARAMS
 
-    res = run_cascade(true_params=parsed["true"], estimator=args.estimator,
-                      kinematic_profile=parsed["profiles"]["kinematic"],
-                      four_wheel_profile=parsed["profiles"]["four-wheel"], kinematic_duration=args.duration,
+    res = run_cascade(true_params=parsed.true, estimator=args.estimator,
+                      kinematic_profile=parsed.profiles["kinematic"],
+                      four_wheel_profile=parsed.profiles["four-wheel"], kinematic_duration=args.duration,
                       four_wheel_duration=args.duration, seed=args.seed, batch_size=1,
-                      init=parsed["init"] or None, sensor=args.sensor)
+                      init=parsed.init or None, sensor=parsed.sensor)
     names = ("lf", "lr", "m", "Cx", "Cy")
     conv = {}
     for phase in (res.kinematic, res.four_wheel):
         for i, n in enumerate(phase.param_names):
             ct = float(metrics.convergence_time(phase.t, phase.mean[:, 0, i], res.truth[n]))
             conv[n] = None if np.isnan(ct) else round(ct, 6)
+    ended = [p for p in (res.kinematic, res.four_wheel) if not bool(p.valid[0])]
+    # the cascade records whether each phase's episode lasted its whole profile, not the env's reason
+    reasons = [f"the {p.model} phase's episode ended before the end of its profile" for p in ended]
+    steps = int(len(res.kinematic.t) - 1 + len(res.four_wheel.t) - 1)
     return {
-        "steps": int(len(res.kinematic.t) - 1 + len(res.four_wheel.t) - 1),
+        "steps": steps,
+        "duration_s": round(float(res.kinematic.t[-1] + res.four_wheel.t[-1]), 9),
         "true": {n: res.truth[n] for n in names},
-        "initial": {n: float(parsed["init"].get(n, getattr(DEFAULT_PARAMS, n))) for n in names},
+        "initial": {n: float(parsed.init.get(n, getattr(DEFAULT_PARAMS, n))) for n in names},
         "final": {n: float(res.params[n][0]) for n in names},
         "final_std": {n: float(res.params_std[n][0]) for n in names},
         "error_pct": {n: float(100 * res.errors[n][0]) for n in names},
         "convergence_time_s": conv,
         "state_rmse": None,   # the cascade does not record the true states
         "diverged": bool(res.kinematic.estimate.health.diverged[0] or res.four_wheel.estimate.health.diverged[0]),
+        "terminated_early": bool(ended),
+        "termination_reason": "; ".join(reasons) if ended else None,
+        "clipped_steps": None,      # the cascade does not record the applied inputs
+        "clipped_channels": None,
     }
 
 
@@ -177,15 +230,18 @@ def main(args: argparse.Namespace) -> int:
     try:
         parsed = validate(args)
     except UsageError as exc:
-        print(f"vehicle-estimation run: {exc}", file=sys.stderr)
-        return 2
+        return fail("run", exc)
+    for w in parsed.warnings:
+        print(f"vehicle-estimation run: warning: {w}", file=sys.stderr)
     start = time.perf_counter()
+    planned = None
     if args.model == "cascade":
         summary = _cascade(args, parsed)
         sims = None
     else:
         summary, sim, trace = _single(args, parsed, args.model)
         sims = (sim, trace)
+        planned = int(sim.t.shape[0])
     out = {"model": args.model, "estimator": args.estimator, "profile": args.profile, "seed": args.seed}
     out.update(summary)
     out["wall_time_s"] = round(time.perf_counter() - start, 4)
@@ -196,18 +252,27 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(out))
     else:
-        print(format_summary(out))
+        print(format_summary(out, planned))
         if args.plot and sims is not None:
             print(f"figure written to {args.plot}")
     return 0
 
 
-def format_summary(out: dict) -> str:
+def format_summary(out: dict, planned_steps: int | None = None) -> str:
+    """The readable summary of a ``run`` (the JSON object ``out``)."""
     lines = [f"{out['estimator']} on the {out['model']} model, profile {out['profile']}, seed {out['seed']}: "
-             f"{out.get('steps', '?')} steps in {out['wall_time_s']:.2f} s"
-             + ("  [DIVERGED]" if out.get("diverged") else ""),
-             "", "| parameter | true | initial | final ± std | error | converged (±2 %) at |",
-             "|---|---|---|---|---|---|"]
+             f"{out['steps']} steps ({out['duration_s']:g} s simulated) in {out['wall_time_s']:.2f} s"
+             + ("  [DIVERGED]" if out.get("diverged") else "")]
+    if out.get("terminated_early"):
+        of = f" of {planned_steps}" if planned_steps else ""
+        lines.append(f"ENDED EARLY after {out['steps']}{of} steps ({out['duration_s']:g} s): "
+                     f"{out['termination_reason']}. The results below cover the steps it lasted.")
+    if out.get("clipped_steps"):
+        chans = ", ".join(f"{c} {n}" for c, n in out["clipped_channels"].items())
+        lines.append(f"inputs clipped to the action bounds on {out['clipped_steps']} of {out['steps']} steps "
+                     f"(steps per channel: {chans}); the vehicle received the clipped inputs")
+    lines += ["", "| parameter | true | initial | final ± std | error | converged (±2 %) at |",
+              "|---|---|---|---|---|---|"]
     for n, tv in out["true"].items():
         ct = out["convergence_time_s"].get(n)
         lines.append(f"| {n} | {tv:g} | {out['initial'][n]:g} | {out['final'][n]:.5g} ± {out['final_std'][n]:.2g} | "

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from estimators.experiments.plots import COLORS, UNITS, _plt
-from vehicle_env.params import DEFAULT_PARAMS
+from estimators.experiments.plots import COLORS, _plt
+from vehicle_env.params import DEFAULT_PARAMS, UNITS
 
 PARAM_FIGS = {"lf": ("fig4", "A"), "lr": ("fig5", "A"), "m": ("fig8", "C"), "Cx": ("fig9", "C"), "Cy": ("fig10", "C")}
 

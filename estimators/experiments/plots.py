@@ -7,7 +7,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-UNITS = {"m": "kg", "lf": "m", "lr": "m", "Cx": "N", "Cy": "N/rad"}
+from vehicle_env.params import UNITS
+
 COLORS = {"dekf": "tab:blue", "dukf": "tab:orange", "pf-ukf": "tab:green", "jekf": "tab:red", "jukf": "tab:purple"}
 
 

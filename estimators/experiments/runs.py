@@ -47,6 +47,15 @@ class Simulation:
     reason: tuple = ()
     z0: np.ndarray | None = None      #: (B, nz) observation returned by reset
     x_nominal: np.ndarray | None = None  #: (nx,) the nominal initial state (the profile's), known to the user
+    measurement_noise: np.ndarray | None = None  #: (nz,) or (B, nz) sensor noise std the env used
+    process_noise: np.ndarray | None = None      #: (nx,) or (B, nx) process noise std per step the env used
+    clipped: np.ndarray | None = None  #: (T, B, nu) bool: the env clipped this input channel at this step
+    steps: np.ndarray | None = None    #: (B,) steps each run lasted (T unless it terminated early)
+
+    def valid_steps(self) -> np.ndarray:
+        """``(B,)`` number of recorded steps of each run before it ended (``T`` for a run that did not end)."""
+        T, B = self.u.shape[:2]
+        return np.full(B, T) if self.steps is None else np.asarray(self.steps)
 
 
 @dataclass(frozen=True)
@@ -66,6 +75,17 @@ class Trace:
     repairs: np.ndarray      #: (B,)
     wall_time_s: float
     final: Any = field(default=None, repr=False)   #: the last Estimate
+
+
+def recorded_bytes(model: str, steps: int, runs: int = 1, k: int = 3) -> int:
+    """A generous estimate of the memory :func:`simulate` and :func:`estimate` need for ``runs`` runs of
+    ``steps`` steps with ``k`` estimated parameters (the profile's samples, the recorded data, the traces)."""
+    from vehicle_env.models import make_model
+
+    m = make_model(model)
+    per_run_step = 8 * (2 * m.nu + m.nz + 2 * m.nx + 4 * m.nx + 4 * k + 8)     # data, traces, scratch
+    per_step = 8 * (4 * m.nu + 16)                                              # the profile's arrays
+    return int(steps) * (per_step + int(runs) * per_run_step)
 
 
 def _profile(profile, model: str, params: VehicleParams, duration: float | None, seed: int):
@@ -95,7 +115,7 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     B = seeds if isinstance(seeds, int) else len(seeds)
     if B < 1:
         raise ValueError(f"need at least one run, got seeds={seeds!r}")
-    params = VehicleParams.from_any(true)
+    params = true if isinstance(true, VehicleParams) else VehicleParams.from_any(true)
     prof = _profile(profile, model, params, duration, seed)
     dur = prof.duration if duration is None else float(duration)
     kwargs = dict(params=params, **env_kwargs)
@@ -116,22 +136,34 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     u = np.empty((T, B, nu))
     z = np.empty((T, B, env.single_observation_space.shape[0]))
     x = np.empty((T, B, x0.shape[1]))
+    clipped = np.zeros((T, B, nu), dtype=bool)
+    steps = np.full(B, T)
     terminated = np.zeros(B, dtype=bool)
     reasons = [""] * B
+    plant = env.unwrapped
+    noise = {key: np.array(getattr(plant, key) if hasattr(plant, key) else getattr(plant.sim, key), float)
+             for key in ("measurement_noise", "process_noise")}     # what the env used, not what we asked
     for k in range(T):
-        ob, _, term, _, info = env.step(np.broadcast_to(actions[k], (B, nu)))
+        requested = np.broadcast_to(actions[k], (B, nu))
+        ob, _, term, _, info = env.step(requested)
         u[k], z[k], x[k] = info["applied_action"], ob, info["state"]
-        if terminated.any():  # after termination a run is over: keep its last state, observe nothing
-            u[k, terminated], z[k, terminated], x[k, terminated] = u[k - 1, terminated], np.nan, x[k - 1, terminated]
+        clipped[k] = info["applied_action"] != requested
         new = np.asarray(term, bool) & ~terminated
+        ended = terminated | new
+        if ended.any():  # a run is over at the step that ended it: keep its last valid state, observe nothing
+            last = x[k - 1, terminated] if k else x0[terminated]
+            u[k, terminated], x[k, terminated] = u[k - 1, terminated], last
+            z[k, ended], clipped[k, terminated] = np.nan, False
         for b in np.flatnonzero(new):
             reasons[b] = str(np.asarray(info.get("termination_reason", ["terminated"] * B))[b])
+            steps[b] = k
         terminated |= new
     env.close()
     pdict = {n: (float(v[0]) if np.all(v == v[0]) else v) for n, v in true_params.items()}
     x_nom = np.asarray(kwargs.get("initial_state", INITIAL_STATE[model]), dtype=float)
     return Simulation(model, sensor, dt, t, u, z, x, x0, pdict, tuple(range(B)), terminated, tuple(reasons),
-                      np.asarray(z0, float), x_nom)
+                      np.asarray(z0, float), x_nom, noise["measurement_noise"], noise["process_noise"], clipped,
+                      steps)
 
 
 def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = None,
@@ -178,25 +210,44 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
 
 def summarize(sim: Simulation, trace: Trace, init: Mapping | None = None, tol: float = metrics.CONVERGENCE_TOL,
               run: int = 0) -> dict:
-    """The JSON-able summary of run ``run`` of a batch (the ``vehicle-estimation run --json`` object)."""
+    """The JSON-able summary of run ``run`` of a batch (the ``vehicle-estimation run --json`` object).
+
+    A run that ended early (``sim.terminated``) is scored on the steps it lasted: its final estimate is the
+    one after its last valid observation, and the state errors and convergence time cover those steps only.
+    """
     names = trace.param_names
-    true = {n: float(np.broadcast_to(sim.params[n], (sim.u.shape[1],))[run]) for n in names}
-    initial = {n: float((init or {}).get(n, getattr(DEFAULT_PARAMS, n))) for n in names}
-    final = {n: float(trace.theta[-1, run, i]) for i, n in enumerate(names)}
-    final_std = {n: float(trace.theta_std[-1, run, i]) for i, n in enumerate(names)}
-    err = {n: float(metrics.error_pct(final[n], true[n])) for n in names}
+    B = sim.u.shape[1]
+    n = int(sim.valid_steps()[run])
+    last = max(n, 1) - 1                      # a run that ended at its first step keeps the first estimate
+    true = {n_: float(np.broadcast_to(sim.params[n_], (B,))[run]) for n_ in names}
+    initial = {n_: float((init or {}).get(n_, getattr(DEFAULT_PARAMS, n_))) for n_ in names}
+    final = {n_: float(trace.theta[last, run, i]) for i, n_ in enumerate(names)}
+    final_std = {n_: float(trace.theta_std[last, run, i]) for i, n_ in enumerate(names)}
+    err = {n_: float(metrics.error_pct(final[n_], true[n_])) for n_ in names}
     conv = {}
-    for i, n in enumerate(names):
-        ct = float(metrics.convergence_time(sim.t, trace.theta[:, run, i], true[n], tol))
-        conv[n] = None if np.isnan(ct) else round(ct, 6)
-    rmse = metrics.state_rmse(trace.x[:, run], sim.x[:, run])
+    for i, n_ in enumerate(names):
+        ct = float(metrics.convergence_time(sim.t[:last + 1], trace.theta[:last + 1, run, i], true[n_], tol))
+        conv[n_] = None if np.isnan(ct) else round(ct, 6)
+    rmse = metrics.state_rmse(trace.x[:last + 1, run], sim.x[:last + 1, run])
+    clipped = np.zeros((0, sim.u.shape[2]), bool) if sim.clipped is None else sim.clipped[:n, run]
+    inputs = _input_names(sim.model)
     return {
+        "steps": n, "duration_s": round(n * sim.dt, 9),
         "true": true, "initial": initial, "final": final, "final_std": final_std, "error_pct": err,
         "convergence_time_s": conv,
         "state_rmse": {s: float(v) for s, v in zip(_state_names(sim.model), rmse)},
         "diverged": bool(trace.diverged[run]),
         "terminated_early": bool(sim.terminated[run]),
+        "termination_reason": (sim.reason[run] or "terminated") if sim.terminated[run] else None,
+        "clipped_steps": int(clipped.any(axis=-1).sum()),
+        "clipped_channels": {inputs[j]: int(c) for j, c in enumerate(clipped.sum(axis=0)) if c},
     }
+
+
+def _input_names(model: str) -> tuple:
+    from vehicle_env.models import make_model
+
+    return make_model(model).input_names
 
 
 def _state_names(model: str) -> tuple:
