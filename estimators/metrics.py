@@ -9,6 +9,7 @@ without the CLI::
     metrics.convergence_time(t, trace, true, tol=0.02)  # first time after which |rel. error| <= tol
     metrics.nees(x_est, P, x_true)                      # (T, B)
     metrics.chi2_interval(dof, n_samples)               # bounds of an averaged NEES/NIS
+    metrics.coverage(errors, stds, [0.5, 0.9, 0.95])    # share of |error| inside the nominal intervals
 """
 
 from __future__ import annotations
@@ -110,3 +111,33 @@ def chi2_interval(dof: int, n_samples: int, confidence: float = 0.95) -> tuple[f
     a = 1.0 - confidence
     lo, hi = chi2.ppf([a / 2, 1 - a / 2], n_samples * dof)
     return float(lo / n_samples), float(hi / n_samples)
+
+
+def coverage(errors, stds, levels) -> np.ndarray:
+    """Empirical coverage of nominal Gaussian intervals: for each nominal level ``p`` the share of samples whose
+    ``|error|`` lies within ``z_p std``, ``z_p`` the two-sided standard-normal quantile (1.96 for 95 %).
+
+    Args:
+        errors: estimate minus truth, any shape (every entry one sample; NaN entries are left out).
+        stds: the reported standard deviations, same shape (non-negative).
+        levels: ``(L,)`` nominal levels in (0, 1), e.g. ``[0.5, 0.9, 0.95, 0.99]``.
+    Returns:
+        ``(L,)`` shares; a calibrated std gives about ``levels`` (NaN when there is no sample).
+    """
+    from scipy.stats import norm
+
+    e = np.asarray(errors, dtype=float)
+    s = np.asarray(stds, dtype=float)
+    if e.shape != s.shape:
+        raise ValueError(f"errors and stds must have the same shape, got {e.shape} and {s.shape}")
+    lv = np.asarray(levels, dtype=float).reshape(-1)
+    if not np.all((lv > 0) & (lv < 1)):
+        raise ValueError(f"levels must lie strictly between 0 and 1, got {levels!r}")
+    keep = np.isfinite(e) & np.isfinite(s)
+    if np.any(s[keep] < 0):
+        raise ValueError("stds must be non-negative")
+    e, s = np.abs(e[keep]), s[keep]
+    if e.size == 0:
+        return np.full(lv.shape, np.nan)
+    z = norm.ppf(0.5 + lv / 2)
+    return (e[None, :] <= z[:, None] * s[None, :]).mean(axis=1)

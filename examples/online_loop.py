@@ -14,10 +14,11 @@ import gymnasium as gym
 
 import estimators
 import vehicle_env  # noqa: F401  (registers the environments)
+from estimators.experiments.paper import PAPER_GUESS
 from estimators.wrapper import EstimatorSubscription
 from vehicle_env.profiles import make_profile
 
-GUESS = {"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}     # the paper's initial guess; the truth is 1700, 1.5e5, 5e4
+GUESS = PAPER_GUESS     # the paper's initial guess [1500, 1.8e5, 4e4]; the truth is 1700, 1.5e5, 5e4
 
 
 def main(argv=None):

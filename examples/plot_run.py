@@ -6,6 +6,7 @@
 import argparse
 
 from estimators.experiments import runs
+from estimators.experiments.paper import PAPER_GUESS
 from estimators.experiments.plots import plot_run
 
 
@@ -20,8 +21,8 @@ def main(argv=None):
     # a vehicle with the centre of gravity ahead of the middle, and the paper's initial guess
     sim = runs.simulate("four-wheel", "multisine", {"lf": 1.3, "lr": 1.7, "m": 1900.0}, seeds=1,
                         seed=args.seed, duration=args.duration)
-    trace = runs.estimate(sim, args.estimator, init={"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4})
-    summary = runs.summarize(sim, trace, init={"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4})
+    trace = runs.estimate(sim, args.estimator, init=PAPER_GUESS)
+    summary = runs.summarize(sim, trace, init=PAPER_GUESS)
     for name, err in summary["error_pct"].items():
         print(f"{name}: true {summary['true'][name]:g}, estimate {summary['final'][name]:.6g} ({err:+.2f} %)")
     path = plot_run(sim, trace, args.out, title=f"{args.estimator}: m, Cx, Cy of a 1900 kg car (lf 1.3, lr 1.7)")

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import estimators
+from estimators.experiments.paper import PAPER_GUESS
 from _sim import run, simulate
 
 ALL = ["dekf", "dukf", "pf-ukf", "jekf", "jukf"]
@@ -116,7 +117,7 @@ def test_one_absurd_observation_is_gated(name):
     out = []
     for z in (bad_z, miss_z):
         est = _make(name)
-        est.reset(x0=d.x[0, 0], theta0={"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}, seed=3)
+        est.reset(x0=d.x[0, 0], theta0=PAPER_GUESS, seed=3)
         for k in range(d.u.shape[0]):
             e = est.step(d.u[k, 0], z[k])
             assert np.all(np.abs(e.x) < 1e3)
@@ -150,7 +151,7 @@ def test_reset_of_some_rows_restarts_only_them(name):
     d = simulate("four-wheel", seeds=(0, 1), duration=1.0)
     T = d.u.shape[0]
     half = T // 2
-    prior = {"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}
+    prior = dict(PAPER_GUESS)
     both = _make(name, B=2)
     both.reset(x0=d.x[0], theta0=prior, seed=4)
     ref0 = _make(name, B=2)

@@ -9,6 +9,7 @@ from estimators.cascade import CascadeResult, run_cascade
 from estimators.base import Estimator
 from estimators.registry import register
 from estimators.dual_ukf import DualUKF
+from estimators.experiments.paper import PAPER_GUESS
 
 #: kinematic phase: 0.3 rad sine steering for 600 s (6000 steps). The lf/lr split is seen only through the
 #: side slip in 0.5 m-noise positions; the default 0.1 rad / 100 s sine-steer leaves a posterior std of
@@ -18,7 +19,7 @@ KIN = dict(kinematic_duration=600.0, profile_kwargs=({"amplitude": 0.3}, None))
 
 def _init(lf, lr):
     # lf, lr 30 % off; m, Cx, Cy at the paper's initial guess (12 %, 20 %, 20 % off)
-    return {"lf": 1.3 * lf, "lr": 0.7 * lr, "m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}
+    return {"lf": 1.3 * lf, "lr": 0.7 * lr, **PAPER_GUESS}
 
 
 @pytest.mark.parametrize("geometry", [{"lf": 1.5, "lr": 1.5}, {"lf": 1.2, "lr": 1.6}])

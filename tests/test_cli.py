@@ -10,6 +10,7 @@ import pytest
 import vehicle_env  # noqa: F401  (registers the envs)
 from estimators.cli import main
 from estimators.experiments import runs
+from estimators.experiments.paper import PAPER_GUESS
 
 RUN_KEYS = {"model", "estimator", "profile", "seed", "steps", "duration_s", "true", "initial", "final", "final_std",
             "error_pct", "convergence_time_s", "state_rmse", "diverged", "terminated_early", "termination_reason",
@@ -37,7 +38,7 @@ def test_run_json_equals_the_python_api(capsys):
                     "--true", "m=1800,lf=1.4", "--init", "m=1500,Cx=180000,Cy=40000", "--duration", "2", "--seed", "3")
     assert RUN_KEYS == set(out)
     sim = runs.simulate("four-wheel", "sine-steer", {"m": 1800.0, "lf": 1.4}, seeds=1, seed=3, duration=2.0)
-    trace = runs.estimate(sim, "dukf", init={"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}, seed=3)
+    trace = runs.estimate(sim, "dukf", init=PAPER_GUESS, seed=3)
     assert out["steps"] == 200                      # 2 s at the four-wheel model's dt of 0.01 s
     assert out["true"] == {"m": 1800.0, "Cx": 150000.0, "Cy": 50000.0}   # names not given: default vehicle
     assert out["initial"] == {"m": 1500.0, "Cx": 180000.0, "Cy": 40000.0}

@@ -32,6 +32,7 @@ import numpy as np
 import pytest
 
 from estimators.experiments import runs
+from estimators.experiments.paper import PAPER_GUESS
 from vehicle_env.profiles import make_profile
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -42,7 +43,7 @@ ROUNDABOUT = ("roundabout-v0", 1, None)
 STRAIGHT_HIGHWAY = ("highway-v0", 3, {"vehicles_count": 10})
 KIN_CASES = {"sym": ({"lf": 1.5, "lr": 1.5}, {"lf": 1.05, "lr": 1.95}),      # 30 % off
              "asym": ({"lf": 1.2, "lr": 1.6}, {"lf": 1.56, "lr": 1.12})}     # 30 % off, lf != lr
-FW_INIT = runs.PAPER_INIT["four-wheel"]            # m 1500, Cx 1.8e5, Cy 4e4 (paper)
+FW_INIT = PAPER_GUESS            # m 1500, Cx 1.8e5, Cy 4e4 (paper)
 PRIOR_REL_STD = 0.3                                # estimators' default relative prior std
 #: the prior is log-normal with var(log theta) = log(1 + 0.3^2); the reported (first-order) std is
 #: theta * sqrt(var(log theta)) = 0.2937 theta

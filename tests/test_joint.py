@@ -10,7 +10,7 @@ from vehicle_env.defaults import measurement_noise, process_noise
 
 from _sim import run, simulate
 
-PAPER_GUESS = {"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}
+from estimators.experiments.paper import PAPER_GUESS  # the paper's initial guess (section III.C)
 TRUE_FW = np.array([1700.0, 1.5e5, 5e4])
 CASES = [("four-wheel", "full-state"), ("four-wheel", "imu"), ("kinematic", "full-state")]
 

@@ -53,3 +53,32 @@ def test_nees_is_chi_square_distributed():
 def test_convergence_time_shape_mismatch():
     with pytest.raises(ValueError, match="time steps"):
         metrics.convergence_time(np.arange(3), np.zeros(4), 1.0)
+
+
+def test_coverage_against_a_hand_count():
+    errors = np.array([0.5, -1.5, 2.5, 0.1, -0.0])
+    stds = np.array([1.0, 1.0, 1.0, 1.0, 0.0])       # a zero std covers only a zero error
+    # z(68.27 %) = 1.0: |e| <= 1 for 0.5, 0.1, 0.0 -> 3/5; z(95 %) = 1.96: also 1.5 -> 4/5; z(99.9 %) = 3.29: all
+    np.testing.assert_allclose(metrics.coverage(errors, stds, [0.682689492, 0.95, 0.999]), [0.6, 0.8, 1.0])
+    # NaN samples are left out; no sample at all gives NaN
+    np.testing.assert_allclose(metrics.coverage([0.5, np.nan], [1.0, 1.0], [0.5]), [1.0])
+    assert np.isnan(metrics.coverage([np.nan], [1.0], [0.5])[0])
+    with pytest.raises(ValueError, match="levels"):
+        metrics.coverage([0.0], [1.0], [1.0])
+    with pytest.raises(ValueError, match="shape"):
+        metrics.coverage([0.0, 1.0], [1.0], [0.5])
+
+
+def test_coverage_of_a_calibrated_std_is_within_binomial_bounds():
+    from scipy.stats import binom
+
+    rng = np.random.default_rng(1)
+    n = 5000
+    stds = rng.uniform(0.1, 3.0, n)
+    errors = stds * rng.standard_normal(n)
+    levels = np.array([0.5, 0.9, 0.99])
+    cov = metrics.coverage(errors, stds, levels)
+    lo, hi = binom.ppf(0.0005, n, levels) / n, binom.ppf(0.9995, n, levels) / n
+    assert np.all((lo <= cov) & (cov <= hi))
+    # an std half the size is caught at every level
+    assert np.all(metrics.coverage(errors, stds / 2, levels) < lo)

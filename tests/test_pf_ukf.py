@@ -14,7 +14,7 @@ from estimators.pf_ukf import RESAMPLERS, LiuWestPFUKF, liu_west_shrinkage, resa
 
 from _pf_sim import simulate_four_wheel, simulate_kinematic
 
-PAPER_GUESS = {"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}
+from estimators.experiments.paper import PAPER_GUESS  # the paper's initial guess (section III.C)
 
 
 # ------------------------------------------------------------------ resampling vs filterpy

@@ -1,85 +1,183 @@
-"""The reproduction: the paper's settings read as documented, and a shortened run writing every table and figure."""
+"""The reproduction: the paper's numbers read as printed, tables equal to a hand computation from the raw
+estimates, the data within the kinematic model's validity, the noise flowing from the data to the filters."""
 
 import csv
+import warnings
 
 import numpy as np
 import pytest
 
+from estimators.experiments import jobs, paper, runs
 from estimators.experiments import reproduce as rep
 
 
 def test_paper_settings_reading():
-    est, reset = rep.paper_settings("four-wheel")
-    # the paper's R (process noise) is written as variances: R_s = diag([1.2^2, 1.2^2, 0.45^2])
+    est, reset = paper.filter_settings("four-wheel")
+    # the paper's R (process noise) is printed as variances: R_s = diag([1.2^2, 1.2^2, 0.45^2])
     assert est["process_noise"] == [1.2, 1.2, 0.45]
     # its Q (measurement noise): Q = diag([0.2^2, 0.2^2, 0.5^2])
     assert est["measurement_noise"] == [0.2, 0.2, 0.5]
     # R_p = diag([5^2, 575^2, 275^2]) becomes a relative (log-space) std per step around the initial guess
     np.testing.assert_allclose(est["param_noise"], [5 / 1500, 575 / 1.8e5, 275 / 4e4])
-    # Sigma_p = diag([200, 2e4, 1.5e4]) read as standard deviations, relative to the guess
+    # Sigma_p = diag([200, 2e4, 1.5e4]) read as standard deviations, relative to the guess [1500; 18e4; 4e4]
     np.testing.assert_allclose(reset["theta_std0"], [200 / 1500, 2e4 / 1.8e5, 1.5e4 / 4e4])
-    est_k, reset_k = rep.paper_settings("kinematic")
+    est_k, reset_k = paper.filter_settings("kinematic")
     assert est_k["measurement_noise"] == [1.0, 1.0, 1.5, 0.1]
     np.testing.assert_allclose(est_k["param_noise"], [1.25 / 1.05, 1.25 / 1.95])
     assert reset_k["x_std0"] == [1.0, 1.0, 0.2, 2.0]
+    # the published tables, as printed
+    assert paper.TABLE_I["Dual UKF"] == (1.4407, 1.5463)
+    assert paper.TABLE_II["PF+UKF"] == (0.0316, 0.1091, 0.0412)
+    assert paper.TABLE_III["Dual UKF"] == (1750.0, 150290.0, 48630.0)
+
+
+def test_the_simulation_records_its_noise_and_the_project_setting_is_told_it():
+    from vehicle_env.defaults import MEASUREMENT_NOISE, PROCESS_NOISE
+
+    sim = runs.simulate("kinematic", "sine-steer", None, seeds=2, duration=1.0, measurement_noise=0.1)
+    np.testing.assert_array_equal(sim.measurement_noise, [0.1] * 4)
+    np.testing.assert_array_equal(sim.process_noise, PROCESS_NOISE["kinematic"])
+    est_kw, reset_kw = jobs.settings("project", sim)
+    np.testing.assert_array_equal(est_kw["measurement_noise"], [0.1] * 4) and reset_kw == {}
+    sim = runs.simulate("four-wheel", "sine-steer", None, seeds=1, duration=0.1)
+    np.testing.assert_array_equal(sim.measurement_noise, MEASUREMENT_NOISE["four-wheel"]["full-state"])
+
+
+def test_lateral_acceleration_is_v_times_the_heading_rate():
+    """Against finite differences of the true heading of a noise-free drive (O(dt) agreement)."""
+    prof = rep.build_profile(rep.DATA["A"], 40.0)
+    sim = runs.simulate("kinematic", prof, None, seeds=1, duration=40.0, process_noise=0.0)
+    psi, v = sim.x[:, 0, 2], sim.x[:, 0, 3]
+    fd = v[1:] * np.diff(psi) / sim.dt
+    a = rep.lateral_acceleration(sim)[1:, 0]
+    assert np.max(np.abs(a - fd)) < 0.05 * np.max(np.abs(fd))
+    # the schedule: the steady v^2 sin(beta) / lr reaches the design value at the sine's peaks and never exceeds it
+    assert np.max(np.abs(fd)) == pytest.approx(rep.LATERAL_ACCEL_A, rel=0.03)
 
 
 @pytest.fixture(scope="module")
 def quick_report(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
     messages = []
-    report = rep.reproduce(out=out, seeds=2, estimators_=("dukf", "pf-ukf"), jobs=2, duration_scale=0.1,
-                           roc=True, progress=messages.append)
-    return out, report, messages
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report = rep.reproduce(out=out, seeds=3, estimators_=("dukf", "dekf", "jekf", "pf-ukf"), jobs=2,
+                               duration_scale=0.05, roc=True, progress=messages.append)
+    return out, report, messages, caught
 
 
-def test_reproduce_writes_tables_figures_and_progress(quick_report):
-    out, report, messages = quick_report
+def _csv(path):
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_reproduce_writes_tables_figures_progress_and_no_warning(quick_report):
+    out, report, messages, caught = quick_report
+    assert [str(w.message) for w in caught] == [] and report["warnings"] == []
     md = (out / "report.md").read_text()
-    for title in ("Table I", "Table II", "Table III", "Region of convergence", "Stability", "How the paper's"):
+    for title in ("Table I", "Table II", "Table III", "Region of convergence", "Calibration", "How this project reads",
+                  "peak lateral acceleration", "dekf equals jekf"):
         assert title in md
-    with open(out / "tables.csv") as fh:
-        rows = list(csv.DictReader(fh))
-    keyed = {(r["table"], r["setting"], r["estimator"], r["quantity"]): r for r in rows}
-    # the paper's published values stand beside ours
-    assert float(keyed[("III", "paper", "dukf", "m")]["paper"]) == 1750.0
-    assert float(keyed[("III", "tuned", "pf-ukf", "Cx")]["paper"]) == 137400.0
-    assert float(keyed[("I", "tuned", "dukf", "lr")]["paper"]) == 1.5463
-    assert float(keyed[("II", "tuned", "dukf", "vy")]["paper"]) == 0.0546
-    for r in rows:
-        assert np.isfinite(float(r["mean"]))
     pngs = sorted(p.name for p in out.glob("*.png"))
-    assert "region_of_convergence.png" in pngs and "fig8_m.png" in pngs and "fig6_param_variance.png" in pngs
-    assert len(pngs) == 16
+    assert {"region_of_convergence.png", "fig8_m.png", "fig6_param_variance.png", "calibration.png",
+            "stability.png"} <= set(pngs)
     for p in out.glob("*.png"):
         assert p.read_bytes()[:4] == b"\x89PNG"
     assert any("[" in m and "/" in m for m in messages)      # per-job progress lines
-    assert report["targets"]                                   # target lines are reported either way
 
 
-def test_reproduce_table_means_are_the_estimates(quick_report):
-    """The CSV's Table III mean is the mean over runs of the estimator's final estimate on the same data."""
-    out, _, _ = quick_report
-    from estimators.experiments import runs
-    from vehicle_env.profiles import make_profile
+def test_tables_equal_a_hand_computation_from_the_raw_estimates(quick_report):
+    out, report, _, _ = quick_report
+    raw = _csv(out / "final_estimates.csv")
+    rows = [r for r in _csv(out / "tables.csv") if r["table"] in ("I", "III")]
+    assert rows
+    for r in rows:
+        data = "A" if r["table"] == "I" else "C"
+        mine = [x for x in raw if (x["data"], x["setting"], x["estimator"], x["parameter"]) ==
+                (data, r["setting"], r["estimator"], r["quantity"])]
+        ok = [x for x in mine if x["diverged"] == "0"]
+        est = np.array([float(x["estimate"]) for x in ok])
+        true = np.array([float(x["true"]) for x in ok])
+        assert int(r["runs"]) == len(mine) == 3 and int(r["diverged"]) == len(mine) - len(ok)
+        if not ok:
+            assert r["value"] == ""
+            continue
+        assert float(r["value"]) == pytest.approx(sum(est) / len(est), rel=1e-12)
+        assert float(r["std"]) == pytest.approx(np.sqrt(np.sum((est - est.mean()) ** 2) / (len(est) - 1)), rel=1e-9)
+        assert float(r["median_abs_error_pct"]) == pytest.approx(np.median(np.abs(est / true - 1)) * 100, rel=1e-9)
+    # the paper's published values stand beside ours, by algorithm family
+    keyed = {(r["table"], r["setting"], r["estimator"], r["quantity"]): r for r in rows}
+    assert float(keyed[("III", "paper", "dukf", "m")]["paper"]) == 1750.0
+    assert float(keyed[("I", "project", "pf-ukf", "lr")]["paper"]) == 1.2431
+    assert keyed[("III", "project", "dekf", "m")]["paper"] == ""     # the paper gives no Dual EKF numbers there
 
-    name, pkw = rep.PROFILE["four-wheel"]
-    dur = rep.DURATION["four-wheel"] * 0.1
-    sim = runs.simulate("four-wheel", make_profile(name, "four-wheel", duration=dur, **pkw), None, seeds=2,
-                        duration=dur, **rep.ENV_KWARGS["four-wheel"])
-    trace = runs.estimate(sim, "dukf", init=runs.PAPER_INIT["four-wheel"], estimate_names=("m", "Cx", "Cy"))
-    with open(out / "tables.csv") as fh:
-        rows = {(r["table"], r["setting"], r["estimator"], r["quantity"]): r for r in csv.DictReader(fh)}
-    for i, n in enumerate(("m", "Cx", "Cy")):
-        assert float(rows[("III", "tuned", "dukf", n)]["mean"]) == pytest.approx(trace.theta[-1, :, i].mean(), rel=1e-9)
+
+def test_raw_estimates_are_the_estimators_on_the_same_data(quick_report):
+    """An independent re-run: simulate data set C again, run dukf with the project's settings."""
+    out, _, _, _ = quick_report
+    ds = rep.DATA["C"]
+    dur = ds.duration * 0.05
+    sim = runs.simulate(ds.model, rep.build_profile(ds, dur), None, seeds=3, duration=dur, **ds.env)
+    trace = runs.estimate(sim, "dukf", init=paper.PAPER_GUESS, estimate_names=("m", "Cx", "Cy"),
+                          measurement_noise=sim.measurement_noise)
+    raw = {(int(x["run"]), x["parameter"]): float(x["estimate"]) for x in _csv(out / "final_estimates.csv")
+           if (x["data"], x["setting"], x["estimator"]) == ("C", "project", "dukf")}
+    for b in range(3):
+        for i, n in enumerate(("m", "Cx", "Cy")):
+            assert raw[(b, n)] == pytest.approx(trace.theta[-1, b, i], rel=1e-12)
 
 
-def test_reproduce_cli_rejects_bad_arguments(capsys, tmp_path):
+def test_the_markdown_shows_the_rows_and_says_diverged_in_words(quick_report):
+    out, report, _, _ = quick_report
+    md = (out / "report.md").read_text()
+    for r in report["rows"]:
+        if r.table in ("I", "III", "II") and r.diverged < r.runs:
+            assert rep._num(r.value, r.std) in md
+    row = rep.Row("I", "A", "paper", "PF+UKF", "project", "pf-ukf", "lf", float("nan"), float("nan"), float("nan"),
+                  1.7785, 1.5, runs=10, diverged=10, unit="m")
+    table = "\n".join(rep._param_table([row, row._replace(quantity="lr", paper=1.2431)], "I", ("lf", "lr"), "T"))
+    assert "diverged (10/10 runs)" in table and "%" not in table.split("pf-ukf")[1].split("|")[4]
+
+
+def test_dekf_equals_jekf_to_rounding(quick_report):
+    _, report, _, _ = quick_report
+    eq = [r for r in report["rows"] if r.table == "equivalence"]
+    assert len(eq) == 4 and all(r.value < 1e-2 for r in eq)
+
+
+@pytest.mark.parametrize("seeds", [3, 4])
+def test_tiny_reproduce_runs_for_three_and_four_seeds(tmp_path, seeds):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report = rep.reproduce(out=tmp_path, seeds=seeds, estimators_=("pf-ukf", "dukf-paper"), jobs=1,
+                               duration_scale=0.03, roc=False, progress=lambda m: None)
+    assert [str(w.message) for w in caught] == [] and report["warnings"] == []
+    cells = [r for r in report["rows"] if r.table in ("I", "III")]
+    assert cells and all(r.runs == seeds for r in cells)
+    assert all(np.isfinite(r.value) or r.diverged == r.runs for r in cells)
+
+
+def test_experiment_a_is_within_the_kinematic_model(quick_report):
+    _, report, _, _ = quick_report
+    peak = {r.data: r.value for r in report["rows"] if r.table == "profiles" and r.quantity ==
+            "peak lateral acceleration"}
+    assert peak["A"] <= rep.LATERAL_ACCEL_LIMIT and peak["C"] <= rep.LATERAL_ACCEL_LIMIT
+
+
+def test_reproduce_cli_rejects_bad_arguments_before_running(capsys, tmp_path, monkeypatch):
     from estimators.cli import main
 
-    assert main(["reproduce", "--out", str(tmp_path / "r"), "--four-wheel-profile", "zigzag"]) == 2
-    assert "zigzag" in capsys.readouterr().err
-    assert main(["reproduce", "--out", str(tmp_path / "r"), "--estimators", "dukf,kalman9000"]) == 2
-    assert "kalman9000" in capsys.readouterr().err
-    assert main(["reproduce", "--out", str(tmp_path / "r"), "--seeds", "0"]) == 2
-    assert not (tmp_path / "r").exists()
+    monkeypatch.setattr(rep, "reproduce", lambda **k: pytest.fail("reproduce started before the checks"))
+    (tmp_path / "a_file").write_text("")
+    for argv, offender in ((["--four-wheel-profile", "zigzag"], "zigzag"),
+                           (["--estimators", "dukf,kalman9000"], "kalman9000"),
+                           (["--estimators", "dukf,dukf"], "--estimators"),
+                           (["--estimators", ""], "--estimators"),
+                           (["--seeds", "0"], "--seeds"),
+                           (["--jobs", "0"], "--jobs"),
+                           (["--out", str(tmp_path / "a_file" / "r")], "--out"),
+                           (["--out", str(tmp_path / "a_file")], "--out")):
+        assert main(["reproduce", "--out", str(tmp_path / "r"), *argv]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and offender in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]

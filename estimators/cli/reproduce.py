@@ -1,10 +1,14 @@
-"""``vehicle-estimation reproduce``: the paper's experiments, tables and figures in one command.
+"""``vehicle-estimation reproduce``: the paper's experiments, an honest comparison, tables and figures.
 
-Runs experiment A (kinematic model, lf and lr), B (four-wheel state errors) and
-C (four-wheel m, Cx, Cy) for every estimator over N seeds, with the paper's
-settings and with this project's defaults; prints Tables I-III in Markdown
-beside the paper's values, and writes them (report.md, tables.csv) with the
-figures (PNG) to --out.
+Simulates each data set once (A: kinematic, lf and lr; C: four-wheel, m, Cx, Cy and the states; B0: the
+four-wheel drive at the sensor noise the paper's filter assumes) over N seeds and runs every estimator on
+the same data with two settings, the paper's (as read, see report.md) and the project's (the estimator's
+defaults told the simulated sensor noise). The paper's own algorithms are the estimators dekf-paper and
+dukf-paper, so Tables I and III read as {paper, project algorithm} x {paper, project settings}. Also the
+region of convergence, calibration of the reported std, the peak lateral acceleration of every data set and
+the equality of dekf and jekf. Writes report.md, tables.csv (one row per table cell), final_estimates.csv
+(every run's final estimate) and PNG figures to --out, prints the report; progress on stderr. Invalid
+arguments exit with status 2 and one line naming the option before anything runs.
 """
 
 from __future__ import annotations
@@ -21,12 +25,14 @@ def add_parser(sub) -> None:
     p.add_argument("--out", default="results", help="output directory (default ./results)")
     p.add_argument("--seeds", type=int, default=10, help="number of seeds per experiment (default 10)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per core)")
-    p.add_argument("--estimators", default=None, help="comma-separated subset (default: all built-ins)")
+    p.add_argument("--estimators", default=None,
+                   help="comma-separated estimators (default: dekf-paper, dekf, dukf-paper, dukf, pf-ukf, jekf, jukf)")
     p.add_argument("--quick", action="store_true",
-                   help="shortened runs (a fifth of the duration) for a smoke test; numbers are not the paper's")
+                   help="shortened runs (a fifth of the duration) for a smoke test; the numbers are not comparable")
     p.add_argument("--no-roc", action="store_true", help="skip the region-of-convergence sweep")
     p.add_argument("--kinematic-profile", default=None, metavar="NAME",
-                   help="input profile of experiment A (default: sine-steer, 0.2 rad)")
+                   help="input profile of experiment A (default: sine-steer with the steering scheduled for a "
+                        "steady lateral acceleration of 3 m/s^2)")
     p.add_argument("--four-wheel-profile", default=None, metavar="NAME",
                    help="input profile of experiments B/C (default: multisine), e.g. highway:merge-v0")
     p.set_defaults(func=main)

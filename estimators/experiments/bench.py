@@ -28,8 +28,8 @@ from vehicle_env.models.tyre import slips_for_acceleration
 from vehicle_env.params import DEFAULT_PARAMS
 
 from .baseline import FilterpyDualUKF
+from .paper import PAPER_GUESS
 
-PAPER_GUESS = {"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}
 
 
 def synthetic_four_wheel_data(steps: int, batch: int, seed: int = 0):

@@ -9,7 +9,10 @@ import numpy as np
 
 from vehicle_env.params import UNITS
 
-COLORS = {"dekf": "tab:blue", "dukf": "tab:orange", "pf-ukf": "tab:green", "jekf": "tab:red", "jukf": "tab:purple"}
+COLORS = {"dekf": "tab:blue", "dukf": "tab:orange", "pf-ukf": "tab:green", "jekf": "tab:red", "jukf": "tab:purple",
+          "dekf-paper": "tab:blue", "dukf-paper": "tab:orange"}
+#: the paper's algorithms dashed in their project counterpart's colour; jekf dotted (it lies on dekf)
+LINESTYLES = {"dekf-paper": "--", "dukf-paper": "--", "jekf": ":"}
 
 
 def _plt():

@@ -23,8 +23,6 @@ from vehicle_env.models import DEFAULT_DT
 from vehicle_env.params import DEFAULT_PARAMS, VehicleParams
 
 ENV_IDS = {"kinematic": "KinematicBicycle-v0", "four-wheel": "FourWheelVehicle-v0"}
-#: the paper's initial guesses (Table III set-up; kinematic: 30 % off)
-PAPER_INIT = {"kinematic": {"lf": 1.05, "lr": 1.95}, "four-wheel": {"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}}
 
 
 @dataclass(frozen=True)
