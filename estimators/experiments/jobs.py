@@ -72,7 +72,7 @@ def _experiment(job: Job, sim: runs.Simulation) -> dict:
         "theta_final": trace.theta[-1], "theta_std_final": trace.theta_std[-1],
         "theta_trace": trace.theta[idx], "theta_std_trace": trace.theta_std[idx],
         "state_mae": metrics.state_mae(trace.x, sim.x), "state_abs_err_trace": np.abs(trace.x - sim.x)[idx],
-        "diverged": trace.diverged,
+        "diverged": trace.diverged, "why": divergence_words(trace),
     }
 
 
@@ -89,6 +89,14 @@ def _roc(job: Job, sim: runs.Simulation) -> dict:
     final = trace.theta[-1].reshape(G, S, -1)
     return {"offsets": ROC_OFFSETS, "success": metrics.region_of_convergence(ROC_OFFSETS, final, true),
             "runs": S, "diverged": trace.diverged.reshape(G, S)}
+
+
+def divergence_words(trace: runs.Trace) -> tuple[str, ...]:
+    """Per run, why the estimator flagged it as diverged (``""`` for a healthy run), from its health."""
+    from estimators.health import divergence_reasons
+
+    code = getattr(trace.final.health, "divergence", np.zeros(len(trace.diverged), int))
+    return tuple(", ".join(divergence_reasons(int(c))) for c in code)
 
 
 def select(sim: runs.Simulation, n: int) -> runs.Simulation:

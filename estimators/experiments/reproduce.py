@@ -96,7 +96,7 @@ class Row(NamedTuple):
     runs: int = 0
     diverged: int = 0
     unit: str = ""
-    note: str = ""
+    note: str = ""                #: the diverged runs' reasons (health), the calibration range, ...
 
 
 # ---------------------------------------------------------------------------------------------- data
@@ -217,6 +217,14 @@ def _stats(values: np.ndarray, ok: np.ndarray) -> tuple[float, float]:
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else float("nan")
 
 
+def _why(r: dict, ok: np.ndarray) -> str:
+    """Why the runs not ``ok`` diverged, counted: ``"inconsistent ... (7), non-finite numbers (3)"``."""
+    from collections import Counter
+
+    counts = Counter(w for b in np.flatnonzero(~ok) for w in (r["why"][b] or "flagged").split(", "))
+    return "; ".join(f"{w} ({n})" for w, n in counts.most_common())
+
+
 def _param_rows(table: str, r: dict, setting: str, est: str) -> list[Row]:
     fam, impl = paper.family(est)
     ok = ~np.asarray(r["diverged"], bool)
@@ -229,7 +237,7 @@ def _param_rows(table: str, r: dict, setting: str, est: str) -> list[Row]:
         rows.append(Row(table, r["job"].data, setting, fam, impl, est, n, value, std,
                         float(np.median(err)) if err.size else float("nan"),
                         float("nan") if published is None else published[i], float(true[0]), len(ok),
-                        int((~ok).sum()), _unit(n)))
+                        int((~ok).sum()), _unit(n), _why(r, ok)))
     return rows
 
 
@@ -273,7 +281,7 @@ def build_rows(results: dict, sims: dict, profs: dict, estimators_, settings) ->
                     value, std = _stats(r["state_mae"][:, i], ok)
                     rows.append(Row("II", key, setting, fam, impl, est, n, value, std,
                                     paper=float("nan") if published is None else published[i], runs=len(ok),
-                                    diverged=int((~ok).sum()), unit=_unit(n)))
+                                    diverged=int((~ok).sum()), unit=_unit(n), note=_why(r, ok)))
             rows += _calibration_rows(results, est, setting)
     for est in estimators_:
         r = results.get(Job("C", est, "project", roc=True))
@@ -333,7 +341,9 @@ def _cell(row: Row) -> str:
 
 def _div(rows: list[Row]) -> str:
     d, n = max(r.diverged for r in rows), rows[0].runs
-    return "none" if d == 0 else f"{d}/{n} runs" + (" (excluded)" if d < n else "")
+    if d == 0:
+        return "none"
+    return f"{d}/{n} runs" + (", excluded" if d < n else "") + f": {rows[0].note}"
 
 
 def _group(rows, *fields) -> dict:
