@@ -66,7 +66,7 @@ def test_coverage_against_a_hand_count():
     with pytest.raises(ValueError, match="levels"):
         metrics.coverage([0.0], [1.0], [1.0])
     with pytest.raises(ValueError, match="shape"):
-        metrics.coverage([0.0, 1.0], [1.0], [0.5])
+        metrics.coverage([0.0, 1.0], [1.0, 2.0, 3.0], [0.5])
 
 
 def test_coverage_of_a_calibrated_std_is_within_binomial_bounds():
