@@ -51,6 +51,24 @@ def test_registration_and_time_limit():
     vehicle_env.register_envs()                                  # idempotent
 
 
+def test_one_table_of_model_defaults():
+    """The README's numbers (kinematic 10 Hz, 1000 steps, 100 s profiles; four-wheel 100 Hz, 3000 steps,
+    60 s profiles) come from vehicle_env.MODELS, and every consumer reads them there."""
+    from vehicle_env.profiles import make_profile
+
+    expected = {"kinematic": ("KinematicBicycle-v0", 0.1, 100.0, 1000),
+                "four-wheel": ("FourWheelVehicle-v0", 0.01, 60.0, 3000)}
+    assert {m: (i.env_id, i.dt, i.duration, i.max_episode_steps) for m, i in vehicle_env.MODELS.items()} == expected
+    for model, (env_id, dt, duration, steps) in expected.items():
+        assert vehicle_env.ENV_IDS[model] == env_id and gym.spec(env_id).max_episode_steps == steps
+        assert make_model(model).dt == dt and gym.make(env_id).unwrapped.dt == dt
+        assert make_profile("constant", model, duration=None).duration == pytest.approx(duration)
+        assert vehicle_env.model_info(env_id) is vehicle_env.model_info(f"vehicle_env:{env_id}") \
+            is vehicle_env.MODELS[model]
+    with pytest.raises(ValueError, match="'bike'.*four-wheel"):
+        vehicle_env.model_info("bike")
+
+
 def test_internal_truncation_when_constructed_directly():
     env = KinematicBicycleEnv(max_episode_steps=3, **QUIET)
     env.reset(seed=0)
@@ -61,15 +79,15 @@ def test_internal_truncation_when_constructed_directly():
 def test_spaces_and_defaults():
     env = FourWheelVehicleEnv()
     np.testing.assert_array_equal(env.action_space.high, [0.2, 0.2, 0.2, 0.2, 1.0])
-    np.testing.assert_array_equal(env.sim.measurement_noise, [0.1, 0.1, 0.01])
-    np.testing.assert_array_equal(env.sim.process_noise, [5e-4, 5e-4, 1e-4])
+    np.testing.assert_array_equal(env.measurement_noise, [0.1, 0.1, 0.01])
+    np.testing.assert_array_equal(env.process_noise, [5e-4, 5e-4, 1e-4])
     np.testing.assert_array_equal(env.sim.initial_state, [20.0, 0.0, 0.0])
     assert env.dt == 0.01 and env.sim.min_speed == 1.0
-    np.testing.assert_array_equal(FourWheelVehicleEnv(sensor="imu").sim.measurement_noise, [0.1, 0.1, 0.01])
+    np.testing.assert_array_equal(FourWheelVehicleEnv(sensor="imu").measurement_noise, [0.1, 0.1, 0.01])
     kin = KinematicBicycleEnv()
     np.testing.assert_array_equal(kin.action_space.low, [-1.0, -8.0])
-    np.testing.assert_array_equal(kin.sim.measurement_noise, [0.5, 0.5, 0.01, 0.1])
-    np.testing.assert_array_equal(kin.sim.process_noise, [0.01, 0.01, 0.001, 0.01])
+    np.testing.assert_array_equal(kin.measurement_noise, [0.5, 0.5, 0.01, 0.1])
+    np.testing.assert_array_equal(kin.process_noise, [0.01, 0.01, 0.001, 0.01])
     np.testing.assert_array_equal(kin.sim.initial_state, [0.0, 0.0, 0.0, 10.0])
     assert kin.dt == 0.1
 
@@ -77,7 +95,8 @@ def test_spaces_and_defaults():
 def test_info_contents():
     env = FourWheelVehicleEnv(params={"m": 1500.0})
     obs, info = env.reset(seed=0)
-    assert set(info) == {"state", "pose", "params", "t", "action_clipped", "applied_action", "termination_reason"}
+    assert set(info) == {"state", "pose", "params", "t", "action_clipped", "action_clipped_channels", "applied_action",
+                         "termination_reason"}
     assert info["params"]["m"] == 1500.0 and info["params"]["J"] == pytest.approx(2.25 * 1500.0)
     assert set(info["params"]) == {"m", "lf", "lr", "Cx", "Cy", "CA", "J"}
     obs, reward, term, trunc, info = env.step(np.zeros(5))
@@ -261,15 +280,49 @@ def test_out_of_bounds_action_clipped_and_flagged():
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([0.5, -0.3, 0.0, 0.0, 1.2]))
     assert info["action_clipped"] is True
+    np.testing.assert_array_equal(info["action_clipped_channels"], [True, True, False, False, True])
     np.testing.assert_array_equal(info["applied_action"], [0.2, -0.2, 0.0, 0.0, 1.0])
     x = make_model("four-wheel").step([20.0, 0, 0], [0.2, -0.2, 0.0, 0.0, 1.0], VehicleParams().theta())
     np.testing.assert_array_equal(info["state"], x)
     _, _, _, _, info = env.step(np.array([0.05, 0.0, 0.0, 0.0, 0.1]))
-    assert info["action_clipped"] is False
+    assert info["action_clipped"] is False and not info["action_clipped_channels"].any()
     kin = KinematicBicycleEnv()
     kin.reset(seed=0)
     info = kin.step(np.array([0.0, -20.0]))[4]
     assert info["action_clipped"] and info["applied_action"][1] == -8.0
+    np.testing.assert_array_equal(info["action_clipped_channels"], [False, True])
+    # vector env: per row and channel, against the action box itself
+    envs = FourWheelVehicleVectorEnv(num_envs=3, **QUIET)
+    envs.reset(seed=0)
+    a = np.array([[0.0, 0.0, 0.0, 0.0, 0.0], [0.3, 0.0, 0.0, -0.25, 0.0], [0.0, 0.0, 0.0, 0.0, -3.0]])
+    info = envs.step(a)[4]
+    box = envs.single_action_space
+    np.testing.assert_array_equal(info["action_clipped_channels"], (a < box.low) | (a > box.high))
+    np.testing.assert_array_equal(info["action_clipped"], [False, True, True])
+
+
+def test_step_after_terminated_warns_like_gymnasium():
+    env = FourWheelVehicleEnv(initial_state=[1.5, 0.0, 0.0], **QUIET)
+    env.reset(seed=0)
+    brake = np.array([-0.1, -0.1, -0.1, -0.1, 0.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                  # no warning while the episode runs
+        while not env.step(brake)[2]:
+            pass
+    with pytest.warns(UserWarning, match="already returned terminated = True"):
+        env.step(brake)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                  # once per episode, like CartPole; a reset clears it
+        env.step(brake)
+        env.reset(seed=0)
+        env.step(brake)
+    # truncation alone does not warn (gymnasium's habit: stepping on after a time limit is the caller's call)
+    kin = KinematicBicycleEnv(max_episode_steps=1, **QUIET)
+    kin.reset(seed=0)
+    assert kin.step(np.zeros(2))[3]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        kin.step(np.zeros(2))
 
 
 @pytest.mark.parametrize("kwargs,match", [
@@ -372,8 +425,8 @@ def test_vector_env_equals_single_envs_without_noise(vcls, scls, nu):
     envs = vcls(num_envs=N, **QUIET)
     singles = [scls(**QUIET) for _ in range(N)]
     obs, _ = envs.reset(seed=0)
-    for s, o in zip(singles, obs):
-        np.testing.assert_array_equal(s.reset(seed=0)[0], o)
+    for i, (s, o) in enumerate(zip(singles, obs)):
+        np.testing.assert_array_equal(s.reset(seed=i)[0], o)
     for _ in range(50):
         a = rng.uniform(envs.single_action_space.low, envs.single_action_space.high, size=(N, nu)) * 0.3
         obs, rew, term, trunc, info = envs.step(a)
@@ -482,8 +535,9 @@ def test_vector_render():
 
 
 def test_native_vector_env_equals_gymnasium_sync_vector_env():
-    # the benchmark baseline (SyncVectorEnv of gym.make envs) simulates the same plant
-    kw = dict(QUIET, max_episode_steps=5)
+    # the benchmark baseline (SyncVectorEnv of gym.make envs, TimeLimit-truncated) simulates the same plant with
+    # the same noise (tests/test_env_streams.py has the thorough comparison)
+    kw = dict(max_episode_steps=5, param_ranges={"m": (1500, 1900)})
     native = gym.make_vec(FW, num_envs=2, vectorization_mode="vector_entry_point", **kw)
     sync = gym.make_vec(FW, num_envs=2, vectorization_mode="sync", **kw)
     a = np.array([[0.01, 0.01, 0.0, 0.0, 0.05], [-0.01, -0.01, 0.0, 0.0, -0.05]])

@@ -22,7 +22,7 @@ from vehicle_env.defaults import INITIAL_STATE
 from vehicle_env.models import DEFAULT_DT
 from vehicle_env.params import DEFAULT_PARAMS, VehicleParams
 
-ENV_IDS = {"kinematic": "KinematicBicycle-v0", "four-wheel": "FourWheelVehicle-v0"}
+from vehicle_env.models import ENV_IDS
 
 
 @dataclass(frozen=True)
@@ -139,14 +139,12 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     steps = np.full(B, T)
     terminated = np.zeros(B, dtype=bool)
     reasons = [""] * B
-    plant = env.unwrapped
-    noise = {key: np.array(getattr(plant, key) if hasattr(plant, key) else getattr(plant.sim, key), float)
-             for key in ("measurement_noise", "process_noise")}     # what the env used, not what we asked
+    noise = {key: _one_or_per_run(getattr(env.unwrapped, key))     # what the env used, not what we asked
+             for key in ("measurement_noise", "process_noise")}
     for k in range(T):
-        requested = np.broadcast_to(actions[k], (B, nu))
-        ob, _, term, _, info = env.step(requested)
+        ob, _, term, _, info = env.step(np.broadcast_to(actions[k], (B, nu)))
         u[k], z[k], x[k] = info["applied_action"], ob, info["state"]
-        clipped[k] = info["applied_action"] != requested
+        clipped[k] = info["action_clipped_channels"]
         new = np.asarray(term, bool) & ~terminated
         ended = terminated | new
         if ended.any():  # a run is over at the step that ended it: keep its last valid state, observe nothing
@@ -163,6 +161,12 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     return Simulation(model, sensor, dt, t, u, z, x, x0, pdict, tuple(range(B)), terminated, tuple(reasons),
                       np.asarray(z0, float), x_nom, noise["measurement_noise"], noise["process_noise"], clipped,
                       steps)
+
+
+def _one_or_per_run(rows) -> np.ndarray:
+    """``(B, n)`` per-run values as ``(n,)`` when every run has the same, else ``(B, n)``."""
+    a = np.array(rows, dtype=float)
+    return a[0].copy() if np.all(a == a[0]) else a
 
 
 def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = None,
