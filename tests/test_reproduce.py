@@ -181,3 +181,16 @@ def test_reproduce_cli_rejects_bad_arguments_before_running(capsys, tmp_path, mo
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and offender in err[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
+
+
+def test_reproduce_quick_from_the_command_line(tmp_path, capsys):
+    """``reproduce --quick`` end to end: exit 0, the report on stdout, 3 seeds per cell, every file written."""
+    from estimators.cli import main
+
+    assert main(["reproduce", "--quick", "--no-roc", "--estimators", "dukf", "--out", str(tmp_path / "r")]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("# Reproduction of the paper's experiments (3 seeds")
+    rows = _csv(tmp_path / "r" / "tables.csv")
+    assert {r["runs"] for r in rows if r["table"] in ("I", "II", "III")} == {"3"}
+    assert (tmp_path / "r" / "report.md").read_text().rstrip("\n") == out.rstrip("\n")
+    assert (tmp_path / "r" / "final_estimates.csv").exists() and (tmp_path / "r" / "calibration.png").exists()

@@ -23,12 +23,13 @@ def add_parser(sub) -> None:
     p = sub.add_parser("reproduce", help="reproduce the paper's Tables I-III and figures",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="results", help="output directory (default ./results)")
-    p.add_argument("--seeds", type=int, default=10, help="number of seeds per experiment (default 10)")
+    p.add_argument("--seeds", type=int, default=None, help="number of seeds per experiment (default 10; 3 with --quick)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per core)")
     p.add_argument("--estimators", default=None,
                    help="comma-separated estimators (default: dekf-paper, dekf, dukf-paper, dukf, pf-ukf, jekf, jukf)")
     p.add_argument("--quick", action="store_true",
-                   help="shortened runs (a fifth of the duration) for a smoke test; the numbers are not comparable")
+                   help="a smoke test: every run a fifth of its duration and 3 seeds (unless --seeds is given); "
+                        "the numbers are not comparable")
     p.add_argument("--no-roc", action="store_true", help="skip the region-of-convergence sweep")
     p.add_argument("--kinematic-profile", default=None, metavar="NAME",
                    help="input profile of experiment A (default: sine-steer with the steering scheduled for a "
@@ -46,7 +47,7 @@ def main(args: argparse.Namespace) -> int:
     from estimators.experiments.reproduce import reproduce
 
     progress = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
-    report = reproduce(out=args.out, seeds=args.seeds, jobs=args.jobs, duration_scale=0.2 if args.quick else 1.0,
+    report = reproduce(out=args.out, jobs=args.jobs, duration_scale=0.2 if args.quick else 1.0,
                        roc=not args.no_roc, progress=progress, **kw)
     print(report["markdown"])
     return 0
@@ -58,8 +59,9 @@ def validate(args) -> dict:
     from estimators.experiments.reproduce import ESTIMATORS
     from vehicle_env.profiles import make_profile
 
-    if args.seeds < 1:
-        raise UsageError(f"--seeds must be >= 1, got {args.seeds}")
+    seeds = (3 if args.quick else 10) if args.seeds is None else args.seeds
+    if seeds < 1:
+        raise UsageError(f"--seeds must be >= 1, got {seeds}")
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
     names = names_list(args.estimators, "--estimators", estimators.available(), "estimator") or ESTIMATORS
@@ -68,4 +70,4 @@ def validate(args) -> dict:
     for model, name in (("kinematic", args.kinematic_profile), ("four-wheel", args.four_wheel_profile)):
         if name is not None:
             profiles[model], _ = build_profile(lambda: make_profile(name, model), name, f"--{model}-profile")
-    return {"estimators_": names, "profiles": profiles}
+    return {"seeds": seeds, "estimators_": names, "profiles": profiles}
