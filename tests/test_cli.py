@@ -192,3 +192,17 @@ def test_particle_filter_runs_are_reproducible(capsys):
     first = _run_json(capsys, "--estimator", "pf-ukf", "--duration", "1", "--seed", "5")
     second = _run_json(capsys, "--estimator", "pf-ukf", "--duration", "1", "--seed", "5")
     assert first["final"] == second["final"]
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc/self"), reason="needs Linux /proc (uncreatable paths)")
+@pytest.mark.parametrize("argv", [
+    ["run", "--duration", "1", "--plot", "/proc/vehicle-estimation-test.png"],
+    ["reproduce", "--out", "/proc/vehicle-estimation-test"],
+    ["calibrate", "--out", "/proc/vehicle-estimation-test"],
+    ["profiles", "record", "roundabout-v0", "--out", "/proc/vehicle-estimation-test.npz"],
+])
+def test_an_output_that_cannot_be_created_is_refused_up_front(capsys, argv):
+    """/proc takes no new files even for root (whom os.access lets through): every command tries, then refuses."""
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and ("--plot" in err[0] or "--out" in err[0])

@@ -17,6 +17,8 @@ import json
 import os
 import sys
 
+from .common import UsageError, writable_dir
+
 MODELS = ("four-wheel", "kinematic")
 
 
@@ -66,10 +68,11 @@ def main(args: argparse.Namespace) -> int:
         return _fail(f"--duration must be in (0, 3600] seconds, got {args.duration}")
     if args.seed < 0:
         return _fail(f"--seed must be >= 0, got {args.seed}")
+    try:
+        writable_dir(args.out, "--out")     # tried, not guessed from permissions (root passes os.access)
+    except UsageError as exc:
+        return _fail(str(exc))
     out = os.path.abspath(args.out)
-    parent = out if os.path.isdir(out) else os.path.dirname(out)
-    if not os.path.isdir(parent) or not os.access(parent, os.W_OK):
-        return _fail(f"--out: {args.out!r} is not a writable directory (or its parent is not)")
     from estimators.experiments.calibration import calibrate, write_report
 
     progress = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
