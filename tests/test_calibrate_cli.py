@@ -18,7 +18,7 @@ from estimators.experiments.calibration import calibrate
     (["--runs", "1"], "--runs must be >= 2"),
     (["--duration", "0"], "--duration"),
     (["--seed", "-3"], "--seed"),
-    (["--out", "/nonexistent/dir/x"], "--out"),
+    (["--out", "/proc/x/calibration"], "--out"),
 ])
 def test_bad_arguments_exit_2_with_one_line(argv, match, capsys, tmp_path):
     assert main(["calibrate", "--quiet", *argv]) == 2
