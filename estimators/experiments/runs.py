@@ -10,7 +10,8 @@ both and scores the result with :mod:`estimators.metrics`.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -19,8 +20,11 @@ import estimators
 from estimators import metrics
 from estimators.base import DEFAULT_ESTIMATE
 from vehicle_env.defaults import INITIAL_STATE
+from vehicle_env.defaults import measurement_noise as default_meas
+from vehicle_env.defaults import process_noise as default_proc
 from vehicle_env.models import DEFAULT_DT
 from vehicle_env.params import DEFAULT_PARAMS, VehicleParams
+from vehicle_env.streams import row_seeds
 
 ENV_IDS = {"kinematic": "KinematicBicycle-v0", "four-wheel": "FourWheelVehicle-v0"}
 #: the paper's initial guesses (Table III set-up; kinematic: 30 % off)
@@ -66,6 +70,24 @@ class Trace:
     repairs: np.ndarray      #: (B,)
     wall_time_s: float
     final: Any = field(default=None, repr=False)   #: the last Estimate
+    dof: np.ndarray | None = None  #: (T, B) measurement channels used at each step (0: none observed / rejected)
+
+
+def select_runs(sim: Simulation, rows) -> Simulation:
+    """The runs ``rows`` (indices, repeats allowed) of ``sim`` as a new :class:`Simulation` (arrays copied)."""
+    idx = np.asarray(rows, dtype=np.int64).reshape(-1)
+    B = sim.u.shape[1]
+
+    def per_run(v):
+        return v[idx] if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == B else v
+
+    x_nom = sim.x_nominal
+    if x_nom is not None and x_nom.ndim == 2:
+        x_nom = x_nom[idx]
+    return replace(sim, u=sim.u[:, idx], z=sim.z[:, idx], x=sim.x[:, idx], x0=sim.x0[idx],
+                   params={n: per_run(v) for n, v in sim.params.items()}, seeds=tuple(sim.seeds[i] for i in idx),
+                   terminated=sim.terminated[idx], reason=tuple(sim.reason[i] for i in idx) if sim.reason else (),
+                   z0=None if sim.z0 is None else sim.z0[idx], x_nominal=x_nom)
 
 
 def _profile(profile, model: str, params: VehicleParams, duration: float | None, seed: int):
@@ -78,48 +100,84 @@ def _profile(profile, model: str, params: VehicleParams, duration: float | None,
 
 def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | None = None,
              seeds: int | Sequence[int] = 1, seed: int = 0, sensor: str = "full-state",
-             duration: float | None = None, **env_kwargs) -> Simulation:
+             duration: float | None = None, measurement_noise_scale=None, process_noise_scale=None,
+             **env_kwargs) -> Simulation:
     """Drive ``B`` vehicles with ``profile`` in one native vector env and record everything.
 
-    ``seeds`` is the number of runs ``B`` (or a sequence, whose length is used);
-    the vector env is reset with ``seed``, so the batch is reproducible as a
-    whole, and a batch of one equals the single environment ``reset(seed=seed)``.
+    Runs:
+        ``seeds`` is the number of runs ``B`` (the env is then reset with ``seed``: run ``i`` draws from the
+        stream seeded ``seed + i``) or a sequence of ``B`` seeds (run ``b`` uses ``seeds[b]``); either way run
+        ``b`` equals ``simulate(..., seeds=1, seed=<its seed>)`` whatever the batch it is part of.
+    Per-run settings (one vehicle, one noise level per run):
+        ``true``: a ``VehicleParams`` or a mapping whose values are scalars or ``(B,)`` arrays (missing names
+        take the default vehicle). ``measurement_noise_scale`` / ``process_noise_scale``: scalar or ``(B,)``,
+        multiply the plant's sensor / process noise (the env's default, or ``measurement_noise`` /
+        ``process_noise`` given in ``env_kwargs``) per run.
+    Profile:
+        a name (built with :func:`vehicle_env.profiles.make_profile` for each run's vehicle, with the run's
+        seed when ``seeds`` is a sequence and with ``seed`` otherwise; identical builds are made once), a
+        profile (callable ``profile(t)``) shared by all runs, or a sequence of ``B`` profiles.
+        ``duration`` defaults to the profile's (per-run profiles must then agree).
     ``env_kwargs`` go to the environment (``param_ranges``, noise levels, ...).
     """
-    import gymnasium as gym
-
-    import vehicle_env  # noqa: F401  (registers the envs)
-
     if model not in ENV_IDS:
         raise ValueError(f"unknown model {model!r}; valid models are {list(ENV_IDS)}")
-    B = seeds if isinstance(seeds, int) else len(seeds)
-    if B < 1:
-        raise ValueError(f"need at least one run, got seeds={seeds!r}")
-    params = VehicleParams.from_any(true)
-    prof = _profile(profile, model, params, duration, seed)
-    dur = prof.duration if duration is None else float(duration)
-    kwargs = dict(params=params, **env_kwargs)
-    if model == "four-wheel":
-        kwargs["sensor"] = sensor
-    if getattr(prof, "initial_state", None) is not None and "initial_state" not in kwargs:
-        kwargs["initial_state"] = prof.initial_state
+    if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
+        B = int(seeds)
+        if B < 1:
+            raise ValueError(f"need at least one run, got seeds={seeds!r}")
+        run_seeds = row_seeds(int(seed), B, "seed")
+        profile_seeds = [int(seed)] * B
+        reset_seed = int(seed)
+    else:
+        seeds = list(seeds)
+        if not seeds:
+            raise ValueError(f"need at least one run, got seeds={seeds!r}")
+        B = len(seeds)
+        run_seeds = profile_seeds = row_seeds(seeds, B, "seeds")
+        reset_seed = run_seeds[0] if B == 1 else run_seeds
+    vehicles, true_arg = _true_rows(true, B)
+    profs = _run_profiles(profile, model, vehicles, duration, profile_seeds)
+    if duration is None:
+        durs = {float(getattr(p, "duration")) for p in profs}
+        if len(durs) > 1:
+            raise ValueError(f"the runs' profiles have different durations {sorted(durs)}; give duration")
+        dur = durs.pop()
+    else:
+        dur = float(duration)
     dt = float(env_kwargs.get("dt") or DEFAULT_DT[model])
     T = int(round(dur / dt))
-    kwargs["max_episode_steps"] = T + 1
-    env = gym.make_vec(ENV_IDS[model], num_envs=B, vectorization_mode="vector_entry_point", **kwargs)
-    z0, info = env.reset(seed=int(seed))
-    x0 = np.array(info["state"], dtype=float)
-    true_params = {n: np.asarray(v, float) for n, v in info["params"].items()}
     t = np.arange(1, T + 1) * dt
-    actions = np.asarray(prof(t - dt), dtype=float)          # input held over [t_k, t_k + dt)
+    if all(p is profs[0] for p in profs):
+        actions = np.asarray(profs[0](t - dt), dtype=float)[:, None, :]       # input held over [t_k, t_k + dt)
+    else:
+        actions = np.stack([np.asarray(p(t - dt), dtype=float) for p in profs], axis=1)   # (T, B, nu)
+    x_init = [np.asarray(p.initial_state, float) for p in profs if getattr(p, "initial_state", None) is not None]
+    kwargs = dict(env_kwargs)
+    initial_rows = None
+    if "initial_state" not in kwargs and len(x_init) == B:
+        if all(np.array_equal(x, x_init[0]) for x in x_init):
+            kwargs["initial_state"] = x_init[0]
+        else:
+            initial_rows = np.stack(x_init)
+    for key, scale, default in (("measurement_noise", measurement_noise_scale, lambda: default_meas(model, sensor)),
+                                ("process_noise", process_noise_scale, lambda: default_proc(model))):
+        if scale is not None:
+            kwargs[key] = _scaled_noise(kwargs.get(key), scale, default, B, key)
+    if initial_rows is not None:
+        x_nom = initial_rows
+    else:
+        x_nom = np.asarray(kwargs.get("initial_state", INITIAL_STATE[model]), dtype=float)
+    z0, x0, info, record = _run_vector_env(model, B, true_arg, sensor, reset_seed, T, initial_rows, kwargs)
+    true_params = {n: np.asarray(v, float) for n, v in info["params"].items()}
     nu = actions.shape[-1]
     u = np.empty((T, B, nu))
-    z = np.empty((T, B, env.single_observation_space.shape[0]))
+    z = np.empty((T, B, z0.shape[1]))
     x = np.empty((T, B, x0.shape[1]))
     terminated = np.zeros(B, dtype=bool)
     reasons = [""] * B
     for k in range(T):
-        ob, _, term, _, info = env.step(np.broadcast_to(actions[k], (B, nu)))
+        ob, term, info = record(np.broadcast_to(actions[k], (B, nu)))
         u[k], z[k], x[k] = info["applied_action"], ob, info["state"]
         if terminated.any():  # after termination a run is over: keep its last state, observe nothing
             u[k, terminated], z[k, terminated], x[k, terminated] = u[k - 1, terminated], np.nan, x[k - 1, terminated]
@@ -127,11 +185,108 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
         for b in np.flatnonzero(new):
             reasons[b] = str(np.asarray(info.get("termination_reason", ["terminated"] * B))[b])
         terminated |= new
-    env.close()
+    record(None)
     pdict = {n: (float(v[0]) if np.all(v == v[0]) else v) for n, v in true_params.items()}
-    x_nom = np.asarray(kwargs.get("initial_state", INITIAL_STATE[model]), dtype=float)
-    return Simulation(model, sensor, dt, t, u, z, x, x0, pdict, tuple(range(B)), terminated, tuple(reasons),
+    return Simulation(model, sensor, dt, t, u, z, x, x0, pdict, tuple(run_seeds), terminated, tuple(reasons),
                       np.asarray(z0, float), x_nom)
+
+
+def _true_rows(true, B: int) -> tuple[list, Any]:
+    """Per-run :class:`VehicleParams` (``B`` of them, validated) and the ``params`` argument for the env
+    (a ``VehicleParams`` when all runs share the vehicle, else a mapping of scalars and ``(B,)`` arrays)."""
+    if true is None or isinstance(true, VehicleParams):
+        p = VehicleParams.from_any(true)
+        return [p] * B, p
+    if not isinstance(true, Mapping):
+        raise ValueError(f"true must be a VehicleParams, a mapping or None, got {type(true).__name__}")
+    cols = {}
+    for name, v in true.items():
+        arr = np.asarray(v, dtype=float) if v is not None else None
+        if arr is not None and arr.ndim == 1 and arr.shape[0] == B:
+            cols[name] = arr
+        elif arr is None or arr.ndim == 0:
+            cols[name] = None if arr is None else float(arr)
+        else:
+            raise ValueError(f"true[{name!r}] must be a scalar or one value per run ({B},), got shape {arr.shape}")
+    if all(not isinstance(v, np.ndarray) for v in cols.values()):
+        p = VehicleParams.from_any(cols)
+        return [p] * B, p
+    rows = []
+    for b in range(B):
+        try:
+            rows.append(VehicleParams.from_any({n: (v[b] if isinstance(v, np.ndarray) else v)
+                                                for n, v in cols.items()}))
+        except ValueError as exc:
+            raise ValueError(f"true, run {b}: {exc}") from None
+    if len(set(rows)) == 1:
+        return rows, rows[0]
+    arg = {n: v for n, v in cols.items() if v is not None}
+    return rows, arg
+
+
+def _run_profiles(profile, model: str, vehicles: list, duration, profile_seeds: list) -> list:
+    """One profile per run (the same object where the runs share it)."""
+    B = len(vehicles)
+    if isinstance(profile, (str, Path)):
+        built: dict = {}
+        out = []
+        for b in range(B):
+            key = (vehicles[b], profile_seeds[b])
+            if key not in built:
+                built[key] = _profile(str(profile), model, vehicles[b], duration, profile_seeds[b])
+            out.append(built[key])
+        return out
+    if callable(profile):
+        return [profile] * B
+    profs = list(profile)
+    if len(profs) != B or not all(callable(p) for p in profs):
+        raise ValueError(f"profile must be a name, a profile or a sequence of {B} profiles (one per run)")
+    return profs
+
+
+def _scaled_noise(given, scale, default, B: int, what: str) -> np.ndarray:
+    """Noise std per channel times a per-run scale: ``(n,)`` when every run has the same, else ``(B, n)``.
+
+    The base is ``given`` (scalar, ``(n,)`` or ``(B, n)``) or the env's default ``(n,)``."""
+    n = default().shape[0]
+    base = np.asarray(default() if given is None else given, dtype=float)
+    if base.ndim < 2:
+        base = np.broadcast_to(base, (n,))
+    s = np.asarray(scale, dtype=float)
+    if s.ndim == 0:
+        s = np.full(B, float(s))
+    if s.shape != (B,) or not np.all(np.isfinite(s)) or np.any(s < 0):
+        raise ValueError(f"{what}_scale must be a non-negative number or one per run ({B},), got {scale!r}")
+    out = s[:, None] * base if base.ndim == 1 else base * s[:, None]
+    return out[0].copy() if np.all(out == out[0]) else out
+
+
+def _run_vector_env(model: str, B: int, params, sensor: str, reset_seed, T: int, initial_rows, kwargs):
+    """The one place that talks to the native vector env (per-run params, seeds, noise, initial states).
+
+    Returns ``(z0, x0, info, record)``; ``record(actions)`` steps and returns ``(obs, terminated, info)``,
+    ``record(None)`` closes the env.
+    """
+    import gymnasium as gym
+
+    import vehicle_env  # noqa: F401  (registers the envs)
+
+    kw = dict(params=params, **kwargs)
+    if model == "four-wheel":
+        kw["sensor"] = sensor
+    kw["max_episode_steps"] = T + 1
+    env = gym.make_vec(ENV_IDS[model], num_envs=B, vectorization_mode="vector_entry_point", **kw)
+    options = None if initial_rows is None else {"initial_state": initial_rows}
+    z0, info = env.reset(seed=reset_seed, options=options)
+
+    def record(actions):
+        if actions is None:
+            env.close()
+            return None
+        ob, _, term, _, inf = env.step(actions)
+        return ob, term, inf
+
+    return np.asarray(z0, float), np.array(info["state"], dtype=float), info, record
 
 
 def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = None,
@@ -139,7 +294,11 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
              x0=None, reset_kwargs: Mapping | None = None, seed: int = 0, **est_kwargs) -> Trace:
     """Run ``estimator`` over the recorded data of ``sim``, all runs in lockstep.
 
-    ``seed`` seeds the estimator's own generator (particle filters), so a run is reproducible.
+    ``seed`` seeds the runs' random streams (particle filters), so a run is reproducible: an int ``s`` (run
+    ``i`` uses ``s + i``) or a sequence of ``B`` seeds (run ``b`` uses ``seed[b]``). Per-run settings take the
+    estimator API's per-run forms: ``init`` (the prior mean) ``{name: (B,) array}``, ``reset_kwargs``
+    (e.g. ``theta_std0``), ``known`` ``{name: (B,) array}`` (default: the simulated truth) and ``est_kwargs``
+    (e.g. ``measurement_noise`` ``(B, nz)``, the noise the estimator is told).
     """
     T, B = sim.u.shape[:2]
     names = tuple(DEFAULT_ESTIMATE[sim.model] if estimate_names is None else estimate_names)
@@ -163,17 +322,18 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     xs, xsd = np.empty((T, B, nx)), np.empty((T, B, nx))
     th, thsd = np.empty((T, B, k)), np.empty((T, B, k))
     nis, nees = np.empty((T, B)), np.empty((T, B))
+    dof = np.empty((T, B), dtype=np.int64)
     start = time.perf_counter()
     e = None
     for i in range(T):
         e = est.step(sim.u[i], sim.z[i])
         xs[i], xsd[i] = e.x, np.sqrt(np.diagonal(e.P, axis1=1, axis2=2))
         th[i], thsd[i] = e.theta, np.sqrt(np.diagonal(e.theta_cov, axis1=1, axis2=2))
-        nis[i] = e.health.nis
+        nis[i], dof[i] = e.health.nis, e.health.dof
         nees[i] = metrics.nees(e.x, e.P, sim.x[i])
     wall = time.perf_counter() - start
     return Trace(estimator, names, xs, xsd, th, thsd, nis, nees, e.health.diverged.copy(),
-                 e.health.switch_off_time.copy(), e.health.repairs.copy(), wall, e)
+                 e.health.switch_off_time.copy(), e.health.repairs.copy(), wall, e, dof)
 
 
 def summarize(sim: Simulation, trace: Trace, init: Mapping | None = None, tol: float = metrics.CONVERGENCE_TOL,
