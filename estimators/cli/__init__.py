@@ -13,7 +13,7 @@ import importlib
 import sys
 
 #: subcommand modules, in the order ``--help`` lists them
-SUBCOMMANDS = ("run", "reproduce", "bench", "profiles")
+SUBCOMMANDS = ("run", "reproduce", "sweep", "report", "bench", "profiles")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,140 @@
+"""One sweep from spec to Parquet dataset: plan, execute, store, with progress and resume."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import pyarrow.parquet as pq
+
+from .execute import EXECUTORS, execute
+from .plan import expand, plan_tasks
+from .spec import SweepSpec
+from .store import SWEEP_JSON, Store
+
+__all__ = ["run_sweep", "SweepOutcome", "SweepError", "package_version"]
+
+
+class SweepError(ValueError):
+    """A sweep that cannot start (existing output, a spec that differs on --resume, bad options)."""
+
+
+@dataclass(frozen=True)
+class SweepOutcome:
+    out: Path
+    total: int          #: rows of the whole sweep
+    skipped: int        #: rows already written (``resume``)
+    ran: int            #: rows run now
+    failed: int         #: rows with an error, over the whole dataset
+    wall_time_s: float
+    tasks: int
+
+
+def package_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("vehicle-estimation")
+    except Exception:  # noqa: BLE001 - not installed as a distribution (a bare checkout)
+        import vehicle_env
+
+        return vehicle_env.__version__
+
+
+def _normalised(d) -> dict:
+    return json.loads(json.dumps(d))
+
+
+def _first_difference(a: dict, b: dict) -> str:
+    for k in list(a) + [k for k in b if k not in a]:
+        if a.get(k) != b.get(k):
+            return k
+    return "?"
+
+
+def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str = "local",
+              ray_address: str | None = None, resume: bool = False, quiet: bool = False,
+              batch_size: int | None = None, stream=None) -> SweepOutcome:
+    """Run every run of ``spec`` not yet in ``out`` and write the dataset (see :mod:`estimators.sweep.store`).
+
+    Raises :class:`SweepError` before anything is written when ``out`` already holds a sweep and ``resume``
+    is false, or holds a different sweep. ``KeyboardInterrupt`` leaves the finished batches in place.
+    """
+    import os
+
+    from tqdm import tqdm
+
+    if executor not in EXECUTORS:
+        raise SweepError(f"--executor: unknown executor {executor!r}; valid executors are {', '.join(EXECUTORS)}")
+    if workers is not None and (isinstance(workers, bool) or int(workers) != workers or workers < 1):
+        raise SweepError(f"--workers must be a positive integer, got {workers!r}")
+    if batch_size is not None and (isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1):
+        raise SweepError(f"--batch-size must be a positive integer, got {batch_size!r}")
+    if ray_address is not None and executor != "ray":
+        raise SweepError("--ray-address is only used with --executor ray")
+    if executor == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise SweepError('--executor ray needs Ray: pip install "vehicle-estimation[ray]" '
+                             '(from a checkout: pip install ".[ray]")') from None
+    store = Store(out)
+    spec_dict = _normalised(spec.to_dict())
+    meta = store.read_meta()
+    if store.exists() and not resume:
+        raise SweepError(f"--out {str(out)!r} already holds a sweep; pass --resume to finish it, "
+                         "or choose another directory")
+    if resume and meta is not None and _normalised(meta.get("spec")) != spec_dict:
+        key = _first_difference(spec_dict, _normalised(meta.get("spec") or {}))
+        raise SweepError(f"--resume: the spec differs from the one in {str(Path(out) / SWEEP_JSON)!r} "
+                         f"(key {key!r}); resume with the same spec, or use another --out")
+    if resume and meta is None and store.batch_files():
+        raise SweepError(f"--resume: {str(out)!r} has batch files but no {SWEEP_JSON}; not a sweep directory")
+    all_ids = {r.run_id for runs in expand(spec).values() for r in runs}
+    if resume:
+        store.prepare_resume()
+    else:
+        store.prepare()
+    done = store.done_run_ids() & all_ids if resume else set()
+    total = spec.run_count
+    workers = workers or (os.cpu_count() or 1)
+    tasks = plan_tasks(spec, skip=done, batch_size=batch_size, workers=workers)
+    meta = {"name": spec.name, "spec": spec_dict, "version": package_version(), "run_count": total,
+            "created": (meta or {}).get("created") or datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "status": "running", "executor": executor, "workers": workers}
+    store.write_meta(meta)
+    start = time.perf_counter()
+    ran = 0
+    failed = count_failed(store) if done else 0
+    bar = tqdm(total=total, initial=len(done), unit="run", desc=spec.name, file=stream or sys.stderr,
+               disable=quiet, dynamic_ncols=True, smoothing=0.1)
+    status = "interrupted"
+    try:
+        for res in execute(tasks, executor=executor, workers=workers, ray_address=ray_address, quiet=quiet):
+            store.write_batch(res.task_id, res.rows, res.traces)
+            ran += res.n_runs
+            bar.update(res.n_runs)
+            if res.n_failed:
+                failed += res.n_failed
+                bar.set_postfix(failed=failed, refresh=False)
+        status = "complete"
+    finally:
+        bar.close()
+        meta.update(status=status, failed=failed, finished=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                    completed=len(store.done_run_ids()))
+        store.write_meta(meta)
+        if status == "complete":
+            store.cleanup()
+    return SweepOutcome(Path(out), total, len(done), ran, failed, time.perf_counter() - start, len(tasks))
+
+
+def count_failed(store: Store) -> int:
+    n = 0
+    for p in store.batch_files():
+        col = pq.read_table(p, columns=["error"]).column("error").to_pylist()
+        n += sum(1 for e in col if e)
+    return n

@@ -1,0 +1,144 @@
+"""Results on disk: one Parquet file per finished batch, written atomically; resume.
+
+Layout of a sweep directory ``DIR``::
+
+    DIR/sweep.json               the spec, the package version, the run count, the status
+    DIR/runs/batch-<id>.parquet  one row per (run, estimator): see :func:`row_schema`
+    DIR/traces/batch-<id>.parquet  decimated time series in long format (spec ``traces = true``)
+    DIR/.tmp/                    files being written (never read as results)
+
+A batch file is written to ``DIR/.tmp`` and then renamed into place
+(``os.replace``, atomic on one file system), traces first, then runs: a
+``runs`` file exists only complete, and it is the mark that its batch is done.
+Killed at any moment, the directory holds whole batches only; :meth:`Store.prepare_resume`
+removes what an interrupted sweep left half-done (temporary files, trace files
+whose runs file never appeared) and :meth:`Store.done_run_ids` says which runs
+to skip. ``pandas.read_parquet("DIR/runs")`` and ``pyarrow.dataset.dataset("DIR/runs")``
+read the dataset (files starting with ``.`` or ``_`` are ignored by both).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import uuid
+from pathlib import Path
+from typing import Sequence
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+__all__ = ["Store", "row_schema", "trace_schema", "SWEEP_JSON"]
+
+SWEEP_JSON = "sweep.json"
+
+
+def row_schema(model_params: Sequence[str], estimate: Sequence[str], axes: Sequence[str],
+               state_names: Sequence[str]) -> pa.Schema:
+    """The columns of ``DIR/runs`` (the same in every batch file, whatever the batch holds)."""
+    f64, s, b, i64 = pa.float64(), pa.string(), pa.bool_(), pa.int64()
+    fields = [("run_id", s), ("sweep", s), ("estimator", s), ("model", s), ("profile", s), ("vehicle", s),
+              ("seed", i64)]
+    fields += [(a, f64) for a in axes]
+    fields += [("sensor", s), ("duration_s", f64)]
+    fields += [(f"true_{p}", f64) for p in model_params]
+    for p in estimate:
+        fields += [(f"init_{p}", f64), (f"final_{p}", f64), (f"std_{p}", f64), (f"error_pct_{p}", f64)]
+    fields += [("nees", f64), ("nis_mean", f64), ("convergence_time_s", f64), ("diverged", b),
+               ("inconsistent", b), ("terminated_early", b), ("termination_reason", s), ("steps", i64)]
+    fields += [(f"state_rmse_{x}", f64) for x in state_names]
+    fields += [("wall_time_s", f64), ("batch", s), ("warnings", s), ("error", s)]
+    return pa.schema(fields)
+
+
+def trace_schema() -> pa.Schema:
+    """The columns of ``DIR/traces`` (long format: one row per run, time and variable)."""
+    return pa.schema([("run_id", pa.dictionary(pa.int32(), pa.string())),
+                      ("estimator", pa.dictionary(pa.int32(), pa.string())),
+                      ("t", pa.float64()),
+                      ("variable", pa.dictionary(pa.int32(), pa.string())),
+                      ("value", pa.float64())])
+
+
+class Store:
+    """The output directory of one sweep (see the module docstring)."""
+
+    def __init__(self, out) -> None:
+        self.out = Path(out)
+        self.runs_dir = self.out / "runs"
+        self.traces_dir = self.out / "traces"
+        self.tmp_dir = self.out / ".tmp"
+
+    # ---------------------------------------------------------------- state
+    def exists(self) -> bool:
+        """True when the directory already holds a sweep (its sweep.json or any batch file)."""
+        return (self.out / SWEEP_JSON).exists() or (self.runs_dir.is_dir() and any(self.runs_dir.iterdir()))
+
+    def read_meta(self) -> dict | None:
+        p = self.out / SWEEP_JSON
+        if not p.exists():
+            return None
+        with open(p, encoding="utf-8") as fh:
+            return json.load(fh)
+
+    def write_meta(self, meta: dict) -> None:
+        self._atomic(self.out / SWEEP_JSON, lambda tmp: tmp.write_text(json.dumps(meta, indent=2) + "\n",
+                                                                       encoding="utf-8"))
+
+    def batch_files(self) -> list[Path]:
+        if not self.runs_dir.is_dir():
+            return []
+        return sorted(p for p in self.runs_dir.glob("*.parquet") if not p.name.startswith((".", "_")))
+
+    def done_run_ids(self) -> set[str]:
+        """Run ids of every finished batch (reads only the ``run_id`` column)."""
+        done: set[str] = set()
+        for p in self.batch_files():
+            done.update(pq.read_table(p, columns=["run_id"]).column("run_id").to_pylist())
+        return done
+
+    def prepare(self) -> None:
+        """Create the directories (nothing else is written before the first batch finishes)."""
+        for d in (self.runs_dir, self.tmp_dir):
+            d.mkdir(parents=True, exist_ok=True)
+
+    def prepare_resume(self) -> None:
+        """Remove what an interrupted sweep left half-done: temporary files and orphan trace files."""
+        self.prepare()
+        for p in self.tmp_dir.iterdir():
+            p.unlink()
+        if self.traces_dir.is_dir():
+            done = {p.name for p in self.batch_files()}
+            for p in self.traces_dir.glob("*.parquet"):
+                if p.name not in done:
+                    p.unlink()
+
+    # ---------------------------------------------------------------- writing
+    def write_batch(self, batch_id: str, rows: pa.Table, traces: pa.Table | None = None) -> Path:
+        """Write one finished batch: its traces (if any), then its rows, each atomically."""
+        name = f"batch-{batch_id}.parquet"
+        if traces is not None:
+            self.traces_dir.mkdir(parents=True, exist_ok=True)
+            self._atomic(self.traces_dir / name, lambda tmp: pq.write_table(traces, tmp))
+        target = self.runs_dir / name
+        self._atomic(target, lambda tmp: pq.write_table(rows, tmp))
+        return target
+
+    def _atomic(self, target: Path, write) -> None:
+        self.tmp_dir.mkdir(parents=True, exist_ok=True)
+        tmp = self.tmp_dir / f"{target.name}.{uuid.uuid4().hex}.tmp"
+        try:
+            write(tmp)
+            with open(tmp, "rb+") as fh:      # on disk before the rename makes it visible
+                os.fsync(fh.fileno())
+            os.replace(tmp, target)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+
+    def cleanup(self) -> None:
+        """Remove the (empty) temporary directory at the end of a sweep."""
+        try:
+            self.tmp_dir.rmdir()
+        except OSError:
+            pass
