@@ -13,22 +13,25 @@ def add_parser(sub) -> None:
         "bench", help="measure speed against a filterpy baseline and SyncVectorEnv",
         description=__doc__ + "\n\n(a) one Dual UKF step at B=1 against two interlinked filterpy UKFs; "
         "(b) estimator-steps/s at B=1024 per estimator against that baseline; "
-        "(c) the native vector env against gymnasium.vector.SyncVectorEnv.",
+        "(c) the native vector env against gymnasium.vector.SyncVectorEnv; "
+        "(d) a sweep of 256 runs batched against the same runs one at a time, 2 workers against 1, Ray against "
+        "the local pool.",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object with the raw figures")
     p.add_argument("--batch", type=int, default=1024, help="batch size for (b) (default 1024)")
     p.add_argument("--quick", action="store_true", help="fewer steps (noisier figures)")
+    p.add_argument("--no-sweep", action="store_true", help="skip (d), the sweep benchmarks (about 3 minutes)")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
-    from estimators.experiments.bench import TARGETS, format_table, run_bench
+    from estimators.experiments.bench import format_table, missed_targets, run_bench
 
     if args.batch < 1:
         print(f"vehicle-estimation bench: --batch must be >= 1, got {args.batch}", file=sys.stderr)
         return 2
     progress = (lambda msg: print(msg, file=sys.stderr)) if args.json else print
-    res = run_bench(batch=args.batch, quick=args.quick, progress=progress)
+    res = run_bench(batch=args.batch, quick=args.quick, progress=progress, sweep=not args.no_sweep)
     res["python"] = platform.python_version()
     res["machine"] = platform.machine()
     if args.json:
@@ -36,6 +39,6 @@ def main(args: argparse.Namespace) -> int:
     else:
         print()
         print(format_table(res))
-        missed = [k for k, v in TARGETS.items() if res.get(k, 0) < v]
+        missed = missed_targets(res)
         print("\nall targets met" if not missed else f"\ntargets missed: {', '.join(missed)}")
     return 0

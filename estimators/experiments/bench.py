@@ -11,12 +11,20 @@ as ratios:
     estimator, divided by the baseline's steps per second (``dukf_batch_speedup``
     for the Dual UKF);
 (c) ``vector_env_speedup``: environment steps per second of the native vector env
-    against ``gymnasium.vector.SyncVectorEnv`` over the same number of single envs.
+    against ``gymnasium.vector.SyncVectorEnv`` over the same number of single envs;
+(d) sweeps (:func:`bench_sweep`, the sweep :data:`BENCH_SWEEP` of 256 runs):
+    ``sweep_batching_speedup`` -- the same 256 runs one at a time through the single-run path
+    (``vehicle-estimation run --json``, in this process) against the sweep with 1 worker;
+    ``sweep_workers_speedup`` -- 1 worker against 2 workers;
+    ``sweep_ray_overhead`` -- Ray (2 CPUs, instance already running, as on a cluster) against the local
+    pool of 2 workers, ``t_ray / t_local - 1``; ``sweep_ray_overhead_with_startup`` includes starting the
+    local Ray instance.
 """
 
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -126,15 +134,142 @@ def bench_vector_env(num_envs: int = 256, steps: int = 200, progress=print) -> d
             "vector_env_speedup": results["native"] / results["sync"], "vector_env_num_envs": num_envs}
 
 
-def run_bench(batch: int = 1024, quick: bool = False, progress=print) -> dict:
+#: the benchmark sweep: 16 drawn vehicles x 8 seeds x 2 prior offsets = 256 four-wheel runs of dukf
+BENCH_SWEEP = {
+    "name": "bench", "model": "four-wheel", "estimators": ["dukf"], "profiles": ["sine-steer"], "duration": 20.0,
+    "seeds": 8, "vehicle_ranges": {"count": 16, "m": [1200.0, 2200.0], "Cx": [1.0e5, 2.0e5],
+                                   "Cy": [3.0e4, 8.0e4]},
+    "vary": {"init_scale": [0.8, 1.2]},
+}
+
+
+def _single_run_argv(spec, run) -> list[str]:
+    """``vehicle-estimation run --json`` arguments of one sweep run (same settings and seed)."""
+    from vehicle_env.params import VehicleParams
+
+    true = dict(run.params)
+    vp = VehicleParams.from_any(true)
+    scale = run.axis_values.get("init_scale", 1.0)
+    init = ",".join(f"{n}={scale * getattr(vp, n)!r}" for n in spec.estimate)
+    return ["run", "--json", "--model", spec.model, "--estimator", run.estimator, "--profile", run.profile,
+            "--true", ",".join(f"{n}={v!r}" for n, v in true.items()), "--init", init,
+            "--duration", repr(spec.duration), "--seed", str(run.seed), "--sensor", spec.sensor]
+
+
+def _task_memory(task) -> tuple[float, float]:
+    """In a fresh worker process: ``(RSS after the imports, peak RSS after running the task)``, MB."""
+    import resource
+
+    from estimators.sweep.execute import run_task
+    from estimators.sweep.store import row_schema  # noqa: F401  (the worker's imports, before the baseline)
+
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    run_task(task)
+    return before, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = None, progress=print) -> dict:
+    """(d): the sweep :data:`BENCH_SWEEP` batched (1 and 2 workers, Ray) against its runs one at a time.
+
+    The single-run path is timed on ``singles`` of the 256 runs (every ``256 / singles``-th, default 32;
+    each run's cost does not depend on the others) and scaled to all of them.
+    """
+    import contextlib
+    import io
+    import tempfile
+
+    from estimators.cli import main as cli_main
+    from estimators.sweep import parse_spec, run_sweep
+    from estimators.sweep.plan import expand
+
+    data = dict(BENCH_SWEEP)
+    if quick:
+        data["duration"] = 5.0
+    spec = parse_spec(data)
+    all_runs = [r for g in expand(spec).values() for r in g]
+    n = len(all_runs)
+    k = singles or (8 if quick else 32)
+    out: dict = {"sweep_runs": n, "sweep_duration_s": spec.duration}
+    with tempfile.TemporaryDirectory() as tmp:
+        def timed(label, **kw):
+            progress(f"  (d) sweep of {n} runs ({spec.duration:g} s four-wheel dukf): {label}")
+            t0 = time.perf_counter()
+            res = run_sweep(spec, f"{tmp}/{label.replace(' ', '_')}", quiet=True, **kw)
+            wall = time.perf_counter() - t0
+            if res.failed:
+                raise RuntimeError(f"benchmark sweep {label}: {res.failed} runs failed")
+            import pandas as pd
+
+            if pd.read_parquet(res.out / "runs", columns=["warnings"])["warnings"].str.contains("redone alone").any():
+                raise RuntimeError(f"benchmark sweep {label}: batches failed and were redone run by run")
+            return wall
+
+        out["sweep_1_worker_s"] = timed("1 worker", workers=1)
+        out["sweep_2_workers_s"] = timed("2 workers", workers=2)
+        if ray:
+            try:
+                import ray as ray_mod
+            except ImportError:
+                ray_mod = None
+                progress("  (d) Ray is not installed: no sweep_ray_overhead")
+            if ray_mod is not None:
+                out["sweep_ray_cold_s"] = timed("ray, starting its instance", executor="ray", workers=2)
+                ray_mod.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+                try:
+                    out["sweep_ray_s"] = timed("ray, instance running", executor="ray", workers=2)
+                finally:
+                    ray_mod.shutdown()
+                out["sweep_ray_overhead"] = out["sweep_ray_s"] / out["sweep_2_workers_s"] - 1.0
+                out["sweep_ray_overhead_with_startup"] = out["sweep_ray_cold_s"] / out["sweep_2_workers_s"] - 1.0
+        files = list((Path(tmp) / "1_worker" / "runs").glob("*.parquet"))
+        out["sweep_bytes_per_row"] = sum(f.stat().st_size for f in files) / n
+        out["sweep_batch_files_1_worker"] = len(files)
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from estimators.sweep.plan import plan_tasks
+
+    task = plan_tasks(spec, batch_size=n, workers=1)[0]
+    progress(f"  (d) memory of one task of {task.size} runs in a fresh worker process")
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+        base, peak = pool.submit(_task_memory, task).result()
+    out.update(sweep_worker_base_rss_mb=base, sweep_task_peak_rss_mb=peak, sweep_task_runs=task.size)
+    picks = all_runs[:: max(1, n // k)][:k]
+    progress(f"  (d) the single-run path (vehicle-estimation run --json): {len(picks)} of the {n} runs")
+    t0 = time.perf_counter()
+    for r in picks:
+        with contextlib.redirect_stdout(io.StringIO()):
+            if cli_main(_single_run_argv(spec, r)) != 0:
+                raise RuntimeError(f"benchmark single run {r.run_id} failed")
+    per_run = (time.perf_counter() - t0) / len(picks)
+    out.update(sweep_single_run_s=per_run, sweep_single_runs_timed=len(picks),
+               sweep_singles_total_s=per_run * n,
+               sweep_batching_speedup=per_run * n / out["sweep_1_worker_s"],
+               sweep_workers_speedup=out["sweep_1_worker_s"] / out["sweep_2_workers_s"])
+    return out
+
+
+def run_bench(batch: int = 1024, quick: bool = False, progress=print, sweep: bool = True) -> dict:
     steps_a, steps_b, steps_c = (60, 10, 40) if quick else (300, 50, 200)
     res = bench_dual_step(steps_a, progress)
     res.update(bench_batch(batch, steps_b, baseline_step_s=res["filterpy_dual_ukf_step_s"], progress=progress))
     res.update(bench_vector_env(256, steps_c, progress))
+    if sweep:
+        res.update(bench_sweep(quick=quick, progress=progress))
     return res
 
 
-TARGETS = {"dukf_step_speedup": 5.0, "dukf_batch_speedup": 100.0, "vector_env_speedup": 50.0}
+TARGETS = {"dukf_step_speedup": 5.0, "dukf_batch_speedup": 100.0, "vector_env_speedup": 50.0,
+           "sweep_batching_speedup": 20.0, "sweep_workers_speedup": 1.6}
+#: targets that are upper bounds
+MAX_TARGETS = {"sweep_ray_overhead": 0.25}
+
+
+def missed_targets(res: dict) -> list[str]:
+    """The measured keys of ``res`` that miss their target."""
+    low = [k for k, v in TARGETS.items() if k in res and res[k] < v]
+    high = [k for k, v in MAX_TARGETS.items() if k in res and res[k] > v]
+    return low + high
 
 
 def format_table(res: dict) -> str:
@@ -152,4 +287,21 @@ def format_table(res: dict) -> str:
     lines.append(f"| (c) env-steps/s, {res['vector_env_num_envs']} vehicles | {res['vector_env_native_steps_per_s']:,.0f} "
                  f"(native) | {res['vector_env_sync_steps_per_s']:,.0f} (SyncVectorEnv) | "
                  f"{res['vector_env_speedup']:.0f}x | ≥ {TARGETS['vector_env_speedup']:.0f}x |")
+    if "sweep_batching_speedup" in res:
+        n = res["sweep_runs"]
+        lines.append(f"| (d) sweep of {n} runs, 1 worker | {res['sweep_1_worker_s']:.1f} s | "
+                     f"{res['sweep_singles_total_s']:.0f} s ({n} single runs; {res['sweep_single_run_s']:.2f} s "
+                     f"each, timed on {res['sweep_single_runs_timed']}) | {res['sweep_batching_speedup']:.0f}x | "
+                     f"≥ {TARGETS['sweep_batching_speedup']:.0f}x |")
+        lines.append(f"| (d) sweep: result row size, task memory | {res['sweep_bytes_per_row']:.0f} B/row (Parquet) | | "
+                     f"peak RSS {res['sweep_task_peak_rss_mb']:.0f} MB for {res['sweep_task_runs']} runs (worker "
+                     f"{res['sweep_worker_base_rss_mb']:.0f} MB before) | |")
+        lines.append(f"| (d) sweep, 2 workers | {res['sweep_2_workers_s']:.1f} s | {res['sweep_1_worker_s']:.1f} s "
+                     f"(1 worker) | {res['sweep_workers_speedup']:.2f}x | ≥ {TARGETS['sweep_workers_speedup']:.1f}x |")
+    if "sweep_ray_overhead" in res:
+        lines.append(f"| (d) sweep on Ray, 2 CPUs, instance running | {res['sweep_ray_s']:.1f} s | "
+                     f"{res['sweep_2_workers_s']:.1f} s (local pool, 2 workers) | "
+                     f"{100 * res['sweep_ray_overhead']:+.0f} % | ≤ +{100 * MAX_TARGETS['sweep_ray_overhead']:.0f} % |")
+        lines.append(f"| (d) sweep on Ray, starting its instance | {res['sweep_ray_cold_s']:.1f} s | "
+                     f"{res['sweep_2_workers_s']:.1f} s | {100 * res['sweep_ray_overhead_with_startup']:+.0f} % | |")
     return "\n".join(lines)

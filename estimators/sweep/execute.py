@@ -57,6 +57,13 @@ def _names(model: str, sensor: str):
     return m.param_names, m.state_names
 
 
+def _clean(message) -> str:
+    """The first line of a warning, without terminal colour codes."""
+    import re
+
+    return re.sub(r"\x1b\[[0-9;]*m", "", str(message)).strip().splitlines()[0] if str(message).strip() else ""
+
+
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
@@ -76,25 +83,54 @@ def _build_profile(task: Task, run: Run):
         warnings.simplefilter("always")
         prof = make_profile(task.profile_path, task.model, params=_vehicle_params(run), duration=task.duration,
                             seed=run.seed)
-    notes = [str(w.message).splitlines()[0] for w in caught]
+    notes = [_clean(w.message) for w in caught]
     reason = getattr(prof, "metadata", {}).get("truncated_reason")
     if reason and float(getattr(prof, "duration", math.inf)) < task.duration - 1e-9:
         notes.append(f"profile truncated at {prof.duration:g} s ({reason}); its last input is held")
     return prof, "; ".join(dict.fromkeys(notes))
 
 
-def _true_columns(vehicles: list) -> dict:
-    """Per-run true parameters for ``runs.simulate``: ``{name: (B,) array}`` (J only where some vehicle sets it)."""
-    from vehicle_env.params import ALL_PARAM_NAMES
+def _profiles(task: Task, runs: list[Run]) -> dict:
+    """Each distinct profile of the runs, built once: ``{(vehicle, seed or None): (profile, notes)}``.
 
-    cols = {}
-    for n in ALL_PARAM_NAMES:
-        if n == "J":
-            if any(v.J is not None for v in vehicles):
-                cols["J"] = np.array([v.inertia for v in vehicles])
-            continue
-        cols[n] = np.array([getattr(v, n) for v in vehicles], dtype=float)
-    return cols
+    A profile depends on the vehicle and, when it uses it, on the seed. highway-env scenarios do (one
+    recording per seed); for the others the first vehicle's profile is built with two of the task's seeds
+    and compared: identical inputs and initial state mean the seed is unused (``sine-steer``; ``multisine``
+    draws its phases from it) and each vehicle is built once. Either way every run gets exactly what
+    ``make_profile(..., seed=<its seed>)`` builds. Look a run up with :func:`_profile_key`.
+    """
+    from vehicle_env.profiles import HIGHWAY_PREFIX
+
+    r0 = runs[0]
+    first = _build_profile(task, r0)
+    other = next((r for r in runs if r.vehicle == r0.vehicle and r.seed != r0.seed), None)
+    seeded = task.profile_path.startswith(HIGHWAY_PREFIX)
+    built = {}
+    if other is not None and not seeded:
+        second = _build_profile(task, other)
+        a, b = first[0], second[0]
+        seeded = not (np.array_equal(np.asarray(a.u), np.asarray(b.u))
+                      and np.array_equal(np.asarray(a.initial_state), np.asarray(b.initial_state)))
+        if seeded:
+            built[(other.vehicle, other.seed)] = second
+    built[(r0.vehicle, r0.seed if seeded else None)] = first
+    for r in runs:
+        key = (r.vehicle, r.seed if seeded else None)
+        if key not in built:
+            built[key] = _build_profile(task, r)
+    built["seeded"] = seeded
+    return built
+
+
+def _profile_key(built: dict, r: Run) -> tuple:
+    return (r.vehicle, r.seed if built["seeded"] else None)
+
+
+def _true_columns(vehicles: list) -> dict:
+    """Per-run true parameters for ``runs.simulate``: ``{name: (B,) array}`` of ``m, lf, lr, Cx, Cy``."""
+    from vehicle_env.params import PARAM_NAMES
+
+    return {n: np.array([getattr(v, n) for v in vehicles], dtype=float) for n in PARAM_NAMES}
 
 
 def simulate_batch(task: Task, runs: list[Run]):
@@ -108,12 +144,8 @@ def simulate_batch(task: Task, runs: list[Run]):
     for r in runs:
         first.setdefault(r.sim_key(), r)
     uniq = [first[k] for k in keys]
-    built = {}
-    for r in uniq:   # a profile depends on the vehicle and the seed only
-        pk = (r.vehicle, r.seed)
-        if pk not in built:
-            built[pk] = _build_profile(task, r)
-    profiles = [built[(r.vehicle, r.seed)][0] for r in uniq]
+    built = _profiles(task, uniq)
+    profiles = [built[_profile_key(built, r)][0] for r in uniq]
     ax = [r.axis_values for r in uniq]
     mscale = [a.get("measurement_noise_scale", 1.0) for a in ax]
     pscale = [a.get("process_noise_scale", 1.0) for a in ax]
@@ -125,7 +157,7 @@ def simulate_batch(task: Task, runs: list[Run]):
     which = [index[r.sim_key()] for r in runs]
     if which != list(range(len(uniq))):
         sim = R.select_runs(sim, which)
-    notes = [built[(r.vehicle, r.seed)][1] for r in runs]
+    notes = [built[_profile_key(built, r)][1] for r in runs]
     return sim, notes
 
 
@@ -271,8 +303,7 @@ def _run(task: Task, runs: list[Run]):
         warnings.simplefilter("always")
         sim, notes = simulate_batch(task, runs)
         trace, init = _estimate_batch(task, runs, sim)
-    batch_warn = "; ".join(dict.fromkeys(f"{w.category.__name__}: {str(w.message).splitlines()[0]}"
-                                         for w in caught))
+    batch_warn = "; ".join(dict.fromkeys(f"{w.category.__name__}: {_clean(w.message)}" for w in caught))
     rows = _rows(task, runs, sim, trace, init, notes, batch_warn)
     traces = _trace_table(task, runs, sim, trace) if task.traces else None
     return rows, traces

@@ -42,10 +42,11 @@ KEYS: dict[str, tuple[str, str]] = {
     "sensor": ("string", '"full-state" (default) or "imu" (four-wheel only)'),
     "init": ("table", "a fixed prior mean per estimated parameter, as `run --init` (default: the "
                       "estimator's default prior, the default vehicle); not with vary.init_scale"),
-    "vehicles": ("array of tables", "named vehicles: name = \"...\" and any of m, lf, lr, Cx, Cy, CA, J; "
+    "vehicles": ("array of tables", "named vehicles: name = \"...\" and any of m, lf, lr, Cx, Cy; "
                                     "missing parameters take the default vehicle"),
-    "vehicle_ranges": ("table", "count = n vehicles drawn uniformly from name = [low, high] ranges, "
-                                "seed = s (default 0); vehicle i is the same whatever count"),
+    "vehicle_ranges": ("table", "count = n vehicles (named drawn-0000, ...) drawn uniformly from "
+                                "name = [low, high] ranges, seed = s (default 0); vehicle i is the same "
+                                "whatever count"),
     "vary": ("table", "axes, full factorial with everything above: " + ", ".join(
         ["init_scale", "measurement_noise_scale", "process_noise_scale", "prior_std"])),
     "estimator_options": ("table of tables", "[estimator_options.<name>] keyword arguments of that "
@@ -331,10 +332,14 @@ def _profiles(data, model: str, base: Path) -> tuple[tuple, tuple]:
 
 
 def _param_value(key: str, name: str, v) -> float:
-    from vehicle_env.params import ALL_PARAM_NAMES
+    from vehicle_env.params import ALL_PARAM_NAMES, PARAM_NAMES
 
-    if name not in ALL_PARAM_NAMES:
-        _fail(key, f"unknown parameter {name!r}; valid names are {', '.join(ALL_PARAM_NAMES)}", show=False)
+    if name in ALL_PARAM_NAMES and name not in PARAM_NAMES:
+        _fail(key, f"{name!r} cannot vary: the estimators take {name} as a model constant (CA 0.5 kg/m, J derived "
+                   f"from m, lf, lr), so a vehicle with another {name} would be estimated with the wrong model; "
+                   f"valid names are {', '.join(PARAM_NAMES)}", show=False)
+    if name not in PARAM_NAMES:
+        _fail(key, f"unknown parameter {name!r}; valid names are {', '.join(PARAM_NAMES)}", show=False)
     if not _is_number(v) or v <= 0:
         _fail(f"{key}.{name}", "must be a positive number", v)
     return float(v)
@@ -396,9 +401,7 @@ def _drawn_vehicles(ranges) -> list:
     for n, r in ranges.items():
         if n in ("count", "seed"):
             continue
-        if n not in ALL_PARAM_NAMES:
-            _fail(key, f"unknown parameter {n!r}; valid names are count, seed, {', '.join(ALL_PARAM_NAMES)}",
-                  show=False)
+        _param_value(key, n, 1.0)     # the name check of the vehicles
         if (not isinstance(r, list) or len(r) != 2 or not all(_is_number(x) for x in r)
                 or not 0 < r[0] <= r[1]):
             _fail(f"{key}.{n}", "must be [low, high] with 0 < low <= high", r)
