@@ -64,6 +64,7 @@ def _positive_int(text, option: str):
 
 def main(args: argparse.Namespace) -> int:
     from estimators.sweep import SpecError, SweepError, load_spec, run_sweep
+    from estimators.sweep.execute import WorkerDied
 
     try:
         workers = _positive_int(args.workers, "--workers")
@@ -80,6 +81,10 @@ def main(args: argparse.Namespace) -> int:
                             batch_size=batch_size)
     except SweepError as exc:
         return _fail(str(exc))
+    except WorkerDied as exc:
+        print(f"vehicle-estimation sweep: {exc}; the finished batches are in {args.out}/runs; rerun with "
+              "--resume to finish", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"vehicle-estimation sweep: interrupted; the finished batches are in {args.out}/runs; "
               "rerun with --resume to finish", file=sys.stderr)

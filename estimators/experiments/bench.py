@@ -156,16 +156,29 @@ def _single_run_argv(spec, run) -> list[str]:
             "--duration", repr(spec.duration), "--seed", str(run.seed), "--sensor", spec.sensor]
 
 
+def _proc_status_mb(field: str) -> float:
+    """``VmRSS`` / ``VmHWM`` of this process from ``/proc/self/status`` in MB (Linux; NaN elsewhere). ``VmHWM``
+    is the peak of this process image (``getrusage``'s maxrss would include the parent's at fork)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith(field + ":"):
+                    return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
 def _task_memory(task) -> tuple[float, float]:
     """In a fresh worker process: ``(RSS after the imports, peak RSS after running the task)``, MB."""
-    import resource
-
     from estimators.sweep.execute import run_task
     from estimators.sweep.store import row_schema  # noqa: F401  (the worker's imports, before the baseline)
 
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    run_task(task)
-    return before, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    before = _proc_status_mb("VmRSS")
+    res = run_task(task)
+    if res.n_failed:
+        raise RuntimeError(f"memory benchmark: {res.n_failed} runs failed")
+    return before, _proc_status_mb("VmHWM")
 
 
 def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = None, progress=print) -> dict:

@@ -49,6 +49,16 @@ class RayMissing(RuntimeError):
     """``--executor ray`` without Ray installed."""
 
 
+class WorkerDied(RuntimeError):
+    """A worker process died (killed, out of memory, a crash in native code): the sweep stops; the finished
+    batches are saved and ``--resume`` finishes the rest."""
+
+
+#: thread pools of the numerical libraries: one thread per worker process (the processes are the parallelism,
+#: as Ray does for its workers); a value the user set is kept
+SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 # ------------------------------------------------------------------------------- the batch runner
 def _names(model: str, sensor: str):
     from vehicle_env.models import make_model
@@ -186,8 +196,7 @@ def _estimate_batch(task: Task, runs: list[Run], sim):
 def _row_init(init, names, b):
     if init is None:
         return None
-    return {n: float(np.broadcast_to(init[n], (b + 1,))[b]) if np.ndim(init[n]) else float(init[n])
-            for n in names if n in init}
+    return {n: float(np.asarray(init[n])[b]) if np.ndim(init[n]) else float(init[n]) for n in names if n in init}
 
 
 def _rows(task: Task, runs: list[Run], sim, trace, init, notes, batch_warnings: str) -> list[dict]:
@@ -365,7 +374,11 @@ def _local(tasks: list[Task], workers: int) -> Iterator[TaskResult]:
         return
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
+    saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
+    for k in SINGLE_THREAD_ENV:      # inherited by the workers spawned below
+        os.environ.setdefault(k, "1")
     pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=mp.get_context("spawn"),
                                initializer=_ignore_sigint)
     finished = False
@@ -374,13 +387,22 @@ def _local(tasks: list[Task], workers: int) -> Iterator[TaskResult]:
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in done:
-                yield f.result()
+                try:
+                    res = f.result()
+                except BrokenProcessPool as exc:
+                    raise WorkerDied(f"a worker process died ({exc})") from None
+                yield res
         finished = True
     finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
         if finished:
             pool.shutdown(wait=True)
         else:   # interrupted (Ctrl-C, an error, the caller stopped): stop the workers now
-            procs = list(getattr(pool, "_processes", {}).values())
+            procs = list((getattr(pool, "_processes", None) or {}).values())
             pool.shutdown(wait=False, cancel_futures=True)
             for p in procs:
                 if p.is_alive():
@@ -409,7 +431,11 @@ def _ray(tasks: list[Task], workers: int | None, address: str | None, quiet: boo
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             for ref in done:
-                yield ray.get(ref)
+                try:
+                    res = ray.get(ref)
+                except ray.exceptions.RayError as exc:   # a worker died (Python errors are rows already)
+                    raise WorkerDied(f"a Ray task failed: {_one_line(exc)}") from None
+                yield res
     finally:
         if pending:
             for ref in pending:
