@@ -110,8 +110,12 @@ def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str
     start = time.perf_counter()
     ran = 0
     failed = count_failed(store) if done else 0
-    bar = tqdm(total=total, initial=len(done), unit="run", desc=spec.name, file=stream or sys.stderr,
-               disable=quiet, dynamic_ncols=True, smoothing=0.1)
+    monitor, tqdm.monitor_interval = tqdm.monitor_interval, 0   # no monitor thread: the pool may fork
+    try:
+        bar = tqdm(total=total, initial=len(done), unit="run", desc=spec.name, file=stream or sys.stderr,
+                   disable=quiet, dynamic_ncols=True, smoothing=0.1)
+    finally:
+        tqdm.monitor_interval = monitor
     status = "interrupted"
     try:
         for res in execute(tasks, executor=executor, workers=workers, ray_address=ray_address, quiet=quiet):
@@ -135,6 +139,6 @@ def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str
 def count_failed(store: Store) -> int:
     n = 0
     for p in store.batch_files():
-        col = pq.read_table(p, columns=["error"]).column("error").to_pylist()
+        col = pq.read_table(p, columns=["error"], use_threads=False).column("error").to_pylist()
         n += sum(1 for e in col if e)
     return n

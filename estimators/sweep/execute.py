@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -367,23 +368,37 @@ def _ignore_sigint() -> None:   # pool workers: Ctrl-C is the parent's to handle
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _mp_context():
+    """``fork`` on Linux (a worker starts in milliseconds, with this process's imports and registered
+    estimators), ``spawn`` elsewhere. The workers run only this package's code; numpy's OpenBLAS and Arrow
+    reinitialise their thread pools after a fork, and the sweep forks before it starts threads of its own."""
+    import multiprocessing as mp
+
+    if sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods():
+        return mp.get_context("fork")
+    return mp.get_context("spawn")
+
+
 def _local(tasks: list[Task], workers: int) -> Iterator[TaskResult]:
     if workers <= 1 or len(tasks) <= 1:
         for t in tasks:
             yield run_task(t)
         return
-    import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
     saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
-    for k in SINGLE_THREAD_ENV:      # inherited by the workers spawned below
+    for k in SINGLE_THREAD_ENV:      # inherited by spawned workers (forked ones keep the loaded libraries')
         os.environ.setdefault(k, "1")
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=mp.get_context("spawn"),
-                               initializer=_ignore_sigint)
+    with warnings.catch_warnings():   # Python >= 3.12 warns about fork() in any process with threads (OpenBLAS)
+        warnings.filterwarnings("ignore", message=r".*use of fork\(\) may lead to deadlocks",
+                                category=DeprecationWarning)
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=_mp_context(),
+                                   initializer=_ignore_sigint)
+        first = pool.submit(run_task, tasks[0])     # with fork, every worker is started here, in this thread
     finished = False
     try:
-        pending = {pool.submit(run_task, t) for t in tasks}
+        pending = {first} | {pool.submit(run_task, t) for t in tasks[1:]}
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in done:

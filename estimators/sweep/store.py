@@ -94,7 +94,7 @@ class Store:
         """Run ids of every finished batch (reads only the ``run_id`` column)."""
         done: set[str] = set()
         for p in self.batch_files():
-            done.update(pq.read_table(p, columns=["run_id"]).column("run_id").to_pylist())
+            done.update(pq.read_table(p, columns=["run_id"], use_threads=False).column("run_id").to_pylist())
         return done
 
     def prepare(self) -> None:
