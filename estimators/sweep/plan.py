@@ -16,19 +16,19 @@ only the estimation, so that runs sharing the same simulated data are neighbours
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 from .spec import SIM_AXES, SweepSpec
 
 __all__ = ["Run", "Task", "expand", "plan_tasks", "run_id"]
 
 
-@dataclass(frozen=True)
-class Run:
-    """One point of the grid (one result row)."""
+class Run(NamedTuple):
+    """One point of the grid (one result row). A NamedTuple: a sweep holds up to millions of them."""
 
     run_id: str
     estimator: str
@@ -93,19 +93,28 @@ def expand(spec: SweepSpec) -> dict[tuple, list[Run]]:
     sim_axes = tuple((a, v) for a, v in spec.vary if a in SIM_AXES)
     est_axes = tuple((a, v) for a, v in spec.vary if a not in SIM_AXES)
     order = [a for a, _ in spec.vary]
+    combos = []        # (axes in the spec's order, the run_id suffix), estimation axes innermost
+    for sa in _axis_grid(sim_axes):
+        for ea in _axis_grid(est_axes):
+            d = dict(sa + ea)
+            axes = tuple((a, d[a]) for a in order)
+            combos.append((axes, "".join(f"|{a}={_fmt(v)}" for a, v in axes)))
     groups: dict[tuple, list[Run]] = {}
-    for profile in spec.profiles:
-        for est in spec.estimators:
-            runs = []
-            for veh in spec.vehicles:
-                for seed in spec.seeds:
-                    for sa in _axis_grid(sim_axes):
-                        for ea in _axis_grid(est_axes):
-                            d = dict(sa + ea)
-                            axes = tuple((a, d[a]) for a in order)
-                            runs.append(Run(run_id(est, profile, veh.name, seed, axes), est, profile, veh.name,
-                                            veh.params, int(seed), axes))
-            groups[(profile, est)] = runs
+    gc_was_on = gc.isenabled()
+    gc.disable()            # millions of small tuples, no cycles: the cyclic collector would only slow this down
+    try:
+        for profile in spec.profiles:
+            for est in spec.estimators:
+                runs = []
+                for veh in spec.vehicles:
+                    for seed in spec.seeds:
+                        prefix = f"{est}|{profile}|{veh.name}|seed={int(seed)}"
+                        runs.extend(Run(prefix + suffix, est, profile, veh.name, veh.params, int(seed), axes)
+                                    for axes, suffix in combos)
+                groups[(profile, est)] = runs
+    finally:
+        if gc_was_on:
+            gc.enable()
     return groups
 
 
