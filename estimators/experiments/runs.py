@@ -70,6 +70,7 @@ class Trace:
     repairs: np.ndarray      #: (B,)
     wall_time_s: float
     final: Any = field(default=None, repr=False)   #: the last Estimate
+    inconsistent_steps: np.ndarray | None = None   #: (B,) steps the health monitor flagged inconsistent
     dof: np.ndarray | None = None  #: (T, B) measurement channels used at each step (0: none observed / rejected)
 
 
@@ -325,15 +326,17 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     dof = np.empty((T, B), dtype=np.int64)
     start = time.perf_counter()
     e = None
+    incons = np.zeros(B, dtype=np.int64)
     for i in range(T):
         e = est.step(sim.u[i], sim.z[i])
+        incons += e.health.inconsistent
         xs[i], xsd[i] = e.x, np.sqrt(np.diagonal(e.P, axis1=1, axis2=2))
         th[i], thsd[i] = e.theta, np.sqrt(np.diagonal(e.theta_cov, axis1=1, axis2=2))
         nis[i], dof[i] = e.health.nis, e.health.dof
         nees[i] = metrics.nees(e.x, e.P, sim.x[i])
     wall = time.perf_counter() - start
     return Trace(estimator, names, xs, xsd, th, thsd, nis, nees, e.health.diverged.copy(),
-                 e.health.switch_off_time.copy(), e.health.repairs.copy(), wall, e, dof)
+                 e.health.switch_off_time.copy(), e.health.repairs.copy(), wall, e, incons, dof)
 
 
 def summarize(sim: Simulation, trace: Trace, init: Mapping | None = None, tol: float = metrics.CONVERGENCE_TOL,
