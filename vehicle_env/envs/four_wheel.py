@@ -29,8 +29,8 @@ force beyond. A passenger car's road-wheel angle stays below ~0.7 rad; the
 1 rad bound lets the highway-env scenarios (which clip at pi/3, and reach
 0.71 rad in ``roundabout-v0`` at low speed) replay unclipped, and keeps the Box
 inside gymnasium's recommended ``[-1, 1]``. Out-of-bounds actions are
-clipped (``info["action_clipped"]``, ``info["applied_action"]``); a NaN/inf or a
-wrong shape raises ``ValueError``.
+clipped (``info["action_clipped"]``, ``info["action_clipped_channels"]``,
+``info["applied_action"]``); a NaN/inf or a wrong shape raises ``ValueError``.
 
 ## Observation Space
 
@@ -56,7 +56,9 @@ Always ``0.0``.
 ``initial_state`` (default ``[20, 0, 0]``: 20 m/s straight ahead), pose
 ``[X, Y, psi] = [0, 0, 0]``, last action 0 (which the imu's first ``ay`` uses).
 Hidden parameters: ``params`` with the names of ``param_ranges`` drawn uniformly
-from ``self.np_random`` at every reset. ``reset(options={"initial_state": x0})``
+from ``self.np_random`` at every reset (in ``ALL_PARAM_NAMES`` order); the noise
+comes from streams on the children of ``self.np_random`` (see
+:class:`~vehicle_env.envs.base.VehicleEnv`). ``reset(options={"initial_state": x0})``
 overrides the initial state for one episode.
 
 ## Episode End
@@ -66,7 +68,9 @@ overrides the initial state for one episode.
    outside the sensor range. ``info["termination_reason"]`` says which (``""``
    otherwise). The returned observation and ``info["state"]`` are those of the
    **last valid state** (the state before the failing step; ``info["t"]`` is its
-   time), so they are always finite and ``vx >= min_speed``.
+   time), so they are always finite and ``vx >= min_speed``. Stepping on after
+   ``terminated=True`` without a reset warns (``gymnasium.logger.warn``), as
+   gymnasium's own environments do.
 2. Truncation: ``max_episode_steps`` steps (default 3000 = 30 s at 0.01 s).
 
 ## Info
@@ -75,21 +79,26 @@ overrides the initial state for one episode.
 body velocities (``X_dot = vx cos psi - vy sin psi``, ``Y_dot = vx sin psi + vy
 cos psi``, ``psi_dot = r``) in the same RK4 step; ``"params"`` true parameters
 by name (``m, lf, lr, Cx, Cy, CA, J``, ``J`` as in use); ``"t"``;
-``"action_clipped"``; ``"applied_action"``; ``"termination_reason"``.
+``"action_clipped"`` (bool); ``"action_clipped_channels"`` (bool per action
+channel); ``"applied_action"``; ``"termination_reason"``.
 
 ## Arguments
 
+The fields of :class:`~vehicle_env.envs.config.SimConfig` (the same for all four
+environments), or ``config=SimConfig(...)`` with keywords overriding its fields:
+
 ```python
-gym.make("FourWheelVehicle-v0", params=None, param_ranges=None, dt=0.01, substeps=1,
+gym.make("FourWheelVehicle-v0", params=None, param_ranges=None, dt=None, substeps=1,
          sensor="full-state", measurement_noise=None, process_noise=None,
-         initial_state=None, min_speed=1.0, render_mode=None)
+         initial_state=None, max_episode_steps=MODEL_DEFAULT, min_speed=None,
+         config=None, render_mode=None)
 ```
 
 * ``params``: dict or :class:`~vehicle_env.params.VehicleParams`; missing names
   take the default vehicle (paper Table III "actual": m 1700, lf = lr = 1.5,
   Cx 150000, Cy 50000, CA 0.5).
 * ``param_ranges``: ``{name: (low, high)}``, drawn uniformly per reset.
-* ``dt`` (0.01 s, a 100 Hz automotive CAN/IMU rate), ``substeps`` (RK4 substeps per step).
+* ``dt`` (``None``: 0.01 s, a 100 Hz automotive CAN/IMU rate), ``substeps`` (RK4 substeps per step).
 * ``measurement_noise``: std per channel (scalar or sequence). Default
   ``[0.1, 0.1, 0.01]`` for both sensors: 0.1 m/s on speeds (wheel-speed/GNSS
   velocity grade), 0.1 m/s^2 on ``ay`` (automotive MEMS accelerometer noise
@@ -97,35 +106,42 @@ gym.make("FourWheelVehicle-v0", params=None, param_ranges=None, dt=0.01, substep
 * ``process_noise``: std per state per step, added after each RK4 step (default
   ``[5e-4, 5e-4, 1e-4]``: unmodelled road/wind disturbances, small against the
   sensor noise; ``0.0`` gives a deterministic plant).
-* ``initial_state``, ``min_speed`` (1.0 m/s), ``max_episode_steps`` (3000;
-  ``None`` = no internal limit; ``gym.make`` truncates with its ``TimeLimit``
-  instead, so ``gym.make(id, max_episode_steps=...)`` works), ``render_mode``
-  (``None`` | ``"rgb_array"``: top-down path with the car as an oriented
-  rectangle, and ``vx, vy, r`` traces).
+* ``initial_state``, ``min_speed`` (``None``: 1.0 m/s), ``max_episode_steps``
+  (default 3000; ``None`` = no internal limit; ``gym.make`` truncates with its
+  ``TimeLimit`` instead, so ``gym.make(id, max_episode_steps=...)`` works),
+  ``render_mode`` (``None`` | ``"rgb_array"``: top-down path with the car as an
+  oriented rectangle, and ``vx, vy, r`` traces).
+
+The noise in use is on the env: ``env.measurement_noise`` ``(3,)`` and
+``env.process_noise`` ``(3,)`` (standard deviations).
 
 :class:`FourWheelVehicleVectorEnv` takes the same arguments plus ``num_envs``
 and steps all vehicles in one batched numpy call (``gym.make_vec(id, num_envs=N,
-vectorization_mode="vector_entry_point")``).
+vectorization_mode="vector_entry_point")``); there ``params`` may hold per-row
+values (``{"m": (N,) array, ...}``), the noise may be ``(N, 3)`` tables (one row
+per env; a 1-D value is always per channel), and ``measurement_noise`` /
+``process_noise`` are ``(N, 3)``. Row ``i`` of a vector env reset with ``seed=s``
+equals this env reset with ``seed=s + i``.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
+from ..defaults import MIN_SPEED
 from ..models import four_wheel
 from ..models.integrate import rk4_step
-from ..defaults import INITIAL_STATE, MEASUREMENT_NOISE, MIN_SPEED, PROCESS_NOISE
-from ..params import VehicleParams
-from .base import VehicleEnv, VehicleSim, VehicleVectorEnv
+from .base import VehicleEnv, VehicleVectorEnv
+from .config import SimConfig
+from .sim import VehicleSim
 
 __all__ = ["FourWheelSim", "FourWheelVehicleEnv", "FourWheelVehicleVectorEnv"]
 
 MAX_SLIP = 0.2  # slip ratio, about the friction peak of a real tyre
 MAX_STEER = 1.0  # rad, see the module docstring
-DEFAULT_MAX_EPISODE_STEPS = 3000
 
 
 class FourWheelSim(VehicleSim):
@@ -137,14 +153,11 @@ class FourWheelSim(VehicleSim):
     action_high = -action_low
     obs_high = {"full-state": np.array([1000.0, 1000.0, 100.0]), "imu": np.array([1000.0, 1000.0, 100.0])}
     state_high = np.array([1000.0, 1000.0, 100.0])
-    default_measurement_noise = MEASUREMENT_NOISE["four-wheel"]
-    default_process_noise = PROCESS_NOISE["four-wheel"]
-    default_initial_state = INITIAL_STATE["four-wheel"]
-    default_max_episode_steps = DEFAULT_MAX_EPISODE_STEPS
     render_title = "four-wheel vehicle"
     render_traces = (("vx [m/s]", 0), ("vy [m/s]", 1), ("r [rad/s]", 2))
 
-    def __init__(self, num: int = 1, *, min_speed: float = MIN_SPEED, **kwargs: Any) -> None:
+    def _configure(self, cfg: SimConfig) -> None:
+        min_speed = MIN_SPEED if cfg.min_speed is None else cfg.min_speed
         try:
             ms = float(min_speed)
         except (TypeError, ValueError):
@@ -152,7 +165,6 @@ class FourWheelSim(VehicleSim):
         if not (math.isfinite(ms) and ms > 0.0):
             raise ValueError(f"min_speed must be a finite number > 0, got {min_speed!r}")
         self.min_speed = ms
-        super().__init__(num, **kwargs)
 
     def check_state(self, state: Any, what: str) -> np.ndarray:
         arr = super().check_state(state, what)
@@ -195,54 +207,16 @@ class FourWheelVehicleEnv(VehicleEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
     sim_cls = FourWheelSim
 
-    def __init__(
-        self,
-        params: VehicleParams | Mapping[str, Any] | None = None,
-        param_ranges: Mapping[str, tuple[float, float]] | None = None,
-        dt: float = 0.01,
-        substeps: int = 1,
-        sensor: str = "full-state",
-        measurement_noise: float | Sequence[float] | None = None,
-        process_noise: float | Sequence[float] | None = None,
-        initial_state: Sequence[float] | None = None,
-        max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
-        min_speed: float = MIN_SPEED,
-        render_mode: str | None = None,
-    ) -> None:
-        super().__init__(render_mode=render_mode, params=params, param_ranges=param_ranges, dt=dt,
-                         substeps=substeps, sensor=sensor, measurement_noise=measurement_noise,
-                         process_noise=process_noise, initial_state=initial_state,
-                         max_episode_steps=max_episode_steps, min_speed=min_speed)
-
 
 class FourWheelVehicleVectorEnv(VehicleVectorEnv):
     """``num_envs`` four-wheel vehicles stepped in one batched call (see :class:`FourWheelVehicleEnv`).
 
-    Each sub-env draws its own hidden parameters from ``param_ranges`` at its
-    resets. Info: ``"state" (N, 3)``, ``"pose" (N, 3)``, ``"params"`` dict of
-    ``(N,)`` arrays, ``"t" (N,)``, ``"action_clipped" (N,)``, ``"applied_action"
-    (N, 5)``, ``"termination_reason" (N,)`` object array of str.
+    Keywords: those of :class:`FourWheelVehicleEnv` (per-row ``params`` values and per-row
+    ``(num_envs, nz)`` / ``(num_envs, nx)`` noise tables allowed), plus ``num_envs``. Each sub-env draws
+    its own hidden parameters from ``param_ranges`` at its resets. Info: ``"state" (N, 3)``,
+    ``"pose" (N, 3)``, ``"params"`` dict of ``(N,)`` arrays, ``"t" (N,)``, ``"action_clipped" (N,)``,
+    ``"applied_action" (N, 5)``, ``"termination_reason" (N,)`` object array of str.
     """
 
     metadata = {**VehicleVectorEnv.metadata, "render_fps": 100}
     sim_cls = FourWheelSim
-
-    def __init__(
-        self,
-        num_envs: int = 1,
-        params: VehicleParams | Mapping[str, Any] | None = None,
-        param_ranges: Mapping[str, tuple[float, float]] | None = None,
-        dt: float = 0.01,
-        substeps: int = 1,
-        sensor: str = "full-state",
-        measurement_noise: float | Sequence[float] | None = None,
-        process_noise: float | Sequence[float] | None = None,
-        initial_state: Sequence[float] | None = None,
-        max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
-        min_speed: float = MIN_SPEED,
-        render_mode: str | None = None,
-    ) -> None:
-        super().__init__(num_envs=num_envs, render_mode=render_mode, params=params, param_ranges=param_ranges,
-                         dt=dt, substeps=substeps, sensor=sensor, measurement_noise=measurement_noise,
-                         process_noise=process_noise, initial_state=initial_state,
-                         max_episode_steps=max_episode_steps, min_speed=min_speed)

@@ -45,6 +45,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..models.integrate import rk4_step
+from ..models.spec import model_info
 from ..models.tyre import DRIVES
 from ..params import VehicleParams
 from .base import Profile, check_model
@@ -58,8 +60,6 @@ DESCRIPTIONS: dict[str, str] = {
     "double-lane-change": "ISO 3888-1-like 3.5 m double lane change, repeated",
     "multisine": "random-phase multisine steering, 8 tones in 0.05-1 Hz (seeded)",
 }
-DEFAULT_DURATION = {"kinematic": 100.0, "four-wheel": 60.0}
-DEFAULT_DT = {"kinematic": 0.1, "four-wheel": 0.01}
 DEFAULT_SPEED = {"kinematic": (8.0, 16.0), "four-wheel": (15.0, 29.0)}
 DEFAULT_STEER = {"kinematic": 0.1, "four-wheel": 0.05}
 
@@ -92,7 +92,6 @@ def four_wheel_speed_plan(T: int, dt: float, params=None, speed=(15.0, 29.0), ac
     v[0] = (lo + hi) / 2.0 if v0 is None else float(v0)
     phase = np.zeros(T, dtype=int)
     mode, t_mode = 0, 0.0
-    h = dt / substeps
     k_drag = p.CA / p.m
     for k in range(T):
         if mode == 0 and v[k] >= hi:
@@ -105,12 +104,7 @@ def four_wheel_speed_plan(T: int, dt: float, params=None, speed=(15.0, 29.0), ac
             mode, t_mode = 0, 0.0
         phase[k] = mode
         a_tr = accel if mode == 0 else (-accel if mode == 2 else 0.0)
-        vv = v[k]
-        for _ in range(substeps):
-            f = lambda s: a_tr - k_drag * s * s  # noqa: E731
-            k1 = f(vv); k2 = f(vv + h / 2 * k1); k3 = f(vv + h / 2 * k2); k4 = f(vv + h * k3)  # noqa: E702
-            vv = vv + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        v[k + 1] = vv
+        v[k + 1] = rk4_step(lambda s, _u, _p: a_tr - k_drag * s * s, float(v[k]), None, None, dt, substeps)
         t_mode += dt
     return v[:-1], np.diff(v) / dt, phase
 
@@ -237,8 +231,9 @@ def make_synthetic(name: str, model: str, params=None, duration: float | None = 
     if conversion not in CONVERSIONS:
         raise ValueError(f"unknown conversion {conversion!r}; valid conversions are {list(CONVERSIONS)}")
     p = VehicleParams.from_any(params)
-    duration = DEFAULT_DURATION[model] if duration is None else float(duration)
-    dt = DEFAULT_DT[model] if dt is None else float(dt)
+    info = model_info(model)
+    duration = info.duration if duration is None else float(duration)
+    dt = info.dt if dt is None else float(dt)
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
     if not (np.isfinite(dt) and 0 < dt <= duration):
