@@ -22,11 +22,10 @@ from estimators.base import DEFAULT_ESTIMATE
 from vehicle_env.defaults import INITIAL_STATE
 from vehicle_env.defaults import measurement_noise as default_meas
 from vehicle_env.defaults import process_noise as default_proc
-from vehicle_env.models import DEFAULT_DT
+from vehicle_env.models import DEFAULT_DT, ENV_IDS
 from vehicle_env.params import DEFAULT_PARAMS, VehicleParams
 from vehicle_env.streams import row_seeds
 
-from vehicle_env.models import ENV_IDS
 #: the paper's initial guesses (Table III set-up; kinematic: 30 % off)
 PAPER_INIT = {"kinematic": {"lf": 1.05, "lr": 1.95}, "four-wheel": {"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}}
 

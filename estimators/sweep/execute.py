@@ -398,7 +398,10 @@ def _local(tasks: list[Task], workers: int) -> Iterator[TaskResult]:
         first = pool.submit(run_task, tasks[0])     # with fork, every worker is started here, in this thread
     finished = False
     try:
-        pending = {first} | {pool.submit(run_task, t) for t in tasks[1:]}
+        try:
+            pending = {first} | {pool.submit(run_task, t) for t in tasks[1:]}
+        except BrokenProcessPool as exc:    # a worker died while the tasks were being submitted
+            raise WorkerDied(f"a worker process died ({exc})") from None
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in done:

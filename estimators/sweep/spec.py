@@ -257,9 +257,9 @@ def parse_spec(data: Mapping, base_dir=".", default_name: str = "sweep") -> Swee
 
     duration = _positive(data, "duration", None)
     if duration is None:
-        from vehicle_env.profiles.synthetic import DEFAULT_DURATION
+        from vehicle_env.models import MODELS
 
-        duration = float(DEFAULT_DURATION[model])
+        duration = float(MODELS[model].duration)
     if duration < DEFAULT_DT[model]:
         _fail("duration", f"must be at least one step ({DEFAULT_DT[model]:g} s)", duration)
 
