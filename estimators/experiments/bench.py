@@ -181,6 +181,45 @@ def _task_memory(task) -> tuple[float, float]:
     return before, _proc_status_mb("VmHWM")
 
 
+def bench_sweep_scale(n_runs: int = 10**6, progress=print) -> dict:
+    """What a sweep of ``n_runs`` costs the driver (planning time and memory) and what traces cost on disk.
+
+    Planning: 1000 drawn vehicles x (``n_runs`` / 4000) seeds x 2 x 2 axis values, one estimator and profile,
+    in batches of 256; memory is the growth of this process's RSS (the plan is kept alive until measured).
+    Traces: 8 four-wheel runs of 20 s with ``traces = true`` (0.1 s samples), Parquet bytes per run.
+    """
+    import gc
+    import tempfile
+
+    from estimators.sweep import parse_spec, run_sweep
+    from estimators.sweep.plan import plan_tasks
+
+    seeds = max(1, n_runs // 4000)
+    spec = parse_spec({"model": "four-wheel", "estimators": ["dukf"], "profiles": ["sine-steer"], "duration": 30.0,
+                       "seeds": seeds, "vehicle_ranges": {"count": 1000, "m": [1000.0, 2200.0]},
+                       "vary": {"init_scale": [0.8, 1.2], "measurement_noise_scale": [1.0, 3.0]}})
+    progress(f"  (d) planning a sweep of {spec.run_count} runs")
+    gc.collect()
+    rss0 = _proc_status_mb("VmRSS")
+    t0 = time.perf_counter()
+    tasks = plan_tasks(spec, workers=100)
+    plan_s = time.perf_counter() - t0
+    plan_mb = _proc_status_mb("VmRSS") - rss0
+    out = {"sweep_plan_runs": spec.run_count, "sweep_plan_tasks": len(tasks), "sweep_plan_s": plan_s,
+           "sweep_plan_mb": plan_mb}
+    del tasks
+    data = dict(BENCH_SWEEP, traces=True, seeds=1, vary={})
+    data["vehicle_ranges"] = dict(BENCH_SWEEP["vehicle_ranges"], count=8)
+    tspec = parse_spec(data)
+    progress(f"  (d) traces of {tspec.run_count} runs of {tspec.duration:g} s (trace_dt {tspec.trace_dt:g} s)")
+    with tempfile.TemporaryDirectory() as tmp:
+        run_sweep(tspec, tmp, workers=1, quiet=True)
+        size = sum(f.stat().st_size for f in (Path(tmp) / "traces").glob("*.parquet"))
+    out["sweep_trace_bytes_per_run"] = size / tspec.run_count
+    out["sweep_trace_samples_per_run"] = int(round(tspec.duration / tspec.trace_dt))
+    return out
+
+
 def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = None, progress=print) -> dict:
     """(d): the sweep :data:`BENCH_SWEEP` batched (1 and 2 workers, Ray) against its runs one at a time.
 
@@ -247,6 +286,7 @@ def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = Non
     with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
         base, peak = pool.submit(_task_memory, task).result()
     out.update(sweep_worker_base_rss_mb=base, sweep_task_peak_rss_mb=peak, sweep_task_runs=task.size)
+    out.update(bench_sweep_scale(progress=progress))
     picks = all_runs[:: max(1, n // k)][:k]
     progress(f"  (d) the single-run path (vehicle-estimation run --json): {len(picks)} of the {n} runs")
     t0 = time.perf_counter()
@@ -311,6 +351,11 @@ def format_table(res: dict) -> str:
                      f"{res['sweep_worker_base_rss_mb']:.0f} MB before) | |")
         lines.append(f"| (d) sweep, 2 workers | {res['sweep_2_workers_s']:.1f} s | {res['sweep_1_worker_s']:.1f} s "
                      f"(1 worker) | {res['sweep_workers_speedup']:.2f}x | ≥ {TARGETS['sweep_workers_speedup']:.1f}x |")
+    if "sweep_plan_s" in res:
+        lines.append(f"| (d) planning a sweep of {res['sweep_plan_runs']:,} runs | {res['sweep_plan_s']:.1f} s, "
+                     f"{res['sweep_plan_mb']:.0f} MB ({res['sweep_plan_tasks']} batches) | | | |")
+        lines.append(f"| (d) traces per run ({res['sweep_trace_samples_per_run']} samples) | "
+                     f"{res['sweep_trace_bytes_per_run'] / 1e3:.0f} kB (Parquet) | | | |")
     if "sweep_ray_overhead" in res:
         lines.append(f"| (d) sweep on Ray, 2 CPUs, instance running | {res['sweep_ray_s']:.1f} s | "
                      f"{res['sweep_2_workers_s']:.1f} s (local pool, 2 workers) | "
