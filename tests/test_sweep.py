@@ -473,6 +473,39 @@ init_scale = [0.8, 1.2]
     assert not list((out / ".tmp").glob("*")) if (out / ".tmp").exists() else True
 
 
+def test_ctrl_c_stops_the_workers_and_resume_finishes(tmp_path):
+    spec_path = _write(tmp_path, """
+model = "kinematic"
+estimators = ["dekf"]
+profiles = ["sine-steer"]
+duration = 6.0
+seeds = 30
+""")
+    out = tmp_path / "o"
+    proc = subprocess.Popen([sys.executable, "-m", "estimators.cli", "sweep", str(spec_path), "--out", str(out),
+                             "--workers", "2", "--batch-size", "1", "--quiet"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None and not list(out.glob("runs/*.parquet")):
+            time.sleep(0.02)
+        assert proc.poll() is None, "the sweep ended before it could be interrupted"
+        os.kill(proc.pid, signal.SIGINT)              # Ctrl-C: the signal a terminal sends (here: to the CLI only)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130
+    assert err.strip().splitlines()[-1].endswith("rerun with --resume to finish")
+    time.sleep(0.5)
+    with pytest.raises(ProcessLookupError):            # no worker left behind in the group
+        os.killpg(proc.pid, 0)
+    assert json.loads((out / "sweep.json").read_text())["status"] == "interrupted"
+    assert main(["sweep", str(spec_path), "--out", str(out), "--resume", "--quiet", "--workers", "1"]) == 0
+    df = _rows(out)
+    assert len(df) == 30 and df["run_id"].is_unique
+
+
 def _die(task):   # a worker that dies as if killed (out of memory, a crash in native code)
     os._exit(3)
 
