@@ -220,11 +220,13 @@ def bench_sweep_scale(n_runs: int = 10**6, progress=print) -> dict:
     return out
 
 
-def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = None, progress=print) -> dict:
+def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = None, repeats: int = 2,
+                progress=print) -> dict:
     """(d): the sweep :data:`BENCH_SWEEP` batched (1 and 2 workers, Ray) against its runs one at a time.
 
     The single-run path is timed on ``singles`` of the 256 runs (every ``256 / singles``-th, default 32;
-    each run's cost does not depend on the others) and scaled to all of them.
+    each run's cost does not depend on the others) and scaled to all of them. The sweeps are timed
+    ``repeats`` times, interleaved, and the fastest kept (the cold Ray start once).
     """
     import contextlib
     import io
@@ -244,20 +246,33 @@ def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = Non
     out: dict = {"sweep_runs": n, "sweep_duration_s": spec.duration}
     with tempfile.TemporaryDirectory() as tmp:
         def timed(label, **kw):
-            progress(f"  (d) sweep of {n} runs ({spec.duration:g} s four-wheel dukf): {label}")
-            t0 = time.perf_counter()
-            res = run_sweep(spec, f"{tmp}/{label.replace(' ', '_')}", quiet=True, **kw)
-            wall = time.perf_counter() - t0
-            if res.failed:
-                raise RuntimeError(f"benchmark sweep {label}: {res.failed} runs failed")
+            """Wall and CPU seconds (this process and its reaped children: the pool's workers) of one sweep."""
+            import os
+
             import pandas as pd
 
+            progress(f"  (d) sweep of {n} runs ({spec.duration:g} s four-wheel dukf): {label}")
+            c0, t0 = os.times(), time.perf_counter()
+            res = run_sweep(spec, f"{tmp}/{label.replace(' ', '_').replace(',', '')}", quiet=True, **kw)
+            wall, c1 = time.perf_counter() - t0, os.times()
+            cpu = (c1.user - c0.user) + (c1.system - c0.system) + (c1.children_user - c0.children_user) \
+                + (c1.children_system - c0.children_system)
+            if res.failed:
+                raise RuntimeError(f"benchmark sweep {label}: {res.failed} runs failed")
             if pd.read_parquet(res.out / "runs", columns=["warnings"])["warnings"].str.contains("redone alone").any():
                 raise RuntimeError(f"benchmark sweep {label}: batches failed and were redone run by run")
-            return wall
+            return wall, cpu
 
-        out["sweep_1_worker_s"] = timed("1 worker", workers=1)
-        out["sweep_2_workers_s"] = timed("2 workers", workers=2)
+        # interleaved repeats, the fastest of each kept: the machine may be shared with other jobs
+        one, two = [], []
+        for i in range(repeats):
+            one.append(timed(f"1 worker, repeat {i + 1}", workers=1))
+            two.append(timed(f"2 workers, repeat {i + 1}", workers=2))
+        (out["sweep_1_worker_s"], out["sweep_1_worker_cpu_s"]) = min(one)
+        (out["sweep_2_workers_s"], out["sweep_2_workers_cpu_s"]) = min(two)
+        out["sweep_repeats"] = repeats
+        # CPU time does not depend on other jobs: two workers on two idle cores could at best give this speedup
+        out["sweep_workers_cpu_bound"] = 2.0 * out["sweep_1_worker_cpu_s"] / out["sweep_2_workers_cpu_s"]
         if ray:
             try:
                 import ray as ray_mod
@@ -265,15 +280,16 @@ def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = Non
                 ray_mod = None
                 progress("  (d) Ray is not installed: no sweep_ray_overhead")
             if ray_mod is not None:
-                out["sweep_ray_cold_s"] = timed("ray, starting its instance", executor="ray", workers=2)
+                out["sweep_ray_cold_s"] = timed("ray starting its instance", executor="ray", workers=2)[0]
                 ray_mod.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
                 try:
-                    out["sweep_ray_s"] = timed("ray, instance running", executor="ray", workers=2)
+                    out["sweep_ray_s"] = min(timed(f"ray instance running, repeat {i + 1}", executor="ray",
+                                                   workers=2)[0] for i in range(repeats))
                 finally:
                     ray_mod.shutdown()
                 out["sweep_ray_overhead"] = out["sweep_ray_s"] / out["sweep_2_workers_s"] - 1.0
                 out["sweep_ray_overhead_with_startup"] = out["sweep_ray_cold_s"] / out["sweep_2_workers_s"] - 1.0
-        files = list((Path(tmp) / "1_worker" / "runs").glob("*.parquet"))
+        files = list((Path(tmp) / "1_worker_repeat_1" / "runs").glob("*.parquet"))
         out["sweep_bytes_per_row"] = sum(f.stat().st_size for f in files) / n
         out["sweep_batch_files_1_worker"] = len(files)
     import multiprocessing as mp
@@ -351,6 +367,9 @@ def format_table(res: dict) -> str:
                      f"{res['sweep_worker_base_rss_mb']:.0f} MB before) | |")
         lines.append(f"| (d) sweep, 2 workers | {res['sweep_2_workers_s']:.1f} s | {res['sweep_1_worker_s']:.1f} s "
                      f"(1 worker) | {res['sweep_workers_speedup']:.2f}x | ≥ {TARGETS['sweep_workers_speedup']:.1f}x |")
+        lines.append(f"| (d) sweep, CPU time 2 workers / 1 | {res['sweep_2_workers_cpu_s']:.1f} s | "
+                     f"{res['sweep_1_worker_cpu_s']:.1f} s | at best {res['sweep_workers_cpu_bound']:.2f}x on 2 idle "
+                     f"cores | |")
     if "sweep_plan_s" in res:
         lines.append(f"| (d) planning a sweep of {res['sweep_plan_runs']:,} runs | {res['sweep_plan_s']:.1f} s, "
                      f"{res['sweep_plan_mb']:.0f} MB ({res['sweep_plan_tasks']} batches) | | | |")
