@@ -11,12 +11,20 @@ as ratios:
     estimator, divided by the baseline's steps per second (``dukf_batch_speedup``
     for the Dual UKF);
 (c) ``vector_env_speedup``: environment steps per second of the native vector env
-    against ``gymnasium.vector.SyncVectorEnv`` over the same number of single envs.
+    against ``gymnasium.vector.SyncVectorEnv`` over the same number of single envs;
+(d) sweeps (:func:`bench_sweep`, the sweep :data:`BENCH_SWEEP` of 256 runs):
+    ``sweep_batching_speedup`` -- the same 256 runs one at a time through the single-run path
+    (``vehicle-estimation run --json``, in this process) against the sweep with 1 worker;
+    ``sweep_workers_speedup`` -- 1 worker against 2 workers;
+    ``sweep_ray_overhead`` -- Ray (2 CPUs, instance already running, as on a cluster) against the local
+    pool of 2 workers, ``t_ray / t_local - 1``; ``sweep_ray_overhead_with_startup`` includes starting the
+    local Ray instance.
 """
 
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -126,15 +134,211 @@ def bench_vector_env(num_envs: int = 256, steps: int = 200, progress=print) -> d
             "vector_env_speedup": results["native"] / results["sync"], "vector_env_num_envs": num_envs}
 
 
-def run_bench(batch: int = 1024, quick: bool = False, progress=print) -> dict:
+#: the benchmark sweep: 16 drawn vehicles x 8 seeds x 2 prior offsets = 256 four-wheel runs of dukf
+BENCH_SWEEP = {
+    "name": "bench", "model": "four-wheel", "estimators": ["dukf"], "profiles": ["sine-steer"], "duration": 20.0,
+    "seeds": 8, "vehicle_ranges": {"count": 16, "m": [1200.0, 2200.0], "Cx": [1.0e5, 2.0e5],
+                                   "Cy": [3.0e4, 8.0e4]},
+    "vary": {"init_scale": [0.8, 1.2]},
+}
+
+
+def _single_run_argv(spec, run) -> list[str]:
+    """``vehicle-estimation run --json`` arguments of one sweep run (same settings and seed)."""
+    from vehicle_env.params import VehicleParams
+
+    true = dict(run.params)
+    vp = VehicleParams.from_any(true)
+    scale = run.axis_values.get("init_scale", 1.0)
+    init = ",".join(f"{n}={scale * getattr(vp, n)!r}" for n in spec.estimate)
+    return ["run", "--json", "--model", spec.model, "--estimator", run.estimator, "--profile", run.profile,
+            "--true", ",".join(f"{n}={v!r}" for n, v in true.items()), "--init", init,
+            "--duration", repr(spec.duration), "--seed", str(run.seed), "--sensor", spec.sensor]
+
+
+def _proc_status_mb(field: str) -> float:
+    """``VmRSS`` / ``VmHWM`` of this process from ``/proc/self/status`` in MB (Linux; NaN elsewhere). ``VmHWM``
+    is the peak of this process image (``getrusage``'s maxrss would include the parent's at fork)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith(field + ":"):
+                    return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+def _task_memory(task) -> tuple[float, float]:
+    """In a fresh worker process: ``(RSS after the imports, peak RSS after running the task)``, MB."""
+    from estimators.sweep.execute import run_task
+    from estimators.sweep.store import row_schema  # noqa: F401  (the worker's imports, before the baseline)
+
+    before = _proc_status_mb("VmRSS")
+    res = run_task(task)
+    if res.n_failed:
+        raise RuntimeError(f"memory benchmark: {res.n_failed} runs failed")
+    return before, _proc_status_mb("VmHWM")
+
+
+def bench_sweep_scale(n_runs: int = 10**6, progress=print) -> dict:
+    """What a sweep of ``n_runs`` costs the driver (planning time and memory) and what traces cost on disk.
+
+    Planning: 1000 drawn vehicles x (``n_runs`` / 4000) seeds x 2 x 2 axis values, one estimator and profile,
+    in batches of 256; memory is the growth of this process's RSS (the plan is kept alive until measured).
+    Traces: 8 four-wheel runs of 20 s with ``traces = true`` (0.1 s samples), Parquet bytes per run.
+    """
+    import gc
+    import tempfile
+
+    from estimators.sweep import parse_spec, run_sweep
+    from estimators.sweep.plan import plan_tasks
+
+    seeds = max(1, n_runs // 4000)
+    spec = parse_spec({"model": "four-wheel", "estimators": ["dukf"], "profiles": ["sine-steer"], "duration": 30.0,
+                       "seeds": seeds, "vehicle_ranges": {"count": 1000, "m": [1000.0, 2200.0]},
+                       "vary": {"init_scale": [0.8, 1.2], "measurement_noise_scale": [1.0, 3.0]}})
+    progress(f"  (d) planning a sweep of {spec.run_count} runs")
+    gc.collect()
+    rss0 = _proc_status_mb("VmRSS")
+    t0 = time.perf_counter()
+    tasks = plan_tasks(spec, workers=100)
+    plan_s = time.perf_counter() - t0
+    plan_mb = _proc_status_mb("VmRSS") - rss0
+    out = {"sweep_plan_runs": spec.run_count, "sweep_plan_tasks": len(tasks), "sweep_plan_s": plan_s,
+           "sweep_plan_mb": plan_mb}
+    del tasks
+    data = dict(BENCH_SWEEP, traces=True, seeds=1, vary={})
+    data["vehicle_ranges"] = dict(BENCH_SWEEP["vehicle_ranges"], count=8)
+    tspec = parse_spec(data)
+    progress(f"  (d) traces of {tspec.run_count} runs of {tspec.duration:g} s (trace_dt {tspec.trace_dt:g} s)")
+    with tempfile.TemporaryDirectory() as tmp:
+        run_sweep(tspec, tmp, workers=1, quiet=True)
+        size = sum(f.stat().st_size for f in (Path(tmp) / "traces").glob("*.parquet"))
+    out["sweep_trace_bytes_per_run"] = size / tspec.run_count
+    out["sweep_trace_samples_per_run"] = int(round(tspec.duration / tspec.trace_dt))
+    return out
+
+
+def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = None, repeats: int = 2,
+                progress=print) -> dict:
+    """(d): the sweep :data:`BENCH_SWEEP` batched (1 and 2 workers, Ray) against its runs one at a time.
+
+    The single-run path is timed on ``singles`` of the 256 runs (every ``256 / singles``-th, default 32;
+    each run's cost does not depend on the others) and scaled to all of them. The sweeps are timed
+    ``repeats`` times, interleaved, and the fastest kept (the cold Ray start once).
+    """
+    import contextlib
+    import io
+    import tempfile
+
+    from estimators.cli import main as cli_main
+    from estimators.sweep import parse_spec, run_sweep
+    from estimators.sweep.plan import expand
+
+    data = dict(BENCH_SWEEP)
+    if quick:
+        data["duration"] = 5.0
+    spec = parse_spec(data)
+    all_runs = [r for g in expand(spec).values() for r in g]
+    n = len(all_runs)
+    k = singles or (8 if quick else 32)
+    out: dict = {"sweep_runs": n, "sweep_duration_s": spec.duration}
+    with tempfile.TemporaryDirectory() as tmp:
+        def timed(label, **kw):
+            """Wall and CPU seconds (this process and its reaped children: the pool's workers) of one sweep."""
+            import os
+
+            import pandas as pd
+
+            progress(f"  (d) sweep of {n} runs ({spec.duration:g} s four-wheel dukf): {label}")
+            c0, t0 = os.times(), time.perf_counter()
+            res = run_sweep(spec, f"{tmp}/{label.replace(' ', '_').replace(',', '')}", quiet=True, **kw)
+            wall, c1 = time.perf_counter() - t0, os.times()
+            cpu = (c1.user - c0.user) + (c1.system - c0.system) + (c1.children_user - c0.children_user) \
+                + (c1.children_system - c0.children_system)
+            if res.failed:
+                raise RuntimeError(f"benchmark sweep {label}: {res.failed} runs failed")
+            if pd.read_parquet(res.out / "runs", columns=["warnings"])["warnings"].str.contains("redone alone").any():
+                raise RuntimeError(f"benchmark sweep {label}: batches failed and were redone run by run")
+            return wall, cpu
+
+        # interleaved repeats, the fastest of each kept: the machine may be shared with other jobs
+        one, two = [], []
+        for i in range(repeats):
+            one.append(timed(f"1 worker, repeat {i + 1}", workers=1))
+            two.append(timed(f"2 workers, repeat {i + 1}", workers=2))
+        (out["sweep_1_worker_s"], out["sweep_1_worker_cpu_s"]) = min(one)
+        (out["sweep_2_workers_s"], out["sweep_2_workers_cpu_s"]) = min(two)
+        out["sweep_repeats"] = repeats
+        # CPU time does not depend on other jobs: two workers on two idle cores could at best give this speedup
+        out["sweep_workers_cpu_bound"] = 2.0 * out["sweep_1_worker_cpu_s"] / out["sweep_2_workers_cpu_s"]
+        if ray:
+            try:
+                import ray as ray_mod
+            except ImportError:
+                ray_mod = None
+                progress("  (d) Ray is not installed: no sweep_ray_overhead")
+            if ray_mod is not None:
+                out["sweep_ray_cold_s"] = timed("ray starting its instance", executor="ray", workers=2)[0]
+                ray_mod.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+                try:
+                    out["sweep_ray_s"] = min(timed(f"ray instance running, repeat {i + 1}", executor="ray",
+                                                   workers=2)[0] for i in range(repeats))
+                finally:
+                    ray_mod.shutdown()
+                out["sweep_ray_overhead"] = out["sweep_ray_s"] / out["sweep_2_workers_s"] - 1.0
+                out["sweep_ray_overhead_with_startup"] = out["sweep_ray_cold_s"] / out["sweep_2_workers_s"] - 1.0
+        files = list((Path(tmp) / "1_worker_repeat_1" / "runs").glob("*.parquet"))
+        out["sweep_bytes_per_row"] = sum(f.stat().st_size for f in files) / n
+        out["sweep_batch_files_1_worker"] = len(files)
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from estimators.sweep.plan import plan_tasks
+
+    task = plan_tasks(spec, batch_size=n, workers=1)[0]
+    progress(f"  (d) memory of one task of {task.size} runs in a fresh worker process")
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+        base, peak = pool.submit(_task_memory, task).result()
+    out.update(sweep_worker_base_rss_mb=base, sweep_task_peak_rss_mb=peak, sweep_task_runs=task.size)
+    out.update(bench_sweep_scale(progress=progress))
+    picks = all_runs[:: max(1, n // k)][:k]
+    progress(f"  (d) the single-run path (vehicle-estimation run --json): {len(picks)} of the {n} runs")
+    t0 = time.perf_counter()
+    for r in picks:
+        with contextlib.redirect_stdout(io.StringIO()):
+            if cli_main(_single_run_argv(spec, r)) != 0:
+                raise RuntimeError(f"benchmark single run {r.run_id} failed")
+    per_run = (time.perf_counter() - t0) / len(picks)
+    out.update(sweep_single_run_s=per_run, sweep_single_runs_timed=len(picks),
+               sweep_singles_total_s=per_run * n,
+               sweep_batching_speedup=per_run * n / out["sweep_1_worker_s"],
+               sweep_workers_speedup=out["sweep_1_worker_s"] / out["sweep_2_workers_s"])
+    return out
+
+
+def run_bench(batch: int = 1024, quick: bool = False, progress=print, sweep: bool = True) -> dict:
     steps_a, steps_b, steps_c = (60, 10, 40) if quick else (300, 50, 200)
     res = bench_dual_step(steps_a, progress)
     res.update(bench_batch(batch, steps_b, baseline_step_s=res["filterpy_dual_ukf_step_s"], progress=progress))
     res.update(bench_vector_env(256, steps_c, progress))
+    if sweep:
+        res.update(bench_sweep(quick=quick, progress=progress))
     return res
 
 
-TARGETS = {"dukf_step_speedup": 5.0, "dukf_batch_speedup": 100.0, "vector_env_speedup": 50.0}
+TARGETS = {"dukf_step_speedup": 5.0, "dukf_batch_speedup": 100.0, "vector_env_speedup": 50.0,
+           "sweep_batching_speedup": 20.0, "sweep_workers_speedup": 1.6}
+#: targets that are upper bounds
+MAX_TARGETS = {"sweep_ray_overhead": 0.25}
+
+
+def missed_targets(res: dict) -> list[str]:
+    """The measured keys of ``res`` that miss their target."""
+    low = [k for k, v in TARGETS.items() if k in res and res[k] < v]
+    high = [k for k, v in MAX_TARGETS.items() if k in res and res[k] > v]
+    return low + high
 
 
 def format_table(res: dict) -> str:
@@ -152,4 +356,29 @@ def format_table(res: dict) -> str:
     lines.append(f"| (c) env-steps/s, {res['vector_env_num_envs']} vehicles | {res['vector_env_native_steps_per_s']:,.0f} "
                  f"(native) | {res['vector_env_sync_steps_per_s']:,.0f} (SyncVectorEnv) | "
                  f"{res['vector_env_speedup']:.0f}x | ≥ {TARGETS['vector_env_speedup']:.0f}x |")
+    if "sweep_batching_speedup" in res:
+        n = res["sweep_runs"]
+        lines.append(f"| (d) sweep of {n} runs, 1 worker | {res['sweep_1_worker_s']:.1f} s | "
+                     f"{res['sweep_singles_total_s']:.0f} s ({n} single runs; {res['sweep_single_run_s']:.2f} s "
+                     f"each, timed on {res['sweep_single_runs_timed']}) | {res['sweep_batching_speedup']:.0f}x | "
+                     f"≥ {TARGETS['sweep_batching_speedup']:.0f}x |")
+        lines.append(f"| (d) sweep: result row size, task memory | {res['sweep_bytes_per_row']:.0f} B/row (Parquet) | | "
+                     f"peak RSS {res['sweep_task_peak_rss_mb']:.0f} MB for {res['sweep_task_runs']} runs (worker "
+                     f"{res['sweep_worker_base_rss_mb']:.0f} MB before) | |")
+        lines.append(f"| (d) sweep, 2 workers | {res['sweep_2_workers_s']:.1f} s | {res['sweep_1_worker_s']:.1f} s "
+                     f"(1 worker) | {res['sweep_workers_speedup']:.2f}x | ≥ {TARGETS['sweep_workers_speedup']:.1f}x |")
+        lines.append(f"| (d) sweep, CPU time 2 workers / 1 | {res['sweep_2_workers_cpu_s']:.1f} s | "
+                     f"{res['sweep_1_worker_cpu_s']:.1f} s | at best {res['sweep_workers_cpu_bound']:.2f}x on 2 idle "
+                     f"cores | |")
+    if "sweep_plan_s" in res:
+        lines.append(f"| (d) planning a sweep of {res['sweep_plan_runs']:,} runs | {res['sweep_plan_s']:.1f} s, "
+                     f"{res['sweep_plan_mb']:.0f} MB ({res['sweep_plan_tasks']} batches) | | | |")
+        lines.append(f"| (d) traces per run ({res['sweep_trace_samples_per_run']} samples) | "
+                     f"{res['sweep_trace_bytes_per_run'] / 1e3:.0f} kB (Parquet) | | | |")
+    if "sweep_ray_overhead" in res:
+        lines.append(f"| (d) sweep on Ray, 2 CPUs, instance running | {res['sweep_ray_s']:.1f} s | "
+                     f"{res['sweep_2_workers_s']:.1f} s (local pool, 2 workers) | "
+                     f"{100 * res['sweep_ray_overhead']:+.0f} % | ≤ +{100 * MAX_TARGETS['sweep_ray_overhead']:.0f} % |")
+        lines.append(f"| (d) sweep on Ray, starting its instance | {res['sweep_ray_cold_s']:.1f} s | "
+                     f"{res['sweep_2_workers_s']:.1f} s | {100 * res['sweep_ray_overhead_with_startup']:+.0f} % | |")
     return "\n".join(lines)
