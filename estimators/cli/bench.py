@@ -27,26 +27,28 @@ def add_parser(sub) -> None:
         "(b) estimator-steps/s at B=1024 per estimator against that baseline; "
         "(c) the native vector env against gymnasium.vector.SyncVectorEnv; "
         "(d) the joint UKF against dynamax (JAX) online at B=1, batched at B=1024 and over a whole sequence "
-        "(needs pip install \".[peers]\"; skipped with a note otherwise). Also the compile time of the kernels "
-        "(first step with a cold and a warm numba cache).",
+        "(needs pip install \".[peers]\"; skipped with a note otherwise); "
+        "(e) a sweep of 256 runs batched against the same runs one at a time, 2 workers against 1, Ray against "
+        "the local pool. Also the compile time of the kernels (first step with a cold and a warm numba cache).",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object with the raw figures")
     p.add_argument("--batch", type=int, default=1024, help="batch size for (b) (default 1024)")
     p.add_argument("--quick", action="store_true", help="fewer steps (noisier figures)")
     p.add_argument("--no-compile-time", action="store_true",
                    help="skip measuring the kernels' compile time (two fresh processes per kernel)")
+    p.add_argument("--no-sweep", action="store_true", help="skip (e), the sweep benchmarks (about 3 minutes)")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
-    from estimators.experiments.bench import TARGETS, format_table, run_bench
+    from estimators.experiments.bench import format_table, missed_targets, run_bench
 
     if args.batch < 1:
         print(f"vehicle-estimation bench: --batch must be >= 1, got {args.batch}", file=sys.stderr)
         return 2
     progress = (lambda msg: print(msg, file=sys.stderr)) if args.json else print
     res = run_bench(batch=args.batch, quick=args.quick, progress=progress,
-                    compile_time=not args.no_compile_time)
+                    compile_time=not args.no_compile_time, sweep=not args.no_sweep)
     res["python"] = platform.python_version()
     res["machine"] = platform.machine()
     res["cpu"] = _cpu_name()
@@ -57,6 +59,6 @@ def main(args: argparse.Namespace) -> int:
         print()
         print(format_table(res))
         print(f"\nmachine: {res['cpu']}, {res['cores']} cores, Python {res['python']}")
-        missed = [k for k, v in TARGETS.items() if res.get(k, 0) < v]
+        missed = missed_targets(res)
         print("\nall targets met" if not missed else f"\ntargets missed: {', '.join(missed)}")
     return 0
