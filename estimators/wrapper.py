@@ -11,8 +11,9 @@
                      "pf", estimators.make("pf-ukf", batch_size=64))
 
 On every step each subscriber receives exactly two things: the **applied** action
-(``info["applied_action"]``, i.e. after the env clipped it) and the observation.
-It never sees the hidden truth (``info["state"]``, ``info["params"]``).
+(``info["applied_action"]``, i.e. after the env clipped it) and the sensor
+reading: the observation, or ``info["measurement"]`` when the env reports it
+apart (the RL tasks of :mod:`estimators.rl`, whose observation holds more). It never sees the hidden truth (``info["state"]``, ``info["params"]``).
 
 Reset: ``env.reset()`` resets every estimator with its reset keywords
 (:meth:`Estimator.reset`: ``x0, P0, theta0, theta_std0, seed``) given per name in
@@ -26,12 +27,20 @@ sees only the first observation. Defaults filled in when not given:
 
 Episode ends. Single env: on a terminated step the estimators are not stepped
 (the env returns the last valid observation again); ``info["estimates"]`` keeps
-the last estimate. Vector env (autoreset ``NEXT_STEP``): rows that terminated,
-and rows that restarted a new episode, are fed an all-NaN observation (all
-channels missing: prediction only) from then on, and ``info["estimates_valid"]``
-``(num_envs,)`` marks the rows whose estimate still belongs to the current
-episode; the estimators start afresh on the next ``reset()``. (Estimators run
-``B`` filters in lockstep and have no per-row reset.)
+the last estimate; the next ``reset()`` restarts them. Vector env: a row that
+terminates is fed an all-NaN observation on that step (all channels missing:
+prediction only) and ``info["estimates_valid"]`` ``(num_envs,)`` is False for it;
+when a row **starts a new episode** (autoreset) only that row of every estimator
+is restarted (``est.reset(rows=...)``, the same defaults as above from the row's
+first observation; reset keywords for all rows, used for the restarted ones),
+and ``info["estimates_restarted"]`` marks it. Both Gymnasium autoreset modes
+are handled: ``NEXT_STEP`` (the step after the end returns the new episode's
+first observation; the action of that step is not fed to the estimators) and
+``SAME_STEP`` (the end step returns the new first observation and puts the last
+one in ``info["final_obs"]``, the last info in ``info["final_info"]``: the
+estimators are stepped with the final observation and applied action, then
+restarted). Seeds of row restarts come from a generator seeded at ``reset(seed)``
+(reproducible; fresh entropy when ``reset`` got no seed).
 """
 
 from __future__ import annotations
@@ -40,7 +49,7 @@ from typing import Any, Callable, Mapping
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.vector import VectorEnv, VectorWrapper
+from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 
 from .base import Estimator
 
@@ -55,6 +64,29 @@ def _applied_action(info) -> np.ndarray:
     return np.asarray(info["applied_action"], dtype=float)
 
 
+def _measurement(obs, info) -> np.ndarray:
+    """What the sensor read: ``info["measurement"]`` when the env reports it apart (a task whose observation
+    holds more than the sensor reading), else the observation itself."""
+    return np.asarray(info["measurement"] if "measurement" in info else obs, dtype=float)
+
+
+def first_observation_defaults(est, obs: np.ndarray, kw: Mapping[str, Any]) -> dict[str, Any]:
+    """Reset keywords ``kw`` completed from the first observations ``obs (B, nz)`` (see the module docstring).
+
+    When the estimator's sensor measures its state (``measurement_names == state_names``) and ``kw`` has no
+    ``x0``, the observation is the initial state mean and the measurement noise std its spread.
+    """
+    kw = dict(kw)
+    model = getattr(est, "model", None)
+    if "x0" not in kw and model is not None and tuple(model.measurement_names) == tuple(model.state_names):
+        if np.all(np.isfinite(obs)):
+            kw["x0"] = obs
+            R = getattr(est, "R", None)
+            if "P0" not in kw and "x_std0" not in kw and R is not None:
+                kw["x_std0"] = np.sqrt(np.diagonal(R, axis1=-2, axis2=-1))
+    return kw
+
+
 class _Subscriptions:
     """Subscriber bookkeeping shared by the single and the vector wrapper."""
 
@@ -65,6 +97,7 @@ class _Subscriptions:
         self.estimator_reset_kwargs: dict[str, ResetKwargs] = {}
         self._last_obs: np.ndarray | None = None
         self._last_seed: int | None = None
+        self._seed_rng = np.random.default_rng()
         self._estimates: dict[str, Any] = {}
         kw = dict(estimator_reset_kwargs or {})
         for name, est in dict(estimators or {}).items():
@@ -101,26 +134,28 @@ class _Subscriptions:
         return self.estimators.pop(name)
 
     # ------------------------------------------------------------------ internals
-    def _reset_one(self, i: int, name: str, est, obs: np.ndarray, seed: int | None) -> None:
+    def _reset_one(self, i: int, name: str, est, obs: np.ndarray, seed, rows=None) -> None:
         spec = self.estimator_reset_kwargs.get(name, {})
         kw = dict(spec(name, np.array(obs, copy=True)) if callable(spec) else spec)
-        model = getattr(est, "model", None)
-        if "x0" not in kw and model is not None and tuple(model.measurement_names) == tuple(model.state_names):
-            x0 = np.asarray(obs, dtype=float).reshape(self._batch, -1)
-            if np.all(np.isfinite(x0)):
-                kw["x0"] = x0
-                R = getattr(est, "R", None)
-                if "P0" not in kw and "x_std0" not in kw and R is not None:
-                    kw["x_std0"] = np.sqrt(np.diagonal(R, axis1=-2, axis2=-1))
+        kw = first_observation_defaults(est, np.asarray(obs, dtype=float).reshape(self._batch, -1), kw)
         if "seed" not in kw and seed is not None:
-            kw["seed"] = int(seed) + i
+            kw["seed"] = seed + i if isinstance(seed, (int, np.integer)) else seed
+        if rows is not None:
+            kw["rows"] = rows
         self._estimates[name] = est.reset(**kw)
 
     def _reset_all(self, obs, seed) -> None:
         self._last_obs = np.array(obs, dtype=float, copy=True)
         self._last_seed = seed
+        self._seed_rng = np.random.default_rng(seed)
         for i, (name, est) in enumerate(self.estimators.items()):
             self._reset_one(i, name, est, obs, seed)
+
+    def _reset_rows(self, obs, rows: np.ndarray) -> None:
+        """Restart the rows ``rows`` (bool ``(B,)``) of every estimator from the first observations ``obs``."""
+        for i, (name, est) in enumerate(self.estimators.items()):
+            seeds = [int(s) for s in self._seed_rng.integers(0, 2**31 - 1, size=self._batch)]
+            self._reset_one(i, name, est, obs, seeds, rows=rows)
 
     def _step_all(self, u, z) -> None:
         for name, est in self.estimators.items():
@@ -152,7 +187,7 @@ class EstimatorSubscription(_Subscriptions, gym.Wrapper):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self._reset_all(np.asarray(obs, dtype=float)[None], seed)
+        self._reset_all(_measurement(obs, info)[None], seed)
         info = dict(info)
         info["estimates"] = self.estimates
         return obs, info
@@ -160,7 +195,7 @@ class EstimatorSubscription(_Subscriptions, gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         if not terminated:
-            self._step_all(_applied_action(info)[None], np.asarray(obs, dtype=float)[None])
+            self._step_all(_applied_action(info)[None], _measurement(obs, info)[None])
         info = dict(info)
         info["estimates"] = self.estimates
         return obs, reward, terminated, truncated, info
@@ -176,30 +211,59 @@ class EstimatorSubscriptionVector(_Subscriptions, VectorWrapper):
                              "single env")
         VectorWrapper.__init__(self, env)
         self._batch = int(env.num_envs)
+        mode = env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"EstimatorSubscriptionVector supports the NEXT_STEP and SAME_STEP autoreset modes, "
+                             f"the env has {mode!r}")
+        self._same_step = mode == AutoresetMode.SAME_STEP
         self._valid = np.ones(self._batch, dtype=bool)
+        self._prev_done = np.zeros(self._batch, dtype=bool)
         self._init_subs(estimators, estimator_reset_kwargs)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self._valid = np.ones(self._batch, dtype=bool)
-        self._reset_all(np.asarray(obs, dtype=float), seed)
-        info = dict(info)
-        info["estimates"] = self.estimates
-        info["estimates_valid"] = self._valid.copy()
-        return obs, info
+        self._prev_done = np.zeros(self._batch, dtype=bool)
+        self._reset_all(_measurement(obs, info), seed)
+        return obs, self._info(info, np.zeros(self._batch, dtype=bool))
 
     def step(self, actions):
         obs, reward, terminated, truncated, info = self.env.step(actions)
-        u = _applied_action(info)
-        # rows that terminated now, or (NEXT_STEP autoreset) restarted after an earlier end, leave the estimate
-        self._valid &= ~np.asarray(terminated, dtype=bool)
-        z = np.where(self._valid[:, None], np.asarray(obs, dtype=float), np.nan)
-        self._step_all(u, z)
-        self._valid &= ~np.asarray(truncated, dtype=bool)
+        terminated = np.asarray(terminated, dtype=bool)
+        done = terminated | np.asarray(truncated, dtype=bool)
+        u, z = _applied_action(info), _measurement(obs, info)
+        if self._same_step:
+            # the rows that ended now: their last step is in final_obs / final_info, obs is the new episode's
+            restarted = done
+            z_new = z
+            if done.any():
+                final = info["final_info"]
+                idx = np.flatnonzero(done)
+                u, z = u.copy(), z.copy()
+                u[idx] = _applied_action(final)[idx]
+                if "measurement" in final:
+                    z[idx] = np.asarray(final["measurement"], dtype=float)[idx]
+                else:
+                    z[idx] = np.stack([np.asarray(info["final_obs"][i], dtype=float) for i in idx])
+            feed = ~terminated
+        else:
+            # NEXT_STEP: rows that ended at the previous step start their new episode now (their action is ignored)
+            restarted = self._prev_done
+            z_new = z
+            feed = ~terminated & ~restarted
+        self._step_all(u, np.where(feed[:, None], z, np.nan))
+        self._valid = ~terminated | restarted
+        if restarted.any():
+            self._reset_rows(z_new, restarted)
+        self._prev_done = done
+        return obs, reward, terminated, truncated, self._info(info, restarted)
+
+    def _info(self, info, restarted) -> dict:
         info = dict(info)
         info["estimates"] = self.estimates
         info["estimates_valid"] = self._valid.copy()
-        return obs, reward, terminated, truncated, info
+        info["estimates_restarted"] = np.array(restarted, dtype=bool, copy=True)
+        return info
 
 
 def subscribe(env, name: str, estimator: Estimator, reset_kwargs: ResetKwargs | None = None):

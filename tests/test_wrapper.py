@@ -132,3 +132,34 @@ def test_bad_subscriptions_are_rejected():
         EstimatorSubscription(gym.make_vec("KinematicBicycle-v0", num_envs=2,
                                            vectorization_mode="vector_entry_point"))
     assert isinstance(wrapped.unsubscribe("a"), Spy) and not wrapped.estimators
+
+
+def test_vector_env_restarted_row_gets_its_own_estimator_reset():
+    # row 0 brakes to below min_speed (terminates), autoresets (NEXT_STEP) and must then be estimated afresh:
+    # its estimate equals that of an independent dukf started from the new episode's first observation and fed
+    # the same (u, z) since; row 1 is never disturbed
+    N = 2
+    venv = gym.make_vec("FourWheelVehicle-v0", num_envs=N, vectorization_mode="vector_entry_point")
+    prior = {"theta0": {"m": 1600.0, "Cx": 1.6e5, "Cy": 4.5e4}}
+    env = subscribe(venv, "dukf", estimators.make("dukf", batch_size=N), prior)
+    obs, info = env.reset(seed=0, options={"initial_state": np.array([[1.3, 0.0, 0.0], [20.0, 0.0, 0.0]])})
+    brake = np.array([[-0.1, -0.1, -0.1, -0.1, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0]])
+    for _ in range(30):
+        obs, _, term, _, info = env.step(brake)
+        assert not info["estimates_restarted"].any()
+        if term[0]:
+            break
+    assert term[0] and not info["estimates_valid"][0]
+    drive = np.array([[0.01, 0.01, 0.0, 0.0, 0.02]] * N)
+    obs, _, term, trunc, info = env.step(drive)            # the autoreset step: row 0 starts again
+    assert info["estimates_restarted"].tolist() == [True, False] and info["estimates_valid"].all()
+    ref = estimators.make("dukf")
+    e_ref = ref.reset(x0=obs[0], x_std0=[0.1, 0.1, 0.01], **prior)
+    np.testing.assert_allclose(info["estimates"]["dukf"].theta[0], e_ref.theta[0], rtol=1e-12)
+    np.testing.assert_allclose(info["estimates"]["dukf"].x[0], e_ref.x[0], rtol=1e-12)
+    for _ in range(20):
+        obs, _, term, trunc, info = env.step(drive)
+        e_ref = ref.step(info["applied_action"][0], obs[0])
+    np.testing.assert_allclose(info["estimates"]["dukf"].theta[0], e_ref.theta[0], rtol=1e-9)
+    np.testing.assert_allclose(info["estimates"]["dukf"].theta_cov[0], e_ref.theta_cov[0], rtol=1e-9)
+    assert not info["estimates_restarted"].any() and info["estimates_valid"].all()
