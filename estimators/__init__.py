@@ -8,6 +8,7 @@
 from .base import DEFAULT_ESTIMATE, Estimate, Estimator
 from .health import Health, SwitchOff
 from .registry import ENTRY_POINT_GROUP, available, get, make, register
+from . import rl  # noqa: E402,F401  (registers the RL task ids)
 
 __all__ = ["Estimate", "Estimator", "Health", "SwitchOff", "DEFAULT_ESTIMATE", "make", "get", "register",
            "available", "ENTRY_POINT_GROUP"]

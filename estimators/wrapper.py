@@ -253,10 +253,17 @@ class EstimatorSubscriptionVector(_Subscriptions, VectorWrapper):
             feed = ~terminated & ~restarted
         self._step_all(u, np.where(feed[:, None], z, np.nan))
         self._valid = ~terminated | restarted
+        if self._same_step and done.any():
+            info = dict(info)
+            self._on_final(info, done)
         if restarted.any():
             self._reset_rows(z_new, restarted)
         self._prev_done = done
         return obs, reward, terminated, truncated, self._info(info, restarted)
+
+    def _on_final(self, info: dict, done: np.ndarray) -> None:
+        """SAME_STEP hook: called with the step's info (a copy) after the ending rows' last estimator step and
+        before their restart (subclasses may rewrite ``info["final_obs"]``)."""
 
     def _info(self, info, restarted) -> dict:
         info = dict(info)

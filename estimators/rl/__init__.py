@@ -1,0 +1,47 @@
+"""RL tasks on the vehicle environments: active identification and path tracking with hidden parameters.
+
+``import estimators`` (or ``import estimators.rl``) registers the task ids with Gymnasium::
+
+    env = gym.make("VehicleExcitation-v0")            # four-wheel, estimator inside, information reward
+    env = gym.make("KinematicExcitation-v0")          # kinematic bicycle, the same task
+    env = gym.make("VehicleTracking-v0")              # follow a path and speed with a randomised vehicle
+    venv = gym.make_vec("VehicleExcitation-v0", num_envs=256, vectorization_mode="vector_entry_point")
+
+(``gym.make("estimators.rl:VehicleExcitation-v0")`` imports the package itself.) The tasks live on
+the estimators' side of the layering because the excitation task holds an estimator; ``vehicle_env``
+knows nothing of them. :mod:`.wrappers` has ``BeliefObservation`` (the estimator's belief in the
+observation: the adaptation benchmark), :mod:`.baselines` the reference policies and their evaluation,
+:mod:`.cma_policy` a CMA-ES-optimised excitation, :mod:`.sb3` the Stable-Baselines3 ``VecEnv`` adapter.
+
+Each task's episode length is its ``horizon`` argument (internal truncation), so the specs carry no
+``max_episode_steps`` (``gym.make(id, max_episode_steps=...)`` still adds a ``TimeLimit``).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from .wrappers import BeliefObservation, BeliefObservationVector, belief_features
+
+__all__ = ["register_tasks", "TASK_IDS", "BeliefObservation", "BeliefObservationVector", "belief_features"]
+
+#: id -> (single entry point, vector entry point)
+_SPECS = {
+    "VehicleExcitation-v0": ("estimators.rl.excitation:VehicleExcitationEnv",
+                             "estimators.rl.excitation:VehicleExcitationVectorEnv"),
+    "KinematicExcitation-v0": ("estimators.rl.excitation:KinematicExcitationEnv",
+                               "estimators.rl.excitation:KinematicExcitationVectorEnv"),
+    "VehicleTracking-v0": ("estimators.rl.tracking:VehicleTrackingEnv",
+                           "estimators.rl.tracking:VehicleTrackingVectorEnv"),
+}
+TASK_IDS = tuple(_SPECS)
+
+
+def register_tasks() -> None:
+    """Register :data:`TASK_IDS` with Gymnasium (idempotent)."""
+    for env_id, (entry, vector_entry) in _SPECS.items():
+        if env_id not in gym.envs.registry:
+            gym.register(id=env_id, entry_point=entry, vector_entry_point=vector_entry)
+
+
+register_tasks()
