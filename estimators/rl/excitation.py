@@ -131,7 +131,7 @@ class ExcitationCore(TaskCore):
         names = tuple(DEFAULT_ESTIMATE[model] if estimate is None else
                       ((estimate,) if isinstance(estimate, str) else estimate))
         if param_ranges is None:
-            param_ranges = {n: PASSENGER_CAR_RANGES[n] for n in names}
+            param_ranges = {n: PASSENGER_CAR_RANGES[n] for n in names if n in PASSENGER_CAR_RANGES}
         self._estimator_name, self._estimate_names = estimator, names
         self._estimator_kwargs = dict(estimator_kwargs or {})
         self._prior_arg, self._prior_std = prior, check_positive(prior_std, "prior_std")
