@@ -11,7 +11,9 @@ as ratios:
     estimator, divided by the baseline's steps per second (``dukf_batch_speedup``
     for the Dual UKF);
 (c) ``vector_env_speedup``: environment steps per second of the native vector env
-    against ``gymnasium.vector.SyncVectorEnv`` over the same number of single envs.
+    against ``gymnasium.vector.SyncVectorEnv`` over the same number of single envs;
+(d) ``excitation_vector_speedup``: the same for the RL task ``VehicleExcitation-v0`` (256 envs; the
+    native task runs one batched estimator, the baseline one estimator per env).
 """
 
 from __future__ import annotations
@@ -126,15 +128,37 @@ def bench_vector_env(num_envs: int = 256, steps: int = 200, progress=print) -> d
             "vector_env_speedup": results["native"] / results["sync"], "vector_env_num_envs": num_envs}
 
 
+def bench_excitation_vector(num_envs: int = 256, steps: int = 40, progress=print) -> dict:
+    """(d): the native vector excitation task (estimator batched inside) against ``SyncVectorEnv`` of
+    ``num_envs`` single task envs (one B = 1 estimator each)."""
+    import gymnasium as gym
+
+    progress(f"  (d) VehicleExcitation-v0: {num_envs} envs, native vector task and SyncVectorEnv")
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (steps, num_envs, 2)).astype(np.float32)
+    results = {}
+    for label, mode in (("native", "vector_entry_point"), ("sync", "sync")):
+        env = gym.make_vec("VehicleExcitation-v0", num_envs=num_envs, vectorization_mode=mode)
+        env.reset(seed=0)
+        n = steps if label == "native" else max(steps // 8, 3)
+        sec = _time_per_call(lambda i: env.step(actions[i % steps]), n, repeats=1)
+        env.close()
+        results[label] = num_envs / sec
+    return {"excitation_native_steps_per_s": results["native"], "excitation_sync_steps_per_s": results["sync"],
+            "excitation_vector_speedup": results["native"] / results["sync"], "excitation_num_envs": num_envs}
+
+
 def run_bench(batch: int = 1024, quick: bool = False, progress=print) -> dict:
     steps_a, steps_b, steps_c = (60, 10, 40) if quick else (300, 50, 200)
     res = bench_dual_step(steps_a, progress)
     res.update(bench_batch(batch, steps_b, baseline_step_s=res["filterpy_dual_ukf_step_s"], progress=progress))
     res.update(bench_vector_env(256, steps_c, progress))
+    res.update(bench_excitation_vector(256, 16 if quick else 40, progress))
     return res
 
 
-TARGETS = {"dukf_step_speedup": 5.0, "dukf_batch_speedup": 100.0, "vector_env_speedup": 50.0}
+TARGETS = {"dukf_step_speedup": 5.0, "dukf_batch_speedup": 100.0, "vector_env_speedup": 50.0,
+           "excitation_vector_speedup": 20.0}
 
 
 def format_table(res: dict) -> str:
@@ -152,4 +176,9 @@ def format_table(res: dict) -> str:
     lines.append(f"| (c) env-steps/s, {res['vector_env_num_envs']} vehicles | {res['vector_env_native_steps_per_s']:,.0f} "
                  f"(native) | {res['vector_env_sync_steps_per_s']:,.0f} (SyncVectorEnv) | "
                  f"{res['vector_env_speedup']:.0f}x | ≥ {TARGETS['vector_env_speedup']:.0f}x |")
+    if "excitation_vector_speedup" in res:
+        lines.append(f"| (d) excitation task env-steps/s, {res['excitation_num_envs']} envs (estimator inside) | "
+                     f"{res['excitation_native_steps_per_s']:,.0f} (native) | {res['excitation_sync_steps_per_s']:,.0f} "
+                     f"(SyncVectorEnv) | {res['excitation_vector_speedup']:.0f}x | "
+                     f"≥ {TARGETS['excitation_vector_speedup']:.0f}x |")
     return "\n".join(lines)
