@@ -60,34 +60,75 @@ def _kwargs(env_id):
     return kw
 
 
+def _flat_info(info):
+    """The info's arrays by key (nested dicts flattened), NaN for the single env's None."""
+    out = {}
+    for k, v in info.items():
+        if k.startswith("_") or k in ("final_obs", "final_info"):
+            continue
+        if isinstance(v, dict):
+            out.update({f"{k}.{n}": x for n, x in _flat_info(v).items()})
+        else:
+            out[k] = np.array([np.nan if x is None else x for x in v]) if v.dtype == object and k != \
+                "termination_reason" else v
+    return out
+
+
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 @pytest.mark.parametrize("env_id", TASK_IDS)
 def test_native_vector_env_equals_sync_vector_env(env_id, mode):
-    N, steps = 3, 60
+    # exactly: per-row generators and noise streams, a restarting row draws no process noise
+    N, steps = 3, 70
     kw = _kwargs(env_id)
     native = gym.make_vec(env_id, num_envs=N, vectorization_mode="vector_entry_point", autoreset_mode=mode, **kw)
     sync = gym.make_vec(env_id, num_envs=N, vectorization_mode="sync", vector_kwargs={"autoreset_mode": mode}, **kw)
     o1, i1 = native.reset(seed=7)
     o2, i2 = sync.reset(seed=7)
-    np.testing.assert_allclose(o1, o2, rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(o1, o2)
     ended = np.zeros(N, dtype=int)
-    for a in _actions(env_id, steps, N):
+    for k, a in enumerate(_actions(env_id, steps, N)):
+        if k == 50:                                   # a reset without seed continues every row's streams
+            o1, i1 = native.reset()
+            o2, i2 = sync.reset()
+            np.testing.assert_array_equal(o1, o2)
         o1, r1, te1, tr1, i1 = native.step(a)
         o2, r2, te2, tr2, i2 = sync.step(a)
-        np.testing.assert_array_equal(te1, te2)
-        np.testing.assert_array_equal(tr1, tr2)
-        np.testing.assert_allclose(r1, r2, rtol=1e-7, atol=1e-9)
-        np.testing.assert_allclose(o1, o2, rtol=1e-6, atol=1e-6)       # float32 observations
-        np.testing.assert_allclose(i1["applied_action"], i2["applied_action"], rtol=1e-9, atol=1e-12)
-        for k in i1["params"]:
-            np.testing.assert_allclose(i1["params"][k], i2["params"][k], rtol=1e-12)
+        for what, x, y in (("obs", o1, o2), ("reward", r1, r2), ("terminated", te1, te2), ("truncated", tr1, tr2)):
+            np.testing.assert_array_equal(x, y, err_msg=f"step {k}: {what}")
+        f1, f2 = _flat_info(i1), _flat_info(i2)
+        assert set(f1) == set(f2)
+        for key in f1:
+            np.testing.assert_array_equal(f1[key], f2[key], err_msg=f"step {k}: info[{key!r}]")
         if mode == AutoresetMode.SAME_STEP and (te1 | tr1).any():
             for j in np.flatnonzero(te1 | tr1):
-                np.testing.assert_allclose(i1["final_obs"][j], i2["final_obs"][j], rtol=1e-6, atol=1e-6)
+                np.testing.assert_array_equal(i1["final_obs"][j], i2["final_obs"][j])
         ended += te1 | tr1
     assert (ended >= 1).all(), ended                       # every row went through an autoreset
     native.close()
     sync.close()
+
+
+@pytest.mark.parametrize("env_id, plant_id", [("VehicleExcitation-v0", "FourWheelVehicle-v0"),
+                                               ("KinematicExcitation-v0", "KinematicBicycle-v0")])
+def test_plant_of_a_row_is_the_vehicle_env_with_the_same_seed(env_id, plant_id):
+    # the task's plant draws like the vehicle env: row i of the task reset with s is the plain vehicle env reset
+    # with s + i (same hidden parameters, same noise) fed the task's applied physical input
+    N, s = 2, 21
+    task = gym.make_vec(env_id, num_envs=N, vectorization_mode="vector_entry_point")
+    core = task.unwrapped.core
+    plant = gym.make(plant_id, param_ranges=core.param_ranges, initial_state=core.sim.initial_state,
+                     max_episode_steps=None).unwrapped
+    _, info = task.reset(seed=s)
+    z = [plant.reset(seed=s + i)[0] for i in range(N)][-1]
+    np.testing.assert_array_equal(info["measurement"][-1], z)
+    for name in core.param_ranges:
+        assert info["params"][name][-1] == plant.params.__getattribute__(name)
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        _, _, _, _, info = task.step(rng.uniform(-1, 1, (N, 2)).astype(np.float32))
+        z, *_ = plant.step(info["applied_action"][-1])
+        np.testing.assert_array_equal(info["measurement"][-1], z)
+        np.testing.assert_array_equal(info["state"][-1], plant.sim.x[0, :plant.sim.nx])
 
 
 def test_rows_restart_with_their_own_parameter_draws_and_estimator():

@@ -2,10 +2,12 @@
 
 Three layers, as in :mod:`vehicle_env.envs.base`, so that nothing is written twice:
 
-* :class:`TaskCore` -- ``N`` runs of one task: a :class:`~vehicle_env.envs.base.VehicleSim` of ``N``
-  vehicles (the plant), one random generator per row, the normalised-action mapping, and the hooks a
-  task fills in (:meth:`TaskCore._restart_task`, :meth:`TaskCore._update`). A row restarts on its
-  own (:meth:`TaskCore.restart`), drawing only from its own generator.
+* :class:`TaskCore` -- ``N`` runs of one task: a :class:`~vehicle_env.envs.sim.VehicleSim` of ``N``
+  vehicles (the plant, configured by a :class:`~vehicle_env.envs.config.SimConfig`), one random generator
+  per row with the envs' per-row noise streams (:class:`vehicle_env.streams.RowStreams`), the
+  normalised-action mapping, and the hooks a task fills in (:meth:`TaskCore._restart_task`,
+  :meth:`TaskCore._update`). A row restarts on its own (:meth:`TaskCore.restart`), drawing only from its
+  own generator and streams.
 * :class:`TaskEnv` -- a :class:`gymnasium.Env`: a core of ONE row whose generator is the env's
   ``np_random``.
 * :class:`TaskVectorEnv` -- a native :class:`gymnasium.vector.VectorEnv` of ``num_envs`` rows stepped
@@ -14,10 +16,15 @@ Three layers, as in :mod:`vehicle_env.envs.base`, so that nothing is written twi
   the other rows do. Autoreset ``NEXT_STEP`` (default) or ``SAME_STEP`` (``autoreset_mode=``; needed
   by Stable-Baselines3's ``VecEnv`` interface, see :mod:`estimators.rl.sb3`).
 
-Randomness of a row (its generator ``G``): at every restart the plant's hidden parameters are drawn
-from ``G`` (``param_ranges``, in ``ALL_PARAM_NAMES`` order), its noise streams are re-seeded from
-``G.spawn(2)`` (process and measurement noise of that row only, :class:`vehicle_env.streams.RowStreams`),
-then the task draws what it needs (e.g. an estimator seed, a reference path) from ``G``.
+Randomness of a row is that of the vehicle envs (:class:`vehicle_env.envs.base.VehicleEnv`): its generator
+``G`` (the single env's ``np_random``, ``default_rng(s + i)`` in the vector env) draws the plant's hidden
+parameters at every restart (``param_ranges``, in ``ALL_PARAM_NAMES`` order), then the task draws what it
+needs (e.g. an estimator seed, a reference path) from ``G``; all noise comes from the row's streams on the
+two children of ``G`` (``G.spawn(2)``, derived once when ``G`` is set and continued across restarts, as a
+sub-env of ``SyncVectorEnv`` continues them on autoreset): the first reading's measurement noise at a
+restart, process then measurement noise per step. A row that restarts instead of stepping (``NEXT_STEP``)
+draws no process noise. So the plant of row ``i`` in its first episode is the vehicle env reset with
+``s + i`` and fed the same physical inputs.
 
 Normalised actions ``a = [steer, accel]`` in ``[-1, 1]`` (float32 Box) become the plant's physical
 input as the profiles' driver does it (:mod:`vehicle_env.profiles.driver`):
@@ -32,34 +39,38 @@ input as the profiles' driver does it (:mod:`vehicle_env.profiles.driver`):
   front-wheel drive, the true ``m, Cx, CA``: the low-level controller knows its car; ``accel = 0``
   holds the speed against the drag).
 
-The estimators, like the wrappers' subscribers, see only the *applied* physical input
-(``info["applied_action"]``) and the measurement (``info["measurement"]``), never the truth.
+``info["action_clipped"]`` / ``info["action_clipped_channels"]`` refer to the normalised action
+(``[steer, accel]``). The estimators, like the wrappers' subscribers, see only the *applied* physical
+input (``info["applied_action"]``) and the measurement (``info["measurement"]``), never the truth.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from vehicle_env.envs.base import validate_param_ranges
+from vehicle_env.envs.config import SimConfig
 from vehicle_env.envs.four_wheel import FourWheelSim
 from vehicle_env.envs.kinematic import KinematicSim
 from vehicle_env.models import four_wheel, kinematic
 from vehicle_env.models.tyre import slips_for_acceleration
-from vehicle_env.params import VehicleParams
-from vehicle_env.streams import RowStreams
+from vehicle_env.streams import RowStreams, row_seeds
 
 __all__ = ["TaskCore", "TaskEnv", "TaskVectorEnv", "SIMS", "check_positive", "check_band"]
 
 #: plant simulator per model
 SIMS = {"four-wheel": FourWheelSim, "kinematic": KinematicSim}
+#: names of the normalised action channels
+ACTION_NAMES = ("steer", "accel")
+#: the plant keywords of a task: the fields of SimConfig but max_episode_steps (the task's horizon ends it)
+PLANT_KEYWORDS = tuple(f.name for f in dataclasses.fields(SimConfig) if f.name != "max_episode_steps")
 
 
 def check_positive(value: Any, what: str) -> float:
@@ -84,20 +95,6 @@ def check_band(value: Any, what: str) -> tuple[float, float]:
     return lo, hi
 
 
-class _RowNormals:
-    """The ``standard_normal((N, n))`` a :class:`VehicleSim` asks for, drawn from per-row streams.
-
-    Rows outside ``rows`` get 0 and their streams do not advance (so restarting some rows never moves
-    the others' noise)."""
-
-    def __init__(self, streams: RowStreams, rows: np.ndarray | None = None) -> None:
-        self.streams, self.rows = streams, rows
-
-    def standard_normal(self, size) -> np.ndarray:
-        _, n = size
-        return self.streams.normal(int(n), self.rows)
-
-
 class TaskCore:
     """``N`` rows of one task (see the module docstring). Subclasses set :attr:`obs_low`/:attr:`obs_high`
     (in :meth:`_init_task`) and implement :meth:`_restart_task` and :meth:`_update`.
@@ -105,40 +102,38 @@ class TaskCore:
     Args (shared by every task):
         num: number of rows ``N``.
         model: ``"four-wheel"`` or ``"kinematic"``.
-        params: the vehicle (dict or VehicleParams; missing names take the default vehicle).
-        param_ranges: ``{name: (low, high)}`` drawn uniformly per episode: domain randomisation.
-        dt, substeps, sensor, measurement_noise, process_noise, initial_state, min_speed: the plant
-            (as in the vehicle envs; ``min_speed`` four-wheel only).
+        config, params, param_ranges, dt, substeps, sensor, measurement_noise, process_noise, initial_state,
+            min_speed: the plant, as the single vehicle env takes them (the fields of
+            :class:`~vehicle_env.envs.config.SimConfig`, scalar or per-channel forms in the vector task
+            too; the task's own ``horizon`` ends the episode, so ``max_episode_steps`` is not one of
+            them); ``param_ranges`` is domain randomisation.
         horizon: episode length (s); the episode is truncated after ``round(horizon / dt)`` steps.
         max_lateral_acceleration: ``a_lat_max`` (m/s^2) of the steering map.
         max_longitudinal_acceleration: ``a`` at ``accel = 1`` (m/s^2).
         max_steer: steering bound of the map (rad).
     """
 
-    n_action = 2
+    n_action = len(ACTION_NAMES)
 
-    def __init__(self, num: int = 1, *, model: str = "four-wheel", params=None, param_ranges=None,
-                 dt: float | None = None, substeps: int = 1, sensor: str = "full-state",
-                 measurement_noise=None, process_noise=None, initial_state: Sequence[float] | None = None,
-                 min_speed: float | None = None, horizon: float = 20.0, max_lateral_acceleration: float = 4.0,
-                 max_longitudinal_acceleration: float = 2.0, max_steer: float = 0.5) -> None:
+    def __init__(self, num: int = 1, *, model: str = "four-wheel", config: SimConfig | None = None,
+                 horizon: float = 20.0, max_lateral_acceleration: float = 4.0,
+                 max_longitudinal_acceleration: float = 2.0, max_steer: float = 0.5, **plant: Any) -> None:
         if model not in SIMS:
             raise ValueError(f"unknown model {model!r}; valid models are {sorted(SIMS)}")
-        sim_kw: dict[str, Any] = dict(params=params, param_ranges=param_ranges, dt=dt, substeps=substeps,
-                                      sensor=sensor, measurement_noise=measurement_noise,
-                                      process_noise=process_noise, initial_state=initial_state,
-                                      max_episode_steps=None)
-        if min_speed is not None:
-            if model != "four-wheel":
-                raise ValueError("min_speed applies to the four-wheel model only")
-            sim_kw["min_speed"] = min_speed
+        unknown = sorted(set(plant) - set(PLANT_KEYWORDS))
+        if unknown:
+            raise TypeError(f"unknown keyword argument(s) {unknown}; the plant takes {list(PLANT_KEYWORDS)} "
+                            "(the task's horizon ends the episode: no max_episode_steps)")
+        cfg = SimConfig.build(config, **plant, max_episode_steps=None)
         self.model_name = model
-        self.sim = SIMS[model](num=num, **sim_kw)
+        # per_row=False: the single and the vector task take the same (scalar / per-channel) forms, so that the
+        # vector task is SyncVectorEnv of the single one
+        self.sim = SIMS[model](num, cfg, per_row=False)
         self.num = self.sim.num
         self.model = self.sim.model
         self.dt = self.sim.dt
-        self.params = VehicleParams.from_any(params)
-        self.param_ranges = validate_param_ranges(param_ranges)
+        self.params = self.sim.params_row(0)            # the vehicle before any param_ranges draw
+        self.param_ranges = self.sim.param_ranges
         self.horizon = check_positive(horizon, "horizon")
         self.horizon_steps = max(1, int(round(self.horizon / self.dt)))
         self.a_lat_max = check_positive(max_lateral_acceleration, "max_lateral_acceleration")
@@ -146,9 +141,9 @@ class TaskCore:
         self.max_steer = check_positive(max_steer, "max_steer")
         if self.max_steer > float(self.sim.action_high[-1 if model == "four-wheel" else 0]):
             raise ValueError(f"max_steer must be at most the plant's steering bound, got {max_steer!r}")
-        self.gens: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(self.num)]
-        self.streams = RowStreams(self.gens)
-        self.clipped = np.zeros(self.num, dtype=bool)
+        self.gens: list[np.random.Generator] | None = None       # G_i, one per row (set_generators)
+        self.streams: RowStreams | None = None
+        self.clipped = np.zeros((self.num, self.n_action), dtype=bool)
         self.z = np.zeros((self.num, self.sim.nz))
         self.obs = np.zeros((self.num, 0), dtype=np.float32)
         self._init_task()
@@ -186,7 +181,8 @@ class TaskCore:
 
     def check_action(self, action: Any, batched: bool) -> tuple[np.ndarray, np.ndarray]:
         """Validate a normalised action (``(2,)`` or ``(N, 2)``), clip it to ``[-1, 1]``; ``ValueError`` on
-        a wrong shape or a non-finite entry (naming env, channel and value)."""
+        a wrong shape or a non-finite entry (naming env, channel and value). Returns ``(action (N, 2),
+        clipped channels (N, 2) bool)``."""
         try:
             a = np.asarray(action, dtype=float)
         except (TypeError, ValueError):
@@ -199,12 +195,13 @@ class TaskCore:
         if not finite.all():
             i, j = np.argwhere(~finite)[0]
             where = f"env {i}, " if batched else ""
-            raise ValueError(f"action is not finite: {where}channel {['steer', 'accel'][j]!r} is {a[i, j]!r}")
+            raise ValueError(f"action is not finite: {where}channel {ACTION_NAMES[j]!r} is {a[i, j]!r}")
         c = np.clip(a, -1.0, 1.0)
-        return c, (c != a).any(axis=-1)
+        return c, c != a
 
-    def physical_input(self, a: np.ndarray) -> np.ndarray:
-        """The plant input ``(N, nu)`` of the normalised actions ``a (N, 2)`` (see the module docstring)."""
+    def physical_input(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The plant input ``(N, nu)`` of the normalised actions ``a (N, 2)`` (see the module docstring), and
+        which of its channels hit the plant's action bounds ``(N, nu)``."""
         sim, p = self.sim, self.sim.p
         v = np.maximum(np.abs(self.speed), 1.0)
         delta_max = np.minimum(self.max_steer, np.arctan((p["lf"] + p["lr"]) * self.a_lat_max / v**2))
@@ -215,7 +212,8 @@ class TaskCore:
         else:
             slips = slips_for_acceleration(acc, sim.x[:, 0], p["m"], p["Cx"], p["CA"], "front")
             u = np.concatenate([slips, delta[:, None]], axis=-1)
-        return np.clip(u, sim.action_low, sim.action_high)
+        c = np.clip(u, sim.action_low, sim.action_high)
+        return c, c != u
 
     def lateral_acceleration(self) -> np.ndarray:
         """True lateral acceleration ``(N,)`` after the last step: ``vy' + vx r`` (four-wheel, the imu's
@@ -227,32 +225,44 @@ class TaskCore:
         return x[:, 3] * kinematic.ode(x, sim.u, sim.theta)[:, 2]
 
     # ------------------------------------------------------------------ rows
+    def set_generators(self, rows: np.ndarray, generators: Sequence[np.random.Generator]) -> None:
+        """Give the rows ``rows (N,)`` bool new generators (one per selected row) and the noise streams on
+        their children; the other rows keep theirs (and continue their streams)."""
+        idx = np.flatnonzero(rows)
+        gens = list(generators)
+        if self.gens is None:
+            if idx.size != self.num:
+                raise ValueError("the first set_generators call must give every row a generator")
+            self.gens = gens
+            self.streams = RowStreams(gens, int(np.clip(2**21 // self.num, 64, 1024)))
+            return
+        for i, g in zip(idx, gens):
+            self.gens[i] = g
+        self.streams.reseed(rows, gens)
+
     def restart(self, rows: np.ndarray) -> None:
-        """Start a new episode in the rows ``rows (N,)`` bool, each from its own generator."""
+        """Start a new episode in the rows ``rows (N,)`` bool, each from its own generator and streams."""
         idx = np.flatnonzero(rows)
         if idx.size == 0:
             return
-        for i in idx:
-            one = np.zeros(self.num, dtype=bool)
-            one[i] = True
-            self.sim.reset_rows(one, self.gens[i])
-        self.streams.reseed(rows, [self.gens[i] for i in idx])
+        self.sim.reset_rows(rows, self.gens)
         self.clipped[idx] = False
         self._start_rows(rows)
-        z = self.sim.observe(_RowNormals(self.streams, rows))
+        z = self.sim.observe(self.streams, rows)
         self.z[idx] = z[idx]
         self._restart_task(rows, self.z)
 
     def step(self, action: np.ndarray, clipped: np.ndarray, restart: np.ndarray):
-        """One step of every row; rows in ``restart`` start a new episode instead (their action is ignored).
+        """One step of every row; rows in ``restart`` start a new episode instead (their action is ignored,
+        they draw no process noise).
 
         Returns ``(reward, terminated, truncated)`` (``(N,)`` each; 0 / False for the restarted rows)."""
         run = ~restart
-        u = self.physical_input(action)
-        terminated, _ = self.sim.step(u, clipped, _RowNormals(self.streams))
-        z = self.sim.observe(_RowNormals(self.streams, run))
+        u, u_clipped = self.physical_input(action)
+        terminated, _ = self.sim.step(u, u_clipped, self.streams, run)
+        z = self.sim.observe(self.streams, run)
         self.z = np.where(run[:, None], z, self.z)
-        self.clipped = clipped & run
+        self.clipped = clipped & run[:, None]
         reward, terminated, truncated = self._update(self.sim.u, self.z, terminated & run, run, action)
         if restart.any():
             self.restart(restart)
@@ -263,8 +273,11 @@ class TaskCore:
 
     # ------------------------------------------------------------------ info
     def base_info(self) -> dict[str, Any]:
-        """Info of all rows (arrays): the plant's plus the measurement."""
+        """Info of all rows (arrays): the plant's, with the clipping of the normalised action, plus the
+        measurement."""
         info = self.sim.info()
+        info["action_clipped"] = self.clipped.any(axis=-1)
+        info["action_clipped_channels"] = self.clipped.copy()
         info["measurement"] = self.z.copy()
         return info
 
@@ -294,7 +307,9 @@ class TaskEnv(gym.Env):
     """A task env of one row (see the module docstring); subclasses set :attr:`core_cls`.
 
     ``info`` holds Python scalars; a NaN of the batched info (e.g. ``identified_at`` not reached) is
-    ``None`` here."""
+    ``None`` here. Randomness as :class:`vehicle_env.envs.base.VehicleEnv`: everything from ``np_random``
+    (the noise from streams on its children, re-derived when ``reset(seed=...)`` replaced it, continued by a
+    reset without seed)."""
 
     metadata: dict[str, Any] = {"render_modes": []}
     core_cls: type[TaskCore] = TaskCore
@@ -308,23 +323,40 @@ class TaskEnv(gym.Env):
         self.render_mode = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}; this task takes none")
-        self.core.gens[0] = self.np_random
-        self.core.restart(np.ones(1, dtype=bool))
-        return self.core.obs[0].copy(), _row(self.core.info(), 0)
+        super().reset(seed=seed)
+        core, gen = self.core, self.np_random
+        if core.gens is None or core.gens[0] is not gen:
+            core.set_generators(np.ones(1, dtype=bool), [gen])
+        core.restart(np.ones(1, dtype=bool))
+        return core.obs[0].copy(), _row(core.info(), 0)
 
     def step(self, action):
+        if self.core.gens is None:
+            raise gym.error.ResetNeeded("step() called before reset(); call reset() first")
         a, clipped = self.core.check_action(action, batched=False)
         reward, terminated, truncated = self.core.step(a, clipped, np.zeros(1, dtype=bool))
         return (self.core.obs[0].copy(), float(reward[0]), bool(terminated[0]), bool(truncated[0]),
                 _row(self.core.info(), 0))
 
+    @property
+    def measurement_noise(self) -> np.ndarray:
+        """Measurement noise std per channel ``(nz,)`` of the plant (read-only)."""
+        return self.core.sim.measurement_noise[0]
+
+    @property
+    def process_noise(self) -> np.ndarray:
+        """Process noise std per state channel and step ``(nx,)`` of the plant (read-only)."""
+        return self.core.sim.process_noise[0]
+
 
 class TaskVectorEnv(VectorEnv):
     """``num_envs`` rows of a task stepped in one batched call (see the module docstring).
 
+    Seeds as :class:`vehicle_env.envs.base.VehicleVectorEnv` (and ``SyncVectorEnv``): ``reset(seed=s)``
+    gives row ``i`` the generator ``default_rng(s + i)``, a list gives row ``i`` its own seed (``None``: keep
+    its generator), ``seed=None`` keeps every row's generator (fresh entropy on the first reset).
     Info is a dict of ``(num_envs, ...)`` arrays (NaN where the single env says ``None``). With
     ``autoreset_mode=AutoresetMode.SAME_STEP`` the step that ends a row returns that row's new first
     observation, and its last one in ``info["final_obs"]`` (object array, mask ``info["_final_obs"]``)
@@ -354,26 +386,23 @@ class TaskVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._prev_done = np.zeros(self.num_envs, dtype=bool)
 
-    def reset(self, *, seed: int | Sequence[int] | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed if isinstance(seed, (int, np.integer)) or seed is None else None)
+    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}; this task takes none")
-        N = self.num_envs
-        if seed is None:
-            seeds = [None] * N
-        elif isinstance(seed, (int, np.integer)):
-            seeds = [int(seed) + i for i in range(N)]
-        else:
-            seeds = list(seed)
-            if len(seeds) != N:
-                raise ValueError(f"seed must be an int or a sequence of num_envs={N} ints, got {len(seeds)}")
-        self.core.gens = [seeding.np_random(s)[0] for s in seeds]
-        self.core.restart(np.ones(N, dtype=bool))
+        N, core = self.num_envs, self.core
+        seeds = row_seeds(seed, N, "seed")
+        if isinstance(seed, (int, np.integer)):
+            super().reset(seed=int(seed))
+        fresh = np.ones(N, dtype=bool) if core.gens is None else np.array([s is not None for s in seeds])
+        core.set_generators(fresh, [np.random.default_rng(s) for s, f in zip(seeds, fresh) if f])
+        core.restart(np.ones(N, dtype=bool))
         self._prev_done = np.zeros(N, dtype=bool)
-        return self.core.obs.copy(), self.core.info()
+        return core.obs.copy(), core.info()
 
     def step(self, actions):
         core = self.core
+        if core.gens is None:
+            raise gym.error.ResetNeeded("step() called before reset(); call reset() first")
         a, clipped = core.check_action(actions, batched=True)
         if self.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP:
             reward, terminated, truncated = core.step(a, clipped, self._prev_done)
@@ -391,3 +420,13 @@ class TaskVectorEnv(VectorEnv):
         info = core.info()
         info.update(final_obs=final_obs, _final_obs=done.copy(), final_info=final_info, _final_info=done.copy())
         return core.obs.copy(), reward, terminated, truncated, info
+
+    @property
+    def measurement_noise(self) -> np.ndarray:
+        """Measurement noise std ``(num_envs, nz)`` of the plant, one row per env (read-only)."""
+        return self.core.sim.measurement_noise
+
+    @property
+    def process_noise(self) -> np.ndarray:
+        """Process noise std per step ``(num_envs, nx)`` of the plant, one row per env (read-only)."""
+        return self.core.sim.process_noise

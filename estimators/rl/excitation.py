@@ -3,7 +3,8 @@ r"""Active identification: drive so that an online estimator identifies the hidd
 ## Description
 
 A vehicle with hidden parameters drawn per episode (``param_ranges``: domain randomisation, by default
-the passenger-car ranges of :data:`PASSENGER_CAR_RANGES`) is driven by the agent. An internal batched
+the passenger-car ranges of :data:`estimators.experiments.calibration.PASSENGER_CAR_RANGES`, the
+calibration's held-out vehicles) is driven by the agent. An internal batched
 estimator (default ``dukf``; one filter per row, all rows in one call per step) runs on the measurements
 and the applied input, exactly as a subscribed estimator would. The agent is rewarded for the
 *information* the estimator gains about the parameters, and penalised for leaving the safety limits.
@@ -92,23 +93,14 @@ import numpy as np
 
 import estimators as _estimators
 from estimators.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
+from estimators.experiments.calibration import PASSENGER_CAR_RANGES
 from estimators.wrapper import first_observation_defaults
 
 from .core import TaskCore, TaskEnv, TaskVectorEnv, check_band, check_positive
 from .wrappers import BELIEF_HIGH, BELIEF_LOW, belief_features, log_space_cov
 
-__all__ = ["PASSENGER_CAR_RANGES", "ExcitationCore", "VehicleExcitationEnv", "VehicleExcitationVectorEnv",
+__all__ = ["ExcitationCore", "VehicleExcitationEnv", "VehicleExcitationVectorEnv",
            "KinematicExcitationEnv", "KinematicExcitationVectorEnv", "DEFAULTS"]
-
-#: example domain-randomisation ranges for passenger cars (``param_ranges``): compact to large saloon
-PASSENGER_CAR_RANGES: dict[str, tuple[float, float]] = {
-    "m": (1200.0, 2200.0),      # kg, kerb mass plus load
-    "Cx": (1.0e5, 2.0e5),       # N per unit slip, per tyre
-    "Cy": (3.5e4, 7.0e4),       # N/rad, per tyre
-    "lf": (1.1, 1.6),           # m, CG to front axle
-    "lr": (1.3, 1.8),           # m, CG to rear axle
-    "CA": (0.3, 0.6),           # kg/m, 0.5 rho Cd A
-}
 
 #: per-model defaults of the excitation task
 DEFAULTS: dict[str, dict[str, Any]] = {

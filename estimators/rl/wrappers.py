@@ -16,12 +16,12 @@ The estimator is subscribed exactly as by :mod:`estimators.wrapper` (it sees the
 and the sensor reading, never the truth; the single wrapper is :class:`~estimators.wrapper.EstimatorSubscription`,
 the vector one :class:`~estimators.wrapper.EstimatorSubscriptionVector`, where the estimator runs
 batched with ``B = num_envs`` and **a row that ends gets its own estimator row reset** to the prior).
-The estimator is built for the env's model, time step, sensor and noise (``estimators.make(estimator,
-model=env.model, ...)``); ``estimate`` (default the model's ``m, Cx, Cy`` / ``lf, lr``), ``prior``
+The estimator is built for the env's model, time step, sensor and the noise the env reports in use
+(``env.measurement_noise``, ``env.process_noise``: ``estimators.make(estimator, model=env.model, ...)``); ``estimate`` (default the model's ``m, Cx, Cy`` / ``lf, lr``), ``prior``
 (default the default vehicle) and ``prior_std`` (0.3) set its prior.
 
 Domain randomisation is the envs' ``param_ranges`` (``{name: (low, high)}``, drawn per episode);
-:data:`estimators.rl.excitation.PASSENGER_CAR_RANGES` has example ranges for passenger cars.
+:data:`estimators.experiments.calibration.PASSENGER_CAR_RANGES` has ranges for passenger cars.
 """
 
 from __future__ import annotations
@@ -71,10 +71,9 @@ def _build(env, estimator: str, batch: int, estimate, prior, prior_std, estimato
         raise ValueError("BeliefObservation needs an env with a .model (a vehicle_env env or an estimators.rl "
                          f"task), got {env!r}")
     kw = dict(estimator_kwargs or {})
-    sim = getattr(getattr(base, "core", None), "sim", None) or getattr(base, "sim", None)
-    if sim is not None:
-        kw.setdefault("measurement_noise", sim.measurement_noise)
-        kw.setdefault("process_noise", sim.process_noise)
+    for what in ("measurement_noise", "process_noise"):      # the noise in use, as the env reports it
+        if getattr(base, what, None) is not None:
+            kw.setdefault(what, getattr(base, what))
     est = estimators.make(estimator, model=model, estimate=estimate, batch_size=batch, **kw)
     names = est.param_names
     prior = dict(prior or {})
