@@ -127,15 +127,18 @@ def _run_phase(model: str, est_name: str, names: tuple, truth: VehicleParams, pr
         _, info = env.reset(seed=seed)
         ts, means, stds = [0.0], [info["estimates"][est_name].theta], [_std(info["estimates"][est_name])]
         dt = est.model.dt
+        # a row whose episode ended (and then autoreset: the wrapper restarts its estimator row and marks it
+        # valid again) did not last the whole phase: that is sticky here
+        valid = np.ones(batch, dtype=bool)
         for i in range(steps):
             action = np.broadcast_to(np.asarray(profile(i * dt), dtype=float), (batch, est.model.nu))
-            _, _, _, _, info = env.step(action)
+            _, _, terminated, truncated, info = env.step(action)
+            valid &= ~(np.asarray(terminated, dtype=bool) | np.asarray(truncated, dtype=bool))
             if (i + 1) % trace_every == 0 or i + 1 == steps:
                 e = info["estimates"][est_name]
                 ts.append((i + 1) * dt)
                 means.append(e.theta)
                 stds.append(_std(e))
-        valid = info["estimates_valid"].copy()
     finally:
         env.close()
     return PhaseResult(est_name, model, str(getattr(profile, "name", profile)), tuple(names), np.array(ts),

@@ -9,6 +9,7 @@ from estimators.cascade import CascadeResult, run_cascade
 from estimators.base import Estimator
 from estimators.registry import register
 from estimators.dual_ukf import DualUKF
+from vehicle_env.profiles import Profile
 
 #: kinematic phase: 0.3 rad sine steering for 600 s (6000 steps). The lf/lr split is seen only through the
 #: side slip in 0.5 m-noise positions; the default 0.1 rad / 100 s sine-steer leaves a posterior std of
@@ -58,6 +59,20 @@ def test_cascade_accepts_registered_plugin_and_per_phase_estimators():
     assert isinstance(res.kinematic.estimate.theta, np.ndarray)
     assert set(res.params) == {"lf", "lr", "m", "Cx", "Cy"}
     assert all(v.shape == (2,) and np.all(np.isfinite(v)) for v in res.params.values())
+
+
+@pytest.mark.parametrize("brake", [0.0, -0.1])
+def test_cascade_valid_means_the_episode_lasted_the_whole_phase(brake):
+    # from 1.3 m/s, braking with slip -0.1 on all four wheels (~35 m/s^2) takes vx below min_speed = 1 m/s in
+    # one step: the four-wheel env terminates, autoresets and the subscription wrapper restarts that row's
+    # estimator; after 0.1 s the profile coasts, so at the end every row is in a later, healthy episode.
+    # valid must still say False; without braking every row lasts the whole phase
+    u = np.zeros((100, 5))
+    u[:10, :4] = brake
+    prof = Profile("brake-then-coast", "four-wheel", u, 0.01, np.array([1.3, 0.0, 0.0]))
+    res = run_cascade(None, "dukf", batch_size=2, seed=0, kinematic_duration=1.0, four_wheel_profile=prof)
+    assert res.kinematic.valid.all()
+    assert res.four_wheel.valid.tolist() == [brake == 0.0] * 2
 
 
 def test_cascade_bad_arguments():
