@@ -30,7 +30,7 @@ def main(argv=None) -> dict:
     from stable_baselines3 import PPO
 
     import estimators  # noqa: F401  (registers the tasks)
-    from estimators.rl.baselines import ConstantPolicy, ProfilePolicy, RandomPolicy, evaluate
+    from estimators.rl.baselines import HELD_OUT_SEED_BASE, ConstantPolicy, ProfilePolicy, RandomPolicy, evaluate
     from estimators.rl.sb3 import make_sb3_vec_env
 
     venv = make_sb3_vec_env("VehicleExcitation-v0", num_envs=args.num_envs, horizon=args.horizon)
@@ -52,7 +52,7 @@ def main(argv=None) -> dict:
     policies = {"constant": ConstantPolicy(), "random": RandomPolicy(args.seed),
                 "sine-steer": ProfilePolicy("sine-steer", core), "multisine": ProfilePolicy("multisine", core),
                 "ppo": ppo}
-    records = [evaluate(p, args.episodes, 1_000_000 + args.seed * 1000, env=env).summary(n) for n, p in policies.items()]
+    records = [evaluate(p, args.episodes, HELD_OUT_SEED_BASE + args.seed * 1000, env=env).summary(n) for n, p in policies.items()]
     env.close()
     print("| policy | mean return | median identified at [s] | identified | outside limits |")
     print("|---|---|---|---|---|")

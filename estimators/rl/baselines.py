@@ -9,7 +9,8 @@ action space; ``t`` is each row's episode time (``info["t"]``), so open-loop exc
   loop: its steering divided by the task's ``delta_max`` at the profile's planned speed, its planned
   acceleration divided by ``max_longitudinal_acceleration`` (the profile's speed cycle, steering at the
   lateral limit: exactly what the profile drives, through the task's action map);
-* :class:`~estimators.rl.cma_policy.MultisinePolicy` -- the CMA-ES-optimised parametric excitation.
+* :class:`~estimators.rl.cma_policy.SpeedBandPolicy`, :class:`~estimators.rl.cma_policy.MultisinePolicy` --
+  the CMA-ES-optimised parametric excitations.
 
 :func:`evaluate` runs one episode per row of the native vector task (``reset(seed=s)``: row ``i`` is the
 vehicle and noise of seed ``s + i``, the same for every policy) and returns an :class:`Evaluation`.
@@ -22,7 +23,12 @@ from typing import Any, Callable, NamedTuple
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["ConstantPolicy", "RandomPolicy", "ProfilePolicy", "Evaluation", "evaluate", "median_time"]
+__all__ = ["ConstantPolicy", "RandomPolicy", "ProfilePolicy", "Evaluation", "evaluate", "median_time",
+           "HELD_OUT_SEED_BASE"]
+
+#: held-out evaluation seeds are ``>= HELD_OUT_SEED_BASE`` (``rl-bench``: ``HELD_OUT_SEED_BASE + 1000 seed + i``);
+#: training never uses them
+HELD_OUT_SEED_BASE = 1_000_000
 
 Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 

@@ -169,6 +169,7 @@ class ExcitationCore(TaskCore):
         self.prior = prior
         self.log_prior = np.log(np.array([prior[n] for n in names]))
         nz = sim.nz
+        self.speed_obs_index = nz + 2 * k          #: where the filtered speed is in the observation
         self.obs_low = np.concatenate([-sim.obs_hi, np.full(k, BELIEF_LOW[0]), np.full(k, BELIEF_LOW[1]),
                                        [-1000.0, 0.0]])
         self.obs_high = np.concatenate([sim.obs_hi, np.full(k, BELIEF_HIGH[0]), np.full(k, BELIEF_HIGH[1]),
