@@ -183,3 +183,24 @@ def test_draws_are_the_generator_and_its_child_stream_in_order():
         got = (np.array(res) / std)[0 if meas else 1:].ravel()          # no process noise before the first step
         # (residual of values ~20 divided by a std >= 5e-4: round-off ~1e-11 at most)
         np.testing.assert_allclose(got, normals[:got.size], rtol=0, atol=1e-9)
+
+
+def test_observe_draws_measurement_noise_only_for_the_selected_rows():
+    """``VehicleSim.observe(streams, rows)``: the selected rows get the next numbers of their own child normal
+    stream, the others a noise-free reading and no draw (their next reading takes the numbers they skipped)."""
+    from vehicle_env.envs import FourWheelSim, SimConfig
+    from vehicle_env.streams import RowStreams, child_generators
+
+    sim = FourWheelSim(3, SimConfig(measurement_noise=0.1))
+    gens = [np.random.default_rng(40 + i) for i in range(3)]
+    sim.reset_rows(None, gens)
+    streams = RowStreams(gens)
+    clean = sim.observe(RowStreams(gens), np.zeros(3, dtype=bool))     # nothing selected: the exact reading
+    z1 = sim.observe(streams, np.array([True, False, True]))
+    z2 = sim.observe(streams)
+    normals = [child_generators(np.random.default_rng(40 + i))[0].standard_normal(6) for i in range(3)]
+    np.testing.assert_array_equal(z1[1], clean[1])
+    for i, picks in ((0, [slice(0, 3), slice(3, 6)]), (1, [None, slice(0, 3)]), (2, [slice(0, 3), slice(3, 6)])):
+        for z, pick in zip((z1, z2), picks):
+            if pick is not None:
+                np.testing.assert_allclose(z[i] - clean[i], 0.1 * normals[i][pick], rtol=0, atol=1e-12)
