@@ -12,13 +12,15 @@ as ratios:
     for the Dual UKF);
 (c) ``vector_env_speedup``: environment steps per second of the native vector env
     against ``gymnasium.vector.SyncVectorEnv`` over the same number of single envs;
-(d) sweeps (:func:`bench_sweep`, the sweep :data:`BENCH_SWEEP` of 256 runs):
+(e) sweeps (:func:`bench_sweep`, the sweep :data:`BENCH_SWEEP` of 256 runs):
     ``sweep_batching_speedup`` -- the same 256 runs one at a time through the single-run path
     (``vehicle-estimation run --json``, in this process) against the sweep with 1 worker;
     ``sweep_workers_speedup`` -- 1 worker against 2 workers;
     ``sweep_ray_overhead`` -- Ray (2 CPUs, instance already running, as on a cluster) against the local
     pool of 2 workers, ``t_ray / t_local - 1``; ``sweep_ray_overhead_with_startup`` includes starting the
     local Ray instance.
+(f) ``excitation_vector_speedup``: the same for the RL task ``VehicleExcitation-v0`` (256 envs; the
+    native task runs one batched estimator, the baseline one estimator per env).
 """
 
 from __future__ import annotations
@@ -198,7 +200,7 @@ def bench_sweep_scale(n_runs: int = 10**6, progress=print) -> dict:
     spec = parse_spec({"model": "four-wheel", "estimators": ["dukf"], "profiles": ["sine-steer"], "duration": 30.0,
                        "seeds": seeds, "vehicle_ranges": {"count": 1000, "m": [1000.0, 2200.0]},
                        "vary": {"init_scale": [0.8, 1.2], "measurement_noise_scale": [1.0, 3.0]}})
-    progress(f"  (d) planning a sweep of {spec.run_count} runs")
+    progress(f"  (e) planning a sweep of {spec.run_count} runs")
     gc.collect()
     rss0 = _proc_status_mb("VmRSS")
     t0 = time.perf_counter()
@@ -211,7 +213,7 @@ def bench_sweep_scale(n_runs: int = 10**6, progress=print) -> dict:
     data = dict(BENCH_SWEEP, traces=True, seeds=1, vary={})
     data["vehicle_ranges"] = dict(BENCH_SWEEP["vehicle_ranges"], count=8)
     tspec = parse_spec(data)
-    progress(f"  (d) traces of {tspec.run_count} runs of {tspec.duration:g} s (trace_dt {tspec.trace_dt:g} s)")
+    progress(f"  (e) traces of {tspec.run_count} runs of {tspec.duration:g} s (trace_dt {tspec.trace_dt:g} s)")
     with tempfile.TemporaryDirectory() as tmp:
         run_sweep(tspec, tmp, workers=1, quiet=True)
         size = sum(f.stat().st_size for f in (Path(tmp) / "traces").glob("*.parquet"))
@@ -222,7 +224,7 @@ def bench_sweep_scale(n_runs: int = 10**6, progress=print) -> dict:
 
 def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = None, repeats: int = 2,
                 progress=print) -> dict:
-    """(d): the sweep :data:`BENCH_SWEEP` batched (1 and 2 workers, Ray) against its runs one at a time.
+    """(e): the sweep :data:`BENCH_SWEEP` batched (1 and 2 workers, Ray) against its runs one at a time.
 
     The single-run path is timed on ``singles`` of the 256 runs (every ``256 / singles``-th, default 32;
     each run's cost does not depend on the others) and scaled to all of them. The sweeps are timed
@@ -251,7 +253,7 @@ def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = Non
 
             import pandas as pd
 
-            progress(f"  (d) sweep of {n} runs ({spec.duration:g} s four-wheel dukf): {label}")
+            progress(f"  (e) sweep of {n} runs ({spec.duration:g} s four-wheel dukf): {label}")
             c0, t0 = os.times(), time.perf_counter()
             res = run_sweep(spec, f"{tmp}/{label.replace(' ', '_').replace(',', '')}", quiet=True, **kw)
             wall, c1 = time.perf_counter() - t0, os.times()
@@ -278,7 +280,7 @@ def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = Non
                 import ray as ray_mod
             except ImportError:
                 ray_mod = None
-                progress("  (d) Ray is not installed: no sweep_ray_overhead")
+                progress("  (e) Ray is not installed: no sweep_ray_overhead")
             if ray_mod is not None:
                 out["sweep_ray_cold_s"] = timed("ray starting its instance", executor="ray", workers=2)[0]
                 ray_mod.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
@@ -298,13 +300,13 @@ def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = Non
     from estimators.sweep.plan import plan_tasks
 
     task = plan_tasks(spec, batch_size=n, workers=1)[0]
-    progress(f"  (d) memory of one task of {task.size} runs in a fresh worker process")
+    progress(f"  (e) memory of one task of {task.size} runs in a fresh worker process")
     with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
         base, peak = pool.submit(_task_memory, task).result()
     out.update(sweep_worker_base_rss_mb=base, sweep_task_peak_rss_mb=peak, sweep_task_runs=task.size)
     out.update(bench_sweep_scale(progress=progress))
     picks = all_runs[:: max(1, n // k)][:k]
-    progress(f"  (d) the single-run path (vehicle-estimation run --json): {len(picks)} of the {n} runs")
+    progress(f"  (e) the single-run path (vehicle-estimation run --json): {len(picks)} of the {n} runs")
     t0 = time.perf_counter()
     for r in picks:
         with contextlib.redirect_stdout(io.StringIO()):
@@ -318,6 +320,26 @@ def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = Non
     return out
 
 
+def bench_excitation_vector(num_envs: int = 256, steps: int = 40, progress=print) -> dict:
+    """(f): the native vector excitation task (estimator batched inside) against ``SyncVectorEnv`` of
+    ``num_envs`` single task envs (one B = 1 estimator each)."""
+    import gymnasium as gym
+
+    progress(f"  (f) VehicleExcitation-v0: {num_envs} envs, native vector task and SyncVectorEnv")
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (steps, num_envs, 2)).astype(np.float32)
+    results = {}
+    for label, mode in (("native", "vector_entry_point"), ("sync", "sync")):
+        env = gym.make_vec("VehicleExcitation-v0", num_envs=num_envs, vectorization_mode=mode)
+        env.reset(seed=0)
+        n = steps if label == "native" else max(steps // 8, 3)
+        sec = _time_per_call(lambda i: env.step(actions[i % steps]), n, repeats=1)
+        env.close()
+        results[label] = num_envs / sec
+    return {"excitation_native_steps_per_s": results["native"], "excitation_sync_steps_per_s": results["sync"],
+            "excitation_vector_speedup": results["native"] / results["sync"], "excitation_num_envs": num_envs}
+
+
 def run_bench(batch: int = 1024, quick: bool = False, progress=print, sweep: bool = True) -> dict:
     steps_a, steps_b, steps_c = (60, 10, 40) if quick else (300, 50, 200)
     res = bench_dual_step(steps_a, progress)
@@ -325,11 +347,13 @@ def run_bench(batch: int = 1024, quick: bool = False, progress=print, sweep: boo
     res.update(bench_vector_env(256, steps_c, progress))
     if sweep:
         res.update(bench_sweep(quick=quick, progress=progress))
+    res.update(bench_excitation_vector(256, 16 if quick else 40, progress))
     return res
 
 
 TARGETS = {"dukf_step_speedup": 5.0, "dukf_batch_speedup": 100.0, "vector_env_speedup": 50.0,
-           "sweep_batching_speedup": 20.0, "sweep_workers_speedup": 1.6}
+           "sweep_batching_speedup": 20.0, "sweep_workers_speedup": 1.6,
+           "excitation_vector_speedup": 20.0}
 #: targets that are upper bounds
 MAX_TARGETS = {"sweep_ray_overhead": 0.25}
 
@@ -358,27 +382,32 @@ def format_table(res: dict) -> str:
                  f"{res['vector_env_speedup']:.0f}x | ≥ {TARGETS['vector_env_speedup']:.0f}x |")
     if "sweep_batching_speedup" in res:
         n = res["sweep_runs"]
-        lines.append(f"| (d) sweep of {n} runs, 1 worker | {res['sweep_1_worker_s']:.1f} s | "
+        lines.append(f"| (e) sweep of {n} runs, 1 worker | {res['sweep_1_worker_s']:.1f} s | "
                      f"{res['sweep_singles_total_s']:.0f} s ({n} single runs; {res['sweep_single_run_s']:.2f} s "
                      f"each, timed on {res['sweep_single_runs_timed']}) | {res['sweep_batching_speedup']:.0f}x | "
                      f"≥ {TARGETS['sweep_batching_speedup']:.0f}x |")
-        lines.append(f"| (d) sweep: result row size, task memory | {res['sweep_bytes_per_row']:.0f} B/row (Parquet) | | "
+        lines.append(f"| (e) sweep: result row size, task memory | {res['sweep_bytes_per_row']:.0f} B/row (Parquet) | | "
                      f"peak RSS {res['sweep_task_peak_rss_mb']:.0f} MB for {res['sweep_task_runs']} runs (worker "
                      f"{res['sweep_worker_base_rss_mb']:.0f} MB before) | |")
-        lines.append(f"| (d) sweep, 2 workers | {res['sweep_2_workers_s']:.1f} s | {res['sweep_1_worker_s']:.1f} s "
+        lines.append(f"| (e) sweep, 2 workers | {res['sweep_2_workers_s']:.1f} s | {res['sweep_1_worker_s']:.1f} s "
                      f"(1 worker) | {res['sweep_workers_speedup']:.2f}x | ≥ {TARGETS['sweep_workers_speedup']:.1f}x |")
-        lines.append(f"| (d) sweep, CPU time 2 workers / 1 | {res['sweep_2_workers_cpu_s']:.1f} s | "
+        lines.append(f"| (e) sweep, CPU time 2 workers / 1 | {res['sweep_2_workers_cpu_s']:.1f} s | "
                      f"{res['sweep_1_worker_cpu_s']:.1f} s | at best {res['sweep_workers_cpu_bound']:.2f}x on 2 idle "
                      f"cores | |")
     if "sweep_plan_s" in res:
-        lines.append(f"| (d) planning a sweep of {res['sweep_plan_runs']:,} runs | {res['sweep_plan_s']:.1f} s, "
+        lines.append(f"| (e) planning a sweep of {res['sweep_plan_runs']:,} runs | {res['sweep_plan_s']:.1f} s, "
                      f"{res['sweep_plan_mb']:.0f} MB ({res['sweep_plan_tasks']} batches) | | | |")
-        lines.append(f"| (d) traces per run ({res['sweep_trace_samples_per_run']} samples) | "
+        lines.append(f"| (e) traces per run ({res['sweep_trace_samples_per_run']} samples) | "
                      f"{res['sweep_trace_bytes_per_run'] / 1e3:.0f} kB (Parquet) | | | |")
     if "sweep_ray_overhead" in res:
-        lines.append(f"| (d) sweep on Ray, 2 CPUs, instance running | {res['sweep_ray_s']:.1f} s | "
+        lines.append(f"| (e) sweep on Ray, 2 CPUs, instance running | {res['sweep_ray_s']:.1f} s | "
                      f"{res['sweep_2_workers_s']:.1f} s (local pool, 2 workers) | "
                      f"{100 * res['sweep_ray_overhead']:+.0f} % | ≤ +{100 * MAX_TARGETS['sweep_ray_overhead']:.0f} % |")
-        lines.append(f"| (d) sweep on Ray, starting its instance | {res['sweep_ray_cold_s']:.1f} s | "
+        lines.append(f"| (e) sweep on Ray, starting its instance | {res['sweep_ray_cold_s']:.1f} s | "
                      f"{res['sweep_2_workers_s']:.1f} s | {100 * res['sweep_ray_overhead_with_startup']:+.0f} % | |")
+    if "excitation_vector_speedup" in res:
+        lines.append(f"| (f) excitation task env-steps/s, {res['excitation_num_envs']} envs (estimator inside) | "
+                     f"{res['excitation_native_steps_per_s']:,.0f} (native) | {res['excitation_sync_steps_per_s']:,.0f} "
+                     f"(SyncVectorEnv) | {res['excitation_vector_speedup']:.0f}x | "
+                     f"≥ {TARGETS['excitation_vector_speedup']:.0f}x |")
     return "\n".join(lines)

@@ -245,12 +245,15 @@ class VehicleSim:
         return bad, truncated
 
     # --- measurement and info -------------------------------------------
-    def observe(self, streams: RowStreams) -> np.ndarray:
+    def observe(self, streams: RowStreams, rows: np.ndarray | None = None) -> np.ndarray:
         """Noisy measurement ``(N, nz)`` of the current state (saturated to the sensor range); the noise
-        comes from each row's normal stream, for the rows whose measurement noise is not all zero."""
+        comes from each row's normal stream, for the rows in ``rows`` (bool ``(N,)``, ``None`` = all) whose
+        measurement noise is not all zero. The other rows draw nothing (their reading is noise-free: a
+        caller that reads only some rows, e.g. restarting them, discards it)."""
         z = self.model._mod.measure(self.x[:, :self.nx], self.u, self.theta, self.sensor, **self._consts())
-        if self._meas_rows.any():
-            z = z + self.measurement_noise * streams.normal(self.nz, self._meas_rows)
+        noisy = self._meas_rows if rows is None else self._meas_rows & rows
+        if noisy.any():
+            z = z + self.measurement_noise * streams.normal(self.nz, noisy)
         return np.clip(z, -self.obs_hi, self.obs_hi)
 
     def _consts(self) -> dict:
