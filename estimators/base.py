@@ -53,7 +53,7 @@ from .arguments import covariance, names_arg, per_name, rows_arg
 from .health import Health, HealthMonitor, SwitchOff
 
 __all__ = ["Estimate", "Estimator", "Health", "SwitchOff", "DEFAULT_ESTIMATE", "DEFAULT_THETA_STD0",
-           "known_theta", "default_theta"]
+           "known_theta", "default_theta", "Uncertain", "split_uncertain"]
 
 #: which parameters an estimator estimates by default, per model (the paper's split)
 DEFAULT_ESTIMATE = {"kinematic": ("lf", "lr"), "four-wheel": ("m", "Cx", "Cy")}
@@ -100,6 +100,58 @@ def default_theta(names: Sequence[str]) -> np.ndarray:
     """The default vehicle's values of ``names`` ``(len(names),)``; ``J`` its inertia (3825 kg m^2), not NaN."""
     d = DEFAULT_PARAMS.as_dict()
     return np.array([d[n] for n in names], dtype=float)
+
+
+class Uncertain(NamedTuple):
+    """A known parameter with an uncertainty: ``known={"CA": Uncertain(0.55, 0.055)}`` (or the plain tuple
+    ``(0.55, 0.055)``); ``mean`` and ``std`` are numbers or ``(B,)`` arrays (one per run)."""
+
+    mean: Any
+    std: Any
+
+
+def split_uncertain(known, batch: int, valid: Sequence[str]) -> tuple[Any, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """Separate the known parameters given with an uncertainty from the exactly known ones.
+
+    The rule (fixed, never a shape guess): a value that is a Python ``tuple`` (or an :class:`Uncertain`)
+    is ``(mean, std)``; a list or an array is per-run values (as always). Returns ``(known without them,
+    {name: (mean (B,), std (B,))})``; ``ValueError`` naming the parameter, the run and the value when a
+    mean is not positive and finite or a std is not ``> 0`` and finite (an exactly known value is a
+    plain number).
+    """
+    if not isinstance(known, Mapping):
+        return known, {}
+    plain, unc = {}, {}
+    for name, value in known.items():
+        if not isinstance(value, tuple):
+            plain[name] = value
+            continue
+        if name not in valid:
+            raise ValueError(f"known: unknown parameter name {name!r} for this model; valid names are "
+                             f"{list(valid)}")
+        if len(value) != 2:
+            raise ValueError(f"known[{name!r}] as a tuple must be (mean, std), got {value!r}")
+        out = []
+        for what, v in zip(("mean", "std"), value):
+            try:
+                arr = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"known[{name!r}] {what} must be a number or a ({batch},) array, got {v!r}") from None
+            if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (batch,)):
+                raise ValueError(f"known[{name!r}] {what} must be a scalar or have shape ({batch},) (one value "
+                                 f"per run), got shape {arr.shape}")
+            col = np.array(np.broadcast_to(arr, (batch,)), dtype=float)
+            bad = ~(np.isfinite(col) & (col > 0))
+            if bad.any():
+                b = int(np.argmax(bad))
+                where = f", run {b}" if batch > 1 else ""
+                hint = " (an exactly known value is a plain number)" if what == "std" else ""
+                raise ValueError(f"known[{name!r}] {what}{where} must be positive and finite, got "
+                                 f"{float(col[b])!r}{hint}")
+            out.append(col)
+        unc[name] = (out[0], out[1])
+        plain[name] = out[0]
+    return plain, unc
 
 
 def known_theta(known, names: Sequence[str], batch: int) -> np.ndarray:
@@ -166,7 +218,12 @@ class Estimator:
         known: values of the parameters not estimated (dict of scalars or ``(B,)`` arrays, or a
             VehicleParams; default vehicle for missing names). This is where the four-wheel constants
             ``CA`` (default 0.5) and ``J`` go; ``J`` absent (or ``None``/NaN) means derived,
-            ``((lf + lr) / 2)^2 m`` with the current ``lf, lr, m`` of each run.
+            ``((lf + lr) / 2)^2 m`` with the current ``lf, lr, m`` of each run. **Uncertain** known values:
+            a tuple ``(mean, std)`` (or :class:`Uncertain`), e.g. ``{"CA": (0.55, 0.055)}``: the parameter
+            is then estimated with that prior (log-normal with the same relative spread) and no random
+            walk, so its uncertainty enters the reported covariance of the others (where the data say
+            nothing about it, e.g. ``CA`` with a derived ``J``, it stays at its prior); it is reported
+            with the estimated parameters (``Estimate.param_names`` = ``requested + considered``).
         sensor, dt, substeps: build the model when ``model`` is a name.
         batch_size: number ``B`` of independent filters.
         process_noise: state random-walk std per step (per state name; scalar, ``(nx,)``, ``(B, nx)`` or
@@ -231,6 +288,16 @@ class Estimator:
         self.B = B = int(batch_size)
         names = names_arg(DEFAULT_ESTIMATE[m.name] if estimate is None else estimate, m.param_names,
                           f"estimate: cannot estimate these with the {m.name} model")
+        known, uncertain = split_uncertain(known, B, m.param_names)
+        both = [n for n in uncertain if n in names]
+        if both:
+            raise ValueError(f"known: {both} given with an uncertainty but also estimated; give either "
+                             "estimate=... (with theta0/theta_std0) or known={name: (mean, std)}")
+        #: the parameters asked for (``estimate``) and those known with an uncertainty (``known={n: (mean, std)}``)
+        self.requested = names
+        self.considered = tuple(n for n in m.param_names if n in uncertain)
+        self._uncertain = {n: uncertain[n] for n in self.considered}
+        names = names + self.considered
         self.param_names = names
         self.k = len(names)
         self._est_idx = np.array([m.param_names.index(n) for n in names])
@@ -241,7 +308,9 @@ class Estimator:
         self.R = self._noise_cov(measurement_noise, measurement_cov, "measurement_noise", "measurement_cov",
                                  m.measurement_names, default_measurement_noise(m.name, m.sensor), definite=True)
         pn = self.param_rate[m.name] * np.sqrt(m.dt) if param_noise is None else param_noise
-        self.param_noise = per_name(pn, B, names, "param_noise", nonnegative=True)
+        pn = per_name(pn, B, self.requested, "param_noise", nonnegative=True)
+        # an uncertain known constant is a constant: no random walk
+        self.param_noise = np.concatenate([pn, np.zeros((B, len(self.considered)))], axis=1)
         if param_noise_decay is None:
             param_noise_decay = 1.0 if self.decay_time is None else float(np.exp(-m.dt / self.decay_time[m.name]))
         if not (isinstance(param_noise_decay, (int, float, np.floating)) and 0.0 < param_noise_decay <= 1.0):
@@ -289,10 +358,14 @@ class Estimator:
         ``theta_std0``: relative std, per-name forms, default :data:`DEFAULT_THETA_STD0`. A relative std
         ``s`` becomes the log-normal with the same relative spread, ``var(log theta) = log(1 + s^2)``.
         """
-        th = per_name(theta0, self.B, self.param_names, "theta0", default=default_theta(self.param_names),
-                      positive=True)
-        rel = per_name(theta_std0, self.B, self.param_names, "theta_std0 (relative prior std)",
+        req = self.requested
+        th = per_name(theta0, self.B, req, "theta0", default=default_theta(req), positive=True)
+        rel = per_name(theta_std0, self.B, req, "theta_std0 (relative prior std)",
                        default=DEFAULT_THETA_STD0, positive=True)
+        if self.considered:             # known with an uncertainty: the prior is the known mean and std
+            th = np.concatenate([th] + [self._uncertain[n][0][:, None] for n in self.considered], axis=1)
+            rel = np.concatenate([rel] + [(self._uncertain[n][1] / self._uncertain[n][0])[:, None]
+                                          for n in self.considered], axis=1)
         var = np.log1p(rel**2)
         return np.log(th), var[:, :, None] * np.eye(self.k)
 
@@ -405,6 +478,7 @@ class Estimator:
         rel = None
         if self.switch_off is not None:
             rel = np.sqrt(np.diagonal(self._belief()[3], axis1=1, axis2=2))
+            rel = np.where(np.arange(self.k) < len(self.requested), rel, 0.0)   # the considered ones never shrink
         health = hm.update(nis, np.asarray(dof), accepted, missing.sum(axis=1) if any_missing else 0, nonfinite,
                            self._belief()[2], self._take_repairs(), self._t_run, rel, self.switch_off, ess)
         self._estimate = self._make_estimate(health)

@@ -10,9 +10,12 @@
     venv = subscribe(gym.make_vec("FourWheelVehicle-v0", num_envs=64, vectorization_mode="vector_entry_point"),
                      "pf", estimators.make("pf-ukf", batch_size=64))
 
-On every step each subscriber receives exactly two things: the **applied** action
-(``info["applied_action"]``, i.e. after the env clipped it) and the observation.
-It never sees the hidden truth (``info["state"]``, ``info["params"]``).
+On every step each subscriber receives exactly two things: the action as the car
+measures it (``info["measured_action"]``: the **applied** action, i.e. after the env
+clipped it, plus the env's ``input_noise`` when it has one; an env without
+``"measured_action"`` gives ``info["applied_action"]``) and the observation.
+It never sees the hidden truth (``info["state"]``, ``info["params"]``, and with
+input noise not the applied action either).
 
 Reset: ``env.reset()`` resets every estimator with its reset keywords
 (:meth:`Estimator.reset`: ``x0, P0, theta0, theta_std0, seed``) given per name in
@@ -48,7 +51,10 @@ ResetKwargs = Mapping[str, Any] | Callable[[str, np.ndarray], Mapping[str, Any]]
 
 
 def _applied_action(info) -> np.ndarray:
-    """The action the vehicle received (after clipping), from the env's ``info``."""
+    """The action as measured (``info["measured_action"]``: applied plus input noise), else the action the
+    vehicle received (after clipping), from the env's ``info``."""
+    if "measured_action" in info:
+        return np.asarray(info["measured_action"], dtype=float)
     if "applied_action" not in info:
         raise ValueError("the wrapped env's info has no 'applied_action'; estimators need the action the "
                          "vehicle received")

@@ -31,7 +31,9 @@ PAPER_INIT = {"kinematic": {"lf": 1.05, "lr": 1.95}, "four-wheel": {"m": 1500.0,
 class Simulation:
     """Recorded data of ``B`` runs: ``t (T,)``, ``u (T, B, nu)`` applied inputs,
     ``z (T, B, nz)`` observations, ``x (T, B, nx)`` true states after each step,
-    ``x0 (B, nx)`` initial true states, ``params`` true parameters by name."""
+    ``x0 (B, nx)`` initial true states, ``params`` true parameters by name; with the env's
+    ``input_noise`` on, ``u_measured (T, B, nu)`` the inputs as the car measured them (what
+    :func:`estimate` feeds the estimators)."""
 
     model: str
     sensor: str
@@ -47,6 +49,7 @@ class Simulation:
     reason: tuple = ()
     z0: np.ndarray | None = None      #: (B, nz) observation returned by reset
     x_nominal: np.ndarray | None = None  #: (nx,) the nominal initial state (the profile's), known to the user
+    u_measured: np.ndarray | None = None  #: (T, B, nu) the inputs as measured (input noise); None: = u
 
 
 @dataclass(frozen=True)
@@ -115,6 +118,7 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     actions = np.asarray(prof(t - dt), dtype=float)          # input held over [t_k, t_k + dt)
     nu = actions.shape[-1]
     u = np.empty((T, B, nu))
+    um = np.empty((T, B, nu))
     z = np.empty((T, B, env.single_observation_space.shape[0]))
     x = np.empty((T, B, x0.shape[1]))
     terminated = np.zeros(B, dtype=bool)
@@ -122,17 +126,20 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     for k in range(T):
         ob, _, term, _, info = env.step(np.broadcast_to(actions[k], (B, nu)))
         u[k], z[k], x[k] = info["applied_action"], ob, info["state"]
+        um[k] = info.get("measured_action", u[k])
         if terminated.any():  # after termination a run is over: keep its last state, observe nothing
             u[k, terminated], z[k, terminated], x[k, terminated] = u[k - 1, terminated], np.nan, x[k - 1, terminated]
+            um[k, terminated] = um[k - 1, terminated]
         new = np.asarray(term, bool) & ~terminated
         for b in np.flatnonzero(new):
             reasons[b] = str(np.asarray(info.get("termination_reason", ["terminated"] * B))[b])
         terminated |= new
+    noisy_inputs = bool(np.any(env.unwrapped.sim.input_noise > 0))
     env.close()
     pdict = {n: (float(v[0]) if np.all(v == v[0]) else v) for n, v in true_params.items()}
     x_nom = np.asarray(kwargs.get("initial_state", INITIAL_STATE[model]), dtype=float)
     return Simulation(model, sensor, dt, t, u, z, x, x0, pdict, tuple(range(B)), terminated, tuple(reasons),
-                      np.asarray(z0, float), x_nom)
+                      np.asarray(z0, float), x_nom, um if noisy_inputs else None)
 
 
 def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = None,
@@ -160,6 +167,7 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     elif x0 is None:
         x0 = sim.x_nominal
     est.reset(x0=x0, **rk)
+    names = est.param_names          # the requested ones, then any known with an uncertainty
     k = len(names)
     nx = sim.x.shape[2]
     xs, xsd = np.empty((T, B, nx)), np.empty((T, B, nx))
@@ -168,8 +176,9 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     start = time.perf_counter()
     e = None
     incons = np.zeros(B, dtype=np.int64)
+    u_in = sim.u if sim.u_measured is None else sim.u_measured     # what the car measured
     for i in range(T):
-        e = est.step(sim.u[i], sim.z[i])
+        e = est.step(u_in[i], sim.z[i])
         incons += e.health.inconsistent
         xs[i], xsd[i] = e.x, np.sqrt(np.diagonal(e.P, axis1=1, axis2=2))
         th[i], thsd[i] = e.theta, np.sqrt(np.diagonal(e.theta_cov, axis1=1, axis2=2))

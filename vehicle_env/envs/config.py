@@ -74,6 +74,15 @@ class SimConfig:
         max_episode_steps: truncation after that many steps; ``None``: no internal limit;
             :data:`MODEL_DEFAULT`: the model's (1000 kinematic, 3000 four-wheel).
         min_speed: four-wheel only: below this ``vx`` (m/s) the episode terminates; ``None``: 1.0.
+        tyre: four-wheel only: ``"linear"`` (the estimators' model, default) or ``"magic-formula"``
+            (Pacejka tyres that saturate, :mod:`vehicle_env.models.magic_formula`): a plant that differs
+            from the estimators' model.
+        friction: four-wheel ``"magic-formula"`` only: the friction coefficient (peak force / wheel load),
+            a number ``> 0`` or, for a vector env, a ``(num_envs,)`` array; default 1.0 (dry asphalt).
+        input_noise: std of the *measured* action per action channel (scalar, per channel, or
+            ``(num_envs, nu)`` as the other noises): the plant receives the commanded (clipped) action,
+            ``info["measured_action"]`` carries it plus this noise, as a real car measures its slips and
+            steering. ``None`` or 0: the measured action is the applied one.
     """
 
     params: Any = None
@@ -86,6 +95,9 @@ class SimConfig:
     initial_state: Sequence[float] | None = None
     max_episode_steps: Any = MODEL_DEFAULT
     min_speed: float | None = None
+    tyre: str = "linear"
+    friction: Any = 1.0
+    input_noise: Any = None
 
     @classmethod
     def build(cls, config: "SimConfig | None" = None, **keywords: Any) -> "SimConfig":

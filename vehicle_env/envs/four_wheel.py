@@ -132,7 +132,7 @@ from typing import Any
 import numpy as np
 
 from ..defaults import MIN_SPEED
-from ..models import four_wheel
+from ..models import four_wheel, magic_formula
 from ..models.integrate import rk4_step
 from .base import VehicleEnv, VehicleVectorEnv
 from .config import SimConfig
@@ -142,6 +142,8 @@ __all__ = ["FourWheelSim", "FourWheelVehicleEnv", "FourWheelVehicleVectorEnv"]
 
 MAX_SLIP = 0.2  # slip ratio, about the friction peak of a real tyre
 MAX_STEER = 1.0  # rad, see the module docstring
+#: the plant's tyre laws (``tyre=``): the estimators' linear model, or Pacejka's Magic Formula
+TYRES = ("linear", "magic-formula")
 
 
 class FourWheelSim(VehicleSim):
@@ -157,6 +159,26 @@ class FourWheelSim(VehicleSim):
     render_traces = (("vx [m/s]", 0), ("vy [m/s]", 1), ("r [rad/s]", 2))
 
     def _configure(self, cfg: SimConfig) -> None:
+        if cfg.tyre not in TYRES:
+            raise ValueError(f"unknown tyre {cfg.tyre!r}; valid tyres are {list(TYRES)}")
+        self.tyre = cfg.tyre
+        try:
+            fr = np.asarray(cfg.friction, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"friction must be a number > 0, got {cfg.friction!r}") from None
+        if fr.ndim > 1 or (fr.ndim == 1 and (not self._per_row or fr.shape != (self.num,))):
+            forms = f"a number or a ({self.num},) array (one per env)" if self._per_row else "a number"
+            raise ValueError(f"friction must be {forms}, got shape {fr.shape}")
+        fr = np.array(np.broadcast_to(fr, (self.num,)))
+        bad = ~(np.isfinite(fr) & (fr > 0))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"friction{f' of row {i}' if np.ndim(cfg.friction) else ''} must be a "
+                             f"finite number > 0, got {float(fr[i])!r}")
+        if self.tyre == "linear" and not np.all(fr == 1.0):
+            raise ValueError(f"friction={cfg.friction!r} needs tyre='magic-formula' (linear tyres never saturate)")
+        fr.setflags(write=False)
+        self.friction = fr
         min_speed = MIN_SPEED if cfg.min_speed is None else cfg.min_speed
         try:
             ms = float(min_speed)
@@ -173,7 +195,11 @@ class FourWheelSim(VehicleSim):
         return arr
 
     def _advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        ode = four_wheel.frozen_ode(u, self.theta)   # the model's own step ODE (CA, J per row in theta)
+        if self.tyre == "linear":
+            ode = four_wheel.frozen_ode(u, self.theta)   # the model's own step ODE (CA, J per row in theta)
+        else:
+            mf = magic_formula.frozen_ode(u, self.theta, self.friction)
+            ode = lambda xs: mf(xs)[0]                   # noqa: E731
 
         def f(xe, u_, th):
             dv = ode(xe[..., :3])
@@ -182,6 +208,11 @@ class FourWheelSim(VehicleSim):
             return np.concatenate([dv, np.stack([vx * c - vy * s, vx * s + vy * c, r], axis=-1)], axis=-1)
 
         return rk4_step(f, x, u, self.theta, self.dt, self.substeps)
+
+    def _measure(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        if self.tyre == "linear":
+            return self.model.measure(x, u, self.theta)
+        return magic_formula.measure(x, u, self.theta, self.sensor, self.friction)
 
     def _invalid(self, x_new: np.ndarray):
         bad, kinds = super()._invalid(x_new)

@@ -121,6 +121,7 @@ class KinematicSim(VehicleSim):
     render_traces = (("v [m/s]", 3), ("psi [rad]", 2))
 
     def _configure(self, cfg: SimConfig) -> None:
+        super()._configure(cfg)                         # no tyre / friction on this model
         if cfg.min_speed is not None:
             raise ValueError(f"min_speed applies to the four-wheel model only (the kinematic bicycle is valid at "
                              f"any speed, reversing included), got min_speed={cfg.min_speed!r}")

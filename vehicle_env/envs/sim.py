@@ -49,8 +49,8 @@ class VehicleSim:
     ``u (N, nu)`` last applied action; ``t (N,)``; ``steps (N,)``;
     ``p[name] (N,)`` true parameters by name (``J`` resolved); ``theta (N, ntheta)`` the model's
     parameter vectors (four-wheel: ``CA`` and ``J`` per row, ``J`` NaN where it is derived);
-    ``measurement_noise (N, nz)`` and ``process_noise (N, nx)`` the standard deviations in use
-    (read-only).
+    ``measurement_noise (N, nz)``, ``process_noise (N, nx)`` and ``input_noise (N, nu)`` the standard
+    deviations in use (read-only); ``u_measured (N, nu)`` the last measured action (``u`` plus input noise).
     """
 
     model_name: str = ""
@@ -70,6 +70,7 @@ class VehicleSim:
             raise ValueError(f"num_envs must be a positive integer, got {num!r}")
         cfg = SimConfig() if config is None else config
         self.num = N = int(num)
+        self._per_row = bool(per_row)
         self.p, self.J_derived = param_columns(cfg.params, N, per_row)
         self.param_ranges = validate_param_ranges(cfg.param_ranges)
         if "J" in self.param_ranges:
@@ -89,6 +90,9 @@ class VehicleSim:
         proc = PROCESS_NOISE[self.model_name] if cfg.process_noise is None else cfg.process_noise
         self.measurement_noise = noise_table(meas, self.measurement_names, N, per_row, "measurement_noise")
         self.process_noise = noise_table(proc, self.state_names, N, per_row, "process_noise")
+        self.input_noise = noise_table(0.0 if cfg.input_noise is None else cfg.input_noise, self.input_names, N,
+                                       per_row, "input_noise")
+        self._inp_rows = (self.input_noise > 0).any(axis=1)          # rows whose measured action is noisy
         self._meas_rows = (self.measurement_noise > 0).any(axis=1)   # rows that draw measurement noise
         self._proc_rows = (self.process_noise > 0).any(axis=1)       # rows that draw process noise
         self._configure(cfg)
@@ -103,6 +107,7 @@ class VehicleSim:
 
         self.x = np.zeros((N, self.nx + self.n_extra))
         self.u = np.zeros((N, self.nu))
+        self.u_measured = np.zeros((N, self.nu))
         self.t = np.zeros(N)
         self.steps = np.zeros(N, dtype=np.int64)
         self.theta = np.stack([np.full(N, np.nan) if n == "J" and self.J_derived else self.p[n]
@@ -112,6 +117,11 @@ class VehicleSim:
 
     def _configure(self, cfg: SimConfig) -> None:
         """Model-specific options of ``cfg`` (before the initial state is checked)."""
+        if cfg.tyre != "linear":
+            raise ValueError(f"tyre={cfg.tyre!r} applies to the four-wheel model only (the {self.model_name} "
+                             "model has no tyres)")
+        if not (isinstance(cfg.friction, (int, float)) and cfg.friction == 1.0):
+            raise ValueError(f"friction={cfg.friction!r} applies to the four-wheel model only")
 
     # --- validation ------------------------------------------------------
     def check_state(self, state: Any, what: str) -> np.ndarray:
@@ -175,6 +185,7 @@ class VehicleSim:
         self.x[idx, :self.nx] = x0
         self.x[idx, self.nx:] = 0.0
         self.u[idx] = 0.0
+        self.u_measured[idx] = 0.0
         self.t[idx] = 0.0
         self.steps[idx] = 0
         self.clipped[idx] = False
@@ -207,8 +218,10 @@ class VehicleSim:
         says which channels were clipped.
 
         Process noise comes from each row's normal stream of ``streams``, only for the rows in ``rows``
-        (bool ``(N,)``, ``None`` = all) whose process noise is not all zero. Rows outside ``rows`` are
-        about to be reset (vector-env autoreset): they draw nothing and get no termination.
+        (bool ``(N,)``, ``None`` = all) whose process noise is not all zero; then, from the same stream, the
+        input noise of the measured action for the rows in ``rows`` whose input noise is not all zero.
+        Rows outside ``rows`` are about to be reset (vector-env autoreset): they draw nothing and get no
+        termination.
         Returns ``(terminated (N,), truncated (N,))``. Invalid rows keep their
         last valid state and time, and get a termination reason.
         """
@@ -219,6 +232,8 @@ class VehicleSim:
             if noisy.any():
                 x_new[:, :self.nx] += self.process_noise * streams.normal(self.nx, noisy)
             bad, kinds = self._invalid(x_new)
+        inp = self._inp_rows if rows is None else self._inp_rows & rows
+        self.u_measured = u + self.input_noise * streams.normal(self.nu, inp) if inp.any() else u.copy()
         if rows is not None:
             bad &= rows
             kinds = [(mask & rows, fn) for mask, fn in kinds]
@@ -249,10 +264,14 @@ class VehicleSim:
     def observe(self, streams: RowStreams) -> np.ndarray:
         """Noisy measurement ``(N, nz)`` of the current state (saturated to the sensor range); the noise
         comes from each row's normal stream, for the rows whose measurement noise is not all zero."""
-        z = self.model.measure(self.x[:, :self.nx], self.u, self.theta)
+        z = self._measure(self.x[:, :self.nx], self.u)
         if self._meas_rows.any():
             z = z + self.measurement_noise * streams.normal(self.nz, self._meas_rows)
         return np.clip(z, -self.obs_hi, self.obs_hi)
+
+    def _measure(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Noise-free measurement of the plant ``(N, nz)``."""
+        return self.model.measure(x, u, self.theta)
 
     @property
     def pose(self) -> np.ndarray:
@@ -269,6 +288,7 @@ class VehicleSim:
             "action_clipped": self.clipped.any(axis=-1),
             "action_clipped_channels": self.clipped.copy(),
             "applied_action": self.u.copy(),
+            "measured_action": self.u_measured.copy(),
             "termination_reason": self.reason.copy(),
         }
 
@@ -289,5 +309,6 @@ class VehicleSim:
             "action_clipped": bool(self.clipped[i].any()),
             "action_clipped_channels": self.clipped[i].copy(),
             "applied_action": self.u[i].copy(),
+            "measured_action": self.u_measured[i].copy(),
             "termination_reason": str(self.reason[i]),
         }

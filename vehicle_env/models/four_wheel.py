@@ -142,6 +142,21 @@ def forces(vx, vy, r, k: StepTerms, atan2=np.arctan2):
     return (aF, aR, lat_f, X, Y, N), (vy * r + X * k.inv_m, Y * k.inv_m - vx * r, N * k.inv_J)
 
 
+def body_derivatives(vx, vy, r, cos_delta, sin_delta, FxF, FyF, FxR, FyR, lf, lr, CA, inv_m, inv_J):
+    """The rigid-body equations of the module docstring for given axle forces (any tyre law):
+    ``((X, Y, N), (vx_dot, vy_dot, r_dot))``.
+
+    :func:`forces` is this with the linear tyre forces substituted and the input-only terms precomputed
+    (the hot path of the estimators); the Magic-Formula plant (:mod:`vehicle_env.models.magic_formula`)
+    calls it with its own forces. Tested equal to :func:`forces` for linear forces.
+    """
+    lat_f = FxF * sin_delta + FyF * cos_delta
+    X = FxF * cos_delta - FyF * sin_delta + FxR - CA * vx * vx
+    Y = lat_f + FyR
+    N = lf * lat_f - lr * FyR
+    return (X, Y, N), (vy * r + X * inv_m, Y * inv_m - vx * r, N * inv_J)
+
+
 def frozen_ode(u, theta):
     """The dynamics with the input and the parameters held fixed: ``x -> x_dot (..., 3)``.
 
