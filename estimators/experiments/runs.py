@@ -88,7 +88,8 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     ``seeds`` is the number of runs ``B`` (or a sequence, whose length is used);
     the vector env is reset with ``seed``, so the batch is reproducible as a
     whole, and a batch of one equals the single environment ``reset(seed=seed)``.
-    ``env_kwargs`` go to the environment (``param_ranges``, noise levels, ...).
+    ``env_kwargs`` go to the environment (``param_ranges``, noise levels, ``tyre``, ``input_noise``, ...).
+    ``true`` may hold ``(B,)`` arrays (one vehicle per run; the profile is planned for their mean).
     """
     import gymnasium as gym
 
@@ -99,10 +100,16 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     B = seeds if isinstance(seeds, int) else len(seeds)
     if B < 1:
         raise ValueError(f"need at least one run, got seeds={seeds!r}")
-    params = VehicleParams.from_any(true)
+    per_row = {n: np.asarray(v, float) for n, v in (true.items() if isinstance(true, Mapping) else ())
+               if np.ndim(v) > 0}
+    if per_row:   # one vehicle per run: the profile plays the driver of the mean vehicle
+        params = VehicleParams.from_any({**true, **{n: float(np.mean(v)) for n, v in per_row.items()}})
+        env_params = {**params.as_dict(include_derived=False), **per_row}
+    else:
+        params = env_params = VehicleParams.from_any(true)
     prof = _profile(profile, model, params, duration, seed)
     dur = prof.duration if duration is None else float(duration)
-    kwargs = dict(params=params, **env_kwargs)
+    kwargs = dict(params=env_params, **env_kwargs)
     if model == "four-wheel":
         kwargs["sensor"] = sensor
     if getattr(prof, "initial_state", None) is not None and "initial_state" not in kwargs:
