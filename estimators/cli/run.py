@@ -20,6 +20,8 @@ import math
 import sys
 import time
 
+from .options import OptionError, add_plant_options, parse_known, plant_kwargs
+
 MODELS = ("kinematic", "four-wheel", "cascade")
 
 
@@ -45,6 +47,7 @@ def add_parser(sub) -> None:
     p.add_argument("--sensor", default="full-state", help="four-wheel sensor: full-state or imu")
     p.add_argument("--plot", default=None, metavar="PNG", help="write a figure of the run")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    add_plant_options(p)
     p.set_defaults(func=main)
 
 
@@ -125,7 +128,18 @@ def validate(args) -> dict:
             raise UsageError(f"--profile: {exc}") from None
     if args.plot is not None and not args.plot.lower().endswith(".png"):
         raise UsageError(f"--plot: expected a .png path, got {args.plot!r}")
-    return {"true": true, "init": init, "estimate": est_names, "profiles": profiles}
+    try:
+        known = parse_known(args.known)
+        env = {} if args.model == "cascade" else plant_kwargs(args, args.model)
+    except OptionError as exc:
+        raise UsageError(str(exc)) from None
+    if args.model == "cascade" and (known or args.tyre != "linear" or args.friction is not None
+                                    or args.input_noise is not None):
+        raise UsageError("--known/--tyre/--friction/--input-noise: not available with --model cascade")
+    both = [n for n in known if any(n in e for e in est_names.values())]
+    if both:
+        raise UsageError(f"--known: {', '.join(both)} is also estimated")
+    return {"true": true, "init": init, "estimate": est_names, "profiles": profiles, "known": known, "env": env}
 
 
 def _single(args, parsed, model: str) -> tuple[dict, object, object]:
@@ -133,11 +147,16 @@ def _single(args, parsed, model: str) -> tuple[dict, object, object]:
 
     with_sensor = args.sensor if model == "four-wheel" else "full-state"
     sim = runs.simulate(model, parsed["profiles"][model], parsed["true"], seeds=1, seed=args.seed,
-                        sensor=with_sensor, duration=args.duration)
+                        sensor=with_sensor, duration=args.duration, **parsed.get("env", {}))
     init = {n: parsed["init"][n] for n in parsed["estimate"][model] if n in parsed["init"]} or None
-    trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed["estimate"][model], seed=args.seed)
-    summary = runs.summarize(sim, trace, init=init)
+    known = {**sim.params, **parsed.get("known", {})}       # told the truth unless --known says otherwise
+    trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed["estimate"][model], seed=args.seed,
+                          known=known)
+    considered = {n: v[0] for n, v in parsed.get("known", {}).items() if isinstance(v, tuple)}
+    summary = runs.summarize(sim, trace, init={**(init or {}), **considered})
     summary["steps"] = int(sim.t.shape[0])
+    priors = {n: v[1] for n, v in parsed.get("known", {}).items() if isinstance(v, tuple)}
+    summary["crlb_std"] = runs.crlb_std(sim, trace.param_names, priors)
     return summary, sim, trace
 
 
@@ -212,6 +231,10 @@ def format_summary(out: dict) -> str:
         ct = out["convergence_time_s"].get(n)
         lines.append(f"| {n} | {tv:g} | {out['initial'][n]:g} | {out['final'][n]:.5g} ± {out['final_std'][n]:.2g} | "
                      f"{out['error_pct'][n]:+.2f} % | {'never' if ct is None else f'{ct:.2f} s'} |")
+    if out.get("crlb_std"):
+        lines.append("")
+        lines.append("Cramér-Rao bound (std, with process noise): " + ", ".join(
+            f"{k} {'unidentifiable' if v is None else f'{v:.3g}'}" for k, v in out["crlb_std"].items()))
     if out.get("state_rmse"):
         lines.append("")
         lines.append("state RMSE: " + ", ".join(f"{k} {v:.4g}" for k, v in out["state_rmse"].items()))

@@ -9,6 +9,7 @@ both and scores the result with :mod:`estimators.metrics`.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
@@ -223,3 +224,36 @@ def _state_names(model: str) -> tuple:
     from vehicle_env.models import make_model
 
     return make_model(model).state_names
+
+
+def crlb_std(sim: Simulation, names: Sequence[str], priors: Mapping[str, float] | None = None, run: int = 0,
+             measurement_noise=None, process_noise=None) -> dict:
+    """Cramér-Rao bound on the std of each of ``names`` for run ``run`` of ``sim`` (by name, in the
+    parameter's units; ``None`` where unidentifiable), from :func:`estimators.fisher.crlb_for_simulation`
+    with the process noise (the environment defaults unless given), its mean part only
+    (``covariance_terms=False``: on the default drives the covariance terms move the bound by 1e-6
+    relative, and they cost 5x the time).
+
+    ``priors``: ``{name: std}`` of parameters known with an uncertainty (``known={n: (mean, std)}``): their
+    prior information ``1 / std^2`` is added (the Bayesian bound), so that a parameter the data do not
+    inform is bounded by its prior instead of being unidentifiable. The bound is that of the estimators'
+    model at the true parameters; on a plant that differs (Magic-Formula tyres, input noise) it is the
+    bound the data would allow if the model were right.
+    """
+    from estimators.fisher import crlb_from_info, crlb_for_simulation
+
+    names = tuple(names)
+    one = dataclasses.replace(sim, u=sim.u[:, run:run + 1], z=sim.z[:, run:run + 1], x=sim.x[:, run:run + 1],
+                              x0=sim.x0[run:run + 1], terminated=sim.terminated[run:run + 1],
+                              params={n: np.broadcast_to(v, (sim.u.shape[1],))[run] if np.ndim(v) else v
+                                      for n, v in sim.params.items()})
+    res = crlb_for_simulation(one, names, process_noise=True, measurement_noise=measurement_noise,
+                              process_noise_std=process_noise, covariance_terms=False)
+    info = np.array(res.info)
+    for n, sd in (priors or {}).items():
+        if n in names:
+            i = names.index(n)
+            info[:, i, i] += 1.0 / float(np.asarray(sd).reshape(-1)[run if np.ndim(sd) else 0]) ** 2
+    cov, ident = crlb_from_info(info)
+    std = np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1))[0]
+    return {n: (float(std[i]) if ident[0, i] and np.isfinite(std[i]) else None) for i, n in enumerate(names)}
