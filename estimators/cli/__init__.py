@@ -13,7 +13,7 @@ import importlib
 import sys
 
 #: subcommand modules, in the order ``--help`` lists them
-SUBCOMMANDS = ("run", "reproduce", "calibrate", "bench", "profiles")
+SUBCOMMANDS = ("run", "estimate", "mismatch", "reproduce", "calibrate", "bench", "profiles")
 
 
 def build_parser() -> argparse.ArgumentParser:
