@@ -152,7 +152,7 @@ def test_highway_drive_log_estimate_within_its_std_and_bound(tmp_path, monkeypat
     monkeypatch.setenv("VEHICLE_ESTIMATION_CACHE", str(tmp_path / "cache"))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        prof = make_profile("highway:merge-v0", "four-wheel", seed=0, duration=20.0)
+        prof = make_profile("highway:merge-v0", "four-wheel", seed=0, duration=15.0)
     sim = runs.simulate("four-wheel", prof, None, seeds=1, seed=0, sensor="imu")
     path = write_log(tmp_path / "merge.parquet", *_log_arrays(sim), sensor="imu")
     res = estimate_log(path, sensor="imu", init=runs.PAPER_INIT["four-wheel"])

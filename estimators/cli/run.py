@@ -149,7 +149,7 @@ def _single(args, parsed, model: str) -> tuple[dict, object, object]:
     sim = runs.simulate(model, parsed["profiles"][model], parsed["true"], seeds=1, seed=args.seed,
                         sensor=with_sensor, duration=args.duration, **parsed.get("env", {}))
     init = {n: parsed["init"][n] for n in parsed["estimate"][model] if n in parsed["init"]} or None
-    known = {**sim.params, **parsed.get("known", {})}       # told the truth unless --known says otherwise
+    known = {**runs.plant_known(sim), **parsed.get("known", {})}   # told the truth unless --known says otherwise
     trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed["estimate"][model], seed=args.seed,
                           known=known)
     considered = {n: v[0] for n, v in parsed.get("known", {}).items() if isinstance(v, tuple)}

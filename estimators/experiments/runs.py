@@ -150,18 +150,27 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
                       np.asarray(z0, float), x_nom, um if noisy_inputs else None)
 
 
+def plant_known(sim: Simulation) -> dict:
+    """The simulated vehicle's true parameters as an estimator's ``known`` (the default of :func:`estimate`):
+    a resolved ``J`` equal to the derived one is "derived" (NaN: it follows the estimated ``m, lf, lr``)."""
+    known = dict(sim.params)
+    if "J" in known:
+        known["J"] = explicit_inertia(known)
+    return known
+
+
 def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = None,
              estimate_names: Sequence[str] | None = None, known: Mapping | None = None,
              x0=None, reset_kwargs: Mapping | None = None, seed: int = 0, **est_kwargs) -> Trace:
     """Run ``estimator`` over the recorded data of ``sim``, all runs in lockstep.
 
     ``seed`` seeds the estimator's own generator (particle filters), so a run is reproducible.
+    ``known``: what the estimator is told (default :func:`plant_known`, the truth); the estimated names are
+    dropped from it. With input noise the estimator gets ``sim.u_measured``.
     """
     T, B = sim.u.shape[:2]
     names = tuple(DEFAULT_ESTIMATE[sim.model] if estimate_names is None else estimate_names)
-    known = dict(sim.params if known is None else known)
-    if "J" in known:      # a resolved J equal to the derived one is "derived": it follows the estimated m, lf, lr
-        known["J"] = explicit_inertia(known)
+    known = plant_known(sim) if known is None else dict(known)
     est = estimators.make(estimator, model=sim.model, sensor=sim.sensor, dt=sim.dt, estimate=names,
                           known={k_: v for k_, v in known.items() if k_ not in names}, batch_size=B, **est_kwargs)
     # initial state belief (never the hidden truth): the first observation where the sensor measures the
