@@ -117,13 +117,22 @@ def coverage(errors, stds, levels=(0.5, 0.68, 0.8, 0.9, 0.95, 0.99)) -> np.ndarr
     """Empirical coverage of the nominal Gaussian intervals ``|error| <= z_level * std``.
 
     ``errors``, ``stds``: broadcastable arrays over runs (first axis) and anything else (e.g. parameters);
-    ``levels (L,)`` nominal two-sided probabilities. Returns ``(L, ...)``: for each level the fraction of
-    runs (along axis 0) inside the interval. A calibrated estimator gives ``coverage ~ levels``.
+    pass 1-D arrays to pool everything. ``levels (L,)`` nominal two-sided probabilities in (0, 1), ``z_level``
+    the standard-normal quantile (1.96 for 0.95). Returns ``(L, ...)``: for each level the fraction of runs
+    (along axis 0) inside the interval, NaN samples left out (NaN where there is none). A calibrated estimator
+    gives ``coverage ~ levels``.
     """
     from scipy.stats import norm
 
-    e = np.abs(np.asarray(errors, dtype=float))
-    s = np.asarray(stds, dtype=float)
-    q = norm.ppf(0.5 + 0.5 * np.asarray(levels, dtype=float))
-    inside = e[None] <= q.reshape((-1,) + (1,) * e.ndim) * s[None]
-    return inside.mean(axis=1)
+    e, s = np.broadcast_arrays(np.abs(np.asarray(errors, dtype=float)), np.asarray(stds, dtype=float))
+    lv = np.asarray(levels, dtype=float).reshape(-1)
+    if not np.all((lv > 0) & (lv < 1)):
+        raise ValueError(f"levels must lie strictly between 0 and 1, got {levels!r}")
+    if np.any(s < 0):
+        raise ValueError("stds must be non-negative")
+    valid = np.isfinite(e) & np.isfinite(s)
+    q = norm.ppf(0.5 + 0.5 * lv).reshape((-1,) + (1,) * e.ndim)
+    inside = (e[None] <= q * s[None]) & valid[None]
+    n = valid.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, inside.sum(axis=1) / np.maximum(n, 1), np.nan)

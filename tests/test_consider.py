@@ -13,6 +13,7 @@ from scipy.stats import binom
 
 from estimators.base import split_uncertain
 from estimators.experiments import runs
+from estimators.experiments.paper import PAPER_GUESS
 
 B = 40
 
@@ -25,7 +26,7 @@ def sim():
 
 
 def _coverage(sim, known):
-    tr = runs.estimate(sim, "dukf", init=runs.PAPER_INIT["four-wheel"], known={"lf": 1.5, "lr": 1.5, **known})
+    tr = runs.estimate(sim, "dukf", init=PAPER_GUESS, known={"lf": 1.5, "lr": 1.5, **known})
     i = tr.param_names.index("m")
     err = tr.theta[-1, :, i] - 1700.0
     return float(np.mean(np.abs(err) <= 2 * tr.theta_std[-1, :, i])), tr

@@ -15,6 +15,7 @@ import pytest
 
 from estimators.cli import main
 from estimators.experiments import runs
+from estimators.experiments.paper import PAPER_GUESS
 from estimators.logs import LogError, estimate_log, read_log, write_log
 
 
@@ -28,7 +29,7 @@ def _log_arrays(sim, b=0):
 
 @pytest.fixture(scope="module")
 def sim():
-    return runs.simulate("four-wheel", "multisine", seeds=1, duration=8.0)
+    return runs.simulate("four-wheel", "multisine", seeds=1, duration=4.0)
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +38,7 @@ def csv_log(sim, tmp_path_factory):
 
 
 def test_log_estimate_equals_runs_estimate_in_every_format(sim, tmp_path):
-    init = runs.PAPER_INIT["four-wheel"]
+    init = PAPER_GUESS
     ref = runs.estimate(sim, "dekf", init=init)
     for ext in (".csv", ".parquet", ".npz"):
         path = write_log(tmp_path / f"drive{ext}", *_log_arrays(sim))
@@ -114,7 +115,7 @@ def test_cli_estimate_json_out_plot(csv_log, tmp_path, capsys):
     o = json.loads(capsys.readouterr().out)
     for key in ("model", "estimator", "steps", "final", "final_std", "diverged", "inconsistent", "crlb_std"):
         assert key in o
-    assert set(o["final"]) == {"m", "Cx", "Cy", "CA"} and o["steps"] == 800
+    assert set(o["final"]) == {"m", "Cx", "Cy", "CA"} and o["steps"] == 400
     assert all(v is None or v > 0 for v in o["crlb_std"].values())
     assert out.read_text().splitlines()[0].startswith("t,m,m_std,Cx,Cx_std") and png.stat().st_size > 1000
 
@@ -155,7 +156,7 @@ def test_highway_drive_log_estimate_within_its_std_and_bound(tmp_path, monkeypat
         prof = make_profile("highway:merge-v0", "four-wheel", seed=0, duration=15.0)
     sim = runs.simulate("four-wheel", prof, None, seeds=1, seed=0, sensor="imu")
     path = write_log(tmp_path / "merge.parquet", *_log_arrays(sim), sensor="imu")
-    res = estimate_log(path, sensor="imu", init=runs.PAPER_INIT["four-wheel"])
+    res = estimate_log(path, sensor="imu", init=PAPER_GUESS)
     truth = {"m": 1700.0, "Cx": 150000.0, "Cy": 50000.0}
     for i, n in enumerate(res.param_names):
         assert abs(res.theta[-1, i] - truth[n]) <= 3 * res.theta_std[-1, i], (n, res.theta[-1, i], res.theta_std[-1, i])

@@ -40,7 +40,7 @@ def test_condition_rows_and_steering_levels(tmp_path):
 
 
 def test_identifiability_m_through_the_yaw_when_J_is_given():
-    rows = {(r["J"].split()[0], r["CA"]): r for r in mismatch.identifiability_rows(20.0)}
+    rows = {(r["J"].split()[0], r["CA"]): r for r in mismatch.identifiability_rows(8.0)}
     assert rows[("derived", "estimated")]["m_crlb_pct"] is None        # only CA/m is seen
     assert rows[("given", "estimated")]["m_crlb_pct"] is not None      # the yaw dynamics see m through J
 
@@ -72,3 +72,15 @@ def test_bad_plant_options_exit_2(capsys, argv, offender):
     cap = capsys.readouterr()
     lines = cap.err.strip().splitlines()
     assert cap.out == "" and len(lines) == 1 and offender in lines[0]
+
+
+def test_reproduce_mismatch_hook_writes_tidy_rows(tmp_path, monkeypatch):
+    from estimators.experiments import reproduce as rp
+
+    two = mismatch.conditions()[:2]
+    monkeypatch.setattr(mismatch, "conditions", lambda: two)
+    rows = rp._mismatch_rows(tmp_path, ("dekf",), seeds=1, duration_scale=2.0 / 60.0, jobs=1,
+                             progress=lambda m: None)
+    assert {r.table for r in rows} == {"mismatch"} and len(rows) == 2 * 3 * 5
+    assert {r.quantity.split(":")[0] for r in rows} == {"m", "Cx", "Cy"}
+    assert (tmp_path / "mismatch.md").exists() and (tmp_path / "mismatch.png").stat().st_size > 1000

@@ -45,6 +45,7 @@ from typing import Sequence
 import numpy as np
 
 from . import runs
+from .paper import PAPER_GUESS
 
 ESTIMATORS = ("dekf", "dukf", "pf-ukf", "jekf", "jukf")
 STEER = {"low": {"lateral_accel": 2.0, "amplitude": 0.05}, "high": {"lateral_accel": 14.0, "amplitude": 0.3}}
@@ -111,7 +112,7 @@ def run_condition(cond: Condition, estimators: Sequence[str] = ESTIMATORS, seeds
     alpha = _max_slip_angle(sim)
     rows = []
     for name in estimators:
-        tr = runs.estimate(sim, name, init=runs.PAPER_INIT["four-wheel"], known=cond.known_values(), seed=0)
+        tr = runs.estimate(sim, name, init=PAPER_GUESS, known=cond.known_values(), seed=0)
         h = tr.final.health
         flagged_end = h.diverged | h.inconsistent
         ever = flagged_end | (tr.inconsistent_steps > 0)
@@ -186,7 +187,7 @@ def identifiability_filter(seeds: int = 10, duration: float = 60.0, estimator: s
     told independently of ``m`` (the plant's 3825 kg m^2): the bias and reported std of each parameter."""
     J = 2.25 * TRUE["m"]
     sim = runs.simulate("four-wheel", "multisine", {**TRUE, "J": J}, seeds=seeds, duration=duration)
-    tr = runs.estimate(sim, estimator, init={**runs.PAPER_INIT["four-wheel"], "CA": 0.55},
+    tr = runs.estimate(sim, estimator, init={**PAPER_GUESS, "CA": 0.55},
                        estimate_names=("m", "Cx", "Cy", "CA"), known={"lf": 1.5, "lr": 1.5, "J": J})
     rows = []
     for i, p in enumerate(tr.param_names):

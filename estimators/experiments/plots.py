@@ -7,8 +7,12 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-UNITS = {"m": "kg", "lf": "m", "lr": "m", "Cx": "N", "Cy": "N/rad"}
-COLORS = {"dekf": "tab:blue", "dukf": "tab:orange", "pf-ukf": "tab:green", "jekf": "tab:red", "jukf": "tab:purple"}
+from vehicle_env.params import UNITS
+
+COLORS = {"dekf": "tab:blue", "dukf": "tab:orange", "pf-ukf": "tab:green", "jekf": "tab:red", "jukf": "tab:purple",
+          "dekf-paper": "tab:blue", "dukf-paper": "tab:orange"}
+#: the paper's algorithms dashed in their project counterpart's colour; jekf dotted (it lies on dekf)
+LINESTYLES = {"dekf-paper": "--", "dukf-paper": "--", "jekf": ":"}
 
 
 def _plt():
