@@ -206,12 +206,30 @@ def _fmt(v, spec=".2f"):
     return "unidentifiable" if v is None else format(v, spec)
 
 
+def compact(rows: list[dict], parameter: str) -> list[str]:
+    """One line per condition, one cell per estimator: ``bias / reported std (% of the truth), |err|>3σ,
+    flagged``."""
+    sel = [r for r in rows if r["parameter"] == parameter]
+    ests = list(dict.fromkeys(r["estimator"] for r in sel))
+    out = [f"**{parameter}**: bias / reported std (% of the truth), share of runs with |error| > 3σ, share "
+           "flagged by health at the end", "",
+           "| condition | max \\|α\\| | " + " | ".join(ests) + " |", "|---|---|" + "---|" * len(ests)]
+    for cond in dict.fromkeys(r["condition"] for r in sel):
+        cells = {r["estimator"]: r for r in sel if r["condition"] == cond}
+        alpha = next(iter(cells.values()))["max_abs_slip_angle"]
+        out.append(f"| {cond} | {float(alpha):.3f} | " + " | ".join(
+            f"{float(cells[e]['bias_pct']):+.1f} / {float(cells[e]['reported_std_pct']):.1f}, "
+            f"{float(cells[e]['beyond_3sigma']):.0%}, {float(cells[e]['flagged_end']):.0%}" for e in ests) + " |")
+    return out
+
+
 def markdown(rows: list[dict], ident: list[dict] | None = None, ident_filter: list[dict] | None = None) -> str:
     out = ["## Mismatch: the plant is not the model", "",
            "Four-wheel experiment (m, Cx, Cy from [1500, 1.8e5, 4e4], 60 s multisine, default noise), "
            f"{rows[0]['runs'] if rows else 0} seeds per condition. bias = mean error, spread = std of the errors "
            "over the seeds, reported = mean reported std (all % of the truth); |err|>3σ = fraction of runs "
            "confidently wrong; flagged = health diverged or inconsistent at the end (ever inconsistent).", "",
+           *compact(rows, "m"), "", *compact(rows, "Cy"), "", "All rows:", "",
            "| condition | max \\|α\\| [rad] | estimator | parameter | bias % | spread % | reported std % | "
            "\\|err\\|>3σ | flagged (ever) |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:

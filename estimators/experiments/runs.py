@@ -293,7 +293,8 @@ def crlb_std(sim: Simulation, names: Sequence[str], priors: Mapping[str, float] 
              measurement_noise=None, process_noise=None) -> dict:
     """Cramér-Rao bound on the std of each of ``names`` for run ``run`` of ``sim`` (by name, in the
     parameter's units; ``None`` where unidentifiable), from :func:`estimators.fisher.crlb_for_simulation`
-    with the process noise (the environment defaults unless given), its mean part only
+    with the process noise (the noise the env used, ``sim.measurement_noise`` / ``sim.process_noise``,
+    unless given), its mean part only
     (``covariance_terms=False``: on the default drives the covariance terms move the bound by 1e-6
     relative, and they cost 5x the time).
 
@@ -309,7 +310,16 @@ def crlb_std(sim: Simulation, names: Sequence[str], priors: Mapping[str, float] 
     one = dataclasses.replace(sim, u=sim.u[:, run:run + 1], z=sim.z[:, run:run + 1], x=sim.x[:, run:run + 1],
                               x0=sim.x0[run:run + 1], terminated=sim.terminated[run:run + 1],
                               params={n: np.broadcast_to(v, (sim.u.shape[1],))[run] if np.ndim(v) else v
-                                      for n, v in sim.params.items()})
+                                      for n, v in sim.params.items()},
+                              steps=None if sim.steps is None else sim.steps[run:run + 1])
+
+    def row(v):
+        return None if v is None else (np.asarray(v)[run] if np.ndim(v) == 2 else v)
+
+    if measurement_noise is None:
+        measurement_noise = row(sim.measurement_noise)        # what the env used (None: the defaults)
+    if process_noise is None:
+        process_noise = row(sim.process_noise)
     res = crlb_for_simulation(one, names, process_noise=True, measurement_noise=measurement_noise,
                               process_noise_std=process_noise, covariance_terms=False)
     info = np.array(res.info)

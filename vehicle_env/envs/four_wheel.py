@@ -80,7 +80,8 @@ body velocities (``X_dot = vx cos psi - vy sin psi``, ``Y_dot = vx sin psi + vy
 cos psi``, ``psi_dot = r``) in the same RK4 step; ``"params"`` true parameters
 by name (``m, lf, lr, Cx, Cy, CA, J``, ``J`` as in use); ``"t"``;
 ``"action_clipped"`` (bool); ``"action_clipped_channels"`` (bool per action
-channel); ``"applied_action"``; ``"termination_reason"``.
+channel); ``"applied_action"``; ``"measured_action"`` (applied plus ``input_noise``);
+``"termination_reason"``.
 
 ## Arguments
 
@@ -111,6 +112,14 @@ gym.make("FourWheelVehicle-v0", params=None, param_ranges=None, dt=None, substep
   ``TimeLimit`` instead, so ``gym.make(id, max_episode_steps=...)`` works),
   ``render_mode`` (``None`` | ``"rgb_array"``: top-down path with the car as an
   oriented rectangle, and ``vx, vy, r`` traces).
+
+* ``tyre``: ``"linear"`` (default; the estimators' model) or ``"magic-formula"``
+  (Pacejka tyres that saturate at ``friction`` times the static wheel load, slope
+  ``Cx`` / ``Cy`` at zero slip: :mod:`vehicle_env.models.magic_formula`);
+  ``friction`` (default 1.0; per row in the vector env).
+* ``input_noise``: std of the measured action per channel; the vehicle gets the
+  commanded (clipped) action and ``info["measured_action"]`` is that plus the
+  noise (what an estimator should be given).
 
 The noise in use is on the env: ``env.measurement_noise`` ``(3,)`` and
 ``env.process_noise`` ``(3,)`` (standard deviations).
