@@ -5,8 +5,8 @@ its uncertainty), slip inputs measured with noise; for each estimator the bias,
 the reported std, the fraction of runs with |error| > 3 std and the fraction
 flagged by health, plus the Cramér-Rao bounds that show what identifies m.
 Writes ``mismatch.md``, ``mismatch.csv`` and ``mismatch.png`` to ``--out``.
-(It will become part of ``reproduce`` once that command's tidy-row structure is
-in place.)
+``reproduce --mismatch`` runs the same inside the full report (tidy rows under
+table ``mismatch`` in ``tables.csv``).
 """
 
 from __future__ import annotations
