@@ -96,6 +96,7 @@ def test_info_contents():
     env = FourWheelVehicleEnv(params={"m": 1500.0})
     obs, info = env.reset(seed=0)
     assert set(info) == {"state", "pose", "params", "t", "action_clipped", "action_clipped_channels", "applied_action",
+                         "measured_action",
                          "termination_reason"}
     assert info["params"]["m"] == 1500.0 and info["params"]["J"] == pytest.approx(2.25 * 1500.0)
     assert set(info["params"]) == {"m", "lf", "lr", "Cx", "Cy", "CA", "J"}
