@@ -53,7 +53,7 @@ from .arguments import covariance, names_arg, per_name, rows_arg
 from .health import Health, HealthMonitor, SwitchOff
 
 __all__ = ["Estimate", "Estimator", "Health", "SwitchOff", "DEFAULT_ESTIMATE", "DEFAULT_THETA_STD0",
-           "known_theta"]
+           "known_theta", "default_theta", "Uncertain", "split_uncertain"]
 
 #: which parameters an estimator estimates by default, per model (the paper's split)
 DEFAULT_ESTIMATE = {"kinematic": ("lf", "lr"), "four-wheel": ("m", "Cx", "Cy")}
@@ -96,13 +96,72 @@ class Estimate(NamedTuple):
         return self.x.shape[0]
 
 
+def default_theta(names: Sequence[str]) -> np.ndarray:
+    """The default vehicle's values of ``names`` ``(len(names),)``; ``J`` its inertia (3825 kg m^2), not NaN."""
+    d = DEFAULT_PARAMS.as_dict()
+    return np.array([d[n] for n in names], dtype=float)
+
+
+class Uncertain(NamedTuple):
+    """A known parameter with an uncertainty: ``known={"CA": Uncertain(0.55, 0.055)}`` (or the plain tuple
+    ``(0.55, 0.055)``); ``mean`` and ``std`` are numbers or ``(B,)`` arrays (one per run)."""
+
+    mean: Any
+    std: Any
+
+
+def split_uncertain(known, batch: int, valid: Sequence[str]) -> tuple[Any, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """Separate the known parameters given with an uncertainty from the exactly known ones.
+
+    The rule (fixed, never a shape guess): a value that is a Python ``tuple`` (or an :class:`Uncertain`)
+    is ``(mean, std)``; a list or an array is per-run values (as always). Returns ``(known without them,
+    {name: (mean (B,), std (B,))})``; ``ValueError`` naming the parameter, the run and the value when a
+    mean is not positive and finite or a std is not ``> 0`` and finite (an exactly known value is a
+    plain number).
+    """
+    if not isinstance(known, Mapping):
+        return known, {}
+    plain, unc = {}, {}
+    for name, value in known.items():
+        if not isinstance(value, tuple):
+            plain[name] = value
+            continue
+        if name not in valid:
+            raise ValueError(f"known: unknown parameter name {name!r} for this model; valid names are "
+                             f"{list(valid)}")
+        if len(value) != 2:
+            raise ValueError(f"known[{name!r}] as a tuple must be (mean, std), got {value!r}")
+        out = []
+        for what, v in zip(("mean", "std"), value):
+            try:
+                arr = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"known[{name!r}] {what} must be a number or a ({batch},) array, got {v!r}") from None
+            if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (batch,)):
+                raise ValueError(f"known[{name!r}] {what} must be a scalar or have shape ({batch},) (one value "
+                                 f"per run), got shape {arr.shape}")
+            col = np.array(np.broadcast_to(arr, (batch,)), dtype=float)
+            bad = ~(np.isfinite(col) & (col > 0))
+            if bad.any():
+                b = int(np.argmax(bad))
+                where = f", run {b}" if batch > 1 else ""
+                hint = " (an exactly known value is a plain number)" if what == "std" else ""
+                raise ValueError(f"known[{name!r}] {what}{where} must be positive and finite, got "
+                                 f"{float(col[b])!r}{hint}")
+            out.append(col)
+        unc[name] = (out[0], out[1])
+        plain[name] = out[0]
+    return plain, unc
+
+
 def known_theta(known, names: Sequence[str], batch: int) -> np.ndarray:
     """Full theta rows ``(batch, len(names))`` of the known (not estimated) parameters.
 
     ``known`` is ``None`` (default vehicle), a ``VehicleParams``, or a mapping whose
     values are scalars or ``(batch,)`` arrays (one vehicle per run); missing names
     take the default vehicle. Every value must be positive and finite (the error
-    names the parameter, the run and the value).
+    names the parameter, the run and the value), except ``J``: absent, ``None`` or NaN
+    means "derived from ``lf, lr, m``" (NaN in the returned column, per run).
     """
     names = tuple(names)
     if known is None or isinstance(known, VehicleParams):
@@ -115,8 +174,28 @@ def known_theta(known, names: Sequence[str], batch: int) -> np.ndarray:
     unknown = [n for n in known if n not in ALL_PARAM_NAMES]
     if unknown:
         raise ValueError(f"known: unknown parameter name(s) {unknown}; valid names are {list(ALL_PARAM_NAMES)}")
-    sub = {n: v for n, v in known.items() if n in names and v is not None}
-    return per_name(sub, batch, names, "known", default=DEFAULT_PARAMS.theta(names), positive=True)
+    plain = tuple(n for n in names if n != "J")
+    sub = {n: v for n, v in known.items() if n in plain and v is not None}
+    out = np.full((batch, len(names)), np.nan)
+    cols = [names.index(n) for n in plain]
+    out[:, cols] = per_name(sub, batch, plain, "known", default=DEFAULT_PARAMS.theta(plain), positive=True)
+    if "J" in names and known.get("J") is not None:
+        J = known["J"]
+        try:
+            arr = np.asarray(J, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"known['J'] must be a number, NaN (derived) or a ({batch},) array, got {J!r}") from None
+        if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (batch,)):
+            raise ValueError(f"known['J'] must be a scalar or have shape ({batch},) (one value per run), "
+                             f"got shape {arr.shape}")
+        col = np.broadcast_to(arr, (batch,))
+        bad = ~np.isnan(col) & ~(np.isfinite(col) & (col > 0))
+        if bad.any():
+            b = int(np.argmax(bad))
+            where = f", run {b}" if batch > 1 else ""
+            raise ValueError(f"known of 'J'{where} must be positive and finite (or NaN: derived), got {col[b]!r}")
+        out[:, names.index("J")] = col
+    return out
 
 
 # --------------------------------------------------------------------------- the base class
@@ -133,11 +212,19 @@ class Estimator:
         model: ``"kinematic"``, ``"four-wheel"`` or a :class:`~vehicle_env.models.VehicleModel`
             (the model the filter assumes).
         estimate: name or names of the parameters to estimate (any subset of the model's
-            ``param_names``; ``"Cx"`` means ``("Cx",)``); default ``lf, lr`` (kinematic) /
-            ``m, Cx, Cy`` (four-wheel).
+            ``param_names``, four-wheel ``lf, lr, m, Cx, Cy, CA, J``; ``"Cx"`` means ``("Cx",)``); default
+            ``lf, lr`` (kinematic) / ``m, Cx, Cy`` (four-wheel). An estimated ``J`` is a parameter of its
+            own, independent of ``m, lf, lr``.
         known: values of the parameters not estimated (dict of scalars or ``(B,)`` arrays, or a
-            VehicleParams; default vehicle for missing names).
-        sensor, dt, substeps, CA, J: build the model when ``model`` is a name.
+            VehicleParams; default vehicle for missing names). This is where the four-wheel constants
+            ``CA`` (default 0.5) and ``J`` go; ``J`` absent (or ``None``/NaN) means derived,
+            ``((lf + lr) / 2)^2 m`` with the current ``lf, lr, m`` of each run. **Uncertain** known values:
+            a tuple ``(mean, std)`` (or :class:`Uncertain`), e.g. ``{"CA": (0.55, 0.055)}``: the parameter
+            is then estimated with that prior (log-normal with the same relative spread) and no random
+            walk, so its uncertainty enters the reported covariance of the others (where the data say
+            nothing about it, e.g. ``CA`` with a derived ``J``, it stays at its prior); it is reported
+            with the estimated parameters (``Estimate.param_names`` = ``requested + considered``).
+        sensor, dt, substeps: build the model when ``model`` is a name.
         batch_size: number ``B`` of independent filters.
         process_noise: state random-walk std per step (per state name; scalar, ``(nx,)``, ``(B, nx)`` or
             dict); default the env's (:mod:`vehicle_env.defaults`). ``process_cov``: the covariance
@@ -174,8 +261,6 @@ class Estimator:
         sensor: str = "full-state",
         dt: float | None = None,
         substeps: int = 1,
-        CA: float = 0.5,
-        J: float | None = None,
         batch_size: int = 1,
         process_noise=None,
         process_cov=None,
@@ -187,15 +272,32 @@ class Estimator:
         nis_window: int = 100,
         nis_alpha: float = 1e-3,
         gate_alpha: float | None = 1e-9,
+        **removed,
     ) -> None:
+        if "CA" in removed or "J" in removed:
+            raise TypeError(f"{type(self).__name__}: CA= and J= are no longer estimator arguments; they are "
+                            "parameters: pass known={'CA': ..., 'J': ...} (J absent = derived from lf, lr, m) "
+                            "or estimate them (estimate=(..., 'CA'))")
+        if removed:
+            raise TypeError(f"{type(self).__name__}: unexpected keyword argument(s) {sorted(removed)}")
         self.model = model if isinstance(model, VehicleModel) else make_model(model, dt=dt, sensor=sensor,
-                                                                                substeps=substeps, CA=CA, J=J)
+                                                                                substeps=substeps)
         m = self.model
         if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
             raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
         self.B = B = int(batch_size)
         names = names_arg(DEFAULT_ESTIMATE[m.name] if estimate is None else estimate, m.param_names,
                           f"estimate: cannot estimate these with the {m.name} model")
+        known, uncertain = split_uncertain(known, B, m.param_names)
+        both = [n for n in uncertain if n in names]
+        if both:
+            raise ValueError(f"known: {both} given with an uncertainty but also estimated; give either "
+                             "estimate=... (with theta0/theta_std0) or known={name: (mean, std)}")
+        #: the parameters asked for (``estimate``) and those known with an uncertainty (``known={n: (mean, std)}``)
+        self.requested = names
+        self.considered = tuple(n for n in m.param_names if n in uncertain)
+        self._uncertain = {n: uncertain[n] for n in self.considered}
+        names = names + self.considered
         self.param_names = names
         self.k = len(names)
         self._est_idx = np.array([m.param_names.index(n) for n in names])
@@ -206,7 +308,9 @@ class Estimator:
         self.R = self._noise_cov(measurement_noise, measurement_cov, "measurement_noise", "measurement_cov",
                                  m.measurement_names, default_measurement_noise(m.name, m.sensor), definite=True)
         pn = self.param_rate[m.name] * np.sqrt(m.dt) if param_noise is None else param_noise
-        self.param_noise = per_name(pn, B, names, "param_noise", nonnegative=True)
+        pn = per_name(pn, B, self.requested, "param_noise", nonnegative=True)
+        # an uncertain known constant is a constant: no random walk
+        self.param_noise = np.concatenate([pn, np.zeros((B, len(self.considered)))], axis=1)
         if param_noise_decay is None:
             param_noise_decay = 1.0 if self.decay_time is None else float(np.exp(-m.dt / self.decay_time[m.name]))
         if not (isinstance(param_noise_decay, (int, float, np.floating)) and 0.0 < param_noise_decay <= 1.0):
@@ -249,14 +353,19 @@ class Estimator:
     def prior(self, theta0=None, theta_std0=None) -> tuple[np.ndarray, np.ndarray]:
         """Log-space prior mean ``(B, k)`` and covariance ``(B, k, k)`` from a guess and its relative std.
 
-        ``theta0``: per-name forms, default the default vehicle (names a dict leaves out too);
+        ``theta0``: per-name forms, default the default vehicle (names a dict leaves out too; ``J``: its
+        inertia ``((lf + lr) / 2)^2 m`` = 3825 kg m^2);
         ``theta_std0``: relative std, per-name forms, default :data:`DEFAULT_THETA_STD0`. A relative std
         ``s`` becomes the log-normal with the same relative spread, ``var(log theta) = log(1 + s^2)``.
         """
-        th = per_name(theta0, self.B, self.param_names, "theta0", default=DEFAULT_PARAMS.theta(self.param_names),
-                      positive=True)
-        rel = per_name(theta_std0, self.B, self.param_names, "theta_std0 (relative prior std)",
+        req = self.requested
+        th = per_name(theta0, self.B, req, "theta0", default=default_theta(req), positive=True)
+        rel = per_name(theta_std0, self.B, req, "theta_std0 (relative prior std)",
                        default=DEFAULT_THETA_STD0, positive=True)
+        if self.considered:             # known with an uncertainty: the prior is the known mean and std
+            th = np.concatenate([th] + [self._uncertain[n][0][:, None] for n in self.considered], axis=1)
+            rel = np.concatenate([rel] + [(self._uncertain[n][1] / self._uncertain[n][0])[:, None]
+                                          for n in self.considered], axis=1)
         var = np.log1p(rel**2)
         return np.log(th), var[:, :, None] * np.eye(self.k)
 
@@ -369,6 +478,7 @@ class Estimator:
         rel = None
         if self.switch_off is not None:
             rel = np.sqrt(np.diagonal(self._belief()[3], axis1=1, axis2=2))
+            rel = np.where(np.arange(self.k) < len(self.requested), rel, 0.0)   # the considered ones never shrink
         health = hm.update(nis, np.asarray(dof), accepted, missing.sum(axis=1) if any_missing else 0, nonfinite,
                            self._belief()[2], self._take_repairs(), self._t_run, rel, self.switch_off, ess)
         self._estimate = self._make_estimate(health)

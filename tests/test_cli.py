@@ -14,7 +14,7 @@ from estimators.experiments.paper import PAPER_GUESS
 
 RUN_KEYS = {"model", "estimator", "profile", "seed", "steps", "duration_s", "true", "initial", "final", "final_std",
             "error_pct", "convergence_time_s", "state_rmse", "diverged", "terminated_early", "termination_reason",
-            "clipped_steps", "clipped_channels", "wall_time_s"}
+            "clipped_steps", "clipped_channels", "crlb_std", "wall_time_s"}
 
 
 def _run_json(capsys, *argv):
@@ -112,7 +112,7 @@ ERRORS = [
     (["--true", "m=abc"], "abc"),
     (["--true", "m=1e-300"], "--true"),          # the profile builds for the default vehicle: the vehicle is at fault
     (["--init", "lf=1.2"], "lf"),           # lf is not estimated by default on the four-wheel model
-    (["--estimate", "m,J"], "J"),
+    (["--estimate", "m,Jz"], "Jz"),
     (["--estimate", "m,m"], "--estimate"),
     (["--estimate", ""], "--estimate"),
     (["--model", "boat"], "boat"),

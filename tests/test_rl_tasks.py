@@ -220,7 +220,7 @@ def test_speed_penalty_and_identified_at():
 
 @pytest.mark.parametrize("bad, match", [
     ({"param_ranges": {"lf": (1.2, 1.6)}}, "not estimated"),
-    ({"estimate": ("J",)}, "cannot be estimated"),
+    ({"estimate": ("Iz",)}, "cannot be estimated"),
     ({"horizon": -1.0}, "horizon"),
     ({"speed_band": (20.0, 10.0)}, "speed_band"),
     ({"prior": {"lf": 1.4}}, "prior names"),

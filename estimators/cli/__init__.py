@@ -13,7 +13,8 @@ import importlib
 import sys
 
 #: subcommand modules, in the order ``--help`` lists them
-SUBCOMMANDS = ("run", "reproduce", "calibrate", "sweep", "report", "bench", "profiles", "rl-bench")
+SUBCOMMANDS = ("run", "estimate", "reproduce", "calibrate", "mismatch", "sweep", "report", "bench", "profiles",
+               "rl-bench")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -59,7 +59,7 @@ from gymnasium.vector.utils import batch_space
 from vehicle_env.envs.config import SimConfig
 from vehicle_env.envs.four_wheel import FourWheelSim
 from vehicle_env.envs.kinematic import KinematicSim
-from vehicle_env.models import four_wheel, kinematic
+from vehicle_env.models import four_wheel, kinematic, magic_formula
 from vehicle_env.models.tyre import slips_for_acceleration
 from vehicle_env.streams import RowStreams, row_seeds
 
@@ -221,7 +221,9 @@ class TaskCore:
         sim = self.sim
         x = sim.x[:, :sim.nx]
         if self.model_name == "four-wheel":
-            return four_wheel.measure(x, sim.u, sim.theta, "imu", CA=sim.p["CA"], J=sim.p["J"])[:, 1]
+            if getattr(sim, "tyre", "linear") == "linear":
+                return four_wheel.measure(x, sim.u, sim.theta, "imu")[:, 1]
+            return magic_formula.measure(x, sim.u, sim.theta, "imu", sim.friction)[:, 1]   # the plant's tyres
         return x[:, 3] * kinematic.ode(x, sim.u, sim.theta)[:, 2]
 
     # ------------------------------------------------------------------ rows

@@ -161,7 +161,7 @@ class ExcitationCore(TaskCore):
                 lo, hi = self.param_ranges[n]
                 prior[n] = float(np.sqrt(lo * hi))
             else:
-                prior[n] = float(getattr(self.params, n))
+                prior[n] = float(self.params.inertia if n == "J" else getattr(self.params, n))
         if self._prior_arg is not None:
             extra = sorted(set(self._prior_arg) - set(names))
             if extra:
