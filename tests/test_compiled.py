@@ -193,3 +193,45 @@ def test_backend_switch(monkeypatch):
     with pytest.raises(ValueError, match="no compiled kernel"):
         Plugin(backend="numba")
     assert Plugin().backend == "numpy"
+
+
+_FORK_SCRIPT = """
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+import numpy as np
+import estimators
+from estimators.compiled.backend import PARALLEL_MIN_BATCH
+
+U, Z = [0.01, 0.01, 0.0, 0.0, 0.02], [20.0, 0.0, 0.0]
+
+def child(B):
+    est = estimators.make("jukf", model="four-wheel", batch_size=B)
+    est.reset()
+    return float(est.step(np.tile(U, (B, 1)), np.tile(Z, (B, 1))).params["m"][0])
+
+if __name__ == "__main__":
+    B = 4 * PARALLEL_MIN_BATCH
+    est = estimators.make("jukf", model="four-wheel", batch_size=B)
+    est.reset()
+    m = float(est.step(np.tile(U, (B, 1)), np.tile(Z, (B, 1))).params["m"][0])   # a parallel region ran
+    with ProcessPoolExecutor(2, mp_context=mp.get_context("fork")) as pool:
+        print(m, *pool.map(child, (1, B)))
+"""
+
+
+def test_a_process_forked_after_a_parallel_kernel_works(tmp_path):
+    """GNU OpenMP aborts a child forked after a parallel region (reproduce's and the sweeps' pools fork, so
+    does Gymnasium's AsyncVectorEnv): the backend must pick a fork-safe threading layer by default."""
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "fork_after_parallel.py"
+    script.write_text(_FORK_SCRIPT)
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
+    env["PYTHONPATH"] = os.pathsep.join([str(__import__("pathlib").Path(estimators.__file__).parents[1]),
+                                         env.get("PYTHONPATH", "")])
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=1200)
+    assert res.returncode == 0, res.stderr[-2000:]
+    m_parent, m_one, m_batch = map(float, res.stdout.split())
+    assert m_one == pytest.approx(m_parent, rel=1e-12) and m_batch == pytest.approx(m_parent, rel=1e-12)

@@ -99,7 +99,7 @@ BAD_SPECS = [
     ("vehicles = [{lf = 1.2}]", "vehicles[0]"),
     ("vehicles = [{name = 'a', mass = 1500.0}]", "mass"),
     ("vehicles = [{name = 'a', lf = -1.0}]", "vehicles[0].lf"),
-    ("vehicles = [{name = 'a', CA = 0.6}]", "CA"),                          # a model constant of the estimators
+    ("vehicles = [{name = 'a', mu = 0.6}]", "mu"),                           # not a vehicle parameter
     ("vehicles = [{name = 'a'}, {name = 'a'}]", "'a'"),
     ("vehicles = 'a'", "vehicles"),
     ("vehicle_ranges = {count = 0, lf = [1.0, 2.0]}", "vehicle_ranges.count"),

@@ -31,6 +31,9 @@ def add_parser(sub) -> None:
                    help="a smoke test: every run a fifth of its duration and 3 seeds (unless --seeds is given); "
                         "the numbers are not comparable")
     p.add_argument("--no-roc", action="store_true", help="skip the region-of-convergence sweep")
+    p.add_argument("--mismatch", action="store_true",
+                   help="also the plant-model mismatch experiment (Magic-Formula tyres, CA told wrong, slip-input "
+                        "noise: mismatch.md/.csv/.png and table 'mismatch' rows; about 10 more minutes)")
     p.add_argument("--kinematic-profile", default=None, metavar="NAME",
                    help="input profile of experiment A (default: sine-steer with the steering scheduled for a "
                         "steady lateral acceleration of 3 m/s^2)")
@@ -48,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
 
     progress = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     report = reproduce(out=args.out, jobs=args.jobs, duration_scale=0.2 if args.quick else 1.0,
-                       roc=not args.no_roc, progress=progress, **kw)
+                       roc=not args.no_roc, progress=progress, mismatch=args.mismatch, **kw)
     print(report["markdown"])
     return 0
 

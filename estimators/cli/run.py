@@ -23,9 +23,10 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from .common import UsageError, build_profile, check_fits, fail, names_list, writable_file
+from .options import OptionError, add_plant_options, parse_known, plant_kwargs
 
 MODELS = ("kinematic", "four-wheel", "cascade")
 SENSORS = ("full-state", "imu")
@@ -50,6 +51,7 @@ def add_parser(sub) -> None:
                    help="four-wheel sensor: full-state (default) or imu; the kinematic model measures its state")
     p.add_argument("--plot", default=None, metavar="PNG", help="write a figure of the run")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    add_plant_options(p)
     p.set_defaults(func=main)
 
 
@@ -90,6 +92,8 @@ class Parsed:
     profiles: dict           #: model -> the profile the run uses
     sensor: str
     warnings: tuple          #: the profile builder's warnings, reported before the run
+    known: dict = field(default_factory=dict)   #: --known: what the estimator is told (default the truth)
+    env: dict = field(default_factory=dict)     #: --tyre/--friction/--input-noise: the plant's env keywords
 
 
 def validate(args) -> Parsed:
@@ -152,7 +156,18 @@ def validate(args) -> Parsed:
         notes += w
         steps = round(float(profiles[m].duration if args.duration is None else args.duration) / make_model(m).dt)
         check_fits(recorded_bytes(m, steps), "--profile", repr(args.profile), f"a {steps:.3g}-step {m} run")
-    return Parsed(models, true, init, est_names, profiles, sensor, tuple(notes))
+    try:
+        known = parse_known(args.known)
+        env = {} if args.model == "cascade" else plant_kwargs(args, args.model)
+    except OptionError as exc:
+        raise UsageError(str(exc)) from None
+    if args.model == "cascade" and (known or args.tyre != "linear" or args.friction is not None
+                                    or args.input_noise is not None):
+        raise UsageError("--known/--tyre/--friction/--input-noise: not available with --model cascade")
+    both = [n for n in known if n in all_est]
+    if both:
+        raise UsageError(f"--known: {', '.join(both)} is also estimated")
+    return Parsed(models, true, init, est_names, profiles, sensor, tuple(notes), known, env)
 
 
 def _profile(args, model: str, true, true_given: dict):
@@ -178,10 +193,15 @@ def _single(args, parsed: Parsed, model: str) -> tuple[dict, object, object]:
     from estimators.experiments import runs
 
     sim = runs.simulate(model, parsed.profiles[model], parsed.true, seeds=1, seed=args.seed,
-                        sensor=parsed.sensor if model == "four-wheel" else "full-state", duration=args.duration)
+                        sensor=parsed.sensor if model == "four-wheel" else "full-state", duration=args.duration,
+                        **parsed.env)
     init = {n: parsed.init[n] for n in parsed.estimate[model] if n in parsed.init} or None
-    trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed.estimate[model], seed=args.seed)
-    summary = runs.summarize(sim, trace, init=init)
+    known = {**runs.plant_known(sim), **parsed.known}   # told the truth unless --known says otherwise
+    trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed.estimate[model], seed=args.seed,
+                          known=known)
+    considered = {n: v for n, v in parsed.known.items() if isinstance(v, tuple)}
+    summary = runs.summarize(sim, trace, init={**(init or {}), **{n: v[0] for n, v in considered.items()}})
+    summary["crlb_std"] = runs.crlb_std(sim, trace.param_names, {n: v[1] for n, v in considered.items()})
     return summary, sim, trace
 
 
@@ -218,6 +238,7 @@ def _cascade(args, parsed: Parsed) -> dict:
         "error_pct": {n: float(100 * res.errors[n][0]) for n in names},
         "convergence_time_s": conv,
         "state_rmse": None,   # the cascade does not record the true states
+        "crlb_std": None,     # nor the bound (two phases, two models)
         "diverged": bool(res.kinematic.estimate.health.diverged[0] or res.four_wheel.estimate.health.diverged[0]),
         "terminated_early": bool(ended),
         "termination_reason": "; ".join(reasons) if ended else None,
@@ -277,6 +298,10 @@ def format_summary(out: dict, planned_steps: int | None = None) -> str:
         ct = out["convergence_time_s"].get(n)
         lines.append(f"| {n} | {tv:g} | {out['initial'][n]:g} | {out['final'][n]:.5g} ± {out['final_std'][n]:.2g} | "
                      f"{out['error_pct'][n]:+.2f} % | {'never' if ct is None else f'{ct:.2f} s'} |")
+    if out.get("crlb_std"):
+        lines.append("")
+        lines.append("Cramér-Rao bound (std, with process noise): " + ", ".join(
+            f"{k} {'unidentifiable' if v is None else f'{v:.3g}'}" for k, v in out["crlb_std"].items()))
     if out.get("state_rmse"):
         lines.append("")
         lines.append("state RMSE: " + ", ".join(f"{k} {v:.4g}" for k, v in out["state_rmse"].items()))

@@ -12,10 +12,18 @@ ENV_SWITCH = "VEHICLE_ESTIMATION_NUMBA"
 # numba's OpenMP threads spin at their barriers by default; on a busy machine (more runnable threads than
 # cores) that costs more than the parallel region gains. Passive waiting, unless the user chose otherwise.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# GNU OpenMP aborts a process that forks after a parallel region ran ("fork() called from a process already
+# using GNU OpenMP, this is unsafe"): reproduce's and the sweeps' process pools, Gymnasium's AsyncVectorEnv
+# and any user's multiprocessing fork. A fork-safe threading layer (TBB if installed, else numba's
+# workqueue), unless the user chose one.
+_USER_LAYER = "NUMBA_THREADING_LAYER" in os.environ
+os.environ.setdefault("NUMBA_THREADING_LAYER", "forksafe")
 
 try:  # numba is a dependency; the numpy reference stays usable without it (and for plugins)
     import numba as _numba
 
+    if not _USER_LAYER:   # numba may have been imported (and its config read) before this module
+        _numba.config.THREADING_LAYER = "forksafe"
     AVAILABLE = True
     IMPORT_ERROR = None
     prange = _numba.prange

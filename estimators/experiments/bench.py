@@ -21,6 +21,8 @@ as ratios:
     ``sweep_ray_overhead`` -- Ray (2 CPUs, instance already running, as on a cluster) against the local
     pool of 2 workers, ``t_ray / t_local - 1``; ``sweep_ray_overhead_with_startup`` includes starting the
     local Ray instance.
+(f) ``excitation_vector_speedup``: the same for the RL task ``VehicleExcitation-v0`` (256 envs; the
+    native task runs one batched estimator, the baseline one estimator per env).
 
 Also reported: the compile time of the compiled kernels (:func:`compile_times`): the first step in a fresh
 process with an empty numba cache (a fresh install) and with the cache warm.
@@ -358,6 +360,26 @@ def bench_sweep(quick: bool = False, ray: bool = True, singles: int | None = Non
     return out
 
 
+def bench_excitation_vector(num_envs: int = 256, steps: int = 40, progress=print) -> dict:
+    """(f): the native vector excitation task (estimator batched inside) against ``SyncVectorEnv`` of
+    ``num_envs`` single task envs (one B = 1 estimator each)."""
+    import gymnasium as gym
+
+    progress(f"  (f) VehicleExcitation-v0: {num_envs} envs, native vector task and SyncVectorEnv")
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (steps, num_envs, 2)).astype(np.float32)
+    results = {}
+    for label, mode in (("native", "vector_entry_point"), ("sync", "sync")):
+        env = gym.make_vec("VehicleExcitation-v0", num_envs=num_envs, vectorization_mode=mode)
+        env.reset(seed=0)
+        n = steps if label == "native" else max(steps // 8, 3)
+        sec = _time_per_call(lambda i: env.step(actions[i % steps]), n, repeats=1)
+        env.close()
+        results[label] = num_envs / sec
+    return {"excitation_native_steps_per_s": results["native"], "excitation_sync_steps_per_s": results["sync"],
+            "excitation_vector_speedup": results["native"] / results["sync"], "excitation_num_envs": num_envs}
+
+
 def run_bench(batch: int = 1024, quick: bool = False, progress=print, compile_time: bool = True,
               sweep: bool = True) -> dict:
     steps_a, steps_b, steps_c = (60, 10, 40) if quick else (300, 50, 200)
@@ -377,12 +399,14 @@ def run_bench(batch: int = 1024, quick: bool = False, progress=print, compile_ti
         res.update(compile_times(batches=(1, batch), progress=progress))
     if sweep:
         res.update(bench_sweep(quick=quick, progress=progress))
+    res.update(bench_excitation_vector(256, 16 if quick else 40, progress))
     return res
 
 
 TARGETS = {"dukf_step_speedup": 20.0, "dukf_batch_speedup": 100.0, "vector_env_speedup": 50.0,
            "dynamax_step_ratio": 2.0, "dynamax_batch_ratio": 1.5, "dynamax_sequence_ratio": 1.0,
-           "sweep_batching_speedup": 20.0, "sweep_workers_speedup": 1.6}
+           "sweep_batching_speedup": 20.0, "sweep_workers_speedup": 1.6,
+           "excitation_vector_speedup": 20.0}
 #: targets that are upper bounds
 MAX_TARGETS = {"sweep_ray_overhead": 0.25}
 
@@ -451,6 +475,11 @@ def format_table(res: dict) -> str:
                      f"{100 * res['sweep_ray_overhead']:+.0f} % | ≤ +{100 * MAX_TARGETS['sweep_ray_overhead']:.0f} % |")
         lines.append(f"| (e) sweep on Ray, starting its instance | {res['sweep_ray_cold_s']:.1f} s | "
                      f"{res['sweep_2_workers_s']:.1f} s | {100 * res['sweep_ray_overhead_with_startup']:+.0f} % | |")
+    if "excitation_vector_speedup" in res:
+        lines.append(f"| (f) excitation task env-steps/s, {res['excitation_num_envs']} envs (estimator inside) | "
+                     f"{res['excitation_native_steps_per_s']:,.0f} (native) | {res['excitation_sync_steps_per_s']:,.0f} "
+                     f"(SyncVectorEnv) | {res['excitation_vector_speedup']:.0f}x | "
+                     f"≥ {TARGETS['excitation_vector_speedup']:.0f}x |")
     return "\n".join(lines)
 
 

@@ -152,12 +152,15 @@ def lateral_acceleration(sim: runs.Simulation) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------- the run
 def reproduce(out: str | Path = "results", seeds: int = 10, estimators_: tuple = ESTIMATORS,
               settings: tuple = SETTINGS, jobs: int | None = None, duration_scale: float = 1.0,
-              roc: bool = True, profiles: dict | None = None, progress: Callable[[str], None] = print) -> dict:
+              roc: bool = True, profiles: dict | None = None, progress: Callable[[str], None] = print,
+              mismatch: bool = False) -> dict:
     """Run everything, write the report (``report.md``, ``tables.csv``, ``final_estimates.csv``, figures) to
     ``out``; return ``{"rows", "markdown", "figures", "warnings", "wall_time_s", "cpu_time_s"}``.
 
     ``profiles`` overrides the input profile per model, e.g. ``{"four-wheel": "highway:merge-v0"}``
-    (a profile name, a recorded file or a profile object).
+    (a profile name, a recorded file or a profile object). ``mismatch``: also the plant-model mismatch
+    experiment (:mod:`estimators.experiments.mismatch`, its rows under table ``"mismatch"``, its
+    ``mismatch.md/.csv/.png``).
     """
     out = Path(out)
     t0 = time.perf_counter()
@@ -196,6 +199,8 @@ def reproduce(out: str | Path = "results", seeds: int = 10, estimators_: tuple =
         for i, j in enumerate(job_list, 1):
             done(i, run_job(j, sims[j.data]))
     rows = build_rows(results, sims, profs, estimators_, settings)
+    if mismatch:
+        rows += _mismatch_rows(out, estimators_, seeds, duration_scale, n_jobs, progress)
     report = write_report(out, rows, results, sims, estimators_, settings, seeds)
     report["wall_time_s"] = time.perf_counter() - t0
     report["cpu_time_s"] = float(sum(r["cpu"] for r in results.values()))
@@ -464,12 +469,38 @@ def _markdown(rows: list[Row], seeds: int, estimators_, warnings_: list[str], fi
 
 
 # ---------------------------------------------------------------------------------------------- files
+def _mismatch_rows(out: Path, estimators_, seeds: int, duration_scale: float, jobs: int, progress) -> list[Row]:
+    """The mismatch experiment as tidy rows (one value per row: bias, spread, reported std, confidently
+    wrong, flagged), its own Markdown, CSV and figure written to ``out``."""
+    from . import mismatch as mm
+
+    names = tuple(e for e in estimators_ if e in mm.ESTIMATORS) or mm.ESTIMATORS
+    progress(f"mismatch experiment: {len(mm.conditions())} conditions x {len(names)} estimators, {seeds} seeds")
+    dur = 60.0 * duration_scale
+    res = mm.run_mismatch(names, seeds, dur, jobs=jobs, progress=False)
+    mm.write_mismatch(res, str(out), mm.identifiability_rows(dur), mm.identifiability_filter(seeds, dur))
+    rows = []
+    for r in res:
+        fam, impl = paper.family(r["estimator"])
+        for q, v, unit in (("bias", r["bias_pct"], "%"), ("error spread", r["error_spread_pct"], "%"),
+                           ("reported std", r["reported_std_pct"], "%"),
+                           ("|error| > 3 std", r["beyond_3sigma"], "fraction of runs"),
+                           ("flagged at the end", r["flagged_end"], "fraction of runs")):
+            rows.append(Row("mismatch", r["condition"], "project", fam, impl, r["estimator"],
+                            f"{r['parameter']}: {q}", float(v), runs=r["runs"],
+                            diverged=int(round(r["diverged"] * r["runs"])), unit=unit,
+                            note=f"max |slip angle| {r['max_abs_slip_angle']:.3f} rad"))
+    return rows
+
+
 def write_report(out: Path, rows: list[Row], results: dict, sims: dict, estimators_, settings, seeds) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     warnings_ = sorted({f"{_job_label(j)}: {w}" for j, r in results.items() for w in r["warnings"]})
     figs = figures.write_all(out, _figure_data(results, rows, estimators_, settings))
     md = _markdown(rows, seeds, estimators_, warnings_, figs)
+    if any(r.table == "mismatch" for r in rows) and (out / "mismatch.md").exists():
+        md += ["", (out / "mismatch.md").read_text(), "![mismatch](mismatch.png)"]
     (out / "report.md").write_text("\n".join(md))
     with open(out / "tables.csv", "w", newline="") as fh:
         w = csv.writer(fh)

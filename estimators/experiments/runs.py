@@ -9,6 +9,7 @@ both and scores the result with :mod:`estimators.metrics`.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -32,7 +33,9 @@ from vehicle_env.streams import row_seeds
 class Simulation:
     """Recorded data of ``B`` runs: ``t (T,)``, ``u (T, B, nu)`` applied inputs,
     ``z (T, B, nz)`` observations, ``x (T, B, nx)`` true states after each step,
-    ``x0 (B, nx)`` initial true states, ``params`` true parameters by name."""
+    ``x0 (B, nx)`` initial true states, ``params`` true parameters by name; with the env's
+    ``input_noise`` on, ``u_measured (T, B, nu)`` the inputs as the car measured them (what
+    :func:`estimate` feeds the estimators)."""
 
     model: str
     sensor: str
@@ -52,6 +55,8 @@ class Simulation:
     process_noise: np.ndarray | None = None      #: (nx,) or (B, nx) process noise std per step the env used
     clipped: np.ndarray | None = None  #: (T, B, nu) bool: the env clipped this input channel at this step
     steps: np.ndarray | None = None    #: (B,) steps each run lasted (T unless it terminated early)
+
+    u_measured: np.ndarray | None = None  #: (T, B, nu) the inputs as measured (input noise); None: = u
 
     def valid_steps(self) -> np.ndarray:
         """``(B,)`` number of recorded steps of each run before it ended (``T`` for a run that did not end)."""
@@ -139,7 +144,7 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
         seed when ``seeds`` is a sequence and with ``seed`` otherwise; identical builds are made once), a
         profile (callable ``profile(t)``) shared by all runs, or a sequence of ``B`` profiles.
         ``duration`` defaults to the profile's (per-run profiles must then agree).
-    ``env_kwargs`` go to the environment (``param_ranges``, noise levels, ...).
+    ``env_kwargs`` go to the environment (``param_ranges``, noise levels, ``tyre``, ``input_noise``, ...).
     """
     if model not in ENV_IDS:
         raise ValueError(f"unknown model {model!r}; valid models are {list(ENV_IDS)}")
@@ -194,32 +199,36 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     true_params = {n: np.asarray(v, float) for n, v in info["params"].items()}
     nu = actions.shape[-1]
     u = np.empty((T, B, nu))
+    um = np.empty((T, B, nu))
     z = np.empty((T, B, z0.shape[1]))
     x = np.empty((T, B, x0.shape[1]))
     clipped = np.zeros((T, B, nu), dtype=bool)
     steps = np.full(B, T)
     terminated = np.zeros(B, dtype=bool)
     reasons = [""] * B
-    noise = {key: _one_or_per_run(v) for key, v in env_noise.items()}   # what the env used, not what we asked
+    noise = {key: _one_or_per_run(v) for key, v in env_noise.items() if key != "input_noise"}   # what the env used
     for k in range(T):
         ob, term, info = record(np.broadcast_to(actions[k], (B, nu)))
         u[k], z[k], x[k] = info["applied_action"], ob, info["state"]
+        um[k] = info.get("measured_action", u[k])
         clipped[k] = info["action_clipped_channels"]
         new = np.asarray(term, bool) & ~terminated
         ended = terminated | new
         if ended.any():  # a run is over at the step that ended it: keep its last valid state, observe nothing
             last = x[k - 1, terminated] if k else x0[terminated]
             u[k, terminated], x[k, terminated] = u[k - 1, terminated], last
+            um[k, terminated] = um[k - 1, terminated]
             z[k, ended], clipped[k, terminated] = np.nan, False
         for b in np.flatnonzero(new):
             reasons[b] = str(np.asarray(info.get("termination_reason", ["terminated"] * B))[b])
             steps[b] = k
         terminated |= new
+    noisy_inputs = bool(np.any(env_noise.pop("input_noise") > 0))
     record(None)
     pdict = {n: (float(v[0]) if np.all(v == v[0]) else v) for n, v in true_params.items()}
     return Simulation(model, sensor, dt, t, u, z, x, x0, pdict, tuple(run_seeds), terminated, tuple(reasons),
                       np.asarray(z0, float), x_nom, noise["measurement_noise"], noise["process_noise"], clipped,
-                      steps)
+                      steps, um if noisy_inputs else None)
 
 
 def _one_or_per_run(rows) -> np.ndarray:
@@ -325,7 +334,17 @@ def _run_vector_env(model: str, B: int, params, sensor: str, reset_seed, T: int,
         return ob, term, inf
 
     noise = {key: np.array(getattr(env.unwrapped, key), dtype=float) for key in ("measurement_noise", "process_noise")}
+    noise["input_noise"] = np.array(env.unwrapped.sim.input_noise, dtype=float)
     return np.asarray(z0, float), np.array(info["state"], dtype=float), info, record, noise
+
+
+def plant_known(sim: Simulation) -> dict:
+    """The simulated vehicle's true parameters as an estimator's ``known`` (the default of :func:`estimate`):
+    a resolved ``J`` equal to the derived one is "derived" (NaN: it follows the estimated ``m, lf, lr``)."""
+    known = dict(sim.params)
+    if "J" in known:
+        known["J"] = explicit_inertia(known)
+    return known
 
 
 def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = None,
@@ -338,12 +357,12 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     estimator API's per-run forms: ``init`` (the prior mean) ``{name: (B,) array}``, ``reset_kwargs``
     (e.g. ``theta_std0``), ``known`` ``{name: (B,) array}`` (default: the simulated truth) and ``est_kwargs``
     (e.g. ``measurement_noise`` ``(B, nz)``, the noise the estimator is told).
+    ``known``: what the estimator is told (default :func:`plant_known`, the truth); the estimated names are
+    dropped from it. With input noise the estimator gets ``sim.u_measured``.
     """
     T, B = sim.u.shape[:2]
     names = tuple(DEFAULT_ESTIMATE[sim.model] if estimate_names is None else estimate_names)
-    known = dict(sim.params if known is None else known)
-    if "J" in known:      # a resolved J equal to the derived one is "derived": it follows the estimated m, lf, lr
-        known["J"] = explicit_inertia(known)
+    known = plant_known(sim) if known is None else dict(known)
     est = estimators.make(estimator, model=sim.model, sensor=sim.sensor, dt=sim.dt, estimate=names,
                           known={k_: v for k_, v in known.items() if k_ not in names}, batch_size=B, **est_kwargs)
     # initial state belief (never the hidden truth): the first observation where the sensor measures the
@@ -357,6 +376,7 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     elif x0 is None:
         x0 = sim.x_nominal
     est.reset(x0=x0, **rk)
+    names = est.param_names          # the requested ones, then any known with an uncertainty
     k = len(names)
     nx = sim.x.shape[2]
     xs, xsd = np.empty((T, B, nx)), np.empty((T, B, nx))
@@ -366,8 +386,9 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     start = time.perf_counter()
     e = None
     incons = np.zeros(B, dtype=np.int64)
+    u_in = sim.u if sim.u_measured is None else sim.u_measured     # what the car measured
     for i in range(T):
-        e = est.step(sim.u[i], sim.z[i])
+        e = est.step(u_in[i], sim.z[i])
         incons += e.health.inconsistent
         xs[i], xsd[i] = e.x, np.sqrt(np.diagonal(e.P, axis1=1, axis2=2))
         th[i], thsd[i] = e.theta, np.sqrt(np.diagonal(e.theta_cov, axis1=1, axis2=2))
@@ -424,3 +445,46 @@ def _state_names(model: str) -> tuple:
     from vehicle_env.models import make_model
 
     return make_model(model).state_names
+
+
+def crlb_std(sim: Simulation, names: Sequence[str], priors: Mapping[str, float] | None = None, run: int = 0,
+             measurement_noise=None, process_noise=None) -> dict:
+    """Cramér-Rao bound on the std of each of ``names`` for run ``run`` of ``sim`` (by name, in the
+    parameter's units; ``None`` where unidentifiable), from :func:`estimators.fisher.crlb_for_simulation`
+    with the process noise (the noise the env used, ``sim.measurement_noise`` / ``sim.process_noise``,
+    unless given), its mean part only
+    (``covariance_terms=False``: on the default drives the covariance terms move the bound by 1e-6
+    relative, and they cost 5x the time).
+
+    ``priors``: ``{name: std}`` of parameters known with an uncertainty (``known={n: (mean, std)}``): their
+    prior information ``1 / std^2`` is added (the Bayesian bound), so that a parameter the data do not
+    inform is bounded by its prior instead of being unidentifiable. The bound is that of the estimators'
+    model at the true parameters; on a plant that differs (Magic-Formula tyres, input noise) it is the
+    bound the data would allow if the model were right.
+    """
+    from estimators.fisher import crlb_from_info, crlb_for_simulation
+
+    names = tuple(names)
+    one = dataclasses.replace(sim, u=sim.u[:, run:run + 1], z=sim.z[:, run:run + 1], x=sim.x[:, run:run + 1],
+                              x0=sim.x0[run:run + 1], terminated=sim.terminated[run:run + 1],
+                              params={n: np.broadcast_to(v, (sim.u.shape[1],))[run] if np.ndim(v) else v
+                                      for n, v in sim.params.items()},
+                              steps=None if sim.steps is None else sim.steps[run:run + 1])
+
+    def row(v):
+        return None if v is None else (np.asarray(v)[run] if np.ndim(v) == 2 else v)
+
+    if measurement_noise is None:
+        measurement_noise = row(sim.measurement_noise)        # what the env used (None: the defaults)
+    if process_noise is None:
+        process_noise = row(sim.process_noise)
+    res = crlb_for_simulation(one, names, process_noise=True, measurement_noise=measurement_noise,
+                              process_noise_std=process_noise, covariance_terms=False)
+    info = np.array(res.info)
+    for n, sd in (priors or {}).items():
+        if n in names:
+            i = names.index(n)
+            info[:, i, i] += 1.0 / float(np.asarray(sd).reshape(-1)[run if np.ndim(sd) else 0]) ** 2
+    cov, ident = crlb_from_info(info)
+    std = np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1))[0]
+    return {n: (float(std[i]) if ident[0, i] and np.isfinite(std[i]) else None) for i, n in enumerate(names)}

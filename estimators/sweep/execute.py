@@ -138,10 +138,14 @@ def _profile_key(built: dict, r: Run) -> tuple:
 
 
 def _true_columns(vehicles: list) -> dict:
-    """Per-run true parameters for ``runs.simulate``: ``{name: (B,) array}`` of ``m, lf, lr, Cx, Cy``."""
+    """Per-run true parameters for ``runs.simulate``: ``{name: (B,) array}`` of every parameter; ``J`` only
+    when a vehicle gives it (then the others' is their derived inertia), else it stays derived."""
     from vehicle_env.params import PARAM_NAMES
 
-    return {n: np.array([getattr(v, n) for v in vehicles], dtype=float) for n in PARAM_NAMES}
+    cols = {n: np.array([getattr(v, n) for v in vehicles], dtype=float) for n in PARAM_NAMES if n != "J"}
+    if any(v.J is not None for v in vehicles):
+        cols["J"] = np.array([v.inertia for v in vehicles], dtype=float)
+    return cols
 
 
 def simulate_batch(task: Task, runs: list[Run]):
