@@ -9,38 +9,17 @@ class OptionError(ValueError):
     """An invalid option value: the commands turn it into exit status 2 and one line on stderr."""
 
 
-def _number(text: str, option: str, name: str, what: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise OptionError(f"{option}: {what} of {name!r} is not a number: {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise OptionError(f"{option}: {what} of {name!r} must be a positive finite number, got {text!r}")
-    return v
-
-
 def parse_known(text: str, option: str = "--known") -> dict:
     """``"CA=0.55+-0.055,lf=1.5"`` -> ``{"CA": (0.55, 0.055), "lf": 1.5}``: ``NAME=VALUE`` (exactly known)
-    or ``NAME=MEAN+-STD`` (known with an uncertainty, see :class:`estimators.base.Uncertain`)."""
-    from vehicle_env.params import ALL_PARAM_NAMES
+    or ``NAME=MEAN+-STD`` (known with an uncertainty, see :class:`estimators.base.Uncertain`); the parser
+    is :func:`estimators.known.parse_known` (the sweep spec's ``known`` uses it too)."""
+    from estimators.known import KnownError
+    from estimators.known import parse_known as parse
 
-    out: dict = {}
-    if not text.strip():
-        return out
-    for item in text.split(","):
-        name, sep, value = item.partition("=")
-        name = name.strip()
-        if not sep or not name:
-            raise OptionError(f"{option}: malformed item {item!r}; expected NAME=VALUE or NAME=MEAN+-STD, "
-                              "e.g. CA=0.55+-0.055")
-        if name not in ALL_PARAM_NAMES:
-            raise OptionError(f"{option}: unknown parameter {name!r}; valid names are {', '.join(ALL_PARAM_NAMES)}")
-        if name in out:
-            raise OptionError(f"{option}: parameter {name!r} given twice")
-        mean, pm, std = value.partition("+-")
-        out[name] = (_number(mean.strip(), option, name, "value"), _number(std.strip(), option, name, "std")) \
-            if pm else _number(value.strip(), option, name, "value")
-    return out
+    try:
+        return parse(text)
+    except KnownError as exc:
+        raise OptionError(f"{option}: {exc}") from None
 
 
 def parse_channels(text: str | None, option: str, names) -> list[float] | float | None:
