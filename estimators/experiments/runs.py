@@ -102,7 +102,8 @@ def select_runs(sim: Simulation, rows) -> Simulation:
                    z0=None if sim.z0 is None else sim.z0[idx], x_nominal=rows2d(sim.x_nominal),
                    measurement_noise=rows2d(sim.measurement_noise), process_noise=rows2d(sim.process_noise),
                    clipped=None if sim.clipped is None else sim.clipped[:, idx],
-                   steps=None if sim.steps is None else sim.steps[idx])
+                   steps=None if sim.steps is None else sim.steps[idx],
+                   u_measured=None if sim.u_measured is None else sim.u_measured[:, idx])
 
 
 def recorded_bytes(model: str, steps: int, runs: int = 1, k: int = 3) -> int:

@@ -270,8 +270,8 @@ def _base_row(task: Task, r: Run) -> dict:
 def _error_row(task: Task, r: Run, exc: BaseException) -> dict:
     model_params, state_names = _names(task.model, task.sensor)
     row = _base_row(task, r)
-    vp = _vehicle_params(r)
-    row.update({f"true_{p}": float(getattr(vp, p)) for p in model_params})
+    true = _vehicle_params(r).as_dict()          # J: the inertia in use (derived unless given), as the env's
+    row.update({f"true_{p}": float(true[p]) for p in model_params})
     for p in task.estimate:
         row.update({f"init_{p}": math.nan, f"final_{p}": math.nan, f"std_{p}": math.nan,
                     f"error_pct_{p}": math.nan})
