@@ -122,6 +122,18 @@ BAD_SPECS = [
     ("batch_size = 0", "batch_size"),
     ("batch_size = 2.5", "batch_size"),
     ("model = ", "TOML"),                                                  # not TOML at all
+    # the plant and what the estimators are told (issue 10)
+    ("model = 'four-wheel'\ntyre = 'pacejka'", "'tyre'"),
+    ("tyre = 'magic-formula'", "'tyre'"),                                  # the kinematic model has no tyres
+    ("model = 'four-wheel'\ntyre = 'magic-formula'\nfriction = -1.0", "'friction'"),
+    ("model = 'four-wheel'\nfriction = 0.8", "'friction'"),                # linear tyres
+    ("model = 'four-wheel'\nvary = {friction = [0.8]}", "'vary.friction'"),
+    ("input_noise = [0.01, 0.01, 0.01]", "'input_noise'"),                 # kinematic: delta, a
+    ("input_noise = -0.01", "'input_noise'"),
+    ("known = {CA = 0.5}", "'CA'"),                                        # not a kinematic parameter
+    ("known = {lf = 1.2}", "'known'"),                                     # lf is estimated
+    ("model = 'four-wheel'\nknown = {CA = [0.6, 0.0]}", "'known.CA'"),      # std <= 0
+    ("model = 'four-wheel'\nknown = {CA = '0.6+-0'}", "'known.CA'"),
 ]
 VALID_BASE = {"model": "model = 'kinematic'", "estimators": "estimators = ['dukf']",
               "profiles": "profiles = ['sine-steer']"}

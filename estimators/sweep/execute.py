@@ -148,6 +148,21 @@ def _true_columns(vehicles: list) -> dict:
     return cols
 
 
+def plant_kwargs(task: Task, axes: list[dict]) -> dict:
+    """The env keywords of the plant settings (``tyre``, ``friction``, ``input_noise``) for runs with ``axes``
+    (their axis values): the defaults are left out, a ``friction`` axis gives one friction per run."""
+    kw: dict = {}
+    if task.tyre != "linear":
+        kw["tyre"] = task.tyre
+    if "friction" in task.axes:
+        kw["friction"] = np.array([a["friction"] for a in axes], dtype=float)
+    elif task.friction != 1.0:
+        kw["friction"] = float(task.friction)
+    if task.input_noise is not None:
+        kw["input_noise"] = list(task.input_noise) if isinstance(task.input_noise, tuple) else task.input_noise
+    return kw
+
+
 def simulate_batch(task: Task, runs: list[Run]):
     """Simulate the distinct data sets of ``runs`` in one vector env; returns ``(sim, notes)`` per run.
 
@@ -167,7 +182,8 @@ def simulate_batch(task: Task, runs: list[Run]):
     sim = R.simulate(task.model, profiles, _true_columns([_vehicle_params(r) for r in uniq]),
                      seeds=[r.seed for r in uniq], sensor=task.sensor, duration=task.duration,
                      measurement_noise_scale=None if all(s == 1.0 for s in mscale) else np.array(mscale),
-                     process_noise_scale=None if all(s == 1.0 for s in pscale) else np.array(pscale))
+                     process_noise_scale=None if all(s == 1.0 for s in pscale) else np.array(pscale),
+                     **plant_kwargs(task, ax))
     index = {k: i for i, k in enumerate(keys)}
     which = [index[r.sim_key()] for r in runs]
     if which != list(range(len(uniq))):
@@ -193,8 +209,9 @@ def _estimate_batch(task: Task, runs: list[Run], sim):
     if "prior_std" in task.axes:
         rel = np.array([a["prior_std"] for a in axes])
         reset_kwargs["theta_std0"] = {n: rel for n in names}
+    known = {**R.plant_known(sim), **dict(task.known)} if task.known else None   # None: told the truth
     trace = R.estimate(sim, task.estimator, init=init, estimate_names=names, seed=[r.seed for r in runs],
-                       reset_kwargs=reset_kwargs or None, **option_kwargs(task.options))
+                       known=known, reset_kwargs=reset_kwargs or None, **option_kwargs(task.options))
     return trace, init
 
 
@@ -225,8 +242,11 @@ def _rows(task: Task, runs: list[Run], sim, trace, init, notes, batch_warnings: 
         dsum = dof.sum(axis=0)
         nis_mean = np.where(dsum > 0, np.where(used, trace.nis, 0.0).sum(axis=0) / np.maximum(dsum, 1), np.nan)
     out = []
+    told = {n: v[0] for n, v in task.known if n in task.considered}    # their prior mean is the told mean
     for b, r in enumerate(runs):
         init_b = _row_init(init, names, b)
+        if told:
+            init_b = {**(init_b or {}), **told}
         s = R.summarize(sim, trace, init=init_b, run=b)
         row = _base_row(task, r)
         row.update({f"true_{p}": float(true_all[p][b]) for p in model_params})
@@ -259,11 +279,18 @@ def _nees_one(e, P) -> float:
 
 
 def _base_row(task: Task, r: Run) -> dict:
+    from estimators.known import format_known
+
+    from .spec import input_noise_text
+
     row = {"run_id": r.run_id, "sweep": task.sweep, "estimator": r.estimator, "model": task.model,
            "profile": r.profile, "vehicle": r.vehicle, "seed": r.seed}
     row.update(r.axis_values)
-    row.update({"sensor": task.sensor, "duration_s": task.duration, "batch": task.task_id, "error": "",
-                "warnings": ""})
+    row.update({"sensor": task.sensor, "duration_s": task.duration, "tyre": task.tyre,
+                "input_noise": input_noise_text(task.input_noise), "known": format_known(dict(task.known)),
+                "batch": task.task_id, "error": "", "warnings": ""})
+    if "friction" not in task.axes:
+        row["friction"] = float(task.friction)
     return row
 
 
@@ -272,7 +299,7 @@ def _error_row(task: Task, r: Run, exc: BaseException) -> dict:
     row = _base_row(task, r)
     true = _vehicle_params(r).as_dict()          # J: the inertia in use (derived unless given), as the env's
     row.update({f"true_{p}": float(true[p]) for p in model_params})
-    for p in task.estimate:
+    for p in task.columns_params:
         row.update({f"init_{p}": math.nan, f"final_{p}": math.nan, f"std_{p}": math.nan,
                     f"error_pct_{p}": math.nan})
     row.update({"nees": math.nan, "nis_mean": math.nan, "convergence_time_s": math.nan, "diverged": False,
@@ -353,7 +380,7 @@ def run_task(task: Task) -> TaskResult:
     for row in rows:
         row["wall_time_s"] = wall / len(runs)
     model_params, state_names = _names(task.model, task.sensor)
-    schema = row_schema(model_params, task.estimate, task.axes, state_names)
+    schema = row_schema(model_params, task.columns_params, task.axes, state_names)
     table = pa.Table.from_pylist(rows, schema=schema)
     traces_table = None
     if task.traces:

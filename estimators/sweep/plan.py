@@ -2,7 +2,9 @@
 
 A *run* is one (profile, estimator, vehicle, seed, axis values) point of the
 full-factorial grid; it becomes one row of the results. Runs that share the
-model, profile, duration, sensor and estimator settings form a *group*; a group
+model, profile, duration, sensor, plant (tyre, input noise) and estimator settings
+(``known`` included) form a *group*: every run of a sweep shares all but the profile
+and the estimator. A group
 is cut into *batches* of at most ``batch_size`` runs, and each batch is one task:
 one native vector env and one batched estimator run all its runs together, each
 with its own vehicle, seed, prior and noise. Results do not depend on the cut
@@ -22,7 +24,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
-from .spec import SIM_AXES, SweepSpec
+from .spec import SIM_AXES, SweepSpec, considered
 
 __all__ = ["Run", "Task", "expand", "plan_tasks", "run_id"]
 
@@ -66,10 +68,24 @@ class Task:
     traces: bool
     trace_dt: float
     runs: tuple           #: Run, ...
+    tyre: str = "linear"  #: the plant's tyres
+    friction: float = 1.0  #: the plant's friction (unless "friction" is an axis: per run)
+    input_noise: object = None   #: the plant's input noise std: None, a float or a tuple (one per channel)
+    known: tuple = ()     #: what the estimators are told: ((name, value or (mean, std)), ...)
 
     @property
     def size(self) -> int:
         return len(self.runs)
+
+    @property
+    def considered(self) -> tuple:
+        """Known parameters with an uncertainty: estimated with that prior (their columns follow ``estimate``)."""
+        return considered(self.known)
+
+    @property
+    def columns_params(self) -> tuple:
+        """The parameters with estimate columns (``final_<p>``, ...): the estimator's ``param_names``."""
+        return tuple(self.estimate) + self.considered
 
 
 def _fmt(v: float) -> str:
@@ -153,6 +169,7 @@ def plan_tasks(spec: SweepSpec, skip: set | frozenset = frozenset(), batch_size:
             tasks.append(Task(task_id(batch), spec.name, spec.model, profile, paths[profile], spec.duration,
                               spec.sensor, est, spec.estimate, spec.init,
                               dict(spec.estimator_options).get(est, ()), spec.axes, spec.traces, spec.trace_dt,
-                              tuple(batch)))
+                              tuple(batch), tyre=spec.tyre, friction=spec.friction, input_noise=spec.input_noise,
+                              known=spec.known))
     tasks.sort(key=lambda t: -t.size)
     return tasks

@@ -40,6 +40,19 @@ KEYS: dict[str, tuple[str, str]] = {
                                      "estimator's random stream, as in `vehicle-estimation run --seed`"),
     "estimate": ("list of strings", "parameters to estimate (default: the model's, m, Cx, Cy / lf, lr)"),
     "sensor": ("string", '"full-state" (default) or "imu" (four-wheel only)'),
+    "tyre": ("string", 'the plant\'s tyres: "linear" (default, the estimators\' model) or "magic-formula" '
+                       "(Pacejka tyres that saturate; four-wheel only)"),
+    "friction": ("number", 'the plant\'s friction coefficient, > 0 (default 1.0, dry asphalt); only with '
+                           'tyre = "magic-formula"; not with vary.friction'),
+    "input_noise": ("number or list of numbers", "std of the plant's measured action, as `run --input-noise`: "
+                                                 "a number (every input channel) or one per input channel "
+                                                 "(four-wheel s_FL, s_FR, s_RL, s_RR, delta; kinematic delta, "
+                                                 "a), each >= 0 (default 0, exact); the estimators get the "
+                                                 "measured action"),
+    "known": ("table", "what the estimators are told about model parameters they do not estimate, as `run "
+                       "--known`: name = value (told exactly), name = [mean, std] or name = \"mean+-std\" "
+                       "(told with an uncertainty: estimated with that prior, its columns follow the "
+                       "estimated ones); names not given are told the plant's true value"),
     "init": ("table", "a fixed prior mean per estimated parameter, as `run --init` (default: the "
                       "estimator's default prior, the default vehicle); not with vary.init_scale"),
     "vehicles": ("array of tables", "named vehicles: name = \"...\" and any of m, lf, lr, Cx, Cy; "
@@ -48,7 +61,7 @@ KEYS: dict[str, tuple[str, str]] = {
                                 "name = [low, high] ranges, seed = s (default 0); vehicle i is the same "
                                 "whatever count"),
     "vary": ("table", "axes, full factorial with everything above: " + ", ".join(
-        ["init_scale", "measurement_noise_scale", "process_noise_scale", "prior_std"])),
+        ["init_scale", "measurement_noise_scale", "process_noise_scale", "prior_std", "friction"])),
     "estimator_options": ("table of tables", "[estimator_options.<name>] keyword arguments of that "
                                              "estimator (e.g. switch_off = true, nis_window = 200)"),
     "traces": ("bool", "also write decimated time series to DIR/traces (default false)"),
@@ -62,9 +75,10 @@ VARY_AXES: dict[str, str] = {
     "process_noise_scale": "the plant's process noise x scale (the estimator is told the default noise)",
     "prior_std": "relative std of the prior of every estimated parameter (the estimator's theta_std0; "
                  "default 0.3)",
+    "friction": 'the plant\'s friction coefficient (needs tyre = "magic-formula"; not with the friction key)',
 }
 #: axes that change the simulated data (the others change only the estimation)
-SIM_AXES = ("measurement_noise_scale", "process_noise_scale")
+SIM_AXES = ("measurement_noise_scale", "process_noise_scale", "friction")
 DEFAULT_BATCH_SIZE = 256
 DEFAULT_TRACE_DT = 0.1
 MAX_BATCH_SIZE = 100_000
@@ -112,7 +126,16 @@ class SweepSpec:
     trace_dt: float = DEFAULT_TRACE_DT
     batch_size: int = DEFAULT_BATCH_SIZE
     description: str = ""
+    tyre: str = "linear"
+    friction: float = 1.0            #: the plant's (vary.friction, when given, sets it per run instead)
+    input_noise: Any = None          #: None (no noise), a float (every channel) or a tuple (one per channel)
+    known: tuple = ()                #: ((name, value or (mean, std)), ...) in the model's parameter order
     source: dict = field(default_factory=dict, compare=False, hash=False)   #: the mapping as read
+
+    @property
+    def considered(self) -> tuple:
+        """Known parameters told with an uncertainty: estimated with that prior after the estimated ones."""
+        return considered(self.known)
 
     @property
     def axes(self) -> tuple:
@@ -149,7 +172,25 @@ class SweepSpec:
             "vary": {a: list(v) for a, v in self.vary},
             "estimator_options": {e: dict(o) for e, o in self.estimator_options},
             "traces": self.traces, "trace_dt": self.trace_dt, "batch_size": self.batch_size,
+            "tyre": self.tyre, "friction": self.friction,
+            "input_noise": list(self.input_noise) if isinstance(self.input_noise, tuple) else self.input_noise,
+            "known": {n: list(v) if isinstance(v, tuple) else v for n, v in self.known},
         }
+
+
+def considered(known: tuple) -> tuple:
+    """The names of ``known`` ``((name, value), ...)`` told with an uncertainty (value ``(mean, std)``)."""
+    return tuple(n for n, v in known if isinstance(v, tuple))
+
+
+def input_noise_text(noise) -> str:
+    """The ``input_noise`` column: ``"0.0"`` (none), ``"0.003"`` (every channel) or ``"0.003,0.003,0.0,..."``
+    (one per channel), as `run --input-noise` takes it."""
+    if noise is None:
+        return repr(0.0)
+    if isinstance(noise, tuple):
+        return ",".join(repr(float(x)) for x in noise)
+    return repr(float(noise))
 
 
 # ------------------------------------------------------------------------------------------ parsing
@@ -248,6 +289,8 @@ def parse_spec(data: Mapping, base_dir=".", default_name: str = "sweep") -> Swee
     if sensor not in sensors:
         _fail("sensor", f"unknown sensor for the {model} model; valid sensors are {', '.join(sensors)}", sensor)
     mdl = make_model(model, sensor=sensor)
+    tyre, friction = _tyre_friction(data, model)
+    input_noise = _input_noise(data, model, mdl.input_names)
 
     estimate = _string_list(data, "estimate", default=DEFAULT_ESTIMATE[model])
     bad = [n for n in estimate if n not in mdl.param_names]
@@ -267,7 +310,14 @@ def parse_spec(data: Mapping, base_dir=".", default_name: str = "sweep") -> Swee
     profiles, paths = _profiles(data, model, Path(base_dir))
     vehicles = _vehicles(data)
     vary = _vary(data)
+    if any(a == "friction" for a, _ in vary):
+        if tyre != "magic-formula":
+            _fail("vary.friction", 'needs tyre = "magic-formula" (linear tyres never saturate: friction has '
+                                   f"no effect), tyre is {tyre!r}", list(dict(vary)["friction"]))
+        if "friction" in data:
+            _fail("friction", "cannot be combined with vary.friction (both set the plant's friction)", show=False)
     init = _init(data, estimate, vary)
+    known = _known(data, model, mdl.param_names, estimate)
     traces = data.get("traces", False)
     if not isinstance(traces, bool):
         _fail("traces", "must be true or false", traces)
@@ -279,10 +329,68 @@ def parse_spec(data: Mapping, base_dir=".", default_name: str = "sweep") -> Swee
     spec = SweepSpec(name=name, model=model, estimators=ests, profiles=profiles, profile_paths=paths,
                      duration=duration, seeds=seeds, estimate=tuple(estimate), sensor=sensor, vehicles=vehicles,
                      vary=vary, init=init, estimator_options=options, traces=traces, trace_dt=trace_dt,
-                     batch_size=int(batch_size), description=description, source=dict(data))
+                     batch_size=int(batch_size), description=description, tyre=tyre, friction=friction,
+                     input_noise=input_noise, known=known, source=dict(data))
     if spec.run_count == 0:  # pragma: no cover - every factor is checked non-empty above
         raise SpecError("the grid is empty: the sweep would have no runs")
     return spec
+
+
+def _tyre_friction(data, model: str) -> tuple[str, float]:
+    from vehicle_env.envs.four_wheel import TYRES
+
+    tyre = _string(data, "tyre", "linear")
+    if tyre not in TYRES:
+        _fail("tyre", f"unknown tyre; valid tyres are {', '.join(TYRES)}", tyre)
+    if tyre != "linear" and model != "four-wheel":
+        _fail("tyre", f"applies to the four-wheel model only (the {model} model has no tyres)", tyre)
+    friction = _positive(data, "friction", 1.0)
+    if "friction" in data and tyre != "magic-formula":
+        _fail("friction", 'needs tyre = "magic-formula" (four-wheel; linear tyres never saturate: friction has '
+                          f"no effect), tyre is {tyre!r}", data["friction"])
+    return tyre, friction
+
+
+def _input_noise(data, model: str, channels) -> Any:
+    if "input_noise" not in data:
+        return None
+    v = data["input_noise"]
+    what = (f"must be a number >= 0 (every input channel) or a list of {len(channels)} numbers >= 0 (one per "
+            f"input channel of the {model} model: {', '.join(channels)})")
+    if _is_number(v):
+        if v < 0:
+            _fail("input_noise", what, v)
+        return float(v)
+    if not isinstance(v, list) or not all(_is_number(x) for x in v):
+        _fail("input_noise", what, v)
+    if len(v) != len(channels):
+        _fail("input_noise", f"{what}; {len(v)} given", v)
+    if any(x < 0 for x in v):
+        _fail("input_noise", what, v)
+    return tuple(float(x) for x in v)
+
+
+def _known(data, model: str, names, estimate) -> tuple:
+    from estimators.known import KnownError, known_value
+
+    known = data.get("known")
+    if known is None:
+        return ()
+    if not isinstance(known, Mapping):
+        _fail("known", 'must be a table: name = value, name = [mean, std] or name = "mean+-std"', known)
+    out = {}
+    for n, v in known.items():
+        if n not in names:
+            _fail("known", f"unknown parameter {n!r} for the {model} model; valid names are {', '.join(names)}",
+                  show=False)
+        if n in estimate:
+            _fail("known", f"{n!r} is estimated (estimate = {list(estimate)}): a parameter is either estimated "
+                           "or known", show=False)
+        try:
+            out[n] = known_value(n, v)
+        except KnownError as exc:
+            raise SpecError(f"key 'known.{n}': {exc}") from None
+    return tuple((n, out[n]) for n in names if n in out)
 
 
 def _seeds(v) -> tuple:
@@ -431,7 +539,7 @@ def _vary(data) -> tuple:
             continue
         vals = vary[axis]
         key = f"vary.{axis}"
-        positive = axis in ("init_scale", "prior_std")
+        positive = axis in ("init_scale", "prior_std", "friction")
         if not isinstance(vals, list) or not all(_is_number(x) for x in vals):
             _fail(key, "must be a list of numbers", vals)
         if not vals:

@@ -35,12 +35,20 @@ SWEEP_JSON = "sweep.json"
 
 def row_schema(model_params: Sequence[str], estimate: Sequence[str], axes: Sequence[str],
                state_names: Sequence[str]) -> pa.Schema:
-    """The columns of ``DIR/runs`` (the same in every batch file, whatever the batch holds)."""
+    """The columns of ``DIR/runs`` (the same in every batch file, whatever the batch holds).
+
+    ``estimate``: the parameters with estimate columns (the estimated ones, then those known with an
+    uncertainty). The plant columns ``tyre``, ``friction`` (unless it is an axis), ``input_noise`` (text,
+    as `run --input-noise`) and ``known`` (text, as `run --known`; empty: told the truth) follow ``sensor``.
+    """
     f64, s, b, i64 = pa.float64(), pa.string(), pa.bool_(), pa.int64()
     fields = [("run_id", s), ("sweep", s), ("estimator", s), ("model", s), ("profile", s), ("vehicle", s),
               ("seed", i64)]
     fields += [(a, f64) for a in axes]
-    fields += [("sensor", s), ("duration_s", f64)]
+    fields += [("sensor", s), ("duration_s", f64), ("tyre", s)]
+    if "friction" not in axes:
+        fields += [("friction", f64)]
+    fields += [("input_noise", s), ("known", s)]
     fields += [(f"true_{p}", f64) for p in model_params]
     for p in estimate:
         fields += [(f"init_{p}", f64), (f"final_{p}", f64), (f"std_{p}", f64), (f"error_pct_{p}", f64)]
