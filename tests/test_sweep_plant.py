@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,7 @@ from estimators.experiments import runs
 from estimators.sweep import SpecError, load_spec, parse_spec, run_sweep
 from estimators.sweep.execute import simulate_batch
 from estimators.sweep.plan import plan_tasks
-from estimators.sweep.spec import SIM_AXES, VARY_AXES
+from estimators.sweep.spec import KEYS, SIM_AXES, VARY_AXES, tomllib
 from vehicle_env.params import VehicleParams
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -148,6 +149,28 @@ def test_resume_refuses_a_changed_plant_or_known(tmp_path, capsys):
         assert main(["sweep", str(p), "--out", str(out), "--quiet", "--resume"]) == 2
         err = capsys.readouterr().err
         assert "differs" in err and repr(key) in err, err
+
+
+def test_readme_spec_table_is_keys():
+    """The README's spec-key table lists exactly :data:`KEYS` and the ``vary`` axes, with their meaning."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = text[text.index("### Spec keys"):]
+    section = section[:section.index("\n\n", section.index("| key |"))]
+    rows = {}
+    for line in section.splitlines()[4:]:
+        cells = [c.strip() for c in line.strip().strip("|").split(" | ")]
+        rows[cells[0].strip("`")] = cells
+    assert set(rows) == set(KEYS) | {f"vary.{a}" for a in VARY_AXES}
+    for k in ("tyre", "friction", "input_noise", "known"):
+        assert rows[k][1] == KEYS[k][0]
+        assert re.sub(r"[`\\]", "", rows[k][2]) == re.sub(r"[`\\]", "", KEYS[k][1]), k
+    assert re.sub(r"`", "", rows["vary.friction"][2]) == VARY_AXES["friction"]
+    # the README's example of the plant keys is a valid spec
+    example = text[text.index("**The plant and what the estimators are told.**"):]
+    example = example[example.index("```toml") + len("```toml"):]
+    spec = parse_spec(tomllib.loads(example[:example.index("```")]))
+    assert (spec.tyre, dict(spec.known), dict(spec.vary)) == ("magic-formula", {"CA": 0.55},
+                                                               {"friction": (1.0, 0.6, 0.3)})
 
 
 # ------------------------------------------------------------------------------------ rows = runs.* directly
