@@ -55,8 +55,8 @@ KEYS: dict[str, tuple[str, str]] = {
                        "estimated ones); names not given are told the plant's true value"),
     "init": ("table", "a fixed prior mean per estimated parameter, as `run --init` (default: the "
                       "estimator's default prior, the default vehicle); not with vary.init_scale"),
-    "vehicles": ("array of tables", "named vehicles: name = \"...\" and any of m, lf, lr, Cx, Cy; "
-                                    "missing parameters take the default vehicle"),
+    "vehicles": ("array of tables", "named vehicles: name = \"...\" and any of m, lf, lr, Cx, Cy, CA, J "
+                                    "(J: else derived); missing parameters take the default vehicle"),
     "vehicle_ranges": ("table", "count = n vehicles (named drawn-0000, ...) drawn uniformly from "
                                 "name = [low, high] ranges, seed = s (default 0); vehicle i is the same "
                                 "whatever count"),
