@@ -56,28 +56,18 @@ def add_parser(sub) -> None:
 
 
 def parse_assignments(text: str, option: str) -> dict[str, float]:
-    """``"m=1700,Cx=1.5e5"`` -> ``{"m": 1700.0, "Cx": 150000.0}``, validated."""
-    from vehicle_env.params import ALL_PARAM_NAMES
+    """``"m=1700,Cx=1.5e5"`` -> ``{"m": 1700.0, "Cx": 150000.0}``, validated (the parser of ``--known``,
+    :func:`estimators.known.parse_known`, without uncertainties)."""
+    from estimators.known import KnownError, parse_known
 
-    out: dict[str, float] = {}
-    if not text.strip():
-        return out
-    for item in text.split(","):
-        name, sep, value = item.partition("=")
-        name = name.strip()
-        if not sep or not name:
-            raise UsageError(f"{option}: malformed item {item!r}; expected NAME=VALUE, e.g. m=1700")
-        if name not in ALL_PARAM_NAMES:
-            raise UsageError(f"{option}: unknown parameter {name!r}; valid names are {', '.join(ALL_PARAM_NAMES)}")
-        try:
-            v = float(value)
-        except ValueError:
-            raise UsageError(f"{option}: value of {name!r} is not a number: {value!r}") from None
-        if not math.isfinite(v) or v <= 0:
-            raise UsageError(f"{option}: {name} must be a positive finite number, got {value!r}")
-        if name in out:
-            raise UsageError(f"{option}: parameter {name!r} given twice")
-        out[name] = v
+    try:
+        out = parse_known(text)
+    except KnownError as exc:
+        raise UsageError(f"{option}: {exc}") from None
+    for name, v in out.items():
+        if isinstance(v, tuple):
+            raise UsageError(f"{option}: {name} takes one value (a mean and a std are for --known), got "
+                             f"{name}={v[0]!r}+-{v[1]!r}")
     return out
 
 

@@ -198,6 +198,7 @@ def reproduce(out: str | Path = "results", seeds: int = 10, estimators_: tuple =
     else:
         for i, j in enumerate(job_list, 1):
             done(i, run_job(j, sims[j.data]))
+    results = {j: results[j] for j in job_list if j in results}   # job order, not completion order (figures)
     rows = build_rows(results, sims, profs, estimators_, settings)
     if mismatch:
         rows += _mismatch_rows(out, estimators_, seeds, duration_scale, n_jobs, progress)
