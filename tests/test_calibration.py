@@ -61,3 +61,24 @@ def test_binomial_bounds_are_the_binomial_quantiles():
     lo, hi = binomial_bounds(100, 0.9, 1e-3)
     assert binom.cdf(lo - 1, 100, 0.9) <= 5e-4 < binom.cdf(lo, 100, 0.9)
     assert binom.sf(hi, 100, 0.9) <= 5e-4 < binom.sf(hi - 1, 100, 0.9)
+
+
+def _synthetic(z):
+    from estimators.experiments.calibration import Calibration
+
+    n, k = z.shape
+    f = np.zeros(n, dtype=bool)
+    return Calibration("x", "four-wheel", tuple("abc"[:k]), np.array(["p"] * n), z, 0.01 * z, np.full((n, k), 0.01),
+                       f, f, np.zeros(n, int), 100)
+
+
+@pytest.mark.parametrize("scale, verdict", [(1.0, "calibrated"), (0.2, "under-confident"),
+                                            (1.6, "NOT calibrated")])
+def test_the_verdict_reads_the_one_and_two_sigma_coverage(scale, verdict):
+    """Errors drawn from N(0, scale^2) in units of the reported std (numpy's generator, not the filters): a std
+    5x too large passes the +-2 std test (128 of 128 covered is binomially compatible with a 99 % coverage) but
+    fails at +-1 std; a std 1.6x too small fails the +-2 std test; the right std passes both."""
+    from estimators.experiments.calibration import _verdict
+
+    z = scale * np.random.default_rng(7).standard_normal((128, 3))
+    assert _verdict(_synthetic(z)).startswith(verdict), _verdict(_synthetic(z))

@@ -197,11 +197,31 @@ def tidy_rows(results: Sequence[Calibration]) -> list[dict]:
     return rows
 
 
+#: probability that a standard normal lies within +-1
+ONE_SIGMA = 0.6826894921370859
+
+
 def _verdict(c: Calibration) -> str:
+    """``"calibrated"`` (the issue's criterion: +-2 std covers 90-99 % of runs, binomially, and fewer than 1 %
+    confidently wrong with health clear), then also checked at +-1 std, where a std several times too large
+    shows (the +-2 std test cannot tell 100 % from 95 % on a hundred runs): ``"under-confident"`` /
+    ``"over-confident"`` when the +-1 std coverage of some parameter is outside the binomial range of
+    68.3 % (alpha = 1e-3); ``"NOT calibrated"`` when the first criterion fails."""
     lo, hi = binomial_bounds(c.n, 0.90), binomial_bounds(c.n, 0.99)
     ok_cov = all(lo[0] <= k <= hi[1] for k in c.covered2)
     ok_wrong = c.confidently_wrong.sum() <= binomial_bounds(c.n, 0.01)[1]
-    return "calibrated" if ok_cov and ok_wrong else "NOT calibrated"
+    if not (ok_cov and ok_wrong):
+        return "NOT calibrated"
+    lo1, hi1 = binomial_bounds(c.n, ONE_SIGMA)
+    covered1 = (np.abs(c.z) <= 1.0).sum(axis=0)
+    under = [p for p, k in zip(c.param_names, covered1) if k > hi1]
+    over = [p for p, k in zip(c.param_names, covered1) if k < lo1]
+    if under or over:
+        side, names = ("under-confident", under) if under else ("over-confident", over)
+        return f"{side} (±1σ covers " + ", ".join(
+            f"{p} {k / c.n:.0%}" for p, k in zip(c.param_names, covered1) if p in names) + \
+            f"; calibrated: {lo1 / c.n:.0%}-{hi1 / c.n:.0%})"
+    return "calibrated"
 
 
 def write_report(out, results: Sequence[Calibration]) -> dict:
@@ -223,7 +243,8 @@ def write_report(out, results: Sequence[Calibration]) -> dict:
             "is told; profiles per model: " + "; ".join(f"{m}: {', '.join(p)}" for m, p in DEFAULT_PROFILES.items())
           + ". A calibrated estimator covers the truth with +-2 std in 95.4 % of runs (accepted: binomially "
             "compatible with 90-99 %, alpha = 1e-3) and is wrong by more than 3 std with health clear in fewer than "
-            "1 % (binomially compatible).", "",
+            "1 % (binomially compatible); its +-1 std covers 68.3 % (binomially compatible, else the verdict says "
+            "under- or over-confident).", "",
           "| estimator | model | runs | ±2σ coverage per parameter | max \\|z\\| | >3σ with health clear | "
           "flagged at the end | false alarms (healthy runs: ever / per step) | median \\|error\\| | verdict |",
           "|---|---|---|---|---|---|---|---|---|---|"]
