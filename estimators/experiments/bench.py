@@ -386,6 +386,13 @@ def run_bench(batch: int = 1024, quick: bool = False, progress=print, compile_ti
     res = bench_dual_step(steps_a, progress)
     res.update(bench_batch(batch, steps_b, baseline_step_s=res["filterpy_dual_ukf_step_s"], progress=progress))
     res.update(bench_vector_env(256, steps_c, progress))
+    if compile_time:
+        res.update(compile_times(batches=(1, batch), progress=progress))
+    if sweep:
+        res.update(bench_sweep(quick=quick, progress=progress))
+    res.update(bench_excitation_vector(256, 16 if quick else 40, progress))
+    # (d) last: importing JAX starts its threads, and a later fork (the sweeps' process pool, the compile-time
+    # subprocesses) would warn of a possible deadlock
     from .peers import bench_dynamax, peers_available
 
     skipped = peers_available()
@@ -395,11 +402,6 @@ def run_bench(batch: int = 1024, quick: bool = False, progress=print, compile_ti
     else:
         res.update(bench_dynamax(steps=600 if quick else 6000, batch=batch, batch_steps=5 if quick else 20,
                                  online_steps=200 if quick else 1000, progress=progress))
-    if compile_time:
-        res.update(compile_times(batches=(1, batch), progress=progress))
-    if sweep:
-        res.update(bench_sweep(quick=quick, progress=progress))
-    res.update(bench_excitation_vector(256, 16 if quick else 40, progress))
     return res
 
 
