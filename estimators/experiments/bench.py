@@ -427,8 +427,8 @@ def format_table(res: dict) -> str:
                  f"{res['dukf_step_speedup']:.1f}x | ≥ {TARGETS['dukf_step_speedup']:.0f}x |")
     base_sps = 1.0 / res["filterpy_dual_ukf_step_s"]
     for key, val in res.items():
-        if key.endswith("_steps_per_s") and not key.startswith("vector_env"):
-            name = key[: -len("_steps_per_s")]
+        name = key[: -len("_steps_per_s")]
+        if key.endswith("_steps_per_s") and name + "_batch_speedup" in res:   # estimators only
             target = f"≥ {TARGETS['dukf_batch_speedup']:.0f}x" if name == "dukf" else ""
             lines.append(f"| (b) {name} estimator-steps/s, B={res['batch']} | {val:,.0f} | {base_sps:,.0f} | "
                          f"{res.get(name + '_batch_speedup', float('nan')):.0f}x | {target} |")
