@@ -269,7 +269,7 @@ def write_report(out, results: Sequence[Calibration]) -> dict:
 
 def plot_calibration(results: Sequence[Calibration], path) -> None:
     """Empirical against nominal coverage, one panel per model, one line per estimator (all parameters pooled)."""
-    from estimators.experiments.plots import COLORS, _plt
+    from estimators.experiments.plots import COLORS, LINESTYLES, _plt
 
     plt = _plt()
     models = sorted({c.model for c in results})
@@ -281,7 +281,8 @@ def plot_calibration(results: Sequence[Calibration], path) -> None:
             if c.model != model:
                 continue
             pooled = metrics.coverage(c.z.reshape(-1), np.ones(c.z.size), levels)
-            ax.plot(levels, pooled, "o-", lw=1.3, ms=4, color=COLORS.get(c.estimator), label=c.estimator)
+            ax.plot(levels, pooled, marker="o", ls=LINESTYLES.get(c.estimator, "-"), lw=1.3, ms=4,
+                    color=COLORS.get(c.estimator), label=c.estimator)   # the paper variants dashed
         ax.set_xlabel("nominal coverage")
         ax.set_ylabel("empirical coverage")
         ax.set_title(f"{model}: held-out vehicles")
