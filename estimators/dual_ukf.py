@@ -78,13 +78,51 @@ from typing import ClassVar
 
 import numpy as np
 
+from .compiled.backend import CompiledMixin
 from .dual import DualFilterBase, joint_nis
 from .gaussian import cross_covariance, sigma_weights, unscented_transform
 from .linalg import T as _T
 from .linalg import symmetrize
 
 
-class DualUKF(DualFilterBase):
+class _CompiledDual(CompiledMixin):
+    """Packing of the dual belief ``[x (nx) | P (nx*nx) | phi (k) | Pphi (k*k) | D (nx*k)]`` for
+    :mod:`estimators.compiled.dual` (every option of :class:`DualUKF` is compiled)."""
+
+    _synced = ("x", "P", "phi", "Pphi", "D", "_marg", "_qp", "_t_run", "health_monitor")
+
+    def _bel_pack(self):
+        B = self.B
+        return np.concatenate([self.x, self.P.reshape(B, -1), self.phi, self.Pphi.reshape(B, -1),
+                               self.D.reshape(B, -1)], axis=1)
+
+    def _bel_unpack(self, bel):
+        B, nx, k, d = self.B, self.model.nx, self.k, self.__dict__
+        o = np.cumsum([nx, nx * nx, k, k * k])
+        d["x"] = bel[:, :o[0]]
+        d["P"] = bel[:, o[0]:o[1]].reshape(B, nx, nx)
+        d["phi"] = bel[:, o[1]:o[2]]
+        d["Pphi"] = bel[:, o[2]:o[3]].reshape(B, k, k)
+        d["D"] = bel[:, o[3]:].reshape(B, nx, k)
+        d["_marg"] = None
+
+    def _kernel_options(self, head):
+        from .compiled import layout as L
+
+        head[L.G_SCALE], head[L.G_NS] = self.wx.scale, self.wx.num
+        head[L.G_SCALE2], head[L.G_NS2] = self.wp.scale, self.wp.num
+        head[L.G_RECURRENT], head[L.G_CROSS] = float(self.recurrent), float(self.cross)
+        head[L.G_PINNOV_STATE] = float(self.param_innovation == "state")
+        head[L.G_REDRAW], head[L.G_NREQ] = float(self.redraw), len(self.requested)
+        return [("wm", self.wx.Wm), ("wc", self.wx.Wc), ("wm2", self.wp.Wm), ("wc2", self.wp.Wc)]
+
+    def _kernel(self, parallel: bool):
+        from .compiled.dual import dual_parallel, dual_serial
+
+        return dual_parallel if parallel else dual_serial
+
+
+class DualUKF(_CompiledDual, DualFilterBase):
     """Dual UKF: a state UKF and a parameter UKF (Algorithm 2, corrected; see the module docstring).
 
     Args (beyond :class:`estimators.base.Estimator`):

@@ -10,13 +10,15 @@ import pytest
 import estimators
 from estimators.base import Estimator
 from estimators.compiled import AVAILABLE, default_backend
+from estimators.experiments.bench import BASELINE_EQUIVALENT
+from estimators.health import SwitchOff
 from vehicle_env.models import make_model
 
 from _sim import simulate
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba not installed")
 
-COMPILED = ["jukf", "jekf"]
+COMPILED = ["jukf", "jekf", "dukf", "dukf-paper"]
 RTOL = 1e-9
 PRIOR = {"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}
 
@@ -176,6 +178,37 @@ def test_rare_paths_go_to_the_reference(name):
         fast.step(d.u[0], np.full((B, 3), np.inf))
     assert fast.estimate is before
     _compare(ref.step(d.u[0], z[0]), fast.step(d.u[0], z[0]), "after the errors")
+
+
+DUKF_OPTIONS = [
+    BASELINE_EQUIVALENT,                                             # bench part (a)
+    {"recurrent": True, "cross_covariance": False},                  # the classic dual filter
+    {"param_innovation": "measurement"},
+    {"redraw": False, "sigma_kind": "julier", "kappa": 1.0, "param_alpha": 0.5, "param_kappa": 1.0},
+    {"switch_off": SwitchOff(rel_std=0.2, hold=0.05), "known": {"CA": (0.55, 0.4)}},   # a considered parameter
+    {"recurrent": False, "switch_off": SwitchOff(rel_std=0.2, hold=0.05)},
+]
+
+
+@pytest.mark.parametrize("kw", DUKF_OPTIONS)
+def test_compiled_dual_ukf_options(kw):
+    """The options of the dual UKF in the compiled kernel (no step handed to the reference), equal to the
+    reference to 1e-9; the switch-off absorbs ``D Pphi D^T`` where the parameter filter stops."""
+    B = 3
+    d, z = _data("four-wheel", B, 1.0)
+    ref, fast = _pair("dukf", "four-wheel", B, **kw)
+
+    def no_fallback(u, z):
+        raise AssertionError("a step went to the numpy reference")
+
+    fast._reference_step = no_fallback
+    for est in (ref, fast):
+        est.reset(x0=d.x[0], theta0=PRIOR, theta_std0=np.linspace(0.2, 0.4, B)[:, None] * np.ones(3), seed=3)
+    for k in range(d.u.shape[0]):
+        _compare(ref.step(d.u[k], z[k]), fast.step(d.u[k], z[k]), f"step {k}")
+    if "switch_off" in kw:
+        assert not fast.estimate.health.param_filter_on.all()
+    np.testing.assert_allclose(fast.D, ref.D, rtol=RTOL, atol=RTOL * (np.abs(ref.D).max() + 1e-300))
 
 
 def test_backend_switch(monkeypatch):

@@ -18,6 +18,7 @@ G_RECURRENT, G_CROSS, G_PINNOV_STATE, G_REDRAW = 16, 17, 18, 19
 G_OFF_MC, G_OFF_IDX, G_OFF_WM, G_OFF_WC, G_OFF_WM2, G_OFF_WC2 = 20, 21, 22, 23, 24, 25
 G_OFF_LOW, G_OFF_HIGH, G_OFF_GATE, G_LB = 26, 27, 28, 29
 G_FAMILY = 30
+G_NREQ = 31          # the requested parameters (the first of k; the considered ones follow)
 G_HEADER = 32
 
 # --- dynamic float state, after the belief (offsets relative to the start of the dynamic part)

@@ -1,0 +1,356 @@
+"""Compiled dual UKF (:class:`estimators.dual_ukf.DualUKF` is the reference): one run per call of a row
+function, over ``T`` steps, fused with the outlier gate, the health monitor and the estimate outputs.
+
+Belief row: ``[x (nx) | P (nx*nx) | phi (k) | Pphi (k*k) | D (nx*k)]`` (``P`` the conditional state
+covariance, ``D = dx/dphi``). Options from ``g``: ``G_SCALE, G_NS, wm, wc`` the state sigma points,
+``G_SCALE2, G_NS2, wm2, wc2`` the parameter sigma points, ``G_RECURRENT``, ``G_CROSS``,
+``G_PINNOV_STATE`` (parameter innovation covariance ``S_x`` instead of ``R``), ``G_REDRAW``, ``G_NREQ``
+(the requested parameters; the considered ones do not count for the switch-off).
+
+Where the reference would take a rare path (a failed Cholesky: repaired; an exactly singular
+innovation or parameter covariance: repaired, or ``LinAlgError``; non-finite numbers) the row stops and
+the step is the reference's. The parameter filter's sigma points are computed for every run, also for
+runs whose parameter filter is off (their results are discarded, as in the reference, where they are
+computed whenever some run of the batch is on); a failure there also stops the row.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import model as M
+from ._nb import njit, prange
+from .common import check_inputs, est_index, full_theta, row_constants, sizes, write_params
+from .health import gate_passes, health_step
+from .layout import (DI_PON, G_CROSS, G_GAMMA, G_NREQ, G_NS, G_NS2, G_OFF_MC, G_OFF_WC, G_OFF_WC2, G_OFF_WM,
+                     G_OFF_WM2, G_PINNOV_STATE, G_RECURRENT, G_REDRAW, G_SCALE, G_SCALE2, G_SWON, G_W, ST_FALLBACK)
+from .linalg import condition, condition_work, cross_covariance, lu_solve, quad_form, sigma_points, symmetrize, \
+    unscented_transform
+
+
+@njit
+def dual_work(g):
+    """Scratch arrays of one run (reused over the runs of a chunk)."""
+    nx, nz, k, nth = sizes(g)
+    Sx, Sp = int(g[G_NS]), int(g[G_NS2])
+    f1 = (np.empty(nx), np.empty(k), np.empty(nx), np.empty(nx), np.empty(nx), np.empty(k), np.empty(k),
+          np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nth), np.empty(nth))
+    f2 = (np.empty((nx, nx)), np.empty((k, k)), np.empty((nx, k)), np.empty((nx, nx)), np.empty((nx, k)),
+          np.empty((k, k)), np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nz, nz)), np.empty((nx, nz)),
+          np.empty((nx, nz)), np.empty((nz, nz)), np.empty((k, nz)), np.empty((k, k)), np.empty((k, nz)),
+          np.empty((nx, k)), np.empty((nz, k)), np.empty((k, nx)), np.empty((k, k)), np.empty((nx, nx)),
+          np.empty((nx, nx)), np.empty((k, k)), np.empty((k, k)), np.empty((nx, k)))
+    pts = (np.empty((Sx, nx)), np.empty((Sp, k)), np.empty((Sx, nx)), np.empty((Sp, nx)), np.empty((Sx, nz)),
+           np.empty((Sp, nz)), np.empty((Sp, nx)), np.empty((Sp, nth)))
+    return (f1, f2, pts, np.empty(nz, dtype=np.bool_), np.empty(nz, dtype=np.bool_), np.empty(nz, dtype=np.bool_),
+            condition_work(nx, nz), condition_work(k, nz), np.empty(nz))
+
+
+@njit
+def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo, hi, wk):
+    """One dual UKF step of one run in place (``x, P, phi, Pphi, D`` the belief). Returns ``(ok, nis, accepted)``;
+    ``ok`` False: the reference must do this step (the belief is then partly overwritten: the caller keeps a copy)."""
+    nx, nz, k, nth = sizes(g)
+    Sx, Sp = int(g[G_NS]), int(g[G_NS2])
+    Wm = g[int(g[G_OFF_WM]):int(g[G_OFF_WM]) + Sx]
+    Wc = g[int(g[G_OFF_WC]):int(g[G_OFF_WC]) + Sx]
+    Wm2 = g[int(g[G_OFF_WM2]):int(g[G_OFF_WM2]) + Sp]
+    Wc2 = g[int(g[G_OFF_WC2]):int(g[G_OFF_WC2]) + Sp]
+    recurrent = g[G_RECURRENT] != 0.0
+    cross = g[G_CROSS] != 0.0
+    pstate = g[G_PINNOV_STATE] != 0.0
+    f1, f2, pts, _obs, used, none, cwx, cwp, _zz = wk
+    xo, phi_new, x_pred, x_new, xin, dphi, _k1, zo, zhat, y, zhat_p, yp, th, theta = f1
+    (P_prev, Pphi_pred, Dp, P_pred, _xk, Pphi_new, Ax, Lx, S, C, Ks, Spz, Cp, Ak, Kp, Cx_, Cz_, RHS, Mk, Mx,
+     DPD, Lk, _kk, Dn) = f2
+    sx, sp, sf, xp_p, zs, zpp, xs_p, _th = pts
+    # 1. parameter prediction and the conditional state belief given the random-walked parameters (_prepare)
+    if cross and not on:
+        nonzero = False
+        for i in range(nx):
+            for j in range(k):
+                if D[i, j] != 0.0:
+                    nonzero = True
+        if nonzero:            # absorb D Pphi D^T into P; the parameters are known from now on
+            for i in range(nx):
+                for j in range(k):
+                    acc = 0.0
+                    for l in range(k):
+                        acc += D[i, l] * Pphi[l, j]
+                    Dn[i, j] = acc
+            for i in range(nx):
+                for j in range(nx):
+                    acc = 0.0
+                    for l in range(k):
+                        acc += Dn[i, l] * D[j, l]
+                    DPD[i, j] = P[i, j] + acc
+            symmetrize(DPD)
+            P[:, :] = DPD
+            D[:, :] = 0.0
+    for i in range(k):
+        for j in range(k):
+            Pphi_pred[i, j] = Pphi[i, j]
+        Pphi_pred[i, i] = Pphi[i, i] + (qp[i] if on else 0.0)
+    if cross:
+        # D' = D Pphi (Pphi^-)^-1: solve Pphi^- D'^T = Pphi D^T; P' = P + sym((D' diag(qp)) D^T)
+        for i in range(k):
+            for j in range(nx):
+                acc = 0.0
+                for l in range(k):
+                    acc += Pphi[i, l] * D[j, l]
+                RHS[i, j] = acc
+        if not lu_solve(Pphi_pred, RHS, Mk):
+            return False, 0.0, True
+        for i in range(nx):
+            for j in range(k):
+                Dp[i, j] = RHS[j, i]
+        for i in range(nx):
+            for j in range(nx):
+                acc = 0.0
+                for l in range(k):
+                    acc += Dp[i, l] * (qp[l] if on else 0.0) * D[j, l]
+                Mx[i, j] = acc
+        symmetrize(Mx)
+        for i in range(nx):
+            for j in range(nx):
+                P_prev[i, j] = P[i, j] + Mx[i, j]
+    else:
+        P_prev[:, :] = P
+        Dp[:, :] = D
+    if not sigma_points(phi, Pphi_pred, g[G_SCALE2], sp, Ak, Lk):
+        return False, 0.0, True
+    full_theta(thk, idx, phi, theta)
+    # 2. state sigma points; the state points (mean theta) and the parameter points through the model
+    if not sigma_points(x, P_prev, g[G_SCALE], sx, Ax, Lx):
+        return False, 0.0, True
+    for i in range(Sx):
+        M.step(sx[i, :nx], u, theta, mc, xo)
+        for j in range(nx):
+            sf[i, j] = xo[j]
+    for i in range(Sp):
+        for j in range(k):
+            dphi[j] = sp[i, j] - phi[j]
+        for a in range(nx):
+            acc = x[a]
+            if recurrent:      # the previous state each parameter sigma point would have produced
+                for j in range(k):
+                    acc += dphi[j] * Dp[a, j]
+            xs_p[i, a] = acc
+        full_theta(thk, idx, sp[i, :k], th)
+        M.step(xs_p[i, :nx], u, th, mc, xo)
+        for j in range(nx):
+            xp_p[i, j] = xo[j]
+        M.measure(xp_p[i, :nx], u, th, mc, zo)
+        for j in range(nz):
+            zpp[i, j] = zo[j]
+    unscented_transform(sf, Wm, Wc, x_pred, P_pred)
+    for i in range(nx):
+        for j in range(nx):
+            P_pred[i, j] += Q[i, j]
+    if g[G_REDRAW] != 0.0:
+        if not sigma_points(x_pred, P_pred, g[G_SCALE], sf, Ax, Lx):
+            return False, 0.0, True
+    for i in range(Sx):
+        M.measure(sf[i, :nx], u, theta, mc, zo)
+        for j in range(nz):
+            zs[i, j] = zo[j]
+    unscented_transform(zs, Wm, Wc, zhat, S)
+    for i in range(nz):
+        y[i] = z[i] - zhat[i]
+        for j in range(nz):
+            S[i, j] += R[i, j]
+    cross_covariance(sf, x_pred, zs, zhat, Wc, C)
+    ok, nis = condition(x_pred, P_pred, y, S, C, obs, x_new, P_prev, Ks, cwx)     # P_prev: the posterior now
+    if not ok:
+        return False, 0.0, True
+    # the parameter filter's predicted measurement and innovation covariance (S_x or R as noise)
+    unscented_transform(zpp, Wm2, Wc2, zhat_p, Spz)
+    for i in range(nz):
+        yp[i] = z[i] - zhat_p[i]
+        for j in range(nz):
+            Spz[i, j] += S[i, j] if pstate else R[i, j]
+    if on and cross and pstate:    # NIS against the joint predictive covariance S_x + H_p Pphi^- H_p^T
+        nis = quad_form(y, Spz, obs)
+    dof = 0
+    for j in range(nz):
+        dof += 1 if obs[j] else 0
+    accepted = gate_passes(g, nis, dof)
+    for j in range(nz):
+        used[j] = obs[j] and accepted
+    if not accepted:   # rejected: prediction only (conditioned on nothing)
+        for j in range(nz):
+            none[j] = False
+        ok, _ = condition(x_pred, P_pred, y, S, C, none, x_new, P_prev, Ks, cwx)
+        if not ok:
+            return False, 0.0, True
+    symmetrize(P_prev)
+    # 3. parameter update
+    cross_covariance(sp, phi, zpp, zhat_p, Wc2, Cp)
+    ok, _ = condition(phi, Pphi_pred, yp, Spz, Cp, used, phi_new, Pphi_new, Kp, cwp)
+    if not ok:
+        return False, 0.0, True
+    symmetrize(Pphi_new)
+    fin = True
+    if recurrent:
+        # D^- = Cov(X, phi) Pphi^-1, D^+ = D^- - K_x Cov(Z, phi) Pphi^-1 (statistical linearisation)
+        for a in range(nx):
+            for j in range(k):
+                acc = 0.0
+                for i in range(Sp):
+                    acc += (xp_p[i, a] - xp_p[0, a]) * ((sp[i, j] - phi[j]) * Wc2[i])
+                Cx_[a, j] = acc
+        for a in range(nz):
+            for j in range(k):
+                acc = 0.0
+                for i in range(Sp):
+                    acc += (zpp[i, a] - zpp[0, a]) * ((sp[i, j] - phi[j]) * Wc2[i])
+                Cz_[a, j] = acc
+        for j in range(k):
+            for a in range(nx):
+                acc = 0.0
+                for i in range(nz):
+                    acc += Ks[a, i] * Cz_[i, j]
+                RHS[j, a] = Cx_[a, j] - acc
+        if not lu_solve(Pphi_pred, RHS, Mk):
+            return False, 0.0, True
+        for a in range(nx):
+            for j in range(k):
+                Dn[a, j] = RHS[j, a]
+                if not math.isfinite(RHS[j, a]):
+                    fin = False
+    if on:
+        for j in range(k):
+            phi_new[j] = min(max(phi_new[j], lo[j]), hi[j])
+        if recurrent and fin:
+            if cross:      # re-anchor the conditional state mean at the updated parameter mean
+                for a in range(nx):
+                    acc = 0.0
+                    for j in range(k):
+                        acc += (phi_new[j] - phi[j]) * Dn[a, j]
+                    x_new[a] += acc
+            D[:, :] = Dn
+        phi[:] = phi_new
+        Pphi[:, :] = Pphi_new
+    x[:] = x_new
+    P[:, :] = P_prev
+    return True, nis, accepted
+
+
+@njit
+def dual_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
+    """Runs ``b0 .. b1 - 1`` (one workspace for all of them)."""
+    wk = dual_work(g)
+    idx = est_index(g)
+    for b in range(b0, b1):
+        dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st, wk,
+                 idx)
+
+
+@njit
+def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st, wk, idx):
+    nx, nz, k, nth = sizes(g)
+    o1, o2, o3, o4 = nx, nx + nx * nx, nx + nx * nx + k, nx + nx * nx + k + k * k
+    Lb = o4 + nx * k
+    W = int(g[G_W])
+    nreq = int(g[G_NREQ])
+    mc = g[int(g[G_OFF_MC]):int(g[G_OFF_MC]) + M.MC_LEN]
+    gamma = g[G_GAMMA]
+    cross = g[G_CROSS] != 0.0
+    dt = mc[2]
+    Q, R, thk, lo, hi = row_constants(g, cst[b])
+    bel = sf_in[b, :Lb].copy()
+    keep = bel.copy()
+    x = bel[:o1]
+    P = bel[o1:o2].reshape((nx, nx))
+    phi = bel[o2:o3]
+    Pphi = bel[o3:o4].reshape((k, k))
+    D = bel[o4:Lb].reshape((nx, k))
+    df = sf_in[b, Lb:].copy()
+    di = si_in[b].copy()
+    obs, zz = wk[3], wk[8]
+    DP = wk[1][4]
+    marg = wk[1][19]
+    stop, stop_code, stop_ch = T, 0, 0
+    for t in range(T):
+        u = us[t, b]
+        z = zs[t, b]
+        code, ch = check_inputs(u, z)
+        if code != 0:
+            stop, stop_code, stop_ch = t, code, ch
+            break
+        nmiss = 0
+        for j in range(nz):
+            obs[j] = not math.isnan(z[j])
+            zz[j] = z[j] if obs[j] else 0.0
+            nmiss += 0 if obs[j] else 1
+        on = di[DI_PON] != 0
+        keep[:] = bel
+        ok, nis, accepted = _dual_step(g, mc, idx, u, zz, obs, on, x, P, phi, Pphi, D, df[:k], Q, R, thk, lo, hi, wk)
+        if ok:     # Estimator._belief_finite: a sum is finite iff all its terms are
+            tot = nis
+            for i in range(Lb):
+                tot += bel[i]
+            ok = math.isfinite(tot)
+        if not ok:
+            bel[:] = keep
+            stop, stop_code, stop_ch = t, ST_FALLBACK, 0
+            break
+        for j in range(k):
+            df[j] = df[j] * gamma
+        rel_max = 0.0
+        if g[G_SWON] != 0.0:
+            for j in range(nreq):
+                rel_max = max(rel_max, math.sqrt(Pphi[j, j]))
+        dof = nz - nmiss
+        health_step(g, df, di, (pos0 + t) % W, nis, dof, accepted, nmiss, phi, rel_max, dt, 0.0,
+                    hfo[t, :, b], hio[t, :, b], hbo[t, :, b])
+        hfo[t, 5, b] = math.nan
+        xo[t, b] = x
+        if cross:      # the reported state covariance is the marginal P + D Pphi D^T
+            for i in range(nx):
+                for j in range(k):
+                    acc = 0.0
+                    for l in range(k):
+                        acc += D[i, l] * Pphi[l, j]
+                    DP[i, j] = acc
+            for i in range(nx):
+                for j in range(nx):
+                    acc = 0.0
+                    for l in range(k):
+                        acc += DP[i, l] * D[j, l]
+                    marg[i, j] = P[i, j] + acc
+            symmetrize(marg)
+            Po[t, b] = marg
+        else:
+            Po[t, b] = P
+        write_params(phi, Pphi, tho[t, b], thco[t, b])
+    sf_out[b, :Lb] = bel
+    sf_out[b, Lb:] = df
+    si_out[b] = di
+    st[b, 0], st[b, 1], st[b, 2] = stop, stop_code, stop_ch
+
+
+@njit
+def dual_serial(kind, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
+    B = sf_in.shape[0]
+    dual_rows(0, B, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st)
+    done = T
+    for b in range(B):
+        done = min(done, st[b, 0])
+    return done
+
+
+@njit(parallel=True)
+def dual_parallel(kind, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
+                  st):
+    B = sf_in.shape[0]
+    nchunk = min(B, 64)
+    for c in prange(nchunk):
+        dual_rows(c * B // nchunk, (c + 1) * B // nchunk, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo,
+                  Po, tho, thco, hfo, hio, hbo, st)
+    done = T
+    for b in range(B):
+        done = min(done, st[b, 0])
+    return done
