@@ -211,6 +211,22 @@ def test_compiled_dual_ukf_options(kw):
     np.testing.assert_allclose(fast.D, ref.D, rtol=RTOL, atol=RTOL * (np.abs(ref.D).max() + 1e-300))
 
 
+@pytest.mark.parametrize("name", COMPILED)
+def test_switch_off_ignores_the_considered_parameters(name):
+    """A parameter known with an uncertainty (its std stays near its prior) does not keep the switch-off from
+    freezing the estimated ones, in the kernel as in the reference."""
+    B = 2
+    d, z = _data("four-wheel", B, 0.5)
+    ref, fast = _pair(name, "four-wheel", B, known={"CA": (0.55, 0.4)},
+                      switch_off=SwitchOff(rel_std=0.3, hold=0.05))   # above the prior std 0.29, below CA's 0.65
+    for est in (ref, fast):
+        est.reset(x0=d.x[0], theta0=PRIOR)
+    for k in range(d.u.shape[0]):
+        a, b = ref.step(d.u[k], z[k]), fast.step(d.u[k], z[k])
+        _compare(a, b, f"step {k}")
+    assert not b.health.param_filter_on.any()
+
+
 def test_backend_switch(monkeypatch):
     monkeypatch.setenv("VEHICLE_ESTIMATION_NUMBA", "0")
     assert default_backend() == "numpy"

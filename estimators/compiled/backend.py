@@ -77,6 +77,7 @@ class CompiledMixin:
         head[[L.G_NX, L.G_NZ, L.G_K, L.G_NTH, L.G_NU]] = nx, nz, k, nth, m.nu
         head[L.G_GAMMA], head[L.G_W] = self.gamma, hm.window
         head[L.G_DIVW], head[L.G_MAXREJ] = hm.diverge_windows, hm.max_rejections
+        head[L.G_NREQ] = len(self.requested)     # the considered parameters do not count for the switch-off
         if self.switch_off is not None:
             head[L.G_SWON], head[L.G_SWREL], head[L.G_SWHOLD] = 1.0, self.switch_off.rel_std, self.switch_off.hold
         sections = [("mc", model_config(m)), ("idx", self._est_idx.astype(float))]

@@ -14,7 +14,7 @@ from . import model as M
 from ._nb import njit, prange
 from .common import all_finite1, check_inputs, est_index, full_theta, row_constants, sizes, write_params
 from .health import gate_passes, health_step
-from .layout import (DI_PON, G_GAMMA, G_NS, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W, ST_FALLBACK)
+from .layout import (DI_PON, G_GAMMA, G_NREQ, G_NS, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W, ST_FALLBACK)
 from .linalg import (condition, condition_work, cross_covariance, is_pd, joseph, mm, mm_bt, sandwich, sigma_points, symmetrize,
                      unscented_transform)
 
@@ -255,8 +255,8 @@ def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
         for j in range(k):
             df[j] = df[j] * gamma
         rel_max = 0.0
-        if g[G_SWON] != 0.0:
-            for j in range(k):
+        if g[G_SWON] != 0.0:     # over the requested parameters (the considered ones never shrink)
+            for j in range(int(g[G_NREQ])):
                 rel_max = max(rel_max, math.sqrt(Pa[nx + j, nx + j]))
         dof = nz - nmiss
         health_step(g, df, di, (pos0 + t) % W, nis, dof, accepted, nmiss, a[nx:], rel_max, dt, 0.0,
