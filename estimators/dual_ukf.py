@@ -90,10 +90,6 @@ class _CompiledDual(CompiledMixin):
     :mod:`estimators.compiled.dual` (every option of :class:`DualUKF` is compiled)."""
 
     _synced = ("x", "P", "phi", "Pphi", "D", "_marg", "_qp", "_t_run", "health_monitor")
-    #: the kernel costs ~10-25 us of CPU per run and step (its scalar atan2 / exp through libm) against the numpy
-    #: reference's vectorised ufuncs across the batch: measured on 2 cores, 1.17x numpy at B = 64, 0.97x at
-    #: B = 256, 0.66x at B = 1024; large batches keep numpy
-    _compiled_max_batch: ClassVar[int | None] = 128
 
     def _bel_pack(self):
         B = self.B
@@ -120,10 +116,10 @@ class _CompiledDual(CompiledMixin):
         head[L.G_REDRAW] = float(self.redraw)
         return [("wm", self.wx.Wm), ("wc", self.wx.Wc), ("wm2", self.wp.Wm), ("wc2", self.wp.Wc)]
 
-    def _kernel(self, parallel: bool):
-        from .compiled.dual import dual_parallel, dual_serial
+    def _rows_kernel(self):
+        from .compiled.dual import dual_rows
 
-        return dual_parallel if parallel else dual_serial
+        return dual_rows
 
 
 class DualUKF(_CompiledDual, DualFilterBase):

@@ -253,18 +253,17 @@ from estimators.compiled.backend import PARALLEL_MIN_BATCH
 
 U, Z = [0.01, 0.01, 0.0, 0.0, 0.02], [20.0, 0.0, 0.0]
 
-def child(B):
-    est = estimators.make("jukf", model="four-wheel", batch_size=B)
+def child(B, name="jukf"):
+    est = estimators.make(name, model="four-wheel", batch_size=B)
     est.reset()
     return float(est.step(np.tile(U, (B, 1)), np.tile(Z, (B, 1))).params["m"][0])
 
 if __name__ == "__main__":
     B = 4 * PARALLEL_MIN_BATCH
-    est = estimators.make("jukf", model="four-wheel", batch_size=B)
-    est.reset()
-    m = float(est.step(np.tile(U, (B, 1)), np.tile(Z, (B, 1))).params["m"][0])   # a parallel region ran
+    m = child(B)                  # a parallel region ran
+    m2 = child(B, "dukf")         # the threaded parallel path ran (its thread pool is not the child's)
     with ProcessPoolExecutor(2, mp_context=mp.get_context("fork")) as pool:
-        print(m, *pool.map(child, (1, B)))
+        print(m, *pool.map(child, (1, B)), m2, *pool.map(child, (1, B), ("dukf", "dukf")))
 """
 
 
@@ -282,5 +281,6 @@ def test_a_process_forked_after_a_parallel_kernel_works(tmp_path):
                                          env.get("PYTHONPATH", "")])
     res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=1200)
     assert res.returncode == 0, res.stderr[-2000:]
-    m_parent, m_one, m_batch = map(float, res.stdout.split())
-    assert m_one == pytest.approx(m_parent, rel=1e-12) and m_batch == pytest.approx(m_parent, rel=1e-12)
+    out = list(map(float, res.stdout.split()))
+    for m_parent, m_one, m_batch in (out[:3], out[3:]):
+        assert m_one == pytest.approx(m_parent, rel=1e-12) and m_batch == pytest.approx(m_parent, rel=1e-12)

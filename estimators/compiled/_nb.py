@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR"]
+__all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR", "num_threads"]
 
 #: environment variable that selects the numpy reference for every built-in estimator when set to ``0``
 ENV_SWITCH = "VEHICLE_ESTIMATION_NUMBA"
@@ -40,6 +40,11 @@ def default_backend() -> str:
     if flag in ("0", "false", "no", "off") or not AVAILABLE:
         return "numpy"
     return "numba"
+
+
+def num_threads() -> int:
+    """Threads a parallel kernel may use: numba's setting (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``)."""
+    return _numba.get_num_threads() if _numba is not None else 1
 
 
 def njit(*args, parallel: bool = False, **kwargs):

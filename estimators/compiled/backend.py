@@ -14,18 +14,39 @@ state, so results are those of the reference on every path. The reference attrib
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import ClassVar
 
 import numpy as np
 
 from . import layout as L
-from ._nb import AVAILABLE, default_backend
+from ._nb import AVAILABLE, default_backend, num_threads
 from .model import MC_LEN, model_config
 
 BACKENDS = ("numpy", "numba")
 #: batch size from which the kernels run in parallel over the runs (a parallel region costs more than a
 #: whole filter step of a handful of runs)
 PARALLEL_MIN_BATCH = 8
+
+
+_POOL: list = [None, 0]     # the thread pool of the threaded parallel path and its size
+
+
+def _forget_pool() -> None:    # a forked child has none of its parent's threads: it starts its own pool
+    _POOL[0], _POOL[1] = None, 0
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
+
+
+def _thread_pool(n: int) -> ThreadPoolExecutor:
+    if _POOL[0] is None or _POOL[1] != n:
+        if _POOL[0] is not None:
+            _POOL[0].shutdown(wait=False)
+        _POOL[0], _POOL[1] = ThreadPoolExecutor(max_workers=n, thread_name_prefix="vehicle-estimation"), n
+    return _POOL[0]
 
 
 def resolve_backend(backend) -> str:
@@ -188,10 +209,28 @@ class CompiledMixin:
         sf2 = np.empty_like(sf)
         si2 = np.empty_like(si)
         st = self._st
-        kern = self._kernel(B >= PARALLEL_MIN_BATCH)
-        done = kern(self._kind, T, us, zs, sf, sf2, si, si2, self._cst, self._g, self._pos, xo, Po, tho, thco, hfo,
-                    hio, hbo, st)
+        rows = self._rows_kernel()
+        if rows is None:
+            kern = self._kernel(B >= PARALLEL_MIN_BATCH)
+            done = kern(self._kind, T, us, zs, sf, sf2, si, si2, self._cst, self._g, self._pos, xo, Po, tho, thco, hfo,
+                        hio, hbo, st)
+        else:
+            args = (T, us, zs, sf, sf2, si, si2, self._cst, self._g, self._pos, xo, Po, tho, thco, hfo, hio, hbo, st)
+            n = min(num_threads(), B) if B >= PARALLEL_MIN_BATCH else 1
+            if n <= 1:
+                rows(0, B, *args)
+            else:       # the kernel releases the GIL: one chunk of runs per thread
+                futures = [_thread_pool(n).submit(rows, c * B // n, (c + 1) * B // n, *args) for c in range(n)]
+                for f in futures:
+                    f.result()
+            done = int(st[:, 0].min())
         return done, (sf2, si2), (xo, Po, tho, thco, hfo, hio, hbo)
+
+    def _rows_kernel(self):
+        """A kernel over the runs ``b0 .. b1 - 1`` (``rows(b0, b1, T, us, zs, ...)``, GIL released), run on chunks
+        of runs in Python threads from ``PARALLEL_MIN_BATCH``: one compiled entry point instead of a serial and a
+        ``parallel=True`` one (each costs its own cold compile of the whole kernel); ``None``: :meth:`_kernel`."""
+        return None
 
     def _fast_step(self, u, z):
         if self._estimate is None:

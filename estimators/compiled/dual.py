@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from . import model as M
-from ._nb import njit, prange
+from ._nb import njit
 from .common import check_inputs, est_index, full_theta, row_constants, sizes, write_params
 from .health import gate_passes, health_step
 from .layout import (DI_PON, G_CROSS, G_GAMMA, G_NREQ, G_NS, G_NS2, G_OFF_MC, G_OFF_WC, G_OFF_WC2, G_OFF_WM,
@@ -240,7 +240,8 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
 
 @njit
 def dual_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
-    """Runs ``b0 .. b1 - 1`` (one workspace for all of them)."""
+    """Runs ``b0 .. b1 - 1`` (one workspace for all of them): the kernel's one entry point, called over all runs
+    or, from ``PARALLEL_MIN_BATCH`` runs on, on chunks of runs in threads (``CompiledMixin._run_kernel``)."""
     wk = dual_work(g)
     idx = est_index(g)
     for b in range(b0, b1):
@@ -330,27 +331,3 @@ def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, t
     sf_out[b, Lb:] = df
     si_out[b] = di
     st[b, 0], st[b, 1], st[b, 2] = stop, stop_code, stop_ch
-
-
-@njit
-def dual_serial(kind, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
-    B = sf_in.shape[0]
-    dual_rows(0, B, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st)
-    done = T
-    for b in range(B):
-        done = min(done, st[b, 0])
-    return done
-
-
-@njit(parallel=True)
-def dual_parallel(kind, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
-                  st):
-    B = sf_in.shape[0]
-    nchunk = min(B, 64)
-    for c in prange(nchunk):
-        dual_rows(c * B // nchunk, (c + 1) * B // nchunk, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo,
-                  Po, tho, thco, hfo, hio, hbo, st)
-    done = T
-    for b in range(B):
-        done = min(done, st[b, 0])
-    return done
