@@ -43,8 +43,15 @@ def default_backend() -> str:
 
 
 def num_threads() -> int:
-    """Threads a parallel kernel may use: numba's setting (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``)."""
-    return _numba.get_num_threads() if _numba is not None else 1
+    """Threads a parallel kernel may use: numba's setting (``numba.set_num_threads``, else ``NUMBA_NUM_THREADS``),
+    read without launching numba's own thread pool."""
+    if _numba is None:  # pragma: no cover
+        return 1
+    from numba.np.ufunc import parallel as _parallel
+
+    if getattr(_parallel, "_is_initialized", False):    # launched (a parallel kernel ran, or set_num_threads)
+        return int(_numba.get_num_threads())
+    return int(_numba.config.NUMBA_NUM_THREADS)
 
 
 def njit(*args, parallel: bool = False, **kwargs):
