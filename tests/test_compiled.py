@@ -153,6 +153,25 @@ def test_offline_filter_equals_stepping(name):
     _compare(ref.step(d.u[-1], z[-1]), fast.step(d.u[-1], z[-1]), "a step after filter")
 
 
+def test_threaded_filter_with_a_rare_path():
+    """dukf's parallel path (chunks of runs in threads) in the offline ``filter``: one run needs the reference
+    (a singular covariance, repaired) at the first step, the whole sequence equals the reference's."""
+    from estimators.compiled.backend import PARALLEL_MIN_BATCH
+
+    B = PARALLEL_MIN_BATCH + 1
+    d, z = _data("four-wheel", B, 0.5)
+    ref, fast = _pair("dukf", "four-wheel", B)
+    for est in (ref, fast):
+        _reset(est, d, "four-wheel", B)
+        x, P, phi, Pphi = est._belief()[:4]
+        P = np.array(P)
+        P[4] = np.diag([1.0, 0.0, 1.0])
+        est._set_belief(x, P, phi, Pphi, where=np.ones(B, bool))
+    seq = fast.filter(d.u, z)
+    _compare(ref.filter(d.u, z), seq, "filter")
+    assert seq.health.repairs[-1, 4] >= 1 and seq.health.rejected[-1, 0] == 1
+
+
 @pytest.mark.parametrize("name", COMPILED)
 def test_rare_paths_go_to_the_reference(name):
     """A singular initial covariance (the reference repairs it: counted in health.repairs) and bad inputs
