@@ -10,13 +10,15 @@ import pytest
 import estimators
 from estimators.base import Estimator
 from estimators.compiled import AVAILABLE, default_backend
+from estimators.experiments.bench import BASELINE_EQUIVALENT
+from estimators.health import SwitchOff
 from vehicle_env.models import make_model
 
 from _sim import simulate
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba not installed")
 
-COMPILED = ["jukf", "jekf"]
+COMPILED = ["jukf", "jekf", "dukf", "dukf-paper"]
 RTOL = 1e-9
 PRIOR = {"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}
 
@@ -151,6 +153,25 @@ def test_offline_filter_equals_stepping(name):
     _compare(ref.step(d.u[-1], z[-1]), fast.step(d.u[-1], z[-1]), "a step after filter")
 
 
+def test_threaded_filter_with_a_rare_path():
+    """dukf's parallel path (chunks of runs in threads) in the offline ``filter``: one run needs the reference
+    (a singular covariance, repaired) at the first step, the whole sequence equals the reference's."""
+    from estimators.compiled.backend import PARALLEL_MIN_BATCH
+
+    B = PARALLEL_MIN_BATCH + 1
+    d, z = _data("four-wheel", B, 0.5)
+    ref, fast = _pair("dukf", "four-wheel", B)
+    for est in (ref, fast):
+        _reset(est, d, "four-wheel", B)
+        x, P, phi, Pphi = est._belief()[:4]
+        P = np.array(P)
+        P[4] = np.diag([1.0, 0.0, 1.0])
+        est._set_belief(x, P, phi, Pphi, where=np.ones(B, bool))
+    seq = fast.filter(d.u, z)
+    _compare(ref.filter(d.u, z), seq, "filter")
+    assert seq.health.repairs[-1, 4] >= 1 and seq.health.rejected[-1, 0] == 1
+
+
 @pytest.mark.parametrize("name", COMPILED)
 def test_rare_paths_go_to_the_reference(name):
     """A singular initial covariance (the reference repairs it: counted in health.repairs) and bad inputs
@@ -176,6 +197,53 @@ def test_rare_paths_go_to_the_reference(name):
         fast.step(d.u[0], np.full((B, 3), np.inf))
     assert fast.estimate is before
     _compare(ref.step(d.u[0], z[0]), fast.step(d.u[0], z[0]), "after the errors")
+
+
+DUKF_OPTIONS = [
+    BASELINE_EQUIVALENT,                                             # bench part (a)
+    {"recurrent": True, "cross_covariance": False},                  # the classic dual filter
+    {"param_innovation": "measurement"},
+    {"redraw": False, "sigma_kind": "julier", "kappa": 1.0, "param_alpha": 0.5, "param_kappa": 1.0},
+    {"switch_off": SwitchOff(rel_std=0.2, hold=0.05), "known": {"CA": (0.55, 0.4)}},   # a considered parameter
+    {"recurrent": False, "switch_off": SwitchOff(rel_std=0.2, hold=0.05)},
+]
+
+
+@pytest.mark.parametrize("kw", DUKF_OPTIONS)
+def test_compiled_dual_ukf_options(kw):
+    """The options of the dual UKF in the compiled kernel (no step handed to the reference), equal to the
+    reference to 1e-9; the switch-off absorbs ``D Pphi D^T`` where the parameter filter stops."""
+    B = 3
+    d, z = _data("four-wheel", B, 1.0)
+    ref, fast = _pair("dukf", "four-wheel", B, **kw)
+
+    def no_fallback(u, z):
+        raise AssertionError("a step went to the numpy reference")
+
+    fast._reference_step = no_fallback
+    for est in (ref, fast):
+        est.reset(x0=d.x[0], theta0=PRIOR, theta_std0=np.linspace(0.2, 0.4, B)[:, None] * np.ones(3), seed=3)
+    for k in range(d.u.shape[0]):
+        _compare(ref.step(d.u[k], z[k]), fast.step(d.u[k], z[k]), f"step {k}")
+    if "switch_off" in kw:
+        assert not fast.estimate.health.param_filter_on.all()
+    np.testing.assert_allclose(fast.D, ref.D, rtol=RTOL, atol=RTOL * (np.abs(ref.D).max() + 1e-300))
+
+
+@pytest.mark.parametrize("name", COMPILED)
+def test_switch_off_ignores_the_considered_parameters(name):
+    """A parameter known with an uncertainty (its std stays near its prior) does not keep the switch-off from
+    freezing the estimated ones, in the kernel as in the reference."""
+    B = 2
+    d, z = _data("four-wheel", B, 0.5)
+    ref, fast = _pair(name, "four-wheel", B, known={"CA": (0.55, 0.4)},
+                      switch_off=SwitchOff(rel_std=0.3, hold=0.05))   # above the prior std 0.29, below CA's 0.65
+    for est in (ref, fast):
+        est.reset(x0=d.x[0], theta0=PRIOR)
+    for k in range(d.u.shape[0]):
+        a, b = ref.step(d.u[k], z[k]), fast.step(d.u[k], z[k])
+        _compare(a, b, f"step {k}")
+    assert not b.health.param_filter_on.any()
 
 
 def test_backend_switch(monkeypatch):
@@ -204,18 +272,17 @@ from estimators.compiled.backend import PARALLEL_MIN_BATCH
 
 U, Z = [0.01, 0.01, 0.0, 0.0, 0.02], [20.0, 0.0, 0.0]
 
-def child(B):
-    est = estimators.make("jukf", model="four-wheel", batch_size=B)
+def child(B, name="jukf"):
+    est = estimators.make(name, model="four-wheel", batch_size=B)
     est.reset()
     return float(est.step(np.tile(U, (B, 1)), np.tile(Z, (B, 1))).params["m"][0])
 
 if __name__ == "__main__":
     B = 4 * PARALLEL_MIN_BATCH
-    est = estimators.make("jukf", model="four-wheel", batch_size=B)
-    est.reset()
-    m = float(est.step(np.tile(U, (B, 1)), np.tile(Z, (B, 1))).params["m"][0])   # a parallel region ran
+    m = child(B)                  # a parallel region ran
+    m2 = child(B, "dukf")         # the threaded parallel path ran (its thread pool is not the child's)
     with ProcessPoolExecutor(2, mp_context=mp.get_context("fork")) as pool:
-        print(m, *pool.map(child, (1, B)))
+        print(m, *pool.map(child, (1, B)), m2, *pool.map(child, (1, B), ("dukf", "dukf")))
 """
 
 
@@ -233,5 +300,6 @@ def test_a_process_forked_after_a_parallel_kernel_works(tmp_path):
                                          env.get("PYTHONPATH", "")])
     res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=1200)
     assert res.returncode == 0, res.stderr[-2000:]
-    m_parent, m_one, m_batch = map(float, res.stdout.split())
-    assert m_one == pytest.approx(m_parent, rel=1e-12) and m_batch == pytest.approx(m_parent, rel=1e-12)
+    out = list(map(float, res.stdout.split()))
+    for m_parent, m_one, m_batch in (out[:3], out[3:]):
+        assert m_one == pytest.approx(m_parent, rel=1e-12) and m_batch == pytest.approx(m_parent, rel=1e-12)

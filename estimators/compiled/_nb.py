@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR"]
+__all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR", "num_threads"]
 
 #: environment variable that selects the numpy reference for every built-in estimator when set to ``0``
 ENV_SWITCH = "VEHICLE_ESTIMATION_NUMBA"
@@ -40,6 +40,18 @@ def default_backend() -> str:
     if flag in ("0", "false", "no", "off") or not AVAILABLE:
         return "numpy"
     return "numba"
+
+
+def num_threads() -> int:
+    """Threads a parallel kernel may use: numba's setting (``numba.set_num_threads``, else ``NUMBA_NUM_THREADS``),
+    read without launching numba's own thread pool."""
+    if _numba is None:  # pragma: no cover
+        return 1
+    from numba.np.ufunc import parallel as _parallel
+
+    if getattr(_parallel, "_is_initialized", False):    # launched (a parallel kernel ran, or set_num_threads)
+        return int(_numba.get_num_threads())
+    return int(_numba.config.NUMBA_NUM_THREADS)
 
 
 def njit(*args, parallel: bool = False, **kwargs):
