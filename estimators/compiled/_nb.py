@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR", "num_threads"]
+__all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR", "num_threads", "single_thread"]
 
 #: environment variable that selects the numpy reference for every built-in estimator when set to ``0``
 ENV_SWITCH = "VEHICLE_ESTIMATION_NUMBA"
@@ -52,6 +52,12 @@ def num_threads() -> int:
     if getattr(_parallel, "_is_initialized", False):    # launched (a parallel kernel ran, or set_num_threads)
         return int(_numba.get_num_threads())
     return int(_numba.config.NUMBA_NUM_THREADS)
+
+
+def single_thread() -> None:
+    """Compiled kernels of this process use one thread (a sweep's pool worker: the pool is the parallelism)."""
+    if _numba is not None:
+        _numba.set_num_threads(1)
 
 
 def njit(*args, parallel: bool = False, **kwargs):

@@ -111,12 +111,13 @@ def bench_batch(batch: int = 1024, steps: int = 50, names=None, baseline_step_s:
                 progress=print) -> dict:
     """(b): estimator-steps per second at ``batch`` for every estimator, vs the baseline's."""
     names = list(estimators.available() if names is None else names)
-    _, us, zs = synthetic_four_wheel_data(steps, batch, seed=1)
+    _, us, zs = synthetic_four_wheel_data(steps + 1, batch, seed=1)
     out: dict = {"batch": batch}
     for name in names:
         progress(f"  (b) {name}: B={batch}, {steps} steps")
         est = _make_ours(name, batch)
-        sec = _time_per_call(lambda i: est.step(us[i], zs[i]), steps, repeats=1)
+        est.step(us[0], zs[0])      # untimed: loads a compiled kernel from the cache (compile_times measures it)
+        sec = _time_per_call(lambda i: est.step(us[i + 1], zs[i + 1]), steps, repeats=1)
         out[f"{name}_steps_per_s"] = batch / sec
         if baseline_step_s:
             out[f"{name}_batch_speedup"] = batch / sec * baseline_step_s
@@ -159,14 +160,15 @@ print(json.dumps({{"import_s": t1 - t0, "first_step_s": t2 - t1}}))
 """
 
 
-def compile_times(names=("jukf",), batches=(1, 1024), progress=print) -> dict:
+def compile_times(names=("jukf", "dukf"), batches=(1, 1024), progress=print) -> dict:
     """Seconds of the first ``step`` in a fresh process: with an empty numba cache (what a fresh install pays
-    once; ``NUMBA_CACHE_DIR`` set to a new directory) and again with that cache warm."""
+    once; ``NUMBA_CACHE_DIR`` set to a new directory for every estimator and batch size, so that none inherits
+    the model kernels another compiled) and again with that cache warm."""
     out: dict = {}
-    with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        for name in names:
-            for batch in batches:
+    for name in names:
+        for batch in batches:
+            with tempfile.TemporaryDirectory() as cache:
+                env = dict(os.environ, NUMBA_CACHE_DIR=cache)
                 for label in ("cold", "warm"):
                     progress(f"  compile time: {name}, B={batch}, {label} cache")
                     r = subprocess.run([sys.executable, "-c", _FIRST_STEP.format(name=name, batch=batch)], env=env,

@@ -57,7 +57,7 @@ class WorkerDied(RuntimeError):
 
 #: thread pools of the numerical libraries: one thread per worker process (the processes are the parallelism,
 #: as Ray does for its workers); a value the user set is kept
-SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
 # ------------------------------------------------------------------------------- the batch runner
@@ -399,6 +399,15 @@ def _ignore_sigint() -> None:   # pool workers: Ctrl-C is the parent's to handle
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _init_worker() -> None:
+    """A local pool worker: Ctrl-C is the parent's, and the compiled kernels run on one thread (the workers
+    are the parallelism; a forked worker keeps the parent's numba settings, so the environment is not enough)."""
+    from estimators.compiled._nb import single_thread
+
+    _ignore_sigint()
+    single_thread()
+
+
 def _mp_context():
     """``fork`` on Linux (a worker starts in milliseconds, with this process's imports and registered
     estimators), ``spawn`` elsewhere. The workers run only this package's code; numpy's OpenBLAS and Arrow
@@ -425,7 +434,7 @@ def _local(tasks: list[Task], workers: int) -> Iterator[TaskResult]:
         warnings.filterwarnings("ignore", message=r".*use of fork\(\) may lead to deadlocks",
                                 category=DeprecationWarning)
         pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=_mp_context(),
-                                   initializer=_ignore_sigint)
+                                   initializer=_init_worker)
         first = pool.submit(run_task, tasks[0])     # with fork, every worker is started here, in this thread
     finished = False
     try:
