@@ -141,6 +141,10 @@ class DualUKF(_CompiledDual, DualFilterBase):
             is the classic (over-confident on integrating states) dual filter.
     """
 
+    #: on one thread the compiled step is faster than numpy up to about B = 64 (measured: B = 32 51 000 against
+    #: 41 000 run-steps/s, B = 128 64 000 against 74 000); with more threads it runs on chunks of runs
+    _single_thread_max_batch: ClassVar[int | None] = 64
+
     name: ClassVar[str] = "dukf"
 
     def __init__(self, model="four-wheel", estimate=None, known=None, *, sigma_kind: str = "merwe",

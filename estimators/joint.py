@@ -162,6 +162,10 @@ class JointUKF(_CompiledJoint, _Joint):
     ``param_noise_decay`` default ``exp(-dt / 20 s)``.
     """
 
+    #: on one thread the compiled step is faster than numpy up to about B = 100 (measured: B = 32 82 000 against
+    #: 39 000 run-steps/s, B = 128 94 000 against 103 000); with more threads the parallel kernel
+    _single_thread_max_batch: ClassVar[int | None] = 64
+
     name: ClassVar[str] = "jukf"
 
     def __init__(self, model="four-wheel", estimate=None, known=None, *, sigma_kind: str = "merwe",

@@ -303,3 +303,17 @@ def test_a_process_forked_after_a_parallel_kernel_works(tmp_path):
     out = list(map(float, res.stdout.split()))
     for m_parent, m_one, m_batch in (out[:3], out[3:]):
         assert m_one == pytest.approx(m_parent, rel=1e-12) and m_batch == pytest.approx(m_parent, rel=1e-12)
+
+
+@pytest.mark.parametrize("name", ["dukf", "jukf"])
+def test_one_thread_keeps_numpy_for_large_batches(name, monkeypatch):
+    """On one thread (a sweep's pool worker) the per-run kernel is slower than numpy's batched arrays above
+    B = 64 (measured, see the class attribute): the estimator then uses the reference; with more threads, or
+    for small batches, the kernel."""
+    import estimators.compiled.backend as backend
+
+    monkeypatch.setattr(backend, "num_threads", lambda: 1)
+    assert not estimators.make(name, batch_size=128)._fast
+    assert estimators.make(name, batch_size=64)._fast
+    monkeypatch.setattr(backend, "num_threads", lambda: 2)
+    assert estimators.make(name, batch_size=128)._fast

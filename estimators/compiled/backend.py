@@ -70,12 +70,18 @@ class CompiledMixin:
     _kind: ClassVar[int] = 0
     #: largest batch the kernel is used for (``None``: any); above it the numpy reference is faster
     _compiled_max_batch: ClassVar[int | None] = None
+    #: the same when the kernels run on one thread (``numba.set_num_threads(1)``, a sweep's pool worker, a
+    #: one-core machine): the per-run kernel against numpy's batched array operations on one core
+    _single_thread_max_batch: ClassVar[int | None] = None
 
     # ------------------------------------------------------------------ set-up
     def _init_backend(self, backend) -> None:
         self.backend = resolve_backend(backend)
-        self._fast = self.backend == "numba" and self._compiled_supported() and (
-            self._compiled_max_batch is None or self.B <= self._compiled_max_batch)
+        limits = [self._compiled_max_batch]
+        if self._single_thread_max_batch is not None and num_threads() <= 1:
+            limits.append(self._single_thread_max_batch)
+        self._fast = self.backend == "numba" and self._compiled_supported() and all(
+            n is None or self.B <= n for n in limits)
         self._packed = None
         self._stale = False
         self._g = None
