@@ -469,6 +469,14 @@ def _local(tasks: list[Task], workers: int) -> Iterator[TaskResult]:
                 p.join(timeout=5)
 
 
+def _run_task_one_thread(task: Task) -> TaskResult:
+    """A Ray task (``num_cpus=1``): the compiled kernels on one thread, as in the local pool's workers."""
+    from estimators.compiled._nb import single_thread
+
+    single_thread()
+    return run_task(task)
+
+
 def _ray(tasks: list[Task], workers: int | None, address: str | None, quiet: bool) -> Iterator[TaskResult]:
     try:
         import ray
@@ -484,7 +492,7 @@ def _ray(tasks: list[Task], workers: int | None, address: str | None, quiet: boo
         ray.init(address=address, **kw)
         started = True
     try:
-        remote = ray.remote(num_cpus=1, max_retries=1)(run_task)
+        remote = ray.remote(num_cpus=1, max_retries=1)(_run_task_one_thread)
         pending = [remote.remote(t) for t in tasks]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
