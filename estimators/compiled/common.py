@@ -89,3 +89,15 @@ def all_finite1(a):
         if not math.isfinite(a[i]):
             return False
     return True
+
+
+@njit
+def mask_missing(z, obs, zz):
+    """A measurement with NaN channels missing: ``obs[j]`` whether channel ``j`` is observed, ``zz`` ``z``
+    with the missing channels 0; returns the number missing."""
+    nmiss = 0
+    for j in range(z.shape[0]):
+        obs[j] = not math.isnan(z[j])
+        zz[j] = z[j] if obs[j] else 0.0
+        nmiss += 0 if obs[j] else 1
+    return nmiss

@@ -22,12 +22,12 @@ import numpy as np
 
 from . import model as M
 from ._nb import njit
-from .common import check_inputs, est_index, full_theta, row_constants, sizes, write_params
+from .common import check_inputs, est_index, full_theta, mask_missing, row_constants, sizes, write_params
 from .health import gate_passes, health_step
 from .layout import (DI_PON, G_CROSS, G_GAMMA, G_NREQ, G_NS, G_NS2, G_OFF_MC, G_OFF_WC, G_OFF_WC2, G_OFF_WM,
                      G_OFF_WM2, G_PINNOV_STATE, G_RECURRENT, G_REDRAW, G_SCALE, G_SCALE2, G_SWON, G_W, ST_FALLBACK)
-from .linalg import condition, condition_work, cross_covariance, lu_solve, quad_form, sigma_points, symmetrize, \
-    unscented_transform
+from .linalg import (add_sandwich, condition, condition_work, cross_covariance, lu_solve, quad_form, sigma_points,
+                     symmetrize, unscented_transform)
 
 
 @njit
@@ -74,18 +74,7 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
                 if D[i, j] != 0.0:
                     nonzero = True
         if nonzero:            # absorb D Pphi D^T into P; the parameters are known from now on
-            for i in range(nx):
-                for j in range(k):
-                    acc = 0.0
-                    for l in range(k):
-                        acc += D[i, l] * Pphi[l, j]
-                    Dn[i, j] = acc
-            for i in range(nx):
-                for j in range(nx):
-                    acc = 0.0
-                    for l in range(k):
-                        acc += Dn[i, l] * D[j, l]
-                    DPD[i, j] = P[i, j] + acc
+            add_sandwich(P, D, Pphi, Dn, DPD)
             symmetrize(DPD)
             P[:, :] = DPD
             D[:, :] = 0.0
@@ -281,11 +270,7 @@ def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, t
         if code != 0:
             stop, stop_code, stop_ch = t, code, ch
             break
-        nmiss = 0
-        for j in range(nz):
-            obs[j] = not math.isnan(z[j])
-            zz[j] = z[j] if obs[j] else 0.0
-            nmiss += 0 if obs[j] else 1
+        nmiss = mask_missing(z, obs, zz)
         on = di[DI_PON] != 0
         keep[:] = bel
         ok, nis, accepted = _dual_step(g, mc, idx, u, zz, obs, on, x, P, phi, Pphi, D, df[:k], Q, R, thk, lo, hi, wk)
@@ -310,18 +295,7 @@ def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, t
         hfo[t, 5, b] = math.nan
         xo[t, b] = x
         if cross:      # the reported state covariance is the marginal P + D Pphi D^T
-            for i in range(nx):
-                for j in range(k):
-                    acc = 0.0
-                    for l in range(k):
-                        acc += D[i, l] * Pphi[l, j]
-                    DP[i, j] = acc
-            for i in range(nx):
-                for j in range(nx):
-                    acc = 0.0
-                    for l in range(k):
-                        acc += DP[i, l] * D[j, l]
-                    marg[i, j] = P[i, j] + acc
+            add_sandwich(P, D, Pphi, DP, marg)
             symmetrize(marg)
             Po[t, b] = marg
         else:

@@ -12,7 +12,7 @@ import numpy as np
 
 from . import model as M
 from ._nb import njit, prange
-from .common import all_finite1, check_inputs, est_index, full_theta, row_constants, sizes, write_params
+from .common import all_finite1, check_inputs, est_index, full_theta, mask_missing, row_constants, sizes, write_params
 from .health import gate_passes, health_step
 from .layout import (DI_PON, G_GAMMA, G_NREQ, G_NS, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W, ST_FALLBACK)
 from .linalg import (condition, condition_work, cross_covariance, is_pd, joseph, mm, mm_bt, sandwich, sigma_points, symmetrize,
@@ -207,11 +207,7 @@ def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
         if code != 0:
             stop, stop_code, stop_ch = t, code, ch
             break
-        nmiss = 0
-        for j in range(nz):
-            obs[j] = not math.isnan(z[j])
-            zz[j] = z[j] if obs[j] else 0.0
-            nmiss += 0 if obs[j] else 1
+        nmiss = mask_missing(z, obs, zz)
         on = di[DI_PON] != 0
         _prior(a, Pa, df[:k], Q, nx, k, on, Pa0, Qa)
         if kind == UKF:

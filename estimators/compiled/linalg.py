@@ -267,6 +267,19 @@ def mm_bt(A, B, out):
 
 
 @njit
+def add_sandwich(P, D, S, DS, out):
+    """``out = P + D S D^T``; ``DS`` (work) receives ``D S``."""
+    mm(D, S, DS)
+    n, m = D.shape
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(m):
+                acc += DS[i, k] * D[j, k]
+            out[i, j] = P[i, j] + acc
+
+
+@njit
 def sandwich(A, P, out):
     """``out = A P A^T``."""
     n, m = A.shape
