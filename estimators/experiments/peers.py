@@ -109,6 +109,16 @@ def _block(x):
     return x.block_until_ready() if hasattr(x, "block_until_ready") else x
 
 
+def _stepped(step, mean, cov, us, zs) -> float:
+    """Seconds per call of a jitted ``step(mean, cov, u, z) -> (mean, cov)`` run over ``us, zs`` from
+    ``(mean, cov)``, one Python call per step, blocked on the last result."""
+    t0 = time.perf_counter()
+    for u, z in zip(us, zs):
+        mean, cov = step(mean, cov, u, z)
+    _block(mean)
+    return (time.perf_counter() - t0) / len(us)
+
+
 def bench_dynamax(steps: int = 6000, batch: int = 1024, batch_steps: int = 20, online_steps: int = 1000,
                   progress=print) -> dict:
     """The three modes of part (d), measured in this process, and the agreement of the estimates."""
@@ -143,16 +153,8 @@ def bench_dynamax(steps: int = 6000, batch: int = 1024, batch_steps: int = 20, o
     uj, zj = [jnp.asarray(us[i, 0]) for i in range(n1)], [jnp.asarray(zs[i, 0]) for i in range(n1)]
     _block(jstep(mean, cov, uj[0], zj[0])[0])
 
-    def dyn_online():
-        mm, cc = mean, cov
-        t0 = time.perf_counter()
-        for i in range(n1):
-            mm, cc = jstep(mm, cc, uj[i], zj[i])
-        _block(mm)
-        return (time.perf_counter() - t0) / n1
-
     t_ours = min(ours_online() for _ in range(3))
-    t_dyn = min(dyn_online() for _ in range(3))
+    t_dyn = min(_stepped(jstep, mean, cov, uj, zj) for _ in range(3))
     out.update(ours_jukf_step_s=t_ours, dynamax_step_s=t_dyn, dynamax_step_ratio=t_dyn / t_ours)
     # (d3) offline, B = 1: the whole sequence in one call
     progress(f"  (d) offline B=1: {steps} steps in one call, ours (est.filter) and dynamax (lax.scan)")
@@ -192,16 +194,8 @@ def bench_dynamax(steps: int = 6000, batch: int = 1024, batch_steps: int = 20, o
     ubj, zbj = [jnp.asarray(ub[i]) for i in range(batch_steps)], [jnp.asarray(zb[i]) for i in range(batch_steps)]
     _block(jbatch(mb, cb, ubj[0], zbj[0])[0])
 
-    def dyn_batch():
-        mm, cc = mb, cb
-        t0 = time.perf_counter()
-        for i in range(batch_steps):
-            mm, cc = jbatch(mm, cc, ubj[i], zbj[i])
-        _block(mm)
-        return (time.perf_counter() - t0) / batch_steps
-
     t_ours = min(ours_batch() for _ in range(2))
-    t_dyn = min(dyn_batch() for _ in range(2))
+    t_dyn = min(_stepped(jbatch, mb, cb, ubj, zbj) for _ in range(2))
     out.update(ours_jukf_batch_step_s=t_ours, dynamax_batch_step_s=t_dyn, dynamax_batch_ratio=t_dyn / t_ours,
                dynamax_batch=batch)
     return out
