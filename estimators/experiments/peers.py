@@ -22,7 +22,6 @@ import time
 import numpy as np
 
 import estimators
-from vehicle_env.params import DEFAULT_PARAMS
 
 from .bench import PAPER_GUESS, synthetic_four_wheel_data
 
