@@ -56,11 +56,14 @@ from typing import ClassVar, Mapping
 import numpy as np
 
 from .base import Estimator
+from .compiled.backend import carray as _c
 from .gaussian import sigma_weights, ukf_innovation, ukf_predict
 from .dual import joint_nis
 from .linalg import kalman_condition, repair_covariance, symmetrize
 
 RESAMPLERS = ("systematic", "stratified", "residual", "multinomial")
+#: particles (B x M) from which the compiled particle loops run in chunks on numba's threads
+PARALLEL_MIN_PARTICLES = 512
 
 
 def liu_west_shrinkage(delta: float) -> tuple[float, float]:
@@ -268,6 +271,52 @@ class LiuWestPFUKF(Estimator):
         self._cache = None
 
     # ------------------------------------------------------------------ one step
+    # ------------------------------------------------------------------ backend
+    def _init_backend(self, backend) -> None:
+        """``"numba"``: the state UKF and the per-particle loops run compiled (:mod:`estimators.compiled.pf`);
+        the rest of the step is this class's numpy code in both backends."""
+        from .compiled.backend import resolve_backend
+
+        self.backend = resolve_backend(backend)
+        self._kernels = self.backend == "numba" and self.model.name in ("kinematic", "four-wheel")
+        self._mc = None
+
+    def _particle_rows(self, rows, *args) -> None:
+        from .compiled.backend import run_rows
+
+        run_rows(rows, self.B * self.M, *args, parallel=self.B * self.M >= PARALLEL_MIN_PARTICLES)
+
+    def _predict(self, u, th_bar):
+        """State UKF prediction and innovation moments at ``th_bar (B, ntheta)``, and every particle's own state
+        prediction and measurement: ``(xp, Pp, zp, S, C, xs_pred (B, M, nx), zs_pred (B, M, nz))``."""
+        m = self.model
+        if self._kernels:
+            from .compiled import pf
+            from .compiled.model import model_config
+
+            if self._mc is None:
+                self._mc = model_config(m)
+            B, nx, nz = self.B, m.nx, m.nz
+            xp, Pp, zp = np.empty((B, nx)), np.empty((B, nx, nx)), np.empty((B, nz))
+            S, C = np.empty((B, nz, nz)), np.empty((B, nx, nz))
+            uc = _c(u)
+            if pf.state_ukf(_c(self.x), _c(self.P), uc, _c(th_bar), _c(self.Q), _c(self.R), self.sw.Wm, self.sw.Wc,
+                            self.sw.scale, self._mc, xp, Pp, zp, S, C):
+                xs_pred, zs_pred = np.empty(self.xs.shape), np.empty((B, self.M, nz))
+                self._particle_rows(pf.particles_predict, _c(self.xs),
+                                    _c(self.particles), uc, _c(self._theta_known), self._est_idx, self._mc,
+                                    xs_pred, zs_pred)
+                return xp, Pp, zp, S, C, xs_pred, zs_pred
+            # a Cholesky failed: the reference's prediction below (which raises, as it always did)
+        fx = lambda s: m.step(s, u[:, None, :], th_bar[:, None, :])        # noqa: E731
+        hx = lambda s: m.measure(s, u[:, None, :], th_bar[:, None, :])     # noqa: E731
+        xp, Pp, sig = ukf_predict(self.x, self.P, fx, self.Q, self.sw)
+        zp, S, C = ukf_innovation(xp, sig, hx, self.R, self.sw)
+        th = self.full_theta(self.particles)                               # (B, M, ntheta)
+        ub = u[:, None, :]
+        xs_pred = m.step(self.xs, ub, th)
+        return xp, Pp, zp, S, C, xs_pred, m.measure(xs_pred, ub, th)
+
     def _step(self, u, z, observed, param_on):
         m, B, M = self.model, self.B, self.M
         self._cache = None
@@ -275,17 +324,10 @@ class LiuWestPFUKF(Estimator):
         phi_bar = (w_prev[:, None, :] @ self.particles)[:, 0, :]
         th_bar = self.full_theta(phi_bar)                                  # (B, ntheta)
 
-        # 1. state UKF with the particle-weighted parameter mean
-        fx = lambda s: m.step(s, u[:, None, :], th_bar[:, None, :])        # noqa: E731
-        hx = lambda s: m.measure(s, u[:, None, :], th_bar[:, None, :])     # noqa: E731
-        xp, Pp, sig = ukf_predict(self.x, self.P, fx, self.Q, self.sw)
-        zp, S, C = ukf_innovation(xp, sig, hx, self.R, self.sw)
-        # the particles' own predictions (one model call for B x M): the predictive distribution of z is the
-        # mixture of N(h(x_i^-), S) over the particles, covariance S + Cov_w(h(x_i^-)); NIS and gate use it
-        th = self.full_theta(self.particles)                               # (B, M, ntheta)
-        ub = u[:, None, :]
-        xs_pred = m.step(self.xs, ub, th)
-        zs_pred = m.measure(xs_pred, ub, th)                               # (B, M, nz)
+        # 1. state UKF with the particle-weighted parameter mean, and the particles' own predictions (one model
+        # call for B x M): the predictive distribution of z is the mixture of N(h(x_i^-), S) over the particles,
+        # covariance S + Cov_w(h(x_i^-)); NIS and gate use it
+        xp, Pp, zp, S, C, xs_pred, zs_pred = self._predict(u, th_bar)
         zbar = (w_prev[:, None, :] @ zs_pred)[:, 0, :]
         dz = zs_pred - zbar[:, None, :]
         S_mix = S + np.swapaxes(dz * w_prev[:, :, None], 1, 2) @ dz
@@ -300,11 +342,19 @@ class LiuWestPFUKF(Estimator):
         self._count_repairs(rep)
 
         # 2. particle likelihoods through per-particle state means, filtered with the shared gain
-        y = np.where(used[:, None, :], z[:, None, :] - zs_pred, 0.0)
         obs = used.astype(float)
         Sm = S * (obs[:, :, None] * obs[:, None, :]) + (1.0 - obs)[:, :, None] * np.eye(m.nz)
-        quad = np.sum((y @ np.linalg.inv(Sm)) * y, axis=-1)
-        self.xs = xs_pred + y @ np.swapaxes(K, 1, 2)
+        if self._kernels:
+            from .compiled.pf import particles_update
+
+            quad, xs = np.empty((B, M)), np.empty(xs_pred.shape)
+            self._particle_rows(particles_update, xs_pred, zs_pred, _c(z), _c(used),
+                                _c(np.linalg.inv(Sm)), _c(K), xs, quad)
+            self.xs = xs
+        else:
+            y = np.where(used[:, None, :], z[:, None, :] - zs_pred, 0.0)
+            quad = np.sum((y @ np.linalg.inv(Sm)) * y, axis=-1)
+            self.xs = xs_pred + y @ np.swapaxes(K, 1, 2)
 
         on = param_on[:, None]
         logw = self.logw - 0.5 * quad
@@ -341,12 +391,21 @@ class LiuWestPFUKF(Estimator):
         n_unif = 1 if self.resampler == "systematic" else M
         uniforms = self.streams.uniform(n_unif, need)
         idx = resample_indices(np.where(need[:, None], w, 1.0 / M), self.resampler, uniforms)     # (B, M)
-        parents = np.take_along_axis(self.particles, idx[:, :, None], axis=1)
-        loc = self.a * parents + (1.0 - self.a) * mean[:, None, :]
         draws = self.streams.normal(M * k, need).reshape(B, M, k)
-        new = loc + np.sqrt(self.h2) * (draws @ np.swapaxes(L, 1, 2))
-        xs = np.take_along_axis(self.xs, idx[:, :, None], axis=1) + (new - parents) @ np.swapaxes(D, 1, 2)
-        sel = need[:, None, None]
-        self.particles = np.where(sel, new, self.particles)
-        self.xs = np.where(sel, xs, self.xs)
+        if self._kernels:
+            from .compiled.pf import particles_move
+
+            new, xs = np.empty(self.particles.shape), np.empty(self.xs.shape)
+            self._particle_rows(particles_move, _c(need), _c(idx), _c(self.particles),
+                                _c(self.xs), _c(mean), _c(L), _c(D), _c(draws), self.a,
+                                float(np.sqrt(self.h2)), new, xs)
+            self.particles, self.xs = new, xs
+        else:
+            parents = np.take_along_axis(self.particles, idx[:, :, None], axis=1)
+            loc = self.a * parents + (1.0 - self.a) * mean[:, None, :]
+            new = loc + np.sqrt(self.h2) * (draws @ np.swapaxes(L, 1, 2))
+            xs = np.take_along_axis(self.xs, idx[:, :, None], axis=1) + (new - parents) @ np.swapaxes(D, 1, 2)
+            sel = need[:, None, None]
+            self.particles = np.where(sel, new, self.particles)
+            self.xs = np.where(sel, xs, self.xs)
         self.logw = np.where(need[:, None], -np.log(M), self.logw)

@@ -70,6 +70,49 @@ def test_model_kernels_equal_the_numpy_models(name, kw):
         np.testing.assert_allclose(Hti, Ht[i], rtol=1e-11, atol=1e-14 * max(np.abs(Ht[i]).max(), 1.0))
 
 
+def test_atan2_is_within_two_ulp_of_numpy():
+    """The kernels' branch-free ``atan2`` (Cephes' ``atan``) against ``np.arctan2``: 2 ulp over twelve decades and
+    every sign, the special values (signed zeros, infinities, NaN) exactly; ``(inf, inf)`` is NaN (documented)."""
+    from estimators.compiled._nb import njit
+    from estimators.compiled.elementary import atan2
+
+    @njit
+    def many(y, x, out):
+        for i in range(y.shape[0]):
+            out[i] = atan2(y[i], x[i])
+
+    rng = np.random.default_rng(0)
+    n = 200_000
+    y = rng.normal(0, 1, n) * 10.0 ** rng.uniform(-6, 6, n)
+    x = rng.normal(0, 1, n) * 10.0 ** rng.uniform(-6, 6, n)
+    out = np.empty(n)
+    many(y, x, out)
+    ref = np.arctan2(y, x)
+    assert (np.abs(out - ref) <= 2 * np.spacing(np.abs(ref))).all()
+    sp = np.array([0.0, -0.0, 1.0, -1.0, 1e-300, -1e300, np.inf, -np.inf, np.nan])
+    Y, X = (a.ravel() for a in np.meshgrid(sp, sp))
+    out = np.empty(Y.size)
+    many(Y, X, out)
+    ref = np.arctan2(Y, X)
+    both_inf = np.isinf(Y) & np.isinf(X)
+    assert np.isnan(out[both_inf]).all()
+    np.testing.assert_array_equal(out[~both_inf], ref[~both_inf])
+    num = ~np.isnan(ref)
+    np.testing.assert_array_equal(np.signbit(out[num]), np.signbit(ref[num]))
+
+
+@pytest.mark.parametrize("name", ["four-wheel", "kinematic"])
+def test_step_points_equals_the_numpy_model(name):
+    """The model step laid out across points (sigma points, particles) with their own parameters."""
+    from estimators.compiled import model as K
+
+    model = make_model(name)
+    x, u, th = _states(model, 13, np.random.default_rng(1))
+    out = np.empty_like(x)
+    K.step_points(x, u[0], th, K.model_config(model), out, np.empty((K.FW_POINT_ROWS, len(x))))
+    np.testing.assert_allclose(out, model.step(x, np.broadcast_to(u[0], u.shape), th), rtol=1e-13)
+
+
 def _compare(a, b, what=""):
     """Estimates (or sequences) ``a`` (numpy) and ``b`` (numba) agree to RTOL; health flags exactly."""
     scale = lambda v: np.abs(v).max() + 1e-300  # noqa: E731
@@ -105,7 +148,7 @@ def _pair(name, model, B, **kw):
 
 def _reset(est, d, model, B):
     theta0 = PRIOR if model == "four-wheel" else {"lf": np.linspace(1.2, 1.9, B), "lr": 1.8}
-    k = len(est.param_names)
+    k = len(est.requested)       # the considered parameters have their prior std from `known`
     return est.reset(x0=d.x[0], theta0=theta0, theta_std0=np.linspace(0.2, 0.4, B)[:, None] * np.ones(k), seed=3)
 
 
@@ -244,6 +287,34 @@ def test_switch_off_ignores_the_considered_parameters(name):
         a, b = ref.step(d.u[k], z[k]), fast.step(d.u[k], z[k])
         _compare(a, b, f"step {k}")
     assert not b.health.param_filter_on.any()
+
+
+PF_CASES = [
+    ("four-wheel", 3, {}),
+    ("kinematic", 2, {"resampler": "stratified"}),
+    ("four-wheel", 9, {"num_particles": 100, "resampler": "residual",     # 900 particles: the threaded path
+                       "switch_off": SwitchOff(rel_std=0.3, hold=0.05), "known": {"CA": (0.55, 0.1)}}),
+]
+
+
+@pytest.mark.parametrize("model, B, kw", PF_CASES)
+def test_compiled_pf_ukf_equals_the_numpy_reference(model, B, kw):
+    """pf-ukf's compiled state UKF and particle loops (prediction, update, Liu-West move) against its numpy code:
+    every estimate to 1e-9 (resampling included: the same streams draw the same numbers), with per-run noise,
+    a missing channel, a missing measurement, a gated outlier, the other resamplers and the switch-off."""
+    d, z = _data(model, B, 2.0)
+    noise = (np.array([0.1, 0.1, 0.01]) if model == "four-wheel" else np.array([0.5, 0.5, 0.01, 0.1]))
+    ref, fast = _pair("pf-ukf", model, B, measurement_noise=np.linspace(1.0, 1.4, B)[:, None] * noise, **kw)
+    assert ref.backend == "numpy" and fast.backend == "numba" and fast._kernels and not ref._kernels
+    _compare(_reset(ref, d, model, B), _reset(fast, d, model, B), "reset")
+    for k in range(d.u.shape[0]):
+        a, b = ref.step(d.u[k], z[k]), fast.step(d.u[k], z[k])
+        _compare(a, b, f"step {k}")
+    np.testing.assert_allclose(b.health.ess, a.health.ess, rtol=RTOL)
+    assert b.health.rejected[0] == 1 and b.health.missing[0] >= 1
+    assert (fast.streams.uniform(1) == ref.streams.uniform(1)).all()    # the resampling drew the same numbers
+    if "switch_off" in kw:
+        assert not b.health.param_filter_on.all()
 
 
 def test_backend_switch(monkeypatch):

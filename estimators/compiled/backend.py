@@ -49,6 +49,25 @@ def _thread_pool(n: int) -> ThreadPoolExecutor:
     return _POOL[0]
 
 
+def run_rows(rows, n: int, *args, parallel: bool = True) -> None:
+    """``rows(i0, i1, *args)`` over the rows ``0 .. n - 1`` of a compiled kernel that releases the GIL: one chunk
+    of rows per thread of the pool when ``parallel`` and numba may use more than one thread, else one call."""
+    t = min(num_threads(), n) if parallel else 1
+    if t <= 1:
+        rows(0, n, *args)
+        return
+    futures = [_thread_pool(t).submit(rows, c * n // t, (c + 1) * n // t, *args) for c in range(t)]
+    for f in futures:
+        f.result()
+
+
+def carray(a) -> np.ndarray:
+    """``a`` as a C-contiguous, writeable array (a copy only where needed): the one array type a kernel is compiled
+    for (a strided view or a read-only broadcast would each cost a compile of their own)."""
+    a = np.asarray(a)
+    return a if a.flags.c_contiguous and a.flags.writeable else np.array(a, order="C")
+
+
 def resolve_backend(backend) -> str:
     if backend is None:
         return default_backend()
@@ -221,14 +240,8 @@ class CompiledMixin:
             done = kern(self._kind, T, us, zs, sf, sf2, si, si2, self._cst, self._g, self._pos, xo, Po, tho, thco, hfo,
                         hio, hbo, st)
         else:
-            args = (T, us, zs, sf, sf2, si, si2, self._cst, self._g, self._pos, xo, Po, tho, thco, hfo, hio, hbo, st)
-            n = min(num_threads(), B) if B >= PARALLEL_MIN_BATCH else 1
-            if n <= 1:
-                rows(0, B, *args)
-            else:       # the kernel releases the GIL: one chunk of runs per thread
-                futures = [_thread_pool(n).submit(rows, c * B // n, (c + 1) * B // n, *args) for c in range(n)]
-                for f in futures:
-                    f.result()
+            run_rows(rows, B, T, us, zs, sf, sf2, si, si2, self._cst, self._g, self._pos, xo, Po, tho, thco, hfo, hio,
+                     hbo, st, parallel=B >= PARALLEL_MIN_BATCH)
             done = int(st[:, 0].min())
         return done, (sf2, si2), (xo, Po, tho, thco, hfo, hio, hbo)
 

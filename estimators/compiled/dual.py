@@ -43,7 +43,9 @@ def dual_work(g):
           np.empty((nx, k)), np.empty((nz, k)), np.empty((k, nx)), np.empty((k, k)), np.empty((nx, nx)),
           np.empty((nx, nx)), np.empty((k, k)), np.empty((k, k)), np.empty((nx, k)))
     pts = (np.empty((Sx, nx)), np.empty((Sp, k)), np.empty((Sx, nx)), np.empty((Sp, nx)), np.empty((Sx, nz)),
-           np.empty((Sp, nz)), np.empty((Sp, nx)), np.empty((Sp, nth)))
+           np.empty((Sp, nz)), np.empty((Sp, nx)), np.empty((Sp, nth)),
+           (np.empty((Sx + Sp, nx)), np.empty((Sx + Sp, nth)), np.empty((Sx + Sp, nx)),
+            np.empty((M.FW_POINT_ROWS, Sx + Sp))))
     return (f1, f2, pts, np.empty(nz, dtype=np.bool_), np.empty(nz, dtype=np.bool_), np.empty(nz, dtype=np.bool_),
             condition_work(nx, nz), condition_work(k, nz), np.empty(nz))
 
@@ -65,7 +67,7 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
     xo, phi_new, x_pred, x_new, xin, dphi, _k1, zo, zhat, y, zhat_p, yp, th, theta = f1
     (P_prev, Pphi_pred, Dp, P_pred, _xk, Pphi_new, Ax, Lx, S, C, Ks, Spz, Cp, Ak, Kp, Cx_, Cz_, RHS, Mk, Mx,
      DPD, Lk, _kk, Dn) = f2
-    sx, sp, sf, xp_p, zs, zpp, xs_p, _th = pts
+    sx, sp, sf, xp_p, zs, zpp, xs_p, _th, (X, TH, XO, pw) = pts
     # 1. parameter prediction and the conditional state belief given the random-walked parameters (_prepare)
     if cross and not on:
         nonzero = False
@@ -115,9 +117,8 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
     if not sigma_points(x, P_prev, g[G_SCALE], sx, Ax, Lx):
         return False, 0.0, True
     for i in range(Sx):
-        M.step(sx[i, :nx], u, theta, mc, xo)
-        for j in range(nx):
-            sf[i, j] = xo[j]
+        X[i, :] = sx[i]
+        TH[i, :] = theta
     for i in range(Sp):
         for j in range(k):
             dphi[j] = sp[i, j] - phi[j]
@@ -126,12 +127,14 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
             if recurrent:      # the previous state each parameter sigma point would have produced
                 for j in range(k):
                     acc += dphi[j] * Dp[a, j]
-            xs_p[i, a] = acc
-        full_theta(thk, idx, sp[i, :k], th)
-        M.step(xs_p[i, :nx], u, th, mc, xo)
-        for j in range(nx):
-            xp_p[i, j] = xo[j]
-        M.measure(xp_p[i, :nx], u, th, mc, zo)
+            X[Sx + i, a] = acc
+        full_theta(thk, idx, sp[i, :k], TH[Sx + i])
+    M.step_points(X, u, TH, mc, XO, pw)       # the state and the parameter points in one call
+    for i in range(Sx):
+        sf[i, :] = XO[i]
+    for i in range(Sp):
+        xp_p[i, :] = XO[Sx + i]
+        M.measure(xp_p[i, :nx], u, TH[Sx + i], mc, zo)
         for j in range(nz):
             zpp[i, j] = zo[j]
     unscented_transform(sf, Wm, Wc, x_pred, P_pred)

@@ -14,7 +14,7 @@ from . import model as M
 from ._nb import njit, prange
 from .common import all_finite1, check_inputs, est_index, full_theta, mask_missing, row_constants, sizes, write_params
 from .health import gate_passes, health_step
-from .layout import (DI_PON, G_GAMMA, G_NREQ, G_NS, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W, ST_FALLBACK)
+from .layout import (DI_PON, G_GAMMA, G_K, G_NREQ, G_NS, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W, ST_FALLBACK)
 from .linalg import (condition, condition_work, cross_covariance, is_pd, joseph, mm, mm_bt, sandwich, sigma_points, symmetrize,
                      unscented_transform)
 
@@ -45,9 +45,11 @@ def _prior(a, Pa, qp, Q, nx, k, on, Pa0, Qa):
 @njit
 def ukf_work(g, n, nz, nth):
     S = int(g[G_NS])
+    nx = n - int(g[G_K])
     return (np.empty((S, n)), np.empty(nth), np.empty((S, n)), np.empty(n), np.empty(n), np.empty((n, n)),
             np.empty((S, nz)), np.empty(nz), np.empty(nz), np.empty((nz, nz)), np.empty((n, nz)), np.empty((n, nz)),
-            np.empty((n, n)), np.empty((n, n)), np.empty(nz))
+            np.empty((n, n)), np.empty((n, n)), np.empty(nz),
+            (np.empty((S, nx)), np.empty((S, nth)), np.empty((S, nx)), np.empty((M.FW_POINT_ROWS, S))))
 
 
 @njit
@@ -59,14 +61,16 @@ def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, uw, cw
     Wm = g[int(g[G_OFF_WM]):int(g[G_OFF_WM]) + S]
     Wc = g[int(g[G_OFF_WC]):int(g[G_OFF_WC]) + S]
     scale = g[G_SCALE]
-    sa, th, sf, xo, a_pred, P_pred, zs, zo, zhat, Sz, C, K, A, L, y = uw
+    sa, th, sf, xo, a_pred, P_pred, zs, zo, zhat, Sz, C, K, A, L, y, (X, TH, XO, pw) = uw
     if not sigma_points(a, Pa0, scale, sa, A, L):
         return False, 0.0, True
+    for i in range(S):     # all points through the model in one call
+        full_theta(thk, idx, sa[i, nx:], TH[i])
+        X[i, :] = sa[i, :nx]
+    M.step_points(X, u, TH, mc, XO, pw)
     for i in range(S):
-        full_theta(thk, idx, sa[i, nx:], th)
-        M.step(sa[i, :nx], u, th, mc, xo)
         for j in range(nx):
-            sf[i, j] = xo[j]
+            sf[i, j] = XO[i, j]
         for j in range(k):
             sf[i, nx + j] = sa[i, nx + j]
     unscented_transform(sf, Wm, Wc, a_pred, P_pred)

@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from ._nb import njit
+from .elementary import atan2
 from .linalg import mm
 
 KINEMATIC, FOUR_WHEEL = 0, 1
@@ -55,23 +56,27 @@ def fw_params(th, mc):
 @njit
 def fw_terms(u, th, mc):
     """:func:`vehicle_env.models.four_wheel.step_terms` of one sample."""
+    return fw_terms_cs(u, np.cos(u[4]), np.sin(u[4]), th, mc)
+
+
+@njit(inline="always")
+def fw_terms_cs(u, c, s, th, mc):
+    """:func:`fw_terms` with ``c, s`` the cosine and sine of the steering angle ``u[4]``."""
     lf, lr, m, Cx, Cy, CA, J, derived = fw_params(th, mc)
     sF = u[0] + u[1]
     sR = u[2] + u[3]
     delta = u[4]
-    c = np.cos(delta)
-    s = np.sin(delta)
     FxF = Cx * sF
     Cy2 = 2.0 * Cy
     return (delta, lf, lr, CA, Cy2, FxF * c + Cx * sR, FxF * s, Cy2 * c, Cy2 * s, 1.0 / m, 1.0 / J)
 
 
-@njit
+@njit(inline="always")
 def fw_forces(vx, vy, r, k):
     """:func:`vehicle_env.models.four_wheel.forces`: ``(aF, aR, lat_f, X, Y, N, vx_dot, vy_dot, r_dot)``."""
     delta, lf, lr, CA, Cy2, X0, lat0, Cy2c, Cy2s, inv_m, inv_J = k
-    aF = delta - np.arctan2(vy + lf * r, vx)
-    aR = -np.arctan2(vy - lr * r, vx)
+    aF = delta - atan2(vy + lf * r, vx)
+    aR = -atan2(vy - lr * r, vx)
     FyR = Cy2 * aR
     lat_f = lat0 + Cy2c * aF
     X = X0 - Cy2s * aF - CA * vx * vx
@@ -80,7 +85,7 @@ def fw_forces(vx, vy, r, k):
     return aF, aR, lat_f, X, Y, N, vy * r + X * inv_m, Y * inv_m - vx * r, N * inv_J
 
 
-@njit
+@njit(inline="always")
 def fw_f(vx, vy, r, k):
     o = fw_forces(vx, vy, r, k)
     return o[6], o[7], o[8]
@@ -100,6 +105,40 @@ def fw_step(x, u, th, mc, out):
         vy = vy + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
         r = r + (h / 6.0) * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
     out[0], out[1], out[2] = vx, vy, r
+
+
+#: rows of the work array of :func:`fw_step_points`: the 11 terms of :func:`fw_terms` and the state
+FW_POINT_ROWS = 14
+
+
+@njit
+def fw_step_points(X, u, TH, mc, OUT, wk):
+    """RK4 steps of the points ``X (S, 3)`` with their own ``TH (S, ntheta)`` into ``OUT (S, 3)``; ``wk
+    (FW_POINT_ROWS, S)`` scratch. The arithmetic of :func:`fw_step`, laid out across the points (one row per
+    quantity): one point's step is a chain of dependent divisions (the slip angles' ``atan2``) whose latency
+    the CPU cannot hide, independent points side by side it can, and the loop over the points vectorises."""
+    S = X.shape[0]
+    h = mc[2] / mc[3]
+    c, s = np.cos(u[4]), np.sin(u[4])
+    for i in range(S):
+        k = fw_terms_cs(u, c, s, TH[i], mc)
+        for j in range(11):
+            wk[j, i] = k[j]
+        wk[11, i], wk[12, i], wk[13, i] = X[i, 0], X[i, 1], X[i, 2]
+    for _ in range(int(mc[3])):
+        for i in range(S):
+            k = (wk[0, i], wk[1, i], wk[2, i], wk[3, i], wk[4, i], wk[5, i], wk[6, i], wk[7, i], wk[8, i], wk[9, i],
+                 wk[10, i])
+            vx, vy, r = wk[11, i], wk[12, i], wk[13, i]
+            a1, b1, c1 = fw_f(vx, vy, r, k)
+            a2, b2, c2 = fw_f(vx + 0.5 * h * a1, vy + 0.5 * h * b1, r + 0.5 * h * c1, k)
+            a3, b3, c3 = fw_f(vx + 0.5 * h * a2, vy + 0.5 * h * b2, r + 0.5 * h * c2, k)
+            a4, b4, c4 = fw_f(vx + h * a3, vy + h * b3, r + h * c3, k)
+            wk[11, i] = vx + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            wk[12, i] = vy + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            wk[13, i] = r + (h / 6.0) * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+    for i in range(S):
+        OUT[i, 0], OUT[i, 1], OUT[i, 2] = wk[11, i], wk[12, i], wk[13, i]
 
 
 @njit
@@ -252,6 +291,17 @@ def step(x, u, th, mc, out):
         fw_step(x, u, th, mc, out)
     else:
         kin_step(x, u, th, mc, out)
+
+
+@njit
+def step_points(X, u, TH, mc, OUT, wk):
+    """:func:`step` of the points ``X (S, nx)`` with their own ``TH (S, ntheta)`` into ``OUT (S, nx)`` (``wk
+    (FW_POINT_ROWS, S)`` scratch): the sigma points or particles of one run, side by side."""
+    if int(mc[0]) == FOUR_WHEEL:
+        fw_step_points(X, u, TH, mc, OUT, wk)
+    else:
+        for i in range(X.shape[0]):
+            kin_step(X[i], u, TH[i], mc, OUT[i])
 
 
 @njit
