@@ -52,6 +52,17 @@ def full_theta(thk, idx, phi, out):
 
 
 @njit
+def thetas(thk, idx, A, off, TH):
+    """``TH[i]`` = :func:`full_theta` of the log-parameters ``A[i, off:off + k]`` of every row of ``A (S, .)``
+    (indices, no views: see :func:`estimators.compiled.model.fw_params_row`)."""
+    for i in range(A.shape[0]):
+        for j in range(thk.shape[0]):
+            TH[i, j] = thk[j]
+        for j in range(idx.shape[0]):
+            TH[i, idx[j]] = np.exp(A[i, off + j])
+
+
+@njit
 def check_inputs(u, z):
     """``(code, channel)``: ``ST_BAD_U`` for a non-finite input, ``ST_INF_Z`` for an infinite observation."""
     for j in range(u.shape[0]):

@@ -22,7 +22,7 @@ import numpy as np
 
 from . import model as M
 from ._nb import njit
-from .common import check_inputs, est_index, full_theta, mask_missing, row_constants, sizes, write_params
+from .common import check_inputs, est_index, full_theta, mask_missing, row_constants, sizes, thetas, write_params
 from .health import gate_passes, health_step
 from .layout import (DI_PON, G_CROSS, G_GAMMA, G_NREQ, G_NS, G_NS2, G_OFF_MC, G_OFF_WC, G_OFF_WC2, G_OFF_WM,
                      G_OFF_WM2, G_PINNOV_STATE, G_RECURRENT, G_REDRAW, G_SCALE, G_SCALE2, G_SWON, G_W, ST_FALLBACK)
@@ -116,9 +116,12 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
     # 2. state sigma points; the state points (mean theta) and the parameter points through the model
     if not sigma_points(x, P_prev, g[G_SCALE], sx, Ax, Lx):
         return False, 0.0, True
+    # the state points (at theta) and the parameter points (each at its own theta) through the model in one call
     for i in range(Sx):
-        X[i, :] = sx[i]
-        TH[i, :] = theta
+        for j in range(nx):
+            X[i, j] = sx[i, j]
+        for j in range(nth):
+            TH[i, j] = theta[j]
     for i in range(Sp):
         for j in range(k):
             dphi[j] = sp[i, j] - phi[j]
@@ -128,15 +131,15 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
                 for j in range(k):
                     acc += dphi[j] * Dp[a, j]
             X[Sx + i, a] = acc
-        full_theta(thk, idx, sp[i, :k], TH[Sx + i])
-    M.step_points(X, u, TH, mc, XO, pw)       # the state and the parameter points in one call
+    thetas(thk, idx, sp, 0, TH[Sx:])
+    M.step_points(X, u, TH, mc, XO, pw)
     for i in range(Sx):
-        sf[i, :] = XO[i]
+        for j in range(nx):
+            sf[i, j] = XO[i, j]
     for i in range(Sp):
-        xp_p[i, :] = XO[Sx + i]
-        M.measure(xp_p[i, :nx], u, TH[Sx + i], mc, zo)
-        for j in range(nz):
-            zpp[i, j] = zo[j]
+        for j in range(nx):
+            xp_p[i, j] = XO[Sx + i, j]
+    M.measure_points(XO, Sx, u, TH, mc, zpp)
     unscented_transform(sf, Wm, Wc, x_pred, P_pred)
     for i in range(nx):
         for j in range(nx):
@@ -144,10 +147,7 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
     if g[G_REDRAW] != 0.0:
         if not sigma_points(x_pred, P_pred, g[G_SCALE], sf, Ax, Lx):
             return False, 0.0, True
-    for i in range(Sx):
-        M.measure(sf[i, :nx], u, theta, mc, zo)
-        for j in range(nz):
-            zs[i, j] = zo[j]
+    M.measure_points(sf, 0, u, TH, mc, zs)      # TH[:Sx]: theta
     unscented_transform(zs, Wm, Wc, zhat, S)
     for i in range(nz):
         y[i] = z[i] - zhat[i]

@@ -12,9 +12,10 @@ import numpy as np
 
 from . import model as M
 from ._nb import njit, prange
-from .common import all_finite1, check_inputs, est_index, full_theta, mask_missing, row_constants, sizes, write_params
+from .common import (all_finite1, check_inputs, est_index, full_theta, mask_missing, row_constants, sizes, thetas,
+                     write_params)
 from .health import gate_passes, health_step
-from .layout import (DI_PON, G_GAMMA, G_K, G_NREQ, G_NS, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W, ST_FALLBACK)
+from .layout import (DI_PON, G_GAMMA, G_NREQ, G_NS, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W, ST_FALLBACK)
 from .linalg import (condition, condition_work, cross_covariance, is_pd, joseph, mm, mm_bt, sandwich, sigma_points, symmetrize,
                      unscented_transform)
 
@@ -45,11 +46,10 @@ def _prior(a, Pa, qp, Q, nx, k, on, Pa0, Qa):
 @njit
 def ukf_work(g, n, nz, nth):
     S = int(g[G_NS])
-    nx = n - int(g[G_K])
     return (np.empty((S, n)), np.empty(nth), np.empty((S, n)), np.empty(n), np.empty(n), np.empty((n, n)),
             np.empty((S, nz)), np.empty(nz), np.empty(nz), np.empty((nz, nz)), np.empty((n, nz)), np.empty((n, nz)),
             np.empty((n, n)), np.empty((n, n)), np.empty(nz),
-            (np.empty((S, nx)), np.empty((S, nth)), np.empty((S, nx)), np.empty((M.FW_POINT_ROWS, S))))
+            (np.empty((S, nth)), np.empty((M.FW_POINT_ROWS, S))))
 
 
 @njit
@@ -61,16 +61,12 @@ def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, uw, cw
     Wm = g[int(g[G_OFF_WM]):int(g[G_OFF_WM]) + S]
     Wc = g[int(g[G_OFF_WC]):int(g[G_OFF_WC]) + S]
     scale = g[G_SCALE]
-    sa, th, sf, xo, a_pred, P_pred, zs, zo, zhat, Sz, C, K, A, L, y, (X, TH, XO, pw) = uw
+    sa, th, sf, xo, a_pred, P_pred, zs, zo, zhat, Sz, C, K, A, L, y, (TH, pw) = uw
     if not sigma_points(a, Pa0, scale, sa, A, L):
         return False, 0.0, True
-    for i in range(S):     # all points through the model in one call
-        full_theta(thk, idx, sa[i, nx:], TH[i])
-        X[i, :] = sa[i, :nx]
-    M.step_points(X, u, TH, mc, XO, pw)
+    thetas(thk, idx, sa, nx, TH)
+    M.step_points(sa, u, TH, mc, sf, pw)        # all points through the model in one call (the states: the first nx)
     for i in range(S):
-        for j in range(nx):
-            sf[i, j] = XO[i, j]
         for j in range(k):
             sf[i, nx + j] = sa[i, nx + j]
     unscented_transform(sf, Wm, Wc, a_pred, P_pred)
@@ -79,11 +75,9 @@ def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, uw, cw
             P_pred[i, j] += Qa[i, j]
     if not sigma_points(a_pred, P_pred, scale, sf, A, L):
         return False, 0.0, True
-    for i in range(S):
-        full_theta(thk, idx, sf[i, nx:], th)
-        M.measure(sf[i, :nx], u, th, mc, zo)
-        for j in range(nz):
-            zs[i, j] = zo[j]
+    if M.measure_uses_theta(mc):
+        thetas(thk, idx, sf, nx, TH)
+    M.measure_points(sf, 0, u, TH, mc, zs)
     unscented_transform(zs, Wm, Wc, zhat, Sz)
     for i in range(nz):
         y[i] = z[i] - zhat[i]

@@ -122,18 +122,22 @@ def sigma_points(x, P, scale, out, A, L):
 def unscented_transform(s, Wm, Wc, mean, cov):
     """Weighted mean ``(m,)`` and covariance ``(m, m)`` (without noise) of points ``s (S, m)``."""
     S, m = s.shape
-    for j in range(m):
-        acc = 0.0
-        for i in range(S):
-            acc += Wm[i] * s[i, j]
-        mean[j] = acc
+    # the points in the outer loop: every entry's sum runs over the points in order (as a loop over the points
+    # per entry would, the same rounding), but the entries' additions are independent, so they pipeline
+    # instead of waiting on one chain of dependent additions per entry
+    mean[:] = 0.0
+    for i in range(S):
+        for j in range(m):
+            mean[j] += Wm[i] * s[i, j]
+    cov[:, :] = 0.0
+    for i in range(S):
+        for a in range(m):
+            da = (s[i, a] - mean[a]) * Wc[i]
+            for b in range(a, m):
+                cov[a, b] += da * (s[i, b] - mean[b])
     for a in range(m):
-        for b in range(a, m):
-            acc = 0.0
-            for i in range(S):
-                acc += (s[i, a] - mean[a]) * Wc[i] * (s[i, b] - mean[b])
-            cov[a, b] = acc
-            cov[b, a] = acc
+        for b in range(a + 1, m):
+            cov[b, a] = cov[a, b]
 
 
 @njit
@@ -141,12 +145,12 @@ def cross_covariance(sx, mx, sz, mz, Wc, C):
     """``C (n, m) = sum_i Wc_i (sx_i - mx)(sz_i - mz)^T``."""
     S, n = sx.shape
     m = sz.shape[1]
-    for a in range(n):
-        for b in range(m):
-            acc = 0.0
-            for i in range(S):
-                acc += (sx[i, a] - mx[a]) * Wc[i] * (sz[i, b] - mz[b])
-            C[a, b] = acc
+    C[:, :] = 0.0
+    for i in range(S):      # points outermost, as in unscented_transform
+        for a in range(n):
+            da = (sx[i, a] - mx[a]) * Wc[i]
+            for b in range(m):
+                C[a, b] += da * (sz[i, b] - mz[b])
 
 
 @njit

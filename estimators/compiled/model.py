@@ -37,12 +37,14 @@ def model_config(model) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- four-wheel
-@njit
-def fw_params(th, mc):
-    """``(lf, lr, m, Cx, Cy, CA, J)``; ``J`` resolved (derived where NaN)."""
-    lf, lr, m, Cx, Cy = th[0], th[1], th[2], th[3], th[4]
-    if th.shape[0] >= 7:
-        CA, J = th[5], th[6]
+@njit(inline="always")
+def fw_params_row(TH, i, mc):
+    """``(lf, lr, m, Cx, Cy, CA, J, derived)`` of row ``i`` of ``TH (S, ntheta)``; ``J`` resolved (derived where
+    NaN). Rows of 2-D arrays rather than 1-D views in the kernels' inner loops: every array view costs numba two
+    atomic reference-count updates, and in the per-point loops those were half of a filter step's time."""
+    lf, lr, m, Cx, Cy = TH[i, 0], TH[i, 1], TH[i, 2], TH[i, 3], TH[i, 4]
+    if TH.shape[1] >= 7:
+        CA, J = TH[i, 5], TH[i, 6]
     else:
         CA, J = mc[4], mc[5]
     derived = math.isnan(J)
@@ -53,16 +55,22 @@ def fw_params(th, mc):
     return lf, lr, m, Cx, Cy, CA, J, derived
 
 
+@njit(inline="always")
+def fw_params(th, mc):
+    """:func:`fw_params_row` of one ``theta (ntheta,)``."""
+    return fw_params_row(th.reshape((1, th.shape[0])), 0, mc)
+
+
 @njit
 def fw_terms(u, th, mc):
     """:func:`vehicle_env.models.four_wheel.step_terms` of one sample."""
-    return fw_terms_cs(u, np.cos(u[4]), np.sin(u[4]), th, mc)
+    return fw_terms_row(u, np.cos(u[4]), np.sin(u[4]), th.reshape((1, th.shape[0])), 0, mc)
 
 
 @njit(inline="always")
-def fw_terms_cs(u, c, s, th, mc):
-    """:func:`fw_terms` with ``c, s`` the cosine and sine of the steering angle ``u[4]``."""
-    lf, lr, m, Cx, Cy, CA, J, derived = fw_params(th, mc)
+def fw_terms_row(u, c, s, TH, i, mc):
+    """:func:`fw_terms` of row ``i`` of ``TH``, with ``c, s`` the cosine and sine of the steering angle ``u[4]``."""
+    lf, lr, m, Cx, Cy, CA, J, derived = fw_params_row(TH, i, mc)
     sF = u[0] + u[1]
     sR = u[2] + u[3]
     delta = u[4]
@@ -113,7 +121,7 @@ FW_POINT_ROWS = 14
 
 @njit
 def fw_step_points(X, u, TH, mc, OUT, wk):
-    """RK4 steps of the points ``X (S, 3)`` with their own ``TH (S, ntheta)`` into ``OUT (S, 3)``; ``wk
+    """RK4 steps of the points ``X (S, >= 3)`` with their own ``TH (S, ntheta)`` into ``OUT (S, >= 3)``; ``wk
     (FW_POINT_ROWS, S)`` scratch. The arithmetic of :func:`fw_step`, laid out across the points (one row per
     quantity): one point's step is a chain of dependent divisions (the slip angles' ``atan2``) whose latency
     the CPU cannot hide, independent points side by side it can, and the loop over the points vectorises."""
@@ -121,7 +129,7 @@ def fw_step_points(X, u, TH, mc, OUT, wk):
     h = mc[2] / mc[3]
     c, s = np.cos(u[4]), np.sin(u[4])
     for i in range(S):
-        k = fw_terms_cs(u, c, s, TH[i], mc)
+        k = fw_terms_row(u, c, s, TH, i, mc)
         for j in range(11):
             wk[j, i] = k[j]
         wk[11, i], wk[12, i], wk[13, i] = X[i, 0], X[i, 1], X[i, 2]
@@ -295,13 +303,37 @@ def step(x, u, th, mc, out):
 
 @njit
 def step_points(X, u, TH, mc, OUT, wk):
-    """:func:`step` of the points ``X (S, nx)`` with their own ``TH (S, ntheta)`` into ``OUT (S, nx)`` (``wk
-    (FW_POINT_ROWS, S)`` scratch): the sigma points or particles of one run, side by side."""
+    """:func:`step` of the points ``X (S, >= nx)`` (the states in the first ``nx`` columns) with their own ``TH (S,
+    ntheta)`` into the first ``nx`` columns of ``OUT`` (``wk (FW_POINT_ROWS, S)`` scratch): the sigma points or
+    particles of one run, side by side."""
     if int(mc[0]) == FOUR_WHEEL:
         fw_step_points(X, u, TH, mc, OUT, wk)
     else:
         for i in range(X.shape[0]):
             kin_step(X[i], u, TH[i], mc, OUT[i])
+
+
+@njit
+def measure_uses_theta(mc):
+    """Whether the sensor's measurement depends on theta (the ``"imu"`` sensor's lateral acceleration)."""
+    return int(mc[0]) == FOUR_WHEEL and int(mc[1]) == IMU
+
+
+@njit
+def measure_points(X, r0, u, TH, mc, Z):
+    """:func:`measure` of the points ``X[r0 + i]`` (the states in the first ``nx`` columns) with their own
+    ``TH[r0 + i]`` (read only where :func:`measure_uses_theta`) into ``Z[i]``, ``i < Z.shape[0]``."""
+    if measure_uses_theta(mc):
+        c, s = np.cos(u[4]), np.sin(u[4])
+        for i in range(Z.shape[0]):
+            r = r0 + i
+            k = fw_terms_row(u, c, s, TH, r, mc)
+            Z[i, 0], Z[i, 2] = X[r, 0], X[r, 2]
+            Z[i, 1] = fw_forces(X[r, 0], X[r, 1], X[r, 2], k)[4] * k[9]
+    else:
+        for i in range(Z.shape[0]):
+            for j in range(Z.shape[1]):
+                Z[i, j] = X[r0 + i, j]
 
 
 @njit

@@ -27,7 +27,6 @@ import numpy as np
 
 from . import model as K
 from ._nb import njit
-from .common import full_theta
 from .linalg import cross_covariance, sigma_points, unscented_transform
 
 #: particles of one run that go through the model together (:func:`estimators.compiled.model.step_points`)
@@ -45,7 +44,7 @@ def state_ukf(x, P, u, theta, Q, R, Wm, Wc, scale, mc, xp, Pp, zp, S, C):
     Sn = Wm.shape[0]
     sx, sf, zs = np.empty((Sn, nx)), np.empty((Sn, nx)), np.empty((Sn, nz))
     A, L = np.empty((nx, nx)), np.empty((nx, nx))
-    TH, wk, zo = np.empty((Sn, theta.shape[1])), np.empty((K.FW_POINT_ROWS, Sn)), np.empty(nz)
+    TH, wk = np.empty((Sn, theta.shape[1])), np.empty((K.FW_POINT_ROWS, Sn))
     for b in range(B):
         if not sigma_points(x[b], P[b], scale, sx, A, L):
             return False
@@ -56,9 +55,7 @@ def state_ukf(x, P, u, theta, Q, R, Wm, Wc, scale, mc, xp, Pp, zp, S, C):
         Pp[b] += Q[b]
         if not sigma_points(xp[b], Pp[b], scale, sf, A, L):
             return False
-        for i in range(Sn):
-            K.measure(sf[i], u[b], theta[b], mc, zo)
-            zs[i, :] = zo
+        K.measure_points(sf, 0, u[b], TH, mc, zs)
         unscented_transform(zs, Wm, Wc, zp[b], S[b])
         S[b] += R[b]
         cross_covariance(sf, xp[b], zs, zp[b], Wc, C[b])
@@ -70,22 +67,28 @@ def particles_predict(i0, i1, xs, phi, u, thk, idx, mc, xs_pred, zs_pred):
     """Particles ``i0 .. i1 - 1`` of the flattened cloud: ``xs_pred = f(xs, u, theta)``, ``zs_pred =
     h(xs_pred, u, theta)`` with ``theta`` the run's known parameters and ``exp(phi)`` at ``idx``.
     ``xs (B, M, nx)``, ``phi (B, M, k)``, ``u (B, nu)``, ``thk (B, ntheta)``."""
-    M, nx = xs.shape[1], xs.shape[2]
+    M, nx, k = xs.shape[1], xs.shape[2], phi.shape[2]
     nz, nth = zs_pred.shape[2], thk.shape[1]
-    zo = np.empty(nz)
     f = i0
     while f < i1:       # blocks of particles of one run through the model side by side
         b, i = f // M, f % M
         n = min(PARTICLE_BLOCK, i1 - f, M - i)
-        X, TH, XO, wk = np.empty((n, nx)), np.empty((n, nth)), np.empty((n, nx)), np.empty((K.FW_POINT_ROWS, n))
+        X, TH, XO, Z = np.empty((n, nx)), np.empty((n, nth)), np.empty((n, nx)), np.empty((n, nz))
+        ub = u[b]
         for j in range(n):
-            X[j, :] = xs[b, i + j]
-            full_theta(thk[b], idx, phi[b, i + j], TH[j])
-        K.step_points(X, u[b], TH, mc, XO, wk)
+            for a in range(nx):
+                X[j, a] = xs[b, i + j, a]
+            for a in range(nth):
+                TH[j, a] = thk[b, a]
+            for a in range(k):
+                TH[j, idx[a]] = np.exp(phi[b, i + j, a])
+        K.step_points(X, ub, TH, mc, XO, np.empty((K.FW_POINT_ROWS, n)))
+        K.measure_points(XO, 0, ub, TH, mc, Z)
         for j in range(n):
-            K.measure(XO[j], u[b], TH[j], mc, zo)
-            xs_pred[b, i + j, :] = XO[j]
-            zs_pred[b, i + j, :] = zo
+            for a in range(nx):
+                xs_pred[b, i + j, a] = XO[j, a]
+            for a in range(nz):
+                zs_pred[b, i + j, a] = Z[j, a]
         f += n
 
 
