@@ -280,27 +280,41 @@ def add_sandwich(P, D, S, DS, out):
 
 
 @njit
-def sandwich(A, P, out):
-    """``out = A P A^T``."""
-    n, m = A.shape
-    AP = np.empty((n, m))
+def sandwich_into(A, P, AP, out):
+    """``out = A P A^T`` with the work array ``AP (n, m)`` receiving ``A P``."""
     mm(A, P, AP)
     mm_bt(AP, A, out)
 
 
 @njit
-def joseph(P, K, H, R, out):
-    """Joseph form ``(I - K H) P (I - K H)^T + K R K^T`` symmetrised, into ``out``."""
+def sandwich(A, P, out):
+    """``out = A P A^T`` (allocates its work array: :func:`sandwich_into` in a step loop)."""
+    sandwich_into(A, P, np.empty((A.shape[0], A.shape[1])), out)
+
+
+@njit
+def joseph_into(P, K, H, R, out, IKH, AP, KR):
+    """Joseph form ``(I - K H) P (I - K H)^T + K R K^T`` symmetrised, into ``out (n, n)``; ``P (n, n)``,
+    ``K (n, m)``, ``H (m, n)``, ``R (m, m)``; work arrays ``IKH, AP (n, n)``, ``KR (n, m)``."""
     n = P.shape[0]
-    IKH = np.empty((n, n))
+    m = K.shape[1]
     mm(K, H, IKH)
     for i in range(n):
         for j in range(n):
             IKH[i, j] = (1.0 if i == j else 0.0) - IKH[i, j]
-    sandwich(IKH, P, out)
-    KRK = np.empty((n, n))
-    sandwich(K, R, KRK)
+    sandwich_into(IKH, P, AP, out)
+    mm(K, R, KR)
     for i in range(n):
         for j in range(n):
-            out[i, j] = out[i, j] + KRK[i, j]
+            acc = 0.0
+            for k in range(m):
+                acc += KR[i, k] * K[j, k]
+            out[i, j] = out[i, j] + acc
     symmetrize(out)
+
+
+@njit
+def joseph(P, K, H, R, out):
+    """:func:`joseph_into` allocating its work arrays."""
+    n = P.shape[0]
+    joseph_into(P, K, H, R, out, np.empty((n, n)), np.empty((n, n)), np.empty((n, K.shape[1])))

@@ -287,24 +287,30 @@ def _stage(Ak, prev_x, prev_p, Bk, c, dkx, dkp, tmp, tmpp):
 
 
 @njit
+def jac_work(nx, npar):
+    """Work arrays of :func:`step_jac_into` (and of :func:`measure_jac_into`'s imu sensor) for ``nx`` states and
+    ``npar`` parameters."""
+    return (np.empty(nx), np.empty(nx), np.empty((4, nx)), np.empty((4, nx, nx)), np.empty((4, nx, npar)),
+            np.empty((4, nx, nx)), np.empty((4, nx, npar)), np.empty((nx, nx)), np.empty((nx, npar)),
+            np.empty((nx, nx)), np.empty((nx, npar)))
+
+
+@njit
 def step_jac(x, u, th, mc, xo, F, G):
+    """:func:`step_jac_into` allocating its work arrays."""
+    step_jac_into(x, u, th, mc, xo, F, G, jac_work(x.shape[0], G.shape[1]))
+
+
+@njit
+def step_jac_into(x, u, th, mc, xo, F, G, jw):
     """RK4 step with its exact Jacobians (:func:`vehicle_env.models.integrate.rk4_step_jac`) of one sample:
-    ``xo (nx,)``, ``F (nx, nx)``, ``G (nx, ntheta)``. The four stages go through one call site of the model
-    Jacobian (a small compiled function and a short compile)."""
+    ``xo (nx,)``, ``F (nx, nx)``, ``G (nx, ntheta)``; ``jw`` the work arrays of :func:`jac_work`. The four
+    stages go through one call site of the model Jacobian (a small compiled function and a short compile)."""
     nx = x.shape[0]
     npar = G.shape[1]
     h = mc[2] / mc[3]
-    xc = x.copy()
-    xs = np.empty(nx)
-    kk = np.empty((4, nx))
-    A = np.empty((4, nx, nx))
-    Bs = np.empty((4, nx, npar))
-    dx = np.empty((4, nx, nx))
-    dp = np.empty((4, nx, npar))
-    tmp = np.empty((nx, nx))
-    tmpp = np.empty((nx, npar))
-    Fs = np.empty((nx, nx))
-    Gs = np.empty((nx, npar))
+    xc, xs, kk, A, Bs, dx, dp, tmp, tmpp, Fs, Gs = jw
+    xc[:] = x
     cs = (0.0, 0.5 * h, 0.5 * h, h)
     for step_i in range(int(mc[3])):
         for s in range(4):
@@ -340,16 +346,24 @@ def step_jac(x, u, th, mc, xo, F, G):
 
 @njit
 def measure_jac(x, u, th, mc, z, Hx, Ht):
-    """``z (nz,)``, ``Hx = dz/dx (nz, nx)``, ``Ht = dz/dtheta (nz, ntheta)`` of one sample."""
+    """:func:`measure_jac_into` allocating the work arrays of the imu sensor (the full-state sensor needs none:
+    its outputs stand in, untouched)."""
+    if int(mc[0]) == FOUR_WHEEL and int(mc[1]) == IMU:
+        measure_jac_into(x, u, th, mc, z, Hx, Ht, np.empty(3), np.empty((3, 3)), np.empty((3, Ht.shape[1])))
+    else:
+        measure_jac_into(x, u, th, mc, z, Hx, Ht, z, Hx, Ht)
+
+
+@njit
+def measure_jac_into(x, u, th, mc, z, Hx, Ht, f, A, Bm):
+    """``z (nz,)``, ``Hx = dz/dx (nz, nx)``, ``Ht = dz/dtheta (nz, ntheta)`` of one sample; ``f (3,)``,
+    ``A (3, 3)``, ``Bm (3, ntheta)`` work arrays of the imu sensor (unused by the full-state sensor)."""
     nx = x.shape[0]
     Hx[:, :] = 0.0
     Ht[:, :] = 0.0
     for i in range(nx):
         Hx[i, i] = 1.0
     if int(mc[0]) == FOUR_WHEEL and int(mc[1]) == IMU:
-        f = np.empty(3)
-        A = np.empty((3, 3))
-        Bm = np.empty((3, Ht.shape[1]))
         fw_ode_jac(x, u, th, mc, f, A, Bm)
         vx, r = x[0], x[2]
         z[0], z[1], z[2] = vx, f[1] + vx * r, r
