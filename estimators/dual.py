@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .compiled import layout as L
+from .compiled.backend import CompiledMixin
 from .gaussian import GaussianEstimator
 from .linalg import T, mask_missing, symmetrize
 
@@ -48,6 +50,41 @@ def joint_nis(y: np.ndarray, S_joint: np.ndarray, observed: np.ndarray) -> np.nd
     except np.linalg.LinAlgError:
         return np.full(y.shape[0], np.inf)
     return np.where(ok, np.einsum("bi,bi->b", ym, w), np.inf)
+
+
+class _CompiledDual(CompiledMixin):
+    """Compiled backend of the dual filters (:mod:`estimators.compiled.dual`, every option of :class:`DualUKF
+    <estimators.dual_ukf.DualUKF>` and :class:`DualEKF <estimators.dual_ekf.DualEKF>` is compiled): the packing
+    of the belief ``[x (nx) | P (nx*nx) | phi (k) | Pphi (k*k) | D (nx*k)]`` and the options both filters share.
+    ``_kind`` (``KIND_UKF`` / ``KIND_EKF``) selects the filter of the one kernel; a filter adds its own options
+    to :meth:`_kernel_options`."""
+
+    _synced = ("x", "P", "phi", "Pphi", "D", "_marg", "_qp", "_t_run", "health_monitor")
+
+    def _bel_pack(self):
+        B = self.B
+        return np.concatenate([self.x, self.P.reshape(B, -1), self.phi, self.Pphi.reshape(B, -1),
+                               self.D.reshape(B, -1)], axis=1)
+
+    def _bel_unpack(self, bel):
+        B, nx, k, d = self.B, self.model.nx, self.k, self.__dict__
+        o = np.cumsum([nx, nx * nx, k, k * k])
+        d["x"] = bel[:, :o[0]]
+        d["P"] = bel[:, o[0]:o[1]].reshape(B, nx, nx)
+        d["phi"] = bel[:, o[1]:o[2]]
+        d["Pphi"] = bel[:, o[2]:o[3]].reshape(B, k, k)
+        d["D"] = bel[:, o[3]:].reshape(B, nx, k)
+        d["_marg"] = None
+
+    def _kernel_options(self, head) -> list:
+        head[L.G_RECURRENT], head[L.G_CROSS] = float(self.recurrent), float(self.cross)
+        head[L.G_PINNOV_STATE] = float(self.param_innovation == "state")
+        return []
+
+    def _rows_kernel(self):
+        from .compiled.dual import dual_rows
+
+        return dual_rows
 
 
 class DualFilterBase(GaussianEstimator):

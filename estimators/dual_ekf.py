@@ -49,12 +49,13 @@ from typing import ClassVar
 
 import numpy as np
 
-from .dual import DualFilterBase, joint_nis
+from .compiled.layout import KIND_EKF
+from .dual import _CompiledDual, DualFilterBase, joint_nis
 from .gaussian import ekf_predict
 from .linalg import T, joseph_update, symmetrize
 
 
-class DualEKF(DualFilterBase):
+class DualEKF(_CompiledDual, DualFilterBase):
     """Dual EKF: a state EKF and a parameter EKF sharing the innovation (Algorithm 1, corrected).
 
     Args (beyond :class:`estimators.base.Estimator`):
@@ -66,6 +67,7 @@ class DualEKF(DualFilterBase):
     """
 
     name: ClassVar[str] = "dekf"
+    _kind: ClassVar[int] = KIND_EKF
 
     def __init__(self, model="four-wheel", estimate=None, known=None, *, recurrent: bool = True,
                  param_innovation: str = "state", cross_covariance: bool | None = None, **kwargs) -> None:

@@ -78,48 +78,11 @@ from typing import ClassVar
 
 import numpy as np
 
-from .compiled.backend import CompiledMixin
-from .dual import DualFilterBase, joint_nis
+from .compiled import layout as L
+from .dual import _CompiledDual, DualFilterBase, joint_nis
 from .gaussian import cross_covariance, sigma_weights, unscented_transform
 from .linalg import T as _T
 from .linalg import symmetrize
-
-
-class _CompiledDual(CompiledMixin):
-    """Packing of the dual belief ``[x (nx) | P (nx*nx) | phi (k) | Pphi (k*k) | D (nx*k)]`` for
-    :mod:`estimators.compiled.dual` (every option of :class:`DualUKF` is compiled)."""
-
-    _synced = ("x", "P", "phi", "Pphi", "D", "_marg", "_qp", "_t_run", "health_monitor")
-
-    def _bel_pack(self):
-        B = self.B
-        return np.concatenate([self.x, self.P.reshape(B, -1), self.phi, self.Pphi.reshape(B, -1),
-                               self.D.reshape(B, -1)], axis=1)
-
-    def _bel_unpack(self, bel):
-        B, nx, k, d = self.B, self.model.nx, self.k, self.__dict__
-        o = np.cumsum([nx, nx * nx, k, k * k])
-        d["x"] = bel[:, :o[0]]
-        d["P"] = bel[:, o[0]:o[1]].reshape(B, nx, nx)
-        d["phi"] = bel[:, o[1]:o[2]]
-        d["Pphi"] = bel[:, o[2]:o[3]].reshape(B, k, k)
-        d["D"] = bel[:, o[3]:].reshape(B, nx, k)
-        d["_marg"] = None
-
-    def _kernel_options(self, head):
-        from .compiled import layout as L
-
-        head[L.G_SCALE], head[L.G_NS] = self.wx.scale, self.wx.num
-        head[L.G_SCALE2], head[L.G_NS2] = self.wp.scale, self.wp.num
-        head[L.G_RECURRENT], head[L.G_CROSS] = float(self.recurrent), float(self.cross)
-        head[L.G_PINNOV_STATE] = float(self.param_innovation == "state")
-        head[L.G_REDRAW] = float(self.redraw)
-        return [("wm", self.wx.Wm), ("wc", self.wx.Wc), ("wm2", self.wp.Wm), ("wc2", self.wp.Wc)]
-
-    def _rows_kernel(self):
-        from .compiled.dual import dual_rows
-
-        return dual_rows
 
 
 class DualUKF(_CompiledDual, DualFilterBase):
@@ -146,6 +109,7 @@ class DualUKF(_CompiledDual, DualFilterBase):
     _single_thread_max_batch: ClassVar[int | None] = 64
 
     name: ClassVar[str] = "dukf"
+    _kind: ClassVar[int] = L.KIND_UKF
 
     def __init__(self, model="four-wheel", estimate=None, known=None, *, sigma_kind: str = "merwe",
                  alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, param_sigma_kind: str | None = None,
@@ -157,6 +121,13 @@ class DualUKF(_CompiledDual, DualFilterBase):
         self.redraw = bool(redraw)
         self.wx = sigma_weights(self.model.nx, sigma_kind, alpha, beta, kappa)
         self.wp = sigma_weights(self.k, param_sigma_kind or sigma_kind, param_alpha, param_beta, param_kappa)
+
+    def _kernel_options(self, head):
+        head[L.G_SCALE], head[L.G_NS] = self.wx.scale, self.wx.num
+        head[L.G_SCALE2], head[L.G_NS2] = self.wp.scale, self.wp.num
+        head[L.G_REDRAW] = float(self.redraw)
+        return super()._kernel_options(head) + [("wm", self.wx.Wm), ("wc", self.wx.Wc), ("wm2", self.wp.Wm),
+                                                ("wc2", self.wp.Wc)]
 
     # ------------------------------------------------------------------
     def _step(self, u, z, observed, param_on):

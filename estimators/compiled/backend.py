@@ -62,7 +62,8 @@ def resolve_backend(backend) -> str:
 class CompiledMixin:
     """Compiled ``step`` / ``filter`` for a built-in estimator (see the module docstring).
 
-    Subclasses define :attr:`_family` and the hooks ``_bel_pack`` / ``_bel_unpack`` / ``_kernel_options``.
+    Subclasses define :attr:`_kind` (the filter of a family's kernel, ``g[G_FAMILY]``) and the hooks
+    ``_bel_pack`` / ``_bel_unpack`` / ``_kernel_options``.
     """
 
     #: attribute names that live in the packed state while it is the truth
@@ -105,6 +106,7 @@ class CompiledMixin:
         head[L.G_GAMMA], head[L.G_W] = self.gamma, hm.window
         head[L.G_DIVW], head[L.G_MAXREJ] = hm.diverge_windows, hm.max_rejections
         head[L.G_NREQ] = len(self.requested)     # the considered parameters do not count for the switch-off
+        head[L.G_FAMILY] = self._kind
         if self.switch_off is not None:
             head[L.G_SWON], head[L.G_SWREL], head[L.G_SWHOLD] = 1.0, self.switch_off.rel_std, self.switch_off.hold
         sections = [("mc", model_config(m)), ("idx", self._est_idx.astype(float))]

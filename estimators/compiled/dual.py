@@ -1,17 +1,22 @@
-"""Compiled dual UKF (:class:`estimators.dual_ukf.DualUKF` is the reference): one run per call of a row
-function, over ``T`` steps, fused with the outlier gate, the health monitor and the estimate outputs.
+"""Compiled dual UKF and dual EKF (:class:`estimators.dual_ukf.DualUKF` and :class:`estimators.dual_ekf.DualEKF`
+are the references): one run per call of a row function, over ``T`` steps, fused with the outlier gate, the
+health monitor and the estimate outputs. Both filters share the driver (:func:`dual_row`, one compiled entry
+point :func:`dual_rows` for both: one cold compile) and the parameter prediction (:func:`_prepare`);
+``g[G_FAMILY]`` (``CompiledMixin._kind``: ``KIND_UKF`` or ``KIND_EKF``) selects the step,
+:func:`_dual_step` (UKF) or :func:`_dual_ekf_step` (EKF).
 
 Belief row: ``[x (nx) | P (nx*nx) | phi (k) | Pphi (k*k) | D (nx*k)]`` (``P`` the conditional state
-covariance, ``D = dx/dphi``). Options from ``g``: ``G_SCALE, G_NS, wm, wc`` the state sigma points,
-``G_SCALE2, G_NS2, wm2, wc2`` the parameter sigma points, ``G_RECURRENT``, ``G_CROSS``,
-``G_PINNOV_STATE`` (parameter innovation covariance ``S_x`` instead of ``R``), ``G_REDRAW``, ``G_NREQ``
-(the requested parameters; the considered ones do not count for the switch-off).
+covariance, ``D = dx/dphi``). Options from ``g``: ``G_RECURRENT``, ``G_CROSS``, ``G_PINNOV_STATE``
+(parameter innovation covariance ``S_x`` instead of ``R``), ``G_NREQ`` (the requested parameters; the
+considered ones do not count for the switch-off); the UKF's also ``G_SCALE, G_NS, wm, wc`` the state sigma
+points, ``G_SCALE2, G_NS2, wm2, wc2`` the parameter sigma points and ``G_REDRAW``.
 
-Where the reference would take a rare path (a failed Cholesky: repaired; an exactly singular
-innovation or parameter covariance: repaired, or ``LinAlgError``; non-finite numbers) the row stops and
-the step is the reference's. The parameter filter's sigma points are computed for every run, also for
-runs whose parameter filter is off (their results are discarded, as in the reference, where they are
-computed whenever some run of the batch is on); a failure there also stops the row.
+Where the reference would take a rare path (a failed Cholesky or a covariance that is not positive
+definite: repaired; an exactly singular innovation or parameter covariance: repaired, or ``LinAlgError``;
+non-finite numbers) the row stops and the step is the reference's. The parameter filter is computed for
+every run, also for runs whose parameter filter is off (their results are discarded, as in the reference,
+where they are computed whenever some run of the batch is on); a failure there also stops the row. The
+EKF step works in the workspace of :func:`dual_work` (no allocation per step).
 """
 
 from __future__ import annotations
@@ -22,12 +27,14 @@ import numpy as np
 
 from . import model as M
 from ._nb import njit
-from .common import check_inputs, est_index, full_theta, mask_missing, row_constants, sizes, write_params
+from .common import (all_finite1, all_finite2, check_inputs, est_index, full_theta, mask_missing, row_constants, sizes,
+                     write_params)
 from .health import gate_passes, health_step
-from .layout import (DI_PON, G_CROSS, G_GAMMA, G_NREQ, G_NS, G_NS2, G_OFF_MC, G_OFF_WC, G_OFF_WC2, G_OFF_WM,
-                     G_OFF_WM2, G_PINNOV_STATE, G_RECURRENT, G_REDRAW, G_SCALE, G_SCALE2, G_SWON, G_W, ST_FALLBACK)
-from .linalg import (add_sandwich, condition, condition_work, cross_covariance, lu_solve, quad_form, sigma_points,
-                     symmetrize, unscented_transform)
+from .layout import (DI_PON, G_CROSS, G_FAMILY, G_GAMMA, G_NREQ, G_NS, G_NS2, G_OFF_MC, G_OFF_WC, G_OFF_WC2, G_OFF_WM,
+                     G_OFF_WM2, G_PINNOV_STATE, G_RECURRENT, G_REDRAW, G_SCALE, G_SCALE2, G_SWON, G_W, KIND_EKF,
+                     ST_FALLBACK)
+from .linalg import (add_sandwich, condition, condition_work, cross_covariance, is_pd, joseph_into, lu_solve, mm, mm_bt,
+                     quad_form, sandwich_into, sigma_points, symmetrize, unscented_transform)
 
 
 @njit
@@ -45,28 +52,33 @@ def dual_work(g):
     pts = (np.empty((Sx, nx)), np.empty((Sp, k)), np.empty((Sx, nx)), np.empty((Sp, nx)), np.empty((Sx, nz)),
            np.empty((Sp, nz)), np.empty((Sp, nx)), np.empty((Sp, nth)))
     return (f1, f2, pts, np.empty(nz, dtype=np.bool_), np.empty(nz, dtype=np.bool_), np.empty(nz, dtype=np.bool_),
-            condition_work(nx, nz), condition_work(k, nz), np.empty(nz))
+            condition_work(nx, nz), condition_work(k, nz), np.empty(nz), dual_ekf_work(nx, nz, k, nth))
 
 
 @njit
-def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo, hi, wk):
-    """One dual UKF step of one run in place (``x, P, phi, Pphi, D`` the belief). Returns ``(ok, nis, accepted)``;
-    ``ok`` False: the reference must do this step (the belief is then partly overwritten: the caller keeps a copy)."""
-    nx, nz, k, nth = sizes(g)
-    Sx, Sp = int(g[G_NS]), int(g[G_NS2])
-    Wm = g[int(g[G_OFF_WM]):int(g[G_OFF_WM]) + Sx]
-    Wc = g[int(g[G_OFF_WC]):int(g[G_OFF_WC]) + Sx]
-    Wm2 = g[int(g[G_OFF_WM2]):int(g[G_OFF_WM2]) + Sp]
-    Wc2 = g[int(g[G_OFF_WC2]):int(g[G_OFF_WC2]) + Sp]
-    recurrent = g[G_RECURRENT] != 0.0
+def dual_ekf_work(nx, nz, k, nth):
+    """Scratch arrays of :func:`_dual_ekf_step`: ``(vectors, matrices, M.jac_work)``."""
+    e1 = (np.empty(nx), np.empty(nx), np.empty(k), np.empty(nz), np.empty(nz), np.empty(nth))
+    e2 = (np.empty((nx, nx)), np.empty((nx, k)), np.empty((k, k)), np.empty((nx, nx)), np.empty((nx, nx)),
+          np.empty((nx, nx)), np.empty((nx, nth)), np.empty((nz, nx)), np.empty((nz, nth)), np.empty((nx, k)),
+          np.empty((nz, k)), np.empty((nx, k)), np.empty((nx, k)), np.empty((nx, nz)), np.empty((nz, nz)),
+          np.empty((nx, nz)), np.empty((k, nz)), np.empty((nz, nz)), np.empty((k, nz)), np.empty((k, k)),
+          np.empty((nx, nx)), np.empty((k, k)), np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nx, nz)),
+          np.empty((k, k)), np.empty((k, k)), np.empty((k, nz)), np.empty((k, nx)), np.empty((k, k)),
+          np.empty((nx, nx)), np.empty((nx, k)), np.empty((nx, nx)))
+    return e1, e2, M.jac_work(nx, nth)
+
+
+@njit
+def _prepare(g, on, P, D, Pphi, qp, P_prev, Dp, Pphi_pred, RHS, Mk, Mx, DS, DPD):
+    """:meth:`estimators.dual.DualFilterBase._prepare` of one run: where the parameter filter is off (``on``
+    False) and the cross covariance is kept, ``D Pphi D^T`` is absorbed into ``P`` and ``D`` reset (in place);
+    then the random walk ``Pphi^- = Pphi + diag(qp)`` and the conditional state belief given ``phi^-``:
+    ``P' (nx, nx)`` into ``P_prev``, ``D' (nx, k)`` into ``Dp``, ``Pphi^- (k, k)`` into ``Pphi_pred``.
+    ``RHS (k, nx)``, ``Mk (k, k)``, ``Mx, DPD (nx, nx)``, ``DS (nx, k)`` scratch. False: ``Pphi^-`` is exactly
+    singular (``LinAlgError`` in the reference)."""
+    nx, k = P.shape[0], Pphi.shape[0]
     cross = g[G_CROSS] != 0.0
-    pstate = g[G_PINNOV_STATE] != 0.0
-    f1, f2, pts, _obs, used, none, cwx, cwp, _zz = wk
-    xo, phi_new, x_pred, x_new, xin, dphi, _k1, zo, zhat, y, zhat_p, yp, th, theta = f1
-    (P_prev, Pphi_pred, Dp, P_pred, _xk, Pphi_new, Ax, Lx, S, C, Ks, Spz, Cp, Ak, Kp, Cx_, Cz_, RHS, Mk, Mx,
-     DPD, Lk, _kk, Dn) = f2
-    sx, sp, sf, xp_p, zs, zpp, xs_p, _th = pts
-    # 1. parameter prediction and the conditional state belief given the random-walked parameters (_prepare)
     if cross and not on:
         nonzero = False
         for i in range(nx):
@@ -74,7 +86,7 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
                 if D[i, j] != 0.0:
                     nonzero = True
         if nonzero:            # absorb D Pphi D^T into P; the parameters are known from now on
-            add_sandwich(P, D, Pphi, Dn, DPD)
+            add_sandwich(P, D, Pphi, DS, DPD)
             symmetrize(DPD)
             P[:, :] = DPD
             D[:, :] = 0.0
@@ -91,7 +103,7 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
                     acc += Pphi[i, l] * D[j, l]
                 RHS[i, j] = acc
         if not lu_solve(Pphi_pred, RHS, Mk):
-            return False, 0.0, True
+            return False
         for i in range(nx):
             for j in range(k):
                 Dp[i, j] = RHS[j, i]
@@ -108,6 +120,30 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
     else:
         P_prev[:, :] = P
         Dp[:, :] = D
+    return True
+
+
+@njit
+def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo, hi, wk):
+    """One dual UKF step of one run in place (``x, P, phi, Pphi, D`` the belief). Returns ``(ok, nis, accepted)``;
+    ``ok`` False: the reference must do this step (the belief is then partly overwritten: the caller keeps a copy)."""
+    nx, nz, k, nth = sizes(g)
+    Sx, Sp = int(g[G_NS]), int(g[G_NS2])
+    Wm = g[int(g[G_OFF_WM]):int(g[G_OFF_WM]) + Sx]
+    Wc = g[int(g[G_OFF_WC]):int(g[G_OFF_WC]) + Sx]
+    Wm2 = g[int(g[G_OFF_WM2]):int(g[G_OFF_WM2]) + Sp]
+    Wc2 = g[int(g[G_OFF_WC2]):int(g[G_OFF_WC2]) + Sp]
+    recurrent = g[G_RECURRENT] != 0.0
+    cross = g[G_CROSS] != 0.0
+    pstate = g[G_PINNOV_STATE] != 0.0
+    f1, f2, pts, _obs, used, none, cwx, cwp, _zz, _ew = wk
+    xo, phi_new, x_pred, x_new, xin, dphi, _k1, zo, zhat, y, zhat_p, yp, th, theta = f1
+    (P_prev, Pphi_pred, Dp, P_pred, _xk, Pphi_new, Ax, Lx, S, C, Ks, Spz, Cp, Ak, Kp, Cx_, Cz_, RHS, Mk, Mx,
+     DPD, Lk, _kk, Dn) = f2
+    sx, sp, sf, xp_p, zs, zpp, xs_p, _th = pts
+    # 1. parameter prediction and the conditional state belief given the random-walked parameters
+    if not _prepare(g, on, P, D, Pphi, qp, P_prev, Dp, Pphi_pred, RHS, Mk, Mx, Dn, DPD):
+        return False, 0.0, True
     if not sigma_points(phi, Pphi_pred, g[G_SCALE2], sp, Ak, Lk):
         return False, 0.0, True
     full_theta(thk, idx, phi, theta)
@@ -228,6 +264,122 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
 
 
 @njit
+def _dual_ekf_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo, hi, wk):
+    """One dual EKF step of one run in place (:meth:`estimators.dual_ekf.DualEKF._dual_step`; ``x (nx,)``,
+    ``P (nx, nx)``, ``phi (k,)``, ``Pphi (k, k)``, ``D (nx, k)`` the belief, ``z (nz,)`` with the missing
+    channels 0 and ``obs (nz,)`` the observed ones, ``on`` the parameter filter runs). Returns
+    ``(ok, nis, accepted)``; ``ok`` False: the reference must do this step (where it would repair a
+    covariance, meet a singular one or non-finite numbers; the belief is then partly overwritten: the caller
+    keeps a copy)."""
+    nx, nz, k, nth = sizes(g)
+    recurrent = g[G_RECURRENT] != 0.0
+    cross = g[G_CROSS] != 0.0
+    pstate = g[G_PINNOV_STATE] != 0.0
+    used, none, cwx, cwp, ew = wk[4], wk[5], wk[6], wk[7], wk[9]
+    e1, e2, jw = ew
+    x_pred, x_new, phi_new, zhat, y, theta = e1
+    (P_prev, Dp, Pphi_pred, P_pred, P_new, F, G, Hx, Ht, D_pred, Hp, D_new, KHp, C, S, K, Cp, Sp, Kp, Pphi_new,
+     Lx, Lk, IKH, AP, KR, IKHp, APp, KRp, RHS, Mk, Mx, DS, DPD) = e2
+    # 1. parameter prediction and the conditional state belief given the random-walked parameters
+    if not _prepare(g, on, P, D, Pphi, qp, P_prev, Dp, Pphi_pred, RHS, Mk, Mx, DS, DPD):
+        return False, 0.0, True
+    full_theta(thk, idx, phi, theta)
+    # 2. state EKF: x^- = f(x, u, theta), P^- = sym(F P' F^T + Q) (the reference repairs it where not PD)
+    M.step_jac_into(x, u, theta, mc, x_pred, F, G, jw)
+    sandwich_into(F, P_prev, AP, P_pred)
+    for i in range(nx):
+        for j in range(nx):
+            P_pred[i, j] += Q[i, j]
+    symmetrize(P_pred)
+    if not (all_finite2(P_pred) and is_pd(P_pred, Lx)):
+        return False, 0.0, True
+    M.measure_jac_into(x_pred, u, theta, mc, zhat, Hx, Ht, jw[2][0], jw[3][0], jw[4][0])
+    # D^- = F D' + (df/dtheta) diag(theta) (recurrent; else the one-step derivative alone),
+    # H_p = d z_hat / d phi = H_x D^- + (dh/dtheta) diag(theta)
+    if recurrent:
+        mm(F, Dp, D_pred)
+    else:
+        D_pred[:, :] = 0.0
+    for i in range(nx):
+        for j in range(k):
+            D_pred[i, j] += G[i, idx[j]] * theta[idx[j]]
+    mm(Hx, D_pred, Hp)
+    for i in range(nz):
+        for j in range(k):
+            Hp[i, j] += Ht[i, idx[j]] * theta[idx[j]]
+    # innovation covariances: S = H_x P^- H_x^T + R, Sp = H_p Pphi^- H_p^T + (S or R)
+    mm_bt(P_pred, Hx, C)
+    mm(Hx, C, S)
+    for i in range(nz):
+        y[i] = z[i] - zhat[i]
+        for j in range(nz):
+            S[i, j] += R[i, j]
+    noise = S if pstate else R
+    mm_bt(Pphi_pred, Hp, Cp)
+    mm(Hp, Cp, Sp)
+    for i in range(nz):
+        for j in range(nz):
+            Sp[i, j] += noise[i, j]
+    if not all_finite2(Sp):
+        return False, 0.0, True
+    # both updates on the observed channels (P_new, Pphi_new: scratch here, the Joseph form follows)
+    ok, nis = condition(x_pred, P_pred, y, S, C, obs, x_new, P_new, K, cwx)
+    if not ok:
+        return False, 0.0, True
+    ok, nis_joint = condition(phi, Pphi_pred, y, Sp, Cp, obs, phi_new, Pphi_new, Kp, cwp)
+    if not ok:
+        return False, 0.0, True
+    if on and cross and pstate:    # NIS against the joint predictive covariance Sp = S + H_p Pphi^- H_p^T
+        nis = nis_joint
+    dof = 0
+    for j in range(nz):
+        dof += 1 if obs[j] else 0
+    accepted = gate_passes(g, nis, dof)
+    for j in range(nz):
+        used[j] = obs[j] and accepted
+    if not accepted:   # rejected: prediction only (both filters conditioned on nothing)
+        for j in range(nz):
+            none[j] = False
+        ok, _ = condition(x_pred, P_pred, y, S, C, none, x_new, P_new, K, cwx)
+        if not ok:
+            return False, 0.0, True
+        ok, _ = condition(phi, Pphi_pred, y, Sp, Cp, none, phi_new, Pphi_new, Kp, cwp)
+        if not ok:
+            return False, 0.0, True
+    # Joseph-form covariances (the reference repairs them where not PD), D^+ = D^- - K_x H_p
+    joseph_into(P_pred, K, Hx, R, P_new, IKH, AP, KR)
+    if not (all_finite2(P_new) and is_pd(P_new, Lx)):
+        return False, 0.0, True
+    mm(K, Hp, KHp)
+    for i in range(nx):
+        for j in range(k):
+            D_new[i, j] = D_pred[i, j] - KHp[i, j]
+    joseph_into(Pphi_pred, Kp, Hp, noise, Pphi_new, IKHp, APp, KRp)
+    if not (all_finite2(Pphi_new) and is_pd(Pphi_new, Lk) and all_finite1(phi_new) and all_finite2(D_new)):
+        return False, 0.0, True
+    # 3. the parameter update; the state re-anchored at the new parameter mean (cross covariance kept)
+    if on:
+        for j in range(k):
+            phi_new[j] = min(max(phi_new[j], lo[j]), hi[j])
+        if cross:
+            for a in range(nx):
+                acc = 0.0
+                for j in range(k):
+                    acc += (phi_new[j] - phi[j]) * D_new[a, j]
+                x_new[a] += acc
+        phi[:] = phi_new
+        Pphi[:, :] = Pphi_new
+    if recurrent:
+        if on or not cross:
+            D[:, :] = D_new
+        else:
+            D[:, :] = 0.0
+    x[:] = x_new
+    P[:, :] = P_new
+    return True, nis, accepted
+
+
+@njit
 def dual_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
     """Runs ``b0 .. b1 - 1`` (one workspace for all of them): the kernel's one entry point, called over all runs
     or, from ``PARALLEL_MIN_BATCH`` runs on, on chunks of runs in threads (``CompiledMixin._run_kernel``)."""
@@ -248,6 +400,7 @@ def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, t
     mc = g[int(g[G_OFF_MC]):int(g[G_OFF_MC]) + M.MC_LEN]
     gamma = g[G_GAMMA]
     cross = g[G_CROSS] != 0.0
+    ekf = int(g[G_FAMILY]) == KIND_EKF
     dt = mc[2]
     Q, R, thk, lo, hi = row_constants(g, cst[b])
     bel = sf_in[b, :Lb].copy()
@@ -273,7 +426,12 @@ def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, t
         nmiss = mask_missing(z, obs, zz)
         on = di[DI_PON] != 0
         keep[:] = bel
-        ok, nis, accepted = _dual_step(g, mc, idx, u, zz, obs, on, x, P, phi, Pphi, D, df[:k], Q, R, thk, lo, hi, wk)
+        if ekf:
+            ok, nis, accepted = _dual_ekf_step(g, mc, idx, u, zz, obs, on, x, P, phi, Pphi, D, df[:k], Q, R, thk, lo,
+                                               hi, wk)
+        else:
+            ok, nis, accepted = _dual_step(g, mc, idx, u, zz, obs, on, x, P, phi, Pphi, D, df[:k], Q, R, thk, lo, hi,
+                                           wk)
         if ok:     # Estimator._belief_finite: a sum is finite iff all its terms are
             tot = nis
             for i in range(Lb):
