@@ -18,7 +18,7 @@ from _sim import simulate
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba not installed")
 
-COMPILED = ["jukf", "jekf", "dukf", "dukf-paper"]
+COMPILED = ["jukf", "jekf", "dukf", "dukf-paper", "dekf", "dekf-paper"]
 RTOL = 1e-9
 PRIOR = {"m": 1500.0, "Cx": 1.8e5, "Cy": 4e4}
 
@@ -174,20 +174,22 @@ def test_threaded_filter_with_a_rare_path():
 
 @pytest.mark.parametrize("name", COMPILED)
 def test_rare_paths_go_to_the_reference(name):
-    """A singular initial covariance (the reference repairs it: counted in health.repairs) and bad inputs
+    """A singular or indefinite initial covariance (the reference repairs it: counted in health.repairs) and bad inputs
     (the reference's errors, nothing changed) are handled by the numpy reference inside the compiled backend."""
     B = 2
     d, z = _data("four-wheel", B, 0.3)
     ref, fast = _pair(name, "four-wheel", B)
+    # the UKFs' sigma points need a Cholesky of the singular P; the EKFs' P^- = F P F^T + Q is not PD for an
+    # indefinite P: the reference repairs them (and counts it)
+    bad = np.diag([1.0, 0.0, 1.0]) if name.endswith("ukf") else np.diag([1.0, -1.0, 1.0])
     for est in (ref, fast):
         est.reset(x0=d.x[0], theta0=PRIOR)
         x, P, phi, Pphi = est._belief()[:4]
-        est._set_belief(x, np.broadcast_to(np.diag([1.0, 0.0, 1.0]), P.shape), phi, Pphi, where=np.ones(B, bool))
+        est._set_belief(x, np.broadcast_to(bad, P.shape), phi, Pphi, where=np.ones(B, bool))
     seq_ref = ref.filter(d.u, z)
     seq_fast = fast.filter(d.u, z)
     _compare(seq_ref, seq_fast, "repair")
-    if name.endswith("ukf"):      # the sigma points need a Cholesky: the reference repaired, and counted it
-        assert seq_fast.health.repairs[-1].min() >= 1
+    assert seq_fast.health.repairs[-1].min() >= 1
     bad = np.array(d.u[0])
     bad[1, 4] = np.nan
     before = fast.estimate
@@ -209,13 +211,22 @@ DUKF_OPTIONS = [
 ]
 
 
-@pytest.mark.parametrize("kw", DUKF_OPTIONS)
-def test_compiled_dual_ukf_options(kw):
-    """The options of the dual UKF in the compiled kernel (no step handed to the reference), equal to the
-    reference to 1e-9; the switch-off absorbs ``D Pphi D^T`` where the parameter filter stops."""
+DEKF_OPTIONS = [
+    {},                                                              # recurrent, cross covariance, S_x
+    {"recurrent": True, "cross_covariance": False},                  # the classic dual filter
+    {"param_innovation": "measurement"},
+    {"switch_off": SwitchOff(rel_std=0.2, hold=0.05), "known": {"CA": (0.55, 0.4)}},   # a considered parameter
+    {"recurrent": False, "switch_off": SwitchOff(rel_std=0.2, hold=0.05)},
+    {"sensor": "imu"},                                               # H_x, dh/dtheta of the imu sensor
+]
+
+
+def _compare_without_fallback(name, kw):
+    """Every step of ``name`` with options ``kw`` in the compiled kernel (none handed to the reference), equal to
+    the reference to 1e-9, ``D`` included."""
     B = 3
     d, z = _data("four-wheel", B, 1.0)
-    ref, fast = _pair("dukf", "four-wheel", B, **kw)
+    ref, fast = _pair(name, "four-wheel", B, **kw)
 
     def no_fallback(u, z):
         raise AssertionError("a step went to the numpy reference")
@@ -228,6 +239,20 @@ def test_compiled_dual_ukf_options(kw):
     if "switch_off" in kw:
         assert not fast.estimate.health.param_filter_on.all()
     np.testing.assert_allclose(fast.D, ref.D, rtol=RTOL, atol=RTOL * (np.abs(ref.D).max() + 1e-300))
+
+
+@pytest.mark.parametrize("kw", DUKF_OPTIONS)
+def test_compiled_dual_ukf_options(kw):
+    """The options of the dual UKF in the compiled kernel (no step handed to the reference), equal to the
+    reference to 1e-9; the switch-off absorbs ``D Pphi D^T`` where the parameter filter stops."""
+    _compare_without_fallback("dukf", kw)
+
+
+@pytest.mark.parametrize("kw", DEKF_OPTIONS)
+def test_compiled_dual_ekf_options(kw):
+    """The options of the dual EKF in the compiled kernel (no step handed to the reference), equal to the
+    reference to 1e-9; the switch-off absorbs ``D Pphi D^T`` where the parameter filter stops."""
+    _compare_without_fallback("dekf", kw)
 
 
 @pytest.mark.parametrize("name", COMPILED)
