@@ -39,7 +39,8 @@ from .linalg import (add_sandwich, condition, condition_work, cross_covariance, 
 
 @njit
 def dual_work(g):
-    """Scratch arrays of one run (reused over the runs of a chunk)."""
+    """Scratch arrays of one run (reused over the runs of a chunk); the dual EKF step uses the vectors and
+    matrices of the dual UKF step where they are the same quantities, and its own (:func:`dual_ekf_work`)."""
     nx, nz, k, nth = sizes(g)
     Sx, Sp = int(g[G_NS]), int(g[G_NS2])
     f1 = (np.empty(nx), np.empty(k), np.empty(nx), np.empty(nx), np.empty(nx), np.empty(k), np.empty(k),
@@ -57,16 +58,12 @@ def dual_work(g):
 
 @njit
 def dual_ekf_work(nx, nz, k, nth):
-    """Scratch arrays of :func:`_dual_ekf_step`: ``(vectors, matrices, M.jac_work)``."""
-    e1 = (np.empty(nx), np.empty(nx), np.empty(k), np.empty(nz), np.empty(nz), np.empty(nth))
-    e2 = (np.empty((nx, nx)), np.empty((nx, k)), np.empty((k, k)), np.empty((nx, nx)), np.empty((nx, nx)),
-          np.empty((nx, nx)), np.empty((nx, nth)), np.empty((nz, nx)), np.empty((nz, nth)), np.empty((nx, k)),
-          np.empty((nz, k)), np.empty((nx, k)), np.empty((nx, k)), np.empty((nx, nz)), np.empty((nz, nz)),
-          np.empty((nx, nz)), np.empty((k, nz)), np.empty((nz, nz)), np.empty((k, nz)), np.empty((k, k)),
-          np.empty((nx, nx)), np.empty((k, k)), np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nx, nz)),
-          np.empty((k, k)), np.empty((k, k)), np.empty((k, nz)), np.empty((k, nx)), np.empty((k, k)),
-          np.empty((nx, nx)), np.empty((nx, k)), np.empty((nx, nx)))
-    return e1, e2, M.jac_work(nx, nth)
+    """Scratch arrays of :func:`_dual_ekf_step` beyond those it shares with :func:`_dual_step`: ``(matrices,
+    M.jac_work)``."""
+    e2 = (np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nx, nth)), np.empty((nz, nx)), np.empty((nz, nth)),
+          np.empty((nx, k)), np.empty((nz, k)), np.empty((nx, k)), np.empty((nx, nx)), np.empty((nx, nx)),
+          np.empty((nx, nz)), np.empty((k, k)), np.empty((k, k)), np.empty((k, nz)))
+    return e2, M.jac_work(nx, nth)
 
 
 @njit
@@ -275,11 +272,12 @@ def _dual_ekf_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk,
     recurrent = g[G_RECURRENT] != 0.0
     cross = g[G_CROSS] != 0.0
     pstate = g[G_PINNOV_STATE] != 0.0
-    used, none, cwx, cwp, ew = wk[4], wk[5], wk[6], wk[7], wk[9]
-    e1, e2, jw = ew
-    x_pred, x_new, phi_new, zhat, y, theta = e1
-    (P_prev, Dp, Pphi_pred, P_pred, P_new, F, G, Hx, Ht, D_pred, Hp, D_new, KHp, C, S, K, Cp, Sp, Kp, Pphi_new,
-     Lx, Lk, IKH, AP, KR, IKHp, APp, KRp, RHS, Mk, Mx, DS, DPD) = e2
+    f1, f2, _pts, _obs, used, none, cwx, cwp, _zz, ew = wk
+    # the dual filters' vectors and matrices are _dual_step's (there Ks = K, Spz = Sp, Dn = D_new, _xk = DS)
+    _xo, phi_new, x_pred, x_new, _xin, _dphi, _k1, _zo, zhat, y, _zp, _yp, _th, theta = f1
+    (P_prev, Pphi_pred, Dp, P_pred, DS, Pphi_new, _Ax, Lx, S, C, K, Sp, Cp, _Ak, Kp, _Cx, _Cz, RHS, Mk, Mx,
+     DPD, Lk, _kk, D_new) = f2
+    (P_new, F, G, Hx, Ht, D_pred, Hp, KHp, IKH, AP, KR, IKHp, APp, KRp), jw = ew
     # 1. parameter prediction and the conditional state belief given the random-walked parameters
     if not _prepare(g, on, P, D, Pphi, qp, P_prev, Dp, Pphi_pred, RHS, Mk, Mx, DS, DPD):
         return False, 0.0, True
@@ -390,8 +388,14 @@ def dual_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo,
                  idx)
 
 
-@njit
+# inlined into dual_rows (numba IR): one optimisation of the whole kernel less, 43 -> 37 s of cold compile
+@njit(inline="always")
 def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st, wk, idx):
+    """Run ``b`` over the steps of ``us (T, B, nu)``, ``zs (T, B, nz)``, either filter's step (``g[G_FAMILY]``):
+    input check, missing-channel mask, step, health, the estimate's outputs (``xo (T, B, nx)``, ``Po (T, B, nx,
+    nx)``, ``tho (T, B, k)``, ``thco (T, B, k, k)``, ``hfo``, ``hio``, ``hbo (T, 6 | 5 | 5, B)``); the state rows
+    ``sf_in, si_in`` -> ``sf_out, si_out``. Stops at a bad input or where the step needs the reference, with
+    the belief of the last step done; ``st[b] = (steps done, ST_* code, channel)``."""
     nx, nz, k, nth = sizes(g)
     o1, o2, o3, o4 = nx, nx + nx * nx, nx + nx * nx + k, nx + nx * nx + k + k * k
     Lb = o4 + nx * k
