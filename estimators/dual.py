@@ -8,6 +8,10 @@ joint belief is Gaussian ``p(phi) p(x | phi)`` with ``E[x | phi] = x + D (phi -
 phi_mean)``: the cross covariance is ``D Pphi`` and the marginal state covariance
 ``P + D Pphi D^T``. See :mod:`estimators.dual_ukf` for the derivation (Friedland's
 two-stage / bias-separated filter).
+
+Both dual filters have a compiled backend (:class:`_CompiledDual`: one kernel,
+:mod:`estimators.compiled.dual`, with the step of either filter); this module's numpy
+code and each filter's ``_dual_step`` are the reference it is tested against.
 """
 
 from __future__ import annotations

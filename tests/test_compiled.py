@@ -330,15 +330,15 @@ def test_a_process_forked_after_a_parallel_kernel_works(tmp_path):
         assert m_one == pytest.approx(m_parent, rel=1e-12) and m_batch == pytest.approx(m_parent, rel=1e-12)
 
 
-@pytest.mark.parametrize("name", ["dukf", "jukf"])
-def test_one_thread_keeps_numpy_for_large_batches(name, monkeypatch):
+@pytest.mark.parametrize("name, limit", [("dukf", 64), ("jukf", 64), ("dekf", 256), ("dekf-paper", 256)])
+def test_one_thread_keeps_numpy_for_large_batches(name, limit, monkeypatch):
     """On one thread (a sweep's pool worker) the per-run kernel is slower than numpy's batched arrays above
-    B = 64 (measured, see the class attribute): the estimator then uses the reference; with more threads, or
-    for small batches, the kernel."""
+    B = 64 (dekf: 256; measured, see the class attribute): the estimator then uses the reference; with more
+    threads, or for small batches, the kernel."""
     import estimators.compiled.backend as backend
 
     monkeypatch.setattr(backend, "num_threads", lambda: 1)
-    assert not estimators.make(name, batch_size=128)._fast
-    assert estimators.make(name, batch_size=64)._fast
+    assert not estimators.make(name, batch_size=2 * limit)._fast
+    assert estimators.make(name, batch_size=limit)._fast
     monkeypatch.setattr(backend, "num_threads", lambda: 2)
-    assert estimators.make(name, batch_size=128)._fast
+    assert estimators.make(name, batch_size=2 * limit)._fast
