@@ -68,7 +68,8 @@ class DualEKF(_CompiledDual, DualFilterBase):
 
     #: on one thread the compiled step is faster than numpy up to about B = 256 (measured online, ``est.step``:
     #: B = 256 122 000 against 102 000 run-steps/s, B = 512 121 000 against 134 000, B = 1024 122 000 against
-    #: 163 000; dekf-paper B = 256 129 000 against 126 000); with more threads it runs on chunks of runs
+    #: 163 000; dekf-paper B = 256 129 000 against 126 000); with more threads it runs on chunks of runs (two
+    #: threads, B = 1024: 224 000 against 151 000, so no limit there)
     _single_thread_max_batch: ClassVar[int | None] = 256
 
     name: ClassVar[str] = "dekf"
