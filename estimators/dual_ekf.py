@@ -49,12 +49,13 @@ from typing import ClassVar
 
 import numpy as np
 
-from .dual import DualFilterBase, joint_nis
+from .compiled.layout import KIND_EKF
+from .dual import _CompiledDual, DualFilterBase, joint_nis
 from .gaussian import ekf_predict
 from .linalg import T, joseph_update, symmetrize
 
 
-class DualEKF(DualFilterBase):
+class DualEKF(_CompiledDual, DualFilterBase):
     """Dual EKF: a state EKF and a parameter EKF sharing the innovation (Algorithm 1, corrected).
 
     Args (beyond :class:`estimators.base.Estimator`):
@@ -65,7 +66,14 @@ class DualEKF(DualFilterBase):
         cross_covariance: keep the state-parameter cross covariance ``D Pphi`` (default: ``recurrent``).
     """
 
+    #: on one thread the compiled step is faster than numpy up to about B = 256 (measured online, ``est.step``:
+    #: B = 256 122 000 against 102 000 run-steps/s, B = 512 121 000 against 134 000, B = 1024 122 000 against
+    #: 163 000; dekf-paper B = 256 129 000 against 126 000); with more threads it runs on chunks of runs (two
+    #: threads, B = 1024: 224 000 against 151 000, so no limit there)
+    _single_thread_max_batch: ClassVar[int | None] = 256
+
     name: ClassVar[str] = "dekf"
+    _kind: ClassVar[int] = KIND_EKF
 
     def __init__(self, model="four-wheel", estimate=None, known=None, *, recurrent: bool = True,
                  param_innovation: str = "state", cross_covariance: bool | None = None, **kwargs) -> None:
