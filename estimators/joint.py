@@ -114,10 +114,10 @@ class _CompiledJoint(CompiledMixin):
         Pa = d["Pa"] = bel[:, n:].reshape(self.B, n, n)
         d["P"], d["Pphi"] = Pa[:, :nx, :nx], Pa[:, nx:, nx:]
 
-    def _kernel(self, parallel: bool):
-        from .compiled.joint import joint_parallel, joint_serial
+    def _rows_kernel(self):
+        from .compiled.joint import joint_rows
 
-        return joint_parallel if parallel else joint_serial
+        return joint_rows
 
 
 class JointEKF(_CompiledJoint, _Joint):

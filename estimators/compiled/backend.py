@@ -146,7 +146,7 @@ class CompiledMixin:
         """Reference attributes -> packed state (after a reset or a reference step)."""
         hm = self.health_monitor
         self._hm = hm
-        B, W = self.B, hm.window
+        B = self.B
         if self._g is None:
             self._g = self._build_g()
         bel = self._bel_pack()
@@ -171,7 +171,7 @@ class CompiledMixin:
         d = self.__dict__
         d["_stale"] = False
         sf, si = self._packed
-        B, k, W = self.B, self.k, self._hm.window
+        k = self.k
         lb = self._lb
         self._bel_unpack(sf[:, :lb])
         df = sf[:, lb:]
@@ -214,9 +214,6 @@ class CompiledMixin:
         d["_stale"] = True
 
     # ------------------------------------------------------------------ the compiled step
-    def _kernel(self):
-        raise NotImplementedError
-
     def _run_kernel(self, us, zs):
         """One kernel call over ``us (T, B, nu)``, ``zs (T, B, nz)``; returns ``(steps done by every run, new state,
         outputs)``."""
@@ -236,22 +233,18 @@ class CompiledMixin:
         sf2 = np.empty_like(sf)
         si2 = np.empty_like(si)
         st = self._st
-        rows = self._rows_kernel()
-        if rows is None:
-            kern = self._kernel(B >= PARALLEL_MIN_BATCH)
-            done = kern(self._kind, T, us, zs, sf, sf2, si, si2, self._cst, self._g, self._pos, xo, Po, tho, thco, hfo,
-                        hio, hbo, st)
-        else:
-            run_rows(rows, B, T, us, zs, sf, sf2, si, si2, self._cst, self._g, self._pos, xo, Po, tho, thco, hfo, hio,
-                     hbo, st, parallel=B >= PARALLEL_MIN_BATCH)
-            done = int(st[:, 0].min())
-        return done, (sf2, si2), (xo, Po, tho, thco, hfo, hio, hbo)
+        run_rows(self._rows_kernel(), B, T, us, zs, sf, sf2, si, si2, self._cst, self._g, self._pos, xo, Po, tho, thco,
+                 hfo, hio, hbo, st, parallel=B >= PARALLEL_MIN_BATCH)
+        return int(st[:, 0].min()), (sf2, si2), (xo, Po, tho, thco, hfo, hio, hbo)
 
     def _rows_kernel(self):
-        """A kernel over the runs ``b0 .. b1 - 1`` (``rows(b0, b1, T, us, zs, ...)``, GIL released), run on chunks
-        of runs in Python threads from ``PARALLEL_MIN_BATCH``: one compiled entry point instead of a serial and a
-        ``parallel=True`` one (each costs its own cold compile of the whole kernel); ``None``: :meth:`_kernel`."""
-        return None
+        """The family's kernel over the runs ``b0 .. b1 - 1``: ``rows(b0, b1, T, us, zs, ...)`` with the GIL released,
+        run on chunks of runs in Python threads from ``PARALLEL_MIN_BATCH`` runs (:func:`run_rows`). One compiled
+        entry point per family: a ``parallel=True`` variant beside it would cost its own cold compile of the
+        whole kernel, and numba's parallel launch cost about a millisecond per call at B = 1024 (measured with
+        the joint UKF's former ``prange`` kernel: 4.45 ms per step called one step at a time against 3.33 ms per
+        step within one call)."""
+        raise NotImplementedError
 
     def _fast_step(self, u, z):
         if self._estimate is None:

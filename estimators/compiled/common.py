@@ -75,14 +75,61 @@ def check_inputs(u, z):
 
 
 @njit
-def write_params(phi, Pphi, th_o, thc_o):
-    """``theta = exp(phi)``, ``theta_cov = diag(theta) Pphi diag(theta)`` (``Estimator._make_estimate``)."""
-    k = phi.shape[0]
+def row_work(sf, si, cst):
+    """One run's copies of its float state row, int state row and constant row (reused over the runs of a chunk)."""
+    return np.empty(sf.shape[1]), np.empty(si.shape[1], dtype=np.int64), np.empty(cst.shape[1])
+
+
+@njit
+def load_row(b, sf, si, cst, rw):
+    """Copy run ``b``'s rows of ``sf (B, .)``, ``si (B, .)``, ``cst (B, .)`` into the work rows ``rw`` (by index, see
+    :func:`read_step`; no allocation per run) and return them."""
+    f, i, c = rw
+    for j in range(f.shape[0]):
+        f[j] = sf[b, j]
+    for j in range(i.shape[0]):
+        i[j] = si[b, j]
+    for j in range(c.shape[0]):
+        c[j] = cst[b, j]
+    return f, i, c
+
+
+@njit
+def store_row(b, f, i, sf, si):
+    """The work rows ``f``, ``i`` of run ``b`` back into ``sf``, ``si`` (by index)."""
+    for j in range(f.shape[0]):
+        sf[b, j] = f[j]
+    for j in range(i.shape[0]):
+        si[b, j] = i[j]
+
+
+@njit
+def read_step(us, zs, t, b, u, z):
+    """Step ``t`` of run ``b`` of the inputs ``us (T, B, nu)`` and observations ``zs (T, B, nz)`` into ``u``, ``z``.
+
+    Copies by index: a row view of these arrays, which every thread of a parallel kernel shares, costs two
+    atomic updates of one reference count, and threads updating the same count wait for each other."""
+    for j in range(u.shape[0]):
+        u[j] = us[t, b, j]
+    for j in range(z.shape[0]):
+        z[j] = zs[t, b, j]
+
+
+@njit
+def write_estimate(x, P, phi, Pphi, t, b, xo, Po, tho, thco):
+    """The estimate's outputs of step ``t`` of run ``b`` (by index, see :func:`read_step`): ``x (nx,)``, ``P (nx,
+    nx)`` into ``xo (T, B, nx)``, ``Po (T, B, nx, nx)``; ``theta = exp(phi)`` and ``theta_cov = diag(theta) Pphi
+    diag(theta)`` (``Estimator._make_estimate``) into ``tho (T, B, k)``, ``thco (T, B, k, k)``."""
+    nx, k = x.shape[0], phi.shape[0]
+    for i in range(nx):
+        xo[t, b, i] = x[i]
+        for j in range(nx):
+            Po[t, b, i, j] = P[i, j]
     for i in range(k):
-        th_o[i] = np.exp(phi[i])
+        tho[t, b, i] = np.exp(phi[i])
     for i in range(k):
         for j in range(k):
-            thc_o[i, j] = th_o[i] * Pphi[i, j] * th_o[j]
+            thco[t, b, i, j] = tho[t, b, i] * Pphi[i, j] * tho[t, b, j]
 
 
 @njit

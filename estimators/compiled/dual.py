@@ -27,12 +27,12 @@ import numpy as np
 
 from . import model as M
 from ._nb import njit
-from .common import (all_finite1, all_finite2, check_inputs, est_index, full_theta, mask_missing, row_constants, sizes,
-                     thetas, write_params)
+from .common import (all_finite1, all_finite2, check_inputs, est_index, full_theta, load_row, mask_missing, read_step,
+                     row_constants, row_work, sizes, store_row, thetas, write_estimate)
 from .health import gate_passes, health_step
-from .layout import (DI_PON, G_CROSS, G_FAMILY, G_GAMMA, G_NREQ, G_NS, G_NS2, G_OFF_MC, G_OFF_WC, G_OFF_WC2, G_OFF_WM,
-                     G_OFF_WM2, G_PINNOV_STATE, G_RECURRENT, G_REDRAW, G_SCALE, G_SCALE2, G_SWON, G_W, KIND_EKF,
-                     ST_FALLBACK)
+from .layout import (DI_PON, G_CROSS, G_FAMILY, G_GAMMA, G_NREQ, G_NS, G_NS2, G_NU, G_OFF_MC, G_OFF_WC, G_OFF_WC2,
+                     G_OFF_WM, G_OFF_WM2, G_PINNOV_STATE, G_RECURRENT, G_REDRAW, G_SCALE, G_SCALE2, G_SWON, G_W,
+                     KIND_EKF, ST_FALLBACK)
 from .linalg import (add_sandwich, condition, condition_work, cross_covariance, is_pd, joseph_into, lu_solve, mm, mm_bt,
                      quad_form, sandwich_into, sigma_points, symmetrize, unscented_transform)
 
@@ -386,14 +386,17 @@ def dual_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo,
     or, from ``PARALLEL_MIN_BATCH`` runs on, on chunks of runs in threads (``CompiledMixin._run_kernel``)."""
     wk = dual_work(g)
     idx = est_index(g)
+    rw = row_work(sf_in, si_in, cst)
+    keep = np.empty(sf_in.shape[1])
     for b in range(b0, b1):
         dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st, wk,
-                 idx)
+                 idx, rw, keep)
 
 
 # inlined into dual_rows (numba IR): one optimisation of the whole kernel less, 43 -> 37 s of cold compile
 @njit(inline="always")
-def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st, wk, idx):
+def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st, wk, idx,
+             rw, keep):
     """Run ``b`` over the steps of ``us (T, B, nu)``, ``zs (T, B, nz)``, either filter's step (``g[G_FAMILY]``):
     input check, missing-channel mask, step, health, the estimate's outputs (``xo (T, B, nx)``, ``Po (T, B, nx,
     nx)``, ``tho (T, B, k)``, ``thco (T, B, k, k)``, ``hfo``, ``hio``, ``hbo (T, 6 | 5 | 5, B)``); the state rows
@@ -409,23 +412,23 @@ def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, t
     cross = g[G_CROSS] != 0.0
     ekf = int(g[G_FAMILY]) == KIND_EKF
     dt = mc[2]
-    Q, R, thk, lo, hi = row_constants(g, cst[b])
-    bel = sf_in[b, :Lb].copy()
-    keep = bel.copy()
+    row, di, cb = load_row(b, sf_in, si_in, cst, rw)
+    Q, R, thk, lo, hi = row_constants(g, cb)
+    bel = row[:Lb]
+    keep = keep[:Lb]
     x = bel[:o1]
     P = bel[o1:o2].reshape((nx, nx))
     phi = bel[o2:o3]
     Pphi = bel[o3:o4].reshape((k, k))
     D = bel[o4:Lb].reshape((nx, k))
-    df = sf_in[b, Lb:].copy()
-    di = si_in[b].copy()
+    df = row[Lb:]
     obs, zz = wk[3], wk[8]
     DP = wk[1][4]
     marg = wk[1][19]
+    u, z = np.empty(int(g[G_NU])), np.empty(nz)
     stop, stop_code, stop_ch = T, 0, 0
     for t in range(T):
-        u = us[t, b]
-        z = zs[t, b]
+        read_step(us, zs, t, b, u, z)
         code, ch = check_inputs(u, z)
         if code != 0:
             stop, stop_code, stop_ch = t, code, ch
@@ -455,18 +458,12 @@ def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, t
             for j in range(nreq):
                 rel_max = max(rel_max, math.sqrt(Pphi[j, j]))
         dof = nz - nmiss
-        health_step(g, df, di, (pos0 + t) % W, nis, dof, accepted, nmiss, phi, rel_max, dt, 0.0,
-                    hfo[t, :, b], hio[t, :, b], hbo[t, :, b])
-        hfo[t, 5, b] = math.nan
-        xo[t, b] = x
+        health_step(g, df, di, (pos0 + t) % W, nis, dof, accepted, nmiss, phi, rel_max, dt, hfo, hio, hbo, t, b)
         if cross:      # the reported state covariance is the marginal P + D Pphi D^T
             add_sandwich(P, D, Pphi, DP, marg)
             symmetrize(marg)
-            Po[t, b] = marg
+            write_estimate(x, marg, phi, Pphi, t, b, xo, Po, tho, thco)
         else:
-            Po[t, b] = P
-        write_params(phi, Pphi, tho[t, b], thco[t, b])
-    sf_out[b, :Lb] = bel
-    sf_out[b, Lb:] = df
-    si_out[b] = di
+            write_estimate(x, P, phi, Pphi, t, b, xo, Po, tho, thco)
+    store_row(b, row, di, sf_out, si_out)
     st[b, 0], st[b, 1], st[b, 2] = stop, stop_code, stop_ch

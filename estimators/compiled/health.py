@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 
 from ._nb import njit
 from .layout import (DF_BELOW, DF_NISSUM, DF_SWT, DF_TRUN, DI_DIV, DI_DOFSUM, DI_FILLED, DI_LEN, DI_MISSING,
@@ -21,12 +20,14 @@ def gate_passes(g, nis, dof):
 
 
 @njit
-def health_step(g, df, di, pos, nis, dof, accepted, n_missing, phi, rel_max, dt, t, hf, hi, hb):
+def health_step(g, df, di, pos, nis, dof, accepted, n_missing, phi, rel_max, dt, hfo, hio, hbo, t, b):
     """Account one step of one run in place (``df``: dynamic floats from ``qp``, ``di``: dynamic ints) and
-    write its :class:`~estimators.health.Health` fields into ``hf (6,)``, ``hi (5,)``, ``hb (5,)``.
+    write its :class:`~estimators.health.Health` fields into ``hfo[t, :, b]``, ``hio[t, :, b]``, ``hbo[t, :, b]``
+    (``(T, 6 | 5 | 5, B)``, by index: see :func:`estimators.compiled.common.read_step`); ``hfo[t, 5, b]`` (the
+    ESS) is NaN.
 
-    ``rel_max``: the largest relative parameter std (for the switch-off); ``dt``: the step; ``t``: unused
-    (the run time is kept in ``df``). ``pos``: the window slot of this step.
+    ``rel_max``: the largest relative parameter std (for the switch-off); ``dt``: the step (the run time is
+    kept in ``df``). ``pos``: the window slot of this step.
     """
     k = int(g[G_K])
     W = int(g[G_W])
@@ -89,18 +90,19 @@ def health_step(g, df, di, pos, nis, dof, accepted, n_missing, phi, rel_max, dt,
         if hit:
             df[o + DF_SWT] = t_run
             di[DI_PON] = 0
-    hf[0] = nis
-    hf[1] = mean
-    hf[2] = low
-    hf[3] = high
-    hf[4] = df[o + DF_SWT]
-    hi[0] = dof_used
-    hi[1] = code
-    hi[2] = di[DI_REPAIRS]
-    hi[3] = di[DI_MISSING]
-    hi[4] = di[DI_REJECTED]
-    hb[0] = over or under
-    hb[1] = over
-    hb[2] = under
-    hb[3] = code != 0
-    hb[4] = di[DI_PON] != 0
+    hfo[t, 0, b] = nis
+    hfo[t, 1, b] = mean
+    hfo[t, 2, b] = low
+    hfo[t, 3, b] = high
+    hfo[t, 4, b] = df[o + DF_SWT]
+    hfo[t, 5, b] = math.nan
+    hio[t, 0, b] = dof_used
+    hio[t, 1, b] = code
+    hio[t, 2, b] = di[DI_REPAIRS]
+    hio[t, 3, b] = di[DI_MISSING]
+    hio[t, 4, b] = di[DI_REJECTED]
+    hbo[t, 0, b] = over or under
+    hbo[t, 1, b] = over
+    hbo[t, 2, b] = under
+    hbo[t, 3, b] = code != 0
+    hbo[t, 4, b] = di[DI_PON] != 0

@@ -11,21 +11,21 @@ import math
 import numpy as np
 
 from . import model as M
-from ._nb import njit, prange
-from .common import (all_finite1, check_inputs, est_index, full_theta, mask_missing, row_constants, sizes, thetas,
-                     write_params)
+from ._nb import njit
+from .common import (all_finite1, check_inputs, est_index, full_theta, load_row, mask_missing, read_step, row_constants,
+                     row_work, sizes, store_row, thetas, write_estimate)
 from .health import gate_passes, health_step
-from .layout import (DI_PON, G_GAMMA, G_NREQ, G_NS, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W, ST_FALLBACK)
+from .layout import (DI_PON, G_FAMILY, G_GAMMA, G_NREQ, G_NS, G_NU, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W,
+                     KIND_EKF, KIND_UKF, ST_FALLBACK)
 from .linalg import (condition, condition_work, cross_covariance, is_pd, joseph, mm, mm_bt, sandwich, sigma_points, symmetrize,
                      unscented_transform)
 
 FROZEN_VAR = 1e-30
-UKF, EKF = 0, 1
+UKF, EKF = KIND_UKF, KIND_EKF
 
 
 @njit
 def _prior(a, Pa, qp, Q, nx, k, on, Pa0, Qa):
-    n = nx + k
     Pa0[:, :] = Pa
     if not on:
         for i in range(nx):
@@ -171,19 +171,21 @@ def joint_work(g):
 
 
 @njit
-def joint_rows(kind, b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
-               st):
-    """Runs ``b0 .. b1 - 1`` (one workspace for all of them)."""
+def joint_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
+    """Runs ``b0 .. b1 - 1`` (one workspace for all of them) of the filter ``g[G_FAMILY]`` (``UKF`` / ``EKF``): the
+    kernel's one entry point, called over all runs or on chunks of runs in threads (``CompiledMixin._run_kernel``)."""
+    kind = int(g[G_FAMILY])
     wk = joint_work(g)
     idx = est_index(g)
+    rw = row_work(sf_in, si_in, cst)
     for b in range(b0, b1):
         joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
-                  st, wk, idx)
+                  st, wk, idx, rw)
 
 
 @njit
 def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st,
-              wk, idx):
+              wk, idx, rw):
     nx, nz, k, nth = sizes(g)
     n = nx + k
     Lb = n + n * n
@@ -191,16 +193,18 @@ def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
     mc = g[int(g[G_OFF_MC]):int(g[G_OFF_MC]) + M.MC_LEN]
     gamma = g[G_GAMMA]
     dt = mc[2]
-    Q, R, thk, lo, hi = row_constants(g, cst[b])
+    row, di, cb = load_row(b, sf_in, si_in, cst, rw)
+    Q, R, thk, lo, hi = row_constants(g, cb)
     a, Pa, Pa0, Qa, a_new, Pa_new, obs, zz, Lw, cw, uw = wk
-    a[:] = sf_in[b, :n]
-    Pa.ravel()[:] = sf_in[b, n:Lb]
-    df = sf_in[b, Lb:].copy()
-    di = si_in[b].copy()
+    for i in range(n):
+        a[i] = row[i]
+        for j in range(n):
+            Pa[i, j] = row[n + i * n + j]
+    df = row[Lb:]
+    u, z = np.empty(int(g[G_NU])), np.empty(nz)
     stop, stop_code, stop_ch = T, 0, 0
     for t in range(T):
-        u = us[t, b]
-        z = zs[t, b]
+        read_step(us, zs, t, b, u, z)
         code, ch = check_inputs(u, z)
         if code != 0:
             stop, stop_code, stop_ch = t, code, ch
@@ -253,38 +257,11 @@ def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
             for j in range(int(g[G_NREQ])):
                 rel_max = max(rel_max, math.sqrt(Pa[nx + j, nx + j]))
         dof = nz - nmiss
-        health_step(g, df, di, (pos0 + t) % W, nis, dof, accepted, nmiss, a[nx:], rel_max, dt, 0.0,
-                    hfo[t, :, b], hio[t, :, b], hbo[t, :, b])
-        hfo[t, 5, b] = math.nan
-        xo[t, b] = a[:nx]
-        Po[t, b] = Pa[:nx, :nx]
-        write_params(a[nx:], Pa[nx:, nx:], tho[t, b], thco[t, b])
-    sf_out[b, :n] = a
-    sf_out[b, n:Lb] = Pa.ravel()
-    sf_out[b, Lb:] = df
-    si_out[b] = di
+        health_step(g, df, di, (pos0 + t) % W, nis, dof, accepted, nmiss, a[nx:], rel_max, dt, hfo, hio, hbo, t, b)
+        write_estimate(a[:nx], Pa[:nx, :nx], a[nx:], Pa[nx:, nx:], t, b, xo, Po, tho, thco)
+    for i in range(n):
+        row[i] = a[i]
+        for j in range(n):
+            row[n + i * n + j] = Pa[i, j]
+    store_row(b, row, di, sf_out, si_out)
     st[b, 0], st[b, 1], st[b, 2] = stop, stop_code, stop_ch
-
-
-@njit
-def joint_serial(kind, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
-    B = sf_in.shape[0]
-    joint_rows(kind, 0, B, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st)
-    done = T
-    for b in range(B):
-        done = min(done, st[b, 0])
-    return done
-
-
-@njit(parallel=True)
-def joint_parallel(kind, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
-                   st):
-    B = sf_in.shape[0]
-    nchunk = min(B, 64)
-    for c in prange(nchunk):
-        joint_rows(kind, c * B // nchunk, (c + 1) * B // nchunk, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g,
-                   pos0, xo, Po, tho, thco, hfo, hio, hbo, st)
-    done = T
-    for b in range(B):
-        done = min(done, st[b, 0])
-    return done
