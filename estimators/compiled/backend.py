@@ -61,6 +61,14 @@ def run_rows(rows, n: int, *args, parallel: bool = True) -> None:
         f.result()
 
 
+def theta_outputs(phi: np.ndarray, Pphi: np.ndarray):
+    """``theta = exp(phi)``, ``theta_cov = diag(theta) Pphi diag(theta)`` of ``phi (..., k)``, ``Pphi (..., k, k)``:
+    the arithmetic of :meth:`estimators.base.Estimator._make_estimate`, so that both backends report the same
+    numbers for the same belief."""
+    theta = np.exp(phi)
+    return theta, theta[..., :, None] * Pphi * theta[..., None, :]
+
+
 def carray(a) -> np.ndarray:
     """``a`` as a C-contiguous, writeable array (a copy only where needed): the one array type a kernel is compiled
     for (a strided view or a read-only broadcast would each cost a compile of their own)."""
@@ -235,7 +243,10 @@ class CompiledMixin:
         st = self._st
         run_rows(self._rows_kernel(), B, T, us, zs, sf, sf2, si, si2, self._cst, self._g, self._pos, xo, Po, tho, thco,
                  hfo, hio, hbo, st, parallel=B >= PARALLEL_MIN_BATCH)
-        return int(st[:, 0].min()), (sf2, si2), (xo, Po, tho, thco, hfo, hio, hbo)
+        done = int(st[:, 0].min())
+        if done > 0:    # the steps every run did (beyond them the outputs are not used)
+            tho, thco = theta_outputs(tho[:done], thco[:done])
+        return done, (sf2, si2), (xo, Po, tho, thco, hfo, hio, hbo)
 
     def _rows_kernel(self):
         """The family's kernel over the runs ``b0 .. b1 - 1``: ``rows(b0, b1, T, us, zs, ...)`` with the GIL released,

@@ -116,20 +116,21 @@ def read_step(us, zs, t, b, u, z):
 
 
 @njit
-def write_estimate(x, P, phi, Pphi, t, b, xo, Po, tho, thco):
-    """The estimate's outputs of step ``t`` of run ``b`` (by index, see :func:`read_step`): ``x (nx,)``, ``P (nx,
-    nx)`` into ``xo (T, B, nx)``, ``Po (T, B, nx, nx)``; ``theta = exp(phi)`` and ``theta_cov = diag(theta) Pphi
-    diag(theta)`` (``Estimator._make_estimate``) into ``tho (T, B, k)``, ``thco (T, B, k, k)``."""
+def write_estimate(x, P, phi, Pphi, t, b, xo, Po, pho, Ppho):
+    """The belief of step ``t`` of run ``b`` (by index, see :func:`read_step`): ``x (nx,)``, ``P (nx, nx)``,
+    ``phi (k,)``, ``Pphi (k, k)`` into ``xo (T, B, nx)``, ``Po (T, B, nx, nx)``, ``pho (T, B, k)``, ``Ppho (T, B,
+    k, k)``. The driver turns the log-parameters into ``theta`` and ``theta_cov`` with numpy
+    (:func:`estimators.compiled.backend.theta_outputs`), so that a compiled estimate is the function of its
+    belief a numpy one is (``np.exp`` and the C library's ``exp`` differ in the last bit now and then)."""
     nx, k = x.shape[0], phi.shape[0]
     for i in range(nx):
         xo[t, b, i] = x[i]
         for j in range(nx):
             Po[t, b, i, j] = P[i, j]
     for i in range(k):
-        tho[t, b, i] = np.exp(phi[i])
-    for i in range(k):
+        pho[t, b, i] = phi[i]
         for j in range(k):
-            thco[t, b, i, j] = tho[t, b, i] * Pphi[i, j] * tho[t, b, j]
+            Ppho[t, b, i, j] = Pphi[i, j]
 
 
 @njit
