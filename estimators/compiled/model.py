@@ -101,18 +101,9 @@ def fw_f(vx, vy, r, k):
 
 @njit
 def fw_step(x, u, th, mc, out):
-    k = fw_terms(u, th, mc)
-    h = mc[2] / mc[3]
-    vx, vy, r = x[0], x[1], x[2]
-    for _ in range(int(mc[3])):
-        a1, b1, c1 = fw_f(vx, vy, r, k)
-        a2, b2, c2 = fw_f(vx + 0.5 * h * a1, vy + 0.5 * h * b1, r + 0.5 * h * c1, k)
-        a3, b3, c3 = fw_f(vx + 0.5 * h * a2, vy + 0.5 * h * b2, r + 0.5 * h * c2, k)
-        a4, b4, c4 = fw_f(vx + h * a3, vy + h * b3, r + h * c3, k)
-        vx = vx + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        vy = vy + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-        r = r + (h / 6.0) * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
-    out[0], out[1], out[2] = vx, vy, r
+    """One RK4 step of one sample: :func:`fw_step_points` of one point."""
+    fw_step_points(x.reshape((1, x.shape[0])), u, th.reshape((1, th.shape[0])), mc, out.reshape((1, out.shape[0])),
+                   np.empty((FW_POINT_ROWS, 1)))
 
 
 #: rows of the work array of :func:`fw_step_points`: the 11 terms of :func:`fw_terms` and the state

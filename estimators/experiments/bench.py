@@ -160,7 +160,7 @@ print(json.dumps({{"import_s": t1 - t0, "first_step_s": t2 - t1}}))
 """
 
 
-def compile_times(names=("jukf", "dukf"), batches=(1, 1024), progress=print) -> dict:
+def compile_times(names=("jukf", "dukf", "pf-ukf"), batches=(1, 1024), progress=print) -> dict:
     """Seconds of the first ``step`` in a fresh process: with an empty numba cache (what a fresh install pays
     once; ``NUMBA_CACHE_DIR`` set to a new directory for every estimator and batch size, so that none inherits
     the model kernels another compiled) and again with that cache warm."""
