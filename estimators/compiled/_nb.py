@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
+from pathlib import Path
 
 __all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR", "num_threads", "single_thread"]
 
@@ -32,6 +34,36 @@ except ImportError as exc:  # pragma: no cover - exercised only without numba
     AVAILABLE = False
     IMPORT_ERROR = exc
     prange = range
+
+
+def drop_stale_cache(here: Path = Path(__file__).parent) -> None:
+    """Forget the on-disk kernels when any source file of this package changed since they were cached.
+
+    numba keys a cached kernel on the file that defines it, not on the files of the functions it calls (and
+    inlines), so after an edit of, say, ``elementary.py`` a cached ``dual_rows`` would still run the old
+    ``atan2``: a ``git pull`` on an editable install could run stale code. A hash of this package's sources is
+    kept beside the cache; when it differs, the cache index files (``*.nbi``) go and the kernels compile anew.
+    Only the default cache next to the sources (``__pycache__``); a cache elsewhere (``NUMBA_CACHE_DIR``, a
+    read-only install) is left to the user. ``here``: the package directory."""
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(here.glob("*.py")))).hexdigest()
+    cache = here / "__pycache__"
+    stamp = cache / "kernels.sha256"
+    try:
+        if stamp.read_text() == digest:
+            return
+    except OSError:         # no stamp yet (a fresh install, or a cache from before this check)
+        pass
+    try:
+        for index in cache.glob("*.nbi"):
+            index.unlink(missing_ok=True)
+        cache.mkdir(exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:         # an unwritable install: numba caches elsewhere
+        pass
+
+
+if _numba is not None and "NUMBA_CACHE_DIR" not in os.environ:
+    drop_stale_cache()
 
 
 def default_backend() -> str:

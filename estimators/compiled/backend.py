@@ -62,11 +62,14 @@ def run_rows(rows, n: int, *args, parallel: bool = True) -> None:
 
 
 def theta_outputs(phi: np.ndarray, Pphi: np.ndarray):
-    """``theta = exp(phi)``, ``theta_cov = diag(theta) Pphi diag(theta)`` of ``phi (..., k)``, ``Pphi (..., k, k)``:
+    """``theta = exp(phi)``, ``theta_cov = diag(theta) Pphi diag(theta)`` of ``phi (..., k)``, ``Pphi (..., k, k)``
+    (in place):
     the arithmetic of :meth:`estimators.base.Estimator._make_estimate`, so that both backends report the same
     numbers for the same belief."""
-    theta = np.exp(phi)
-    return theta, theta[..., :, None] * Pphi * theta[..., None, :]
+    theta = np.exp(phi, out=phi)            # in place: the kernel's output arrays, (theta_i Pphi_ij) theta_j
+    Pphi *= theta[..., :, None]
+    Pphi *= theta[..., None, :]
+    return theta, Pphi
 
 
 def carray(a) -> np.ndarray:
@@ -241,9 +244,12 @@ class CompiledMixin:
         sf2 = np.empty_like(sf)
         si2 = np.empty_like(si)
         st = self._st
-        run_rows(self._rows_kernel(), B, T, us, zs, sf, sf2, si, si2, self._cst, self._g, self._pos, xo, Po, tho, thco,
-                 hfo, hio, hbo, st, parallel=B >= PARALLEL_MIN_BATCH)
-        done = int(st[:, 0].min())
+        rows = self.__dict__.get("_rows")
+        if rows is None:
+            rows = self._rows = self._rows_kernel()
+        run_rows(rows, B, T, us, zs, sf, sf2, si, si2, self._cst, self._g, self._pos, xo, Po, tho, thco, hfo, hio, hbo,
+                 st, parallel=B >= PARALLEL_MIN_BATCH)
+        done = int(st[0, 0]) if B == 1 else int(st[:, 0].min())
         if done > 0:    # the steps every run did (beyond them the outputs are not used)
             tho, thco = theta_outputs(tho[:done], thco[:done])
         return done, (sf2, si2), (xo, Po, tho, thco, hfo, hio, hbo)
