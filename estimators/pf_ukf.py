@@ -270,7 +270,6 @@ class LiuWestPFUKF(Estimator):
         self.xs = np.where(w2, xs, self.xs)
         self._cache = None
 
-    # ------------------------------------------------------------------ one step
     # ------------------------------------------------------------------ backend
     def _init_backend(self, backend) -> None:
         """``"numba"``: the state UKF and the per-particle loops run compiled (:mod:`estimators.compiled.pf`);
@@ -317,6 +316,7 @@ class LiuWestPFUKF(Estimator):
         xs_pred = m.step(self.xs, ub, th)
         return xp, Pp, zp, S, C, xs_pred, m.measure(xs_pred, ub, th)
 
+    # ------------------------------------------------------------------ one step
     def _step(self, u, z, observed, param_on):
         m, B, M = self.model, self.B, self.M
         self._cache = None
@@ -348,7 +348,7 @@ class LiuWestPFUKF(Estimator):
             from .compiled.pf import particles_update
 
             quad, xs = np.empty((B, M)), np.empty(xs_pred.shape)
-            self._particle_rows(particles_update, xs_pred, zs_pred, _c(z), _c(used),
+            self._particle_rows(particles_update, _c(xs_pred), _c(zs_pred), _c(z), _c(used),
                                 _c(np.linalg.inv(Sm)), _c(K), xs, quad)
             self.xs = xs
         else:

@@ -62,10 +62,9 @@ def run_rows(rows, n: int, *args, parallel: bool = True) -> None:
 
 
 def theta_outputs(phi: np.ndarray, Pphi: np.ndarray):
-    """``theta = exp(phi)``, ``theta_cov = diag(theta) Pphi diag(theta)`` of ``phi (..., k)``, ``Pphi (..., k, k)``
-    (in place):
-    the arithmetic of :meth:`estimators.base.Estimator._make_estimate`, so that both backends report the same
-    numbers for the same belief."""
+    """``theta = exp(phi)``, ``theta_cov = diag(theta) Pphi diag(theta)`` of ``phi (..., k)``, ``Pphi (..., k, k)``,
+    in place, with the arithmetic of :meth:`estimators.base.Estimator._make_estimate`: both backends report the
+    same numbers for the same belief."""
     theta = np.exp(phi, out=phi)            # in place: the kernel's output arrays, (theta_i Pphi_ij) theta_j
     Pphi *= theta[..., :, None]
     Pphi *= theta[..., None, :]
