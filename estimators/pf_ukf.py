@@ -57,6 +57,7 @@ import numpy as np
 
 from .base import Estimator
 from .compiled.backend import carray as _c
+from .compiled.backend import run_rows
 from .gaussian import sigma_weights, ukf_innovation, ukf_predict
 from .dual import joint_nis
 from .linalg import kalman_condition, repair_covariance, symmetrize
@@ -281,8 +282,6 @@ class LiuWestPFUKF(Estimator):
         self._mc = None
 
     def _particle_rows(self, rows, *args) -> None:
-        from .compiled.backend import run_rows
-
         run_rows(rows, self.B * self.M, *args, parallel=self.B * self.M >= PARALLEL_MIN_PARTICLES)
 
     def _predict(self, u, th_bar):

@@ -83,7 +83,7 @@ def row_work(sf, si, cst):
 @njit
 def load_row(b, sf, si, cst, rw):
     """Copy run ``b``'s rows of ``sf (B, .)``, ``si (B, .)``, ``cst (B, .)`` into the work rows ``rw`` (by index, see
-    :func:`read_step`; no allocation per run) and return them."""
+    :func:`step_inputs`; no allocation per run) and return them."""
     f, i, c = rw
     for j in range(f.shape[0]):
         f[j] = sf[b, j]
@@ -104,8 +104,10 @@ def store_row(b, f, i, sf, si):
 
 
 @njit
-def read_step(us, zs, t, b, u, z):
-    """Step ``t`` of run ``b`` of the inputs ``us (T, B, nu)`` and observations ``zs (T, B, nz)`` into ``u``, ``z``.
+def step_inputs(us, zs, t, b, u, z, obs, zz):
+    """Step ``t`` of run ``b`` of the inputs ``us (T, B, nu)`` and observations ``zs (T, B, nz)`` into ``u``, ``z``,
+    checked (:func:`check_inputs`) and masked (:func:`mask_missing` into ``obs``, ``zz``). Returns ``(code,
+    channel, number of missing channels)``; ``code`` not ``ST_OK``: a bad input, nothing masked.
 
     Copies by index: a row view of these arrays, which every thread of a parallel kernel shares, costs two
     atomic updates of one reference count, and threads updating the same count wait for each other."""
@@ -113,11 +115,15 @@ def read_step(us, zs, t, b, u, z):
         u[j] = us[t, b, j]
     for j in range(z.shape[0]):
         z[j] = zs[t, b, j]
+    code, ch = check_inputs(u, z)
+    if code != ST_OK:
+        return code, ch, 0
+    return code, ch, mask_missing(z, obs, zz)
 
 
 @njit
 def write_estimate(x, P, phi, Pphi, t, b, xo, Po, pho, Ppho):
-    """The belief of step ``t`` of run ``b`` (by index, see :func:`read_step`): ``x (nx,)``, ``P (nx, nx)``,
+    """The belief of step ``t`` of run ``b`` (by index, see :func:`step_inputs`): ``x (nx,)``, ``P (nx, nx)``,
     ``phi (k,)``, ``Pphi (k, k)`` into ``xo (T, B, nx)``, ``Po (T, B, nx, nx)``, ``pho (T, B, k)``, ``Ppho (T, B,
     k, k)``. The driver turns the log-parameters into ``theta`` and ``theta_cov`` with numpy
     (:func:`estimators.compiled.backend.theta_outputs`), so that a compiled estimate is the function of its

@@ -27,8 +27,8 @@ import numpy as np
 
 from . import model as M
 from ._nb import njit
-from .common import (all_finite1, all_finite2, check_inputs, est_index, full_theta, load_row, mask_missing, read_step,
-                     row_constants, row_work, sizes, store_row, thetas, write_estimate)
+from .common import (all_finite1, all_finite2, est_index, full_theta, load_row, row_constants, row_work, sizes,
+                     step_inputs, store_row, thetas, write_estimate)
 from .health import gate_passes, health_step
 from .layout import (DI_PON, G_CROSS, G_FAMILY, G_GAMMA, G_NREQ, G_NS, G_NS2, G_NU, G_OFF_MC, G_OFF_WC, G_OFF_WC2,
                      G_OFF_WM, G_OFF_WM2, G_PINNOV_STATE, G_RECURRENT, G_REDRAW, G_SCALE, G_SCALE2, G_SWON, G_W,
@@ -120,6 +120,18 @@ def _prepare(g, on, P, D, Pphi, qp, P_prev, Dp, Pphi_pred, RHS, Mk, Mx, DS, DPD)
         P_prev[:, :] = P
         Dp[:, :] = D
     return True
+
+
+@njit
+def _point_cross(Y, sp, phi, Wc, out):
+    """``out (n, k) = sum_i Wc_i (Y_i - Y_0)(sp_i - phi)^T``: the cross covariance of the parameter points ``sp
+    (Sp, k)`` (mean ``phi``) and what they produced, ``Y (Sp, n)`` (centred on the central point's)."""
+    for a in range(Y.shape[1]):
+        for j in range(sp.shape[1]):
+            acc = 0.0
+            for i in range(sp.shape[0]):
+                acc += (Y[i, a] - Y[0, a]) * ((sp[i, j] - phi[j]) * Wc[i])
+            out[a, j] = acc
 
 
 @njit
@@ -220,18 +232,8 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
     fin = True
     if recurrent:
         # D^- = Cov(X, phi) Pphi^-1, D^+ = D^- - K_x Cov(Z, phi) Pphi^-1 (statistical linearisation)
-        for a in range(nx):
-            for j in range(k):
-                acc = 0.0
-                for i in range(Sp):
-                    acc += (xp_p[i, a] - xp_p[0, a]) * ((sp[i, j] - phi[j]) * Wc2[i])
-                Cx_[a, j] = acc
-        for a in range(nz):
-            for j in range(k):
-                acc = 0.0
-                for i in range(Sp):
-                    acc += (zpp[i, a] - zpp[0, a]) * ((sp[i, j] - phi[j]) * Wc2[i])
-                Cz_[a, j] = acc
+        _point_cross(xp_p, sp, phi, Wc2, Cx_)
+        _point_cross(zpp, sp, phi, Wc2, Cz_)
         for j in range(k):
             for a in range(nx):
                 acc = 0.0
@@ -428,12 +430,10 @@ def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, t
     u, z = np.empty(int(g[G_NU])), np.empty(nz)
     stop, stop_code, stop_ch = T, 0, 0
     for t in range(T):
-        read_step(us, zs, t, b, u, z)
-        code, ch = check_inputs(u, z)
+        code, ch, nmiss = step_inputs(us, zs, t, b, u, z, obs, zz)
         if code != 0:
             stop, stop_code, stop_ch = t, code, ch
             break
-        nmiss = mask_missing(z, obs, zz)
         on = di[DI_PON] != 0
         keep[:] = bel
         if ekf:

@@ -23,7 +23,7 @@ def gate_passes(g, nis, dof):
 def health_step(g, df, di, pos, nis, dof, accepted, n_missing, phi, rel_max, dt, hfo, hio, hbo, t, b):
     """Account one step of one run in place (``df``: dynamic floats from ``qp``, ``di``: dynamic ints) and
     write its :class:`~estimators.health.Health` fields into ``hfo[t, :, b]``, ``hio[t, :, b]``, ``hbo[t, :, b]``
-    (``(T, 6 | 5 | 5, B)``, by index: see :func:`estimators.compiled.common.read_step`); ``hfo[t, 5, b]`` (the
+    (``(T, 6 | 5 | 5, B)``, by index: see :func:`estimators.compiled.common.step_inputs`); ``hfo[t, 5, b]`` (the
     ESS) is NaN.
 
     ``rel_max``: the largest relative parameter std (for the switch-off); ``dt``: the step (the run time is

@@ -12,8 +12,8 @@ import numpy as np
 
 from . import model as M
 from ._nb import njit
-from .common import (all_finite1, check_inputs, est_index, full_theta, load_row, mask_missing, read_step, row_constants,
-                     row_work, sizes, store_row, thetas, write_estimate)
+from .common import (all_finite1, est_index, full_theta, load_row, row_constants, row_work, sizes, step_inputs, store_row,
+                     thetas, write_estimate)
 from .health import gate_passes, health_step
 from .layout import (DI_PON, G_FAMILY, G_GAMMA, G_NREQ, G_NS, G_NU, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W,
                      KIND_EKF, KIND_UKF, ST_FALLBACK)
@@ -204,12 +204,10 @@ def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
     u, z = np.empty(int(g[G_NU])), np.empty(nz)
     stop, stop_code, stop_ch = T, 0, 0
     for t in range(T):
-        read_step(us, zs, t, b, u, z)
-        code, ch = check_inputs(u, z)
+        code, ch, nmiss = step_inputs(us, zs, t, b, u, z, obs, zz)
         if code != 0:
             stop, stop_code, stop_ch = t, code, ch
             break
-        nmiss = mask_missing(z, obs, zz)
         on = di[DI_PON] != 0
         _prior(a, Pa, df[:k], Q, nx, k, on, Pa0, Qa)
         if kind == UKF:
