@@ -1,66 +1,301 @@
-"""Train PPO (Stable-Baselines3) on VehicleExcitation-v0 and compare it with the baselines.
+"""Train PPO (Stable-Baselines3) on VehicleExcitation-v0, with a learning curve against the baselines.
 
 Needs the ``rl`` extra: ``pip install ".[rl]"`` (stable-baselines3, which pulls torch). PPO sees the
 task through SB3's ``VecEnv`` interface fed by the *native* vector task (one batched estimator for all
 ``--num-envs`` rows, :mod:`estimators.rl.sb3`), with generalised state-dependent exploration (gSDE:
-smooth exploration noise, which a 100 Hz control task needs). The trained policy (deterministic) and
-the baselines of ``vehicle-estimation rl-bench`` are then evaluated on the same held-out episodes::
+smooth exploration noise, which a 100 Hz control task needs).
 
-    python examples/train_ppo_excitation.py --timesteps 200000 --num-envs 16
+Every ``--eval-every`` steps (and at the start and the end) the policy being trained is evaluated
+(deterministic) on the same ``--episodes`` held-out episodes (seeds ``1_000_000 + 1000 * --seed + i``,
+never trained on: the first ones of ``vehicle-estimation rl-bench``): mean return, the fraction of the
+episodes in which all three parameters were identified (every relative std below 2 %), the median time
+to that, the fraction of the steps outside the safety limits. The baselines of ``rl-bench`` (constant,
+random, the ``sine-steer`` and ``multisine`` profiles, and the CMA-ES speed-band excitation trained as
+``rl-bench`` does, ``--cma-generations``) are evaluated once on the same episodes. With ``--out DIR`` it
+writes ``learning_curve.csv``, ``learning_curve.json``, ``learning_curve.md`` (tables) and
+``learning_curve.png`` (return, identification time and the fractions against the steps, the
+baselines as lines), stamped with the date, the machine, the versions and the command line::
+
+    python examples/train_ppo_excitation.py --timesteps 1000000 --horizon 20 --out ppo-curve
+
+Training times are reported as wall time and as CPU time of the process (all of torch's threads), the
+evaluations excluded: on a machine shared with other jobs the wall time is inflated, the CPU time much
+less so.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 
+COLUMNS = ("timesteps", "mean_return", "std_return", "identified_fraction", "median_identified_at_s",
+           "outside_limits_fraction", "terminated_fraction", "median_final_abs_rel_error", "final_within_2std",
+           "train_wall_s", "train_cpu_s", "eval_cpu_s", "loadavg_1min")
 
-def main(argv=None) -> dict:
+
+def _parse(argv):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--timesteps", type=int, default=100_000, help="PPO environment steps (default 100000)")
     ap.add_argument("--num-envs", type=int, default=16, help="rows of the native vector task (default 16)")
-    ap.add_argument("--horizon", type=float, default=10.0, help="episode length in s, training and evaluation")
+    ap.add_argument("--horizon", type=float, default=10.0, help="episode length in s, training and evaluation "
+                    "(default 10; the task's own is 20)")
     ap.add_argument("--episodes", type=int, default=32, help="held-out evaluation episodes (default 32)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="seeds training and the held-out set (default 0)")
     ap.add_argument("--n-steps", type=int, default=256, help="PPO rollout length per env (default 256)")
+    ap.add_argument("--eval-every", type=int, default=50_000,
+                    help="environment steps between learning-curve checkpoints (default 50000; the checkpoint "
+                         "is the first rollout boundary at or after each multiple); 0: only start and end")
+    ap.add_argument("--cma-generations", type=int, default=None,
+                    help="CMA-ES generations of the speed-band baseline (default rl-bench's, 28); 0 skips it")
+    ap.add_argument("--out", default=None, help="folder for the learning curve's CSV, JSON, Markdown and PNG "
+                                                "(default: print the tables only)")
     args = ap.parse_args(argv)
+    for name in ("timesteps", "num_envs", "episodes", "n_steps"):
+        if getattr(args, name) < 1:
+            ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    for name in ("seed", "eval_every"):
+        if getattr(args, name) < 0:
+            ap.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    if not (math.isfinite(args.horizon) and args.horizon > 0):
+        ap.error(f"--horizon must be a positive number of seconds, got {args.horizon}")
+    if args.cma_generations is not None and args.cma_generations < 0:
+        ap.error(f"--cma-generations must be >= 0, got {args.cma_generations}")
+    return args
+
+
+def _stamp(argv) -> dict:
+    """When, where and with what the run was made (for the pages that include its tables)."""
+    import datetime
+    import os
+    import platform
+    import shlex
+    import subprocess
+    from importlib import metadata
+    from pathlib import Path
+
+    import torch
+
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), cpu)
+    except OSError:
+        pass
+    versions = {}
+    for pkg in ("vehicle-estimation", "stable-baselines3", "torch", "gymnasium", "numpy"):
+        try:
+            versions[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            versions[pkg] = None
+    git = None
+    try:
+        here = Path(__file__).resolve().parent
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
+                             timeout=10)
+        if sha.returncode == 0:
+            dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                                   capture_output=True, text=True, timeout=10).stdout.strip()
+            git = sha.stdout.strip() + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "torch_threads": torch.get_num_threads(), "versions": versions,
+            "git": git, "command": "python examples/train_ppo_excitation.py" + "".join(
+                " " + shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv)),
+            "loadavg_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
+
+
+def _t(x) -> str:
+    return "never" if x is None else f"{x:.2f}"
+
+
+def tables(res: dict) -> str:
+    """The Markdown of ``learning_curve.md``: the stamp, the curve and the baselines."""
+    s, tr, c = res["stamp"], res["training"], res["config"]
+    v = s["versions"]
+    load = ("" if tr["loadavg_start"] is None else
+            f"; 1-min load average {tr['loadavg_start'][0]:.1f} when training started, {tr['loadavg_end'][0]:.1f} "
+            "when it ended")
+    lines = [
+        f"PPO on `VehicleExcitation-v0`, {c['horizon_s']:g}-s episodes, {c['num_envs']} training rows; every "
+        f"checkpoint evaluated (deterministic) on the same {c['episodes']} held-out episodes (seeds "
+        f"{res['eval_seed']}–{res['eval_seed'] + c['episodes'] - 1}), the baselines once on them.",
+        "",
+        f"Measured {s['date']} on {s['cpu']} ({s['cores']} cores{load}), Python {s['python']}, torch {v['torch']} "
+        f"({s['torch_threads']} threads), stable-baselines3 {v['stable-baselines3']}, gymnasium "
+        f"{v['gymnasium']}, numpy {v['numpy']}, vehicle-estimation {v['vehicle-estimation']}"
+        f"{'' if s['git'] is None else ' (' + s['git'] + ')'}: `{s['command']}`.",
+        "",
+        f"Training: {tr['timesteps']} steps in {tr['wall_s']:.0f} s wall, {tr['cpu_s']:.0f} CPU s (the process, "
+        f"all threads; the {len(res['curve'])} evaluations excluded: they took {tr['eval_wall_s']:.0f} s wall); "
+        f"the whole run {tr['run_wall_s']:.0f} s wall, {tr['run_cpu_s']:.0f} CPU s.",
+        "",
+        "| steps | mean return | identified | median identified at [s] | steps outside limits | "
+        "training wall [s] | training CPU [s] |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in res["curve"]:
+        lines.append(f"| {r['timesteps']} | {r['mean_return']:.2f} | {r['identified_fraction']:.0%} | "
+                     f"{_t(r['median_identified_at_s'])} | {r['outside_limits_fraction']:.1%} | "
+                     f"{r['train_wall_s']:.0f} | {r['train_cpu_s']:.0f} |")
+    lines += ["", "| policy | mean return | identified | median identified at [s] | steps outside limits |",
+              "|---|---:|---:|---:|---:|"]
+    for r in res["baselines"] + [res["ppo"]]:
+        name = f"ppo ({res['ppo']['timesteps']} steps)" if r is res["ppo"] else r["policy"]
+        lines.append(f"| {name} | {r['mean_return']:.2f} ± {r['std_return']:.2f} | {r['identified_fraction']:.0%} "
+                     f"| {_t(r['median_identified_at_s'])} | {r['outside_limits_fraction']:.1%} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(res: dict, path) -> None:
+    """``learning_curve.png``: return, median identification time and the fractions against the steps."""
+    from matplotlib.figure import Figure
+
+    curve, horizon = res["curve"], res["config"]["horizon_s"]
+    x = [r["timesteps"] for r in curve]
+    fig = Figure(figsize=(8, 9), layout="constrained")
+    ax_r, ax_t, ax_f = fig.subplots(3, 1, sharex=True, height_ratios=(3, 3, 2))
+    colours = dict(zip(("constant", "random", "sine-steer", "multisine", "cma-speed-band"),
+                       ("0.55", "tab:brown", "tab:orange", "tab:green", "tab:purple")))
+    ax_r.plot(x, [r["mean_return"] for r in curve], "o-", color="tab:blue", ms=3, label="PPO (deterministic)")
+    for b in res["baselines"]:
+        col = colours.get(b["policy"], "k")
+        ax_r.axhline(b["mean_return"], ls="--", color=col, lw=1.2, label=f"{b['policy']} ({b['mean_return']:.2f})")
+        t = b["median_identified_at_s"]
+        if t is None:
+            ax_t.plot([], [], ls="--", color=col, label=f"{b['policy']}: never")
+        else:
+            ax_t.axhline(t, ls="--", color=col, lw=1.2, label=f"{b['policy']} ({t:.2f} s)")
+    ax_r.set_ylabel("mean return")
+    ax_r.set_title(f"PPO on VehicleExcitation-v0 ({horizon:g}-s episodes): {res['config']['episodes']} "
+                   f"held-out episodes per point", fontsize=10)
+    ax_r.legend(fontsize=7, loc="lower right")
+    ax_r.grid(alpha=0.3)
+    t = [r["median_identified_at_s"] for r in curve]
+    ax_t.plot(x, [math.nan if v is None else v for v in t], "o-", color="tab:blue", ms=3, label="PPO median")
+    never = [xi for xi, v in zip(x, t) if v is None]
+    if never:
+        ax_t.plot(never, [horizon] * len(never), "x", color="tab:red", label="PPO: never (under half identified)")
+    ax_t.set_ylim(0, horizon * 1.05)
+    ax_t.set_ylabel("median time to identify\nm, Cx, Cy [s]")
+    ax_t.legend(fontsize=7, loc="upper right")
+    ax_t.grid(alpha=0.3)
+    ax_f.plot(x, [100 * r["identified_fraction"] for r in curve], "o-", color="tab:blue", ms=3,
+              label="episodes identified")
+    ax_f.plot(x, [100 * r["outside_limits_fraction"] for r in curve], "s--", color="tab:red", ms=3,
+              label="steps outside the limits")
+    ax_f.set_ylim(-3, 103)
+    ax_f.set_ylabel("PPO [%]")
+    ax_f.set_xlabel("PPO environment steps")
+    ax_f.legend(fontsize=7, loc="center right")
+    ax_f.grid(alpha=0.3)
+    s = res["stamp"]
+    fig.text(0.01, 0.0, f"{s['date']}, {s['cpu']} ({s['cores']} cores), torch {s['versions']['torch']}, "
+             f"SB3 {s['versions']['stable-baselines3']}: {s['command']}", fontsize=6, va="bottom", color="0.4")
+    fig.get_layout_engine().set(rect=(0, 0.02, 1, 0.98))
+    fig.savefig(path, dpi=120)
+
+
+def write(res: dict, out) -> list:
+    """Write the artefacts into the folder ``out``; returns their paths."""
+    import csv
+    import json
+    from pathlib import Path
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / f"learning_curve.{e}" for e in ("csv", "json", "md", "png")]
+    with open(paths[0], "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore", lineterminator="\n")
+        w.writeheader()
+        for r in res["curve"]:
+            w.writerow({k: ("" if r[k] is None else r[k]) for k in COLUMNS})
+    paths[1].write_text(json.dumps({k: v for k, v in res.items() if k != "model"}, indent=1) + "\n")
+    paths[2].write_text(tables(res))
+    plot(res, paths[3])
+    return paths
+
+
+def main(argv=None) -> dict:
+    args = _parse(argv)
+
+    import os
 
     import gymnasium as gym
     from stable_baselines3 import PPO
 
     import estimators  # noqa: F401  (registers the tasks)
-    from estimators.rl.baselines import HELD_OUT_SEED_BASE, ConstantPolicy, ProfilePolicy, RandomPolicy, evaluate
-    from estimators.rl.sb3 import make_sb3_vec_env
+    from estimators.cli.rl_bench import DEFAULT_GENERATIONS
+    from estimators.rl.baselines import HELD_OUT_SEED_BASE, evaluate, reference_policies
+    from estimators.rl.cma_policy import train_cma
+    from estimators.rl.sb3 import LearningCurve, make_sb3_vec_env
 
-    venv = make_sb3_vec_env("VehicleExcitation-v0", num_envs=args.num_envs, horizon=args.horizon)
+    def progress(msg):
+        print(msg, file=sys.stderr, flush=True)
+
+    run_wall0, run_cpu0 = time.perf_counter(), time.process_time()
+    stamp = _stamp(argv)
+    eval_seed = HELD_OUT_SEED_BASE + args.seed * 1000
+    task_kw = {"horizon": args.horizon}
+
+    env = gym.make_vec("VehicleExcitation-v0", num_envs=args.episodes, vectorization_mode="vector_entry_point",
+                       **task_kw)
+    core = env.unwrapped.core
+    policies = reference_policies(core, args.seed)
+    gens = DEFAULT_GENERATIONS if args.cma_generations is None else args.cma_generations
+    cma = None
+    if gens > 0:
+        progress(f"CMA-ES speed-band baseline ({gens} generations, at most 100 CPU s, as rl-bench)")
+        trained = train_cma(100.0, generations=gens, train_horizon=args.horizon, train_seed=args.seed,
+                            progress=progress, **task_kw)
+        policies["cma-speed-band"] = trained.policy(core)
+        cma = {"generations": trained.generations, "popsize": trained.popsize, "cpu_s": trained.cpu_s,
+               "wall_s": trained.wall_s, "parameters": trained.policy(core).describe()}
+    baselines = []
+    try:
+        for name, pol in policies.items():
+            progress(f"evaluating {name} on {args.episodes} held-out episodes")
+            baselines.append(evaluate(pol, args.episodes, eval_seed, env=env).summary(name))
+    finally:
+        env.close()
+
+    venv = make_sb3_vec_env("VehicleExcitation-v0", num_envs=args.num_envs, **task_kw)
     venv.seed(args.seed)
     model = PPO("MlpPolicy", venv, n_steps=args.n_steps, batch_size=min(256, args.n_steps * args.num_envs),
                 use_sde=True, sde_sample_freq=8, learning_rate=3e-4, gamma=0.995, seed=args.seed, verbose=0)
-    start = time.perf_counter()
-    model.learn(args.timesteps)
-    train_s = time.perf_counter() - start
-    print(f"PPO: {args.timesteps} steps in {train_s:.0f} s", file=sys.stderr)
+    curve = LearningCurve(args.eval_every, args.episodes, eval_seed, progress=progress, **task_kw)
+    progress(f"PPO: {args.timesteps} steps, {args.num_envs} rows, evaluated every {args.eval_every} steps")
+    load0 = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    w0, c0 = time.perf_counter(), time.process_time()
+    model.learn(args.timesteps, callback=curve)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     venv.close()
-
-    def ppo(obs, t):
-        return model.predict(obs, deterministic=True)[0]
-
-    env = gym.make_vec("VehicleExcitation-v0", num_envs=args.episodes, vectorization_mode="vector_entry_point",
-                       horizon=args.horizon)
-    core = env.unwrapped.core
-    policies = {"constant": ConstantPolicy(), "random": RandomPolicy(args.seed),
-                "sine-steer": ProfilePolicy("sine-steer", core), "multisine": ProfilePolicy("multisine", core),
-                "ppo": ppo}
-    records = [evaluate(p, args.episodes, HELD_OUT_SEED_BASE + args.seed * 1000, env=env).summary(n) for n, p in policies.items()]
-    env.close()
-    print("| policy | mean return | median identified at [s] | identified | outside limits |")
-    print("|---|---|---|---|---|")
-    for r in records:
-        t = r["median_identified_at_s"]
-        print(f"| {r['policy']} | {r['mean_return']:.2f} | {'never' if t is None else f'{t:.2f}'} | "
-              f"{r['identified_fraction']:.0%} | {r['outside_limits_fraction']:.1%} |")
-    return {"train_s": train_s, "records": records}
+    eval_wall = sum(e.wall_s for e in curve.evaluations)
+    final = curve.rows[-1]
+    train = {"timesteps": int(model.num_timesteps), "wall_s": final["train_wall_s"], "cpu_s": final["train_cpu_s"],
+             "eval_wall_s": eval_wall, "learn_wall_s": wall, "learn_cpu_s": cpu, "loadavg_start": load0,
+             "loadavg_end": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+             "run_wall_s": time.perf_counter() - run_wall0, "run_cpu_s": time.process_time() - run_cpu0}
+    progress(f"PPO: {train['timesteps']} steps in {train['wall_s']:.0f} s wall, {train['cpu_s']:.0f} CPU s "
+             f"(evaluations excluded)")
+    res = {"stamp": stamp,
+           "config": {"env_id": "VehicleExcitation-v0", "timesteps": args.timesteps, "num_envs": args.num_envs,
+                      "horizon_s": args.horizon, "episodes": args.episodes, "seed": args.seed,
+                      "n_steps": args.n_steps, "eval_every": args.eval_every, "cma_generations": gens,
+                      "ppo": {"policy": "MlpPolicy", "use_sde": True, "sde_sample_freq": 8, "learning_rate": 3e-4,
+                              "gamma": 0.995, "batch_size": min(256, args.n_steps * args.num_envs)}},
+           "eval_seed": eval_seed, "training": train, "curve": curve.rows, "baselines": baselines, "cma": cma,
+           "ppo": dict(final, policy="ppo")}
+    res["records"] = baselines + [res["ppo"]]
+    if args.out is not None:
+        for p in write(res, args.out):
+            progress(f"wrote {p}")
+    print(tables(res), end="")
+    res["model"] = model
+    return res
 
 
 if __name__ == "__main__":

@@ -83,6 +83,8 @@ def test_ppo_example_runs_and_compares_with_the_baselines(capsys):
 
     path = Path(__file__).resolve().parent.parent / "examples" / "train_ppo_excitation.py"
     res = runpy.run_path(str(path), run_name="example")["main"](
-        ["--timesteps", "128", "--num-envs", "2", "--episodes", "2", "--horizon", "0.3", "--n-steps", "64"])
+        ["--timesteps", "128", "--num-envs", "2", "--episodes", "2", "--horizon", "0.3", "--n-steps", "64",
+         "--cma-generations", "0"])
+    # no cma-speed-band: 0 generations
     assert [r["policy"] for r in res["records"]] == ["constant", "random", "sine-steer", "multisine", "ppo"]
-    assert "| ppo |" in capsys.readouterr().out
+    assert "\n| ppo (128 steps) |" in capsys.readouterr().out

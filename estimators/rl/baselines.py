@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 __all__ = ["ConstantPolicy", "RandomPolicy", "ProfilePolicy", "Evaluation", "evaluate", "median_time",
-           "HELD_OUT_SEED_BASE"]
+           "reference_policies", "HELD_OUT_SEED_BASE"]
 
 #: held-out evaluation seeds are ``>= HELD_OUT_SEED_BASE`` (``rl-bench``: ``HELD_OUT_SEED_BASE + 1000 seed + i``);
 #: training never uses them
@@ -81,6 +81,13 @@ class ProfilePolicy:
     def __call__(self, obs, t):
         k = np.clip(np.floor(np.asarray(t) / self.dt + 1e-9).astype(np.int64), 0, len(self.actions) - 1)
         return self.actions[k]
+
+
+def reference_policies(core, seed: int = 0) -> dict[str, Policy]:
+    """The baselines of ``rl-bench`` by name: ``constant``, ``random`` (seeded ``seed``), ``sine-steer``
+    and ``multisine`` (phases seeded ``seed``) for the task whose core is ``core`` (``env.unwrapped.core``)."""
+    return {"constant": ConstantPolicy(), "random": RandomPolicy(seed),
+            "sine-steer": ProfilePolicy("sine-steer", core), "multisine": ProfilePolicy("multisine", core, seed=seed)}
 
 
 class Evaluation(NamedTuple):
