@@ -11,7 +11,8 @@ never trained on: the first ones of ``vehicle-estimation rl-bench``): mean retur
 episodes in which all three parameters were identified (every relative std below 2 %), the median time
 to that, the fraction of the steps outside the safety limits. The baselines of ``rl-bench`` (constant,
 random, the ``sine-steer`` and ``multisine`` profiles, and the CMA-ES speed-band excitation trained as
-``rl-bench`` does, ``--cma-generations``) are evaluated once on the same episodes. With ``--out DIR`` it
+``rl-bench`` does for ``--cma-generations`` generations, without its CPU-time cap) are evaluated once on
+the same episodes. With ``--out DIR`` it
 writes ``learning_curve.csv``, ``learning_curve.json``, ``learning_curve.md`` (tables) and
 ``learning_curve.png`` (return, identification time and the fractions against the steps, the
 baselines as lines), stamped with the date, the machine, the versions and the command line::
@@ -35,6 +36,12 @@ COLUMNS = ("timesteps", "mean_return", "std_return", "identified_fraction", "med
            "train_wall_s", "train_cpu_s", "eval_cpu_s", "loadavg_1min")
 
 
+#: CPU-time cap of the CMA-ES baseline: none in effect (``rl-bench`` caps at 100 CPU s, which its 28
+#: generations need on an idle machine; on a busy one the cap would end training early, and the baseline
+#: would depend on the load)
+CMA_NO_CAP_S = 1e9
+
+
 def _parse(argv):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--timesteps", type=int, default=100_000, help="PPO environment steps (default 100000)")
@@ -49,10 +56,13 @@ def _parse(argv):
                          "is the first rollout boundary at or after each multiple); 0: only start and end")
     ap.add_argument("--cma-generations", type=int, default=None,
                     help="CMA-ES generations of the speed-band baseline (default rl-bench's, 28); 0 skips it")
+    ap.add_argument("--torch-threads", type=int, default=1,
+                    help="torch's CPU threads (default 1: the networks are small, and on a busy machine two "
+                         "threads contend: 12 times the CPU time measured on a loaded 2-core machine)")
     ap.add_argument("--out", default=None, help="folder for the learning curve's CSV, JSON, Markdown and PNG "
                                                 "(default: print the tables only)")
     args = ap.parse_args(argv)
-    for name in ("timesteps", "num_envs", "episodes", "n_steps"):
+    for name in ("timesteps", "num_envs", "episodes", "n_steps", "torch_threads"):
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     for name in ("seed", "eval_every"):
@@ -152,6 +162,8 @@ def tables(res: dict) -> str:
 
 def plot(res: dict, path) -> None:
     """``learning_curve.png``: return, median identification time and the fractions against the steps."""
+    import textwrap
+
     from matplotlib.figure import Figure
 
     curve, horizon = res["curve"], res["config"]["horizon_s"]
@@ -181,7 +193,7 @@ def plot(res: dict, path) -> None:
         ax_t.plot(never, [horizon] * len(never), "x", color="tab:red", label="PPO: never (under half identified)")
     ax_t.set_ylim(0, horizon * 1.05)
     ax_t.set_ylabel("median time to identify\nm, Cx, Cy [s]")
-    ax_t.legend(fontsize=7, loc="upper right")
+    ax_t.legend(fontsize=7, loc="best")
     ax_t.grid(alpha=0.3)
     ax_f.plot(x, [100 * r["identified_fraction"] for r in curve], "o-", color="tab:blue", ms=3,
               label="episodes identified")
@@ -193,9 +205,11 @@ def plot(res: dict, path) -> None:
     ax_f.legend(fontsize=7, loc="center right")
     ax_f.grid(alpha=0.3)
     s = res["stamp"]
-    fig.text(0.01, 0.0, f"{s['date']}, {s['cpu']} ({s['cores']} cores), torch {s['versions']['torch']}, "
-             f"SB3 {s['versions']['stable-baselines3']}: {s['command']}", fontsize=6, va="bottom", color="0.4")
-    fig.get_layout_engine().set(rect=(0, 0.02, 1, 0.98))
+    stamp = textwrap.fill(f"{s['date']}, {s['cpu']} ({s['cores']} cores), torch {s['versions']['torch']} "
+                          f"({s['torch_threads']} threads), SB3 {s['versions']['stable-baselines3']}: {s['command']}",
+                          150)
+    fig.text(0.01, 0.0, stamp, fontsize=6, va="bottom", color="0.4")
+    fig.get_layout_engine().set(rect=(0, 0.03, 1, 0.97))
     fig.savefig(path, dpi=120)
 
 
@@ -225,6 +239,7 @@ def main(argv=None) -> dict:
     import os
 
     import gymnasium as gym
+    import torch
     from stable_baselines3 import PPO
 
     import estimators  # noqa: F401  (registers the tasks)
@@ -236,6 +251,7 @@ def main(argv=None) -> dict:
     def progress(msg):
         print(msg, file=sys.stderr, flush=True)
 
+    torch.set_num_threads(args.torch_threads)
     run_wall0, run_cpu0 = time.perf_counter(), time.process_time()
     stamp = _stamp(argv)
     eval_seed = HELD_OUT_SEED_BASE + args.seed * 1000
@@ -248,8 +264,8 @@ def main(argv=None) -> dict:
     gens = DEFAULT_GENERATIONS if args.cma_generations is None else args.cma_generations
     cma = None
     if gens > 0:
-        progress(f"CMA-ES speed-band baseline ({gens} generations, at most 100 CPU s, as rl-bench)")
-        trained = train_cma(100.0, generations=gens, train_horizon=args.horizon, train_seed=args.seed,
+        progress(f"CMA-ES speed-band baseline ({gens} generations, as rl-bench; no CPU-time cap)")
+        trained = train_cma(CMA_NO_CAP_S, generations=gens, train_horizon=args.horizon, train_seed=args.seed,
                             progress=progress, **task_kw)
         policies["cma-speed-band"] = trained.policy(core)
         cma = {"generations": trained.generations, "popsize": trained.popsize, "cpu_s": trained.cpu_s,
@@ -285,6 +301,7 @@ def main(argv=None) -> dict:
            "config": {"env_id": "VehicleExcitation-v0", "timesteps": args.timesteps, "num_envs": args.num_envs,
                       "horizon_s": args.horizon, "episodes": args.episodes, "seed": args.seed,
                       "n_steps": args.n_steps, "eval_every": args.eval_every, "cma_generations": gens,
+                      "torch_threads": args.torch_threads,
                       "ppo": {"policy": "MlpPolicy", "use_sde": True, "sde_sample_freq": 8, "learning_rate": 3e-4,
                               "gamma": 0.995, "batch_size": min(256, args.n_steps * args.num_envs)}},
            "eval_seed": eval_seed, "training": train, "curve": curve.rows, "baselines": baselines, "cma": cma,

@@ -120,7 +120,8 @@ def test_example_writes_the_learning_curve_artefacts(tmp_path, capsys):
 
 @pytest.mark.parametrize("bad, match", [(["--timesteps", "0"], "--timesteps must be >= 1, got 0"),
                                         (["--horizon", "nan"], "--horizon must be a positive"),
-                                        (["--eval-every", "-5"], "--eval-every must be >= 0, got -5")])
+                                        (["--eval-every", "-5"], "--eval-every must be >= 0, got -5"),
+                                        (["--torch-threads", "0"], "--torch-threads must be >= 1, got 0")])
 def test_example_rejects_bad_options(bad, match, capsys):
     path = Path(__file__).resolve().parent.parent / "examples" / "train_ppo_excitation.py"
     main = runpy.run_path(str(path), run_name="example")["main"]
