@@ -59,6 +59,9 @@ def _parse(argv):
     ap.add_argument("--torch-threads", type=int, default=1,
                     help="torch's CPU threads (default 1: the networks are small, and on a busy machine two "
                          "threads contend: 12 times the CPU time measured on a loaded 2-core machine)")
+    ap.add_argument("--replot", metavar="JSON", default=None,
+                    help="no training: redraw the Markdown and the figure of a saved learning_curve.json (into "
+                         "--out, default the JSON's folder)")
     ap.add_argument("--out", default=None, help="folder for the learning curve's CSV, JSON, Markdown and PNG "
                                                 "(default: print the tables only)")
     args = ap.parse_args(argv)
@@ -165,6 +168,7 @@ def plot(res: dict, path) -> None:
     import textwrap
 
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter
 
     curve, horizon = res["curve"], res["config"]["horizon_s"]
     x = [r["timesteps"] for r in curve]
@@ -181,6 +185,21 @@ def plot(res: dict, path) -> None:
             ax_t.plot([], [], ls="--", color=col, label=f"{b['policy']}: never")
         else:
             ax_t.axhline(t, ls="--", color=col, lw=1.2, label=f"{b['policy']} ({t:.2f} s)")
+    # the return axis spans the baselines and PPO's later checkpoints; a checkpoint far below (an early
+    # policy outside the limits) is marked at the bottom edge with its value
+    rets = [r["mean_return"] for r in curve]
+    ref = [b["mean_return"] for b in res["baselines"]] + rets[:1] + rets[len(rets) // 2:]
+    lo, hi = min(ref), max(ref + rets)
+    span = max(hi - lo, 1.0)
+    bottom = lo - 0.6 * span
+    ax_r.set_ylim(bottom, hi + 0.15 * span)
+    below = [(xi, v) for xi, v in zip(x, rets) if v < bottom]
+    if below:
+        ax_r.plot([b[0] for b in below], [bottom] * len(below), "v", color="tab:blue", ms=6, clip_on=False,
+                  label="PPO below the axis (value)")
+        for xi, v in below:
+            ax_r.annotate(f"{v:.1f}", (xi, bottom), xytext=(0, 6), textcoords="offset points", fontsize=7,
+                          color="tab:blue", rotation=90, ha="center", va="bottom")
     ax_r.set_ylabel("mean return")
     ax_r.set_title(f"PPO on VehicleExcitation-v0 ({horizon:g}-s episodes): {res['config']['episodes']} "
                    f"held-out episodes per point", fontsize=10)
@@ -202,6 +221,7 @@ def plot(res: dict, path) -> None:
     ax_f.set_ylim(-3, 103)
     ax_f.set_ylabel("PPO [%]")
     ax_f.set_xlabel("PPO environment steps")
+    ax_f.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
     ax_f.legend(fontsize=7, loc="center right")
     ax_f.grid(alpha=0.3)
     s = res["stamp"]
@@ -233,8 +253,25 @@ def write(res: dict, out) -> list:
     return paths
 
 
+def replot(path, out=None) -> dict:
+    """Redraw ``learning_curve.md`` and ``.png`` from a saved ``learning_curve.json`` (its stamp unchanged:
+    the numbers are the saved run's)."""
+    import json
+    from pathlib import Path
+
+    res = json.loads(Path(path).read_text())
+    out = Path(path).parent if out is None else Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "learning_curve.md").write_text(tables(res))
+    plot(res, out / "learning_curve.png")
+    print(tables(res), end="")
+    return res
+
+
 def main(argv=None) -> dict:
     args = _parse(argv)
+    if args.replot is not None:
+        return replot(args.replot, args.out)
 
     import os
 

@@ -116,6 +116,11 @@ def test_example_writes_the_learning_curve_artefacts(tmp_path, capsys):
     for n in names:
         assert f"\n| {n} |" in md
     assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # --replot redraws the same tables from the JSON, without training
+    again = tmp_path / "again"
+    main(["--replot", str(out / "learning_curve.json"), "--out", str(again)])
+    assert (again / "learning_curve.md").read_text() == md
+    assert (again / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.parametrize("bad, match", [(["--timesteps", "0"], "--timesteps must be >= 1, got 0"),
