@@ -22,7 +22,11 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["per_name", "covariance", "names_arg", "rows_arg"]
+__all__ = ["per_name", "covariance", "names_arg", "rows_arg", "representable_prior", "PRIOR_ROOM"]
+
+#: the factor by which an estimate may move from its prior mean before the health monitor calls it implausible
+#: (:class:`estimators.health.HealthMonitor`'s ``max_ratio``): a prior must stay representable over that room
+PRIOR_ROOM = 100.0
 
 
 def _fmt_shape(value) -> str:
@@ -135,6 +139,35 @@ def covariance(value: Any, batch: int, n: int, what: str, definite: bool = True)
         raise ValueError(f"{what} must be {kind}" + (f" (run {b})" if batch > 1 else "") +
                          f", smallest eigenvalue {w[b].min():.3g}")
     return out
+
+
+def representable_prior(theta: np.ndarray, rel: np.ndarray, names: Sequence[str], what: str = "theta0",
+                        std_what: str = "theta_std0") -> None:
+    """Refuse a prior that float64 cannot hold: ``theta (B, k)`` prior means (positive, finite) with relative
+    stds ``rel (B, k)`` (positive, finite) become the log-normal ``var(log theta) = log(1 + rel^2)``, and the
+    reported covariance is ``theta_i theta_j var``; that variance must be a finite, normal number even after the
+    estimate moved :data:`PRIOR_ROOM` times either way (beyond that the health monitor flags the run). Otherwise
+    ``ValueError`` naming ``what`` (or ``std_what`` when the std alone overflows), the parameter, the run and the
+    representable range."""
+    theta, rel = np.asarray(theta, float), np.asarray(rel, float)
+    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+        var = np.log1p(rel * rel)
+        hi = (theta * PRIOR_ROOM) ** 2 * var
+        lo = (theta / PRIOR_ROOM) ** 2 * var
+    bad = ~(np.isfinite(hi) & (lo >= np.finfo(float).tiny))
+    if not bad.any():
+        return
+    b, j = (int(i) for i in np.argwhere(bad)[0])
+    where = f", run {b}" if theta.shape[0] > 1 else ""
+    if not np.isfinite(var[b, j]):
+        raise ValueError(f"{std_what} of {names[j]!r}{where} is {float(rel[b, j])!r}: the prior variance of log "
+                         f"{names[j]} (log(1 + std^2)) overflows float64")
+    sd = math.sqrt(float(var[b, j]))
+    top = math.sqrt(float(np.finfo(float).max)) / sd / PRIOR_ROOM
+    bottom = math.sqrt(float(np.finfo(float).tiny)) / sd * PRIOR_ROOM
+    raise ValueError(f"{what} of {names[j]!r}{where} is {float(theta[b, j])!r}: with a relative prior std of {rel[b, j]:g} "
+                     f"its variance cannot be represented in float64 (a prior mean must lie between {bottom:.2g} "
+                     f"and {top:.2g}, room for the estimate to move {PRIOR_ROOM:g}x included)")
 
 
 def names_arg(value: Any, valid: Sequence[str], what: str) -> tuple[str, ...]:

@@ -49,8 +49,8 @@ from vehicle_env.models import VehicleModel, make_model
 from vehicle_env.params import DEFAULT_PARAMS, VehicleParams
 from vehicle_env.streams import RowStreams, row_seeds
 
-from .arguments import covariance, names_arg, per_name, rows_arg
-from .health import Health, HealthMonitor, SwitchOff
+from .arguments import covariance, names_arg, per_name, representable_prior, rows_arg
+from .health import ABSURD, Health, HealthMonitor, SwitchOff
 
 __all__ = ["Estimate", "EstimateSequence", "Estimator", "Health", "SwitchOff", "DEFAULT_ESTIMATE",
            "DEFAULT_THETA_STD0", "known_theta", "default_theta", "Uncertain", "split_uncertain"]
@@ -385,6 +385,13 @@ class Estimator:
         self.nis_window = self.health_monitor.window
         self._estimate: Estimate | None = None
         self._u_shape, self._z_shape = (B, m.nu), (B, m.nz)
+        self._x_high = m.state_high
+        self._x_high_min = float(self._x_high.min())
+        self._u_high = m.input_high
+        self._u_high_min = float(self._u_high.min())
+        self._x_high_list, self._u_high_list = self._x_high.tolist(), self._u_high.tolist()
+        self._absurd = np.zeros(B, dtype=bool)      # sticky: runs whose state estimate left the model's range
+        self._absurd_any = False
         self._init_backend(backend)
 
     def _init_backend(self, backend) -> None:
@@ -431,10 +438,12 @@ class Estimator:
         th = per_name(theta0, self.B, req, "theta0", default=default_theta(req), positive=True)
         rel = per_name(theta_std0, self.B, req, "theta_std0 (relative prior std)",
                        default=DEFAULT_THETA_STD0, positive=True)
+        representable_prior(th, rel, req)
         if self.considered:             # known with an uncertainty: the prior is the known mean and std
-            th = np.concatenate([th] + [self._uncertain[n][0][:, None] for n in self.considered], axis=1)
-            rel = np.concatenate([rel] + [(self._uncertain[n][1] / self._uncertain[n][0])[:, None]
-                                          for n in self.considered], axis=1)
+            th_c = np.stack([self._uncertain[n][0] for n in self.considered], axis=1)
+            rel_c = np.stack([self._uncertain[n][1] / self._uncertain[n][0] for n in self.considered], axis=1)
+            representable_prior(th_c, rel_c, self.considered, "known (mean)", "known (std relative to the mean)")
+            th, rel = np.concatenate([th, th_c], axis=1), np.concatenate([rel, rel_c], axis=1)
         var = np.log1p(rel**2)
         return np.log(th), var[:, :, None] * np.eye(self.k)
 
@@ -461,15 +470,30 @@ class Estimator:
         if not full and not sel.any():
             return self._estimate
         x = per_name(INITIAL_STATE[m.name] if x0 is None else x0, B, m.state_names, "x0")
+        out = np.abs(x) > self._x_high
+        if out.any():
+            b, j = (int(i) for i in np.argwhere(out)[0])
+            where = f", run {b}" if B > 1 else ""
+            raise ValueError(f"x0 of {m.state_names[j]!r}{where} is {float(x[b, j])!r}, outside the {m.name} model's "
+                             f"physical range [-{self._x_high[j]:g}, {self._x_high[j]:g}]")
         if x_std0 is not None and P0 is not None:
             raise ValueError("give either x_std0 (standard deviations) or P0 (covariance), not both")
         if P0 is not None:
             P = covariance(P0, B, m.nx, "P0")
         else:
             sd = per_name(DEFAULT_X_STD0 if x_std0 is None else x_std0, B, m.state_names, "x_std0", positive=True)
-            P = sd[:, :, None] * np.eye(m.nx) * sd[:, None, :]
+            with np.errstate(over="ignore", under="ignore"):
+                P = sd[:, :, None] * np.eye(m.nx) * sd[:, None, :]
+            bad = ~(np.isfinite(np.diagonal(P, axis1=1, axis2=2)) & (np.diagonal(P, axis1=1, axis2=2) > 0))
+            if bad.any():
+                b, j = (int(i) for i in np.argwhere(bad)[0])
+                where = f", run {b}" if B > 1 else ""
+                raise ValueError(f"x_std0 of {m.state_names[j]!r}{where} is {float(sd[b, j])!r}: its variance "
+                                 "cannot be represented in float64")
         phi, Pphi = self.prior(theta0, theta_std0)
         seeds = row_seeds(seed, B, "seed")
+        self._absurd = np.zeros(B, dtype=bool) if full else np.where(sel, False, self._absurd)
+        self._absurd_any = bool(self._absurd.any())
         if full:
             sel = np.ones(B, dtype=bool)
             self.streams = RowStreams([np.random.default_rng(s) for s in seeds])
@@ -515,9 +539,60 @@ class Estimator:
         A NaN in ``z`` means that channel is missing this step; the update uses the rest (all NaN:
         prediction only). ``(nu,)`` / ``(nz,)`` are accepted when ``B = 1``.
         """
-        if self._fast:
-            return self._fast_step(u, z)
-        return self._reference_step(u, z)
+        e = self._fast_step(u, z) if self._fast else self._reference_step(u, z)
+        ua = u if type(u) is np.ndarray else np.asarray(u, dtype=float)     # checked by the step already
+        if not self._absurd_any and self._within_ranges(e.x, e.P, ua):
+            return e
+        return self._flag_absurd(e, ua.reshape(self._u_shape))
+
+    def _within_ranges(self, x: np.ndarray, P: np.ndarray, u: np.ndarray) -> bool:
+        """Every state, std and input within the smallest of the model's ranges (for a covariance, ``max(P)`` is
+        its largest variance): nothing to flag, the common case, checked cheaply (a few runs: in Python floats,
+        whose min/max cost a fraction of numpy's reductions on tiny arrays)."""
+        lim, ulim = self._x_high_min, self._u_high_min
+        if x.size <= 64:
+            xh, uh = self._x_high_list, self._u_high_list
+            return (all(-h <= v <= h for row in x.tolist() for v, h in zip(row, xh))
+                    and max(P.ravel().tolist()) <= lim * lim
+                    and all(-h <= v <= h for row in u.reshape(self._u_shape).tolist() for v, h in zip(row, uh)))
+        return bool(-lim <= x.min() and x.max() <= lim and P.max() <= lim * lim and -ulim <= u.min()
+                    and u.max() <= ulim)
+
+    def _absurd_rows(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """bool ``x.shape[:-1]``: a state mean or std beyond the model's physical range (or not finite)."""
+        var = np.diagonal(P, axis1=-2, axis2=-1)
+        with np.errstate(invalid="ignore"):
+            ok = (np.abs(x) <= self._x_high) & (var <= self._x_high**2)
+        return ~ok.all(axis=-1)
+
+    def _flag_absurd(self, e: Estimate, u: np.ndarray | None = None) -> Estimate:
+        """Flag (sticky, divergence bit ``ABSURD``) the runs whose state estimate or its std left the model's physical
+        range (``model.state_high``), or whose input was beyond the model's (``model.input_high``), on the step
+        that did it, whichever backend did the step."""
+        new = self._absurd_rows(e.x, e.P)
+        if u is not None:
+            new = new | (np.abs(u) > self._u_high).any(axis=1)
+        self._absurd = self._absurd | new
+        self._absurd_any = bool(self._absurd.any())
+        if not self._absurd.any():
+            return e
+        h = e.health
+        code = h.divergence | np.where(self._absurd, ABSURD, 0)
+        self._estimate = e._replace(health=h._replace(divergence=code, diverged=code != 0))
+        return self._estimate
+
+    def _flag_absurd_sequence(self, seq: EstimateSequence, u: np.ndarray) -> EstimateSequence:
+        """:meth:`_flag_absurd` for every step of a filtered sequence (``seq.x (T, B, nx)``, inputs ``u (T, B, nu)``)."""
+        new = self._absurd_rows(seq.x, seq.P) | (np.abs(u) > self._u_high).any(axis=-1)
+        if not (new.any() or self._absurd.any()):
+            return seq
+        mask = np.logical_or.accumulate(new | self._absurd[None], axis=0)
+        self._absurd = mask[-1].copy()
+        self._absurd_any = bool(self._absurd.any())
+        h = seq.health
+        code = h.divergence | np.where(mask, ABSURD, 0)
+        self._flag_absurd(self._estimate)
+        return seq._replace(health=h._replace(divergence=code, diverged=code != 0))
 
     def filter(self, u, z) -> EstimateSequence:
         """Filter a whole recorded sequence: ``u (T, B, nu)`` applied inputs, ``z (T, B, nz)`` observations

@@ -247,7 +247,18 @@ class GaussianEstimator(Estimator):
             S, broken = self._repair(S)
             y = np.nan_to_num(y)
             C = np.nan_to_num(C)
-            return kalman_condition(x, P, y, S, C, observed) + (broken,)
+            try:
+                return kalman_condition(x, P, y, S, C, observed) + (broken,)
+            except np.linalg.LinAlgError:
+                # beyond repair (numbers so large that the repaired S is still singular in float64): those runs
+                # take no update and a NaN NIS, so that their step is non-finite (the last finite belief is
+                # kept and the run flagged); the others are conditioned as usual
+                with np.errstate(all="ignore"):
+                    sing = ~(np.linalg.cond(S) < 1.0 / np.finfo(float).eps)
+                eye = np.eye(S.shape[-1])
+                xp, Pp, nis, K = kalman_condition(x, P, y, np.where(sing[:, None, None], eye, S), C, observed)
+                return (np.where(sing[:, None], x, xp), np.where(sing[:, None, None], P, Pp),
+                        np.where(sing, np.nan, nis), np.where(sing[:, None, None], 0.0, K), broken | sing)
 
     def _gated_condition(self, x, P, y, S, C, observed):
         """:meth:`_condition` with the outlier gate: a run whose NIS fails the gate is conditioned on nothing

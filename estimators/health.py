@@ -24,7 +24,11 @@ promise the data can check, per run, every step:
   prior standard deviations (in log space) or more than ``max_ratio`` times away
   from its initial guess (with the default 30 % prior: a factor ~3.2);
   ``LOST`` more than ``max_rejections`` measurements rejected in a row (the
-  filter no longer explains the data).
+  filter no longer explains the data); ``ABSURD`` the state estimate or its std left the
+  model's physical range (``VehicleModel.state_high``, e.g. ``|vx| > 1000 m/s``),
+  or an input was beyond it (``VehicleModel.input_high``, e.g. a slip beyond 1);
+  set by :meth:`estimators.base.Estimator.step` on the step that did it,
+  whichever backend ran the step.
 * **Switch-off** (:class:`SwitchOff`): freeze a run's parameter filter once every
   relative parameter std stayed below ``rel_std`` for ``hold`` seconds.
 
@@ -40,13 +44,14 @@ from typing import NamedTuple
 import numpy as np
 from scipy.stats import chi2
 
-__all__ = ["Health", "HealthMonitor", "SwitchOff", "NONFINITE", "INCONSISTENT", "IMPLAUSIBLE", "LOST",
+__all__ = ["Health", "HealthMonitor", "SwitchOff", "NONFINITE", "INCONSISTENT", "IMPLAUSIBLE", "LOST", "ABSURD",
            "divergence_reasons"]
 
 #: bits of ``Health.divergence``
-NONFINITE, INCONSISTENT, IMPLAUSIBLE, LOST = 1, 2, 4, 8
+NONFINITE, INCONSISTENT, IMPLAUSIBLE, LOST, ABSURD = 1, 2, 4, 8, 16
 _REASONS = {NONFINITE: "non-finite numbers", INCONSISTENT: "persistently inconsistent (NIS above its bound)",
-            IMPLAUSIBLE: "a parameter implausibly far from its prior", LOST: "measurements rejected in a row"}
+            IMPLAUSIBLE: "a parameter implausibly far from its prior", LOST: "measurements rejected in a row",
+            ABSURD: "the state estimate or an input left the model's physical range"}
 
 
 def divergence_reasons(code: int) -> list[str]:
@@ -85,7 +90,7 @@ class Health(NamedTuple):
     overconfident: np.ndarray   #: bool, ``nis_mean > nis_high`` now (covariance too small / noise under-estimated)
     underconfident: np.ndarray  #: bool, ``nis_mean < nis_low`` now (noise over-estimated)
     diverged: np.ndarray        #: bool, sticky: see ``divergence`` for why
-    divergence: np.ndarray      #: int bit mask: 1 non-finite, 2 inconsistent, 4 implausible parameter, 8 lost
+    divergence: np.ndarray      #: int bit mask: 1 non-finite, 2 inconsistent, 4 implausible, 8 lost, 16 absurd
     repairs: np.ndarray         #: int, covariance repairs (symmetry / positive definiteness) so far
     missing: np.ndarray         #: int, missing measurement channels so far
     rejected: np.ndarray        #: int, measurements rejected by the outlier gate so far

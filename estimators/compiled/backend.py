@@ -215,7 +215,7 @@ class CompiledMixin:
         if not self._fast:
             return super().filter(u, z)
         u, z = self._parse_sequence(u, z)
-        return self._fast_filter(u, z)
+        return self._flag_absurd_sequence(self._fast_filter(u, z), u)
 
     def _go_stale(self) -> None:
         d = self.__dict__

@@ -163,7 +163,7 @@ class FourWheelSim(VehicleSim):
     action_low = np.array([-MAX_SLIP] * 4 + [-MAX_STEER])
     action_high = -action_low
     obs_high = {"full-state": np.array([1000.0, 1000.0, 100.0]), "imu": np.array([1000.0, 1000.0, 100.0])}
-    state_high = np.array([1000.0, 1000.0, 100.0])
+    state_high = np.array(four_wheel.STATE_HIGH)
     render_title = "four-wheel vehicle"
     render_traces = (("vx [m/s]", 0), ("vy [m/s]", 1), ("r [rad/s]", 2))
 

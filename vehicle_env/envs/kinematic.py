@@ -116,7 +116,7 @@ class KinematicSim(VehicleSim):
     action_low = np.array([-1.0, -8.0])
     action_high = np.array([1.0, 5.0])
     obs_high = {"full-state": np.array([1e7, 1e7, 1e6, 1000.0])}
-    state_high = np.array([1e7, 1e7, 1e6, 1000.0])
+    state_high = np.array(kinematic.STATE_HIGH)
     render_title = "kinematic bicycle"
     render_traces = (("v [m/s]", 3), ("psi [rad]", 2))
 

@@ -68,6 +68,12 @@ from .integrate import rk4_step, rk4_step_jac
 from .tyre import slip_angles
 
 STATE_NAMES = ("vx", "vy", "r")
+#: the physical range of each state, ``|vx|, |vy| <= 1000 m/s``, ``|r| <= 100 rad/s``: the environment ends an episode
+#: whose state leaves it, and an estimator flags a belief beyond it as absurd (``health`` bit ``ABSURD``)
+STATE_HIGH = (1000.0, 1000.0, 100.0)
+#: the physical range of each input (``|slip| <= 1``, ``|delta| <= pi/2 rad``): an estimator flags a step driven by
+#: an input beyond it as absurd (the environment clips its actions to far narrower bounds)
+INPUT_HIGH = (1.0, 1.0, 1.0, 1.0, math.pi / 2)
 INPUT_NAMES = ("s_FL", "s_FR", "s_RL", "s_RR", "delta")
 PARAM_ORDER = ("lf", "lr", "m", "Cx", "Cy", "CA", "J")
 SENSORS = {

@@ -23,11 +23,19 @@ All functions take arbitrary leading batch dimensions and are pure.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .integrate import rk4_step, rk4_step_jac
 
 STATE_NAMES = ("x", "y", "psi", "v")
+#: the physical range of each state (``|x|, |y| <= 1e7 m``, ``|psi| <= 1e6 rad``, ``|v| <= 1000 m/s``): the environment
+#: ends an episode whose state leaves it, and an estimator flags a belief beyond it as absurd
+STATE_HIGH = (1e7, 1e7, 1e6, 1000.0)
+#: the physical range of each input (``|delta| <= pi/2 rad``, ``|a| <= 100 m/s^2``): an estimator flags a step
+#: driven by an input beyond it as absurd
+INPUT_HIGH = (math.pi / 2, 100.0)
 INPUT_NAMES = ("delta", "a")
 PARAM_ORDER = ("lf", "lr")
 SENSORS = {"full-state": ("x", "y", "psi", "v")}

@@ -133,6 +133,16 @@ class VehicleModel:
     def measurement_names(self) -> tuple[str, ...]:
         return self._mod.SENSORS[self.sensor]
 
+    @property
+    def state_high(self) -> np.ndarray:
+        """``(nx,)`` the physical range of each state, ``|x_i| <= state_high[i]`` (beyond it: absurd)."""
+        return np.array(self._mod.STATE_HIGH)
+
+    @property
+    def input_high(self) -> np.ndarray:
+        """``(nu,)`` the physical range of each input, ``|u_i| <= input_high[i]`` (beyond it: absurd)."""
+        return np.array(self._mod.INPUT_HIGH)
+
     nx = property(lambda self: len(self.state_names))
     nu = property(lambda self: len(self.input_names))
     ntheta = property(lambda self: len(self.param_names))
