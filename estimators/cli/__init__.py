@@ -17,8 +17,18 @@ SUBCOMMANDS = ("run", "estimate", "reproduce", "calibrate", "mismatch", "sweep",
                "rl-bench")
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse's parser whose usage errors (a value of the wrong type, an unknown or a missing option) are
+    ONE line on stderr and exit status 2, like every other error of the commands; ``--help`` is unchanged.
+    Sub-parsers are of this class too (``add_subparsers`` builds them with the parser's own class)."""
+
+    def error(self, message: str):
+        text = " ".join(str(message).split())
+        self.exit(2, f"{self.prog}: error: {text}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="vehicle-estimation",
         description="Online dual state and parameter estimation of road vehicles.",
     )
@@ -30,7 +40,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:       # a usage error (status 2, its line already printed); --help exits 0
+        if exc.code == 2:
+            return 2
+        raise
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
