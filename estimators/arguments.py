@@ -22,6 +22,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from vehicle_env.params import check_real
+
 __all__ = ["per_name", "covariance", "names_arg", "rows_arg", "representable_prior", "PRIOR_ROOM"]
 
 #: the factor by which an estimate may move from its prior mean before the health monitor calls it implausible
@@ -64,6 +66,7 @@ def per_name(value: Any, batch: int, names: Sequence[str], what: str, default: A
             if n not in value:
                 continue
             v = value[n]
+            check_real(v, f"{what}[{n!r}]")
             try:
                 arr = np.asarray(v, dtype=float)
             except (TypeError, ValueError):
@@ -79,6 +82,7 @@ def per_name(value: Any, batch: int, names: Sequence[str], what: str, default: A
     else:
         if isinstance(value, str):
             raise ValueError(f"{what} must be numbers, got the string {value!r}")
+        check_real(value, what)
         try:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
@@ -115,6 +119,7 @@ def covariance(value: Any, batch: int, n: int, what: str, definite: bool = True)
     positive (semi-)definite."""
     if isinstance(value, (str, Mapping)):
         raise ValueError(f"{what} must be a ({n}, {n}) or ({batch}, {n}, {n}) covariance matrix, got {value!r}")
+    check_real(value, what)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):

@@ -46,7 +46,7 @@ import numpy as np
 from vehicle_env.defaults import INITIAL_STATE, measurement_noise as default_measurement_noise
 from vehicle_env.defaults import process_noise as default_process_noise
 from vehicle_env.models import VehicleModel, make_model
-from vehicle_env.params import DEFAULT_PARAMS, VehicleParams
+from vehicle_env.params import DEFAULT_PARAMS, VehicleParams, check_real
 from vehicle_env.streams import RowStreams, row_seeds
 
 from .arguments import covariance, names_arg, per_name, representable_prior, rows_arg
@@ -186,6 +186,7 @@ def split_uncertain(known, batch: int, valid: Sequence[str]) -> tuple[Any, dict[
             raise ValueError(f"known[{name!r}] as a tuple must be (mean, std), got {value!r}")
         out = []
         for what, v in zip(("mean", "std"), value):
+            check_real(v, f"known[{name!r}] {what}")
             try:
                 arr = np.asarray(v, dtype=float)
             except (TypeError, ValueError):
@@ -234,6 +235,7 @@ def known_theta(known, names: Sequence[str], batch: int) -> np.ndarray:
     out[:, cols] = per_name(sub, batch, plain, "known", default=DEFAULT_PARAMS.theta(plain), positive=True)
     if "J" in names and known.get("J") is not None:
         J = known["J"]
+        check_real(J, "known['J']")
         try:
             arr = np.asarray(J, dtype=float)
         except (TypeError, ValueError):
@@ -347,6 +349,7 @@ class Estimator:
         self.B = B = int(batch_size)
         names = names_arg(DEFAULT_ESTIMATE[m.name] if estimate is None else estimate, m.param_names,
                           f"estimate: cannot estimate these with the {m.name} model")
+        self._check_size(m, B, len(names))
         known, uncertain = split_uncertain(known, B, m.param_names)
         both = [n for n in uncertain if n in names]
         if both:
@@ -393,6 +396,15 @@ class Estimator:
         self._absurd = np.zeros(B, dtype=bool)      # sticky: runs whose state estimate left the model's range
         self._absurd_any = False
         self._init_backend(backend)
+
+    def _check_size(self, model, batch: int, k: int, particles: int = 0) -> None:
+        """Refuse a batch whose arrays cannot fit in this machine's memory (:mod:`estimators.limits`), before
+        anything is allocated: ``ValueError`` naming ``batch_size`` (and ``num_particles``), the size and the limit."""
+        from .limits import check, estimator_bytes
+
+        what = f"batch_size={batch}" + (f" with num_particles={particles}" if particles else "")
+        check(estimator_bytes(model.name, batch, k, particles), f"{what}: a {type(self).__name__} of {batch} runs",
+              "choose a smaller batch_size" + (" or num_particles" if particles else ""))
 
     def _init_backend(self, backend) -> None:
         """A plugin (or an estimator without compiled kernel) runs the numpy reference."""
@@ -522,6 +534,7 @@ class Estimator:
         if value is None:
             raise ValueError(f"{what} is None; pass an array of shape {shape} (NaN marks a missing channel)"
                              if what == "z" else f"{what} is None; pass an array of shape {shape}")
+        check_real(value, "input u" if what == "u" else "observation z")
         try:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
@@ -610,6 +623,7 @@ class Estimator:
             raise RuntimeError(f"{type(self).__name__}.filter() called before reset()")
         out = []
         for what, value, shape in (("u", u, self._u_shape), ("z", z, self._z_shape)):
+            check_real(value, what)
             try:
                 arr = np.array(value, dtype=float)
             except (TypeError, ValueError):

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping, Sequence
 
-__all__ = ["KnownError", "known_value", "parse_known", "format_known"]
+__all__ = ["KnownError", "known_value", "parse_known", "format_known", "check_known_names"]
 
 #: the separator of mean and std in text: ``0.55+-0.055``
 PM = "+-"
@@ -77,6 +77,17 @@ def parse_known(text: str, valid: Sequence[str] | None = None) -> dict:
             raise KnownError(f"parameter {name!r} given twice")
         out[name] = known_value(name, value)
     return out
+
+
+def check_known_names(known: Mapping, model: str, names: Sequence[str], estimate: Sequence[str]) -> None:
+    """The names of what an estimator is told must be parameters of its model that it does not estimate:
+    :class:`KnownError` otherwise (the one rule of ``run/estimate --known`` and the sweep spec's ``known``)."""
+    for n in known:
+        if n not in names:
+            raise KnownError(f"unknown parameter {n!r} for the {model} model; valid names are {', '.join(names)}")
+        if n in estimate:
+            raise KnownError(f"{n!r} is estimated (estimate = {list(estimate)}): a parameter is either estimated "
+                             "or known")
 
 
 def format_known(known: Mapping, order: Sequence[str] | None = None) -> str:

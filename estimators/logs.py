@@ -94,6 +94,17 @@ def _read_table(path: str) -> tuple[dict[str, np.ndarray], dict[str, list]]:
             import pyarrow.parquet as pq
         except ImportError:  # pragma: no cover - pyarrow is a dependency
             raise LogError(f"{path}: reading Parquet needs pyarrow (pip install pyarrow)") from None
+        import pyarrow as pa
+
+        try:
+            schema = pq.read_schema(path)
+        except Exception as exc:  # noqa: BLE001
+            raise LogError(f"{path}: not a readable Parquet file ({type(exc).__name__})") from None
+        _no_duplicates(path, schema.names)
+        for f in schema:
+            if pa.types.is_nested(f.type) or pa.types.is_dictionary(f.type) or pa.types.is_binary(f.type):
+                raise LogError(f"{path}: column {f.name!r} has type {f.type}; a log column holds one number per "
+                               "row")
         try:
             table = pq.read_table(path)
         except Exception as exc:  # noqa: BLE001
@@ -104,6 +115,8 @@ def _read_table(path: str) -> tuple[dict[str, np.ndarray], dict[str, list]]:
         arr = np.asarray(arr)
         if arr.ndim != 1:
             raise LogError(f"{path}: column {name!r} must be one-dimensional, got shape {arr.shape}")
+        if arr.dtype.kind == "c":
+            raise LogError(f"{path}: column {name!r} holds complex numbers; a log column holds real numbers")
         cells[name] = list(arr)
         try:
             cols[name] = np.array([np.nan if v is None else v for v in arr], dtype=float)
@@ -123,6 +136,7 @@ def _read_csv(path: str):
         raise LogError(f"{path}: empty log (no header line)")
     rows = list(csv.reader([ln for _, ln in lines]))
     header = [h.strip() for h in rows[0]]
+    _no_duplicates(path, header)
     cells = {h: [] for h in header}
     lineno = {}
     for (n, _), row in zip(lines[1:], rows[1:]):
@@ -146,6 +160,16 @@ def _read_csv(path: str):
         cols[h] = out
     cells["__line__"] = lineno
     return cols, cells
+
+
+def _no_duplicates(path: str, names) -> None:
+    """A column named twice: which one a reader would take is arbitrary, so the log is refused."""
+    names = list(names)
+    dup = next((n for i, n in enumerate(names) if n in names[:i]), None)
+    if dup is not None:
+        where = [i + 1 for i, n in enumerate(names) if n == dup]
+        raise LogError(f"{path}: column {dup!r} appears {len(where)} times (columns {', '.join(map(str, where))}); "
+                       "each column must be named once")
 
 
 def _where(cells, i: int) -> str:
@@ -198,6 +222,15 @@ def read_log(path: str | os.PathLike, model: str = "four-wheel", sensor: str = "
         raise LogError(f"{path}: column 't', {_where(cells, i)}: time {float(t[i])!r} is off the sampling grid of "
                        f"dt = {dt:g} s (median step) by {off[i]:.2f} steps")
     T = int(k[-1]) + 1
+    if T > n:       # gaps: the grid is longer than the log; is it too long for this machine?
+        from .limits import RequestTooLarge, check, log_bytes
+
+        i = int(np.argmax(np.diff(k))) + 1
+        try:
+            check(log_bytes(model, T), f"{path}: the log on its uniform grid (dt = {dt:g} s, gaps filled; the largest "
+                                       f"gap, {float(t[i] - t[i - 1]):g} s, before {_where(cells, i)}) of {T:.3g} rows")
+        except RequestTooLarge as exc:
+            raise LogError(str(exc)) from None
     u = np.stack([cols[c] for c in inputs], axis=-1)
     z = np.stack([cols[c] for c in meas], axis=-1)
     U, Z = np.empty((T, len(inputs))), np.full((T, len(meas)), np.nan)

@@ -205,10 +205,11 @@ class LiuWestPFUKF(Estimator):
     def __init__(self, *args, num_particles: int = 1000, delta: float = 0.9, resample_threshold: float = 0.5,
                  resampler: str = "systematic", min_rel_spread: float = 1e-4, alpha: float = 1.0,
                  beta: float = 2.0, kappa: float = 0.0, sigma_kind: str = "merwe", **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        if int(num_particles) != num_particles or num_particles < 2:
+        if isinstance(num_particles, bool) or not isinstance(num_particles, (int, np.integer, float)) \
+                or int(num_particles) != num_particles or num_particles < 2:
             raise ValueError(f"num_particles must be an integer >= 2, got {num_particles!r}")
         self.M = int(num_particles)
+        super().__init__(*args, **kwargs)
         self.delta = float(delta)
         self.a, self.h2 = liu_west_shrinkage(self.delta)
         if not (0.0 < resample_threshold <= 1.0):
@@ -223,6 +224,9 @@ class LiuWestPFUKF(Estimator):
         self.sw = sigma_weights(self.model.nx, sigma_kind, alpha, beta, kappa)
 
     # ------------------------------------------------------------------ belief
+    def _check_size(self, model, batch: int, k: int, particles: int = 0) -> None:
+        super()._check_size(model, batch, k, self.M)
+
     def _init_belief(self, x, P, phi, Pphi, rows) -> None:
         B, M, k, nx = self.B, self.M, self.k, self.model.nx
         L = np.linalg.cholesky(Pphi)

@@ -37,7 +37,41 @@ UNITS: dict[str, str] = {
 }
 
 
+def check_real(value: Any, what: str) -> None:
+    """Refuse complex numbers: numpy would drop their imaginary part with only a warning. ``value`` is a number,
+    a sequence or an array (anything else is left to the caller's own conversion); ``ValueError`` naming
+    ``what`` and the first complex value. One rule for every array the project takes (actions, states,
+    measurements, parameters, noise levels, logs)."""
+    if isinstance(value, (complex, np.complexfloating)):
+        raise ValueError(f"{what} must be real, got the complex number {value!r}")
+    if isinstance(value, np.ndarray):
+        kind = value.dtype.kind
+        if kind not in "cO":
+            return
+        arr = value
+    elif isinstance(value, (list, tuple)):
+        try:
+            arr = np.asarray(value)
+        except (TypeError, ValueError):
+            return                      # ragged: the caller's conversion says what is wrong
+        if arr.dtype.kind not in "cO":
+            return
+    else:
+        return
+    flat = arr.ravel()
+    if arr.dtype.kind == "O":
+        hit = [v for v in flat.tolist() if isinstance(v, (complex, np.complexfloating))]
+        if not hit:
+            return
+        v = hit[0]
+    else:
+        imag = np.flatnonzero(flat.imag)
+        v = flat[imag[0]] if imag.size else (flat[0] if flat.size else 0j)
+    raise ValueError(f"{what} must be real, got a complex value ({complex(v)!r})")
+
+
 def _check_positive(name: str, value: Any) -> float:
+    check_real(value, f"parameter {name!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -157,6 +191,7 @@ def param_columns(params: "VehicleParams | Mapping[str, Any] | None", num: int,
         if name == "J" and J_derived:
             continue
         value = data[name]
+        check_real(value, f"parameter {name!r}")
         try:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError):

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
+
+from .common import UsageError, check_fits, fail, strict_json
 
 
 def _cpu_name() -> str:
@@ -40,12 +41,24 @@ def add_parser(sub) -> None:
     p.set_defaults(func=main)
 
 
+def _check_size(batch: int) -> None:
+    """(b) runs every estimator at ``batch`` (the particle filter with its 1000 particles per run) on synthetic
+    data of 50 steps; (d) the joint UKF at ``batch`` in dynamax too (about the same again)."""
+    from estimators.limits import estimator_bytes, particles_of, run_bytes
+
+    need = 2 * estimator_bytes("four-wheel", batch, 3, particles_of("pf-ukf")) + run_bytes("four-wheel", 51, batch)
+    check_fits(need, "--batch", batch, f"the estimators at B = {batch}")
+
+
 def main(args: argparse.Namespace) -> int:
     from estimators.experiments.bench import format_table, missed_targets, run_bench
 
     if args.batch < 1:
-        print(f"vehicle-estimation bench: --batch must be >= 1, got {args.batch}", file=sys.stderr)
-        return 2
+        return fail("bench", f"--batch must be >= 1, got {args.batch}")
+    try:
+        _check_size(args.batch)
+    except UsageError as exc:
+        return fail("bench", exc)
     progress = (lambda msg: print(msg, file=sys.stderr)) if args.json else print
     res = run_bench(batch=args.batch, quick=args.quick, progress=progress,
                     compile_time=not args.no_compile_time, sweep=not args.no_sweep)
@@ -54,7 +67,7 @@ def main(args: argparse.Namespace) -> int:
     res["cpu"] = _cpu_name()
     res["cores"] = os.cpu_count()
     if args.json:
-        print(json.dumps(res))
+        print(strict_json(res))
     else:
         print()
         print(format_table(res))

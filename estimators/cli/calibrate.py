@@ -13,11 +13,10 @@ Invalid arguments exit with status 2 and one line naming the offender.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
-from .common import UsageError, writable_dir
+from .common import UsageError, check_fits, fail, strict_json, writable_dir
 
 MODELS = ("four-wheel", "kinematic")
 
@@ -37,12 +36,25 @@ def add_parser(sub) -> None:
     p.set_defaults(func=main)
 
 
-def _fail(msg: str) -> int:
-    print(f"vehicle-estimation calibrate: {msg}", file=sys.stderr)
-    return 2
+def _fail(msg) -> int:
+    return fail("calibrate", msg)
 
 
 DEFAULT_ESTIMATORS = ("dekf", "dukf", "pf-ukf", "jekf", "jukf", "dekf-paper", "dukf-paper")
+
+
+def _check_size(args, names, models) -> None:
+    """One profile's runs go through an estimator as one batch: refuse a batch this machine cannot hold."""
+    from estimators.base import DEFAULT_ESTIMATE
+    from estimators.limits import batch_bytes, particles_of, steps_of
+    from vehicle_env.models import MODELS
+
+    particles = max(particles_of(n) for n in names)
+    for model in models:
+        duration = MODELS[model].duration if args.duration is None else args.duration
+        steps = steps_of(duration, MODELS[model].dt)
+        check_fits(batch_bytes(model, steps, args.runs, len(DEFAULT_ESTIMATE[model]), particles), "--runs",
+                   args.runs, f"a batch of {args.runs} {model} runs of {steps:.3g} steps")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -70,6 +82,7 @@ def main(args: argparse.Namespace) -> int:
         return _fail(f"--seed must be >= 0, got {args.seed}")
     try:
         writable_dir(args.out, "--out")     # tried, not guessed from permissions (root passes os.access)
+        _check_size(args, names, models)
     except UsageError as exc:
         return _fail(str(exc))
     out = os.path.abspath(args.out)
@@ -85,7 +98,7 @@ def main(args: argparse.Namespace) -> int:
                                      progress=progress))
     rep = write_report(out, results)
     if args.json:
-        print(json.dumps({"results": [c.summary() for c in results], "out": out}))
+        print(strict_json({"results": [c.summary() for c in results], "out": out}))
     else:
         print(rep["text"])
         print(f"\nwritten: {rep['markdown']}, {rep['csv']}, {rep['figure']}")

@@ -8,8 +8,6 @@ before a long run starts (output locations included).
 
 from __future__ import annotations
 
-import os
-import tempfile
 import warnings
 import zipfile
 from pathlib import Path
@@ -45,44 +43,26 @@ def names_list(text: str | None, option: str, valid: Sequence[str], what: str = 
     return names
 
 
-def _probe(folder: Path, option: str, value: str) -> None:
-    try:
-        with tempfile.NamedTemporaryFile(dir=folder, prefix=".vehicle-estimation-probe-"):
-            pass
-    except OSError as exc:
-        raise UsageError(f"{option} {value!r}: cannot write in {str(folder)!r} ({exc.strerror or exc})") from None
-
-
 def writable_file(path: str, option: str, suffixes: Sequence[str] = ()) -> Path:
-    """Check that ``path`` can be written (its folder exists and takes a file); nothing is left behind."""
-    p = Path(path)
-    if suffixes and p.suffix.lower() not in suffixes:
-        raise UsageError(f"{option}: expected a {' or '.join(suffixes)} path, got {path!r}")
-    if p.is_dir():
-        raise UsageError(f"{option} {path!r} is a folder, not a file")
-    folder = p.parent if str(p.parent) else Path(".")
-    if not folder.is_dir():
-        raise UsageError(f"{option} {path!r}: folder {str(folder)!r} does not exist")
-    if p.exists() and not os.access(p, os.W_OK):
-        raise UsageError(f"{option} {path!r}: the file is not writable")
-    _probe(folder, option, path)
-    return p
+    """Check that ``path`` can be written (its folder exists and takes a file); nothing is left behind
+    (:func:`estimators.limits.check_output_file`, as a :class:`UsageError`)."""
+    from estimators.limits import OutputError, check_output_file
+
+    try:
+        return check_output_file(path, option, suffixes)
+    except OutputError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def writable_dir(path: str, option: str) -> Path:
-    """Check that the folder ``path`` exists and takes files, or can be created; nothing is created."""
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise UsageError(f"{option} {path!r} exists and is not a folder")
-    existing = p
-    while not existing.exists():
-        if existing.parent == existing:
-            break
-        existing = existing.parent
-    if not existing.is_dir():
-        raise UsageError(f"{option} {path!r}: {str(existing)!r} is not a folder")
-    _probe(existing, option, path)
-    return p
+    """Check that the folder ``path`` exists and takes files, or can be created; nothing is created
+    (:func:`estimators.limits.check_output_dir`, as a :class:`UsageError`)."""
+    from estimators.limits import OutputError, check_output_dir
+
+    try:
+        return check_output_dir(path, option)
+    except OutputError as exc:
+        raise UsageError(str(exc)) from None
 
 
 #: what loading a profile file can raise besides ValueError (numpy / zipfile / json / a missing key)
@@ -115,17 +95,48 @@ def build_profile(make: Callable, name: str, option: str = "--profile", blame: C
     return prof, [str(w.message).splitlines()[0] for w in caught]
 
 
-def memory_bytes() -> int | None:
-    """Physical memory of this machine in bytes (``None`` where the OS does not say)."""
+def check_fits(n_bytes: float, option: str, value, what: str, remedy: str | None = None) -> None:
+    """Refuse a request whose arrays (``n_bytes``, an estimate of :mod:`estimators.limits`) cannot fit in this
+    machine's memory: one :class:`UsageError` line naming ``option`` and ``value``, the size and the limit."""
+    from estimators.limits import RequestTooLarge, check
+
     try:
-        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
-    except (ValueError, OSError, AttributeError):
-        return None
+        check(n_bytes, f"{option} {value}: {what}", remedy or f"choose a smaller {option}")
+    except RequestTooLarge as exc:
+        raise UsageError(str(exc)) from None
 
 
-def check_fits(n_bytes: float, option: str, value, what: str) -> None:
-    """Refuse a run whose arrays (``n_bytes``, a generous estimate) cannot fit in this machine's memory."""
-    mem = memory_bytes()
-    if mem is not None and n_bytes > mem:
-        raise UsageError(f"{option} {value}: {what} needs about {n_bytes / 1e9:.3g} GB of memory, more than this "
-                         f"machine's {mem / 1e9:.3g} GB; choose a smaller {option}")
+def strict_json(obj) -> str:
+    """``obj`` as strict JSON (RFC 8259: no ``NaN`` or ``Infinity``): every non-finite number becomes
+    ``null``, and a top-level ``"non_finite"`` object says which (by path, e.g. ``"final_std.m"``) and what
+    it was (``"+inf"``, ``"-inf"``, ``"nan"``). numpy scalars and arrays become plain JSON."""
+    import json
+    import math
+
+    import numpy as np
+
+    notes: dict[str, str] = {}
+
+    def clean(v, path: str):
+        if isinstance(v, dict):
+            return {k: clean(x, f"{path}.{k}" if path else str(k)) for k, x in v.items()}
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        if isinstance(v, (list, tuple)):
+            return [clean(x, f"{path}[{i}]") for i, x in enumerate(v)]
+        if isinstance(v, (bool, np.bool_)):
+            return bool(v)
+        if isinstance(v, (int, np.integer)):
+            return int(v)
+        if isinstance(v, (float, np.floating)):
+            f = float(v)
+            if math.isfinite(f):
+                return f
+            notes[path] = "nan" if math.isnan(f) else ("+inf" if f > 0 else "-inf")
+            return None
+        return v
+
+    out = clean(obj, "")
+    if notes and isinstance(out, dict):
+        out["non_finite"] = notes
+    return json.dumps(out, allow_nan=False)

@@ -23,6 +23,7 @@ import math
 import os
 import sys
 
+from .common import UsageError, fail, names_list, strict_json, writable_file
 from .options import OptionError, parse_channels, parse_known
 
 
@@ -52,74 +53,86 @@ def add_parser(sub) -> None:
     p.set_defaults(func=main)
 
 
-def _fail(msg: str) -> int:
-    print(f"vehicle-estimation estimate: {msg}", file=sys.stderr)
-    return 2
+def _fail(msg) -> int:
+    return fail("estimate", msg)
 
 
-def main(args: argparse.Namespace) -> int:
+def validate(args) -> dict:
+    """Check every argument and the output paths before the log is read; the keywords of the estimation."""
     import estimators
-    from estimators.base import DEFAULT_ESTIMATE
-    from estimators.logs import FORMATS, LogError, estimate_log, read_log
+    from estimators.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
+    from estimators.known import KnownError, check_known_names
+    from estimators.logs import FORMATS
     from vehicle_env.models import MODELS, make_model
 
-    from .run import UsageError, parse_assignments
+    from .run import check_init, parse_assignments
 
     if args.model not in MODELS:
-        return _fail(f"--model: unknown model {args.model!r}; valid models are {', '.join(MODELS)}")
+        raise UsageError(f"--model: unknown model {args.model!r}; valid models are {', '.join(MODELS)}")
     if args.estimator not in estimators.available():
-        return _fail(f"--estimator: unknown estimator {args.estimator!r}; available: "
-                     f"{', '.join(estimators.available())}")
+        raise UsageError(f"--estimator: unknown estimator {args.estimator!r}; available: "
+                         f"{', '.join(estimators.available())}")
     try:
         model = make_model(args.model, sensor=args.sensor)
     except ValueError as exc:
-        return _fail(f"--sensor: {exc}")
-    names = tuple(s.strip() for s in args.estimate.split(",") if s.strip()) if args.estimate \
-        else DEFAULT_ESTIMATE[args.model]
-    bad = [n for n in names if n not in model.param_names]
-    if bad or not names:
-        return _fail(f"--estimate: {','.join(bad) or '(empty)'} cannot be estimated with the {args.model} model; "
-                     f"choose from {', '.join(model.param_names)}")
+        raise UsageError(f"--sensor: {exc}") from None
+    names = names_list(args.estimate, "--estimate", model.param_names, "parameter") or DEFAULT_ESTIMATE[args.model]
+    init = parse_assignments(args.init, "--init")
     try:
-        init = parse_assignments(args.init, "--init")
         known = parse_known(args.known)
         mnoise = parse_channels(args.measurement_noise, "--measurement-noise", model.measurement_names)
         pnoise = parse_channels(args.process_noise, "--process-noise", model.state_names)
-    except (UsageError, OptionError) as exc:
-        return _fail(str(exc))
+    except OptionError as exc:
+        raise UsageError(str(exc)) from None
     extra = [n for n in init if n not in names]
     if extra:
-        return _fail(f"--init: {', '.join(extra)} is not estimated (estimated: {', '.join(names)})")
-    both = [n for n in known if n in names]
-    if both:
-        return _fail(f"--known: {', '.join(both)} is also estimated")
-    if mnoise is not None and (mnoise == 0 or (isinstance(mnoise, list) and min(mnoise) <= 0)):
-        return _fail("--measurement-noise: every std must be > 0")
-    if args.init_std is not None and not (math.isfinite(args.init_std) and args.init_std > 0):
-        return _fail(f"--init-std must be a positive number, got {args.init_std}")
-    for opt, path, exts in (("--out", args.out, FORMATS), ("--plot", args.plot, (".png",))):
-        if path is not None and os.path.splitext(path)[1].lower() not in exts:
-            return _fail(f"{opt}: expected a path ending in {' or '.join(exts)}, got {path!r}")
+        raise UsageError(f"--init: {', '.join(extra)} is not estimated (estimated: {', '.join(names)})")
     try:
-        data = read_log(args.data, args.model, args.sensor)
-    except LogError as exc:
-        return _fail(str(exc))
+        check_known_names(known, args.model, model.param_names, names)
+    except KnownError as exc:
+        raise UsageError(f"--known: {exc}") from None
+    if mnoise is not None and (mnoise == 0 or (isinstance(mnoise, list) and min(mnoise) <= 0)):
+        raise UsageError("--measurement-noise: every std must be > 0")
+    if args.init_std is not None and not (math.isfinite(args.init_std) and args.init_std > 0):
+        raise UsageError(f"--init-std must be a positive number, got {args.init_std}")
+    check_init(names, init, DEFAULT_THETA_STD0 if args.init_std is None else args.init_std, "--init", "--init-std")
+    if args.out is not None:
+        writable_file(args.out, "--out", FORMATS)
+    if args.plot is not None:
+        writable_file(args.plot, "--plot", (".png",))
+    if os.path.realpath(args.data) in {os.path.realpath(p) for p in (args.out, args.plot) if p is not None}:
+        raise UsageError(f"--out/--plot {args.data!r} would overwrite the log --data")
     kw = {}
     if mnoise is not None:
         kw["measurement_noise"] = mnoise
     if pnoise is not None:
         kw["process_noise"] = pnoise
+    return {"names": tuple(names), "init": init, "known": known, "kw": kw}
+
+
+def main(args: argparse.Namespace) -> int:
+    from estimators.logs import LogError, estimate_log, read_log
+
+    try:
+        v = validate(args)
+    except UsageError as exc:
+        return _fail(exc)
+    try:
+        data = read_log(args.data, args.model, args.sensor)
+    except LogError as exc:
+        return _fail(exc)
+    names = v["names"]
     print(f"estimating {', '.join(names)} with {args.estimator} on {data.t.shape[0]} rows of {args.data} "
           f"(dt {data.dt:g} s)", file=sys.stderr)
-    res = estimate_log(data, estimator=args.estimator, init=init or None, known=known or None, estimate=names,
-                       theta_std0=args.init_std, crlb=not args.no_crlb, **kw)
+    res = estimate_log(data, estimator=args.estimator, init=v["init"] or None, known=v["known"] or None,
+                       estimate=names, theta_std0=args.init_std, crlb=not args.no_crlb, **v["kw"])
     out = res.summary()
     if args.out:
         res.write(args.out)
     if args.plot:
         _plot(res, args.plot)
     if args.json:
-        print(json.dumps(out))
+        print(strict_json(out))
     else:
         print(_format(out))
     return 0

@@ -12,7 +12,10 @@ table ``mismatch`` in ``tables.csv``).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+
+from .common import UsageError, check_fits, fail, writable_dir
 
 
 def add_parser(sub) -> None:
@@ -27,6 +30,21 @@ def add_parser(sub) -> None:
     p.set_defaults(func=main)
 
 
+def _check_size(names, seeds: int, duration: float, jobs: int) -> None:
+    """Each condition is one batch of ``seeds`` runs, ``jobs`` of them at a time (at most one per condition)."""
+    from estimators.experiments.mismatch import conditions
+    from estimators.limits import batch_bytes, particles_of, steps_of
+    from vehicle_env.models import DEFAULT_DT
+
+    steps = steps_of(duration, DEFAULT_DT["four-wheel"])
+    particles = max(particles_of(n) for n in names)
+    parallel = min(jobs, len(conditions()))
+    # blame the option furthest above its default (10 seeds of 60 s)
+    opt, val = ("--duration", f"{duration:g}") if steps / 6000 >= seeds / 10 else ("--seeds", seeds)
+    check_fits(parallel * batch_bytes("four-wheel", steps, seeds, 4, particles), opt, val,
+               f"{parallel} job(s) of {seeds} four-wheel runs of {steps:.3g} steps")
+
+
 def main(args: argparse.Namespace) -> int:
     import estimators
     from estimators.experiments import mismatch
@@ -35,17 +53,23 @@ def main(args: argparse.Namespace) -> int:
         s.strip() for s in args.estimators.split(",") if s.strip())
     bad = [n for n in names if n not in estimators.available()]
     if bad or not names:
-        print(f"vehicle-estimation mismatch: --estimators: unknown estimator {', '.join(bad) or '(empty)'}; "
+        print(f"vehicle-estimation mismatch: error: --estimators: unknown estimator {', '.join(bad) or '(empty)'}; "
               f"available: {', '.join(estimators.available())}", file=sys.stderr)
         return 2
     for opt, v in (("--seeds", args.seeds), ("--jobs", args.jobs)):
         if v < 1:
-            print(f"vehicle-estimation mismatch: {opt} must be >= 1, got {v}", file=sys.stderr)
+            print(f"vehicle-estimation mismatch: error: {opt} must be >= 1, got {v}", file=sys.stderr)
             return 2
-    if not args.duration > 0:
-        print(f"vehicle-estimation mismatch: --duration must be > 0, got {args.duration}", file=sys.stderr)
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        print(f"vehicle-estimation mismatch: error: --duration must be a positive number of seconds, got "
+              f"{args.duration}", file=sys.stderr)
         return 2
     seeds, duration = (3, 20.0) if args.quick else (args.seeds, args.duration)
+    try:
+        writable_dir(args.out, "--out")
+        _check_size(names, seeds, duration, args.jobs)
+    except UsageError as exc:
+        return fail("mismatch", exc)
     rows = mismatch.run_mismatch(names, seeds, duration, jobs=args.jobs)
     ident = mismatch.identifiability_rows(duration)
     ident_filter = mismatch.identifiability_filter(seeds, duration)

@@ -20,7 +20,7 @@ import argparse
 import sys
 import warnings
 
-from .common import UsageError, fail, writable_file
+from .common import UsageError, check_fits, fail, writable_file
 
 MODELS = ("raw", "kinematic", "four-wheel")
 
@@ -60,6 +60,26 @@ def list_main(args) -> int:
     return 0
 
 
+#: bytes per recorded sample of a highway-env scenario (the ego's signals, the converted inputs, the file rows)
+_SAMPLE_BYTES = 1024
+
+
+def _check_size(args, freq: int) -> None:
+    from estimators.limits import steps_of
+    from vehicle_env.models import DEFAULT_DT
+    from vehicle_env.profiles.highway import DEFAULT_DURATION
+
+    duration = DEFAULT_DURATION if args.duration is None else args.duration
+    samples = duration * freq
+    check_fits(samples * _SAMPLE_BYTES, "--duration" if args.duration is not None else "--frequency",
+               f"{duration:g}" if args.duration is not None else freq, f"a recording of {samples:.3g} samples")
+    if args.model != "raw":
+        conv = steps_of(duration, args.dt or DEFAULT_DT[args.model])
+        check_fits(conv * _SAMPLE_BYTES, "--dt" if args.dt is not None else "--duration",
+                   f"{args.dt:g}" if args.dt is not None else f"{duration:g}", f"a profile of {conv:.3g} samples",
+                   "choose a larger --dt" if args.dt is not None else None)
+
+
 def record_main(args) -> int:
     from vehicle_env.profiles import SCENARIOS, convert, record_scenario, save_profile
     from vehicle_env.profiles.highway import DEFAULT_FREQUENCY
@@ -78,6 +98,7 @@ def record_main(args) -> int:
         return _fail(f"--dt must be positive, got {args.dt!r}")
     try:
         out = writable_file(args.out, "--out", (".csv", ".npz"))
+        _check_size(args, freq)
     except UsageError as exc:
         return _fail(str(exc))
     try:

@@ -33,7 +33,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         res = make_report(args.dir)
     except ReportError as exc:
-        print(f"vehicle-estimation report: {exc}", file=sys.stderr)
+        print(f"vehicle-estimation report: error: {exc}", file=sys.stderr)
         return 2
     print(res["markdown"])
     print("\nwritten: " + ", ".join(str(p) for p in res["files"]), file=sys.stderr)

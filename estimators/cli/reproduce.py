@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import UsageError, build_profile, fail, names_list, writable_dir
+from .common import UsageError, build_profile, check_fits, fail, names_list, writable_dir
 
 
 def add_parser(sub) -> None:
@@ -56,6 +56,25 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_size(seeds: int, names, args) -> None:
+    """The data sets (``seeds`` runs each) stay in memory; the jobs estimate on them in parallel, each a batch
+    of ``seeds`` runs (the region-of-convergence jobs at most 35)."""
+    import os
+
+    from estimators.experiments.reproduce import DATA
+    from estimators.limits import batch_bytes, particles_of, run_bytes, steps_of
+    from vehicle_env.models import DEFAULT_DT
+
+    scale = 0.2 if args.quick else 1.0
+    steps = {k: steps_of(ds.duration * scale, DEFAULT_DT[ds.model]) for k, ds in DATA.items()}
+    data = sum(run_bytes(ds.model, steps[k], seeds) for k, ds in DATA.items())
+    jobs = min(args.jobs or os.cpu_count() or 1, 3 * len(names) * 2)
+    particles = max(particles_of(n) for n in names)
+    job = max(batch_bytes(ds.model, steps[k], seeds, 3, particles) for k, ds in DATA.items())
+    check_fits(data + jobs * job, "--seeds", seeds, f"{len(DATA)} data sets of {seeds} runs and {jobs} parallel "
+               "estimation jobs")
+
+
 def validate(args) -> dict:
     """Check every argument (and that ``--out`` can be written) before anything runs."""
     import estimators
@@ -69,6 +88,7 @@ def validate(args) -> dict:
         raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
     names = names_list(args.estimators, "--estimators", estimators.available(), "estimator") or ESTIMATORS
     writable_dir(args.out, "--out")
+    _check_size(seeds, names, args)
     profiles = {}
     for model, name in (("kinematic", args.kinematic_profile), ("four-wheel", args.four_wheel_profile)):
         if name is not None:

@@ -18,8 +18,9 @@ built-in profile's (target <= 0.7), and the run's CPU and wall time.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+
+from .common import UsageError, check_fits, fail, strict_json
 
 TARGET_RATIO = 0.7
 #: default CMA-ES generations: with the default population (11) and 6 episodes per candidate about 3.3 CPU s
@@ -52,9 +53,36 @@ def add_parser(sub) -> None:
     p.set_defaults(func=main)
 
 
-def _fail(msg: str) -> int:
-    print(f"vehicle-estimation rl-bench: {msg}", file=sys.stderr)
-    return 2
+def _fail(msg) -> int:
+    return fail("rl-bench", msg)
+
+
+#: the task's time step and default horizon (s)
+_TASK_DT, _TASK_HORIZON = 0.01, 20.0
+
+
+def _check_size(args) -> None:
+    """Memory: the held-out vector task (``--episodes`` rows, one batched estimator), the training task
+    (population x training episodes rows) and the replayed profiles (one sample per step of the horizon);
+    time: one CMA-ES generation must fit in ``--budget`` (training starts a generation only while the budget
+    lasts, so a generation longer than the budget would run unbounded)."""
+    from estimators.limits import RequestTooLarge, check_time, estimator_bytes, steps_of
+
+    horizon = _TASK_HORIZON if args.horizon is None else args.horizon
+    train_h = horizon if args.train_horizon is None else args.train_horizon
+    pop = args.popsize or 12                         # cma's default for the policies' 11 / 19 parameters: 11 / 12
+    rows = max(args.episodes, pop * args.train_episodes)
+    samples = steps_of(horizon, _TASK_DT)
+    opt, val = ("--episodes", args.episodes) if args.episodes >= pop * args.train_episodes else \
+        ("--popsize/--train-episodes", f"{pop}x{args.train_episodes}")
+    check_fits(estimator_bytes("four-wheel", rows, 3) + rows * 8192, opt, val, f"a vector task of {rows} rows")
+    check_fits(2 * samples * 8 * 32, "--horizon", f"{horizon:g}", f"the replayed profiles of {samples:.3g} steps")
+    try:
+        check_time(pop * args.train_episodes * steps_of(train_h, _TASK_DT), f"--train-horizon {train_h:g}: one "
+                   f"CMA-ES generation ({pop} x {args.train_episodes} episodes)", args.budget,
+                   f"the --budget of {args.budget:g} CPU s")
+    except RequestTooLarge as exc:
+        raise UsageError(str(exc)) from None
 
 
 def main(args: argparse.Namespace) -> int:
@@ -84,11 +112,15 @@ def main(args: argparse.Namespace) -> int:
         return _fail(f"--objective: unknown objective {args.objective!r}; valid: {', '.join(OBJECTIVES)}")
     if args.policy not in POLICIES:
         return _fail(f"--policy: unknown policy {args.policy!r}; valid: {', '.join(POLICIES)}")
+    try:
+        _check_size(args)
+    except UsageError as exc:
+        return _fail(exc)
     res = run(args.episodes, args.generations, args.budget, policy=args.policy, objective=args.objective,
               seed=args.seed, popsize=args.popsize, train_episodes=args.train_episodes, horizon=args.horizon,
               train_horizon=args.train_horizon, progress=lambda m: print(m, file=sys.stderr))
     if args.json:
-        print(json.dumps(res))
+        print(strict_json(res))
     else:
         print(format_table(res))
     return 0

@@ -19,13 +19,12 @@ starts.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
 from dataclasses import dataclass, field
 
-from .common import UsageError, build_profile, check_fits, fail, names_list, writable_file
+from .common import UsageError, build_profile, check_fits, fail, names_list, strict_json, writable_file
 from .options import OptionError, add_plant_options, parse_known, plant_kwargs
 
 MODELS = ("kinematic", "four-wheel", "cascade")
@@ -71,6 +70,23 @@ def parse_assignments(text: str, option: str) -> dict[str, float]:
     return out
 
 
+def check_init(names, init: dict, rel_std: float, option: str = "--init", std_option: str = "--init-std") -> None:
+    """A prior of the estimated ``names`` (guess ``init``, default the default vehicle; relative std ``rel_std``)
+    that float64 cannot hold is refused before the run (the rule of
+    :func:`estimators.arguments.representable_prior`, which the estimator's ``reset`` applies too)."""
+    import numpy as np
+
+    from estimators.arguments import representable_prior
+    from estimators.base import default_theta
+
+    names = tuple(names)
+    theta = np.array([[init.get(n, d) for n, d in zip(names, default_theta(names))]])
+    try:
+        representable_prior(theta, np.full_like(theta, rel_std), names, option, std_option)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
 @dataclass(frozen=True)
 class Parsed:
     """The validated arguments of one ``run``: parsed once here, passed on as objects."""
@@ -89,8 +105,9 @@ class Parsed:
 def validate(args) -> Parsed:
     """Check every argument before anything runs; returns the parsed pieces."""
     import estimators
-    from estimators.base import DEFAULT_ESTIMATE
-    from estimators.experiments.runs import recorded_bytes
+    from estimators.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
+    from estimators.known import KnownError, check_known_names
+    from estimators.limits import run_bytes, steps_of
     from vehicle_env.models import make_model
     from vehicle_env.params import VehicleParams
 
@@ -116,8 +133,8 @@ def validate(args) -> Parsed:
             if args.duration < dt:
                 raise UsageError(f"--duration {args.duration:g} s is shorter than one time step of the {m} model "
                                  f"({dt:g} s)")
-            steps = round(args.duration / dt)
-            check_fits(recorded_bytes(m, steps), "--duration", f"{args.duration:g}", f"a {steps:.3g}-step {m} run")
+            steps = steps_of(args.duration, dt)
+            check_fits(run_bytes(m, steps), "--duration", f"{args.duration:g}", f"a {steps:.3g}-step {m} run")
     true_d = parse_assignments(args.true, "--true")
     init = parse_assignments(args.init, "--init")
     try:
@@ -136,6 +153,7 @@ def validate(args) -> Parsed:
     extra = [n for n in init if n not in all_est]
     if extra:
         raise UsageError(f"--init: {', '.join(extra)} is not estimated (estimated: {', '.join(sorted(all_est))})")
+    check_init(sorted(all_est), init, DEFAULT_THETA_STD0, "--init", "the prior std")
     if args.plot is not None:
         if args.model == "cascade":
             raise UsageError("--plot is not available with --model cascade (plot each phase with its own run)")
@@ -144,8 +162,8 @@ def validate(args) -> Parsed:
     for m in models:   # built once here, used by the run (a highway-env scenario may take seconds)
         profiles[m], w = _profile(args, m, true, true_d)
         notes += w
-        steps = round(float(profiles[m].duration if args.duration is None else args.duration) / make_model(m).dt)
-        check_fits(recorded_bytes(m, steps), "--profile", repr(args.profile), f"a {steps:.3g}-step {m} run")
+        steps = steps_of(float(profiles[m].duration if args.duration is None else args.duration), make_model(m).dt)
+        check_fits(run_bytes(m, steps), "--profile", repr(args.profile), f"a {steps:.3g}-step {m} run")
     try:
         known = parse_known(args.known)
         env = {} if args.model == "cascade" else plant_kwargs(args, args.model)
@@ -154,9 +172,11 @@ def validate(args) -> Parsed:
     if args.model == "cascade" and (known or args.tyre != "linear" or args.friction is not None
                                     or args.input_noise is not None):
         raise UsageError("--known/--tyre/--friction/--input-noise: not available with --model cascade")
-    both = [n for n in known if n in all_est]
-    if both:
-        raise UsageError(f"--known: {', '.join(both)} is also estimated")
+    try:
+        for m in ([] if args.model == "cascade" else models):
+            check_known_names(known, m, make_model(m).param_names, est_names[m])
+    except KnownError as exc:
+        raise UsageError(f"--known: {exc}") from None
     return Parsed(models, true, init, est_names, profiles, sensor, tuple(notes), known, env)
 
 
@@ -261,7 +281,7 @@ def main(args: argparse.Namespace) -> int:
 
         plot_run(*sims, args.plot, title=f"{args.estimator} on {args.model}, profile {args.profile}, seed {args.seed}")
     if args.json:
-        print(json.dumps(out))
+        print(strict_json(out))
     else:
         print(format_summary(out, planned))
         if args.plot and sims is not None:

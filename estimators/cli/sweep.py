@@ -24,6 +24,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .common import fail
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("sweep", help="run a scenario sweep (TOML spec) into a Parquet dataset",
@@ -45,9 +47,8 @@ def add_parser(sub) -> None:
     p.set_defaults(func=main)
 
 
-def _fail(msg: str) -> int:
-    print(f"vehicle-estimation sweep: {msg}", file=sys.stderr)
-    return 2
+def _fail(msg) -> int:
+    return fail("sweep", msg)
 
 
 def _positive_int(text, option: str):
@@ -75,6 +76,7 @@ def main(args: argparse.Namespace) -> int:
         spec = load_spec(args.spec)
     except SpecError as exc:
         return _fail(str(exc))
+
     try:
         outcome = run_sweep(spec, args.out, workers=workers, executor=args.executor,
                             ray_address=args.ray_address, resume=args.resume, quiet=args.quiet,

@@ -106,17 +106,6 @@ def select_runs(sim: Simulation, rows) -> Simulation:
                    u_measured=None if sim.u_measured is None else sim.u_measured[:, idx])
 
 
-def recorded_bytes(model: str, steps: int, runs: int = 1, k: int = 3) -> int:
-    """A generous estimate of the memory :func:`simulate` and :func:`estimate` need for ``runs`` runs of
-    ``steps`` steps with ``k`` estimated parameters (the profile's samples, the recorded data, the traces)."""
-    from vehicle_env.models import make_model
-
-    m = make_model(model)
-    per_run_step = 8 * (2 * m.nu + m.nz + 2 * m.nx + 4 * m.nx + 4 * k + 8)     # data, traces, scratch
-    per_step = 8 * (4 * m.nu + 16)                                              # the profile's arrays
-    return int(steps) * (per_step + int(runs) * per_run_step)
-
-
 def _profile(profile, model: str, params: VehicleParams, duration: float | None, seed: int):
     from vehicle_env.profiles import make_profile
 

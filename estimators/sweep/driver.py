@@ -9,12 +9,10 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
-import pyarrow.parquet as pq
-
 from .execute import EXECUTORS, execute
 from .plan import expand, plan_tasks
 from .spec import SweepSpec
-from .store import SWEEP_JSON, Store
+from .store import SWEEP_JSON, Store, StoreError, read_column
 
 __all__ = ["run_sweep", "SweepOutcome", "SweepError", "package_version"]
 
@@ -82,9 +80,18 @@ def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str
         except ImportError:
             raise SweepError('--executor ray needs Ray: pip install "vehicle-estimation[ray]" '
                              '(from a checkout: pip install ".[ray]")') from None
+    from estimators.limits import OutputError, check_output_dir
+
+    try:
+        check_output_dir(out, "--out")
+    except OutputError as exc:
+        raise SweepError(str(exc)) from None
     store = Store(out)
     spec_dict = _normalised(spec.to_dict())
-    meta = store.read_meta()
+    try:
+        meta = store.read_meta()
+    except StoreError as exc:
+        raise SweepError(f"--out: {exc}; not a sweep this command wrote (choose another directory)") from None
     if store.exists() and not resume:
         raise SweepError(f"--out {str(out)!r} already holds a sweep; pass --resume to finish it, "
                          "or choose another directory")
@@ -94,15 +101,26 @@ def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str
                          f"(key {key!r}); resume with the same spec, or use another --out")
     if resume and meta is None and store.batch_files():
         raise SweepError(f"--resume: {str(out)!r} has batch files but no {SWEEP_JSON}; not a sweep directory")
+    try:
+        done = store.done_run_ids() if resume else set()
+    except StoreError as exc:
+        raise SweepError(f"--resume: {exc}; move it away, or use another --out") from None
+    total = spec.run_count
+    workers = workers or (os.cpu_count() or 1)
+    _check_batches(spec, workers, executor, ray_address, batch_size)
+    if not quiet:     # before the planning, which takes a while for millions of runs
+        from estimators.limits import MAX_RUN_STEPS_PER_S
+
+        work = total * spec.steps
+        print(f"sweep {spec.name}: {total:,} runs of {spec.steps:,} steps ({work:.3g} run-steps, at least "
+              f"{work / MAX_RUN_STEPS_PER_S:.3g} CPU s); planning the batches", file=stream or sys.stderr, flush=True)
     all_ids = {r.run_id for runs in expand(spec).values() for r in runs}
+    done &= all_ids
+    tasks = plan_tasks(spec, skip=done, batch_size=batch_size, workers=workers)
     if resume:
         store.prepare_resume()
     else:
         store.prepare()
-    done = store.done_run_ids() & all_ids if resume else set()
-    total = spec.run_count
-    workers = workers or (os.cpu_count() or 1)
-    tasks = plan_tasks(spec, skip=done, batch_size=batch_size, workers=workers)
     meta = {"name": spec.name, "spec": spec_dict, "version": package_version(), "run_count": total,
             "created": (meta or {}).get("created") or datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "status": "running", "executor": executor, "workers": workers}
@@ -136,9 +154,40 @@ def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str
     return SweepOutcome(Path(out), total, len(done), ran, failed, time.perf_counter() - start, len(tasks))
 
 
+def _check_batches(spec: SweepSpec, workers: int, executor: str, ray_address, batch_size) -> None:
+    """The batches running at the same time on this machine (``workers`` of the biggest; one on this process
+    with ``--workers 1``; none with a Ray cluster's ``--ray-address``) must fit in its memory. Checked from the
+    spec before the planning: every group has ``run_count / (profiles x estimators)`` runs, cut as
+    :func:`~estimators.sweep.plan.plan_tasks` cuts them (a resumed sweep's batches are no bigger)."""
+    import math
+
+    from estimators.limits import RequestTooLarge, batch_bytes, check, particles_of, steps_of
+
+    if executor == "ray" and ray_address is not None:
+        return
+    groups = len(spec.profiles) * len(spec.estimators)
+    n = spec.run_count // groups
+    bs = int(spec.batch_size if batch_size is None else batch_size)
+    pieces = min(n, max(math.ceil(n / bs), math.ceil(max(int(workers), 1) / groups)))
+    biggest = math.ceil(n / pieces)
+    steps = steps_of(spec.duration, spec.dt)
+    k = len(spec.estimate) + len(spec.considered)
+    per_batch = max(batch_bytes(spec.model, steps, biggest, k, particles_of(e, spec.options(e)))
+                    for e in spec.estimators)
+    parallel = min(int(workers), groups * pieces)
+    opt = "--batch-size" if batch_size is not None else "batch_size (or --batch-size)"
+    try:
+        check(per_batch, f"{opt} {bs}: a batch of {biggest} runs of {steps:.3g} steps",
+              "choose a smaller batch size")
+        check(parallel * per_batch, f"--workers {parallel}: {parallel} batches of {biggest} runs at a time",
+              "choose fewer workers or a smaller batch size")
+    except RequestTooLarge as exc:
+        raise SweepError(str(exc)) from None
+
+
 def count_failed(store: Store) -> int:
     n = 0
     for p in store.batch_files():
-        col = pq.read_table(p, columns=["error"], use_threads=False).column("error").to_pylist()
+        col = read_column(p, "error")
         n += sum(1 for e in col if e)
     return n

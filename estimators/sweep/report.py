@@ -37,23 +37,56 @@ NOMINAL_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.683, 0.8, 0.9, 0.954, 0.99)
 
 
 class ReportError(ValueError):
-    """Not a sweep directory, or one without rows."""
+    """Not a sweep directory, one without rows, or one whose files cannot be read (the message names the file)."""
+
+
+#: the columns the report reads from every batch file
+REQUIRED_COLUMNS = ("run_id", "estimator", "profile", "vehicle", "error", "diverged", "inconsistent",
+                    "convergence_time_s")
 
 
 def load_rows(out):
     """``(rows DataFrame, sweep.json dict)`` of the sweep in ``out``."""
     import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from estimators.limits import RequestTooLarge, check
+
+    from .store import Store, StoreError
 
     out = Path(out)
     meta_path = out / "sweep.json"
     if not meta_path.is_file():
         raise ReportError(f"{str(out)!r} is not a sweep directory (no sweep.json)")
-    with open(meta_path, encoding="utf-8") as fh:
-        meta = json.load(fh)
-    runs = out / "runs"
-    if not runs.is_dir() or not any(p.suffix == ".parquet" for p in runs.iterdir()):
-        raise ReportError(f"{str(out)!r} has no results yet (no batch file in {str(runs)!r})")
-    return pd.read_parquet(runs), meta
+    store = Store(out)
+    try:
+        meta = store.read_meta()
+    except StoreError as exc:
+        raise ReportError(str(exc)) from None
+    files = store.batch_files()
+    if not files:
+        raise ReportError(f"{str(out)!r} has no results yet (no batch file in {str(out / 'runs')!r})")
+    try:   # a Parquet file expands about tenfold in memory (measured 4-6x on this project's rows)
+        check(10.0 * sum(p.stat().st_size for p in files), f"the {len(files)} batch files of {str(out)!r}")
+    except RequestTooLarge as exc:
+        raise ReportError(str(exc)) from None
+    tables = []
+    for p in files:
+        try:
+            tables.append(pq.read_table(p, use_threads=False))
+        except Exception as exc:  # noqa: BLE001 - whatever pyarrow raises for a damaged file is one clear error
+            raise ReportError(f"{str(p)!r}: not a readable batch file ({type(exc).__name__}: "
+                              f"{' '.join(str(exc).split())[:200]})") from None
+        missing = [c for c in REQUIRED_COLUMNS if c not in tables[-1].column_names]
+        if missing:
+            raise ReportError(f"{str(p)!r}: not a batch file of a sweep (no column {', '.join(missing)})")
+    try:
+        table = pa.concat_tables(tables, promote_options="default")
+    except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
+        raise ReportError(f"{str(out / 'runs')!r}: the batch files do not share one schema "
+                          f"({' '.join(str(exc).split())[:200]})") from None
+    return table.to_pandas(), meta
 
 
 def _axes(df, meta) -> list[str]:
@@ -244,8 +277,14 @@ def make_report(out, progress=None) -> dict:
     """Write ``report.md``, ``summary.csv`` and the figures into the sweep directory ``out``.
 
     Returns ``{"markdown": text, "summary": DataFrame, "files": [paths]}``."""
+    from estimators.limits import OutputError, check_output_dir
+
     out = Path(out)
     df, meta = load_rows(out)
+    try:
+        check_output_dir(out, "DIR")
+    except OutputError as exc:
+        raise ReportError(str(exc)) from None
     params = _params(df, meta)
     axes = _axes(df, meta)
     summary = summarize_rows(df, meta)

@@ -306,6 +306,8 @@ def parse_spec(data: Mapping, base_dir=".", default_name: str = "sweep") -> Swee
     if duration < DEFAULT_DT[model]:
         _fail("duration", f"must be at least one step ({DEFAULT_DT[model]:g} s)", duration)
 
+    _check_duration(model, duration, estimate)
+    _check_grid(data, ests)
     seeds = _seeds(data.get("seeds", 1))
     profiles, paths = _profiles(data, model, Path(base_dir))
     vehicles = _vehicles(data)
@@ -334,6 +336,51 @@ def parse_spec(data: Mapping, base_dir=".", default_name: str = "sweep") -> Swee
     if spec.run_count == 0:  # pragma: no cover - every factor is checked non-empty above
         raise SpecError("the grid is empty: the sweep would have no runs")
     return spec
+
+
+def _check_duration(model: str, duration: float, estimate) -> None:
+    """One run of ``duration`` must fit in this machine's memory (a batch of one: its recorded simulation and
+    estimation; the estimators' own arrays are checked when their options are, see :func:`_options`)."""
+    from estimators.limits import RequestTooLarge, check, run_bytes, steps_of
+    from vehicle_env.models import DEFAULT_DT
+
+    steps = steps_of(duration, DEFAULT_DT[model])
+    try:
+        check(run_bytes(model, steps, 1, len(estimate)), f"a run of {steps:.3g} steps")
+    except RequestTooLarge as exc:
+        raise SpecError(f"key 'duration' ({duration:g} s): {exc}") from None
+
+
+def _check_grid(data, ests) -> None:
+    """Count the grid's runs from the sizes of its factors, before any of them is built (a million seeds, a
+    billion drawn vehicles): the plan of every run must fit in this machine's memory. The key blamed is the
+    largest factor. Values of the wrong type are left to the checks that follow (they count 1 here)."""
+    from estimators.limits import RequestTooLarge, check, plan_bytes
+
+    def length(v):
+        return len(v) if isinstance(v, list) else 1
+
+    seeds = data.get("seeds", 1)
+    factors = {"estimators": len(ests), "profiles": length(data.get("profiles"))}
+    factors["seeds"] = seeds if isinstance(seeds, int) and not isinstance(seeds, bool) and seeds > 0 \
+        else length(seeds)
+    ranges = data.get("vehicle_ranges")
+    count = ranges.get("count", 0) if isinstance(ranges, Mapping) else 0
+    count = count if isinstance(count, int) and not isinstance(count, bool) and count > 0 else 0
+    named = data.get("vehicles", [])
+    factors["vehicle_ranges.count" if count > length(named) else "vehicles"] = max(1, count + (
+        len(named) if isinstance(named, list) else 0))
+    vary = data.get("vary", {})
+    if isinstance(vary, Mapping):
+        for axis, vals in vary.items():
+            factors[f"vary.{axis}"] = length(vals)
+    runs = math.prod(factors.values())
+    key = max(factors, key=factors.get)
+    detail = " x ".join(f"{v} {k}" for k, v in factors.items() if v > 1) or "1"
+    try:
+        check(plan_bytes(runs), f"planning its runs", "make the grid smaller")
+    except RequestTooLarge as exc:
+        raise SpecError(f"key {key!r}: the grid has {runs:.3g} runs ({detail}); {exc}") from None
 
 
 def _tyre_friction(data, model: str) -> tuple[str, float]:
@@ -371,21 +418,19 @@ def _input_noise(data, model: str, channels) -> Any:
 
 
 def _known(data, model: str, names, estimate) -> tuple:
-    from estimators.known import KnownError, known_value
+    from estimators.known import KnownError, check_known_names, known_value
 
     known = data.get("known")
     if known is None:
         return ()
     if not isinstance(known, Mapping):
         _fail("known", 'must be a table: name = value, name = [mean, std] or name = "mean+-std"', known)
+    try:
+        check_known_names(known, model, names, estimate)
+    except KnownError as exc:
+        raise SpecError(f"key 'known': {exc}") from None
     out = {}
     for n, v in known.items():
-        if n not in names:
-            _fail("known", f"unknown parameter {n!r} for the {model} model; valid names are {', '.join(names)}",
-                  show=False)
-        if n in estimate:
-            _fail("known", f"{n!r} is estimated (estimate = {list(estimate)}): a parameter is either estimated "
-                           "or known", show=False)
         try:
             out[n] = known_value(n, v)
         except KnownError as exc:

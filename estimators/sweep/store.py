@@ -28,9 +28,14 @@ from typing import Sequence
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-__all__ = ["Store", "row_schema", "trace_schema", "SWEEP_JSON"]
+__all__ = ["Store", "StoreError", "row_schema", "trace_schema", "SWEEP_JSON"]
 
 SWEEP_JSON = "sweep.json"
+
+
+class StoreError(ValueError):
+    """A sweep directory whose files cannot be read (a corrupt sweep.json, a damaged batch file): the message
+    names the file and what is wrong."""
 
 
 def row_schema(model_params: Sequence[str], estimate: Sequence[str], axes: Sequence[str],
@@ -68,6 +73,16 @@ def trace_schema() -> pa.Schema:
                       ("value", pa.float64())])
 
 
+def read_column(path: Path, column: str) -> list:
+    """One column of a batch file; :class:`StoreError` naming the file when it is not a readable Parquet file
+    with that column."""
+    try:
+        return pq.read_table(path, columns=[column], use_threads=False).column(column).to_pylist()
+    except Exception as exc:  # noqa: BLE001 - whatever pyarrow raises for a damaged file is one clear error
+        raise StoreError(f"{str(path)!r}: not a readable batch file ({type(exc).__name__}: "
+                         f"{' '.join(str(exc).split())[:200]})") from None
+
+
 class Store:
     """The output directory of one sweep (see the module docstring)."""
 
@@ -83,11 +98,19 @@ class Store:
         return (self.out / SWEEP_JSON).exists() or (self.runs_dir.is_dir() and any(self.runs_dir.iterdir()))
 
     def read_meta(self) -> dict | None:
+        """``DIR/sweep.json`` (``None`` if absent); :class:`StoreError` naming the file when it is not a JSON
+        object."""
         p = self.out / SWEEP_JSON
         if not p.exists():
             return None
-        with open(p, encoding="utf-8") as fh:
-            return json.load(fh)
+        try:
+            with open(p, encoding="utf-8") as fh:
+                meta = json.load(fh)
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise StoreError(f"{str(p)!r} is not readable JSON ({' '.join(str(exc).split())})") from None
+        if not isinstance(meta, dict) or not isinstance(meta.get("spec", {}), dict):
+            raise StoreError(f"{str(p)!r} is not a sweep's metadata (a JSON object with the spec)")
+        return meta
 
     def write_meta(self, meta: dict) -> None:
         self._atomic(self.out / SWEEP_JSON, lambda tmp: tmp.write_text(json.dumps(meta, indent=2) + "\n",
@@ -102,7 +125,7 @@ class Store:
         """Run ids of every finished batch (reads only the ``run_id`` column)."""
         done: set[str] = set()
         for p in self.batch_files():
-            done.update(pq.read_table(p, columns=["run_id"], use_threads=False).column("run_id").to_pylist())
+            done.update(read_column(p, "run_id"))
         return done
 
     def prepare(self) -> None:

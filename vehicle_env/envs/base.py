@@ -31,7 +31,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ..params import VehicleParams
+from ..params import VehicleParams, check_real
 from ..streams import RowStreams, row_seeds
 from .config import SimConfig
 from .sim import VehicleSim
@@ -75,7 +75,11 @@ def _reset_options(sim: VehicleSim, options: Mapping[str, Any] | None, batched: 
     x0 = options.get("initial_state")
     if x0 is None:
         return None
-    arr = np.asarray(x0, dtype=float)
+    check_real(x0, "options['initial_state']")
+    try:
+        arr = np.asarray(x0, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"options['initial_state'] must be numbers {list(sim.state_names)}, got {x0!r}") from None
     if batched and arr.ndim == 2:
         if arr.shape[0] != sim.num:
             raise ValueError(f"options['initial_state'] must have shape ({sim.nx},) or ({sim.num}, {sim.nx}), "

@@ -25,7 +25,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..params import ALL_PARAM_NAMES
+from ..params import ALL_PARAM_NAMES, check_real
 
 __all__ = ["SimConfig", "MODEL_DEFAULT", "validate_param_ranges", "noise_table"]
 
@@ -133,6 +133,7 @@ def validate_param_ranges(param_ranges: Mapping[str, Any] | None) -> dict[str, t
             raise ValueError(
                 f"unknown parameter name {name!r} in param_ranges; valid names are {list(ALL_PARAM_NAMES)}"
             )
+        check_real(rng, f"param_ranges[{name!r}]")
         try:
             low, high = (float(v) for v in rng)
         except (TypeError, ValueError):
@@ -155,6 +156,7 @@ def noise_table(value: Any, names: Sequence[str], num: int, per_row: bool, what:
     and the value, or the expected and the given shape.
     """
     n = len(names)
+    check_real(value, what)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):

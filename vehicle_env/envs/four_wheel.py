@@ -143,6 +143,7 @@ import numpy as np
 from ..defaults import MIN_SPEED
 from ..models import four_wheel, magic_formula
 from ..models.integrate import rk4_step
+from ..params import check_real
 from .base import VehicleEnv, VehicleVectorEnv
 from .config import SimConfig
 from .sim import VehicleSim
@@ -171,6 +172,7 @@ class FourWheelSim(VehicleSim):
         if cfg.tyre not in TYRES:
             raise ValueError(f"unknown tyre {cfg.tyre!r}; valid tyres are {list(TYRES)}")
         self.tyre = cfg.tyre
+        check_real(cfg.friction, "friction")
         try:
             fr = np.asarray(cfg.friction, dtype=float)
         except (TypeError, ValueError):

@@ -28,11 +28,16 @@ import numpy as np
 from ..defaults import INITIAL_STATE, MEASUREMENT_NOISE, PROCESS_NOISE
 from ..models import make_model
 from ..models.spec import MODELS
-from ..params import VehicleParams, derived_inertia, param_columns
+from ..params import VehicleParams, check_real, derived_inertia, param_columns
+from ..limits import check_memory
 from ..streams import RowStreams
 from .config import MODEL_DEFAULT, SimConfig, noise_table, validate_param_ranges
 
 __all__ = ["VehicleSim"]
+
+
+#: bytes per row of a vector env (its random streams, state, noise tables, parameters, the step's work arrays)
+ROW_BYTES = 16384
 
 
 class VehicleSim:
@@ -69,6 +74,8 @@ class VehicleSim:
         if int(num) != num or num < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num!r}")
         cfg = SimConfig() if config is None else config
+        check_memory(int(num) * ROW_BYTES, f"num_envs={int(num)}: a vector env of {int(num)} rows",
+                     "choose a smaller num_envs")
         self.num = N = int(num)
         self._per_row = bool(per_row)
         self.p, self.J_derived = param_columns(cfg.params, N, per_row)
@@ -126,7 +133,11 @@ class VehicleSim:
     # --- validation ------------------------------------------------------
     def check_state(self, state: Any, what: str) -> np.ndarray:
         """Validate one initial state ``(nx,)``; ``ValueError`` naming channel and value."""
-        arr = np.asarray(state, dtype=float)
+        check_real(state, what)
+        try:
+            arr = np.asarray(state, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{what} must be numbers {list(self.state_names)}, got {state!r}") from None
         if arr.shape != (self.nx,):
             raise ValueError(f"{what} must have shape ({self.nx},) {list(self.state_names)}, got shape {arr.shape}")
         for i, name in enumerate(self.state_names):
@@ -143,6 +154,7 @@ class VehicleSim:
         Raises ``ValueError`` on a wrong shape (expected vs got) or a non-finite
         entry (naming env index, channel and value).
         """
+        check_real(action, "action")
         try:
             a = np.asarray(action, dtype=float)
         except (TypeError, ValueError):

@@ -50,6 +50,28 @@ def list_profiles() -> dict[str, str]:
     return out
 
 
+#: bytes per sample of a profile (its inputs and signals, the arrays of its construction)
+SAMPLE_BYTES = 512
+
+
+def _check_size(model: str, duration, dt) -> None:
+    """A profile of ``duration`` seconds at ``dt`` must fit in this machine's memory (before it is built)."""
+    import math
+
+    from ..limits import check_memory
+    from ..models import DEFAULT_DT
+
+    if duration is None:
+        return
+    try:
+        samples = float(duration) / float(DEFAULT_DT[model] if dt is None else dt)
+    except (TypeError, ValueError, ZeroDivisionError):
+        return                  # the builders say what is wrong with the value
+    if math.isfinite(samples) or samples == math.inf:
+        check_memory(samples * SAMPLE_BYTES, f"duration={float(duration):g} s: a profile of {samples:.3g} samples",
+                     "choose a shorter duration")
+
+
 def make_profile(name: str, model: str, params=None, duration: float | None = None, seed: int = 0,
                  dt: float | None = None, **kw) -> Profile:
     """Build the profile ``name`` for ``model`` (``"kinematic"`` or ``"four-wheel"``).
@@ -68,6 +90,7 @@ def make_profile(name: str, model: str, params=None, duration: float | None = No
     if not isinstance(name, (str, Path)):
         raise ValueError(f"profile name must be a string, got {name!r}")
     sname = str(name)
+    _check_size(model, duration, dt)
     if sname in BUILTIN_PROFILES:
         return make_synthetic(sname, model, params=params, duration=duration, seed=seed, dt=dt, **kw)
     if sname.startswith(HIGHWAY_PREFIX):
