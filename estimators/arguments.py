@@ -157,8 +157,9 @@ def representable_prior(theta: np.ndarray, rel: np.ndarray, names: Sequence[str]
     theta, rel = np.asarray(theta, float), np.asarray(rel, float)
     with np.errstate(over="ignore", under="ignore", invalid="ignore"):
         var = np.log1p(rel * rel)
-        hi = (theta * PRIOR_ROOM) ** 2 * var
-        lo = (theta / PRIOR_ROOM) ** 2 * var
+        sd = np.sqrt(var)
+        hi = (theta * PRIOR_ROOM * sd) ** 2
+        lo = (theta / PRIOR_ROOM * sd) ** 2
     bad = ~(np.isfinite(hi) & (lo >= np.finfo(float).tiny))
     if not bad.any():
         return

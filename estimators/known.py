@@ -47,13 +47,26 @@ def known_value(name: str, value: Any) -> float | tuple[float, float]:
     if isinstance(value, str):
         mean, pm, std = value.partition(PM)
         if pm:
-            return _number(mean.strip(), name, "value"), _number(std.strip(), name, "std")
+            return _prior(name, _number(mean.strip(), name, "value"), _number(std.strip(), name, "std"))
         return _number(value.strip(), name, "value")
     if isinstance(value, (list, tuple)):
         if len(value) != 2:
             raise KnownError(f"{name!r} must be a value or [mean, std], got {value!r}")
-        return _number(value[0], name, "value"), _number(value[1], name, "std")
+        return _prior(name, _number(value[0], name, "value"), _number(value[1], name, "std"))
     return _number(value, name, "value")
+
+
+def _prior(name: str, mean: float, std: float) -> tuple[float, float]:
+    """A mean and std told with an uncertainty become a prior: one float64 must hold (the estimators' rule)."""
+    import numpy as np
+
+    from .arguments import representable_prior
+
+    try:
+        representable_prior(np.array([[mean]]), np.array([[std / mean]]), (name,), "the mean", "the std / mean")
+    except ValueError as exc:
+        raise KnownError(str(exc)) from None
+    return mean, std
 
 
 def parse_known(text: str, valid: Sequence[str] | None = None) -> dict:

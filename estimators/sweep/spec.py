@@ -319,6 +319,7 @@ def parse_spec(data: Mapping, base_dir=".", default_name: str = "sweep") -> Swee
         if "friction" in data:
             _fail("friction", "cannot be combined with vary.friction (both set the plant's friction)", show=False)
     init = _init(data, estimate, vary)
+    _check_priors(estimate, init, vary, vehicles)
     known = _known(data, model, mdl.param_names, estimate)
     traces = data.get("traces", False)
     if not isinstance(traces, bool):
@@ -611,6 +612,34 @@ def _init(data, estimate, vary) -> tuple:
             _fail("init", f"{n!r} is not estimated (estimated: {', '.join(estimate)})", show=False)
         out.append((n, _param_value("init", n, v)))
     return tuple(sorted(out, key=lambda nv: estimate.index(nv[0])))
+
+
+def _check_priors(estimate, init: tuple, vary: tuple, vehicles: tuple) -> None:
+    """Every run's prior must be one float64 can hold (:func:`estimators.arguments.representable_prior`, the
+    rule the estimators apply at their reset): checked at the extremes of the prior means (``init``, or
+    ``vary.init_scale`` x each vehicle's true value, else the default vehicle) and of ``vary.prior_std``."""
+    from estimators.arguments import representable_prior
+    from estimators.base import DEFAULT_THETA_STD0, default_theta
+
+    axes = dict(vary)
+    stds = axes.get("prior_std", (DEFAULT_THETA_STD0,))
+    scales = axes.get("init_scale")
+    fixed = dict(init)
+    defaults = dict(zip(estimate, default_theta(estimate)))
+    for n in estimate:
+        if n in fixed or scales is None:
+            means, key = (fixed.get(n, defaults[n]),), "init"
+        else:
+            truth = [float(v.values.get(n, defaults[n])) for v in vehicles]
+            means, key = (min(scales) * min(truth), max(scales) * max(truth)), "vary.init_scale"
+        for mean in means:
+            for std in (min(stds), max(stds)):
+                try:
+                    representable_prior(np.array([[mean]]), np.array([[std]]), (n,), "the prior mean",
+                                        "vary.prior_std")
+                except ValueError as exc:
+                    which = "vary.prior_std" if str(exc).startswith("vary.prior_std") else key
+                    raise SpecError(f"key {which!r}: {exc}") from None
 
 
 def _option_value(key, v):

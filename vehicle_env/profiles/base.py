@@ -28,6 +28,7 @@ import numpy as np
 
 from ..models import kinematic as _kin
 from ..models import four_wheel as _fw
+from ..params import check_real
 
 MODEL_INPUTS: dict[str, tuple[str, ...]] = {"kinematic": _kin.INPUT_NAMES, "four-wheel": _fw.INPUT_NAMES}
 MODEL_STATES: dict[str, tuple[str, ...]] = {"kinematic": _kin.STATE_NAMES, "four-wheel": _fw.STATE_NAMES}
@@ -98,6 +99,8 @@ class Profile:
         check_model(self.model)
         nu = len(MODEL_INPUTS[self.model])
         nx = len(MODEL_STATES[self.model])
+        check_real(self.u, f"profile {self.name!r}: u")
+        check_real(self.initial_state, f"profile {self.name!r}: initial_state")
         u = np.array(self.u, dtype=float)
         if u.ndim != 2 or u.shape[1] != nu or u.shape[0] < 1:
             raise ValueError(f"profile {self.name!r}: u must have shape (T>=1, {nu}) for the {self.model} model, "
@@ -114,6 +117,7 @@ class Profile:
                              f"{self.model} model, got {self.initial_state!r}")
         sig = {}
         for k, v in dict(self.signals).items():
+            check_real(v, f"profile {self.name!r}: signal {k!r}")
             a = np.array(v, dtype=float).reshape(-1)
             if a.shape != (u.shape[0],):
                 raise ValueError(f"profile {self.name!r}: signal {k!r} must have shape ({u.shape[0]},), got {a.shape}")

@@ -148,6 +148,9 @@ def _load_npz(path: Path, where: str) -> Profile:
             except _NPZ_ERRORS as e:
                 raise ValueError(f"{where}: an array cannot be read ({type(e).__name__}: damaged archive or "
                                  "an object array)") from None
+    cplx = [k for k, v in arrays.items() if v.dtype.kind == "c"]
+    if cplx:
+        raise ValueError(f"{where}: the array {cplx[0]!r} holds complex numbers; a profile holds real numbers")
     meta = arrays["metadata"]
     if meta.shape != () or meta.dtype.kind != "U":
         raise ValueError(f"{where}: the 'metadata' array must be one JSON string, got dtype {meta.dtype} "
