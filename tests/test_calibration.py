@@ -3,8 +3,19 @@
 A small Monte Carlo (vehicles drawn from passenger-car ranges, two profiles per model, default noise, the
 prior a draw from the prior the filter is told): for every estimated parameter the +-2 std interval must
 cover the truth as often as a calibrated estimator's would (95.4 %), tested against binomial bounds
-(two-sided alpha = 1e-3, at the ends of the 90-99 % band the issue asks for, never a tuned threshold), and
-runs that are wrong by more than 3 std while health is clear must be as rare as a 1 % rate allows.
+(alpha = 1e-3, at the 90 % end of the 90-99 % band the issue asks for, never a tuned threshold); the final
+parameter NEES (``e' P^-1 e``, chi-square with k dof for a calibrated estimate, the joint check that also
+sees correlated errors) must lie in the same band on both sides: its mean per dof within
+``[s_lo^2 q_lo, s_hi^2 q_hi]``, ``q`` the chi-square(N k) / (N k) quantiles at alpha = 1e-3 and
+``s_lo = 2 / 2.576``, ``s_hi = 2 / 1.645`` the error-to-std ratios at which +-2 std covers 99 % and 90 %;
+and runs that are wrong by more than 3 std while health is clear must be as rare as a 1 % rate allows.
+(The +-2 std coverage alone cannot test under-confidence at these sizes: ``binomial_bounds(n, 0.99)``
+returns ``n``; the NEES can.)
+
+Every check has its negative control in the same test, on the same runs: the reported std divided by 2
+(for a filter that is under-confident, after rescaling its errors to a calibrated NEES: the control measures
+the power to see a factor-2 over-confidence, not how far on the safe side the filter happened to start),
+multiplied by 3, and a bias of 3 std must each fail it.
 
 The paper's variants (dekf-paper, dukf-paper) reproduce the paper and are exempt (``vehicle-estimation
 calibrate`` reports them as measured). The last test shows that the check can fail: the kinematic filters
@@ -15,6 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.stats import chi2, norm
 
 from estimators.experiments.calibration import binomial_bounds, calibrate
 
@@ -25,16 +37,50 @@ PF_SETUP = {"four-wheel": (("multisine",), 16, 15.0), "kinematic": (("sine-steer
 ALPHA = 1e-3
 
 
+#: error / std ratios at which the +-2 std interval covers 99 % and 90 % (the band's ends)
+S_LO, S_HI = 2.0 / norm.isf(0.005), 2.0 / norm.isf(0.05)
+
+
+def nees_band(n: int, k: int) -> tuple[float, float]:
+    """Bounds of the mean NEES per dof of ``n`` runs of ``k`` parameters for an estimator inside the band."""
+    N = n * k
+    return S_LO**2 * chi2.ppf(ALPHA / 2, N) / N, S_HI**2 * chi2.isf(ALPHA / 2, N) / N
+
+
 def _check(cal):
-    n = cal.n
+    n, k = cal.n, len(cal.param_names)
     lo, _ = binomial_bounds(n, 0.90, ALPHA)        # fewer covered than a 90 %-calibrated estimator would give
     _, hi = binomial_bounds(n, 0.99, ALPHA)        # more covered than a 99 %-calibrated one would give
     cov = cal.covered2
     for name, c in zip(cal.param_names, cov):
         assert lo <= c <= hi, (f"{cal.estimator} {cal.model} {name}: +-2 std covers {c}/{n}, outside [{lo}, {hi}]",
                                cal.summary())
+    nlo, nhi = nees_band(n, k)
+    m = float(cal.nees.mean() / k)
+    assert nlo <= m <= nhi, f"{cal.estimator} {cal.model}: mean NEES per dof {m:.3g} outside [{nlo:.3g}, {nhi:.3g}]"
     _, wrong_hi = binomial_bounds(n, 0.01, ALPHA)
     assert cal.confidently_wrong.sum() <= wrong_hi, cal.summary()
+
+
+def _broken(cal, std_scale: float = 1.0, bias_std: float = 0.0, calibrate_first: bool = False):
+    """The same runs with the reported std multiplied by ``std_scale`` and every error moved by ``bias_std`` of
+    its std (``calibrate_first``: the errors first scaled so that the mean NEES per dof is 1)."""
+    from dataclasses import replace
+
+    k = len(cal.param_names)
+    sd = np.sqrt(np.diagonal(cal.cov, axis1=1, axis2=2))
+    err = cal.error * (np.sqrt(k / cal.nees.mean()) if calibrate_first else 1.0) + bias_std * sd
+    return replace(cal, z=err / (std_scale * sd), error=err, cov=cal.cov * std_scale**2)
+
+
+def _check_with_controls(cal):
+    _check(cal)
+    under = cal.nees.mean() / len(cal.param_names) < 1.0     # an under-confident filter: calibrate it first
+    for what, broken in (("std / 2", _broken(cal, 0.5, calibrate_first=under)), ("std x 3", _broken(cal, 3.0)),
+                         ("bias of 3 std", _broken(cal, bias_std=3.0))):
+        with pytest.raises(AssertionError):
+            _check(broken)
+            pytest.fail(f"negative control {what}: the check passed")
 
 
 @pytest.mark.parametrize("model", ["four-wheel", "kinematic"])
@@ -42,7 +88,7 @@ def _check(cal):
 def test_estimator_is_calibrated_on_held_out_vehicles(name, model):
     profiles, n, duration = (PF_SETUP if name == "pf-ukf" else SETUP)[model]
     cal = calibrate(name, model, n, profiles, duration=duration, seed=2)
-    _check(cal)
+    _check_with_controls(cal)
 
 
 def test_the_calibration_check_can_fail():
@@ -58,9 +104,28 @@ def test_the_calibration_check_can_fail():
 def test_binomial_bounds_are_the_binomial_quantiles():
     from scipy.stats import binom
 
-    lo, hi = binomial_bounds(100, 0.9, 1e-3)
-    assert binom.cdf(lo - 1, 100, 0.9) <= 5e-4 < binom.cdf(lo, 100, 0.9)
-    assert binom.sf(hi, 100, 0.9) <= 5e-4 < binom.sf(hi - 1, 100, 0.9)
+    for n, p in ((100, 0.9), (40, 0.5), (500, 0.954)):
+        lo, hi = binomial_bounds(n, p, 1e-3)
+        assert 0 < lo < n * p < hi < n                     # both sides are bounds here
+        assert binom.cdf(lo - 1, n, p) <= 5e-4 < binom.cdf(lo, n, p)
+        assert binom.sf(hi, n, p) <= 5e-4 < binom.sf(hi - 1, n, p)
+    # where the upper bound is n (a 99 % rate and 40 runs), a count cannot show under-confidence: the NEES band
+    # is what tests that side, and it is two-sided at every size used here
+    assert binomial_bounds(40, 0.99, 1e-3)[1] == 40
+    for n, k in ((16, 3), (24, 2), (40, 3), (48, 2)):
+        lo, hi = nees_band(n, k)
+        assert 0 < lo < S_LO**2 < 1 < S_HI**2 < hi
+
+
+def test_the_nees_band_rejects_over_and_under_confidence_of_draws_from_numpy():
+    """Errors drawn from N(0, s^2 P) (numpy's generator, not the filters), 40 runs of 3 parameters: inside the
+    band for s = 1, outside for s = 2 (std / 2) and s = 1/3 (std x 3)."""
+    rng = np.random.default_rng(3)
+    n, k = 40, 3
+    lo, hi = nees_band(n, k)
+    for s, inside in ((1.0, True), (2.0, False), (1 / 3, False)):
+        nees = s**2 * (rng.standard_normal((n, k)) ** 2).sum(axis=1)
+        assert (lo <= nees.mean() / k <= hi) == inside, (s, nees.mean() / k, lo, hi)
 
 
 def _synthetic(z):

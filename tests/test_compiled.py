@@ -152,24 +152,78 @@ def _reset(est, d, model, B):
     return est.reset(x0=d.x[0], theta0=theta0, theta_std0=np.linspace(0.2, 0.4, B)[:, None] * np.ones(k), seed=3)
 
 
+def _count_fallbacks(est) -> list:
+    """Record every step the compiled estimator hands to the numpy reference: on such a step the comparison
+    would be numpy against numpy. Returns the list the calls are appended to."""
+    calls = []
+    reference = est._reference_step
+
+    def counted(u, z):
+        calls.append(est.t)
+        return reference(u, z)
+
+    est._reference_step = counted
+    return calls
+
+
+def _check_step_equality(name, model, B, duration, break_kernel=False):
+    d, z = _data(model, B, duration)
+    noise = (np.array([0.1, 0.1, 0.01]) if model == "four-wheel" else np.array([0.5, 0.5, 0.01, 0.1]))
+    ref, fast = _pair(name, model, B, measurement_noise=np.linspace(1.0, 1.4, B)[:, None] * noise)
+    assert ref.backend == "numpy" and fast.backend == "numba" and fast._fast
+    if break_kernel:        # the negative control: a "compiled" step that returns the numpy result
+        fast._run_kernel = lambda us, zs: (0, None, None)
+    fallbacks = _count_fallbacks(fast)
+    _compare(_reset(ref, d, model, B), _reset(fast, d, model, B), "reset")
+    for k in range(d.u.shape[0]):
+        a, b = ref.step(d.u[k], z[k]), fast.step(d.u[k], z[k])
+        _compare(a, b, f"step {k}")
+    # the kernel did every step itself (missing channels, the gated outlier and the parallel path included):
+    # the comparison above was the kernel against the reference, never the reference against itself
+    assert fallbacks == [], f"{len(fallbacks)} of {d.u.shape[0]} steps fell back to the numpy reference"
+    assert b.health.rejected[0] == 1 and b.health.missing[0] >= 1
+    # the reference attributes stay readable and equal
+    np.testing.assert_allclose(fast.x, ref.x, rtol=RTOL)
+    np.testing.assert_allclose(fast._qp, ref._qp, rtol=1e-14)
+
+
 @pytest.mark.parametrize("name", COMPILED)
 @pytest.mark.parametrize("model, B, duration", [("four-wheel", 3, 1.5), ("kinematic", 2, 10.0),
                                                 ("four-wheel", 9, 0.5)])
 def test_compiled_step_equals_the_numpy_reference(name, model, B, duration):
     """Stepping: every estimate of the compiled backend equals the reference's (B = 9: the parallel path),
-    with per-run priors and noise, a missing channel, a missing measurement and a gated outlier."""
-    d, z = _data(model, B, duration)
-    noise = (np.array([0.1, 0.1, 0.01]) if model == "four-wheel" else np.array([0.5, 0.5, 0.01, 0.1]))
-    ref, fast = _pair(name, model, B, measurement_noise=np.linspace(1.0, 1.4, B)[:, None] * noise)
-    assert ref.backend == "numpy" and fast.backend == "numba" and fast._fast
-    _compare(_reset(ref, d, model, B), _reset(fast, d, model, B), "reset")
-    for k in range(d.u.shape[0]):
-        a, b = ref.step(d.u[k], z[k]), fast.step(d.u[k], z[k])
-        _compare(a, b, f"step {k}")
-    assert b.health.rejected[0] == 1 and b.health.missing[0] >= 1
-    # the reference attributes stay readable and equal
-    np.testing.assert_allclose(fast.x, ref.x, rtol=RTOL)
-    np.testing.assert_allclose(fast._qp, ref._qp, rtol=1e-14)
+    with per-run priors and noise, a missing channel, a missing measurement and a gated outlier, every step
+    done by the kernel itself."""
+    _check_step_equality(name, model, B, duration)
+
+
+@pytest.mark.parametrize("name", ["jukf", "dukf"])
+def test_the_equality_check_fails_on_a_kernel_that_returns_the_numpy_result(name):
+    """Negative control: a compiled backend whose every step falls back to the reference agrees with it exactly,
+    and the check above says it is not the kernel that was compared."""
+    with pytest.raises(AssertionError, match="fell back to the numpy reference"):
+        _check_step_equality(name, "four-wheel", 3, 0.5, break_kernel=True)
+
+
+@pytest.mark.parametrize("name", ["dukf", "jekf", "dekf", "jukf"])
+def test_the_step_an_absurd_input_drives_is_flagged_on_the_compiled_backend(name):
+    """The ABSURD flag (see test_bad_inputs.py for the numpy backend) is set on the step an input of 1e12 drives
+    whichever backend does the step, stepping and in ``filter``."""
+    from estimators.health import ABSURD
+
+    d, z = _data("four-wheel", 2, 0.2)
+    for backend in ("numba", "numpy"):
+        est = estimators.make(name, batch_size=2, backend=backend)
+        est.reset(x0=d.x[0], seed=0)
+        u = d.u[:6].copy()
+        u[3, 1] = [1e12, 0.0, 0.0, 0.0, 0.0]              # run 1, step 3
+        flags = [est.step(u[k], d.z[k]).health.divergence & ABSURD for k in range(6)]
+        assert [bool(f[1]) for f in flags] == [False] * 3 + [True] * 3, (backend, flags)
+        assert not any(f[0] for f in flags)
+        est.reset(x0=d.x[0], seed=0)
+        seq = est.filter(u, d.z[:6])
+        assert (seq.health.divergence[:, 1] & ABSURD).astype(bool).tolist() == [False] * 3 + [True] * 3
+        assert not (seq.health.divergence[:, 0] & ABSURD).any()
 
 
 @pytest.mark.parametrize("name", COMPILED)

@@ -7,11 +7,21 @@ speed cycles, the mass being identified through the air drag; kinematic 100 s at
 
 * **accuracy** (four-wheel, the project's stated targets against the paper's 2.9-20 %): median |error| below
   1 % for the UKFs and below 2 % for the EKFs and the particle filter;
-* **efficiency**: the rms error over the runs, in units of the Cramér-Rao std, is not significantly above 2
-  (requirement: within a factor 2 of the best any unbiased estimator can do on these data; tested with the
-  chi-square(N) sampling distribution of a mean of N squared normalised errors, one-sided alpha = 1e-3);
+* **efficiency**: the rms error over the 10 runs, in units of the Cramér-Rao std, measured on these fixed
+  seeds, is at most :data:`EFFICIENCY` of the model. Four-wheel: 2 (the requirement: within a factor 2 of
+  the best any unbiased estimator can do on these data; measured 1.26-1.46, the particle filter 0.83-1.03).
+  Kinematic: the factor 2 is **missed**: measured 2.44-2.93 for every filter (the linearisation error of the
+  first seconds from a prior 30 % off, the lf/lr split weakly observed; without the parameter random walk it
+  is 6.9 and the filter over-confident, NEES 90 per dof), so the bound is 3.2, 10 % above the largest
+  measured: it guards against a regression, it does not claim the requirement. (A chi-square allowance on
+  ten runs, as before, let 3.4-3.6x pass as "within 2".)
 * **honesty**: the +-2 std interval covers the truth at least as often as a 90 %-calibrated estimator would
-  allow (binomial, alpha = 1e-3), and no run is flagged diverged.
+  allow (binomial, alpha = 1e-3); the mean squared normalised error over the runs and parameters is not
+  significantly above 1 (chi-square(N k), one-sided alpha = 1e-3: an over-confident std shows there, which
+  the coverage count of ten runs cannot see); no run is flagged diverged.
+
+Negative controls, in the test, on the same runs: a bias of 3 Cramér-Rao std fails the efficiency check,
+the reported std divided by 2 and a bias of 3 reported std each fail the honesty check.
 """
 
 from __future__ import annotations
@@ -37,7 +47,20 @@ CASES = {
                       sim=dict(lf=LF, lr=LR, speed=20.0)),
 }
 TARGET = {"dukf": 0.01, "jukf": 0.01, "dekf": 0.02, "jekf": 0.02, "pf-ukf": 0.02}
-EFFICIENCY = 2.0
+#: largest rms error in Cramér-Rao std (see the module docstring: the kinematic bound is measured, not met)
+EFFICIENCY = {"four-wheel": 2.0, "kinematic": 3.2}
+ALPHA = 1e-3
+
+
+def _efficient(err, crlb, model_name) -> bool:
+    return bool(np.all(np.sqrt(np.mean((err / crlb) ** 2, axis=0)) <= EFFICIENCY[model_name]))
+
+
+def _honest(err, sd) -> bool:
+    B, k = err.shape
+    covered = (np.abs(err) <= 2 * sd).sum(axis=0)
+    ms = np.mean((err / sd) ** 2)
+    return bool(np.all(covered >= binom.ppf(ALPHA, B, 0.90)) and ms <= chi2.isf(ALPHA, B * k) / (B * k))
 
 
 @lru_cache(maxsize=4)
@@ -66,10 +89,9 @@ def test_convergence_accuracy_efficiency_honesty(name, model_name):
     if model_name == "four-wheel":
         med = np.median(np.abs(err / truth), axis=0)
         assert np.all(med < TARGET[name]), med
-    # efficiency: mean of (err / crlb)^2 over B runs ~ r^2 chi2(B) / B for an estimator r times the bound
-    ms = np.mean((err / crlb) ** 2, axis=0)
-    limit = EFFICIENCY**2 * chi2.ppf(1 - 1e-3, B) / B
-    assert np.all(ms <= limit), (np.sqrt(ms), np.sqrt(limit))
-    # honesty: covered at least as often as a 90 %-calibrated estimator allows
-    covered = (np.abs(err) <= 2 * sd).sum(axis=0)
-    assert np.all(covered >= binom.ppf(1e-3, B, 0.90)), (covered, err / sd)
+    assert _efficient(err, crlb, model_name), np.sqrt(np.mean((err / crlb) ** 2, axis=0))
+    assert _honest(err, sd), ((np.abs(err) <= 2 * sd).sum(axis=0), np.mean((err / sd) ** 2))
+    # negative controls: the same checks on deliberately broken outputs fail
+    assert not _efficient(err + 3 * crlb, crlb, model_name)
+    assert not _honest(err, sd / 2)
+    assert not _honest(err + 3 * sd, sd)

@@ -270,13 +270,23 @@ def test_absurd_data_flags_divergence_without_nan(name):
 
 
 @pytest.mark.parametrize("name", ["dukf", "dekf"])
-def test_params_stay_positive_under_large_bad_data(name):
+def test_large_bad_data_in_one_run_is_flagged_and_leaves_the_other_alone(name):
+    """Run 1 gets nonsense (its measurements x -30): its parameters stay finite and positive (log space), its
+    health says it is not fine, and run 0 is exactly what it is filtered alone (nothing leaks across runs)."""
     d = simulate("kinematic", duration=20.0)
     est = estimators.make(name, model="kinematic", batch_size=2)
     est.reset(x0=d.x[0, :2])
     z = d.z[:, :2] * np.array([1.0, -30.0])[None, :, None]        # run 1: nonsense, large
     e = run(est, type(d)(d.u[:, :2], z, d.x[:, :2], d.theta))
-    assert np.all(np.isfinite(e.theta))
+    assert np.all(np.isfinite(e.theta)) and np.all(e.theta > 0)
+    h = e.health
+    assert h.diverged[1] or h.inconsistent[1] or h.rejected[1] > 0, h
+    assert not (h.diverged[0] or h.inconsistent[0]), h
+    alone = estimators.make(name, model="kinematic", batch_size=1)
+    alone.reset(x0=d.x[0, :1])
+    a = run(alone, type(d)(d.u[:, :1], z[:, :1], d.x[:, :1], d.theta))
+    np.testing.assert_allclose(e.theta[0], a.theta[0], rtol=1e-9)
+    np.testing.assert_allclose(e.theta_cov[0], a.theta_cov[0], rtol=1e-9)
 
 
 @pytest.mark.parametrize("name", ["dukf", "dekf"])

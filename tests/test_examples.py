@@ -17,9 +17,11 @@ def test_online_loop_estimates_move_towards_the_hidden_truth(capsys):
     out = capsys.readouterr().out
     assert "true: m 1700 kg" in out and "dukf" in out and "pf-ukf" in out
     for name, est in estimates.items():
-        # from the paper's guess (m 11.8 %, Cx 20 %, Cy 20 % off) to within 5 % after 12 s
+        # from the paper's guess (m 11.8 %, Cx 20 %, Cy 20 % off) to within 1.5 % after 12 s: measured on this seed
+        # 0.16-0.76 % (dukf m 0.50, Cx 0.73, Cy 0.21 %; pf-ukf 0.65, 0.76, 0.16 %), the bound twice the largest
+        # (the seed is fixed; the compiled and numpy backends agree to 1e-9)
         for p, true in (("m", 1700.0), ("Cx", 1.5e5), ("Cy", 5e4)):
-            assert abs(est.params[p][0] / true - 1) < 0.05, (name, p, est.params[p][0])
+            assert abs(est.params[p][0] / true - 1) < 0.015, (name, p, est.params[p][0])
         assert not est.health.diverged[0]
 
 

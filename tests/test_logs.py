@@ -108,7 +108,7 @@ def test_bad_npz_and_parquet_name_the_column(tmp_path):
         read_log(tmp_path / "x.txt")
 
 
-def test_cli_estimate_json_out_plot(csv_log, tmp_path, capsys):
+def test_cli_estimate_json_out_plot(sim, csv_log, tmp_path, capsys):
     out, png = tmp_path / "est.csv", tmp_path / "est.png"
     assert main(["estimate", "--data", csv_log, "--estimator", "dekf", "--init", "m=1500,Cx=180000,Cy=40000",
                  "--known", "CA=0.5+-0.05", "--json", "--out", str(out), "--plot", str(png)]) == 0
@@ -116,7 +116,14 @@ def test_cli_estimate_json_out_plot(csv_log, tmp_path, capsys):
     for key in ("model", "estimator", "steps", "final", "final_std", "diverged", "inconsistent", "crlb_std"):
         assert key in o
     assert set(o["final"]) == {"m", "Cx", "Cy", "CA"} and o["steps"] == 400
-    assert all(v is None or v > 0 for v in o["crlb_std"].values())
+    # the bound along the estimated trajectory at the estimate is the bound along the true trajectory at the
+    # truth (the simulation the log was written from, CA's prior 0.05 added), to within 10 %: measured 0.8-2.5 %
+    # (the estimates are within 2 % of the truth after these 4 s); CA's is its prior's 0.05, the data adding
+    # nothing (J derived: only CA/m is seen)
+    ref = runs.crlb_std(sim, ("m", "Cx", "Cy", "CA"), priors={"CA": 0.05})
+    for n in ("m", "Cx", "Cy"):
+        assert o["crlb_std"][n] == pytest.approx(ref[n], rel=0.1), (n, o["crlb_std"][n], ref[n])
+    assert o["crlb_std"]["CA"] == pytest.approx(0.05, rel=1e-6)
     assert out.read_text().splitlines()[0].startswith("t,m,m_std,Cx,Cx_std") and png.stat().st_size > 1000
 
 

@@ -28,8 +28,23 @@ def test_condition_rows_and_steering_levels(tmp_path):
     sim = runs.simulate("four-wheel", mismatch._profile("high", 20.0), mismatch.TRUE, seeds=1, **c.env_kwargs())
     assert mismatch._max_slip_angle(sim) > LINEAR_SLIP_ANGLE_LIMIT
     assert [r["parameter"] for r in low] == ["m", "Cx", "Cy"]
+    # every share is the count over the runs, recounted here from the same simulation and estimation
+    cond = conds["MF, low steer, CA +10 % ± 10 %"]
+    sim = runs.simulate("four-wheel", mismatch._profile("low", 5.0), mismatch.TRUE, seeds=2, seed=0,
+                        **cond.env_kwargs())
+    tr = runs.estimate(sim, "dekf", init=mismatch.PAPER_GUESS, known=cond.known_values(), seed=0)
+    h = tr.final.health
+    for r in low:
+        i = tr.param_names.index(r["parameter"])
+        err = tr.theta[-1, :, i] - mismatch.TRUE[r["parameter"]]
+        assert r["beyond_3sigma"] == np.mean(np.abs(err) > 3 * tr.theta_std[-1, :, i])
+        assert r["bias_pct"] == pytest.approx(100 * np.mean(err) / mismatch.TRUE[r["parameter"]], rel=1e-12)
+        assert r["flagged_end"] == np.mean(h.diverged | h.inconsistent)
+        assert r["flagged_ever"] == np.mean(h.diverged | h.inconsistent | (tr.inconsistent_steps > 0))
     for r in low + high:
-        assert 0 <= r["beyond_3sigma"] <= 1 and 0 <= r["flagged_end"] <= r["flagged_ever"] <= 1
+        assert r["flagged_end"] <= r["flagged_ever"]
+        for key in ("beyond_3sigma", "flagged_end", "flagged_ever", "diverged"):
+            assert r[key] * r["runs"] == pytest.approx(round(r[key] * r["runs"]), abs=1e-9)   # k of n runs
     # told CA +-10 %, the reported std of m includes it (about 10 %)
     assert low[0]["reported_std_pct"] > 5.0
     paths = mismatch.write_mismatch(low + high, str(tmp_path), mismatch.identifiability_rows(5.0))
@@ -84,3 +99,67 @@ def test_reproduce_mismatch_hook_writes_tidy_rows(tmp_path, monkeypatch):
     assert {r.table for r in rows} == {"mismatch"} and len(rows) == 2 * 3 * 5
     assert {r.quantity.split(":")[0] for r in rows} == {"m", "Cx", "Cy"}
     assert (tmp_path / "mismatch.md").exists() and (tmp_path / "mismatch.png").stat().st_size > 1000
+
+
+# ------------------------------------------------------------------------------- the README's table, measured
+#: the conditions re-run here (the README's table has ten; these carry its claims: a CA told 10 % wrong is
+#: confidently wrong and unflagged, told with its uncertainty it is covered, beyond-linear tyres are flagged,
+#: input noise spreads the errors beyond 3 std), and the estimator whose column is checked (compiled: fast)
+README_CONDITIONS = ("MF, low steer, CA told +10 %", "MF, low steer, CA +10 % ± 10 %", "MF, high steer",
+                     "MF, low steer, slip noise 0.003")
+README_ESTIMATOR = "dukf"
+
+
+def _readme_cells(parameter: str) -> dict:
+    """``{condition: (bias %, reported std %, beyond 3 sigma, flagged)}`` of the README's mismatch table."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
+    block = text.split(f"**{parameter}**: bias / reported std", 1)[1].split("\n\n", 2)[1]
+    lines = [ln for ln in block.splitlines() if ln.startswith("|")]
+    head = [c.strip() for c in lines[0].strip("|").split("|")]
+    col = head.index(README_ESTIMATOR)
+    out = {}
+    for ln in lines[2:]:
+        cells = [c.strip() for c in ln.strip("|").split("|")]
+        bias_std, beyond, flagged = cells[col].split(", ")
+        bias, std = (float(v) for v in bias_std.split(" / "))
+        out[cells[0]] = (bias, std, float(beyond.rstrip("%")) / 100, float(flagged.rstrip("%")) / 100)
+    return out
+
+
+def test_the_readme_mismatch_table_is_what_the_experiment_measures():
+    """The README's numbers (dukf column, m and Cy, four of the ten conditions) re-measured with the same
+    experiment (10 seeds, 60 s), within bounds from the Monte Carlo's own spread: the bias within 3 standard
+    errors of the mean (spread / sqrt(10)) plus the table's rounding (0.05); the mean reported std within 5 %
+    plus the rounding; the shares within 3 binomial standard errors plus half a run (exact where the share is
+    0 or 1). A table edited by hand, or an experiment that changed, fails: the negative control compares the same
+    measurements with the table's bias moved by 1 % of the truth and its shares of 0 and 1 swapped."""
+    conds = {c.name: c for c in mismatch.conditions()}
+    expected = {p: _readme_cells(p) for p in ("m", "Cy")}
+    measured = {name: {r["parameter"]: r for r in mismatch.run_condition(conds[name], (README_ESTIMATOR,),
+                                                                         seeds=10, duration=60.0)}
+                for name in README_CONDITIONS}
+    assert _mismatches(measured, expected) == []
+    edited = {p: {c: (b + 1.0, s, 1.0 - w if w in (0.0, 1.0) else w, f) for c, (b, s, w, f) in t.items()}
+              for p, t in expected.items()}
+    assert len(_mismatches(measured, edited)) >= 2 * len(README_CONDITIONS)
+
+
+def _mismatches(measured: dict, expected: dict) -> list:
+    """The cells where the measured rows and the table disagree beyond the Monte Carlo's spread."""
+    out = []
+    for name, rows in measured.items():
+        for p in ("m", "Cy"):
+            bias, std, beyond, flagged = expected[p][name]
+            r = rows[p]
+            n = r["runs"]
+            if abs(r["bias_pct"] - bias) > 3 * r["error_spread_pct"] / np.sqrt(n) + 0.05:
+                out.append((name, p, "bias", r["bias_pct"], bias))
+            if abs(r["reported_std_pct"] - std) > 0.05 * std + 0.05:
+                out.append((name, p, "reported std", r["reported_std_pct"], std))
+            for what, got, want in (("beyond 3 std", r["beyond_3sigma"], beyond), ("flagged", r["flagged_end"],
+                                                                                  flagged)):
+                if abs(got - want) > 3 * np.sqrt(want * (1 - want) / n) + 0.5 / n:
+                    out.append((name, p, what, got, want))
+    return out

@@ -139,10 +139,19 @@ def test_the_markdown_shows_the_rows_and_says_diverged_in_words(quick_report):
     assert "diverged (10/10 runs)" in table and "%" not in table.split("pf-ukf")[1].split("|")[4]
 
 
+#: largest relative difference of dekf's and jekf's final estimates in the quick report (5 % of each duration):
+#: measured A paper 3.9e-3, A project 9.2e-5, C paper 3.7e-6, C project 3.3e-6 (the full report: at most 2.0e-4,
+#: README); the bounds 2.5-30x the measured, far below what a real difference of the two filters gives (the
+#: dual EKF without its cross covariance ends 9 % (C) and 93 % (A) from jekf on the same quick data)
+EQUIVALENCE = {("A", "paper"): 1e-2, ("A", "project"): 1e-3, ("C", "paper"): 1e-4, ("C", "project"): 1e-4}
+
+
 def test_dekf_equals_jekf_to_rounding(quick_report):
     _, report, _, _ = quick_report
-    eq = [r for r in report["rows"] if r.table == "equivalence"]
-    assert len(eq) == 4 and all(r.value < 1e-2 for r in eq)
+    eq = {(r.data, r.setting): r.value for r in report["rows"] if r.table == "equivalence"}
+    assert set(eq) == set(EQUIVALENCE)
+    for key, bound in EQUIVALENCE.items():
+        assert eq[key] < bound, (key, eq[key])
 
 
 @pytest.mark.parametrize("seeds", [3, 4])

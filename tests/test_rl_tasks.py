@@ -152,28 +152,61 @@ def test_rows_restart_with_their_own_parameter_draws_and_estimator():
     assert info["rel_std"]["m"][1] < 0.25 < info["rel_std"]["m"][0]   # row 1 kept its narrowed belief
 
 
-def test_information_reward_equals_an_independent_subscribed_estimator():
-    # the task's internal estimator sees the applied input and the measurement only: a dukf subscribed from
-    # outside with the same prior gets the same covariance, hence the same reward 0.5 (logdet P_prev - logdet P)
+class _DelayedInput(gym.Wrapper):
+    """The negative control: what the subscribed estimator is fed is the previous step's input (the measured one
+    where the env reports it, as the subscription reads it, else the applied one)."""
+
+    def reset(self, **kw):
+        self._prev = None
+        return self.env.reset(**kw)
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        key = "measured_action" if "measured_action" in info else "applied_action"
+        now = np.array(info[key])
+        info = dict(info, **{key: now if self._prev is None else self._prev})
+        self._prev = now
+        return obs, r, term, trunc, info
+
+
+def _reward_against_outside_estimator(delay: bool = False, steps: int = 150):
+    """The task's reward and observation against a dukf subscribed from outside, with the same prior, fed only
+    the applied input and the measurement, on the numpy reference (the task's own estimator runs the compiled
+    kernel where numba is installed: another implementation of the filter, tested against it to 1e-9).
+    Returns ``(rewards equal 0.5 (logdet P_prev - logdet P) at every step, features equal, total reward, the
+    outside estimator's total)``."""
     env = gym.make("VehicleExcitation-v0", lateral_weight=0.0, speed_weight=0.0)
     core = env.unwrapped.core
-    est = estimators.make("dukf", estimate=("m", "Cx", "Cy"))
-    sub = EstimatorSubscription(env, {"x": est}, {"x": {"theta0": core.prior, "theta_std0": 0.3}})
+    est = estimators.make("dukf", estimate=("m", "Cx", "Cy"), backend="numpy")
+    sub = EstimatorSubscription(_DelayedInput(env) if delay else env, {"x": est},
+                                {"x": {"theta0": core.prior, "theta_std0": 0.3}})
     _, info = sub.reset(seed=11)
-    P = log_space_cov(info["estimates"]["x"])
-    logdet0 = prev = np.linalg.slogdet(P)[1][0]
-    total = 0.0
+    logdet0 = prev = np.linalg.slogdet(log_space_cov(info["estimates"]["x"]))[1][0]
+    total, rewards_equal, features_equal = 0.0, True, True
     rng = np.random.default_rng(0)
-    for _ in range(150):
+    for _ in range(steps):
         obs, r, term, trunc, info = sub.step(rng.uniform(-1, 1, 2).astype(np.float32))
         logdet = np.linalg.slogdet(log_space_cov(info["estimates"]["x"]))[1][0]
-        assert r == pytest.approx(0.5 * (prev - logdet), rel=1e-8, abs=1e-12)
+        rewards_equal &= bool(r == pytest.approx(0.5 * (prev - logdet), rel=1e-8, abs=1e-12))
+        features_equal &= bool(np.allclose(obs[3:9], belief_features(info["estimates"]["x"], core.log_prior)[0],
+                                           rtol=1e-5, atol=1e-5))
         prev = logdet
         total += r
-        e = info["estimates"]["x"]
-        np.testing.assert_allclose(obs[3:9], belief_features(e, core.log_prior)[0], rtol=1e-5, atol=1e-5)
-    assert total == pytest.approx(0.5 * (logdet0 - prev), rel=1e-9)
+    return rewards_equal, features_equal, total, 0.5 * (logdet0 - prev)
+
+
+def test_information_reward_equals_an_independent_subscribed_estimator():
+    # the task's internal estimator sees the applied input and the measurement only: a dukf subscribed from
+    # outside (numpy reference) with the same prior gets the same covariance, hence the same reward
+    # 0.5 (logdet P_prev - logdet P) at every step
+    rewards_equal, features_equal, total, outside = _reward_against_outside_estimator()
+    assert rewards_equal and features_equal
+    assert total == pytest.approx(outside, rel=1e-9)
     assert total > 1.0                                      # 1.5 s of random driving is informative
+    # negative control: the outside estimator fed its input one step late no longer agrees, so the equality above
+    # is a statement about what the task's estimator is fed
+    rewards_equal, features_equal, total, outside = _reward_against_outside_estimator(delay=True)
+    assert not rewards_equal and not features_equal and total != pytest.approx(outside, rel=1e-6)
 
 
 def test_action_map_holds_speed_and_scales_steering_to_the_lateral_limit():

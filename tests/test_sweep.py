@@ -627,4 +627,13 @@ def test_example_spec_runs_shortened(tmp_path):
     df = _rows(tmp_path / "ex")
     assert res.failed == 0 and len(df) == spec.run_count == 2 * 3 * 2
     assert set(df["vehicle"]) == {"compact", "suv", "drawn-0000"}
-    assert make_report(tmp_path / "ex")["summary"]["runs"].sum() > 0
+    # the report's summary is the rows' own statistics, recomputed here with pandas
+    summary = make_report(tmp_path / "ex")["summary"]
+    every = summary[summary["axis"] == "all"].set_index("estimator")
+    for est, rows in df.groupby("estimator"):
+        assert every.loc[est, "runs"] == len(rows) == 6 and every.loc[est, "failed"] == 0
+        for p in ("m", "Cx", "Cy"):
+            assert every.loc[est, f"median_abs_error_pct_{p}"] == pytest.approx(rows[f"error_pct_{p}"].abs().median(),
+                                                                                rel=1e-12)
+            inside = (rows[f"final_{p}"] - rows[f"true_{p}"]).abs() <= 2 * rows[f"std_{p}"]
+            assert every.loc[est, f"coverage_2sigma_{p}"] == pytest.approx(inside.mean(), rel=1e-12)

@@ -64,6 +64,15 @@ class Calibration:
     steps: int                      #: steps per run
     wall_time_s: float = 0.0
     meta: dict = field(default_factory=dict)
+    error: np.ndarray | None = None  #: (N, k) estimate - truth, final (physical units)
+    cov: np.ndarray | None = None    #: (N, k, k) the reported covariance of the final estimate
+
+    @property
+    def nees(self) -> np.ndarray:
+        """``(N,)`` final parameter NEES ``e' P^-1 e`` with the reported covariance: chi-square with ``k`` dof for
+        a calibrated Gaussian estimate (the joint check the marginal ``z`` cannot make: the parameters'
+        errors are correlated)."""
+        return np.einsum("bi,bi->b", self.error, np.linalg.solve(self.cov, self.error[..., None])[..., 0])
 
     @property
     def n(self) -> int:
@@ -143,7 +152,7 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
     ranges = dict(PASSENGER_CAR_RANGES if ranges is None else ranges)
     if model == "kinematic":
         ranges = {k: v for k, v in ranges.items() if k in ("lf", "lr")}
-    zs, errs, sds, div, inc, incs, prof_of = [], [], [], [], [], [], []
+    zs, errs, sds, div, inc, incs, prof_of, abs_err, covs = [], [], [], [], [], [], [], [], []
     steps = 0
     wall = 0.0
     for i, pname in enumerate(profiles):
@@ -159,6 +168,8 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
         tv = np.stack([truth[n] for n in names], axis=1)
         zs.append((th - tv) / sd)
         errs.append(th / tv - 1.0)
+        abs_err.append(th - tv)
+        covs.append(np.asarray(tr.final.theta_cov, float))
         sds.append(sd / th)
         h = tr.final.health
         div.append(np.asarray(h.diverged, bool))
@@ -173,7 +184,8 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
     return Calibration(estimator, model, names, np.array(prof_of), np.concatenate(zs), np.concatenate(errs),
                        np.concatenate(sds), np.concatenate(div), np.concatenate(inc), np.concatenate(incs), steps,
                        wall, {"profiles": list(profiles), "duration": duration, "seed": seed,
-                              "theta_std0": theta_std0, "ranges": ranges})
+                              "theta_std0": theta_std0, "ranges": ranges},
+                       np.concatenate(abs_err), np.concatenate(covs))
 
 
 # --------------------------------------------------------------------------- report
