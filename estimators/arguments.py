@@ -24,7 +24,7 @@ import numpy as np
 
 from vehicle_env.params import check_real
 
-__all__ = ["per_name", "covariance", "names_arg", "rows_arg", "representable_prior", "PRIOR_ROOM"]
+__all__ = ["per_name", "covariance", "names_arg", "rows_arg", "representable_prior", "noise_variance", "PRIOR_ROOM"]
 
 #: the factor by which an estimate may move from its prior mean before the health monitor calls it implausible
 #: (:class:`estimators.health.HealthMonitor`'s ``max_ratio``): a prior must stay representable over that room
@@ -169,11 +169,32 @@ def representable_prior(theta: np.ndarray, rel: np.ndarray, names: Sequence[str]
         raise ValueError(f"{std_what} of {names[j]!r}{where} is {float(rel[b, j])!r}: the prior variance of log "
                          f"{names[j]} (log(1 + std^2)) overflows float64")
     sd = math.sqrt(float(var[b, j]))
+    if sd == 0.0:
+        raise ValueError(f"{std_what} of {names[j]!r}{where} is {float(rel[b, j])!r}: the prior variance of log "
+                         f"{names[j]} (log(1 + std^2)) underflows to 0 in float64")
     top = math.sqrt(float(np.finfo(float).max)) / sd / PRIOR_ROOM
     bottom = math.sqrt(float(np.finfo(float).tiny)) / sd * PRIOR_ROOM
     raise ValueError(f"{what} of {names[j]!r}{where} is {float(theta[b, j])!r}: with a relative prior std of {rel[b, j]:g} "
                      f"its variance cannot be represented in float64 (a prior mean must lie between {bottom:.2g} "
                      f"and {top:.2g}, room for the estimate to move {PRIOR_ROOM:g}x included)")
+
+
+def noise_variance(std: np.ndarray, names: Sequence[str], what: str, definite: bool = False) -> np.ndarray:
+    """Variances ``std^2`` of noise standard deviations ``std (B, n)`` (finite, >= 0), refused where float64
+    cannot hold them: an overflow, and with ``definite`` (measurement noise, whose covariance must be
+    invertible) a variance that is not a positive normal number (0, or a std of 1e-320 whose square
+    underflows). ``ValueError`` naming ``what``, the channel and the value."""
+    std = np.asarray(std, float)
+    with np.errstate(under="ignore", over="ignore"):
+        var = std * std
+    if definite and np.any(~(var >= np.finfo(float).tiny)):
+        b, j = (int(i) for i in np.argwhere(~(var >= np.finfo(float).tiny))[0])
+        raise ValueError(f"{what} of {names[j]!r} must be positive, its square a normal float64 (a measurement "
+                         f"without noise makes the innovation covariance singular), got {float(std[b, j])!r}")
+    if np.any(~np.isfinite(var)):
+        b, j = (int(i) for i in np.argwhere(~np.isfinite(var))[0])
+        raise ValueError(f"{what} of {names[j]!r} is {float(std[b, j])!r}: its variance overflows float64")
+    return var
 
 
 def names_arg(value: Any, valid: Sequence[str], what: str) -> tuple[str, ...]:

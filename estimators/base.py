@@ -49,7 +49,7 @@ from vehicle_env.models import VehicleModel, make_model
 from vehicle_env.params import DEFAULT_PARAMS, VehicleParams, check_real
 from vehicle_env.streams import RowStreams, row_seeds
 
-from .arguments import covariance, names_arg, per_name, representable_prior, rows_arg
+from .arguments import covariance, names_arg, noise_variance, per_name, representable_prior, rows_arg
 from .health import ABSURD, Health, HealthMonitor, SwitchOff
 
 __all__ = ["Estimate", "EstimateSequence", "Estimator", "Health", "SwitchOff", "DEFAULT_ESTIMATE",
@@ -349,7 +349,7 @@ class Estimator:
         self.B = B = int(batch_size)
         names = names_arg(DEFAULT_ESTIMATE[m.name] if estimate is None else estimate, m.param_names,
                           f"estimate: cannot estimate these with the {m.name} model")
-        self._check_size(m, B, len(names))
+        self._check_size(m, B, len(names), window=nis_window)
         known, uncertain = split_uncertain(known, B, m.param_names)
         both = [n for n in uncertain if n in names]
         if both:
@@ -397,14 +397,21 @@ class Estimator:
         self._absurd_any = False
         self._init_backend(backend)
 
-    def _check_size(self, model, batch: int, k: int, particles: int = 0) -> None:
+    def _check_size(self, model, batch: int, k: int, particles: int = 0, window=100) -> None:
         """Refuse a batch whose arrays cannot fit in this machine's memory (:mod:`estimators.limits`), before
-        anything is allocated: ``ValueError`` naming ``batch_size`` (and ``num_particles``), the size and the limit."""
+        anything is allocated: ``ValueError`` naming ``batch_size`` (and ``num_particles``, ``nis_window``), the
+        size and the limit."""
         from .limits import check, estimator_bytes
 
-        what = f"batch_size={batch}" + (f" with num_particles={particles}" if particles else "")
-        check(estimator_bytes(model.name, batch, k, particles), f"{what}: a {type(self).__name__} of {batch} runs",
-              "choose a smaller batch_size" + (" or num_particles" if particles else ""))
+        try:
+            window = max(int(window), 1)
+        except (TypeError, ValueError, OverflowError):
+            window = 100                     # the health monitor says what is wrong with it
+        what = f"batch_size={batch}" + (f" with num_particles={particles}" if particles else "") + \
+            (f" and nis_window={window}" if window != 100 else "")
+        check(estimator_bytes(model.name, batch, k, particles, window), f"{what}: a {type(self).__name__} of "
+              f"{batch} runs", "choose a smaller batch_size" + (" or num_particles" if particles else "")
+              + (" or nis_window" if window != 100 else ""))
 
     def _init_backend(self, backend) -> None:
         """A plugin (or an estimator without compiled kernel) runs the numpy reference."""
@@ -421,10 +428,7 @@ class Estimator:
         if cov is not None:
             return covariance(cov, self.B, len(channels), cov_name, definite=definite)
         s = per_name(default if std is None else std, self.B, channels, std_name, nonnegative=True)
-        if definite and np.any(s <= 0):
-            b, j = np.argwhere(s <= 0)[0]
-            raise ValueError(f"{std_name} of {channels[j]!r} must be positive (a measurement without noise makes "
-                             f"the innovation covariance singular), got {s[b, j]!r}")
+        noise_variance(s, channels, std_name, definite)
         return s[:, :, None] * np.eye(len(channels)) * s[:, None, :]
 
     # ------------------------------------------------------------------ parameters

@@ -120,7 +120,8 @@ class HealthMonitor:
     def __init__(self, B: int, nz: int, k: int, window: int = 100, alpha: float = 1e-3, gate_alpha: float | None = 1e-9,
                  diverge_windows: int = 5, implausible_sigma: float = 4.0, max_ratio: float = 100.0,
                  max_rejections: int = 50) -> None:
-        if int(window) != window or window < 2:
+        if isinstance(window, bool) or not isinstance(window, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(window) or int(window) != window or window < 2:
             raise ValueError(f"nis_window must be an integer >= 2, got {window!r}")
         if not (0 < alpha < 1):
             raise ValueError(f"NIS test level alpha must be in (0, 1), got {alpha!r}")

@@ -78,13 +78,13 @@ def run_bytes(model: str, steps: float, runs: float = 1, k: int = 3) -> float:
     return float(steps) * (_STEP_BYTES + 8 * (4 * nu + 16) + float(runs) * per_run_step)
 
 
-def estimator_bytes(model: str, batch: float, k: int = 3, particles: int = 0) -> float:
+def estimator_bytes(model: str, batch: float, k: int = 3, particles: int = 0, window: int = 100) -> float:
     """The belief and work arrays of one estimator of ``batch`` runs (sigma points and Jacobians of the
     augmented ``nx + k`` state; for a particle filter ``particles`` per run, each with its state, weights and
-    the work arrays of its step), plus the health window of 100 steps."""
+    the work arrays of its step), plus the health monitor's NIS window of ``window`` steps."""
     nx, nu, nz = _dims(model)
     n = nx + k
-    per_run = 8 * (40 * n * n + 2 * 100 * (nz + 1)) + 4096       # + the run's random stream
+    per_run = 8 * (40 * n * n + 2 * float(window) * (nz + 1)) + 4096       # + the run's random stream
     if particles:
         per_run += 8 * int(particles) * (20 * (k + nx) + 8)
     return float(batch) * per_run

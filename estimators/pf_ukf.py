@@ -224,8 +224,8 @@ class LiuWestPFUKF(Estimator):
         self.sw = sigma_weights(self.model.nx, sigma_kind, alpha, beta, kappa)
 
     # ------------------------------------------------------------------ belief
-    def _check_size(self, model, batch: int, k: int, particles: int = 0) -> None:
-        super()._check_size(model, batch, k, self.M)
+    def _check_size(self, model, batch: int, k: int, particles: int = 0, window=100) -> None:
+        super()._check_size(model, batch, k, self.M, window)
 
     def _init_belief(self, x, P, phi, Pphi, rows) -> None:
         B, M, k, nx = self.B, self.M, self.k, self.model.nx

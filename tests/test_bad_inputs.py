@@ -327,6 +327,17 @@ CLI = [
     (["profiles", "record", "roundabout-v0", "--dt", "0", "--out", "{tmp}/r.npz"], "--dt"),
     (["sweep", "{tmp}/good.toml", "--out", "{tmp}/sw", "--workers", "abc"], "--workers"),
     (["sweep", "{tmp}/good.toml", "--out", "{tmp}/sw", "--executor", "dask"], "dask"),
+    # --- found by probing every option with odd values (subnormal, infinite, shorter than one step)
+    (["estimate", "--data", "{tmp}/ok.csv", "--init-std", "1e-320"], "--init-std"),
+    (["estimate", "--data", "{tmp}/ok.csv", "--measurement-noise", "1e-320"], "measurement_noise"),
+    (["estimate", "--data", "{tmp}/ok.csv", "--measurement-noise", "1e200"], "measurement_noise"),
+    (["calibrate", "--duration", "1e-320", "--out", "{tmp}/cal"], "--duration"),
+    (["mismatch", "--duration", "1e-320", "--out", "{tmp}/mm"], "--duration"),
+    (["rl-bench", "--horizon", "1e-320"], "--horizon"),
+    (["rl-bench", "--train-horizon", "0.001"], "--train-horizon"),
+    (["profiles", "record", "roundabout-v0", "--duration", "1e-320", "--out", "{tmp}/r.npz"], "--duration"),
+    (["profiles", "record", "roundabout-v0", "--dt", "inf", "--out", "{tmp}/r.npz"], "--dt"),
+    (["profiles", "record", "roundabout-v0", "--seed", "-1", "--out", "{tmp}/r.npz"], "--seed"),
 ]
 
 
@@ -430,6 +441,15 @@ API = [
     (lambda t: _reset(theta_std0=1e200), "theta_std0"),
     (lambda t: _reset(theta_std0={"Cy": 1e160}), "theta_std0"),
     (lambda t: _reset(x_std0=1e200), "x_std0"),
+    (lambda t: _reset(theta_std0=1e-320), "theta_std0"),
+    (lambda t: _est(nis_window=10**9), "nis_window"),
+    (lambda t: _est(nis_window="a"), "nis_window"),
+    (lambda t: _est(nis_window=float("nan")), "nis_window"),
+    (lambda t: _est(measurement_noise=1e-320), "measurement_noise"),
+    (lambda t: _est(measurement_noise=1e200), "measurement_noise"),
+    (lambda t: _est(process_noise=1e200), "process_noise"),
+    (lambda t: __import__("vehicle_env.profiles", fromlist=["x"]).make_profile("multisine", "four-wheel",
+                                                                              dt=1e-12), "dt"),
     (lambda t: _reset(x0=[1e6, 0.0, 0.0]), "x0"),
     (lambda t: _reset(x0=[20.0, 0.0, 1e4]), "x0"),
     (lambda t: _est(known={"CA": (1e300, 1e299)}).reset(), "known"),

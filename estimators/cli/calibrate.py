@@ -16,7 +16,7 @@ import argparse
 import os
 import sys
 
-from .common import UsageError, check_fits, fail, strict_json, writable_dir
+from .common import UsageError, check_duration, check_fits, fail, strict_json, writable_dir
 
 MODELS = ("four-wheel", "kinematic")
 
@@ -78,6 +78,13 @@ def main(args: argparse.Namespace) -> int:
         return _fail(f"--runs must be >= 2, got {args.runs}")
     if args.duration is not None and not (0 < args.duration <= 3600):
         return _fail(f"--duration must be in (0, 3600] seconds, got {args.duration}")
+    try:
+        from vehicle_env.models import DEFAULT_DT
+
+        for m in models:
+            check_duration(args.duration, "--duration", DEFAULT_DT[m], f"one step of the {m} model")
+    except UsageError as exc:
+        return _fail(str(exc))
     if args.seed < 0:
         return _fail(f"--seed must be >= 0, got {args.seed}")
     try:

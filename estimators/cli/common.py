@@ -95,6 +95,18 @@ def build_profile(make: Callable, name: str, option: str = "--profile", blame: C
     return prof, [str(w.message).splitlines()[0] for w in caught]
 
 
+def check_duration(value, option: str, dt: float, what: str = "a time step") -> None:
+    """A duration option: a finite number of seconds of at least one time step ``dt``; :class:`UsageError`."""
+    import math
+
+    if value is None:
+        return
+    if not (math.isfinite(value) and value > 0):
+        raise UsageError(f"{option} must be a positive number of seconds, got {value:g}")
+    if value < dt:
+        raise UsageError(f"{option} {value:g} s is shorter than {what} ({dt:g} s)")
+
+
 def check_fits(n_bytes: float, option: str, value, what: str, remedy: str | None = None) -> None:
     """Refuse a request whose arrays (``n_bytes``, an estimate of :mod:`estimators.limits`) cannot fit in this
     machine's memory: one :class:`UsageError` line naming ``option`` and ``value``, the size and the limit."""

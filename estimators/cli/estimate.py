@@ -18,7 +18,6 @@ A log that cannot be read exits 2 naming the file, the column and the row.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -93,6 +92,18 @@ def validate(args) -> dict:
         raise UsageError(f"--known: {exc}") from None
     if mnoise is not None and (mnoise == 0 or (isinstance(mnoise, list) and min(mnoise) <= 0)):
         raise UsageError("--measurement-noise: every std must be > 0")
+    import numpy as np
+
+    from estimators.arguments import noise_variance
+
+    for opt, noise, chans, definite in (("--measurement-noise", mnoise, model.measurement_names, True),
+                                        ("--process-noise", pnoise, model.state_names, False)):
+        if noise is not None:
+            try:
+                noise_variance(np.broadcast_to(np.asarray(noise, float), (1, len(chans))), chans,
+                               opt.lstrip("-").replace("-", "_"), definite)
+            except ValueError as exc:
+                raise UsageError(f"{opt}: {exc}") from None
     if args.init_std is not None and not (math.isfinite(args.init_std) and args.init_std > 0):
         raise UsageError(f"--init-std must be a positive number, got {args.init_std}")
     check_init(names, init, DEFAULT_THETA_STD0 if args.init_std is None else args.init_std, "--init", "--init-std")

@@ -15,7 +15,7 @@ import argparse
 import math
 import sys
 
-from .common import UsageError, check_fits, fail, writable_dir
+from .common import UsageError, check_duration, check_fits, fail, writable_dir
 
 
 def add_parser(sub) -> None:
@@ -66,6 +66,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     seeds, duration = (3, 20.0) if args.quick else (args.seeds, args.duration)
     try:
+        check_duration(duration, "--duration", 0.01, "one step of the four-wheel model")
         writable_dir(args.out, "--out")
         _check_size(names, seeds, duration, args.jobs)
     except UsageError as exc:

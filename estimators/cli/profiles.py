@@ -17,10 +17,11 @@ Invalid arguments exit with status 2 and a one-line message naming the offender.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 
-from .common import UsageError, check_fits, fail, writable_file
+from .common import UsageError, check_duration, check_fits, fail, writable_file
 
 MODELS = ("raw", "kinematic", "four-wheel")
 
@@ -89,13 +90,17 @@ def record_main(args) -> int:
         return _fail(f"unknown scenario {args.scenario!r}; valid scenarios are {', '.join(SCENARIOS)}")
     if args.model not in MODELS:
         return _fail(f"unknown --model {args.model!r}; valid models are {', '.join(MODELS)}")
-    if args.duration is not None and not args.duration > 0:
-        return _fail(f"--duration must be positive, got {args.duration!r}")
+    if args.seed < 0:
+        return _fail(f"--seed must be a non-negative integer, got {args.seed}")
     freq = DEFAULT_FREQUENCY if args.frequency is None else args.frequency
     if freq < 1:
         return _fail(f"--frequency must be a positive integer, got {freq!r}")
-    if args.dt is not None and not args.dt > 0:
-        return _fail(f"--dt must be positive, got {args.dt!r}")
+    if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
+        return _fail(f"--dt must be a positive number of seconds, got {args.dt!r}")
+    try:
+        check_duration(args.duration, "--duration", 1.0 / freq, f"one sample at --frequency {freq}")
+    except UsageError as exc:
+        return _fail(str(exc))
     try:
         out = writable_file(args.out, "--out", (".csv", ".npz"))
         _check_size(args, freq)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import UsageError, check_fits, fail, strict_json
+from .common import UsageError, check_duration, check_fits, fail, strict_json
 
 TARGET_RATIO = 0.7
 #: default CMA-ES generations: with the default population (11) and 6 episodes per candidate about 3.3 CPU s
@@ -113,6 +113,8 @@ def main(args: argparse.Namespace) -> int:
     if args.policy not in POLICIES:
         return _fail(f"--policy: unknown policy {args.policy!r}; valid: {', '.join(POLICIES)}")
     try:
+        check_duration(args.horizon, "--horizon", _TASK_DT, "one step of the task")
+        check_duration(args.train_horizon, "--train-horizon", _TASK_DT, "one step of the task")
         _check_size(args)
     except UsageError as exc:
         return _fail(exc)

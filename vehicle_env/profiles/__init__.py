@@ -59,17 +59,24 @@ def _check_size(model: str, duration, dt) -> None:
     import math
 
     from ..limits import check_memory
-    from ..models import DEFAULT_DT
+    from ..models import DEFAULT_DT, MODELS
 
+    what = "duration"
     if duration is None:
-        return
+        if dt is None:
+            return
+        duration, what = MODELS[model].duration, "dt"     # the builders' default (a recording may be shorter)
     try:
         samples = float(duration) / float(DEFAULT_DT[model] if dt is None else dt)
     except (TypeError, ValueError, ZeroDivisionError):
         return                  # the builders say what is wrong with the value
     if math.isfinite(samples) or samples == math.inf:
-        check_memory(samples * SAMPLE_BYTES, f"duration={float(duration):g} s: a profile of {samples:.3g} samples",
-                     "choose a shorter duration")
+        if what == "dt":
+            check_memory(samples * SAMPLE_BYTES, f"dt={float(dt):g} s: a profile of {samples:.3g} samples",
+                         "choose a larger dt")
+        else:
+            check_memory(samples * SAMPLE_BYTES, f"duration={float(duration):g} s: a profile of {samples:.3g} "
+                         "samples", "choose a shorter duration")
 
 
 def make_profile(name: str, model: str, params=None, duration: float | None = None, seed: int = 0,
