@@ -11,6 +11,7 @@ limit and the check, so that every layer refuses the same way.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 
@@ -33,6 +34,7 @@ def _cgroup_limit() -> int | None:
     return None
 
 
+@functools.lru_cache(maxsize=1)
 def memory_limit() -> int | None:
     """Bytes of memory this process may use: the physical memory, or the control group's limit where it is
     smaller; ``None`` where the OS says neither (the check is then skipped)."""

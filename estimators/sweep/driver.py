@@ -174,6 +174,12 @@ def _check_batches(spec: SweepSpec, workers: int, executor: str, ray_address, ba
     k = len(spec.estimate) + len(spec.considered)
     per_batch = max(batch_bytes(spec.model, steps, biggest, k, particles_of(e, spec.options(e)))
                     for e in spec.estimators)
+    if spec.traces:     # long-format rows (run, time, variable, value) of every sample of every run
+        from vehicle_env.models import make_model
+
+        nx = make_model(spec.model).nx
+        samples = min(steps, spec.duration / spec.trace_dt) + 1
+        per_batch += biggest * samples * 2 * (k + nx) * 64
     parallel = min(int(workers), groups * pieces)
     opt = "--batch-size" if batch_size is not None else "batch_size (or --batch-size)"
     try:
