@@ -174,8 +174,8 @@ def representable_prior(theta: np.ndarray, rel: np.ndarray, names: Sequence[str]
                          f"{names[j]} (log(1 + std^2)) underflows to 0 in float64")
     top = math.sqrt(float(np.finfo(float).max)) / sd / PRIOR_ROOM
     bottom = math.sqrt(float(np.finfo(float).tiny)) / sd * PRIOR_ROOM
-    raise ValueError(f"{what} of {names[j]!r}{where} is {float(theta[b, j])!r}: with a relative prior std of {rel[b, j]:g} "
-                     f"its variance cannot be represented in float64 (a prior mean must lie between {bottom:.2g} "
+    raise ValueError(f"{what} of {names[j]!r}{where} is {float(theta[b, j])!r}: with a relative prior std of "
+                     f"{rel[b, j]:g} its variance cannot be represented in float64 (a prior mean must lie between {bottom:.2g} "
                      f"and {top:.2g}, room for the estimate to move {PRIOR_ROOM:g}x included)")
 
 

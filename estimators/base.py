@@ -599,7 +599,8 @@ class Estimator:
         return self._estimate
 
     def _flag_absurd_sequence(self, seq: EstimateSequence, u: np.ndarray) -> EstimateSequence:
-        """:meth:`_flag_absurd` for every step of a filtered sequence (``seq.x (T, B, nx)``, inputs ``u (T, B, nu)``)."""
+        """:meth:`_flag_absurd` for every step of a filtered sequence (``seq.x (T, B, nx)``, inputs
+        ``u (T, B, nu)``)."""
         new = self._absurd_rows(seq.x, seq.P) | (np.abs(u) > self._u_high).any(axis=-1)
         if not (new.any() or self._absurd.any()):
             return seq

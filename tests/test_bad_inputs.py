@@ -54,13 +54,11 @@ def _write_files(tmp: Path) -> None:
     t_gap = t.copy()
     t_gap[-1] = 1e6                                    # the gap filler would insert 1e8 rows
     write_log(tmp / "gap.csv", t_gap, u, z)
-    t_fine = t.copy()
-    t_fine[1] = 1e-9                                   # dt = the median step... and one row at 1e-9 s
     cols = {"t": t, **{n: u[:, i] for i, n in enumerate(names)}, "vy": z[:, 1], "r": z[:, 2]}
     pq.write_table(pa.table({**cols, "vx": pa.array([[1.0, 2.0]] * T)}), tmp / "list.parquet")
     pq.write_table(pa.table({**cols, "vx": pa.array([{"a": 1.0}] * T)}), tmp / "struct.parquet")
-    pq.write_table(pa.Table.from_arrays([pa.array(z[:, 0])] + [pa.array(v) for v in cols.values()] + [pa.array(z[:, 0])],
-                                        names=["vx"] + list(cols) + ["vx"]), tmp / "dup.parquet")
+    arrays = [pa.array(z[:, 0])] + [pa.array(v) for v in cols.values()] + [pa.array(z[:, 0])]
+    pq.write_table(pa.Table.from_arrays(arrays, names=["vx"] + list(cols) + ["vx"]), tmp / "dup.parquet")
     (tmp / "garbage.parquet").write_bytes(b"PAR1 this is not parquet PAR1")
     np.savez(tmp / "complex.npz", **{**cols, "vx": z[:, 0] + 1j})
     (tmp / "garbage.npz").write_bytes(b"not a zip")
@@ -73,7 +71,8 @@ def _write_files(tmp: Path) -> None:
     for name, extra in {
         "seeds": "seeds = 1000000000\n",
         "axes": "seeds = 1000\n[vary]\ninit_scale = [%s]\nprior_std = [%s]\n" % (
-            ", ".join(f"{1 + i / 1e4:.6f}" for i in range(1000)), ", ".join(f"{0.1 + i / 1e5:.7f}" for i in range(1000))),
+            ", ".join(f"{1 + i / 1e4:.6f}" for i in range(1000)),
+            ", ".join(f"{0.1 + i / 1e5:.7f}" for i in range(1000))),
         "count": "[vehicle_ranges]\ncount = 1000000000\nm = [1000.0, 2000.0]\n",
         "init": "[init]\nm = 1e300\n",
         "scale": "[vary]\ninit_scale = [1e300]\n",
