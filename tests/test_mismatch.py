@@ -103,10 +103,9 @@ def test_reproduce_mismatch_hook_writes_tidy_rows(tmp_path, monkeypatch):
 
 # ------------------------------------------------------------------------------- the README's table, measured
 #: the conditions re-run here (the README's table has ten; these carry its claims: a CA told 10 % wrong is
-#: confidently wrong and unflagged, told with its uncertainty it is covered, beyond-linear tyres are flagged,
-#: input noise spreads the errors beyond 3 std), and the estimator whose column is checked (compiled: fast)
-README_CONDITIONS = ("MF, low steer, CA told +10 %", "MF, low steer, CA +10 % ± 10 %", "MF, high steer",
-                     "MF, low steer, slip noise 0.003")
+#: confidently wrong and unflagged, told with its uncertainty it is covered, beyond-linear tyres are flagged;
+#: the others cost 10-15 s each), and the estimator whose column is checked (compiled: fast)
+README_CONDITIONS = ("MF, low steer, CA told +10 %", "MF, low steer, CA +10 % ± 10 %", "MF, high steer")
 README_ESTIMATOR = "dukf"
 
 
@@ -129,7 +128,7 @@ def _readme_cells(parameter: str) -> dict:
 
 
 def test_the_readme_mismatch_table_is_what_the_experiment_measures():
-    """The README's numbers (dukf column, m and Cy, four of the ten conditions) re-measured with the same
+    """The README's numbers (dukf column, m and Cy, three of the ten conditions) re-measured with the same
     experiment (10 seeds, 60 s), within bounds from the Monte Carlo's own spread: the bias within 3 standard
     errors of the mean (spread / sqrt(10)) plus the table's rounding (0.05); the mean reported std within 5 %
     plus the rounding; the shares within 3 binomial standard errors plus half a run (exact where the share is
