@@ -67,7 +67,7 @@ def load_rows(out):
     files = store.batch_files()
     if not files:
         raise ReportError(f"{str(out)!r} has no results yet (no batch file in {str(out / 'runs')!r})")
-    try:   # a Parquet file expands about tenfold in memory (measured 4-6x on this project's rows)
+    try:   # a generous guess: a compressed Parquet file taken as ten times its size in memory (not measured)
         check(10.0 * sum(p.stat().st_size for p in files), f"the {len(files)} batch files of {str(out)!r}")
     except RequestTooLarge as exc:
         raise ReportError(str(exc)) from None
