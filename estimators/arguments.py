@@ -22,7 +22,13 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["per_name", "covariance", "names_arg", "rows_arg"]
+from vehicle_env.params import check_real
+
+__all__ = ["per_name", "covariance", "names_arg", "rows_arg", "representable_prior", "noise_variance", "PRIOR_ROOM"]
+
+#: the factor by which an estimate may move from its prior mean before the health monitor calls it implausible
+#: (:class:`estimators.health.HealthMonitor`'s ``max_ratio``): a prior must stay representable over that room
+PRIOR_ROOM = 100.0
 
 
 def _fmt_shape(value) -> str:
@@ -60,6 +66,7 @@ def per_name(value: Any, batch: int, names: Sequence[str], what: str, default: A
             if n not in value:
                 continue
             v = value[n]
+            check_real(v, f"{what}[{n!r}]")
             try:
                 arr = np.asarray(v, dtype=float)
             except (TypeError, ValueError):
@@ -75,6 +82,7 @@ def per_name(value: Any, batch: int, names: Sequence[str], what: str, default: A
     else:
         if isinstance(value, str):
             raise ValueError(f"{what} must be numbers, got the string {value!r}")
+        check_real(value, what)
         try:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
@@ -111,6 +119,7 @@ def covariance(value: Any, batch: int, n: int, what: str, definite: bool = True)
     positive (semi-)definite."""
     if isinstance(value, (str, Mapping)):
         raise ValueError(f"{what} must be a ({n}, {n}) or ({batch}, {n}, {n}) covariance matrix, got {value!r}")
+    check_real(value, what)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -135,6 +144,57 @@ def covariance(value: Any, batch: int, n: int, what: str, definite: bool = True)
         raise ValueError(f"{what} must be {kind}" + (f" (run {b})" if batch > 1 else "") +
                          f", smallest eigenvalue {w[b].min():.3g}")
     return out
+
+
+def representable_prior(theta: np.ndarray, rel: np.ndarray, names: Sequence[str], what: str = "theta0",
+                        std_what: str = "theta_std0") -> None:
+    """Refuse a prior that float64 cannot hold: ``theta (B, k)`` prior means (positive, finite) with relative
+    stds ``rel (B, k)`` (positive, finite) become the log-normal ``var(log theta) = log(1 + rel^2)``, and the
+    reported covariance is ``theta_i theta_j var``; that variance must be a finite, normal number even after the
+    estimate moved :data:`PRIOR_ROOM` times either way (beyond that the health monitor flags the run). Otherwise
+    ``ValueError`` naming ``what`` (or ``std_what`` when the std alone overflows), the parameter, the run and the
+    representable range."""
+    theta, rel = np.asarray(theta, float), np.asarray(rel, float)
+    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+        var = np.log1p(rel * rel)
+        sd = np.sqrt(var)
+        hi = (theta * PRIOR_ROOM * sd) ** 2
+        lo = (theta / PRIOR_ROOM * sd) ** 2
+    bad = ~(np.isfinite(hi) & (lo >= np.finfo(float).tiny))
+    if not bad.any():
+        return
+    b, j = (int(i) for i in np.argwhere(bad)[0])
+    where = f", run {b}" if theta.shape[0] > 1 else ""
+    if not np.isfinite(var[b, j]):
+        raise ValueError(f"{std_what} of {names[j]!r}{where} is {float(rel[b, j])!r}: the prior variance of log "
+                         f"{names[j]} (log(1 + std^2)) overflows float64")
+    sd = math.sqrt(float(var[b, j]))
+    if sd == 0.0:
+        raise ValueError(f"{std_what} of {names[j]!r}{where} is {float(rel[b, j])!r}: the prior variance of log "
+                         f"{names[j]} (log(1 + std^2)) underflows to 0 in float64")
+    top = math.sqrt(float(np.finfo(float).max)) / sd / PRIOR_ROOM
+    bottom = math.sqrt(float(np.finfo(float).tiny)) / sd * PRIOR_ROOM
+    raise ValueError(f"{what} of {names[j]!r}{where} is {float(theta[b, j])!r}: with a relative prior std of "
+                     f"{rel[b, j]:g} its variance cannot be represented in float64 (a prior mean must lie between {bottom:.2g} "
+                     f"and {top:.2g}, room for the estimate to move {PRIOR_ROOM:g}x included)")
+
+
+def noise_variance(std: np.ndarray, names: Sequence[str], what: str, definite: bool = False) -> np.ndarray:
+    """Variances ``std^2`` of noise standard deviations ``std (B, n)`` (finite, >= 0), refused where float64
+    cannot hold them: an overflow, and with ``definite`` (measurement noise, whose covariance must be
+    invertible) a variance that is not a positive normal number (0, or a std of 1e-320 whose square
+    underflows). ``ValueError`` naming ``what``, the channel and the value."""
+    std = np.asarray(std, float)
+    with np.errstate(under="ignore", over="ignore"):
+        var = std * std
+    if definite and np.any(~(var >= np.finfo(float).tiny)):
+        b, j = (int(i) for i in np.argwhere(~(var >= np.finfo(float).tiny))[0])
+        raise ValueError(f"{what} of {names[j]!r} must be positive, its square a normal float64 (a measurement "
+                         f"without noise makes the innovation covariance singular), got {float(std[b, j])!r}")
+    if np.any(~np.isfinite(var)):
+        b, j = (int(i) for i in np.argwhere(~np.isfinite(var))[0])
+        raise ValueError(f"{what} of {names[j]!r} is {float(std[b, j])!r}: its variance overflows float64")
+    return var
 
 
 def names_arg(value: Any, valid: Sequence[str], what: str) -> tuple[str, ...]:

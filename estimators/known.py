@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping, Sequence
 
-__all__ = ["KnownError", "known_value", "parse_known", "format_known"]
+__all__ = ["KnownError", "known_value", "parse_known", "format_known", "check_known_names"]
 
 #: the separator of mean and std in text: ``0.55+-0.055``
 PM = "+-"
@@ -47,13 +47,26 @@ def known_value(name: str, value: Any) -> float | tuple[float, float]:
     if isinstance(value, str):
         mean, pm, std = value.partition(PM)
         if pm:
-            return _number(mean.strip(), name, "value"), _number(std.strip(), name, "std")
+            return _prior(name, _number(mean.strip(), name, "value"), _number(std.strip(), name, "std"))
         return _number(value.strip(), name, "value")
     if isinstance(value, (list, tuple)):
         if len(value) != 2:
             raise KnownError(f"{name!r} must be a value or [mean, std], got {value!r}")
-        return _number(value[0], name, "value"), _number(value[1], name, "std")
+        return _prior(name, _number(value[0], name, "value"), _number(value[1], name, "std"))
     return _number(value, name, "value")
+
+
+def _prior(name: str, mean: float, std: float) -> tuple[float, float]:
+    """A mean and std told with an uncertainty become a prior: one float64 must hold (the estimators' rule)."""
+    import numpy as np
+
+    from .arguments import representable_prior
+
+    try:
+        representable_prior(np.array([[mean]]), np.array([[std / mean]]), (name,), "the mean", "the std / mean")
+    except ValueError as exc:
+        raise KnownError(str(exc)) from None
+    return mean, std
 
 
 def parse_known(text: str, valid: Sequence[str] | None = None) -> dict:
@@ -77,6 +90,17 @@ def parse_known(text: str, valid: Sequence[str] | None = None) -> dict:
             raise KnownError(f"parameter {name!r} given twice")
         out[name] = known_value(name, value)
     return out
+
+
+def check_known_names(known: Mapping, model: str, names: Sequence[str], estimate: Sequence[str]) -> None:
+    """The names of what an estimator is told must be parameters of its model that it does not estimate:
+    :class:`KnownError` otherwise (the one rule of ``run/estimate --known`` and the sweep spec's ``known``)."""
+    for n in known:
+        if n not in names:
+            raise KnownError(f"unknown parameter {n!r} for the {model} model; valid names are {', '.join(names)}")
+        if n in estimate:
+            raise KnownError(f"{n!r} is estimated (estimate = {list(estimate)}): a parameter is either estimated "
+                             "or known")
 
 
 def format_known(known: Mapping, order: Sequence[str] | None = None) -> str:

@@ -17,10 +17,11 @@ Invalid arguments exit with status 2 and a one-line message naming the offender.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 
-from .common import UsageError, fail, writable_file
+from .common import UsageError, check_duration, check_fits, fail, writable_file
 
 MODELS = ("raw", "kinematic", "four-wheel")
 
@@ -60,6 +61,26 @@ def list_main(args) -> int:
     return 0
 
 
+#: bytes per recorded sample of a highway-env scenario (the ego's signals, the converted inputs, the file rows)
+_SAMPLE_BYTES = 1024
+
+
+def _check_size(args, freq: int) -> None:
+    from estimators.limits import steps_of
+    from vehicle_env.models import DEFAULT_DT
+    from vehicle_env.profiles.highway import DEFAULT_DURATION
+
+    duration = DEFAULT_DURATION if args.duration is None else args.duration
+    samples = duration * freq
+    check_fits(samples * _SAMPLE_BYTES, "--duration" if args.duration is not None else "--frequency",
+               f"{duration:g}" if args.duration is not None else freq, f"a recording of {samples:.3g} samples")
+    if args.model != "raw":
+        conv = steps_of(duration, args.dt or DEFAULT_DT[args.model])
+        check_fits(conv * _SAMPLE_BYTES, "--dt" if args.dt is not None else "--duration",
+                   f"{args.dt:g}" if args.dt is not None else f"{duration:g}", f"a profile of {conv:.3g} samples",
+                   "choose a larger --dt" if args.dt is not None else None)
+
+
 def record_main(args) -> int:
     from vehicle_env.profiles import SCENARIOS, convert, record_scenario, save_profile
     from vehicle_env.profiles.highway import DEFAULT_FREQUENCY
@@ -69,15 +90,20 @@ def record_main(args) -> int:
         return _fail(f"unknown scenario {args.scenario!r}; valid scenarios are {', '.join(SCENARIOS)}")
     if args.model not in MODELS:
         return _fail(f"unknown --model {args.model!r}; valid models are {', '.join(MODELS)}")
-    if args.duration is not None and not args.duration > 0:
-        return _fail(f"--duration must be positive, got {args.duration!r}")
+    if args.seed < 0:
+        return _fail(f"--seed must be a non-negative integer, got {args.seed}")
     freq = DEFAULT_FREQUENCY if args.frequency is None else args.frequency
     if freq < 1:
         return _fail(f"--frequency must be a positive integer, got {freq!r}")
-    if args.dt is not None and not args.dt > 0:
-        return _fail(f"--dt must be positive, got {args.dt!r}")
+    if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
+        return _fail(f"--dt must be a positive number of seconds, got {args.dt!r}")
+    try:
+        check_duration(args.duration, "--duration", 1.0 / freq, f"one sample at --frequency {freq}")
+    except UsageError as exc:
+        return _fail(str(exc))
     try:
         out = writable_file(args.out, "--out", (".csv", ".npz"))
+        _check_size(args, freq)
     except UsageError as exc:
         return _fail(str(exc))
     try:

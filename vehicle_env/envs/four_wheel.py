@@ -143,6 +143,7 @@ import numpy as np
 from ..defaults import MIN_SPEED
 from ..models import four_wheel, magic_formula
 from ..models.integrate import rk4_step
+from ..params import check_real
 from .base import VehicleEnv, VehicleVectorEnv
 from .config import SimConfig
 from .sim import VehicleSim
@@ -163,7 +164,7 @@ class FourWheelSim(VehicleSim):
     action_low = np.array([-MAX_SLIP] * 4 + [-MAX_STEER])
     action_high = -action_low
     obs_high = {"full-state": np.array([1000.0, 1000.0, 100.0]), "imu": np.array([1000.0, 1000.0, 100.0])}
-    state_high = np.array([1000.0, 1000.0, 100.0])
+    state_high = np.array(four_wheel.STATE_HIGH)
     render_title = "four-wheel vehicle"
     render_traces = (("vx [m/s]", 0), ("vy [m/s]", 1), ("r [rad/s]", 2))
 
@@ -171,6 +172,7 @@ class FourWheelSim(VehicleSim):
         if cfg.tyre not in TYRES:
             raise ValueError(f"unknown tyre {cfg.tyre!r}; valid tyres are {list(TYRES)}")
         self.tyre = cfg.tyre
+        check_real(cfg.friction, "friction")
         try:
             fr = np.asarray(cfg.friction, dtype=float)
         except (TypeError, ValueError):
