@@ -1,22 +1,42 @@
 """Vehicle parameters: one validated, immutable container.
 
-``VehicleParams`` holds the physical parameters of the simulated vehicle under
-the names used throughout the project (and by the paper):
+``VehicleParams`` holds the parameters of the simulated vehicle under the names
+used throughout the project (and by the paper), and those of its tyre-road
+contact and its sensors:
 
-========  ===========================================  =========  ===========
-name      meaning                                      unit       default
-========  ===========================================  =========  ===========
-``m``     vehicle mass                                 kg         1700
-``lf``    centre of gravity to front axle              m          1.5
-``lr``    centre of gravity to rear axle               m          1.5
-``Cx``    longitudinal tyre stiffness (per tyre)       N          150000
-``Cy``    cornering stiffness (per tyre)               N/rad      50000
-``CA``    air-drag coefficient (force = CA * vx**2)    kg/m       0.5
-``J``     yaw moment of inertia                        kg m^2     ((lf+lr)/2)**2 * m
-========  ===========================================  =========  ===========
+=============  ==============================================  =======  ==================  ========
+name           meaning                                         unit     default             sign
+=============  ==============================================  =======  ==================  ========
+``m``          vehicle mass                                    kg       1700                positive
+``lf``         centre of gravity to front axle                 m        1.5                 positive
+``lr``         centre of gravity to rear axle                  m        1.5                 positive
+``Cx``         longitudinal tyre stiffness (per tyre)          N        150000              positive
+``Cy``         cornering stiffness (per tyre)                  N/rad    50000               positive
+``CA``         air-drag coefficient (force = CA * vx**2)       kg/m     0.5                 positive
+``J``          yaw moment of inertia                           kg m^2   ((lf+lr)/2)**2 * m  positive
+``mu``         tyre-road friction coefficient: peak force      -        1.0                 positive
+               over wheel load (Magic-Formula tyres)
+``b_r``        yaw-rate gyro bias                              rad/s    0.0                 signed
+``b_ay``       lateral-accelerometer bias (``imu`` sensor)     m/s^2    0.0                 signed
+``b_delta``    steering-angle sensor offset                    rad      0.0                 signed
+=============  ==============================================  =======  ==================  ========
 
-The defaults are the "actual" values of the paper's Table III. ``J`` is derived
-from ``lf, lr, m`` unless it is given explicitly.
+The defaults of the first seven are the "actual" values of the paper's Table III.
+``J`` is derived from ``lf, lr, m`` unless it is given explicitly.
+
+**Signs.** A *positive* parameter must be a positive finite number (a filter
+estimates it in log space, :data:`PARAM_SPACE` ``"log"``); a *signed* one any
+finite number (estimated as it is, ``"identity"``). The offsets follow one
+convention: **measured = true + offset** (the gyro reads ``r + b_r``, the
+accelerometer ``ay + b_ay``, the steering sensor ``delta + b_delta``), so a
+model fed the *measured* steering uses ``delta = u_delta - b_delta``.
+
+**Layouts.** :data:`PARAM_NAMES` (:data:`ALL_PARAM_NAMES`) are the seven of the
+paper's model, its ``theta`` order (the *classic* layout of the four-wheel
+model); :data:`EXTRA_PARAM_NAMES` (``mu`` and the offsets) are appended in the
+*full* layout (:data:`FULL_PARAM_NAMES`, the models' ``layout="full"``). At
+their defaults the extras change nothing: a linear-tyre full-layout model with
+``mu = 1`` and zero offsets is the classic one.
 """
 
 from __future__ import annotations
@@ -27,14 +47,28 @@ from typing import Any, Mapping
 
 import numpy as np
 
-#: Names of the parameters an estimator may estimate, in the four-wheel model's theta order (``J`` NaN in a
-#: theta vector means "derived from ``lf, lr, m``").
+#: Names of the parameters an estimator may estimate, in the four-wheel model's classic theta order (``J``
+#: NaN in a theta vector means "derived from ``lf, lr, m``").
 PARAM_NAMES: tuple[str, ...] = ("lf", "lr", "m", "Cx", "Cy", "CA", "J")
-#: Every field of :class:`VehicleParams`.
+#: The physical parameters of the paper's model, in the order of the hidden-parameter draws.
 ALL_PARAM_NAMES: tuple[str, ...] = ("m", "lf", "lr", "Cx", "Cy", "CA", "J")
+#: The friction coefficient and the sensor offsets: appended to :data:`PARAM_NAMES` in the full layout
+#: (and drawn after :data:`ALL_PARAM_NAMES`, in this order).
+EXTRA_PARAM_NAMES: tuple[str, ...] = ("mu", "b_r", "b_ay", "b_delta")
+#: The four-wheel model's full theta order (``layout="full"``).
+FULL_PARAM_NAMES: tuple[str, ...] = PARAM_NAMES + EXTRA_PARAM_NAMES
+#: Every field of :class:`VehicleParams`, in the order of the hidden-parameter draws.
+FIELD_NAMES: tuple[str, ...] = ALL_PARAM_NAMES + EXTRA_PARAM_NAMES
+#: The parameters that may take any finite value (the sensor offsets); all others are positive.
+SIGNED_PARAM_NAMES: tuple[str, ...] = ("b_r", "b_ay", "b_delta")
+#: How a filter should carry each parameter: ``"log"`` (positive) or ``"identity"`` (signed).
+PARAM_SPACE: dict[str, str] = {n: "identity" if n in SIGNED_PARAM_NAMES else "log" for n in FIELD_NAMES}
 UNITS: dict[str, str] = {
     "m": "kg", "lf": "m", "lr": "m", "Cx": "N", "Cy": "N/rad", "CA": "kg/m", "J": "kg m^2",
+    "mu": "-", "b_r": "rad/s", "b_ay": "m/s^2", "b_delta": "rad",
 }
+#: Defaults of the extras (at these the full layout equals the classic one).
+EXTRA_DEFAULTS: dict[str, float] = {"mu": 1.0, "b_r": 0.0, "b_ay": 0.0, "b_delta": 0.0}
 
 
 def _check_positive(name: str, value: Any) -> float:
@@ -47,12 +81,28 @@ def _check_positive(name: str, value: Any) -> float:
     return v
 
 
+def _check_finite(name: str, value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"parameter {name!r} must be a finite number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"parameter {name!r} must be a finite number, got {value!r}")
+    return v
+
+
+def check_param(name: str, value: Any) -> float:
+    """One parameter value as a float: positive and finite, or (:data:`SIGNED_PARAM_NAMES`) finite;
+    ``ValueError`` naming the parameter and the value."""
+    return _check_finite(name, value) if name in SIGNED_PARAM_NAMES else _check_positive(name, value)
+
+
 @dataclass(frozen=True)
 class VehicleParams:
-    """Physical vehicle parameters (validated, immutable).
+    """Vehicle parameters (validated, immutable; the table of the module docstring).
 
-    Raises ``ValueError`` naming the parameter and the value when one is not a
-    positive finite number. ``J=None`` means "derived": ``((lf + lr) / 2)**2 * m``.
+    Raises ``ValueError`` naming the parameter and the value when a positive one is not a positive finite
+    number or a signed one (an offset) is not finite. ``J=None`` means "derived": ``((lf + lr) / 2)**2 * m``.
     """
 
     m: float = 1700.0
@@ -62,13 +112,17 @@ class VehicleParams:
     Cy: float = 50000.0
     CA: float = 0.5
     J: float | None = None
+    mu: float = 1.0
+    b_r: float = 0.0
+    b_ay: float = 0.0
+    b_delta: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "J" and value is None:
                 continue
-            object.__setattr__(self, f.name, _check_positive(f.name, value))
+            object.__setattr__(self, f.name, check_param(f.name, value))
 
     @property
     def inertia(self) -> float:
@@ -101,17 +155,27 @@ class VehicleParams:
         else:
             raise TypeError(f"params must be a VehicleParams, a mapping or None, got {type(params).__name__}")
         data.update(overrides)
-        unknown = sorted(set(data) - set(ALL_PARAM_NAMES))
+        unknown = sorted(set(data) - set(FIELD_NAMES))
         if unknown:
-            raise ValueError(f"unknown parameter name(s) {unknown}; valid names are {list(ALL_PARAM_NAMES)}")
+            raise ValueError(f"unknown parameter name(s) {unknown}; valid names are {list(FIELD_NAMES)}")
         return cls(**data)
 
     def replace(self, **changes: Any) -> "VehicleParams":
         return VehicleParams.from_any(self, **changes)
 
-    def as_dict(self, include_derived: bool = True) -> dict[str, float]:
-        """Parameters by name. With ``include_derived`` ``J`` is the inertia in use."""
+    @property
+    def has_extras(self) -> bool:
+        """Whether a friction coefficient or an offset differs from its default (:data:`EXTRA_DEFAULTS`)."""
+        return any(getattr(self, n) != v for n, v in EXTRA_DEFAULTS.items())
+
+    def as_dict(self, include_derived: bool = True, extras: bool | None = None) -> dict[str, float]:
+        """Parameters by name. With ``include_derived`` ``J`` is the inertia in use. ``extras``: ``True``
+        lists ``mu`` and the offsets, ``False`` leaves them out, ``None`` lists those that differ from their
+        defaults (so the dict of a vehicle without them is the classic seven)."""
         d = {name: getattr(self, name) for name in ALL_PARAM_NAMES}
+        for name, default in EXTRA_DEFAULTS.items():
+            if extras or (extras is None and getattr(self, name) != default):
+                d[name] = getattr(self, name)
         if include_derived:
             d["J"] = self.inertia
         elif d["J"] is None:
@@ -126,12 +190,14 @@ class VehicleParams:
 
 def param_columns(params: "VehicleParams | Mapping[str, Any] | None", num: int,
                   per_row: bool = True) -> tuple[dict[str, np.ndarray], bool]:
-    """One value per row for every parameter: ``({name: (num,) float array}, J_derived)``.
+    """One value per row for every parameter: ``({name: (num,) float array}, J_derived)``, the names of
+    :data:`FIELD_NAMES` (the extras at their defaults unless given).
 
     ``params`` is ``None`` (default vehicle), a :class:`VehicleParams`, or a mapping ``name -> value`` whose
     values are scalars or, when ``per_row``, ``(num,)`` arrays (one vehicle per row); names missing from
     the mapping take the default vehicle's values. Every row is checked as a :class:`VehicleParams` would
-    be: ``ValueError`` naming the parameter, the row and the value (or the shape). ``J`` may be ``None``
+    be (positive, or finite for the signed offsets): ``ValueError`` naming the parameter, the row and the value
+    (or the shape). ``J`` may be ``None``
     (derived from ``lf, lr, m`` per row: ``J_derived`` is True and the ``J`` column holds the derived
     inertia).
     """
@@ -142,38 +208,40 @@ def param_columns(params: "VehicleParams | Mapping[str, Any] | None", num: int,
                                  f"a vector env), got shape {np.shape(value)}")
     if params is None or isinstance(params, VehicleParams) or not per_row:
         p = VehicleParams.from_any(params)
-        cols = {name: np.full(num, float(value)) for name, value in p.as_dict().items()}
+        cols = {name: np.full(num, float(value)) for name, value in p.as_dict(extras=True).items()}
         return cols, p.J is None
     if not isinstance(params, Mapping):
         raise ValueError(f"params must be a VehicleParams, a mapping name -> value or None, got {params!r}")
-    unknown = sorted(set(params) - set(ALL_PARAM_NAMES))
+    unknown = sorted(set(params) - set(FIELD_NAMES))
     if unknown:
-        raise ValueError(f"unknown parameter name(s) {unknown}; valid names are {list(ALL_PARAM_NAMES)}")
-    data = DEFAULT_PARAMS.as_dict(include_derived=False)
+        raise ValueError(f"unknown parameter name(s) {unknown}; valid names are {list(FIELD_NAMES)}")
+    data = DEFAULT_PARAMS.as_dict(include_derived=False, extras=True)
     data.update(params)
     J_derived = data.get("J") is None
     cols: dict[str, np.ndarray] = {}
-    for name in ALL_PARAM_NAMES:
+    for name in FIELD_NAMES:
         if name == "J" and J_derived:
             continue
         value = data[name]
+        signed = name in SIGNED_PARAM_NAMES
+        kind = "a finite number" if signed else "a positive finite number"
         try:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
-            raise ValueError(f"parameter {name!r} must be a positive finite number, got {value!r}") from None
+            raise ValueError(f"parameter {name!r} must be {kind}, got {value!r}") from None
         if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (num,)):
             raise ValueError(f"parameter {name!r} must be a number or an array of shape ({num},) (one value per "
                              f"row), got shape {arr.shape}")
         col = np.array(np.broadcast_to(arr, (num,)), dtype=float)
-        bad = ~(np.isfinite(col) & (col > 0.0))
+        bad = ~(np.isfinite(col) if signed else (np.isfinite(col) & (col > 0.0)))
         if bad.any():
             i = int(np.argmax(bad))
             row = f" of row {i}" if arr.ndim == 1 else ""
-            raise ValueError(f"parameter {name!r}{row} must be a positive finite number, got {float(col[i])!r}")
+            raise ValueError(f"parameter {name!r}{row} must be {kind}, got {float(col[i])!r}")
         cols[name] = col
     if J_derived:
         cols["J"] = derived_inertia(cols["lf"], cols["lr"], cols["m"])
-    return {name: cols[name] for name in ALL_PARAM_NAMES}, J_derived
+    return {name: cols[name] for name in FIELD_NAMES}, J_derived
 
 
 def derived_inertia(lf, lr, m):

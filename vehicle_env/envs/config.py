@@ -25,7 +25,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..params import ALL_PARAM_NAMES
+from ..params import FIELD_NAMES, SIGNED_PARAM_NAMES
 
 __all__ = ["SimConfig", "MODEL_DEFAULT", "validate_param_ranges", "noise_table"]
 
@@ -78,11 +78,22 @@ class SimConfig:
             (Pacejka tyres that saturate, :mod:`vehicle_env.models.magic_formula`): a plant that differs
             from the estimators' model.
         friction: four-wheel ``"magic-formula"`` only: the friction coefficient (peak force / wheel load),
-            a number ``> 0`` or, for a vector env, a ``(num_envs,)`` array; default 1.0 (dry asphalt).
+            a number ``> 0`` or, for a vector env, a ``(num_envs,)`` array; ``None``: the parameter ``mu``
+            of ``params`` / ``param_ranges`` (default 1.0, dry asphalt). The same as ``params={"mu": ...}``:
+            give one of the two.
         input_noise: std of the *measured* action per action channel (scalar, per channel, or
             ``(num_envs, nu)`` as the other noises): the plant receives the commanded (clipped) action,
             ``info["measured_action"]`` carries it plus this noise, as a real car measures its slips and
-            steering. ``None`` or 0: the measured action is the applied one.
+            steering. ``None`` or 0: the measured action is the applied one (plus the steering sensor's
+            offset ``b_delta``, a parameter: measured = true + offset).
+        input_delay: seconds (``>= 0``, a multiple of ``dt``; per row a ``(num_envs,)`` array): the vehicle
+            moves under the action given that long before (0 before the episode); ``info["applied_action"]``
+            is the action that acted in the step, ``info["measured_action"]`` the measurement of the action
+            given to it. Default 0.
+
+    The sensor offsets are parameters (``params`` / ``param_ranges`` names ``b_r``, ``b_ay``, ``b_delta``,
+    :mod:`vehicle_env.params`; four-wheel only): the gyro reads ``r + b_r``, the imu's accelerometer
+    ``ay + b_ay``, ``info["measured_action"]`` carries ``delta + b_delta``.
     """
 
     params: Any = None
@@ -96,8 +107,9 @@ class SimConfig:
     max_episode_steps: Any = MODEL_DEFAULT
     min_speed: float | None = None
     tyre: str = "linear"
-    friction: Any = 1.0
+    friction: Any = None
     input_noise: Any = None
+    input_delay: Any = 0.0
 
     @classmethod
     def build(cls, config: "SimConfig | None" = None, **keywords: Any) -> "SimConfig":
@@ -119,9 +131,11 @@ class SimConfig:
 def validate_param_ranges(param_ranges: Mapping[str, Any] | None) -> dict[str, tuple[float, float]]:
     """Check ``{name: (low, high)}``; raise ``ValueError`` naming the offender.
 
-    Valid names are :data:`~vehicle_env.params.ALL_PARAM_NAMES`; ``low`` and
-    ``high`` must be finite, positive and ``low <= high`` (``low == high`` pins
-    the parameter). Returned in ``ALL_PARAM_NAMES`` order (the order of the draws).
+    Valid names are :data:`~vehicle_env.params.FIELD_NAMES`; ``low`` and
+    ``high`` must be finite, ``low <= high`` (``low == high`` pins the parameter)
+    and positive except for the signed offsets
+    (:data:`~vehicle_env.params.SIGNED_PARAM_NAMES`). Returned in ``FIELD_NAMES``
+    order (the order of the draws).
     """
     if param_ranges is None:
         return {}
@@ -129,9 +143,9 @@ def validate_param_ranges(param_ranges: Mapping[str, Any] | None) -> dict[str, t
         raise ValueError(f"param_ranges must be a mapping name -> (low, high), got {param_ranges!r}")
     out: dict[str, tuple[float, float]] = {}
     for name, rng in param_ranges.items():
-        if name not in ALL_PARAM_NAMES:
+        if name not in FIELD_NAMES:
             raise ValueError(
-                f"unknown parameter name {name!r} in param_ranges; valid names are {list(ALL_PARAM_NAMES)}"
+                f"unknown parameter name {name!r} in param_ranges; valid names are {list(FIELD_NAMES)}"
             )
         try:
             low, high = (float(v) for v in rng)
@@ -139,12 +153,12 @@ def validate_param_ranges(param_ranges: Mapping[str, Any] | None) -> dict[str, t
             raise ValueError(f"param_ranges[{name!r}] must be a pair (low, high) of numbers, got {rng!r}") from None
         if not (math.isfinite(low) and math.isfinite(high)):
             raise ValueError(f"param_ranges[{name!r}] must be finite, got {rng!r}")
-        if low <= 0.0:
+        if low <= 0.0 and name not in SIGNED_PARAM_NAMES:
             raise ValueError(f"param_ranges[{name!r}] must be positive (parameters are positive), got {rng!r}")
         if low > high:
             raise ValueError(f"param_ranges[{name!r}] has low > high: {rng!r}")
         out[name] = (low, high)
-    return {name: out[name] for name in ALL_PARAM_NAMES if name in out}
+    return {name: out[name] for name in FIELD_NAMES if name in out}
 
 
 def noise_table(value: Any, names: Sequence[str], num: int, per_row: bool, what: str) -> np.ndarray:

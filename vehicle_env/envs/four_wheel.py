@@ -78,10 +78,14 @@ overrides the initial state for one episode.
 ``"state"`` true ``[vx, vy, r]``; ``"pose"`` ``[X, Y, psi]`` integrated from the
 body velocities (``X_dot = vx cos psi - vy sin psi``, ``Y_dot = vx sin psi + vy
 cos psi``, ``psi_dot = r``) in the same RK4 step; ``"params"`` true parameters
-by name (``m, lf, lr, Cx, Cy, CA, J``, ``J`` as in use); ``"t"``;
-``"action_clipped"`` (bool); ``"action_clipped_channels"`` (bool per action
-channel); ``"applied_action"``; ``"measured_action"`` (applied plus ``input_noise``);
-``"termination_reason"``.
+by name (``m, lf, lr, Cx, Cy, CA, J``, ``J`` as in use); where the plant has the
+full layout (Magic-Formula tyres or a sensor offset) ``"extra_params"``
+(``mu, b_r, b_ay, b_delta``: with ``"params"`` the truth of ``env.theta``);
+``"t"``; ``"action_clipped"`` (bool); ``"action_clipped_channels"`` (bool per
+action channel); ``"applied_action"`` (what acted in the step: the action given
+``input_delay`` before); ``"measured_action"`` (the action given to the step plus
+the steering offset ``b_delta`` plus ``input_noise``: what an estimator should be
+given); ``"termination_reason"``.
 
 ## Arguments
 
@@ -115,11 +119,24 @@ gym.make("FourWheelVehicle-v0", params=None, param_ranges=None, dt=None, substep
 
 * ``tyre``: ``"linear"`` (default; the estimators' model) or ``"magic-formula"``
   (Pacejka tyres that saturate at ``friction`` times the static wheel load, slope
-  ``Cx`` / ``Cy`` at zero slip: :mod:`vehicle_env.models.magic_formula`);
-  ``friction`` (default 1.0; per row in the vector env).
+  ``Cx`` / ``Cy`` at zero slip: :mod:`vehicle_env.models.magic_formula`; the same
+  functions as ``make_model("four-wheel", tyre="magic-formula")``);
+  ``friction`` (default: the parameter ``mu``, 1.0; per row in the vector env;
+  ``params={"mu": ...}`` or ``param_ranges={"mu": ...}`` do the same).
 * ``input_noise``: std of the measured action per channel; the vehicle gets the
   commanded (clipped) action and ``info["measured_action"]`` is that plus the
   noise (what an estimator should be given).
+* sensor offsets: the parameters ``b_r`` (gyro, rad/s), ``b_ay`` (accelerometer,
+  m/s^2, imu) and ``b_delta`` (steering sensor, rad) in ``params`` /
+  ``param_ranges`` (signed; measured = true + offset): the observation carries
+  ``r + b_r`` and ``ay + b_ay``, ``info["measured_action"]`` ``delta + b_delta``;
+  the vehicle is unaffected.
+* ``input_delay``: seconds, a multiple of ``dt`` (per row in the vector env): the
+  vehicle moves under the action given that long before (0 before the episode).
+
+With any of these the plant is ``make_model("four-wheel", tyre=..., layout="full")``
+stepped with ``env.theta`` (11 parameters): fed ``info["measured_action"]`` without
+noise (and the actions delayed), the model's step and sensor are the env's.
 
 The noise in use is on the env: ``env.measurement_noise`` ``(3,)`` and
 ``env.process_noise`` ``(3,)`` (standard deviations).
@@ -141,7 +158,7 @@ from typing import Any
 import numpy as np
 
 from ..defaults import MIN_SPEED
-from ..models import four_wheel, magic_formula
+from ..models.four_wheel import PARAM_ORDER_FULL, TYRES
 from ..models.integrate import rk4_step
 from .base import VehicleEnv, VehicleVectorEnv
 from .config import SimConfig
@@ -151,8 +168,7 @@ __all__ = ["FourWheelSim", "FourWheelVehicleEnv", "FourWheelVehicleVectorEnv"]
 
 MAX_SLIP = 0.2  # slip ratio, about the friction peak of a real tyre
 MAX_STEER = 1.0  # rad, see the module docstring
-#: the plant's tyre laws (``tyre=``): the estimators' linear model, or Pacejka's Magic Formula
-TYRES = ("linear", "magic-formula")
+_I_BDELTA = PARAM_ORDER_FULL.index("b_delta")
 
 
 class FourWheelSim(VehicleSim):
@@ -167,27 +183,36 @@ class FourWheelSim(VehicleSim):
     render_title = "four-wheel vehicle"
     render_traces = (("vx [m/s]", 0), ("vy [m/s]", 1), ("r [rad/s]", 2))
 
-    def _configure(self, cfg: SimConfig) -> None:
+    def _model_options(self, cfg: SimConfig) -> dict:
         if cfg.tyre not in TYRES:
             raise ValueError(f"unknown tyre {cfg.tyre!r}; valid tyres are {list(TYRES)}")
         self.tyre = cfg.tyre
-        try:
-            fr = np.asarray(cfg.friction, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"friction must be a number > 0, got {cfg.friction!r}") from None
-        if fr.ndim > 1 or (fr.ndim == 1 and (not self._per_row or fr.shape != (self.num,))):
-            forms = f"a number or a ({self.num},) array (one per env)" if self._per_row else "a number"
-            raise ValueError(f"friction must be {forms}, got shape {fr.shape}")
-        fr = np.array(np.broadcast_to(fr, (self.num,)))
-        bad = ~(np.isfinite(fr) & (fr > 0))
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise ValueError(f"friction{f' of row {i}' if np.ndim(cfg.friction) else ''} must be a "
-                             f"finite number > 0, got {float(fr[i])!r}")
-        if self.tyre == "linear" and not np.all(fr == 1.0):
-            raise ValueError(f"friction={cfg.friction!r} needs tyre='magic-formula' (linear tyres never saturate)")
-        fr.setflags(write=False)
-        self.friction = fr
+        if cfg.friction is not None:
+            try:
+                fr = np.asarray(cfg.friction, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"friction must be a number > 0, got {cfg.friction!r}") from None
+            if fr.ndim > 1 or (fr.ndim == 1 and (not self._per_row or fr.shape != (self.num,))):
+                forms = f"a number or a ({self.num},) array (one per env)" if self._per_row else "a number"
+                raise ValueError(f"friction must be {forms}, got shape {fr.shape}")
+            fr = np.array(np.broadcast_to(fr, (self.num,)))
+            bad = ~(np.isfinite(fr) & (fr > 0))
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise ValueError(f"friction{f' of row {i}' if np.ndim(cfg.friction) else ''} must be a "
+                                 f"finite number > 0, got {float(fr[i])!r}")
+            if "mu" in self.param_ranges or not np.all(self.p["mu"] == 1.0):
+                raise ValueError(f"friction={cfg.friction!r} and the parameter 'mu' (params or param_ranges) both "
+                                 "set the friction coefficient: give one of them")
+            self.p["mu"] = fr
+        if self.tyre == "linear" and ("mu" in self.param_ranges or not np.all(self.p["mu"] == 1.0)):
+            what = f"friction={cfg.friction!r}" if cfg.friction is not None else "the parameter 'mu'"
+            raise ValueError(f"{what} needs tyre='magic-formula' (linear tyres never saturate)")
+        offsets = [n for n in ("b_r", "b_ay", "b_delta") if n in self.param_ranges or np.any(self.p[n] != 0.0)]
+        full = self.tyre != "linear" or bool(offsets)
+        return {"tyre": self.tyre, "layout": "full" if full else "classic"}
+
+    def _configure(self, cfg: SimConfig) -> None:
         min_speed = MIN_SPEED if cfg.min_speed is None else cfg.min_speed
         try:
             ms = float(min_speed)
@@ -197,6 +222,24 @@ class FourWheelSim(VehicleSim):
             raise ValueError(f"min_speed must be a finite number > 0, got {min_speed!r}")
         self.min_speed = ms
 
+    def _params_changed(self) -> None:
+        if self.model.layout == "classic":
+            self._plant_theta, self._input_offset = self.theta, None
+            return
+        th = self.theta.copy()
+        th[:, _I_BDELTA] = 0.0                    # the plant steers with the applied angle; its sensor adds b_delta
+        self._plant_theta = th
+        off = np.zeros((self.num, self.nu))
+        off[:, 4] = self.p["b_delta"]
+        self._input_offset = off
+
+    @property
+    def friction(self) -> np.ndarray:
+        """The friction coefficient ``mu`` of every row ``(N,)`` (read-only; 1 for linear tyres)."""
+        v = self.p["mu"].view()
+        v.setflags(write=False)
+        return v
+
     def check_state(self, state: Any, what: str) -> np.ndarray:
         arr = super().check_state(state, what)
         if arr[0] < self.min_speed:
@@ -204,11 +247,7 @@ class FourWheelSim(VehicleSim):
         return arr
 
     def _advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        if self.tyre == "linear":
-            ode = four_wheel.frozen_ode(u, self.theta)   # the model's own step ODE (CA, J per row in theta)
-        else:
-            mf = magic_formula.frozen_ode(u, self.theta, self.friction)
-            ode = lambda xs: mf(xs)[0]                   # noqa: E731
+        ode = self.model.frozen_ode(u, self._plant_theta)   # the model's own step ODE (its tyre, theta per row)
 
         def f(xe, u_, th):
             dv = ode(xe[..., :3])
@@ -217,11 +256,6 @@ class FourWheelSim(VehicleSim):
             return np.concatenate([dv, np.stack([vx * c - vy * s, vx * s + vy * c, r], axis=-1)], axis=-1)
 
         return rk4_step(f, x, u, self.theta, self.dt, self.substeps)
-
-    def _measure(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        if self.tyre == "linear":
-            return self.model.measure(x, u, self.theta)
-        return magic_formula.measure(x, u, self.theta, self.sensor, self.friction)
 
     def _invalid(self, x_new: np.ndarray):
         bad, kinds = super()._invalid(x_new)

@@ -16,6 +16,13 @@ and a :class:`~vehicle_env.streams.RowStreams` for the noise (per row: the
 first observation's measurement noise at a reset; per step process noise, then
 measurement noise; a row whose std is all zero draws nothing, and a row that is
 being reset instead of stepped draws no process noise).
+
+**Input delay.** With ``input_delay = d dt`` the vehicle moves under the action
+given ``d`` steps before (the actions before the episode are 0, the reset's "last
+action"): the simulator keeps the last ``d`` commands per row. ``u`` is the
+action that acted during the last step (``info["applied_action"]``),
+``u_measured`` the measurement of the action given to that step
+(``info["measured_action"]``: the command, its sensor offset and its noise).
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ import numpy as np
 from ..defaults import INITIAL_STATE, MEASUREMENT_NOISE, PROCESS_NOISE
 from ..models import make_model
 from ..models.spec import MODELS
-from ..params import VehicleParams, derived_inertia, param_columns
+from ..params import ALL_PARAM_NAMES, EXTRA_DEFAULTS, EXTRA_PARAM_NAMES, VehicleParams, derived_inertia, param_columns
 from ..streams import RowStreams
 from .config import MODEL_DEFAULT, SimConfig, noise_table, validate_param_ranges
 
@@ -50,7 +57,8 @@ class VehicleSim:
     ``p[name] (N,)`` true parameters by name (``J`` resolved); ``theta (N, ntheta)`` the model's
     parameter vectors (four-wheel: ``CA`` and ``J`` per row, ``J`` NaN where it is derived);
     ``measurement_noise (N, nz)``, ``process_noise (N, nx)`` and ``input_noise (N, nu)`` the standard
-    deviations in use (read-only); ``u_measured (N, nu)`` the last measured action (``u`` plus input noise).
+    deviations in use (read-only); ``u_measured (N, nu)`` the last measured action (the command plus its
+    offset and input noise); ``input_delay (N,)`` seconds and ``delay_steps (N,)`` (read-only).
     """
 
     model_name: str = ""
@@ -75,8 +83,12 @@ class VehicleSim:
         self.param_ranges = validate_param_ranges(cfg.param_ranges)
         if "J" in self.param_ranges:
             self.J_derived = False
-        # the model object: dt, substeps and sensor (the rows' parameters, CA and J included, are in self.theta)
-        self.model = make_model(self.model_name, dt=cfg.dt, sensor=cfg.sensor, substeps=cfg.substeps)
+        # the model object: dt, substeps, sensor, tyre and layout (the rows' parameters, CA and J included, are
+        # in self.theta)
+        self.model = make_model(self.model_name, dt=cfg.dt, sensor=cfg.sensor, substeps=cfg.substeps,
+                                **self._model_options(cfg))
+        #: the names of info["extra_params"] (``mu`` and the offsets, where the plant has the full layout)
+        self.extra_names = EXTRA_PARAM_NAMES if self.model.layout == "full" else ()
         self.dt = self.model.dt
         self.substeps = self.model.substeps
         self.sensor = cfg.sensor
@@ -96,6 +108,9 @@ class VehicleSim:
         self._meas_rows = (self.measurement_noise > 0).any(axis=1)   # rows that draw measurement noise
         self._proc_rows = (self.process_noise > 0).any(axis=1)       # rows that draw process noise
         self._configure(cfg)
+        self.input_delay, self.delay_steps = _delays(cfg.input_delay, self.dt, N, per_row)
+        self._dmax = int(self.delay_steps.max())
+        self._queue = np.zeros((N, self._dmax, self.nu))      # the last _dmax commands per row, oldest first
         self.initial_state = self.check_state(
             INITIAL_STATE[self.model_name] if cfg.initial_state is None else cfg.initial_state, "initial_state")
         steps = MODELS[self.model_name].max_episode_steps if cfg.max_episode_steps is MODEL_DEFAULT \
@@ -112,16 +127,34 @@ class VehicleSim:
         self.steps = np.zeros(N, dtype=np.int64)
         self.theta = np.stack([np.full(N, np.nan) if n == "J" and self.J_derived else self.p[n]
                                for n in self.param_names], axis=-1)
+        self._plant_theta = self.theta
+        self._input_offset = None
+        self._params_changed()
         self.clipped = np.zeros((N, self.nu), dtype=bool)   # per channel: was the last action clipped there
         self.reason = np.full(N, "", dtype=object)
 
-    def _configure(self, cfg: SimConfig) -> None:
-        """Model-specific options of ``cfg`` (before the initial state is checked)."""
+    def _model_options(self, cfg: SimConfig) -> dict:
+        """Check the model-specific options of ``cfg`` that shape the model (before it is made; ``self.p`` and
+        ``self.param_ranges`` are set) and return the keywords of :func:`~vehicle_env.models.make_model`."""
         if cfg.tyre != "linear":
             raise ValueError(f"tyre={cfg.tyre!r} applies to the four-wheel model only (the {self.model_name} "
                              "model has no tyres)")
-        if not (isinstance(cfg.friction, (int, float)) and cfg.friction == 1.0):
+        if cfg.friction is not None and not (isinstance(cfg.friction, (int, float)) and cfg.friction == 1.0):
             raise ValueError(f"friction={cfg.friction!r} applies to the four-wheel model only")
+        for name in EXTRA_PARAM_NAMES:
+            if name in self.param_ranges or not np.all(self.p[name] == EXTRA_DEFAULTS[name]):
+                raise ValueError(f"parameter {name!r} applies to the four-wheel model only (the {self.model_name} "
+                                 f"model has no tyre friction and no sensor offsets)")
+        return {}
+
+    def _configure(self, cfg: SimConfig) -> None:
+        """Model-specific options of ``cfg`` (after the model is made, before the initial state is checked)."""
+
+    def _params_changed(self) -> None:
+        """Refresh what derives from ``theta`` after a reset drew parameters: ``_plant_theta`` (the theta the
+        plant's dynamics and sensors use) and ``_input_offset`` (``(N, nu)`` offset of the measured action, or
+        ``None``)."""
+        self._plant_theta = self.theta
 
     # --- validation ------------------------------------------------------
     def check_state(self, state: Any, what: str) -> np.ndarray:
@@ -181,11 +214,14 @@ class VehicleSim:
             self.p["J"][idx] = derived_inertia(self.p["lf"][idx], self.p["lr"][idx], self.p["m"][idx])
         for j, name in enumerate(self.param_names):
             self.theta[idx, j] = np.nan if name == "J" and self.J_derived else self.p[name][idx]
+        if self.param_ranges:
+            self._params_changed()
         x0 = self.initial_state if initial_state is None else initial_state
         self.x[idx, :self.nx] = x0
         self.x[idx, self.nx:] = 0.0
         self.u[idx] = 0.0
         self.u_measured[idx] = 0.0
+        self._queue[idx] = 0.0
         self.t[idx] = 0.0
         self.steps[idx] = 0
         self.clipped[idx] = False
@@ -215,7 +251,8 @@ class VehicleSim:
     def step(self, u: np.ndarray, clipped: np.ndarray, streams: RowStreams,
              rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Advance the rows by one step with the (validated, clipped) action ``u (N, nu)``; ``clipped (N, nu)``
-        says which channels were clipped.
+        says which channels were clipped. With an input delay the vehicle moves under the action given
+        ``delay_steps`` steps before (see the module docstring).
 
         Process noise comes from each row's normal stream of ``streams``, only for the rows in ``rows``
         (bool ``(N,)``, ``None`` = all) whose process noise is not all zero; then, from the same stream, the
@@ -226,6 +263,11 @@ class VehicleSim:
         last valid state and time, and get a termination reason.
         """
         x_old = self.x
+        cmd = u
+        if self._dmax:
+            ext = np.concatenate([self._queue, cmd[:, None, :]], axis=1)            # (N, dmax + 1, nu)
+            u = ext[np.arange(self.num), self._dmax - self.delay_steps]
+            self._queue = ext[:, 1:].copy()
         noisy = self._proc_rows if rows is None else self._proc_rows & rows
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             x_new = self._advance(x_old, u)
@@ -233,7 +275,8 @@ class VehicleSim:
                 x_new[:, :self.nx] += self.process_noise * streams.normal(self.nx, noisy)
             bad, kinds = self._invalid(x_new)
         inp = self._inp_rows if rows is None else self._inp_rows & rows
-        self.u_measured = u + self.input_noise * streams.normal(self.nu, inp) if inp.any() else u.copy()
+        meas = cmd if self._input_offset is None else cmd + self._input_offset
+        self.u_measured = meas + self.input_noise * streams.normal(self.nu, inp) if inp.any() else meas.copy()
         if rows is not None:
             bad &= rows
             kinds = [(mask & rows, fn) for mask, fn in kinds]
@@ -273,8 +316,8 @@ class VehicleSim:
         return np.clip(z, -self.obs_hi, self.obs_hi)
 
     def _measure(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Noise-free measurement of the plant ``(N, nz)``."""
-        return self.model.measure(x, u, self.theta)
+        """Noise-free measurement of the plant ``(N, nz)`` (``u`` the action that acts)."""
+        return self.model.measure(x, u, self._plant_theta)
 
     @property
     def pose(self) -> np.ndarray:
@@ -286,13 +329,14 @@ class VehicleSim:
         return {
             "state": self.x[:, :self.nx].copy(),
             "pose": self.pose.copy(),
-            "params": {name: v.copy() for name, v in self.p.items()},
+            "params": {name: self.p[name].copy() for name in ALL_PARAM_NAMES},
             "t": self.t.copy(),
             "action_clipped": self.clipped.any(axis=-1),
             "action_clipped_channels": self.clipped.copy(),
             "applied_action": self.u.copy(),
             "measured_action": self.u_measured.copy(),
             "termination_reason": self.reason.copy(),
+            **({"extra_params": {name: self.p[name].copy() for name in self.extra_names}} if self.extra_names else {}),
         }
 
     def params_row(self, i: int = 0) -> VehicleParams:
@@ -307,11 +351,38 @@ class VehicleSim:
         return {
             "state": self.x[i, :self.nx].copy(),
             "pose": self.pose[i].copy(),
-            "params": {name: float(v[i]) for name, v in self.p.items()},
+            "params": {name: float(self.p[name][i]) for name in ALL_PARAM_NAMES},
             "t": float(self.t[i]),
             "action_clipped": bool(self.clipped[i].any()),
             "action_clipped_channels": self.clipped[i].copy(),
             "applied_action": self.u[i].copy(),
             "measured_action": self.u_measured[i].copy(),
             "termination_reason": str(self.reason[i]),
+            **({"extra_params": {name: float(self.p[name][i]) for name in self.extra_names}} if self.extra_names
+               else {}),
         }
+
+
+def _delays(value: Any, dt: float, num: int, per_row: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``(input_delay (num,) s, delay_steps (num,) int)`` from ``input_delay`` (``None``/0, a number or, per row,
+    a ``(num,)`` array): finite, ``>= 0`` and a multiple of ``dt`` (to 1e-9 relative); ``ValueError`` naming the
+    row and the value otherwise."""
+    try:
+        arr = np.asarray(0.0 if value is None else value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"input_delay must be a number of seconds >= 0, got {value!r}") from None
+    if arr.ndim > 1 or (arr.ndim == 1 and (not per_row or arr.shape != (num,))):
+        forms = f"a number or a ({num},) array (one per env)" if per_row else "a number"
+        raise ValueError(f"input_delay must be {forms} of seconds, got shape {arr.shape}")
+    d = np.array(np.broadcast_to(arr, (num,)))
+    k = np.rint(d / dt) if np.all(np.isfinite(d)) else np.zeros(num)
+    bad = ~np.isfinite(d) | (d < 0) | (np.abs(k * dt - d) > 1e-9 * np.maximum(dt, np.abs(d)))
+    if bad.any():
+        i = int(np.argmax(bad))
+        row = f" of row {i}" if arr.ndim == 1 else ""
+        raise ValueError(f"input_delay{row} must be a number of seconds >= 0 and a multiple of dt = {dt:g} s "
+                         f"(0, {dt:g}, {2 * dt:g}, ...), got {float(d[i])!r}")
+    d.setflags(write=False)
+    steps = k.astype(np.int64)
+    steps.setflags(write=False)
+    return d, steps

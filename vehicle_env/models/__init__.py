@@ -1,8 +1,8 @@
 """Pure, batch-first vehicle models: kinematic bicycle and four-wheel planar model."""
 
-from . import four_wheel, kinematic, tyre
+from . import body, four_wheel, kinematic, magic_formula, tyre
 from .integrate import rk4_step, rk4_step_jac
 from .spec import DEFAULT_DT, ENV_IDS, MODEL_NAMES, MODELS, ModelInfo, VehicleModel, make_model, model_info
 
-__all__ = ["four_wheel", "kinematic", "tyre", "rk4_step", "rk4_step_jac", "VehicleModel", "make_model",
+__all__ = ["body", "four_wheel", "kinematic", "magic_formula", "tyre", "rk4_step", "rk4_step_jac", "VehicleModel", "make_model",
            "MODEL_NAMES", "MODELS", "ModelInfo", "model_info", "ENV_IDS", "DEFAULT_DT"]

@@ -53,35 +53,84 @@ angles, forces and the state derivative at a state). :func:`ode`,
 Jacobians of :func:`ode_jac`, the ``"imu"`` measurement and the scalar offline
 driver of :mod:`vehicle_env.profiles.driver` all evaluate them.
 
+**Tyres and layouts.** Every public function takes ``tyre="linear"`` (the
+equations above) or ``"magic-formula"`` (Pacejka tyres that saturate at ``mu``
+times the static wheel load, slope ``Cx`` / ``Cy`` at zero slip: the plant's law,
+:mod:`vehicle_env.models.magic_formula`), and ``theta`` in one of two layouts,
+told apart by its width:
+
+* *classic* (7 columns) ``[lf, lr, m, Cx, Cy, CA, J]`` (:data:`PARAM_ORDER`):
+  linear tyres, no offsets;
+* *full* (11 columns) ``[lf, lr, m, Cx, Cy, CA, J, mu, b_r, b_ay, b_delta]``
+  (:data:`PARAM_ORDER_FULL`): the friction coefficient and the sensor offsets
+  (:mod:`vehicle_env.params`: measured = true + offset). The input's steering
+  is the *measured* one: the steering that acts is ``delta = u[4] - b_delta``;
+  the gyro reads ``r + b_r`` (both sensors), the imu's accelerometer
+  ``ay + b_ay``. With linear tyres ``mu``'s columns are zero; at ``mu = 1``
+  and zero offsets the full linear model is the classic one.
+
+The Magic-Formula tyre needs the full layout. With ``input_jac=True``
+:func:`ode_jac`, :func:`step_jac` and :func:`measure_jac` also return the exact
+Jacobian with respect to the input ``u`` (``(..., 3, 5)``), the ``G`` of an
+EKF's input-noise term ``G Sigma_u G^T``; the RK4 recursion carries it like the
+parameter Jacobian (the input is held over the step).
+
 All functions take arbitrary leading batch dimensions and are pure.
 """
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
 
-from ..params import derived_inertia
+from ..params import FULL_PARAM_NAMES, PARAM_NAMES
+from . import magic_formula as mf
+from .body import SENSORS, body_derivatives, inertia, sensor_jac, sensor_output
 from .integrate import rk4_step, rk4_step_jac
 from .tyre import slip_angles
 
+__all__ = ["STATE_NAMES", "INPUT_NAMES", "PARAM_ORDER", "PARAM_ORDER_FULL", "SENSORS", "TYRES", "inertia",
+           "StepTerms", "step_terms", "forces", "body_derivatives", "frozen_ode", "ode", "ode_jac", "step",
+           "step_jac", "measure", "measure_jac", "param_order"]
+
 STATE_NAMES = ("vx", "vy", "r")
 INPUT_NAMES = ("s_FL", "s_FR", "s_RL", "s_RR", "delta")
-PARAM_ORDER = ("lf", "lr", "m", "Cx", "Cy", "CA", "J")
-SENSORS = {
-    "full-state": ("vx", "vy", "r"),
-    "imu": ("vx", "ay", "r"),
-}
+#: the classic layout (linear tyres, no offsets)
+PARAM_ORDER = PARAM_NAMES
+#: the full layout: the classic one, the friction coefficient and the sensor offsets
+PARAM_ORDER_FULL = FULL_PARAM_NAMES
+#: the tyre laws: the linear one of the equations above, Pacejka's Magic Formula
+TYRES = ("linear", "magic-formula")
+_N_CLASSIC, _N_FULL = len(PARAM_ORDER), len(PARAM_ORDER_FULL)
+_I_BDELTA = PARAM_ORDER_FULL.index("b_delta")
 
 
-def inertia(lf, lr, m, J):
-    """Yaw inertia in use: ``J``, or ``((lf + lr) / 2)**2 m`` where ``J`` is NaN (arrays, per element) or
-    ``None``/NaN (Python floats)."""
-    if J is None or isinstance(J, float):
-        return derived_inertia(lf, lr, m) if J is None or math.isnan(J) else J
-    return np.where(np.isnan(J), derived_inertia(lf, lr, m), J)
+def param_order(tyre: str = "linear", layout: str | None = None) -> tuple[str, ...]:
+    """The theta names of a tyre and a layout (``None``: classic for linear tyres, full for Magic-Formula ones);
+    ``ValueError`` for an unknown tyre or layout, or the Magic-Formula tyre in the classic layout."""
+    if tyre not in TYRES:
+        raise ValueError(f"unknown tyre {tyre!r}; valid tyres are {list(TYRES)}")
+    if layout is None:
+        layout = "classic" if tyre == "linear" else "full"
+    if layout not in ("classic", "full"):
+        raise ValueError(f"unknown layout {layout!r}; valid layouts are ['classic', 'full']")
+    if layout == "classic" and tyre != "linear":
+        raise ValueError(f"tyre={tyre!r} needs layout='full' (the friction coefficient mu is a parameter)")
+    return PARAM_ORDER if layout == "classic" else PARAM_ORDER_FULL
+
+
+def _full(theta, tyre: str) -> bool:
+    """Whether ``theta`` has the full layout (checked against the tyre)."""
+    n = np.shape(theta)[-1]
+    if n == _N_FULL:
+        return True
+    if n == _N_CLASSIC and tyre == "linear":
+        return False
+    if tyre not in TYRES:
+        raise ValueError(f"unknown tyre {tyre!r}; valid tyres are {list(TYRES)}")
+    need = f"{_N_FULL} (full)" if tyre != "linear" else f"{_N_CLASSIC} (classic) or {_N_FULL} (full)"
+    raise ValueError(f"theta must have {need} columns for tyre={tyre!r}, got {n}")
 
 
 class StepTerms(NamedTuple):
@@ -91,7 +140,7 @@ class StepTerms(NamedTuple):
     :func:`step_terms`).
     """
 
-    delta: object       #: steering angle
+    delta: object       #: steering angle that acts (``u[4] - b_delta`` in the full layout)
     lf: object
     lr: object
     CA: object
@@ -122,7 +171,8 @@ def step_terms(sF, sR, delta, lf, lr, m, Cx, Cy, CA, J, cos=np.cos, sin=np.sin) 
 def _step_terms(u, theta) -> StepTerms:
     u = np.asarray(u, dtype=float)
     theta = np.asarray(theta, dtype=float)
-    return step_terms(u[..., 0] + u[..., 1], u[..., 2] + u[..., 3], u[..., 4], theta[..., 0], theta[..., 1],
+    delta = u[..., 4] - theta[..., _I_BDELTA] if theta.shape[-1] == _N_FULL else u[..., 4]
+    return step_terms(u[..., 0] + u[..., 1], u[..., 2] + u[..., 3], delta, theta[..., 0], theta[..., 1],
                       theta[..., 2], theta[..., 3], theta[..., 4], theta[..., 5], theta[..., 6])
 
 
@@ -142,27 +192,16 @@ def forces(vx, vy, r, k: StepTerms, atan2=np.arctan2):
     return (aF, aR, lat_f, X, Y, N), (vy * r + X * k.inv_m, Y * k.inv_m - vx * r, N * k.inv_J)
 
 
-def body_derivatives(vx, vy, r, cos_delta, sin_delta, FxF, FyF, FxR, FyR, lf, lr, CA, inv_m, inv_J):
-    """The rigid-body equations of the module docstring for given axle forces (any tyre law):
-    ``((X, Y, N), (vx_dot, vy_dot, r_dot))``.
-
-    :func:`forces` is this with the linear tyre forces substituted and the input-only terms precomputed
-    (the hot path of the estimators); the Magic-Formula plant (:mod:`vehicle_env.models.magic_formula`)
-    calls it with its own forces. Tested equal to :func:`forces` for linear forces.
-    """
-    lat_f = FxF * sin_delta + FyF * cos_delta
-    X = FxF * cos_delta - FyF * sin_delta + FxR - CA * vx * vx
-    Y = lat_f + FyR
-    N = lf * lat_f - lr * FyR
-    return (X, Y, N), (vy * r + X * inv_m, Y * inv_m - vx * r, N * inv_J)
-
-
-def frozen_ode(u, theta):
+def frozen_ode(u, theta, tyre: str = "linear"):
     """The dynamics with the input and the parameters held fixed: ``x -> x_dot (..., 3)``.
 
-    The terms that depend only on ``u`` and ``theta`` (:class:`StepTerms`) are computed once per step
-    instead of once per RK4 stage; estimators run it four times per step on every sigma point or particle.
+    The terms that depend only on ``u`` and ``theta`` (:class:`StepTerms`, or the Magic-Formula car's
+    :class:`~vehicle_env.models.magic_formula.CarTerms`) are computed once per step instead of once per RK4
+    stage; estimators run it four times per step on every sigma point or particle.
     """
+    if _full(theta, tyre) and tyre != "linear":
+        g = mf.car_ode(u, theta)
+        return lambda x: g(x)[0]
     k = _step_terms(u, theta)
 
     def f(x):
@@ -172,21 +211,36 @@ def frozen_ode(u, theta):
     return f
 
 
-def ode(x, u, theta):
+def ode(x, u, theta, tyre: str = "linear"):
     """Continuous-time dynamics ``x_dot (..., 3)``."""
-    return frozen_ode(u, theta)(x)
+    return frozen_ode(u, theta, tyre)(x)
 
 
-def ode_jac(x, u, theta):
-    """``(x_dot (..., 3), df/dx (..., 3, 3), df/dtheta (..., 3, 7))``, analytic (``J`` column: see the module
-    docstring)."""
+def ode_jac(x, u, theta, tyre: str = "linear", input_jac: bool = False):
+    """``(x_dot (..., 3), df/dx (..., 3, 3), df/dtheta (..., 3, ntheta))``, analytic (``J`` column: see the
+    module docstring), and with ``input_jac`` ``df/du (..., 3, 5)`` as a fourth element."""
+    full = _full(theta, tyre)
+    if tyre != "linear":
+        out = mf.ode_jac(x, u, theta)
+        return out if input_jac else out[:3]
+    f, A, B, Bu = _linear_jac(x, u, theta, input_jac or full)
+    if full:
+        Bf = np.zeros(B.shape[:-1] + (_N_FULL,))
+        Bf[..., :_N_CLASSIC] = B
+        Bf[..., _I_BDELTA] = -Bu[..., 4]           # delta = u[4] - b_delta; mu and the biases do not act here
+        B = Bf
+    return (f, A, B, Bu) if input_jac else (f, A, B)
+
+
+def _linear_jac(x, u, theta, with_input: bool):
+    """The linear car's ``(f, A, B (..., 3, 7), Bu (..., 3, 5) or None)`` (classic columns of either layout)."""
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
     theta = np.asarray(theta, dtype=float)
     k = _step_terms(u, theta)
     vx, vy, r = x[..., 0], x[..., 1], x[..., 2]
     (aF, aR, lat_f, X, Y, N), xdot = forces(vx, vy, r, k)
-    sF, sR, delta = u[..., 0] + u[..., 1], u[..., 2] + u[..., 3], u[..., 4]
+    sF, sR, delta = u[..., 0] + u[..., 1], u[..., 2] + u[..., 3], k.delta
     lf, lr, m, Cx, Cy, CA, J = (theta[..., i] for i in range(7))
     c, s = np.cos(delta), np.sin(delta)
     FyR = k.Cy2 * aR
@@ -256,54 +310,79 @@ def ode_jac(x, u, theta):
         B[..., 2, j] = dN / Jv - N / Jv**2 * dJ.get(name, zero)
     B[..., 0, 2] = -X / m**2
     B[..., 1, 2] = -Y / m**2
-    return f, A, B
+    if not with_input:
+        return f, A, B, None
+    # inputs: the front slips act through F_xF = Cx sF (rotated by delta), the rear ones through F_xR = Cx sR;
+    # the steering rotates the front forces and moves alpha_F one to one (F_yF = 2 Cy alpha_F)
+    FxF, FyF = Cx * sF, k.Cy2 * aF
+    dXd = -FxF * s - k.Cy2 * s - FyF * c
+    dlatd = FxF * c + k.Cy2 * c - FyF * s
+    Bu = np.empty(shape + (3, 5))
+    front = (Cx * c / m, Cx * s / m, lf * Cx * s / Jv)
+    rear = (Cx / m, zero, zero)
+    for i, col in enumerate((front, front, rear, rear, (dXd / m, dlatd / m, lf * dlatd / Jv))):
+        for j in range(3):
+            Bu[..., j, i] = col[j]
+    return f, A, B, Bu
 
 
-def step(x, u, theta, dt: float = 0.01, substeps: int = 1):
+def step(x, u, theta, dt: float = 0.01, substeps: int = 1, tyre: str = "linear"):
     """One discrete step (RK4, zero-order-hold input) ``x_next (..., 3)``."""
-    f = frozen_ode(u, theta)
+    f = frozen_ode(u, theta, tyre)
     return rk4_step(lambda x_, u_, p_: f(x_), np.asarray(x, float), u, theta, dt, substeps)
 
 
-def step_jac(x, u, theta, dt: float = 0.01, substeps: int = 1):
-    """Discrete step with exact Jacobians ``(x_next, F (..., 3, 3), G (..., 3, 7))``."""
-    return rk4_step_jac(ode_jac, np.asarray(x, float), u, theta, dt, substeps)
+def step_jac(x, u, theta, dt: float = 0.01, substeps: int = 1, tyre: str = "linear", input_jac: bool = False):
+    """Discrete step with exact Jacobians ``(x_next, F (..., 3, 3), G (..., 3, ntheta))``, and with
+    ``input_jac`` ``Gu = dx_next/du (..., 3, 5)`` as a fourth element (the RK4 stages differentiated by the
+    chain rule with respect to ``[theta, u]`` together; the input is held over the step)."""
+    x = np.asarray(x, float)
+    if not input_jac:
+        return rk4_step_jac(lambda x_, u_, p_: ode_jac(x_, u_, p_, tyre), x, u, theta, dt, substeps)
+    nth = np.shape(theta)[-1]
+
+    def jac(x_, u_, p_):
+        f, A, B, Bu = ode_jac(x_, u_, p_, tyre, input_jac=True)
+        return f, A, np.concatenate([B, Bu], axis=-1)
+
+    xn, F, GG = rk4_step_jac(jac, x, u, theta, dt, substeps)
+    return xn, F, GG[..., :nth], GG[..., nth:]
 
 
-def measure(x, u, theta, sensor: str = "full-state"):
-    """Noise-free measurement ``z (..., 3)`` for ``sensor`` in :data:`SENSORS`."""
+def measure(x, u, theta, sensor: str = "full-state", tyre: str = "linear"):
+    """Noise-free measurement ``z (..., 3)`` for ``sensor`` in :data:`SENSORS`
+    (:func:`vehicle_env.models.body.sensor_output`: biases of a full theta included)."""
     x = np.asarray(x, dtype=float)
-    if sensor == "full-state":
-        return x.copy()
+    if sensor not in SENSORS:
+        raise ValueError(f"unknown sensor {sensor!r}; valid sensors are {sorted(SENSORS)}")
+    full = _full(theta, tyre)
+    ay = None
     if sensor == "imu":
-        k = _step_terms(u, theta)
-        (_, _, _, _, Y, _), _ = forces(x[..., 0], x[..., 1], x[..., 2], k)
-        ay = Y * k.inv_m                                    # = vy_dot + vx r
-        return np.stack(np.broadcast_arrays(x[..., 0], ay, x[..., 2]), axis=-1)
-    raise ValueError(f"unknown sensor {sensor!r}; valid sensors are {sorted(SENSORS)}")
+        if tyre != "linear":
+            th = np.asarray(theta, dtype=float)
+            _, Y = mf.car_ode(u, th)(x)
+            ay = Y / th[..., 2]
+        else:
+            k = _step_terms(u, theta)
+            (_, _, _, _, Y, _), _ = forces(x[..., 0], x[..., 1], x[..., 2], k)
+            ay = Y * k.inv_m                                    # = vy_dot + vx r
+    elif not full:
+        return x.copy()
+    return sensor_output(x, ay, theta, sensor)
 
 
-def measure_jac(x, u, theta, sensor: str = "full-state"):
-    """``(z, H_x = dz/dx (..., 3, 3), H_theta = dz/dtheta (..., 3, 7))``."""
+def measure_jac(x, u, theta, sensor: str = "full-state", tyre: str = "linear", input_jac: bool = False):
+    """``(z, H_x = dz/dx (..., 3, 3), H_theta = dz/dtheta (..., 3, ntheta))``, and with ``input_jac``
+    ``H_u = dz/du (..., 3, 5)`` as a fourth element (the imu's ``ay`` depends on the input)."""
     x = np.asarray(x, dtype=float)
     theta = np.asarray(theta, dtype=float)
+    if sensor not in SENSORS:
+        raise ValueError(f"unknown sensor {sensor!r}; valid sensors are {sorted(SENSORS)}")
+    _full(theta, tyre)
     batch = np.broadcast_shapes(x.shape[:-1], np.shape(u)[:-1], theta.shape[:-1])
     if sensor == "full-state":
-        Hx = np.broadcast_to(np.eye(3), batch + (3, 3)).copy()
-        Hp = np.zeros(batch + (3, 7))
-        return np.broadcast_to(x, batch + (3,)).copy(), Hx, Hp
-    if sensor == "imu":
-        f, A, B = ode_jac(x, u, theta)
-        vx, r = x[..., 0], x[..., 2]
-        ay = f[..., 1] + vx * r
-        z = np.stack([np.broadcast_to(vx, batch), ay, np.broadcast_to(r, batch)], axis=-1)
-        Hx = np.zeros(batch + (3, 3))
-        Hx[..., 0, 0] = 1.0
-        Hx[..., 2, 2] = 1.0
-        Hx[..., 1, :] = A[..., 1, :]
-        Hx[..., 1, 0] += r
-        Hx[..., 1, 2] += vx
-        Hp = np.zeros(batch + (3, 7))
-        Hp[..., 1, :] = B[..., 1, :]
-        return z, Hx, Hp
-    raise ValueError(f"unknown sensor {sensor!r}; valid sensors are {sorted(SENSORS)}")
+        out = sensor_jac(x, None, None, None, None, theta, sensor, batch)
+    else:
+        f, A, B, *Bu = ode_jac(x, u, theta, tyre, input_jac=input_jac)
+        out = sensor_jac(x, f, A, B, Bu[0] if Bu else None, theta, sensor, batch)
+    return out if input_jac else out[:3]

@@ -60,8 +60,9 @@ def ode(x, u, theta):
     return out
 
 
-def ode_jac(x, u, theta):
-    """``(x_dot (..., 4), df/dx (..., 4, 4), df/dtheta (..., 4, 2))``, analytic."""
+def ode_jac(x, u, theta, input_jac: bool = False):
+    """``(x_dot (..., 4), df/dx (..., 4, 4), df/dtheta (..., 4, 2))``, analytic; with ``input_jac``
+    ``df/du (..., 4, 2)`` as a fourth element."""
     psi, v, delta, a, lf, lr = _terms(x, u, theta)
     L = lf + lr
     t = np.tan(delta)
@@ -88,7 +89,16 @@ def ode_jac(x, u, theta):
         B[..., 1, j] = v * ch * dbeta[j]
         B[..., 2, j] = v / lr * cb * dbeta[j]
     B[..., 2, 1] -= v * sb / lr**2
-    return f, A, B
+    if not input_jac:
+        return f, A, B
+    # d beta / d delta = rho sec^2(delta) / (1 + (rho tan(delta))^2); v_dot = a
+    db = rho * (1.0 + t * t) / (1.0 + (rho * t) ** 2)
+    Bu = np.zeros(shape + (4, 2))
+    Bu[..., 0, 0] = -v * sh * db
+    Bu[..., 1, 0] = v * ch * db
+    Bu[..., 2, 0] = v / lr * cb * db
+    Bu[..., 3, 1] = 1.0
+    return f, A, B, Bu
 
 
 def step(x, u, theta, dt: float = 0.1, substeps: int = 1):
@@ -96,9 +106,19 @@ def step(x, u, theta, dt: float = 0.1, substeps: int = 1):
     return rk4_step(ode, np.asarray(x, float), u, theta, dt, substeps)
 
 
-def step_jac(x, u, theta, dt: float = 0.1, substeps: int = 1):
-    """Discrete step with exact Jacobians ``(x_next, F (..., 4, 4), G (..., 4, 2))``."""
-    return rk4_step_jac(ode_jac, np.asarray(x, float), u, theta, dt, substeps)
+def step_jac(x, u, theta, dt: float = 0.1, substeps: int = 1, input_jac: bool = False):
+    """Discrete step with exact Jacobians ``(x_next, F (..., 4, 4), G (..., 4, 2))``; with ``input_jac``
+    ``Gu = dx_next/du (..., 4, 2)`` as a fourth element (see :func:`vehicle_env.models.four_wheel.step_jac`)."""
+    x = np.asarray(x, float)
+    if not input_jac:
+        return rk4_step_jac(ode_jac, x, u, theta, dt, substeps)
+
+    def jac(x_, u_, p_):
+        f, A, B, Bu = ode_jac(x_, u_, p_, input_jac=True)
+        return f, A, np.concatenate([B, Bu], axis=-1)
+
+    xn, F, GG = rk4_step_jac(jac, x, u, theta, dt, substeps)
+    return xn, F, GG[..., :2], GG[..., 2:]
 
 
 def measure(x, u=None, theta=None, sensor: str = "full-state"):
@@ -108,8 +128,9 @@ def measure(x, u=None, theta=None, sensor: str = "full-state"):
     return np.array(x, dtype=float, copy=True)
 
 
-def measure_jac(x, u=None, theta=None, sensor: str = "full-state"):
-    """``(z, H_x = I (..., 4, 4), H_theta = 0 (..., 4, 2))``."""
+def measure_jac(x, u=None, theta=None, sensor: str = "full-state", input_jac: bool = False):
+    """``(z, H_x = I (..., 4, 4), H_theta = 0 (..., 4, 2))``; with ``input_jac`` ``H_u = 0 (..., 4, 2)``."""
     z = measure(x, sensor=sensor)
     batch = z.shape[:-1]
-    return z, np.broadcast_to(np.eye(4), batch + (4, 4)).copy(), np.zeros(batch + (4, 2))
+    out = z, np.broadcast_to(np.eye(4), batch + (4, 4)).copy(), np.zeros(batch + (4, 2))
+    return out + (np.zeros(batch + (4, 2)),) if input_jac else out

@@ -9,12 +9,23 @@ interface, so a filter is written once for both models::
     z = model.measure(x, u, theta)                   # (..., nz)
     z, Hx, Hp = model.measure_jac(x, u, theta)       # (..., nz), (..., nz, nx), (..., nz, ntheta)
 
-``theta`` always holds the model's *full* parameter vector in
+``theta`` always holds the model's *whole* parameter vector in
 ``model.param_names`` order (kinematic: ``lf, lr``; four-wheel:
 ``lf, lr, m, Cx, Cy, CA, J``, a NaN ``J`` meaning "derived from ``lf, lr, m``");
 an estimator that estimates a subset fills the rest in. The air drag ``CA`` and
 the yaw inertia ``J`` are parameters, not model constants: a ``VehicleModel``
-holds only the time step, the substeps and the sensor.
+holds only the time step, the substeps, the sensor, the tyre law and the layout
+of ``theta``.
+
+The four-wheel model's tyre (``tyre="linear"``, or ``"magic-formula"``: the
+plant's saturating tyres) and layout (``layout="classic"``, the seven above, or
+``"full"``: those, the friction coefficient ``mu`` and the sensor offsets
+``b_r, b_ay, b_delta``; default: classic for linear tyres, full for
+Magic-Formula ones) are chosen at :func:`make_model`. Input Jacobians for an
+EKF's input noise::
+
+    x_next, F, G, Gu = model.step_jac(x, u, theta, input_jac=True)      # Gu (..., nx, nu)
+    z, Hx, Hp, Hu = model.measure_jac(x, u, theta, input_jac=True)      # Hu (..., nz, nu)
 
 :data:`MODELS` is the one table of what each model's simulation defaults to:
 its time step, the default duration of a built-in input profile, the
@@ -92,14 +103,20 @@ class VehicleModel:
     dt: float
     substeps: int = 1
     sensor: str = "full-state"
+    tyre: str = "linear"
+    layout: str = "classic"
     _mod: Any = field(default=None, init=False, repr=False, compare=False)
+    _names: tuple = field(default=(), init=False, repr=False, compare=False)
 
-    def __init__(self, name: str, dt: float, substeps: int = 1, sensor: str = "full-state", **removed) -> None:
+    def __init__(self, name: str, dt: float, substeps: int = 1, sensor: str = "full-state", tyre: str = "linear",
+                 layout: str | None = None, **removed) -> None:
         _removed_constants("VehicleModel", removed)
         object.__setattr__(self, "name", name)
         object.__setattr__(self, "dt", dt)
         object.__setattr__(self, "substeps", substeps)
         object.__setattr__(self, "sensor", sensor)
+        object.__setattr__(self, "tyre", tyre)
+        object.__setattr__(self, "layout", layout)
         self.__post_init__()
 
     def __post_init__(self) -> None:
@@ -107,6 +124,16 @@ class VehicleModel:
             raise ValueError(f"unknown model {self.name!r}; valid models are {list(MODEL_NAMES)}")
         mod = kinematic if self.name == "kinematic" else four_wheel
         object.__setattr__(self, "_mod", mod)
+        if mod is kinematic:
+            if self.tyre != "linear" or self.layout not in (None, "classic"):
+                raise ValueError(f"tyre={self.tyre!r}, layout={self.layout!r}: the kinematic model has no tyres "
+                                 "and one layout (lf, lr); tyre and layout apply to the four-wheel model")
+            object.__setattr__(self, "layout", "classic")
+            object.__setattr__(self, "_names", kinematic.PARAM_ORDER)
+        else:
+            names = four_wheel.param_order(self.tyre, self.layout)
+            object.__setattr__(self, "layout", "classic" if names == four_wheel.PARAM_ORDER else "full")
+            object.__setattr__(self, "_names", names)
         if self.sensor not in mod.SENSORS:
             raise ValueError(
                 f"unknown sensor {self.sensor!r} for the {self.name} model; valid sensors are {sorted(mod.SENSORS)}"
@@ -127,7 +154,7 @@ class VehicleModel:
 
     @property
     def param_names(self) -> tuple[str, ...]:
-        return self._mod.PARAM_ORDER
+        return self._names
 
     @property
     def measurement_names(self) -> tuple[str, ...]:
@@ -139,20 +166,45 @@ class VehicleModel:
     nz = property(lambda self: len(self.measurement_names))
 
     # --- dynamics and measurement ---------------------------------------
+    def _tyre(self) -> dict:
+        return {} if self._mod is kinematic else {"tyre": self.tyre}
+
+    def _check_theta(self, theta) -> None:
+        if theta is None and self._mod is kinematic:
+            return
+        n = np.shape(theta)[-1] if np.ndim(theta) else 0
+        if n != len(self._names):
+            raise ValueError(f"theta must have {len(self._names)} columns {list(self._names)} for this model "
+                             f"(tyre={self.tyre!r}, layout={self.layout!r}), got {n}")
+
     def ode(self, x, u, theta):
-        return self._mod.ode(x, u, theta)
+        self._check_theta(theta)
+        return self._mod.ode(x, u, theta, **self._tyre())
+
+    def frozen_ode(self, u, theta):
+        """``x -> x_dot`` with the input and the parameters held fixed (the ODE a step integrates)."""
+        self._check_theta(theta)
+        if self._mod is kinematic:
+            return lambda x: kinematic.ode(x, u, theta)
+        return four_wheel.frozen_ode(u, theta, self.tyre)
 
     def step(self, x, u, theta):
-        return self._mod.step(x, u, theta, self.dt, self.substeps)
+        self._check_theta(theta)
+        return self._mod.step(x, u, theta, self.dt, self.substeps, **self._tyre())
 
-    def step_jac(self, x, u, theta):
-        return self._mod.step_jac(x, u, theta, self.dt, self.substeps)
+    def step_jac(self, x, u, theta, input_jac: bool = False):
+        """``(x_next, F, G)``; with ``input_jac`` also ``Gu = dx_next/du (..., nx, nu)``."""
+        self._check_theta(theta)
+        return self._mod.step_jac(x, u, theta, self.dt, self.substeps, input_jac=input_jac, **self._tyre())
 
     def measure(self, x, u, theta):
-        return self._mod.measure(x, u, theta, self.sensor)
+        self._check_theta(theta)
+        return self._mod.measure(x, u, theta, self.sensor, **self._tyre())
 
-    def measure_jac(self, x, u, theta):
-        return self._mod.measure_jac(x, u, theta, self.sensor)
+    def measure_jac(self, x, u, theta, input_jac: bool = False):
+        """``(z, Hx, Htheta)``; with ``input_jac`` also ``Hu = dz/du (..., nz, nu)``."""
+        self._check_theta(theta)
+        return self._mod.measure_jac(x, u, theta, self.sensor, input_jac=input_jac, **self._tyre())
 
     def theta_from(self, params) -> np.ndarray:
         """Full theta ``(ntheta,)`` from a :class:`~vehicle_env.params.VehicleParams` or mapping (NaN ``J``:
@@ -163,11 +215,14 @@ class VehicleModel:
 
 
 def make_model(name: str, dt: float | None = None, sensor: str = "full-state", substeps: int = 1,
-               **removed) -> VehicleModel:
+               tyre: str = "linear", layout: str | None = None, **removed) -> VehicleModel:
     """Build a :class:`VehicleModel`; ``dt`` defaults to the model's (:data:`MODELS`: 0.1 s kinematic, 0.01 s
-    four-wheel). ``CA=`` / ``J=`` raise ``TypeError``: they are parameters now (in ``theta``)."""
+    four-wheel). ``tyre`` (four-wheel): ``"linear"`` or ``"magic-formula"``; ``layout`` (four-wheel):
+    ``"classic"`` (7 parameters) or ``"full"`` (11: ``+ mu, b_r, b_ay, b_delta``), default classic for linear
+    tyres and full for Magic-Formula ones. ``CA=`` / ``J=`` raise ``TypeError``: they are parameters now (in
+    ``theta``)."""
     _removed_constants("make_model", removed)
     if name not in MODELS:
         raise ValueError(f"unknown model {name!r}; valid models are {list(MODEL_NAMES)}")
     return VehicleModel(name=name, dt=MODELS[name].dt if dt is None else float(dt), substeps=substeps,
-                        sensor=sensor)
+                        sensor=sensor, tyre=tyre, layout=layout)
