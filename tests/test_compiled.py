@@ -413,6 +413,25 @@ def test_backend_switch(monkeypatch):
     assert Plugin().backend == "numpy"
 
 
+@pytest.mark.parametrize("name", ["jukf", "dukf", "dekf"])
+def test_a_full_layout_model_runs_the_reference_not_a_classic_kernel(name):
+    """The kernels know the classic layout only: a Magic-Formula model must not run them as if its tyres were
+    linear (the compiled result would differ from the reference's, silently)."""
+    from estimators.experiments import runs
+
+    model = make_model("four-wheel", tyre="magic-formula")
+    sim = runs.simulate("four-wheel", "multisine", seeds=1, duration=1.0, tyre="magic-formula")
+    out = []
+    for backend in ("numba", "numpy"):
+        est = estimators.make(name, model=model, backend=backend)
+        assert not est._fast
+        est.reset(theta0=PRIOR, seed=0)
+        for i in range(sim.u.shape[0]):
+            e = est.step(sim.u[i], sim.z[i])
+        out.append(e.theta)
+    np.testing.assert_array_equal(out[0], out[1])
+
+
 _FORK_SCRIPT = """
 import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor

@@ -117,7 +117,9 @@ class CompiledMixin:
         self._g = None
 
     def _compiled_supported(self) -> bool:
-        return self.model.name in ("kinematic", "four-wheel")
+        # the kernels know the classic parameter layout only (linear tyres, no offsets): a full-layout model
+        # (Magic-Formula tyres, mu, sensor offsets) runs the numpy reference
+        return self.model.name in ("kinematic", "four-wheel") and getattr(self.model, "layout", "classic") == "classic"
 
     def __getattr__(self, name):
         # only called for names not found normally: the reference attributes after a compiled step
