@@ -9,9 +9,9 @@ phi_mean)``: the cross covariance is ``D Pphi`` and the marginal state covarianc
 ``P + D Pphi D^T``. See :mod:`estimators.dual_ukf` for the derivation (Friedland's
 two-stage / bias-separated filter).
 
-Both dual filters have a compiled backend (:class:`_CompiledDual`: one kernel,
-:mod:`estimators.compiled.dual`, with the step of either filter); this module's numpy
-code and each filter's ``_dual_step`` are the reference it is tested against.
+Both dual filters have a compiled backend (:class:`_CompiledDual`, :mod:`estimators.compiled.dual`: a kernel
+per filter, one driver); this module's numpy code and each filter's ``_dual_step`` are the reference it is
+tested against.
 """
 
 from __future__ import annotations
@@ -60,8 +60,7 @@ class _CompiledDual(CompiledMixin):
     """Compiled backend of the dual filters (:mod:`estimators.compiled.dual`, every option of :class:`DualUKF
     <estimators.dual_ukf.DualUKF>` and :class:`DualEKF <estimators.dual_ekf.DualEKF>` is compiled): the packing
     of the belief ``[x (nx) | P (nx*nx) | phi (k) | Pphi (k*k) | D (nx*k)]`` and the options both filters share.
-    ``_kind`` (``KIND_UKF`` / ``KIND_EKF``) selects the filter of the one kernel; a filter adds its own options
-    to :meth:`_kernel_options`."""
+    Each filter names its kernel (``_kernel``) and adds its own options to :meth:`_kernel_options`."""
 
     _synced = ("x", "P", "phi", "Pphi", "D", "_marg", "_qp", "_t_run", "health_monitor")
 
@@ -84,11 +83,6 @@ class _CompiledDual(CompiledMixin):
         head[L.G_RECURRENT], head[L.G_CROSS] = float(self.recurrent), float(self.cross)
         head[L.G_PINNOV_STATE] = float(self.param_innovation == "state")
         return []
-
-    def _rows_kernel(self):
-        from .compiled.dual import dual_rows
-
-        return dual_rows
 
 
 class DualFilterBase(GaussianEstimator):

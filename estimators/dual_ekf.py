@@ -49,7 +49,6 @@ from typing import ClassVar
 
 import numpy as np
 
-from .compiled.layout import KIND_EKF
 from .dual import _CompiledDual, DualFilterBase, joint_nis
 from .gaussian import ekf_predict
 from .linalg import T, joseph_update, symmetrize
@@ -73,7 +72,7 @@ class DualEKF(_CompiledDual, DualFilterBase):
     _single_thread_max_batch: ClassVar[int | None] = 256
 
     name: ClassVar[str] = "dekf"
-    _kind: ClassVar[int] = KIND_EKF
+    _kernel: ClassVar[str] = "estimators.compiled.dual:dekf_rows"
 
     def __init__(self, model="four-wheel", estimate=None, known=None, *, recurrent: bool = True,
                  param_innovation: str = "state", cross_covariance: bool | None = None, **kwargs) -> None:

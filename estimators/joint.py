@@ -114,18 +114,13 @@ class _CompiledJoint(CompiledMixin):
         Pa = d["Pa"] = bel[:, n:].reshape(self.B, n, n)
         d["P"], d["Pphi"] = Pa[:, :nx, :nx], Pa[:, nx:, nx:]
 
-    def _rows_kernel(self):
-        from .compiled.joint import joint_rows
-
-        return joint_rows
-
 
 class JointEKF(_CompiledJoint, _Joint):
     """Joint EKF on ``[x, log theta]`` (Wan & Nelson's baseline). Same arguments as the base class
     (``param_noise`` default ``2e-3 sqrt(dt)``, ``param_noise_decay`` default ``exp(-dt / 20 s)``)."""
 
     name: ClassVar[str] = "jekf"
-    _kind: ClassVar[int] = 1
+    _kernel: ClassVar[str] = "estimators.compiled.joint:jekf_rows"
     #: the compiled EKF kernel still allocates its Jacobian work arrays per run and step: at B = 1024 it ran
     #: at a fifth of the numpy reference's throughput (``vehicle-estimation bench``), so large batches keep numpy
     _compiled_max_batch: ClassVar[int | None] = 64
@@ -167,6 +162,7 @@ class JointUKF(_CompiledJoint, _Joint):
     _single_thread_max_batch: ClassVar[int | None] = 64
 
     name: ClassVar[str] = "jukf"
+    _kernel: ClassVar[str] = "estimators.compiled.joint:jukf_rows"
 
     def __init__(self, model="four-wheel", estimate=None, known=None, *, sigma_kind: str = "merwe",
                  alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, **kwargs) -> None:

@@ -44,7 +44,9 @@ def _states(model, n, rng):
                                       ("kinematic", {"substeps": 2})])
 def test_model_kernels_equal_the_numpy_models(name, kw):
     from estimators.compiled import model as K
+    from estimators.compiled._nb import python_callable
 
+    step, step_jac, measure, measure_jac = map(python_callable, (K.step, K.step_jac, K.measure, K.measure_jac))
     model = make_model(name, **kw)
     mc = K.model_config(model)
     x, u, th = _states(model, 20, np.random.default_rng(0))
@@ -53,18 +55,18 @@ def test_model_kernels_equal_the_numpy_models(name, kw):
     np.testing.assert_allclose(xn, model.step(x, u, th), rtol=1e-14)
     for i in range(len(x)):
         o = np.empty(model.nx)
-        K.step(x[i], u[i], th[i], mc, o)
+        step(x[i], u[i], th[i], mc, o)
         np.testing.assert_allclose(o, xn[i], rtol=1e-13)
         Fi, Gi = np.empty((model.nx, model.nx)), np.empty((model.nx, model.ntheta))
-        K.step_jac(x[i], u[i], th[i], mc, o, Fi, Gi)
+        step_jac(x[i], u[i], th[i], mc, o, Fi, Gi)
         np.testing.assert_allclose(o, xn[i], rtol=1e-13)
         np.testing.assert_allclose(Fi, F[i], rtol=1e-11, atol=1e-14)
         np.testing.assert_allclose(Gi, G[i], rtol=1e-11, atol=1e-14 * np.abs(G[i]).max())
         zi = np.empty(model.nz)
-        K.measure(x[i], u[i], th[i], mc, zi)
+        measure(x[i], u[i], th[i], mc, zi)
         np.testing.assert_allclose(zi, z[i], rtol=1e-13)
         Hxi, Hti = np.empty((model.nz, model.nx)), np.empty((model.nz, model.ntheta))
-        K.measure_jac(x[i], u[i], th[i], mc, zi, Hxi, Hti)
+        measure_jac(x[i], u[i], th[i], mc, zi, Hxi, Hti)
         np.testing.assert_allclose(zi, z[i], rtol=1e-13)
         np.testing.assert_allclose(Hxi, Hx[i], rtol=1e-11, atol=1e-14)
         np.testing.assert_allclose(Hti, Ht[i], rtol=1e-11, atol=1e-14 * max(np.abs(Ht[i]).max(), 1.0))
@@ -76,7 +78,7 @@ def test_atan2_is_within_two_ulp_of_numpy():
     from estimators.compiled._nb import njit
     from estimators.compiled.elementary import atan2
 
-    @njit
+    @njit(entry=True)
     def many(y, x, out):
         for i in range(y.shape[0]):
             out[i] = atan2(y[i], x[i])
@@ -105,11 +107,12 @@ def test_atan2_is_within_two_ulp_of_numpy():
 def test_step_points_equals_the_numpy_model(name):
     """The model step laid out across points (sigma points, particles) with their own parameters."""
     from estimators.compiled import model as K
+    from estimators.compiled._nb import python_callable
 
     model = make_model(name)
     x, u, th = _states(model, 13, np.random.default_rng(1))
     out = np.empty_like(x)
-    K.step_points(x, u[0], th, K.model_config(model), out, np.empty((K.FW_POINT_ROWS, len(x))))
+    python_callable(K.step_points)(x, u[0], th, K.model_config(model), out, np.empty((K.FW_POINT_ROWS, len(x))))
     np.testing.assert_allclose(out, model.step(x, np.broadcast_to(u[0], u.shape), th), rtol=1e-13)
 
 

@@ -6,7 +6,8 @@ import hashlib
 import os
 from pathlib import Path
 
-__all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR", "num_threads", "single_thread"]
+__all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR", "num_threads", "single_thread",
+           "python_callable"]
 
 #: environment variable that selects the numpy reference for every built-in estimator when set to ``0``
 ENV_SWITCH = "VEHICLE_ESTIMATION_NUMBA"
@@ -92,14 +93,34 @@ def single_thread() -> None:
         _numba.set_num_threads(1)
 
 
-def njit(*args, parallel: bool = False, **kwargs):
+def njit(*args, parallel: bool = False, entry: bool = False, **kwargs):
     """``numba.njit`` with the project's settings: cached on disk (compiled once per install), numpy's
     floating-point error model (a division by zero gives inf / nan, as in the numpy reference), no fastmath
-    (results must equal the reference's to rounding)."""
+    (results must equal the reference's to rounding).
+
+    ``entry``: the function is called from Python (a kernel's entry point). Every other function is called only
+    from compiled code and is built without numba's Python and C-callback wrappers: they are code that every
+    compiled caller would link, optimise and cache again (functions that take or return the kernels' tuples of
+    work arrays had wrappers larger than their bodies). :func:`python_callable` gives such a function a twin
+    that Python can call (tests)."""
     if _numba is None:  # pragma: no cover
         raise ImportError("numba is not installed") from IMPORT_ERROR
     opts = dict(cache=True, error_model="numpy", fastmath=False, parallel=parallel, nogil=True)
+    if not entry:
+        opts.update(no_cpython_wrapper=True, no_cfunc_wrapper=True)
     opts.update(kwargs)
     if args and callable(args[0]):
         return _numba.njit(**opts)(args[0])
     return _numba.njit(*args, **opts)
+
+
+def python_callable(kernel):
+    """A twin of the compiled-only function ``kernel`` (see :func:`njit`) that Python can call: the same Python
+    function compiled with numba's wrappers, not cached (numba keys a cached function on its source, not on
+    these options, so a cached twin and the original would read each other's entries)."""
+    opts = dict(kernel.targetoptions)
+    opts.pop("no_cpython_wrapper", None)
+    opts.pop("no_cfunc_wrapper", None)
+    opts.pop("nopython", None)
+    opts["cache"] = False
+    return _numba.njit(**opts)(kernel.py_func)

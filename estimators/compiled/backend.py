@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
+from importlib import import_module
 from typing import ClassVar
 
 import numpy as np
@@ -91,13 +92,15 @@ def resolve_backend(backend) -> str:
 class CompiledMixin:
     """Compiled ``step`` / ``filter`` for a built-in estimator (see the module docstring).
 
-    Subclasses define :attr:`_kind` (the filter of a family's kernel, ``g[G_FAMILY]``) and the hooks
-    ``_bel_pack`` / ``_bel_unpack`` / ``_kernel_options``.
+    Subclasses define :attr:`_kernel` (their kernel, ``"module:function"``) and the hooks ``_bel_pack`` /
+    ``_bel_unpack`` / ``_kernel_options``.
     """
 
     #: attribute names that live in the packed state while it is the truth
     _synced: ClassVar[tuple[str, ...]] = ()
-    _kind: ClassVar[int] = 0
+    #: the filter's kernel, ``"module:function"`` (imported on first use, so that a run compiles only the kernel of
+    #: the filter it uses): ``rows(b0, b1, T, us, zs, ...)``, see :meth:`_rows_kernel`
+    _kernel: ClassVar[str] = ""
     #: largest batch the kernel is used for (``None``: any); above it the numpy reference is faster
     _compiled_max_batch: ClassVar[int | None] = None
     #: the same when the kernels run on one thread (``numba.set_num_threads(1)``, a sweep's pool worker, a
@@ -135,7 +138,6 @@ class CompiledMixin:
         head[L.G_GAMMA], head[L.G_W] = self.gamma, hm.window
         head[L.G_DIVW], head[L.G_MAXREJ] = hm.diverge_windows, hm.max_rejections
         head[L.G_NREQ] = len(self.requested)     # the considered parameters do not count for the switch-off
-        head[L.G_FAMILY] = self._kind
         if self.switch_off is not None:
             head[L.G_SWON], head[L.G_SWREL], head[L.G_SWHOLD] = 1.0, self.switch_off.rel_std, self.switch_off.hold
         sections = [("mc", model_config(m)), ("idx", self._est_idx.astype(float))]
@@ -254,13 +256,14 @@ class CompiledMixin:
         return done, (sf2, si2), (xo, Po, tho, thco, hfo, hio, hbo)
 
     def _rows_kernel(self):
-        """The family's kernel over the runs ``b0 .. b1 - 1``: ``rows(b0, b1, T, us, zs, ...)`` with the GIL released,
-        run on chunks of runs in Python threads from ``PARALLEL_MIN_BATCH`` runs (:func:`run_rows`). One compiled
-        entry point per family: a ``parallel=True`` variant beside it would cost its own cold compile of the
+        """The filter's kernel (:attr:`_kernel`) over the runs ``b0 .. b1 - 1``: ``rows(b0, b1, T, us, zs, ...)`` with the
+        GIL released, run on chunks of runs in Python threads from ``PARALLEL_MIN_BATCH`` runs (:func:`run_rows`). One
+        compiled entry point per filter: a ``parallel=True`` variant beside it would cost its own cold compile of the
         whole kernel, and numba's parallel launch cost about a millisecond per call at B = 1024 (measured with
         the joint UKF's former ``prange`` kernel: 4.45 ms per step called one step at a time against 3.33 ms per
         step within one call)."""
-        raise NotImplementedError
+        module, _, name = self._kernel.partition(":")
+        return getattr(import_module(module), name)
 
     def _fast_step(self, u, z):
         if self._estimate is None:

@@ -1,9 +1,10 @@
 """Compiled dual UKF and dual EKF (:class:`estimators.dual_ukf.DualUKF` and :class:`estimators.dual_ekf.DualEKF`
 are the references): one run per call of a row function, over ``T`` steps, fused with the outlier gate, the
-health monitor and the estimate outputs. Both filters share the driver (:func:`dual_row`, one compiled entry
-point :func:`dual_rows` for both: one cold compile) and the parameter prediction (:func:`_prepare`);
-``g[G_FAMILY]`` (``CompiledMixin._kind``: ``KIND_UKF`` or ``KIND_EKF``) selects the step,
-:func:`_dual_step` (UKF) or :func:`_dual_ekf_step` (EKF).
+health monitor and the estimate outputs. Each filter has its own entry point, :func:`dukf_rows` and
+:func:`dekf_rows` (a run compiles only the filter it uses); both are the one driver :func:`dual_rows`
+(inlined) with the filter's step, :func:`_dual_step` (UKF) or :func:`_dual_ekf_step` (EKF), and its work
+arrays, :func:`dual_ukf_work` or :func:`dual_ekf_work`; the parameter prediction (:func:`_prepare`) is
+shared.
 
 Belief row: ``[x (nx) | P (nx*nx) | phi (k) | Pphi (k*k) | D (nx*k)]`` (``P`` the conditional state
 covariance, ``D = dx/dphi``). Options from ``g``: ``G_RECURRENT``, ``G_CROSS``, ``G_PINNOV_STATE``
@@ -16,7 +17,7 @@ definite: repaired; an exactly singular innovation or parameter covariance: repa
 non-finite numbers) the row stops and the step is the reference's. The parameter filter is computed for
 every run, also for runs whose parameter filter is off (their results are discarded, as in the reference,
 where they are computed whenever some run of the batch is on); a failure there also stops the row. The
-EKF step works in the workspace of :func:`dual_work` (no allocation per step).
+steps work in the arrays of their work function (no allocation per step).
 """
 
 from __future__ import annotations
@@ -30,19 +31,17 @@ from ._nb import njit
 from .common import (all_finite1, all_finite2, est_index, full_theta, load_row, row_constants, row_work, sizes,
                      step_inputs, store_row, thetas, write_estimate)
 from .health import gate_passes, health_step
-from .layout import (DI_PON, G_CROSS, G_FAMILY, G_GAMMA, G_NREQ, G_NS, G_NS2, G_NU, G_OFF_MC, G_OFF_WC, G_OFF_WC2,
-                     G_OFF_WM, G_OFF_WM2, G_PINNOV_STATE, G_RECURRENT, G_REDRAW, G_SCALE, G_SCALE2, G_SWON, G_W,
-                     KIND_EKF, ST_FALLBACK)
-from .linalg import (add_sandwich, condition, condition_work, cross_covariance, is_pd, joseph_into, lu_solve, mm, mm_bt,
+from .layout import (DI_PON, G_CROSS, G_GAMMA, G_NREQ, G_NS, G_NS2, G_NU, G_OFF_MC, G_OFF_WC, G_OFF_WC2, G_OFF_WM,
+                     G_OFF_WM2, G_PINNOV_STATE, G_RECURRENT, G_REDRAW, G_SCALE, G_SCALE2, G_SWON, G_W, ST_FALLBACK)
+from .linalg import (add_sandwich, condition, condition_work, copy1, copy2, cross_covariance, is_pd, joseph_into, lu_solve, mm, mm_bt,
                      quad_form, sandwich_into, sigma_points, symmetrize, unscented_transform)
 
 
-@njit
-def dual_work(g):
-    """Scratch arrays of one run (reused over the runs of a chunk); the dual EKF step uses the vectors and
-    matrices of the dual UKF step where they are the same quantities, and its own (:func:`dual_ekf_work`)."""
+@njit(inline="always")
+def _dual_common_work(g):
+    """The vectors and matrices both dual filters' steps use (their names: the unpacking at the top of
+    :func:`_dual_step` and :func:`_dual_ekf_step`), the channel masks and the two Kalman conditionings' scratch."""
     nx, nz, k, nth = sizes(g)
-    Sx, Sp = int(g[G_NS]), int(g[G_NS2])
     f1 = (np.empty(nx), np.empty(k), np.empty(nx), np.empty(nx), np.empty(nx), np.empty(k), np.empty(k),
           np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nth), np.empty(nth))
     f2 = (np.empty((nx, nx)), np.empty((k, k)), np.empty((nx, k)), np.empty((nx, nx)), np.empty((nx, k)),
@@ -50,25 +49,34 @@ def dual_work(g):
           np.empty((nx, nz)), np.empty((nz, nz)), np.empty((k, nz)), np.empty((k, k)), np.empty((k, nz)),
           np.empty((nx, k)), np.empty((nz, k)), np.empty((k, nx)), np.empty((k, k)), np.empty((nx, nx)),
           np.empty((nx, nx)), np.empty((k, k)), np.empty((k, k)), np.empty((nx, k)))
+    return (f1, f2, np.empty(nz, dtype=np.bool_), np.empty(nz, dtype=np.bool_), condition_work(nx, nz),
+            condition_work(k, nz))
+
+
+@njit(inline="always")
+def dual_ukf_work(g):
+    """Scratch arrays of one run of :func:`_dual_step` (reused over the runs of a chunk): the common ones and the
+    sigma points."""
+    nx, nz, k, nth = sizes(g)
+    Sx, Sp = int(g[G_NS]), int(g[G_NS2])
     pts = (np.empty((Sx, nx)), np.empty((Sp, k)), np.empty((Sx, nx)), np.empty((Sp, nx)), np.empty((Sx, nz)),
-           np.empty((Sp, nz)), np.empty((Sp, nx)), np.empty((Sp, nth)),
-           (np.empty((Sx + Sp, nx)), np.empty((Sx + Sp, nth)), np.empty((Sx + Sp, nx)),
-            np.empty((M.FW_POINT_ROWS, Sx + Sp))))
-    return (f1, f2, pts, np.empty(nz, dtype=np.bool_), np.empty(nz, dtype=np.bool_), np.empty(nz, dtype=np.bool_),
-            condition_work(nx, nz), condition_work(k, nz), np.empty(nz), dual_ekf_work(nx, nz, k, nth))
+           np.empty((Sp, nz)), (np.empty((Sx + Sp, nx)), np.empty((Sx + Sp, nth)), np.empty((Sx + Sp, nx)),
+                                np.empty((M.FW_POINT_ROWS, Sx + Sp))))
+    return _dual_common_work(g), pts
 
 
-@njit
-def dual_ekf_work(nx, nz, k, nth):
-    """Scratch arrays of :func:`_dual_ekf_step` beyond those it shares with :func:`_dual_step`: ``(matrices,
-    M.jac_work)``."""
+@njit(inline="always")
+def dual_ekf_work(g):
+    """Scratch arrays of one run of :func:`_dual_ekf_step`: the common ones, its own matrices and the model
+    Jacobian's (``M.jac_work``)."""
+    nx, nz, k, nth = sizes(g)
     e2 = (np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nx, nth)), np.empty((nz, nx)), np.empty((nz, nth)),
           np.empty((nx, k)), np.empty((nz, k)), np.empty((nx, k)), np.empty((nx, nx)), np.empty((nx, nx)),
           np.empty((nx, nz)), np.empty((k, k)), np.empty((k, k)), np.empty((k, nz)))
-    return e2, M.jac_work(nx, nth)
+    return _dual_common_work(g), (e2, M.jac_work(nx, nth))
 
 
-@njit
+@njit(inline="always")
 def _prepare(g, on, P, D, Pphi, qp, P_prev, Dp, Pphi_pred, RHS, Mk, Mx, DS, DPD):
     """:meth:`estimators.dual.DualFilterBase._prepare` of one run: where the parameter filter is off (``on``
     False) and the cross covariance is kept, ``D Pphi D^T`` is absorbed into ``P`` and ``D`` reset (in place);
@@ -87,7 +95,7 @@ def _prepare(g, on, P, D, Pphi, qp, P_prev, Dp, Pphi_pred, RHS, Mk, Mx, DS, DPD)
         if nonzero:            # absorb D Pphi D^T into P; the parameters are known from now on
             add_sandwich(P, D, Pphi, DS, DPD)
             symmetrize(DPD)
-            P[:, :] = DPD
+            copy2(P, DPD)
             D[:, :] = 0.0
     for i in range(k):
         for j in range(k):
@@ -117,8 +125,8 @@ def _prepare(g, on, P, D, Pphi, qp, P_prev, Dp, Pphi_pred, RHS, Mk, Mx, DS, DPD)
             for j in range(nx):
                 P_prev[i, j] = P[i, j] + Mx[i, j]
     else:
-        P_prev[:, :] = P
-        Dp[:, :] = D
+        copy2(P_prev, P)
+        copy2(Dp, D)
     return True
 
 
@@ -134,7 +142,7 @@ def _point_cross(Y, sp, phi, Wc, out):
             out[a, j] = acc
 
 
-@njit
+@njit(inline="always")
 def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo, hi, wk):
     """One dual UKF step of one run in place (``x, P, phi, Pphi, D`` the belief). Returns ``(ok, nis, accepted)``;
     ``ok`` False: the reference must do this step (the belief is then partly overwritten: the caller keeps a copy)."""
@@ -147,11 +155,11 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
     recurrent = g[G_RECURRENT] != 0.0
     cross = g[G_CROSS] != 0.0
     pstate = g[G_PINNOV_STATE] != 0.0
-    f1, f2, pts, _obs, used, none, cwx, cwp, _zz, _ew = wk
+    (f1, f2, used, none, cwx, cwp), pts = wk
     xo, phi_new, x_pred, x_new, xin, dphi, _k1, zo, zhat, y, zhat_p, yp, th, theta = f1
     (P_prev, Pphi_pred, Dp, P_pred, _xk, Pphi_new, Ax, Lx, S, C, Ks, Spz, Cp, Ak, Kp, Cx_, Cz_, RHS, Mk, Mx,
      DPD, Lk, _kk, Dn) = f2
-    sx, sp, sf, xp_p, zs, zpp, xs_p, _th, (X, TH, XO, pw) = pts
+    sx, sp, sf, xp_p, zs, zpp, (X, TH, XO, pw) = pts
     # 1. parameter prediction and the conditional state belief given the random-walked parameters
     if not _prepare(g, on, P, D, Pphi, qp, P_prev, Dp, Pphi_pred, RHS, Mk, Mx, Dn, DPD):
         return False, 0.0, True
@@ -257,15 +265,15 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
                     for j in range(k):
                         acc += (phi_new[j] - phi[j]) * Dn[a, j]
                     x_new[a] += acc
-            D[:, :] = Dn
-        phi[:] = phi_new
-        Pphi[:, :] = Pphi_new
-    x[:] = x_new
-    P[:, :] = P_prev
+            copy2(D, Dn)
+        copy1(phi, phi_new)
+        copy2(Pphi, Pphi_new)
+    copy1(x, x_new)
+    copy2(P, P_prev)
     return True, nis, accepted
 
 
-@njit
+@njit(inline="always")
 def _dual_ekf_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo, hi, wk):
     """One dual EKF step of one run in place (:meth:`estimators.dual_ekf.DualEKF._dual_step`; ``x (nx,)``,
     ``P (nx, nx)``, ``phi (k,)``, ``Pphi (k, k)``, ``D (nx, k)`` the belief, ``z (nz,)`` with the missing
@@ -277,7 +285,7 @@ def _dual_ekf_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk,
     recurrent = g[G_RECURRENT] != 0.0
     cross = g[G_CROSS] != 0.0
     pstate = g[G_PINNOV_STATE] != 0.0
-    f1, f2, _pts, _obs, used, none, cwx, cwp, _zz, ew = wk
+    (f1, f2, used, none, cwx, cwp), ew = wk
     # the dual filters' vectors and matrices are _dual_step's (there Ks = K, Spz = Sp, Dn = D_new, _xk = DS)
     _xo, phi_new, x_pred, x_new, _xin, _dphi, _k1, _zo, zhat, y, _zp, _yp, _th, theta = f1
     (P_prev, Pphi_pred, Dp, P_pred, DS, Pphi_new, _Ax, Lx, S, C, K, Sp, Cp, _Ak, Kp, _Cx, _Cz, RHS, Mk, Mx,
@@ -370,40 +378,59 @@ def _dual_ekf_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk,
                 for j in range(k):
                     acc += (phi_new[j] - phi[j]) * D_new[a, j]
                 x_new[a] += acc
-        phi[:] = phi_new
-        Pphi[:, :] = Pphi_new
+        copy1(phi, phi_new)
+        copy2(Pphi, Pphi_new)
     if recurrent:
         if on or not cross:
-            D[:, :] = D_new
+            copy2(D, D_new)
         else:
             D[:, :] = 0.0
-    x[:] = x_new
-    P[:, :] = P_new
+    copy1(x, x_new)
+    copy2(P, P_new)
     return True, nis, accepted
 
 
-@njit
-def dual_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
-    """Runs ``b0 .. b1 - 1`` (one workspace for all of them): the kernel's one entry point, called over all runs
-    or, from ``PARALLEL_MIN_BATCH`` runs on, on chunks of runs in threads (``CompiledMixin._run_kernel``)."""
-    wk = dual_work(g)
+@njit(entry=True)
+def dukf_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
+    """The dual UKF's kernel: :func:`dual_rows` with :func:`_dual_step`."""
+    dual_rows(_dual_step, dual_ukf_work, b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho,
+              thco, hfo, hio, hbo, st)
+
+
+@njit(entry=True)
+def dekf_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
+    """The dual EKF's kernel: :func:`dual_rows` with :func:`_dual_ekf_step`."""
+    dual_rows(_dual_ekf_step, dual_ekf_work, b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po,
+              tho, thco, hfo, hio, hbo, st)
+
+
+# inlined into each filter's entry point (numba IR), which then compiles the one step it passes
+@njit(inline="always")
+def dual_rows(step, work, b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio,
+              hbo, st):
+    """Runs ``b0 .. b1 - 1`` of the dual filter whose step is ``step`` (scratch from ``work(g)``; one workspace for all
+    the runs), called over all runs or, from ``PARALLEL_MIN_BATCH`` runs on, on chunks of runs in threads
+    (``CompiledMixin._run_kernel``)."""
+    nx, nz, k, nth = sizes(g)
+    wk = work(g)
     idx = est_index(g)
     rw = row_work(sf_in, si_in, cst)
-    keep = np.empty(sf_in.shape[1])
+    dw = (np.empty(sf_in.shape[1]), np.empty(nz, dtype=np.bool_), np.empty(nz), np.empty((nx, k)), np.empty((nx, nx)),
+          np.empty(int(g[G_NU])), np.empty(nz))
     for b in range(b0, b1):
-        dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st, wk,
-                 idx, rw, keep)
+        dual_row(step, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st,
+                 wk, idx, rw, dw)
 
 
-# inlined into dual_rows (numba IR): one optimisation of the whole kernel less, 43 -> 37 s of cold compile
 @njit(inline="always")
-def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st, wk, idx,
-             rw, keep):
-    """Run ``b`` over the steps of ``us (T, B, nu)``, ``zs (T, B, nz)``, either filter's step (``g[G_FAMILY]``):
-    input check, missing-channel mask, step, health, the estimate's outputs (``xo (T, B, nx)``, ``Po (T, B, nx,
-    nx)``, ``tho (T, B, k)``, ``thco (T, B, k, k)``, ``hfo``, ``hio``, ``hbo (T, 6 | 5 | 5, B)``); the state rows
-    ``sf_in, si_in`` -> ``sf_out, si_out``. Stops at a bad input or where the step needs the reference, with
-    the belief of the last step done; ``st[b] = (steps done, ST_* code, channel)``."""
+def dual_row(step, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st, wk,
+             idx, rw, dw):
+    """Run ``b`` over the steps of ``us (T, B, nu)``, ``zs (T, B, nz)``: input check, missing-channel mask, the filter's
+    ``step``, health, the estimate's outputs (``xo (T, B, nx)``, ``Po (T, B, nx, nx)``, ``tho (T, B, k)``, ``thco (T,
+    B, k, k)``, ``hfo``, ``hio``, ``hbo (T, 6 | 5 | 5, B)``); the state rows ``sf_in, si_in`` -> ``sf_out, si_out``.
+    Stops at a bad input or where the step needs the reference, with the belief of the last step done; ``st[b] =
+    (steps done, ST_* code, channel)``. ``dw``: the driver's scratch (belief copy, mask, masked z, ``D Pphi``, the
+    marginal covariance, ``u``, ``z``)."""
     nx, nz, k, nth = sizes(g)
     o1, o2, o3, o4 = nx, nx + nx * nx, nx + nx * nx + k, nx + nx * nx + k + k * k
     Lb = o4 + nx * k
@@ -412,10 +439,10 @@ def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, t
     mc = g[int(g[G_OFF_MC]):int(g[G_OFF_MC]) + M.MC_LEN]
     gamma = g[G_GAMMA]
     cross = g[G_CROSS] != 0.0
-    ekf = int(g[G_FAMILY]) == KIND_EKF
     dt = mc[2]
     row, di, cb = load_row(b, sf_in, si_in, cst, rw)
     Q, R, thk, lo, hi = row_constants(g, cb)
+    keep, obs, zz, DP, marg, u, z = dw
     bel = row[:Lb]
     keep = keep[:Lb]
     x = bel[:o1]
@@ -424,10 +451,6 @@ def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, t
     Pphi = bel[o3:o4].reshape((k, k))
     D = bel[o4:Lb].reshape((nx, k))
     df = row[Lb:]
-    obs, zz = wk[3], wk[8]
-    DP = wk[1][4]
-    marg = wk[1][19]
-    u, z = np.empty(int(g[G_NU])), np.empty(nz)
     stop, stop_code, stop_ch = T, 0, 0
     for t in range(T):
         code, ch, nmiss = step_inputs(us, zs, t, b, u, z, obs, zz)
@@ -435,20 +458,15 @@ def dual_row(b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, t
             stop, stop_code, stop_ch = t, code, ch
             break
         on = di[DI_PON] != 0
-        keep[:] = bel
-        if ekf:
-            ok, nis, accepted = _dual_ekf_step(g, mc, idx, u, zz, obs, on, x, P, phi, Pphi, D, df[:k], Q, R, thk, lo,
-                                               hi, wk)
-        else:
-            ok, nis, accepted = _dual_step(g, mc, idx, u, zz, obs, on, x, P, phi, Pphi, D, df[:k], Q, R, thk, lo, hi,
-                                           wk)
+        copy1(keep, bel)
+        ok, nis, accepted = step(g, mc, idx, u, zz, obs, on, x, P, phi, Pphi, D, df[:k], Q, R, thk, lo, hi, wk)
         if ok:     # Estimator._belief_finite: a sum is finite iff all its terms are
             tot = nis
             for i in range(Lb):
                 tot += bel[i]
             ok = math.isfinite(tot)
         if not ok:
-            bel[:] = keep
+            copy1(bel, keep)
             stop, stop_code, stop_ch = t, ST_FALLBACK, 0
             break
         for j in range(k):

@@ -1,5 +1,8 @@
 """Compiled joint UKF / joint EKF (:mod:`estimators.joint` is the reference): one run per call of a row
-function, over ``T`` steps, fused with the outlier gate, the health monitor and the estimate outputs.
+function, over ``T`` steps, fused with the outlier gate, the health monitor and the estimate outputs. Each
+filter has its own entry point, :func:`jukf_rows` and :func:`jekf_rows` (a run compiles only the filter it
+uses): the one driver :func:`joint_rows` (inlined) with the filter's predict-and-update, :func:`_ukf` or
+:func:`_ekf`, and its work arrays.
 
 Belief row: ``[a (n) | Pa (n*n)]``, ``a = [x, phi]``, ``n = nx + k``.
 """
@@ -15,18 +18,16 @@ from ._nb import njit
 from .common import (all_finite1, est_index, full_theta, load_row, row_constants, row_work, sizes, step_inputs, store_row,
                      thetas, write_estimate)
 from .health import gate_passes, health_step
-from .layout import (DI_PON, G_FAMILY, G_GAMMA, G_NREQ, G_NS, G_NU, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W,
-                     KIND_EKF, KIND_UKF, ST_FALLBACK)
-from .linalg import (condition, condition_work, cross_covariance, is_pd, joseph, mm, mm_bt, sandwich, sigma_points, symmetrize,
-                     unscented_transform)
+from .layout import DI_PON, G_GAMMA, G_NREQ, G_NS, G_NU, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W, ST_FALLBACK
+from .linalg import (condition, condition_work, copy1, copy2, cross_covariance, is_pd, joseph, mm, mm_bt, sandwich,
+                     sigma_points, symmetrize, unscented_transform)
 
 FROZEN_VAR = 1e-30
-UKF, EKF = KIND_UKF, KIND_EKF
 
 
 @njit
 def _prior(a, Pa, qp, Q, nx, k, on, Pa0, Qa):
-    Pa0[:, :] = Pa
+    copy2(Pa0, Pa)
     if not on:
         for i in range(nx):
             for j in range(k):
@@ -44,7 +45,10 @@ def _prior(a, Pa, qp, Q, nx, k, on, Pa0, Qa):
 
 
 @njit
-def ukf_work(g, n, nz, nth):
+def ukf_work(g):
+    """Scratch arrays of :func:`_ukf` of one run."""
+    nx, nz, k, nth = sizes(g)
+    n = nx + k
     S = int(g[G_NS])
     return (np.empty((S, n)), np.empty(nth), np.empty((S, n)), np.empty(n), np.empty(n), np.empty((n, n)),
             np.empty((S, nz)), np.empty(nz), np.empty(nz), np.empty((nz, nz)), np.empty((n, nz)), np.empty((n, nz)),
@@ -53,7 +57,7 @@ def ukf_work(g, n, nz, nth):
 
 
 @njit
-def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, uw, cw):
+def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw, uw):
     """Joint UKF predict + gated update of one run. Returns ``(ok, nis, accepted)``."""
     n = nx + k
     nz = z.shape[0]
@@ -112,8 +116,9 @@ def _gated(g, a_pred, P_pred, y, Sz, C, obs, a_new, Pa_new, K, cw):
 
 
 @njit
-def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw):
-    """Joint EKF predict + gated update (Joseph form) of one run. Returns ``(ok, nis, accepted)``."""
+def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw, ew):
+    """Joint EKF predict + gated update (Joseph form) of one run (``ew``: :func:`ekf_work`, unused: the step allocates
+    its arrays). Returns ``(ok, nis, accepted)``."""
     n = nx + k
     nz = z.shape[0]
     nth = thk.shape[0]
@@ -124,17 +129,23 @@ def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw):
     G = np.empty((nx, nth))
     M.step_jac(a[:nx], u, th, mc, x_pred, F, G)
     Fa = np.zeros((n, n))
-    Fa[:nx, :nx] = F
+    for i in range(nx):
+        for j in range(nx):
+            Fa[i, j] = F[i, j]
     for j in range(k):
         for i in range(nx):
             Fa[i, nx + j] = G[i, idx[j]] * th[idx[j]]
         Fa[nx + j, nx + j] = 1.0
     a_pred = np.empty(n)
-    a_pred[:nx] = x_pred
-    a_pred[nx:] = a[nx:]
+    for i in range(nx):
+        a_pred[i] = x_pred[i]
+    for j in range(k):
+        a_pred[nx + j] = a[nx + j]
     P_pred = np.empty((n, n))
     sandwich(Fa, Pa0, P_pred)
-    P_pred += Qa
+    for i in range(n):
+        for j in range(n):
+            P_pred[i, j] += Qa[i, j]
     symmetrize(P_pred)
     if not all_finite1(P_pred.ravel()) or not is_pd(P_pred, np.empty((n, n))):
         return False, 0.0, True
@@ -143,7 +154,9 @@ def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw):
     Ht = np.empty((nz, nth))
     M.measure_jac(x_pred, u, th, mc, zh, Hx, Ht)
     H = np.empty((nz, n))
-    H[:, :nx] = Hx
+    for i in range(nz):
+        for j in range(nx):
+            H[i, j] = Hx[i, j]
     for j in range(k):
         for i in range(nz):
             H[i, nx + j] = Ht[i, idx[j]] * th[idx[j]]
@@ -151,7 +164,9 @@ def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw):
     mm_bt(P_pred, H, C)
     Sz = np.empty((nz, nz))
     mm(H, C, Sz)
-    Sz += R
+    for i in range(nz):
+        for j in range(nz):
+            Sz[i, j] += R[i, j]
     K = np.empty((n, nz))
     ok, nis, accepted = _gated(g, a_pred, P_pred, z - zh, Sz, C, obs, a_new, Pa_new, K, cw)
     if not ok:
@@ -161,31 +176,54 @@ def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw):
 
 
 @njit
+def ekf_work(g):
+    """Scratch arrays of :func:`_ekf` of one run: none (it allocates its own)."""
+    return ()
+
+
+@njit
 def joint_work(g):
-    """Scratch arrays of one run (reused over the runs of a chunk)."""
+    """Scratch arrays of one run that both filters use (reused over the runs of a chunk)."""
     nx, nz, k, nth = sizes(g)
     n = nx + k
     return (np.empty(n), np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty((n, n)),
             np.empty(nz, dtype=np.bool_), np.empty(nz), np.empty((n, n)),
-            (np.empty(nz, dtype=np.bool_), condition_work(n, nz)), ukf_work(g, n, nz, nth))
+            (np.empty(nz, dtype=np.bool_), condition_work(n, nz)))
 
 
-@njit
-def joint_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
-    """Runs ``b0 .. b1 - 1`` (one workspace for all of them) of the filter ``g[G_FAMILY]`` (``UKF`` / ``EKF``): the
-    kernel's one entry point, called over all runs or on chunks of runs in threads (``CompiledMixin._run_kernel``)."""
-    kind = int(g[G_FAMILY])
+@njit(entry=True)
+def jukf_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
+    """The joint UKF's kernel: :func:`joint_rows` with :func:`_ukf`."""
+    joint_rows(_ukf, ukf_work, b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo,
+               hio, hbo, st)
+
+
+@njit(entry=True)
+def jekf_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st):
+    """The joint EKF's kernel: :func:`joint_rows` with :func:`_ekf`."""
+    joint_rows(_ekf, ekf_work, b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo,
+               hio, hbo, st)
+
+
+# inlined into each filter's entry point (numba IR), which then compiles the one step it passes
+@njit(inline="always")
+def joint_rows(step, work, b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio,
+               hbo, st):
+    """Runs ``b0 .. b1 - 1`` of the joint filter whose predict-and-update is ``step`` (scratch from ``work(g)``; one
+    workspace for all the runs), called over all runs or on chunks of runs in threads
+    (``CompiledMixin._run_kernel``)."""
     wk = joint_work(g)
+    sw = work(g)
     idx = est_index(g)
     rw = row_work(sf_in, si_in, cst)
     for b in range(b0, b1):
-        joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
-                  st, wk, idx, rw)
+        joint_row(step, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo,
+                  st, wk, sw, idx, rw)
 
 
-@njit
-def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st,
-              wk, idx, rw):
+@njit(inline="always")
+def joint_row(step, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st,
+              wk, sw, idx, rw):
     nx, nz, k, nth = sizes(g)
     n = nx + k
     Lb = n + n * n
@@ -195,7 +233,7 @@ def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
     dt = mc[2]
     row, di, cb = load_row(b, sf_in, si_in, cst, rw)
     Q, R, thk, lo, hi = row_constants(g, cb)
-    a, Pa, Pa0, Qa, a_new, Pa_new, obs, zz, Lw, cw, uw = wk
+    a, Pa, Pa0, Qa, a_new, Pa_new, obs, zz, Lw, cw = wk
     for i in range(n):
         a[i] = row[i]
         for j in range(n):
@@ -210,10 +248,7 @@ def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
             break
         on = di[DI_PON] != 0
         _prior(a, Pa, df[:k], Q, nx, k, on, Pa0, Qa)
-        if kind == UKF:
-            ok, nis, accepted = _ukf(g, mc, idx, u, zz, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, uw, cw)
-        else:
-            ok, nis, accepted = _ekf(g, mc, idx, u, zz, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw)
+        ok, nis, accepted = step(g, mc, idx, u, zz, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw, sw)
         if ok:     # JointUKF._finish: repair (here: only check), clip, frozen parameters put back
             symmetrize(Pa_new)
             ok = all_finite1(Pa_new.ravel()) and is_pd(Pa_new, Lw)
@@ -246,8 +281,8 @@ def joint_row(kind, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
         if not ok:
             stop, stop_code, stop_ch = t, ST_FALLBACK, 0
             break
-        a[:] = a_new
-        Pa[:, :] = Pa_new
+        copy1(a, a_new)
+        copy2(Pa, Pa_new)
         for j in range(k):
             df[j] = df[j] * gamma
         rel_max = 0.0

@@ -17,11 +17,8 @@ G_SCALE, G_SCALE2, G_NS, G_NS2 = 12, 13, 14, 15
 G_RECURRENT, G_CROSS, G_PINNOV_STATE, G_REDRAW = 16, 17, 18, 19
 G_OFF_MC, G_OFF_IDX, G_OFF_WM, G_OFF_WC, G_OFF_WM2, G_OFF_WC2 = 20, 21, 22, 23, 24, 25
 G_OFF_LOW, G_OFF_HIGH, G_OFF_GATE, G_LB = 26, 27, 28, 29
-G_FAMILY = 30        # the filter a family's kernel runs (``CompiledMixin._kind``): KIND_UKF or KIND_EKF
-G_NREQ = 31          # the requested parameters (the first of k; the considered ones follow)
-G_HEADER = 32
-
-KIND_UKF, KIND_EKF = 0, 1
+G_NREQ = 30          # the requested parameters (the first of k; the considered ones follow)
+G_HEADER = 31
 
 # --- dynamic float state, after the belief (offsets relative to the start of the dynamic part)
 # [qp (k) | t_run | nis_sum | switch_time | below_since | phi0 (k) | phi_tol (k) | nis_buf (W)]

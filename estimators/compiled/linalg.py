@@ -51,7 +51,7 @@ def lu_solve(A, Bm, M):
     pivoting (LAPACK ``gesv``); False for an exactly singular ``A`` (where numpy raises ``LinAlgError``)."""
     n = A.shape[0]
     r = Bm.shape[1]
-    M[:, :] = A
+    copy2(M, A)
     for j in range(n):
         p = j
         best = abs(M[j, j])
@@ -86,6 +86,22 @@ def lu_solve(A, Bm, M):
                 s -= M[i, k] * Bm[k, c]
             Bm[i, c] = s / M[i, i]
     return True
+
+
+@njit
+def copy1(dst, src):
+    """``dst[:] = src`` of vectors by index (an array assignment would compile numba's shape-mismatch message,
+    string formatting included, into every kernel that uses one)."""
+    for i in range(src.shape[0]):
+        dst[i] = src[i]
+
+
+@njit
+def copy2(dst, src):
+    """``dst[:, :] = src`` of matrices by index (see :func:`copy1`)."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[i, j] = src[i, j]
 
 
 @njit

@@ -19,7 +19,7 @@ import numpy as np
 
 from ._nb import njit
 from .elementary import atan2
-from .linalg import mm
+from .linalg import copy1, copy2, mm
 
 KINEMATIC, FOUR_WHEEL = 0, 1
 FULL_STATE, IMU = 0, 1
@@ -37,7 +37,7 @@ def model_config(model) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- four-wheel
-@njit(inline="always")
+@njit
 def fw_params_row(TH, i, mc):
     """``(lf, lr, m, Cx, Cy, CA, J, derived)`` of row ``i`` of ``TH (S, ntheta)``; ``J`` resolved (derived where
     NaN). Rows of 2-D arrays rather than 1-D views in the kernels' inner loops: every array view costs numba two
@@ -55,7 +55,7 @@ def fw_params_row(TH, i, mc):
     return lf, lr, m, Cx, Cy, CA, J, derived
 
 
-@njit(inline="always")
+@njit
 def fw_params(th, mc):
     """:func:`fw_params_row` of one ``theta (ntheta,)``."""
     return fw_params_row(th.reshape((1, th.shape[0])), 0, mc)
@@ -67,7 +67,7 @@ def fw_terms(u, th, mc):
     return fw_terms_row(u, np.cos(u[4]), np.sin(u[4]), th.reshape((1, th.shape[0])), 0, mc)
 
 
-@njit(inline="always")
+@njit
 def fw_terms_row(u, c, s, TH, i, mc):
     """:func:`fw_terms` of row ``i`` of ``TH``, with ``c, s`` the cosine and sine of the steering angle ``u[4]``."""
     lf, lr, m, Cx, Cy, CA, J, derived = fw_params_row(TH, i, mc)
@@ -79,6 +79,10 @@ def fw_terms_row(u, c, s, TH, i, mc):
     return (delta, lf, lr, CA, Cy2, FxF * c + Cx * sR, FxF * s, Cy2 * c, Cy2 * s, 1.0 / m, 1.0 / J)
 
 
+# fw_forces and fw_f (and atan2) are inlined at numba IR level: the point loop of fw_step_points vectorises only
+# with them in its body (LLVM does not inline numba's calls to them: 250 against 105 ns per point). The other
+# helpers are left to LLVM: every numba-level inline copy is typed again, and inlining all of them cost 5 s of the
+# dual UKF's cold compile.
 @njit(inline="always")
 def fw_forces(vx, vy, r, k):
     """:func:`vehicle_env.models.four_wheel.forces`: ``(aF, aR, lat_f, X, Y, N, vx_dot, vy_dot, r_dot)``."""
@@ -383,7 +387,7 @@ def step_jac_into(x, u, th, mc, xo, F, G, jw):
     npar = G.shape[1]
     h = mc[2] / mc[3]
     xc, xs, kk, A, Bs, dx, dp, tmp, tmpp, Fs, Gs = jw
-    xc[:] = x
+    copy1(xc, x)
     cs = (0.0, 0.5 * h, 0.5 * h, h)
     for step_i in range(int(mc[3])):
         for s in range(4):
@@ -392,8 +396,8 @@ def step_jac_into(x, u, th, mc, xo, F, G, jw):
                 xs[i] = xc[i] if s == 0 else xc[i] + c * kk[s - 1, i]
             ode_jac(xs, u, th, mc, kk[s], A[s], Bs[s])
             if s == 0:
-                dx[0] = A[0]
-                dp[0] = Bs[0]
+                copy2(dx[0], A[0])
+                copy2(dp[0], Bs[0])
             else:   # dk_s/dx = A_s (I + c dk_{s-1}/dx), dk_s/dp = B_s + c A_s dk_{s-1}/dp
                 _stage(A[s], dx[s - 1], dp[s - 1], Bs[s], c, dx[s], dp[s], tmp, tmpp)
         for i in range(nx):
@@ -405,16 +409,16 @@ def step_jac_into(x, u, th, mc, xo, F, G, jw):
             for j in range(npar):
                 Gs[i, j] = (h / 6.0) * (dp[0, i, j] + 2.0 * dp[1, i, j] + 2.0 * dp[2, i, j] + dp[3, i, j])
         if step_i == 0:
-            F[:, :] = Fs
-            G[:, :] = Gs
+            copy2(F, Fs)
+            copy2(G, Gs)
         else:
             mm(Fs, G, tmpp)
             for i in range(nx):
                 for j in range(npar):
                     G[i, j] = tmpp[i, j] + Gs[i, j]
             mm(Fs, F, tmp)
-            F[:, :] = tmp
-    xo[:] = xc
+            copy2(F, tmp)
+    copy1(xo, xc)
 
 
 @njit

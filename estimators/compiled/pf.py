@@ -33,7 +33,7 @@ from .linalg import cross_covariance, sigma_points, unscented_transform
 PARTICLE_BLOCK = 64
 
 
-@njit
+@njit(entry=True)
 def state_ukf(x, P, u, theta, Q, R, Wm, Wc, scale, mc, xp, Pp, zp, S, C):
     """State UKF of ``B`` runs: ``x (B, nx)``, ``P (B, nx, nx)`` the posterior, ``u (B, nu)``, ``theta (B, ntheta)``,
     ``Q (B, nx, nx)``, ``R (B, nz, nz)``; writes ``xp, Pp`` (prediction, ``+ Q``), ``zp, S`` (predicted measurement,
@@ -49,20 +49,25 @@ def state_ukf(x, P, u, theta, Q, R, Wm, Wc, scale, mc, xp, Pp, zp, S, C):
         if not sigma_points(x[b], P[b], scale, sx, A, L):
             return False
         for i in range(Sn):
-            TH[i, :] = theta[b]
+            for j in range(TH.shape[1]):
+                TH[i, j] = theta[b, j]
         K.step_points(sx, u[b], TH, mc, sf, wk)
         unscented_transform(sf, Wm, Wc, xp[b], Pp[b])
-        Pp[b] += Q[b]
+        for i in range(nx):
+            for j in range(nx):
+                Pp[b, i, j] += Q[b, i, j]
         if not sigma_points(xp[b], Pp[b], scale, sf, A, L):
             return False
         K.measure_points(sf, 0, u[b], TH, mc, zs)
         unscented_transform(zs, Wm, Wc, zp[b], S[b])
-        S[b] += R[b]
+        for i in range(nz):
+            for j in range(nz):
+                S[b, i, j] += R[b, i, j]
         cross_covariance(sf, xp[b], zs, zp[b], Wc, C[b])
     return True
 
 
-@njit
+@njit(entry=True)
 def particles_predict(i0, i1, xs, phi, u, thk, idx, mc, xs_pred, zs_pred):
     """Particles ``i0 .. i1 - 1`` of the flattened cloud: ``xs_pred = f(xs, u, theta)``, ``zs_pred =
     h(xs_pred, u, theta)`` with ``theta`` the run's known parameters and ``exp(phi)`` at ``idx``.
@@ -92,7 +97,7 @@ def particles_predict(i0, i1, xs, phi, u, thk, idx, mc, xs_pred, zs_pred):
         f += n
 
 
-@njit
+@njit(entry=True)
 def particles_update(i0, i1, xs_pred, zs_pred, z, used, Sinv, Kg, xs_out, quad):
     """Particles ``i0 .. i1 - 1``: innovation ``y = z - zs_pred`` on the ``used (B, nz)`` channels (0 elsewhere),
     ``quad = y^T Sinv y`` with ``Sinv (B, nz, nz)`` the inverse of the run's masked innovation covariance, and
@@ -118,7 +123,7 @@ def particles_update(i0, i1, xs_pred, zs_pred, z, used, Sinv, Kg, xs_out, quad):
             xs_out[b, i, a] = xs_pred[b, i, a] + acc
 
 
-@njit
+@njit(entry=True)
 def particles_move(i0, i1, need, idx, particles, xs, mean, L, D, draws, a, h, new_p, new_xs):
     """Liu-West move of particles ``i0 .. i1 - 1`` of the runs that resample (``need (B,)``; the others are
     copied): parent ``p = particles[b, idx[b, i]]``, ``new = a p + (1 - a) mean + h L draw`` (``L (B, k, k)`` the
@@ -131,8 +136,10 @@ def particles_move(i0, i1, need, idx, particles, xs, mean, L, D, draws, a, h, ne
     for f in range(i0, i1):
         b, i = f // M, f % M
         if not need[b]:
-            new_p[b, i, :] = particles[b, i]
-            new_xs[b, i, :] = xs[b, i]
+            for r in range(k):
+                new_p[b, i, r] = particles[b, i, r]
+            for s in range(nx):
+                new_xs[b, i, s] = xs[b, i, s]
             continue
         p = idx[b, i]
         for r in range(k):
