@@ -114,6 +114,30 @@ def njit(*args, parallel: bool = False, entry: bool = False, **kwargs):
     return _numba.njit(*args, **opts)
 
 
+if _numba is not None:
+    from numba.core import types as _types
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def select(typingctx, cond, a, b):
+        """``a if cond else b`` of two floats without a branch (an LLVM ``select``): for branch-free kernels that LLVM
+        vectorises, and cheap for numba to type (a conditional expression is three blocks of numba IR)."""
+        if not isinstance(cond, _types.Boolean):
+            return None
+        sig = _types.float64(cond, _types.float64, _types.float64)
+
+        def codegen(context, builder, signature, args):
+            c, x, y = args
+            x = context.cast(builder, x, signature.args[1], _types.float64)
+            y = context.cast(builder, y, signature.args[2], _types.float64)
+            return builder.select(c, x, y)
+
+        return _types.float64(cond, _types.float64, _types.float64), codegen
+else:  # pragma: no cover
+    def select(cond, a, b):
+        return a if cond else b
+
+
 def python_callable(kernel):
     """A twin of the compiled-only function ``kernel`` (see :func:`njit`) that Python can call: the same Python
     function compiled with numba's wrappers, not cached (numba keys a cached function on its source, not on

@@ -9,7 +9,10 @@ element) and XLA's is too, which is why the per-run kernels lost to both at larg
 This ``atan2`` is Cephes' ``atan`` (S. L. Moshier: range reduction at ``tan(3 pi / 8)`` and ``0.66``, a
 degree 4/5 rational approximation, the ``MOREBITS`` correction) of ``|y| / |x|``, the reduced argument
 formed from ``|x|`` and ``|y|`` with one division, and the quadrant set from the signs of ``x`` and ``y``;
-written without branches (selects), so that LLVM vectorises it in a loop over independent points. Measured
+written without branches (:func:`~estimators.compiled._nb.select`), so that LLVM vectorises it in a loop over
+independent points and numba types it as one block (every inlined copy is typed again: with Python's
+conditional expressions it had 30 blocks, and the four-wheel model's point step, which inlines eight, took
+6 s to compile). Measured
 against ``np.arctan2`` over ``|y|, |x|`` from ``1e-6`` to ``1e3`` (``tests/test_compiled.py``): at most 2 ulp;
 2.2 ns per call in a vectorised loop, 3 ns scalar. Special values as
 ``np.arctan2`` for zeros of either sign, NaN and a single infinity; ``(+-inf, +-inf)`` gives NaN (numpy: a
@@ -20,7 +23,7 @@ from __future__ import annotations
 
 import math
 
-from ._nb import njit
+from ._nb import njit, select
 
 _T3P8 = 2.41421356237309504880          # tan(3 pi / 8)
 _MOREBITS = 6.123233995736765886130e-17  # pi / 2 = 1.570796... + MOREBITS (the bits a double drops)
@@ -37,15 +40,13 @@ def atan2(y, x):
     ay, ax = abs(y), abs(x)
     big = ay > _T3P8 * ax                   # atan(|y| / |x|) = pi / 2 - atan(|x| / |y|)
     mid = ay > 0.66 * ax                    #                 = pi / 4 + atan((|y| - |x|) / (|y| + |x|))
-    xr = (-ax if big else (ay - ax if mid else ay)) / (ay if big else (ay + ax if mid else ax))
-    y0 = _PI_2 if big else (_PI_4 if mid else 0.0)
-    mb = _MOREBITS if big else (0.5 * _MOREBITS if mid else 0.0)
+    xr = select(big, -ax, select(mid, ay - ax, ay)) / select(big, ay, select(mid, ay + ax, ax))
+    y0 = select(big, _PI_2, select(mid, _PI_4, 0.0))
+    mb = select(big, _MOREBITS, select(mid, 0.5 * _MOREBITS, 0.0))
     z = xr * xr
     p = (((_P0 * z + _P1) * z + _P2) * z + _P3) * z + _P4
     q = ((((z + _Q0) * z + _Q1) * z + _Q2) * z + _Q3) * z + _Q4
     a = y0 + ((xr * (z * p / q) + xr) + mb)         # atan(|y| / |x|) in [0, pi / 2]
-    if y == 0.0 and not math.isnan(x):              # 0 / 0 (and y = 0 with x = +-inf): the zero or pi
-        a = 0.0
-    if math.copysign(1.0, x) < 0.0:                 # x < 0 or x = -0: the left half plane
-        a = _PI - a
+    a = select((y == 0.0) & (x == x), 0.0, a)       # 0 / 0 (and y = 0 with x = +-inf): the zero or pi
+    a = select(math.copysign(1.0, x) < 0.0, _PI - a, a)     # x < 0 or x = -0: the left half plane
     return math.copysign(a, y)

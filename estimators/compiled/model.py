@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from ._nb import njit
+from ._nb import njit, select
 from .elementary import atan2
 from .linalg import copy1, copy2, mm
 
@@ -110,8 +110,9 @@ def fw_step(x, u, th, mc, out):
                    np.empty((FW_POINT_ROWS, 1)))
 
 
-#: rows of the work array of :func:`fw_step_points`: the 11 terms of :func:`fw_terms` and the state
-FW_POINT_ROWS = 14
+#: rows of the work array of :func:`fw_step_points`: the 11 terms of :func:`fw_terms`, the state, the last stage's
+#: derivative and the weighted sum of the stages'
+FW_POINT_ROWS = 20
 
 
 @njit
@@ -119,7 +120,10 @@ def fw_step_points(X, u, TH, mc, OUT, wk):
     """RK4 steps of the points ``X (S, >= 3)`` with their own ``TH (S, ntheta)`` into ``OUT (S, >= 3)``; ``wk
     (FW_POINT_ROWS, S)`` scratch. The arithmetic of :func:`fw_step`, laid out across the points (one row per
     quantity): one point's step is a chain of dependent divisions (the slip angles' ``atan2``) whose latency
-    the CPU cannot hide, independent points side by side it can, and the loop over the points vectorises."""
+    the CPU cannot hide, independent points side by side it can, and the loop over the points vectorises.
+    The four stages run one after the other over all points, through one call site of the forces (one inlined
+    copy to compile, not four), in the reference's order of operations: stage ``s`` at ``x + c_s k_{s-1}``,
+    then ``x + h / 6 (k_1 + 2 k_2 + 2 k_3 + k_4)``."""
     S = X.shape[0]
     h = mc[2] / mc[3]
     c, s = np.cos(u[4]), np.sin(u[4])
@@ -129,17 +133,24 @@ def fw_step_points(X, u, TH, mc, OUT, wk):
             wk[j, i] = k[j]
         wk[11, i], wk[12, i], wk[13, i] = X[i, 0], X[i, 1], X[i, 2]
     for _ in range(int(mc[3])):
+        for st in range(4):
+            first = st == 0
+            cs = h if st == 3 else 0.5 * h
+            w = 1.0 if first or st == 3 else 2.0
+            for i in range(S):
+                k = (wk[0, i], wk[1, i], wk[2, i], wk[3, i], wk[4, i], wk[5, i], wk[6, i], wk[7, i], wk[8, i], wk[9, i],
+                     wk[10, i])
+                vx, vy, r = wk[11, i], wk[12, i], wk[13, i]
+                ka, kb, kc = fw_f(select(first, vx, vx + cs * wk[14, i]), select(first, vy, vy + cs * wk[15, i]),
+                                  select(first, r, r + cs * wk[16, i]), k)
+                wk[14, i], wk[15, i], wk[16, i] = ka, kb, kc
+                wk[17, i] = select(first, ka, wk[17, i] + w * ka)
+                wk[18, i] = select(first, kb, wk[18, i] + w * kb)
+                wk[19, i] = select(first, kc, wk[19, i] + w * kc)
         for i in range(S):
-            k = (wk[0, i], wk[1, i], wk[2, i], wk[3, i], wk[4, i], wk[5, i], wk[6, i], wk[7, i], wk[8, i], wk[9, i],
-                 wk[10, i])
-            vx, vy, r = wk[11, i], wk[12, i], wk[13, i]
-            a1, b1, c1 = fw_f(vx, vy, r, k)
-            a2, b2, c2 = fw_f(vx + 0.5 * h * a1, vy + 0.5 * h * b1, r + 0.5 * h * c1, k)
-            a3, b3, c3 = fw_f(vx + 0.5 * h * a2, vy + 0.5 * h * b2, r + 0.5 * h * c2, k)
-            a4, b4, c4 = fw_f(vx + h * a3, vy + h * b3, r + h * c3, k)
-            wk[11, i] = vx + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            wk[12, i] = vy + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            wk[13, i] = r + (h / 6.0) * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+            wk[11, i] = wk[11, i] + (h / 6.0) * wk[17, i]
+            wk[12, i] = wk[12, i] + (h / 6.0) * wk[18, i]
+            wk[13, i] = wk[13, i] + (h / 6.0) * wk[19, i]
     for i in range(S):
         OUT[i, 0], OUT[i, 1], OUT[i, 2] = wk[11, i], wk[12, i], wk[13, i]
 
