@@ -416,24 +416,3 @@ def test_one_thread_keeps_numpy_for_large_batches(name, limit, monkeypatch):
     assert estimators.make(name, batch_size=limit)._fast
     monkeypatch.setattr(backend, "num_threads", lambda: 2)
     assert estimators.make(name, batch_size=2 * limit)._fast
-
-
-def test_a_changed_source_file_drops_the_kernel_cache(tmp_path):
-    """numba keys a cached kernel on its own file only: when any file of the compiled package changes, the cache
-    index files go (a stale inlined callee would otherwise keep running); unchanged sources keep them."""
-    from estimators.compiled._nb import drop_stale_cache
-
-    (tmp_path / "a.py").write_text("x = 1\n")
-    (tmp_path / "b.py").write_text("y = 2\n")
-    cache = tmp_path / "__pycache__"
-    cache.mkdir()
-    (cache / "old.nbi").write_text("")
-    drop_stale_cache(tmp_path)                      # no stamp yet: whatever is cached predates the check
-    assert not (cache / "old.nbi").exists() and (cache / "kernels.sha256").exists()
-    (cache / "k.nbi").write_text("")
-    (cache / "k.nbc").write_text("")
-    drop_stale_cache(tmp_path)                      # nothing changed
-    assert (cache / "k.nbi").exists()
-    (tmp_path / "b.py").write_text("y = 3\n")     # a callee's file changed
-    drop_stale_cache(tmp_path)
-    assert not (cache / "k.nbi").exists() and (cache / "k.nbc").exists()

@@ -9,8 +9,9 @@ Examples::
 ``record`` writes the profile converted for ``--model`` (default ``raw``: the
 ego's recorded ``[delta, a]`` at the simulation frequency with its pose and
 speed, which ``make_profile(FILE, "kinematic" | "four-wheel")`` converts on
-load). The recording is taken from / stored in the cache
-(``$VEHICLE_ESTIMATION_CACHE``, default ``~/.cache/vehicle-estimation``).
+load). The recording is taken from / stored in the cache (``highway/`` of
+``$VEHICLE_ESTIMATION_CACHE``, default ``$XDG_CACHE_HOME/vehicle-estimation`` or
+``~/.cache/vehicle-estimation``).
 Invalid arguments exit with status 2 and a one-line message naming the offender.
 """
 

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import hashlib
 import os
-from pathlib import Path
 
 __all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR", "num_threads", "single_thread",
-           "python_callable"]
+           "python_callable", "select"]
 
 #: environment variable that selects the numpy reference for every built-in estimator when set to ``0``
 ENV_SWITCH = "VEHICLE_ESTIMATION_NUMBA"
@@ -37,36 +35,6 @@ except ImportError as exc:  # pragma: no cover - exercised only without numba
     prange = range
 
 
-def drop_stale_cache(here: Path = Path(__file__).parent) -> None:
-    """Forget the on-disk kernels when any source file of this package changed since they were cached.
-
-    numba keys a cached kernel on the file that defines it, not on the files of the functions it calls (and
-    inlines), so after an edit of, say, ``elementary.py`` a cached ``dual_rows`` would still run the old
-    ``atan2``: a ``git pull`` on an editable install could run stale code. A hash of this package's sources is
-    kept beside the cache; when it differs, the cache index files (``*.nbi``) go and the kernels compile anew.
-    Only the default cache next to the sources (``__pycache__``); a cache elsewhere (``NUMBA_CACHE_DIR``, a
-    read-only install) is left to the user. ``here``: the package directory."""
-    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(here.glob("*.py")))).hexdigest()
-    cache = here / "__pycache__"
-    stamp = cache / "kernels.sha256"
-    try:
-        if stamp.read_text() == digest:
-            return
-    except OSError:         # no stamp yet (a fresh install, or a cache from before this check)
-        pass
-    try:
-        for index in cache.glob("*.nbi"):
-            index.unlink(missing_ok=True)
-        cache.mkdir(exist_ok=True)
-        stamp.write_text(digest)
-    except OSError:         # an unwritable install: numba caches elsewhere
-        pass
-
-
-if _numba is not None and "NUMBA_CACHE_DIR" not in os.environ:
-    drop_stale_cache()
-
-
 def default_backend() -> str:
     """``"numba"`` unless numba is missing or ``VEHICLE_ESTIMATION_NUMBA=0`` is set, then ``"numpy"``."""
     flag = os.environ.get(ENV_SWITCH, "1").strip().lower()
@@ -94,7 +62,8 @@ def single_thread() -> None:
 
 
 def njit(*args, parallel: bool = False, entry: bool = False, **kwargs):
-    """``numba.njit`` with the project's settings: cached on disk (compiled once per install), numpy's
+    """``numba.njit`` with the project's settings: cached on disk (compiled once per set of sources, in the user's
+    cache folder: :mod:`estimators.compiled.cache`), numpy's
     floating-point error model (a division by zero gives inf / nan, as in the numpy reference), no fastmath
     (results must equal the reference's to rounding).
 
@@ -105,13 +74,23 @@ def njit(*args, parallel: bool = False, entry: bool = False, **kwargs):
     that Python can call (tests)."""
     if _numba is None:  # pragma: no cover
         raise ImportError("numba is not installed") from IMPORT_ERROR
-    opts = dict(cache=True, error_model="numpy", fastmath=False, parallel=parallel, nogil=True)
+    opts = dict(error_model="numpy", fastmath=False, parallel=parallel, nogil=True)
     if not entry:
         opts.update(no_cpython_wrapper=True, no_cfunc_wrapper=True)
     opts.update(kwargs)
+    cached = opts.pop("cache", True)
+
+    def decorate(fn):
+        disp = _numba.njit(*(args if not (args and callable(args[0])) else ()), cache=False, **opts)(fn)
+        if cached:      # in the user's cache folder (estimators.compiled.cache), not next to the source
+            from .cache import enable
+
+            enable(disp)
+        return disp
+
     if args and callable(args[0]):
-        return _numba.njit(**opts)(args[0])
-    return _numba.njit(*args, **opts)
+        return decorate(args[0])
+    return decorate
 
 
 if _numba is not None:
@@ -124,15 +103,13 @@ if _numba is not None:
         vectorises, and cheap for numba to type (a conditional expression is three blocks of numba IR)."""
         if not isinstance(cond, _types.Boolean):
             return None
-        sig = _types.float64(cond, _types.float64, _types.float64)
+        sig = _types.float64(cond, _types.float64, _types.float64)      # numba casts the arguments to it
 
         def codegen(context, builder, signature, args):
             c, x, y = args
-            x = context.cast(builder, x, signature.args[1], _types.float64)
-            y = context.cast(builder, y, signature.args[2], _types.float64)
             return builder.select(c, x, y)
 
-        return _types.float64(cond, _types.float64, _types.float64), codegen
+        return sig, codegen
 else:  # pragma: no cover
     def select(cond, a, b):
         return a if cond else b

@@ -57,7 +57,8 @@ before; :func:`simulate_scenario` restores the library defaults before and after
 every simulation.
 
 Caching: the raw recording (not the conversion, which is cheap and depends on the
-vehicle) is stored as NPZ under ``$VEHICLE_ESTIMATION_CACHE`` (default
+vehicle) is stored as NPZ under the project's cache folder (:func:`vehicle_env.cache.cache_root`:
+``$VEHICLE_ESTIMATION_CACHE``, else ``$XDG_CACHE_HOME/vehicle-estimation``, else
 ``~/.cache/vehicle-estimation``)/``highway/``, keyed by scenario, seed, duration,
 frequency, behaviour and a hash of the config; a run is reproducible without
 re-simulating. Recordings driven by a user policy are not cached.
@@ -115,10 +116,11 @@ def check_scenario(scenario: str) -> str:
 
 
 def cache_dir() -> Path:
-    """``$VEHICLE_ESTIMATION_CACHE`` or ``~/.cache/vehicle-estimation``, subfolder ``highway``."""
-    root = os.environ.get("VEHICLE_ESTIMATION_CACHE") or os.path.join(os.path.expanduser("~"), ".cache",
-                                                                      "vehicle-estimation")
-    return Path(root) / "highway"
+    """The subfolder ``highway`` of the project's cache folder (:func:`vehicle_env.cache.cache_root`:
+    ``$VEHICLE_ESTIMATION_CACHE``, else ``$XDG_CACHE_HOME/vehicle-estimation``, else ``~/.cache/vehicle-estimation``)."""
+    from ..cache import cache_root
+
+    return cache_root() / "highway"
 
 
 def cache_path(scenario: str, seed: int, duration: float, frequency: int, config: Mapping | None,
