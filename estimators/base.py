@@ -307,6 +307,9 @@ class Estimator:
     #: time constant (s) over which the random-walk variance fades when ``param_noise_decay`` is not
     #: given, ``gamma = exp(-dt / tau)``, by model; ``None`` means no decay
     decay_time: ClassVar[Mapping[str, float] | None] = {"kinematic": 50.0, "four-wheel": 20.0}
+    #: the compiled kernels (``"module:function"``) a run of this estimator may call with ``backend="numba"``:
+    #: what ``vehicle-estimation compile`` warms (:mod:`estimators.compiled.warm`); none for the numpy-only ones
+    compiled_kernels: ClassVar[tuple[str, ...]] = ()
     #: True where a compiled kernel does the steps (set by :class:`estimators.compiled.backend.CompiledMixin`)
     _fast: bool = False
 

@@ -60,7 +60,7 @@ class _CompiledDual(CompiledMixin):
     """Compiled backend of the dual filters (:mod:`estimators.compiled.dual`, every option of :class:`DualUKF
     <estimators.dual_ukf.DualUKF>` and :class:`DualEKF <estimators.dual_ekf.DualEKF>` is compiled): the packing
     of the belief ``[x (nx) | P (nx*nx) | phi (k) | Pphi (k*k) | D (nx*k)]`` and the options both filters share.
-    Each filter names its kernel (``_kernel``) and adds its own options to :meth:`_kernel_options`."""
+    Each filter names its kernel (``compiled_kernels``) and adds its own options to :meth:`_kernel_options`."""
 
     _synced = ("x", "P", "phi", "Pphi", "D", "_marg", "_qp", "_t_run", "health_monitor")
 

@@ -72,7 +72,7 @@ class DualEKF(_CompiledDual, DualFilterBase):
     _single_thread_max_batch: ClassVar[int | None] = 256
 
     name: ClassVar[str] = "dekf"
-    _kernel: ClassVar[str] = "estimators.compiled.dual:dekf_rows"
+    compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.compiled.dual:dekf_rows",)
 
     def __init__(self, model="four-wheel", estimate=None, known=None, *, recurrent: bool = True,
                  param_innovation: str = "state", cross_covariance: bool | None = None, **kwargs) -> None:

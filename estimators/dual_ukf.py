@@ -109,7 +109,7 @@ class DualUKF(_CompiledDual, DualFilterBase):
     _single_thread_max_batch: ClassVar[int | None] = 64
 
     name: ClassVar[str] = "dukf"
-    _kernel: ClassVar[str] = "estimators.compiled.dual:dukf_rows"
+    compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.compiled.dual:dukf_rows",)
 
     def __init__(self, model="four-wheel", estimate=None, known=None, *, sigma_kind: str = "merwe",
                  alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, param_sigma_kind: str | None = None,

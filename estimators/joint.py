@@ -120,7 +120,7 @@ class JointEKF(_CompiledJoint, _Joint):
     (``param_noise`` default ``2e-3 sqrt(dt)``, ``param_noise_decay`` default ``exp(-dt / 20 s)``)."""
 
     name: ClassVar[str] = "jekf"
-    _kernel: ClassVar[str] = "estimators.compiled.joint:jekf_rows"
+    compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.compiled.joint:jekf_rows",)
     #: the compiled EKF kernel still allocates its Jacobian work arrays per run and step: at B = 1024 it ran
     #: at a fifth of the numpy reference's throughput (``vehicle-estimation bench``), so large batches keep numpy
     _compiled_max_batch: ClassVar[int | None] = 64
@@ -162,7 +162,7 @@ class JointUKF(_CompiledJoint, _Joint):
     _single_thread_max_batch: ClassVar[int | None] = 64
 
     name: ClassVar[str] = "jukf"
-    _kernel: ClassVar[str] = "estimators.compiled.joint:jukf_rows"
+    compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.compiled.joint:jukf_rows",)
 
     def __init__(self, model="four-wheel", estimate=None, known=None, *, sigma_kind: str = "merwe",
                  alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, **kwargs) -> None:

@@ -197,6 +197,8 @@ class LiuWestPFUKF(Estimator):
     """
 
     name: ClassVar[str] = "pf-ukf"
+    compiled_kernels: ClassVar[tuple[str, ...]] = tuple(
+        f"estimators.compiled.pf:{k}" for k in ("state_ukf", "particles_predict", "particles_update", "particles_move"))
     #: the kernel moves the particles; a decaying random walk on top only for the kinematic model, where the
     #: early, strongly nonlinear phase otherwise leaves the lf/lr split over-confident (as in the Gaussian filters)
     param_rate: ClassVar[Mapping[str, float]] = {"kinematic": 2e-2, "four-wheel": 0.0}

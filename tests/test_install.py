@@ -40,7 +40,18 @@ needs_build = pytest.mark.skipif(not _setuptools_ok(), reason="building the whee
                                  "setuptools>=77 in the test environment (pip install -e \".[test]\")")
 
 
+#: variables of the test's own environment that would point the fresh installs elsewhere
+FOREIGN = ("VEHICLE_ESTIMATION_CACHE", "NUMBA_CACHE_DIR", "VEHICLE_ESTIMATION_NUMBA", "PYTHONPATH", "PYTHONHOME")
+
+
+def _env(**extra) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in FOREIGN}
+    env.update(PYTHONDONTWRITEBYTECODE="1", **extra)
+    return env
+
+
 def _run(cmd, **kw) -> subprocess.CompletedProcess:
+    kw.setdefault("env", _env())
     r = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=900, **kw)
     assert r.returncode == 0, f"{cmd} failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
     return r
@@ -84,10 +95,7 @@ def _snapshot(site: Path) -> dict:
 def _estimate(venv: Path, work: dict, prefix=()) -> tuple[dict, str, str]:
     """``vehicle-estimation run`` (compiled dukf, 2 s drive) from a folder outside the repository; returns (the JSON
     object, numba's cache log lines, stderr)."""
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("VEHICLE_ESTIMATION_CACHE", "NUMBA_CACHE_DIR", "VEHICLE_ESTIMATION_NUMBA", "PYTHONPATH")}
-    env.update(XDG_CACHE_HOME=str(work["xdg"]), NUMBA_DEBUG_CACHE="1", PYTHONDONTWRITEBYTECODE="1",
-               MPLBACKEND="Agg")
+    env = _env(XDG_CACHE_HOME=str(work["xdg"]), NUMBA_DEBUG_CACHE="1", MPLBACKEND="Agg")
     r = _run([*prefix, venv / "bin" / "vehicle-estimation", "run", "--estimator", "dukf", "--duration", "2",
               "--json"], cwd=work["elsewhere"], env=env)
     lines = r.stdout.strip().splitlines()
@@ -103,8 +111,7 @@ def _check(out: dict) -> None:
 
 
 def _imported_from(py: Path, work: dict) -> Path:
-    r = _run([py, "-c", "import estimators; print(estimators.__file__)"], cwd=work["elsewhere"],
-             env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1"})
+    r = _run([py, "-c", "import estimators; print(estimators.__file__)"], cwd=work["elsewhere"])
     return Path(r.stdout.strip()).parent
 
 
@@ -147,7 +154,7 @@ def test_a_read_only_install_estimates(work):
     _pip(py, work["wheel"])
     prefix = _read_only(site)
     probe = subprocess.run([*prefix, sys.executable, "-c", f"open({str(site / 'probe')!r}, 'w')"],
-                           capture_output=True, text=True)
+                           capture_output=True, text=True, env=_env())
     assert probe.returncode != 0 and "Permission" in probe.stderr         # it really is read-only
     before = _snapshot(site)
     out, log, err = _estimate(py.parent.parent, work, prefix)

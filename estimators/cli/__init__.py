@@ -14,7 +14,7 @@ import sys
 
 #: subcommand modules, in the order ``--help`` lists them
 SUBCOMMANDS = ("run", "estimate", "reproduce", "calibrate", "mismatch", "sweep", "report", "bench", "profiles",
-               "rl-bench")
+               "rl-bench", "compile")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,9 +1,10 @@
 """Compiled (numba) kernels of the built-in estimators; the numpy modules are the readable reference.
 
-See :mod:`estimators.compiled.backend` for how an estimator uses them and
-:mod:`estimators.compiled.model` for the model kernels.
+See :mod:`estimators.compiled.backend` for how an estimator uses them,
+:mod:`estimators.compiled.model` for the model kernels, :mod:`estimators.compiled.cache` for where the
+compiled kernels are kept and :mod:`estimators.compiled.warm` for compiling them ahead of time.
 """
 
-from ._nb import AVAILABLE, ENV_SWITCH, default_backend
+from ._nb import AVAILABLE, ENV_SWITCH, IMPORT_ERROR, default_backend
 
-__all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend"]
+__all__ = ["AVAILABLE", "ENV_SWITCH", "IMPORT_ERROR", "default_backend"]

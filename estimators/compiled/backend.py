@@ -92,15 +92,15 @@ def resolve_backend(backend) -> str:
 class CompiledMixin:
     """Compiled ``step`` / ``filter`` for a built-in estimator (see the module docstring).
 
-    Subclasses define :attr:`_kernel` (their kernel, ``"module:function"``) and the hooks ``_bel_pack`` /
-    ``_bel_unpack`` / ``_kernel_options``.
+    Subclasses name their kernel (``compiled_kernels[0]``, ``"module:function"``) and define the hooks
+    ``_bel_pack`` / ``_bel_unpack`` / ``_kernel_options``.
     """
 
     #: attribute names that live in the packed state while it is the truth
     _synced: ClassVar[tuple[str, ...]] = ()
-    #: the filter's kernel, ``"module:function"`` (imported on first use, so that a run compiles only the kernel of
-    #: the filter it uses): ``rows(b0, b1, T, us, zs, ...)``, see :meth:`_rows_kernel`
-    _kernel: ClassVar[str] = ""
+    #: the filter's kernel first, ``"module:function"`` (imported on first use, so that a run compiles only the kernel
+    #: of the filter it uses): ``rows(b0, b1, T, us, zs, ...)``, see :meth:`_rows_kernel`
+    compiled_kernels: ClassVar[tuple[str, ...]] = ()
     #: largest batch the kernel is used for (``None``: any); above it the numpy reference is faster
     _compiled_max_batch: ClassVar[int | None] = None
     #: the same when the kernels run on one thread (``numba.set_num_threads(1)``, a sweep's pool worker, a
@@ -256,13 +256,13 @@ class CompiledMixin:
         return done, (sf2, si2), (xo, Po, tho, thco, hfo, hio, hbo)
 
     def _rows_kernel(self):
-        """The filter's kernel (:attr:`_kernel`) over the runs ``b0 .. b1 - 1``: ``rows(b0, b1, T, us, zs, ...)`` with the
+        """The filter's kernel (``compiled_kernels[0]``) over the runs ``b0 .. b1 - 1``: ``rows(b0, b1, T, us, zs, ...)`` with the
         GIL released, run on chunks of runs in Python threads from ``PARALLEL_MIN_BATCH`` runs (:func:`run_rows`). One
         compiled entry point per filter: a ``parallel=True`` variant beside it would cost its own cold compile of the
         whole kernel, and numba's parallel launch cost about a millisecond per call at B = 1024 (measured with
         the joint UKF's former ``prange`` kernel: 4.45 ms per step called one step at a time against 3.33 ms per
         step within one call)."""
-        module, _, name = self._kernel.partition(":")
+        module, _, name = self.compiled_kernels[0].partition(":")
         return getattr(import_module(module), name)
 
     def _fast_step(self, u, z):

@@ -25,7 +25,7 @@ from .linalg import (condition, condition_work, copy1, copy2, cross_covariance, 
 FROZEN_VAR = 1e-30
 
 
-@njit
+@njit(inline="always")
 def _prior(a, Pa, qp, Q, nx, k, on, Pa0, Qa):
     copy2(Pa0, Pa)
     if not on:
@@ -44,7 +44,7 @@ def _prior(a, Pa, qp, Q, nx, k, on, Pa0, Qa):
         Qa[nx + j, nx + j] = qp[j] if on else 0.0
 
 
-@njit
+@njit(inline="always")
 def ukf_work(g):
     """Scratch arrays of :func:`_ukf` of one run."""
     nx, nz, k, nth = sizes(g)
@@ -56,7 +56,7 @@ def ukf_work(g):
             (np.empty((S, nth)), np.empty((M.FW_POINT_ROWS, S))))
 
 
-@njit
+@njit(inline="always")
 def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw, uw):
     """Joint UKF predict + gated update of one run. Returns ``(ok, nis, accepted)``."""
     n = nx + k
@@ -91,7 +91,7 @@ def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw, uw
     return _gated(g, a_pred, P_pred, y, Sz, C, obs, a_new, Pa_new, K, cw)
 
 
-@njit
+@njit(inline="always")
 def _gated(g, a_pred, P_pred, y, Sz, C, obs, a_new, Pa_new, K, cw):
     """Condition, gate, and condition on nothing when rejected (``GaussianEstimator._gated_condition``).
     Returns ``(ok, nis, accepted)``; ``K`` the gain used."""
@@ -115,7 +115,7 @@ def _gated(g, a_pred, P_pred, y, Sz, C, obs, a_new, Pa_new, K, cw):
     return True, nis, accepted
 
 
-@njit
+@njit(inline="always")
 def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw, ew):
     """Joint EKF predict + gated update (Joseph form) of one run (``ew``: :func:`ekf_work`, unused: the step allocates
     its arrays). Returns ``(ok, nis, accepted)``."""
@@ -175,13 +175,13 @@ def _ekf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw, ew
     return True, nis, accepted
 
 
-@njit
+@njit(inline="always")
 def ekf_work(g):
     """Scratch arrays of :func:`_ekf` of one run: none (it allocates its own)."""
     return ()
 
 
-@njit
+@njit(inline="always")
 def joint_work(g):
     """Scratch arrays of one run that both filters use (reused over the runs of a chunk)."""
     nx, nz, k, nth = sizes(g)
