@@ -74,3 +74,26 @@ def test_compile_help(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["compile", "--help"])
     assert exc.value.code == 0 and "--estimator" in capsys.readouterr().out
+
+
+HEAVY = ("numba", "pandas", "matplotlib", "scipy", "highway_env", "pyarrow", "ray", "estimators.base")
+
+HELP = """
+import sys
+from estimators.cli import main
+try:
+    main({argv!r})
+except SystemExit as exc:
+    assert exc.code == 0, exc.code
+print("LOADED:" + " ".join(m for m in {heavy!r} if m in sys.modules))
+"""
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["compile", "--help"], ["run", "--help"], []])
+def test_help_imports_no_heavy_library(argv):
+    """``vehicle-estimation --help`` (and a subcommand's) stays fast: the subcommands import their libraries when they
+    run, and ``import estimators`` imports the filters on first use, so no numba, pandas, matplotlib or scipy."""
+    r = subprocess.run([sys.executable, "-c", HELP.format(argv=argv, heavy=HEAVY)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines()[-1] == "LOADED:", r.stdout.splitlines()[-1]

@@ -19,11 +19,22 @@ Each task's episode length is its ``horizon`` argument (internal truncation), so
 
 from __future__ import annotations
 
+from importlib import import_module as _import_module
+
 import gymnasium as gym
 
-from .wrappers import BeliefObservation, BeliefObservationVector, belief_features
-
 __all__ = ["register_tasks", "TASK_IDS", "BeliefObservation", "BeliefObservationVector", "belief_features"]
+
+#: names of :mod:`.wrappers`, imported on first access (registering the ids needs only gymnasium)
+_WRAPPERS = ("BeliefObservation", "BeliefObservationVector", "belief_features")
+
+
+def __getattr__(name: str):
+    if name in _WRAPPERS:
+        value = getattr(_import_module(f"{__name__}.wrappers"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 #: id -> (single entry point, vector entry point)
 _SPECS = {
