@@ -29,13 +29,15 @@ def add_parser(sub) -> None:
         "(d) the joint UKF against dynamax (JAX) online at B=1, batched at B=1024 and over a whole sequence "
         "(needs pip install \".[peers]\"; skipped with a note otherwise); "
         "(e) a sweep of 256 runs batched against the same runs one at a time, 2 workers against 1, Ray against "
-        "the local pool. Also the compile time of the kernels (first step with a cold and a warm numba cache).",
+        "the local pool. Also the start: the default run (and each estimator's) in a fresh process with an empty "
+        "and a warm kernel cache (cold_start_s, warm_start_s), and with the peers extra dynamax's cold start "
+        "(dynamax_cold_start_s, cold_start_ratio).",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object with the raw figures")
     p.add_argument("--batch", type=int, default=1024, help="batch size for (b) (default 1024)")
     p.add_argument("--quick", action="store_true", help="fewer steps (noisier figures)")
     p.add_argument("--no-compile-time", action="store_true",
-                   help="skip measuring the kernels' compile time (two fresh processes per kernel)")
+                   help="skip the cold and warm starts (two fresh processes per estimator, about 2 minutes)")
     p.add_argument("--no-sweep", action="store_true", help="skip (e), the sweep benchmarks (about 3 minutes)")
     p.set_defaults(func=main)
 

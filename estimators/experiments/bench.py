@@ -24,13 +24,16 @@ as ratios:
 (f) ``excitation_vector_speedup``: the same for the RL task ``VehicleExcitation-v0`` (256 envs; the
     native task runs one batched estimator, the baseline one estimator per env).
 
-Also reported: the compile time of the compiled kernels (:func:`compile_times`): the first step in a fresh
-process with an empty numba cache (a fresh install) and with the cache warm.
+Also reported (:func:`start_times`): ``cold_start_s`` and ``warm_start_s``, the default ``vehicle-estimation run``
+(four-wheel, dukf, 60 s drive) in a fresh process with an empty kernel cache (the first estimate after an
+install: the kernels compile) and with the cache warm, the same for each built-in estimator with kernels; with
+the ``peers`` extra ``dynamax_cold_start_s`` (a fresh process to the same joint UKF's first jitted filter over a
+6000-step sequence, :func:`estimators.experiments.peers.dynamax_cold_start`) and ``cold_start_ratio`` =
+dynamax's / ours.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -116,7 +119,7 @@ def bench_batch(batch: int = 1024, steps: int = 50, names=None, baseline_step_s:
     for name in names:
         progress(f"  (b) {name}: B={batch}, {steps} steps")
         est = _make_ours(name, batch)
-        est.step(us[0], zs[0])      # untimed: loads a compiled kernel from the cache (compile_times measures it)
+        est.step(us[0], zs[0])      # untimed: loads a compiled kernel from the cache (start_times measures it)
         sec = _time_per_call(lambda i: est.step(us[i + 1], zs[i + 1]), steps, repeats=1)
         out[f"{name}_steps_per_s"] = batch / sec
         if baseline_step_s:
@@ -147,34 +150,41 @@ def bench_vector_env(num_envs: int = 256, steps: int = 200, progress=print) -> d
             "vector_env_speedup": results["native"] / results["sync"], "vector_env_num_envs": num_envs}
 
 
-_FIRST_STEP = """
-import json, time
-t0 = time.perf_counter()
-import estimators
-est = estimators.make({name!r}, batch_size={batch})
-est.reset()
-t1 = time.perf_counter()
-est.step([[0.01, 0.01, 0.0, 0.0, 0.01]] * {batch}, [[20.0, 0.0, 0.0]] * {batch})
-t2 = time.perf_counter()
-print(json.dumps({{"import_s": t1 - t0, "first_step_s": t2 - t1}}))
-"""
+#: estimators whose first run `start_times` measures (the built-ins with kernels; the -paper variants share theirs)
+START_ESTIMATORS = ("dukf", "dekf", "jukf", "jekf", "pf-ukf")
 
 
-def compile_times(names=("jukf", "dukf", "pf-ukf"), batches=(1, 1024), progress=print) -> dict:
-    """Seconds of the first ``step`` in a fresh process: with an empty numba cache (what a fresh install pays
-    once; ``NUMBA_CACHE_DIR`` set to a new directory for every estimator and batch size, so that none inherits
-    the model kernels another compiled) and again with that cache warm."""
+def _kernel_files(cache: str) -> int:
+    return sum(1 for _ in Path(cache).rglob("*.nbi"))
+
+
+def start_times(names=START_ESTIMATORS, args=(), progress=print) -> dict:
+    """Seconds from a fresh process to the end of ``vehicle-estimation run --json --estimator NAME`` (the default
+    run: four-wheel, 60 s drive; ``args`` appended), with an empty kernel cache (what the first estimate after an
+    install costs: the kernels compile) and again with that cache warm; wall and CPU (user + system of the
+    process). Each estimator gets its own empty cache folder (``VEHICLE_ESTIMATION_CACHE``), so that none
+    inherits kernels another compiled. Keys ``<name>_cold_start_s``, ``<name>_warm_start_s`` (and ``_cpu_s``),
+    ``<name>_cold_start_kernels`` / ``_warm_start_kernels`` (kernel index files the run wrote: the warm run
+    writes none); for the default estimator (``dukf``) also ``cold_start_s``, ``warm_start_s``."""
     out: dict = {}
     for name in names:
-        for batch in batches:
-            with tempfile.TemporaryDirectory() as cache:
-                env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-                for label in ("cold", "warm"):
-                    progress(f"  compile time: {name}, B={batch}, {label} cache")
-                    r = subprocess.run([sys.executable, "-c", _FIRST_STEP.format(name=name, batch=batch)], env=env,
-                                       capture_output=True, text=True, check=True)
-                    out[f"compile_{name}_B{batch}_{label}_s"] = json.loads(r.stdout.strip().splitlines()[-1])[
-                        "first_step_s"]
+        with tempfile.TemporaryDirectory() as cache:
+            env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "VEHICLE_ESTIMATION_NUMBA")}
+            env["VEHICLE_ESTIMATION_CACHE"] = cache
+            for label in ("cold", "warm"):
+                progress(f"  start: vehicle-estimation run --estimator {name}, {label} kernel cache")
+                before = _kernel_files(cache)
+                c0, t0 = os.times(), time.perf_counter()
+                subprocess.run([sys.executable, "-m", "estimators.cli", "run", "--json", "--estimator", name,
+                                *args], env=env, capture_output=True, text=True, check=True)
+                wall, c1 = time.perf_counter() - t0, os.times()
+                out[f"{name}_{label}_start_s"] = wall
+                out[f"{name}_{label}_start_cpu_s"] = (c1.children_user - c0.children_user) + \
+                    (c1.children_system - c0.children_system)
+                out[f"{name}_{label}_start_kernels"] = _kernel_files(cache) - before
+    if "dukf" in names:     # the default run
+        out["cold_start_s"], out["warm_start_s"] = out["dukf_cold_start_s"], out["dukf_warm_start_s"]
+        out["cold_start_cpu_s"], out["warm_start_cpu_s"] = out["dukf_cold_start_cpu_s"], out["dukf_warm_start_cpu_s"]
     return out
 
 
@@ -389,7 +399,7 @@ def run_bench(batch: int = 1024, quick: bool = False, progress=print, compile_ti
     res.update(bench_batch(batch, steps_b, baseline_step_s=res["filterpy_dual_ukf_step_s"], progress=progress))
     res.update(bench_vector_env(256, steps_c, progress))
     if compile_time:
-        res.update(compile_times(batches=(1, batch), progress=progress))
+        res.update(start_times(progress=progress))
     if sweep:
         res.update(bench_sweep(quick=quick, progress=progress))
     res.update(bench_excitation_vector(256, 16 if quick else 40, progress))
@@ -403,16 +413,19 @@ def run_bench(batch: int = 1024, quick: bool = False, progress=print, compile_ti
         progress("  " + skipped)
     else:
         res.update(bench_dynamax(steps=600 if quick else 6000, batch=batch, batch_steps=5 if quick else 20,
-                                 online_steps=200 if quick else 1000, progress=progress))
+                                 online_steps=200 if quick else 1000, progress=progress, cold_start=compile_time))
+        if "cold_start_s" in res and "dynamax_cold_start_s" in res:
+            res["cold_start_ratio"] = res["dynamax_cold_start_s"] / res["cold_start_s"]
     return res
 
 
 TARGETS = {"dukf_step_speedup": 20.0, "dukf_batch_speedup": 100.0, "vector_env_speedup": 50.0,
            "dynamax_step_ratio": 2.0, "dynamax_batch_ratio": 1.5, "dynamax_sequence_ratio": 1.0,
            "sweep_batching_speedup": 20.0, "sweep_workers_speedup": 1.6,
-           "excitation_vector_speedup": 20.0}
-#: targets that are upper bounds
-MAX_TARGETS = {"sweep_ray_overhead": 0.25}
+           "excitation_vector_speedup": 20.0, "cold_start_ratio": 0.5}
+#: targets that are upper bounds (seconds for the starts: the default run's, and every other estimator's first run)
+MAX_TARGETS = {"sweep_ray_overhead": 0.25, "cold_start_s": 15.0, "warm_start_s": 3.0,
+               **{f"{n}_cold_start_s": 20.0 for n in START_ESTIMATORS if n != "dukf"}}
 
 
 def missed_targets(res: dict) -> list[str]:
@@ -449,11 +462,21 @@ def format_table(res: dict) -> str:
         lines.append(f"| (d) estimates, ours vs dynamax | | | max rel. diff {res['dynamax_max_rel_diff']:.1e} | ≤ 1e-6 |")
     elif "dynamax_skipped" in res:
         lines.append(f"| (d) {res['dynamax_skipped']} | | | | |")
-    comp = sorted(k for k in res if k.startswith("compile_") and k.endswith("_cold_s"))
-    for key in comp:
-        warm = key.replace("_cold_s", "_warm_s")
-        lines.append(f"| first step ({key[len('compile_'):-len('_cold_s')]}): compile, cold / warm cache | "
-                     f"{res[key]:.1f} s / {res[warm]:.2f} s | | | |")
+    if "cold_start_s" in res:
+        peer = (f"{res['dynamax_cold_start_s']:.1f} s (dynamax: a fresh process to its first jitted 6000-step filter)"
+                if "dynamax_cold_start_s" in res else "")
+        ratio = f"{res['cold_start_ratio']:.2f}x" if "cold_start_ratio" in res else ""
+        lines.append(f"| first estimate: the default run in a fresh process, empty kernel cache | "
+                     f"{res['cold_start_s']:.1f} s (CPU {res['cold_start_cpu_s']:.1f} s) | {peer} | {ratio} | "
+                     f"≤ {MAX_TARGETS['cold_start_s']:g} s; ≥ {TARGETS['cold_start_ratio']:g}x |")
+        lines.append(f"| the default run, warm kernel cache | {res['warm_start_s']:.1f} s (CPU {res['warm_start_cpu_s']:.1f} s)"
+                     f" | | | ≤ {MAX_TARGETS['warm_start_s']:g} s |")
+    for name in START_ESTIMATORS:
+        if name != "dukf" and f"{name}_cold_start_s" in res:
+            lines.append(f"| first `run --estimator {name}`: empty / warm kernel cache | "
+                         f"{res[f'{name}_cold_start_s']:.1f} s / {res[f'{name}_warm_start_s']:.1f} s (CPU "
+                         f"{res[f'{name}_cold_start_cpu_s']:.1f} s / {res[f'{name}_warm_start_cpu_s']:.1f} s) | | | "
+                         f"≤ {MAX_TARGETS[f'{name}_cold_start_s']:g} s cold |")
     if "sweep_batching_speedup" in res:
         n = res["sweep_runs"]
         lines.append(f"| (e) sweep of {n} runs, 1 worker | {res['sweep_1_worker_s']:.1f} s | "

@@ -17,7 +17,13 @@ batched with ``jax.vmap``; a whole sequence with ``jax.lax.scan``. The estimates
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -39,69 +45,54 @@ def peers_available() -> str | None:
     return None
 
 
-def _dynamax_filter(est):
-    """jitted ``step(mean, cov, u, z)``, ``vmap`` of it and a ``lax.scan`` over a sequence, for the jukf ``est``."""
-    import jax
-    import jax.numpy as jnp
-
-    jax.config.update("jax_enable_x64", True)
-    from dynamax.nonlinear_gaussian_ssm.inference_ukf import _compute_lambda, _compute_weights, _condition_on, _predict
-
+def dynamax_problem(est) -> dict:
+    """The joint UKF of the jukf ``est`` (B = 1) as plain numbers for :mod:`estimators.experiments.dynamax_ukf`: sizes,
+    the known parameters (``CA``, ``J`` or ``None`` for the derived inertia), the estimated indices, ``Q`` (with the
+    parameter random walk) and ``R``."""
     m = est.model
     nx, k = m.nx, est.k
     n = nx + k
-    dt = m.dt
     tk = est._theta_known[0]
     CA = float(tk[5]) if tk.size >= 7 else float(getattr(m, "CA", 0.5))     # CA: a parameter (or model constant)
     J_given = float(tk[6]) if tk.size >= 7 and np.isfinite(tk[6]) else (getattr(m, "J", None) if tk.size < 7 else None)
-    idx = tuple(int(i) for i in est._est_idx)
-    theta_known = jnp.asarray(est._theta_known[0])
-    lamb = _compute_lambda(1.0, 0.0, n)
-    wm, wc = _compute_weights(n, 1.0, 2.0, lamb)
-    Q = jnp.zeros((n, n)).at[:nx, :nx].set(est.Q[0]).at[nx:, nx:].set(jnp.diag(est._qp[0]))
-    R = jnp.asarray(est.R[0])
+    Q = np.zeros((n, n))
+    Q[:nx, :nx] = est.Q[0]
+    Q[nx:, nx:] = np.diag(est._qp[0])
+    return {"nx": nx, "k": k, "dt": m.dt, "CA": CA, "J": J_given, "idx": [int(i) for i in est._est_idx],
+            "theta_known": est._theta_known[0].tolist(), "Q": Q.tolist(), "R": np.asarray(est.R[0]).tolist()}
 
-    def ode(x, u, th):
-        lf, lr, mass, Cx, Cy = th[0], th[1], th[2], th[3], th[4]
-        vx, vy, r = x[0], x[1], x[2]
-        sF, sR, delta = u[0] + u[1], u[2] + u[3], u[4]
-        c, s = jnp.cos(delta), jnp.sin(delta)
-        FxF = Cx * sF
-        aF = delta - jnp.arctan2(vy + lf * r, vx)
-        aR = -jnp.arctan2(vy - lr * r, vx)
-        FyR = 2.0 * Cy * aR
-        lat_f = FxF * s + 2.0 * Cy * c * aF
-        X = FxF * c + Cx * sR - 2.0 * Cy * s * aF - CA * vx * vx
-        Y = lat_f + FyR
-        N = lf * lat_f - lr * FyR
-        J = ((lf + lr) / 2.0) ** 2 * mass if J_given is None else J_given
-        return jnp.stack([vy * r + X / mass, Y / mass - vx * r, N / J])
 
-    def f(a, u):
-        th = theta_known.at[jnp.array(idx)].set(jnp.exp(a[nx:]))
-        x = a[:nx]
-        k1 = ode(x, u, th)
-        k2 = ode(x + 0.5 * dt * k1, u, th)
-        k3 = ode(x + 0.5 * dt * k2, u, th)
-        k4 = ode(x + dt * k3, u, th)
-        return jnp.concatenate([x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4), a[nx:]])
+def _dynamax_filter(est):
+    """jitted ``step(mean, cov, u, z)``, ``vmap`` of it and a ``lax.scan`` over a sequence, for the jukf ``est``."""
+    from .dynamax_ukf import build
 
-    def h(a, u):
-        return a[:nx]
+    return build(dynamax_problem(est))
 
-    def step(mean, cov, u, z):
-        mp, Pp, _ = _predict(mean, cov, f, Q, lamb, wm, wc, u)
-        _, mc, Pc = _condition_on(mp, Pp, h, R, lamb, wm, wc, u, z)
-        return mc, Pc
 
-    def scan(mean, cov, us, zs):
-        def body(carry, uz):
-            mc, Pc = step(carry[0], carry[1], uz[0], uz[1])
-            return (mc, Pc), mc
-        (mT, PT), means = jax.lax.scan(body, (mean, cov), (us, zs))
-        return mT, PT, means
+def dynamax_cold_start(steps: int = 6000, progress=print) -> dict:
+    """``dynamax_cold_start_s``: a fresh process (only numpy, JAX and dynamax: :mod:`.dynamax_ukf` run as a script,
+    not this package) to the end of the same joint UKF's first jitted filter over a ``steps``-step sequence (the
+    default run's length), JAX's imports and compilation included; wall time measured here, as for our
+    ``cold_start_s``. JAX's persistent compilation cache is off (a fresh machine)."""
+    from . import dynamax_ukf
 
-    return jax.jit(step), jax.jit(jax.vmap(step)), jax.jit(scan)
+    _, us, zs = synthetic_four_wheel_data(steps, 1, seed=2)
+    est = estimators.make("jukf", model="four-wheel", batch_size=1, **PEER_OPTIONS)
+    est.reset(theta0=PAPER_GUESS)
+    progress(f"  (d) dynamax cold start: a fresh process to its first jitted filter over {steps} steps")
+    with tempfile.TemporaryDirectory() as tmp:
+        prob, data = Path(tmp) / "problem.json", Path(tmp) / "data.npz"
+        prob.write_text(json.dumps(dynamax_problem(est)))
+        np.savez(data, a0=np.concatenate([est.x[0], est.phi[0]]), P0=np.array(est.Pa[0]), us=us[:, 0], zs=zs[:, 0])
+        env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
+        env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, dynamax_ukf.__file__, str(prob), str(data)], capture_output=True,
+                           text=True, check=True, env=env)
+        wall = time.perf_counter() - t0
+    inner = json.loads(r.stdout.strip().splitlines()[-1])
+    return {"dynamax_cold_start_s": wall, "dynamax_cold_start_import_s": inner["import_s"],
+            "dynamax_cold_start_first_filter_s": inner["first_filter_s"]}
 
 
 def _block(x):
@@ -119,11 +110,13 @@ def _stepped(step, mean, cov, us, zs) -> float:
 
 
 def bench_dynamax(steps: int = 6000, batch: int = 1024, batch_steps: int = 20, online_steps: int = 1000,
-                  progress=print) -> dict:
-    """The three modes of part (d), measured in this process, and the agreement of the estimates."""
+                  progress=print, cold_start: bool = True) -> dict:
+    """The three modes of part (d), measured in this process, and the agreement of the estimates; first (before JAX
+    is imported here) dynamax's cold start in a fresh process (:func:`dynamax_cold_start`) unless ``cold_start`` is
+    False."""
+    out: dict = dynamax_cold_start(progress=progress) if cold_start else {}
     import jax.numpy as jnp
 
-    out: dict = {}
     _, us, zs = synthetic_four_wheel_data(steps, 1, seed=2)
     est = estimators.make("jukf", model="four-wheel", batch_size=1, **PEER_OPTIONS)
     est.reset(theta0=PAPER_GUESS)
