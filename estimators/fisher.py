@@ -703,13 +703,42 @@ def _stochastic(lin, sig, Q, obs, T_eff):
     zC = np.zeros((B, p, nz, nx))
     st = _kf_init(np.zeros((B, nx, nx)), zQ, p)
     info = np.zeros((B, p, p))
+    Pf, md = st.Pf, st.md
     for k in range(T_eff):
         F, dF, C, dC, dy = lin.step(k)
         o = obs[k] & lin.active[k][:, None]
         C, dC, dy, Rk, dRk = _mask_measurement(C, zC if dC is None else dC, dy, R, zR, o)
-        st, dI = _kf_step(st, F, zA if dF is None else dF, Q, zQ, C, dC, dy, Rk, dRk)
+        if lin.derivatives:
+            st, dI = _kf_step(st, F, zA if dF is None else dF, Q, zQ, C, dC, dy, Rk, dRk)
+        else:
+            Pf, md, dI = _kf_step_mean(Pf, md, F, Q, C, dy, Rk)
         info += dI
     return info
+
+
+def _kf_step_mean(Pf, md, A, Q, C, dy, R):
+    """:func:`_kf_step` when every derivative of the linearisation is zero (``covariance_terms=False``): then
+    ``dP = dS = dK = 0``, the sensitivity blocks of ``Xi`` stay zero and the information is the mean term alone, so
+    only ``P`` and the mean sensitivity ``md`` are propagated, with :func:`_kf_step`'s operations (the same numbers
+    to the bit, a quarter of the work). Returns ``(Pf, md, dI)``."""
+    AT = _T(A)
+    P = A @ Pf @ AT + Q
+    md_p = np.einsum("bij,bpj->bpi", A, md)
+    CT = _T(C)
+    PCT = P @ CT
+    S = C @ PCT + R
+    S = 0.5 * (S + _T(S))
+    Sinv = np.linalg.inv(S)
+    Sinv = 0.5 * (Sinv + _T(Sinv))
+    K = PCT @ Sinv
+    mdnu = -np.swapaxes(dy, -1, -2) - np.einsum("bzj,bpj->bpz", C, md_p)             # (B, p, nz)
+    dI = np.einsum("bpz,bzy,bqy->bpq", mdnu, Sinv, mdnu)
+    dI = 0.5 * (dI + _T(dI))
+    KS = K @ S
+    Pf = P - KS @ _T(K)
+    Pf = 0.5 * (Pf + _T(Pf))
+    md = md_p + np.einsum("bxz,bpz->bpx", K, mdnu)
+    return Pf, md, dI
 
 
 # ----------------------------------------------------------------------------- simulations
