@@ -416,3 +416,31 @@ def test_one_thread_keeps_numpy_for_large_batches(name, limit, monkeypatch):
     assert estimators.make(name, batch_size=limit)._fast
     monkeypatch.setattr(backend, "num_threads", lambda: 2)
     assert estimators.make(name, batch_size=2 * limit)._fast
+
+
+def test_llvm_loop_unrolling_is_off_for_the_kernels_only():
+    """The kernels compile without LLVM's loop unrolling (a quarter of the dual UKF's cold compile, no speed); numba
+    code outside the package (a user's) keeps numba's pipeline: the same loop compiles to fewer instructions in the
+    package than outside it."""
+    import numba
+
+    from estimators.compiled import linalg
+    from estimators.compiled._nb import LLVM_TUNED, python_callable
+
+    assert LLVM_TUNED
+
+    def user_copy(dst, src):        # linalg.copy1's body, compiled as a user's function
+        for i in range(src.shape[0]):
+            dst[i] = src[i]
+
+    def size(disp):
+        lib = next(iter(disp.overloads.values())).library
+        return sum(len(list(b.instructions)) for f in lib._final_module.functions if "copy" in f.name
+                   and not f.name.startswith(("_ZN7cpython", "cfunc")) for b in f.blocks)
+
+    a, b = np.zeros(5), np.ones(5)
+    ours, theirs = python_callable(linalg.copy1), numba.njit(user_copy)
+    ours(a, b)
+    theirs(a, b)
+    assert (a == 1).all()
+    assert size(ours) < 0.8 * size(theirs), (size(ours), size(theirs))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import threading
 
 __all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR", "num_threads", "single_thread",
            "python_callable", "select"]
@@ -33,6 +34,66 @@ except ImportError as exc:  # pragma: no cover - exercised only without numba
     AVAILABLE = False
     IMPORT_ERROR = exc
     prange = range
+
+
+#: mangled-name prefix of every function compiled from this package
+_OURS = "_ZN10estimators"
+_TUNING = threading.local()
+
+
+def _tune_llvm() -> bool:
+    """LLVM's loop unrolling off while numba optimises this package's kernels (and only theirs).
+
+    The kernels' loops run over a handful of states, parameters or sigma points with sizes known only at run time;
+    unrolled (with their remainder loops) they were 45 % of the LLVM code of the dual UKF's kernel and a quarter
+    of its cold compile, for no measured speed (the point loops that matter are vectorised, not unrolled). numba
+    has no per-function switch, so the two methods through which it optimises a library's code are wrapped: when
+    the module holds a function of this package, the pipeline tuning options numba builds get
+    ``loop_unrolling = False``. Other numba code in the process (a user's own kernels) is optimised as numba
+    does. If numba's internals change, nothing is wrapped (False) and the kernels compile as before."""
+    try:
+        import llvmlite.binding as llvm
+        from numba.core.codegen import CPUCodeLibrary
+        orig_builder = llvm.create_pass_builder
+        orig_functions = CPUCodeLibrary._optimize_functions
+        orig_final = CPUCodeLibrary._optimize_final_module
+    except (ImportError, AttributeError):  # pragma: no cover - another numba
+        return False
+    if getattr(CPUCodeLibrary, "_vehicle_estimation_tuning", False):
+        return True
+
+    def ours(module) -> bool:
+        return any(f.name.startswith(_OURS) for f in module.functions)
+
+    def create_pass_builder(tm, pto, *args, **kwargs):
+        if getattr(_TUNING, "on", False):
+            pto.loop_unrolling = False
+        return orig_builder(tm, pto, *args, **kwargs)
+
+    def _optimize_functions(self, ll_module):
+        prev = getattr(_TUNING, "on", False)
+        _TUNING.on = ours(ll_module)
+        try:
+            return orig_functions(self, ll_module)
+        finally:
+            _TUNING.on = prev
+
+    def _optimize_final_module(self):
+        prev = getattr(_TUNING, "on", False)
+        _TUNING.on = ours(self._final_module)
+        try:
+            return orig_final(self)
+        finally:
+            _TUNING.on = prev
+
+    llvm.create_pass_builder = create_pass_builder
+    CPUCodeLibrary._optimize_functions = _optimize_functions
+    CPUCodeLibrary._optimize_final_module = _optimize_final_module
+    CPUCodeLibrary._vehicle_estimation_tuning = True
+    return True
+
+
+LLVM_TUNED = _tune_llvm() if _numba is not None else False
 
 
 def default_backend() -> str:
