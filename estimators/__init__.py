@@ -6,25 +6,26 @@
 
 The names below are imported on first use (so that ``vehicle-estimation --help`` or a command that needs
 none of them does not import numpy's and scipy's machinery); ``import estimators`` registers the RL task ids
-with Gymnasium (:mod:`estimators.rl`).
+with Gymnasium (:mod:`estimators.apps.rl`).
 """
 
 from importlib import import_module as _import_module
 
-from . import rl  # noqa: E402,F401  (registers the RL task ids)
+from .apps import rl  # noqa: E402,F401  (registers the RL task ids)
 
 #: public name -> the module it lives in (imported on first access)
-_EXPORTS = {"Estimate": "base", "Estimator": "base", "DEFAULT_ESTIMATE": "base", "Health": "health",
-            "SwitchOff": "health", "make": "registry", "get": "registry", "register": "registry",
-            "available": "registry", "ENTRY_POINT_GROUP": "registry", "FisherResult": "fisher",
-            "fisher_information": "fisher", "crlb_for_simulation": "fisher"}
+_EXPORTS = {"Estimate": "core.base", "Estimator": "core.base", "DEFAULT_ESTIMATE": "core.base",
+            "Health": "core.health", "SwitchOff": "core.health", "make": "core.registry", "get": "core.registry",
+            "register": "core.registry", "available": "core.registry", "ENTRY_POINT_GROUP": "core.registry",
+            "FisherResult": "analysis.fisher.model", "fisher_information": "analysis.fisher.model",
+            "crlb_for_simulation": "analysis.fisher.model"}
 
 __all__ = ["Estimate", "Estimator", "Health", "SwitchOff", "DEFAULT_ESTIMATE", "make", "get", "register",
            "available", "ENTRY_POINT_GROUP", "FisherResult", "fisher_information", "crlb_for_simulation"]
 
 
 def __getattr__(name: str):
-    """A public name (:data:`_EXPORTS`) or a submodule (``estimators.experiments``), imported on first access."""
+    """A public name (:data:`_EXPORTS`) or a submodule (``estimators.apps.experiments``), imported on first access."""
     module = _EXPORTS.get(name)
     if module is not None:
         value = getattr(_import_module(f"{__name__}.{module}"), name)

@@ -12,8 +12,8 @@ import argparse
 
 import numpy as np
 
-from estimators.cascade import run_cascade
-from estimators.experiments.paper import PAPER_GUESS
+from estimators.analysis.cascade import run_cascade
+from estimators.apps.experiments.paper import PAPER_GUESS
 
 TRUE = {"lf": 1.3, "lr": 1.7, "m": 1850.0, "Cx": 140000.0, "Cy": 55000.0}
 GUESS = {"lf": 1.6, "lr": 1.4, **PAPER_GUESS}

@@ -14,8 +14,8 @@ import gymnasium as gym
 
 import estimators
 import vehicle_env  # noqa: F401  (registers the environments)
-from estimators.experiments.paper import PAPER_GUESS
-from estimators.wrapper import EstimatorSubscription
+from estimators.apps.experiments.paper import PAPER_GUESS
+from estimators.analysis.wrapper import EstimatorSubscription
 from vehicle_env.profiles import make_profile
 
 GUESS = PAPER_GUESS     # the paper's initial guess [1500, 1.8e5, 4e4]; the truth is 1700, 1.5e5, 5e4

@@ -5,9 +5,9 @@
 
 import argparse
 
-from estimators.experiments import runs
-from estimators.experiments.paper import PAPER_GUESS
-from estimators.experiments.plots import plot_run
+from estimators.analysis import runs
+from estimators.apps.experiments.paper import PAPER_GUESS
+from estimators.analysis.plots import plot_run
 
 
 def main(argv=None):

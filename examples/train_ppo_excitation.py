@@ -2,7 +2,7 @@
 
 Needs the ``rl`` extra: ``pip install ".[rl]"`` (stable-baselines3, which pulls torch). PPO sees the
 task through SB3's ``VecEnv`` interface fed by the *native* vector task (one batched estimator for all
-``--num-envs`` rows, :mod:`estimators.rl.sb3`), with generalised state-dependent exploration (gSDE:
+``--num-envs`` rows, :mod:`estimators.apps.rl.sb3`), with generalised state-dependent exploration (gSDE:
 smooth exploration noise, which a 100 Hz control task needs).
 
 Every ``--eval-every`` steps (and at the start and the end) the policy being trained is evaluated
@@ -280,10 +280,10 @@ def main(argv=None) -> dict:
     from stable_baselines3 import PPO
 
     import estimators  # noqa: F401  (registers the tasks)
-    from estimators.cli.rl_bench import DEFAULT_GENERATIONS
-    from estimators.rl.baselines import HELD_OUT_SEED_BASE, evaluate, reference_policies
-    from estimators.rl.cma_policy import train_cma
-    from estimators.rl.sb3 import LearningCurve, make_sb3_vec_env
+    from estimators.apps.cli.rl_bench import DEFAULT_GENERATIONS
+    from estimators.apps.rl.baselines import HELD_OUT_SEED_BASE, evaluate, reference_policies
+    from estimators.apps.rl.cma_policy import train_cma
+    from estimators.apps.rl.sb3 import LearningCurve, make_sb3_vec_env
 
     def progress(msg):
         print(msg, file=sys.stderr, flush=True)

@@ -1,11 +1,11 @@
 """Settings of the test session."""
 
-from estimators.compiled import AVAILABLE
+from estimators.kernels import AVAILABLE
 
 if AVAILABLE:
     # A process keeps the kernel cache folder of its first kernel. Tests that point VEHICLE_ESTIMATION_CACHE at a
     # temporary folder (for their highway-env recordings) would otherwise send the kernels of their worker process
     # there too, and compile them again; the folder is fixed here, before any test runs.
-    from estimators.compiled.cache import _folder
+    from estimators.kernels.cache import _folder
 
     _folder()

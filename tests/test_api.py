@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import estimators
-from estimators.experiments.paper import PAPER_GUESS
+from estimators.apps.experiments.paper import PAPER_GUESS
 from _sim import run, simulate
 
 ALL = ["dekf", "dukf", "pf-ukf", "jekf", "jukf"]

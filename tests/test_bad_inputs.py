@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 import vehicle_env  # noqa: F401  (registers the envs)
-from estimators.cli import main
+from estimators.apps.cli import main
 
 GOOD_SPEC = 'model = "four-wheel"\nestimators = ["dukf"]\nprofiles = ["sine-steer"]\nduration = 1.0\n'
 
@@ -30,10 +30,10 @@ def _write_files(tmp: Path) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from estimators.logs import write_log
-    from estimators.sweep import load_spec
-    from estimators.sweep.driver import _normalised
-    from estimators.sweep.store import Store
+    from estimators.analysis.logs import write_log
+    from estimators.apps.sweep import load_spec
+    from estimators.apps.sweep.driver import _normalised
+    from estimators.apps.sweep.store import Store
 
     T = 20
     t = np.arange(T) * 0.01
@@ -118,10 +118,12 @@ def _tree(root: Path) -> dict:
 
 def _forbid_work(monkeypatch) -> None:
     """Every entry point of real work fails the test: a refusal must come before any of them."""
-    from estimators import logs
-    from estimators.experiments import bench, calibration, mismatch, reproduce, runs
-    from estimators.rl import cma_policy
-    from estimators.sweep import driver, report
+    from estimators.analysis import logs
+    from estimators.apps.bench import speed as bench
+    from estimators.apps.experiments import calibration, mismatch, reproduce
+    from estimators.analysis import runs
+    from estimators.apps.rl import cma_policy
+    from estimators.apps.sweep import driver, report
 
     import vehicle_env.profiles as profiles
 
@@ -378,7 +380,7 @@ SUBPROCESS = [
 def test_the_installed_command_refuses_in_one_line(tmp_files, argv, offender):
     argv = [a.replace("{tmp}", str(tmp_files)) for a in argv]
     before = _tree(tmp_files)
-    r = subprocess.run([sys.executable, "-m", "estimators.cli", *argv], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-m", "estimators.apps.cli", *argv], capture_output=True, text=True,
                        cwd=tmp_files, env={**os.environ, "PYTHONWARNINGS": "always"}, timeout=300)
     assert r.returncode == 2 and r.stdout == ""
     lines = r.stderr.strip().splitlines()
@@ -418,7 +420,7 @@ def _env(**kw):
 
 
 def _log(tmp, name):
-    from estimators.logs import read_log
+    from estimators.analysis.logs import read_log
 
     _write_files(tmp)
     return read_log(tmp / name)
@@ -493,16 +495,16 @@ API = [
     (lambda t: _log(t, "list.parquet"), "list.parquet"),
     (lambda t: _log(t, "complex.npz"), "complex.npz"),
     (lambda t: _log(t, "gap.csv"), "gap.csv"),
-    (lambda t: __import__("estimators.sweep", fromlist=["x"]).parse_spec(
+    (lambda t: __import__("estimators.apps.sweep", fromlist=["x"]).parse_spec(
         {"model": "four-wheel", "estimators": ["dukf"], "profiles": ["sine-steer"], "seeds": 10**9}), "seeds"),
-    (lambda t: __import__("estimators.sweep", fromlist=["x"]).parse_spec(
+    (lambda t: __import__("estimators.apps.sweep", fromlist=["x"]).parse_spec(
         {"model": "kinematic", "estimators": ["dukf"], "profiles": ["sine-steer"], "known": {"CA": 0.5}}), "known"),
-    (lambda t: (_write_files(t), __import__("estimators.sweep.store", fromlist=["x"]).Store(t / "corrupt")
+    (lambda t: (_write_files(t), __import__("estimators.apps.sweep.store", fromlist=["x"]).Store(t / "corrupt")
                 .read_meta()), "sweep.json"),
-    (lambda t: (_write_files(t), __import__("estimators.sweep.report", fromlist=["x"]).load_rows(
+    (lambda t: (_write_files(t), __import__("estimators.apps.sweep.report", fromlist=["x"]).load_rows(
         t / "garbage_runs")), "batch-0.parquet"),
-    (lambda t: __import__("estimators.known", fromlist=["x"]).parse_known("CA=1e300+-1e299"), "CA"),
-    (lambda t: __import__("estimators.limits", fromlist=["x"]).check_output_file(t / "nodir" / "x.csv", "out"),
+    (lambda t: __import__("estimators.core.known", fromlist=["x"]).parse_known("CA=1e300+-1e299"), "CA"),
+    (lambda t: __import__("estimators.core.limits", fromlist=["x"]).check_output_file(t / "nodir" / "x.csv", "out"),
      "out"),
 ]
 
@@ -528,7 +530,7 @@ def test_there_are_enough_cases():
 def test_the_step_that_takes_a_belief_out_of_range_is_the_step_flagged(name):
     """An input of 1e12 (a slip ratio no tyre has): the step it drives is flagged diverged (ABSURD) -- before,
     the belief it produced (vx ~ 1e62, or a state std ~ 1e18 m/s) reported healthy until the next step."""
-    from estimators.health import ABSURD
+    from estimators.core.health import ABSURD
 
     est = _est(name)
     est.reset(seed=0)
@@ -543,7 +545,7 @@ def test_the_step_that_takes_a_belief_out_of_range_is_the_step_flagged(name):
 
 def test_a_representable_extreme_prior_never_reports_an_infinite_std_with_health_clear():
     """The largest prior the rule lets through: every estimate's std is finite, or the run is flagged."""
-    from estimators.arguments import representable_prior
+    from estimators.core.arguments import representable_prior
 
     top = 4.5e152                                          # just inside the range the rule states for a 30 % std
     representable_prior(np.array([[top]]), np.array([[0.3]]), ("m",))
@@ -556,7 +558,7 @@ def test_a_representable_extreme_prior_never_reports_an_infinite_std_with_health
 
 
 def test_strict_json_has_no_nan_or_infinity_and_says_what_was_replaced():
-    from estimators.cli.common import strict_json
+    from estimators.apps.cli.common import strict_json
 
     def refuse(c):
         raise ValueError(f"non-standard JSON constant {c}")

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 import estimators
-from estimators.base import known_theta
-from estimators.health import IMPLAUSIBLE, divergence_reasons
-from estimators.experiments import runs
+from estimators.core.base import known_theta
+from estimators.core.health import IMPLAUSIBLE, divergence_reasons
+from estimators.analysis import runs
 
 
 def test_per_run_known_parameters_equal_separate_runs():
@@ -94,14 +94,14 @@ def test_unknown_estimator_lists_the_valid_ones():
 
 def test_plugin_registration_works_everywhere(capsys):
     """A registered third-party estimator runs through the same pipeline as a built-in."""
-    from estimators.dual_ukf import DualUKF
+    from estimators.filters.dual.ukf import DualUKF
 
     class MyFilter(DualUKF):
         name = "my-filter"
 
     estimators.register("my-filter", MyFilter, overwrite=True)
     assert "my-filter" in estimators.available()
-    from estimators.cli import main
+    from estimators.apps.cli import main
 
     assert main(["run", "--estimator", "my-filter", "--duration", "1", "--json"]) == 0
     assert '"estimator": "my-filter"' in capsys.readouterr().out
@@ -111,9 +111,9 @@ def test_entry_point_plugins_are_discovered(monkeypatch):
     """Estimators declared in the ``vehicle_estimation.estimators`` entry-point group are found by name."""
     from importlib.metadata import EntryPoint
 
-    from estimators import registry
+    from estimators.core import registry
 
-    ep = EntryPoint(name="plugin-dukf", value="estimators.dual_ukf:DualUKF", group=registry.ENTRY_POINT_GROUP)
+    ep = EntryPoint(name="plugin-dukf", value="estimators.filters.dual.ukf:DualUKF", group=registry.ENTRY_POINT_GROUP)
     monkeypatch.setattr(registry, "entry_points", lambda group: [ep] if group == registry.ENTRY_POINT_GROUP else [])
     monkeypatch.setattr(registry, "_plugins_loaded", False)
     monkeypatch.setattr(registry, "_registered", {})

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import estimators
-from estimators.experiments.baseline import FilterpyDualUKF
-from estimators.experiments.bench import PAPER_GUESS, synthetic_four_wheel_data
+from estimators.apps.bench.baseline import FilterpyDualUKF
+from estimators.apps.bench.speed import PAPER_GUESS, synthetic_four_wheel_data
 from vehicle_env.defaults import INITIAL_STATE
 from vehicle_env.params import DEFAULT_PARAMS
 

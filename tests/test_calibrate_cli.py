@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from estimators.cli import main
-from estimators.experiments.calibration import calibrate
+from estimators.apps.cli import main
+from estimators.apps.experiments.calibration import calibrate
 
 
 @pytest.mark.parametrize("argv, match", [

@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2, norm
 
-from estimators.experiments.calibration import binomial_bounds, calibrate
+from estimators.apps.experiments.calibration import binomial_bounds, calibrate
 
 #: CI-sized set-ups: model -> (profiles, runs per profile, duration); the pf-ukf (1000 particles) gets fewer
 SETUP = {"four-wheel": (("multisine", "double-lane-change"), 20, 15.0),
@@ -129,7 +129,7 @@ def test_the_nees_band_rejects_over_and_under_confidence_of_draws_from_numpy():
 
 
 def _synthetic(z):
-    from estimators.experiments.calibration import Calibration
+    from estimators.apps.experiments.calibration import Calibration
 
     n, k = z.shape
     f = np.zeros(n, dtype=bool)
@@ -143,7 +143,7 @@ def test_the_verdict_reads_the_one_and_two_sigma_coverage(scale, verdict):
     """Errors drawn from N(0, scale^2) in units of the reported std (numpy's generator, not the filters): a std
     5x too large passes the +-2 std test (128 of 128 covered is binomially compatible with a 99 % coverage) but
     fails at +-1 std; a std 1.6x too small fails the +-2 std test; the right std passes both."""
-    from estimators.experiments.calibration import _verdict
+    from estimators.apps.experiments.calibration import _verdict
 
     z = scale * np.random.default_rng(7).standard_normal((128, 3))
     assert _verdict(_synthetic(z)).startswith(verdict), _verdict(_synthetic(z))

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimators.cascade import CascadeResult, run_cascade
-from estimators.registry import register
-from estimators.dual_ukf import DualUKF
-from estimators.experiments.paper import PAPER_GUESS
+from estimators.analysis.cascade import CascadeResult, run_cascade
+from estimators.core.registry import register
+from estimators.filters.dual.ukf import DualUKF
+from estimators.apps.experiments.paper import PAPER_GUESS
 from vehicle_env.profiles import Profile
 
 #: kinematic phase: 0.3 rad sine steering for 600 s (6000 steps). The lf/lr split is seen only through the

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import vehicle_env  # noqa: F401  (registers the envs)
-from estimators.cli import main
-from estimators.experiments import runs
-from estimators.experiments.paper import PAPER_GUESS
+from estimators.apps.cli import main
+from estimators.analysis import runs
+from estimators.apps.experiments.paper import PAPER_GUESS
 
 RUN_KEYS = {"model", "estimator", "profile", "seed", "steps", "duration_s", "true", "initial", "final", "final_std",
             "error_pct", "convergence_time_s", "state_rmse", "diverged", "terminated_early", "termination_reason",
@@ -172,7 +172,7 @@ def test_help_lists_every_subcommand(capsys):
 
 
 def test_run_cascade_equals_the_python_api(capsys):
-    from estimators.cascade import run_cascade
+    from estimators.analysis.cascade import run_cascade
 
     out = _run_json(capsys, "--model", "cascade", "--estimator", "jukf", "--duration", "4", "--seed", "2",
                     "--true", "lf=1.3,lr=1.7", "--init", "lf=1.2,lr=1.8,m=1500")

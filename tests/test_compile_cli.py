@@ -10,8 +10,8 @@ import sys
 
 import pytest
 
-from estimators.cli import main
-from estimators.compiled import AVAILABLE
+from estimators.apps.cli import main
+from estimators.kernels import AVAILABLE
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba not installed")
 
@@ -21,9 +21,9 @@ PF_KERNELS = ["state_ukf", "particles_predict", "particles_update", "particles_m
 RUN_PF = """
 import json
 import estimators
-from estimators.experiments import runs
+from estimators.analysis import runs
 from numba.core.registry import CPUDispatcher
-import estimators.compiled.pf as pf
+import estimators.filters.pf_ukf.kernel as pf
 sim = runs.simulate("four-wheel", "sine-steer", seeds=2, duration=1.0)
 tr = runs.estimate(sim, "pf-ukf", num_particles=64)
 stats = {k: [sum(getattr(pf, k).stats.cache_hits.values()), sum(getattr(pf, k).stats.cache_misses.values())]
@@ -35,7 +35,7 @@ print(json.dumps(stats))
 def _cli(args, cache, **env):
     e = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
     e.update(VEHICLE_ESTIMATION_CACHE=str(cache), **env)
-    return subprocess.run([sys.executable, "-m", "estimators.cli", *args], capture_output=True, text=True, env=e,
+    return subprocess.run([sys.executable, "-m", "estimators.apps.cli", *args], capture_output=True, text=True, env=e,
                           timeout=900)
 
 
@@ -76,11 +76,11 @@ def test_compile_help(capsys):
     assert exc.value.code == 0 and "--estimator" in capsys.readouterr().out
 
 
-HEAVY = ("numba", "pandas", "matplotlib", "scipy", "highway_env", "pyarrow", "ray", "estimators.base")
+HEAVY = ("numba", "pandas", "matplotlib", "scipy", "highway_env", "pyarrow", "ray", "estimators.core.base")
 
 HELP = """
 import sys
-from estimators.cli import main
+from estimators.apps.cli import main
 try:
     main({argv!r})
 except SystemExit as exc:

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import estimators
-from estimators.base import Estimator
-from estimators.compiled import AVAILABLE, default_backend
-from estimators.experiments.bench import BASELINE_EQUIVALENT
-from estimators.health import SwitchOff
+from estimators.core.base import Estimator
+from estimators.kernels import AVAILABLE, default_backend
+from estimators.apps.bench.speed import BASELINE_EQUIVALENT
+from estimators.core.health import SwitchOff
 from vehicle_env.models import make_model
 
 from _sim import simulate
@@ -43,8 +43,8 @@ def _states(model, n, rng):
                                       ("four-wheel", {"substeps": 3}), ("kinematic", {}),
                                       ("kinematic", {"substeps": 2})])
 def test_model_kernels_equal_the_numpy_models(name, kw):
-    from estimators.compiled import model as K
-    from estimators.compiled._nb import python_callable
+    from estimators.kernels import model as K
+    from estimators.kernels._nb import python_callable
 
     step, step_jac, measure, measure_jac = map(python_callable, (K.step, K.step_jac, K.measure, K.measure_jac))
     model = make_model(name, **kw)
@@ -75,8 +75,8 @@ def test_model_kernels_equal_the_numpy_models(name, kw):
 def test_atan2_is_within_two_ulp_of_numpy():
     """The kernels' branch-free ``atan2`` (Cephes' ``atan``) against ``np.arctan2``: 2 ulp over twelve decades and
     every sign, the special values (signed zeros, infinities, NaN) exactly; ``(inf, inf)`` is NaN (documented)."""
-    from estimators.compiled._nb import njit
-    from estimators.compiled.elementary import atan2
+    from estimators.kernels._nb import njit
+    from estimators.kernels.elementary import atan2
 
     @njit(entry=True)
     def many(y, x, out):
@@ -106,8 +106,8 @@ def test_atan2_is_within_two_ulp_of_numpy():
 @pytest.mark.parametrize("name", ["four-wheel", "kinematic"])
 def test_step_points_equals_the_numpy_model(name):
     """The model step laid out across points (sigma points, particles) with their own parameters."""
-    from estimators.compiled import model as K
-    from estimators.compiled._nb import python_callable
+    from estimators.kernels import model as K
+    from estimators.kernels._nb import python_callable
 
     model = make_model(name)
     x, u, th = _states(model, 13, np.random.default_rng(1))
@@ -212,7 +212,7 @@ def test_the_equality_check_fails_on_a_kernel_that_returns_the_numpy_result(name
 def test_the_step_an_absurd_input_drives_is_flagged_on_the_compiled_backend(name):
     """The ABSURD flag (see test_bad_inputs.py for the numpy backend) is set on the step an input of 1e12 drives
     whichever backend does the step, stepping and in ``filter``."""
-    from estimators.health import ABSURD
+    from estimators.core.health import ABSURD
 
     d, z = _data("four-wheel", 2, 0.2)
     for backend in ("numba", "numpy"):
@@ -256,7 +256,7 @@ def test_offline_filter_equals_stepping(name):
 def test_threaded_filter_with_a_rare_path():
     """dukf's parallel path (chunks of runs in threads) in the offline ``filter``: one run needs the reference
     (a singular covariance, repaired) at the first step, the whole sequence equals the reference's."""
-    from estimators.compiled.backend import PARALLEL_MIN_BATCH
+    from estimators.kernels.backend import PARALLEL_MIN_BATCH
 
     B = PARALLEL_MIN_BATCH + 1
     d, z = _data("four-wheel", B, 0.5)
@@ -420,7 +420,7 @@ def test_backend_switch(monkeypatch):
 def test_a_full_layout_model_runs_the_reference_not_a_classic_kernel(name):
     """The kernels know the classic layout only: a Magic-Formula model must not run them as if its tyres were
     linear (the compiled result would differ from the reference's, silently)."""
-    from estimators.experiments import runs
+    from estimators.analysis import runs
 
     model = make_model("four-wheel", tyre="magic-formula")
     sim = runs.simulate("four-wheel", "multisine", seeds=1, duration=1.0, tyre="magic-formula")
@@ -440,7 +440,7 @@ import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import estimators
-from estimators.compiled.backend import PARALLEL_MIN_BATCH
+from estimators.kernels.backend import PARALLEL_MIN_BATCH
 
 U, Z = [0.01, 0.01, 0.0, 0.0, 0.02], [20.0, 0.0, 0.0]
 
@@ -482,7 +482,7 @@ def test_one_thread_keeps_numpy_for_large_batches(name, limit, monkeypatch):
     """On one thread (a sweep's pool worker) the per-run kernel is slower than numpy's batched arrays above
     B = 64 (dekf: 256; measured, see the class attribute): the estimator then uses the reference; with more
     threads, or for small batches, the kernel."""
-    import estimators.compiled.backend as backend
+    import estimators.kernels.backend as backend
 
     monkeypatch.setattr(backend, "num_threads", lambda: 1)
     assert not estimators.make(name, batch_size=2 * limit)._fast
@@ -497,8 +497,8 @@ def test_llvm_loop_unrolling_is_off_for_the_kernels_only():
     package than outside it."""
     import numba
 
-    from estimators.compiled import linalg
-    from estimators.compiled._nb import LLVM_TUNED, python_callable
+    from estimators.kernels import linalg
+    from estimators.kernels._nb import LLVM_TUNED, python_callable
 
     assert LLVM_TUNED
 

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from scipy.stats import binom
 
-from estimators.base import split_uncertain
-from estimators.experiments import runs
-from estimators.experiments.paper import PAPER_GUESS
+from estimators.core.base import split_uncertain
+from estimators.analysis import runs
+from estimators.apps.experiments.paper import PAPER_GUESS
 
 B = 40
 

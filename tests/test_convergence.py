@@ -1,5 +1,5 @@
 """Convergence of every built-in estimator from the paper's initial guesses, judged against facts from
-outside the estimators: the Cramér-Rao bound of the same drive (``estimators.fisher``, tested against
+outside the estimators: the Cramér-Rao bound of the same drive (``estimators.analysis.fisher.model``, tested against
 finite differences of the log-likelihood) and chi-square / binomial statistics.
 
 Per model, 10 noise realisations of one vehicle (lf = 1.2 != lr = 1.6) in one batch (four-wheel 30 s = 1.5
@@ -33,7 +33,7 @@ import pytest
 from scipy.stats import binom, chi2
 
 import estimators
-from estimators.fisher import fisher_information
+from estimators.analysis.fisher.model import fisher_information
 from vehicle_env.defaults import measurement_noise, process_noise
 from vehicle_env.models import make_model
 

@@ -1,4 +1,4 @@
-"""Fisher information / Cramér-Rao bounds against facts that do not come from estimators.fisher.
+"""Fisher information / Cramér-Rao bounds against facts that do not come from estimators.analysis.fisher.model.
 
 * no process noise: the numerical Hessian (central differences) of the exact negative log-likelihood
   ``0.5 sum_k |z_k - h(x_k(theta))|^2_{R^-1}`` of a direct forward simulation with ``model.step`` at
@@ -17,8 +17,8 @@ import warnings
 import numpy as np
 import pytest
 
-from estimators.fisher import (FisherResult, crlb_for_simulation, crlb_from_info, fisher_information,
-                               fisher_linear_gaussian)
+from estimators.analysis.fisher.model import (FisherResult, crlb_for_simulation, crlb_from_info, fisher_information,
+                                              fisher_linear_gaussian)
 from vehicle_env.defaults import measurement_noise, process_noise
 from vehicle_env.models import make_model
 from vehicle_env.params import VehicleParams
@@ -447,7 +447,7 @@ def test_relative_and_log_space_bounds():
 
 # ------------------------------------------------------------------ simulations
 def test_crlb_for_simulation_matches_direct_call():
-    from estimators.experiments import runs
+    from estimators.analysis import runs
 
     sim = runs.simulate("four-wheel", "multisine", seeds=2, duration=1.0)
     for pn in (False, True):

@@ -5,8 +5,8 @@ import pytest
 from filterpy.kalman import (ExtendedKalmanFilter, JulierSigmaPoints, MerweScaledSigmaPoints,
                              UnscentedKalmanFilter)
 
-from estimators.gaussian import (ekf_condition_on, ekf_predict, kalman_condition, sigma_points, sigma_weights,
-                                 ukf_condition_on, ukf_predict, unscented_transform)
+from estimators.filters.gaussian import (ekf_condition_on, ekf_predict, kalman_condition, sigma_points, sigma_weights,
+                                         ukf_condition_on, ukf_predict, unscented_transform)
 from vehicle_env.defaults import measurement_noise, process_noise
 from vehicle_env.models import make_model
 from vehicle_env.params import DEFAULT_PARAMS

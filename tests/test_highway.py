@@ -245,7 +245,7 @@ def test_user_policy_discrete_ego():
 
 
 def test_cli_record_round_trip(tmp_path, cache, capsys):
-    from estimators.cli import main
+    from estimators.apps.cli import main
 
     out = tmp_path / "merge.csv"
     assert main(["profiles", "record", "merge-v0", "--seed", "1", "--duration", str(DURATION), "--frequency",

@@ -9,7 +9,7 @@ realisations in one batch (vector-env seed 0), scenario seeds fixed:
   or two; seed 3 used here is a *pure straight cruise*: the recorded steering is exactly 0 for 40 s,
   speed 21.4-25 m/s (IDM following).
 
-Accuracy is judged against the Cramér-Rao bound of the same drive (``estimators.fisher``, computed along the
+Accuracy is judged against the Cramér-Rao bound of the same drive (``estimators.analysis.fisher.model``, computed along the
 noise-free trajectory with the default sensor and process noise): the rms error over the ``B`` runs (fixed
 seeds) may not be more than :data:`EFFICIENCY` times the bound -- measured 1.0-1.5 for the four-wheel ratios,
 m and Cx and the particle filter's lf, lr; the dual UKF's kinematic wheelbase is 2.5-2.6, the factor 2 missed
@@ -37,9 +37,9 @@ import warnings
 import numpy as np
 import pytest
 
-from estimators.experiments import runs
-from estimators.experiments.paper import PAPER_GUESS
-from estimators.fisher import crlb_for_simulation
+from estimators.analysis import runs
+from estimators.apps.experiments.paper import PAPER_GUESS
+from estimators.analysis.fisher.model import crlb_for_simulation
 from vehicle_env.profiles import make_profile
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from estimators.compiled import AVAILABLE
+from estimators.kernels import AVAILABLE
 
 ROOT = Path(__file__).resolve().parents[1]
 KERNEL = "dual.dukf_rows"

@@ -5,12 +5,12 @@ import pytest
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 import estimators
-from estimators.base import SwitchOff
+from estimators.core.base import SwitchOff
 from vehicle_env.defaults import measurement_noise, process_noise
 
 from _sim import run, simulate
 
-from estimators.experiments.paper import PAPER_GUESS  # the paper's initial guess (section III.C)
+from estimators.apps.experiments.paper import PAPER_GUESS  # the paper's initial guess (section III.C)
 TRUE_FW = np.array([1700.0, 1.5e5, 5e4])
 CASES = [("four-wheel", "full-state"), ("four-wheel", "imu"), ("kinematic", "full-state")]
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from estimators.compiled import AVAILABLE
+from estimators.kernels import AVAILABLE
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba not installed")
 
@@ -37,7 +37,7 @@ def test_the_cache_folder_follows_the_environment(clean_env, tmp_path):
     the highway-env recordings in ``highway/`` of the same root."""
     from vehicle_env.profiles.highway import cache_dir
 
-    from estimators.compiled.cache import kernel_cache_dir, source_key
+    from estimators.kernels.cache import kernel_cache_dir, source_key
 
     key = source_key()
     assert len(key) == 16
@@ -61,7 +61,7 @@ def test_the_cache_folder_follows_the_environment(clean_env, tmp_path):
 def test_the_key_changes_with_any_kernel_source(tmp_path):
     """numba keys a cached kernel on its own file only; the folder key covers every file kernels are compiled from,
     so an edit of a callee's file (here ``b.py``) gives a new folder, an unchanged tree the same one."""
-    from estimators.compiled.cache import source_key
+    from estimators.kernels.cache import source_key
 
     a, b = tmp_path / "a.py", tmp_path / "b.py"
     a.write_text("x = 1\n")
@@ -79,10 +79,10 @@ def test_kernels_compile_only_from_the_hashed_sources():
     """Every module that defines kernels is covered by ``KERNEL_SOURCES``, and imports nothing but numpy, math and
     modules of its own package (a kernel freezes the code and constants it uses: from elsewhere they would escape
     the key)."""
-    from estimators.compiled.cache import KERNEL_SOURCES
+    from estimators.kernels.cache import KERNEL_SOURCES
 
     hashed = {p.resolve() for pattern in KERNEL_SOURCES for p in ROOT.glob(pattern)}
-    kernel_modules = [p for p in (ROOT / "estimators" / "compiled").glob("*.py") if "@njit" in p.read_text()]
+    kernel_modules = [p for p in (ROOT / "estimators").glob("**/*.py") if "@njit" in p.read_text()]
     assert len(kernel_modules) >= 6
     for path in kernel_modules:
         assert path.resolve() in hashed, path
@@ -94,7 +94,7 @@ def test_kernels_compile_only_from_the_hashed_sources():
 
 
 TINY = '''
-from estimators.compiled._nb import njit
+from estimators.kernels._nb import njit
 
 
 @njit
@@ -114,7 +114,7 @@ def other(x):
 
 RUN_TINY = '''
 import tinykernels as t
-from estimators.compiled.cache import cache_state
+from estimators.kernels.cache import cache_state
 assert t.outer(1.5) == 4.0 and t.other(1.5) == 2.0
 hits = sum(sum(d.stats.cache_hits.values()) for d in (t.outer, t.other))
 print(cache_state()["dir"], hits)

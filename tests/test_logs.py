@@ -13,10 +13,10 @@ import warnings
 import numpy as np
 import pytest
 
-from estimators.cli import main
-from estimators.experiments import runs
-from estimators.experiments.paper import PAPER_GUESS
-from estimators.logs import LogError, estimate_log, read_log, write_log
+from estimators.apps.cli import main
+from estimators.analysis import runs
+from estimators.apps.experiments.paper import PAPER_GUESS
+from estimators.analysis.logs import LogError, estimate_log, read_log, write_log
 
 
 def _log_arrays(sim, b=0):

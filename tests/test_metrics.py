@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from estimators import metrics
+from estimators.analysis import metrics
 
 
 def test_error_pct_signed():

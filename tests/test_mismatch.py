@@ -12,8 +12,9 @@ import json
 import numpy as np
 import pytest
 
-from estimators.cli import main
-from estimators.experiments import mismatch, runs
+from estimators.apps.cli import main
+from estimators.apps.experiments import mismatch
+from estimators.analysis import runs
 from vehicle_env.models.tyre import LINEAR_SLIP_ANGLE_LIMIT
 
 
@@ -90,7 +91,7 @@ def test_bad_plant_options_exit_2(capsys, argv, offender):
 
 
 def test_reproduce_mismatch_hook_writes_tidy_rows(tmp_path, monkeypatch):
-    from estimators.experiments import reproduce as rp
+    from estimators.apps.experiments import reproduce as rp
 
     two = mismatch.conditions()[:2]
     monkeypatch.setattr(mismatch, "conditions", lambda: two)

@@ -9,12 +9,13 @@ from filterpy.monte_carlo import stratified_resample as fp_stratified
 from filterpy.monte_carlo import systematic_resample as fp_systematic
 
 import estimators
-from estimators.health import SwitchOff
-from estimators.pf_ukf import RESAMPLERS, LiuWestPFUKF, liu_west_shrinkage, resample_indices, systematic_resample
+from estimators.core.health import SwitchOff
+from estimators.filters.pf_ukf.filter import (RESAMPLERS, LiuWestPFUKF, liu_west_shrinkage, resample_indices,
+                                              systematic_resample)
 
 from _pf_sim import simulate_four_wheel, simulate_kinematic
 
-from estimators.experiments.paper import PAPER_GUESS  # the paper's initial guess (section III.C)
+from estimators.apps.experiments.paper import PAPER_GUESS  # the paper's initial guess (section III.C)
 
 
 # ------------------------------------------------------------------ resampling vs filterpy

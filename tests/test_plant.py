@@ -141,7 +141,7 @@ def test_input_noise_measured_action_statistics_and_plant_unaffected():
 
 def test_the_subscription_wrapper_feeds_the_measured_action():
     import estimators
-    from estimators.wrapper import EstimatorSubscription
+    from estimators.analysis.wrapper import EstimatorSubscription
 
     got = []
     est = estimators.make("dekf")

@@ -324,7 +324,7 @@ def test_rollout_four_wheel_follows_plan():
 
 
 def test_cli_lists_profiles(capsys):
-    from estimators.cli import main
+    from estimators.apps.cli import main
 
     assert main(["profiles"]) == 0
     out = capsys.readouterr().out

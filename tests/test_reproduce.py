@@ -7,8 +7,9 @@ import warnings
 import numpy as np
 import pytest
 
-from estimators.experiments import jobs, paper, runs
-from estimators.experiments import reproduce as rep
+from estimators.apps.experiments import jobs, paper
+from estimators.analysis import runs
+from estimators.apps.experiments import reproduce as rep
 
 
 def test_paper_settings_reading():
@@ -174,7 +175,7 @@ def test_experiment_a_is_within_the_kinematic_model(quick_report):
 
 
 def test_reproduce_cli_rejects_bad_arguments_before_running(capsys, tmp_path, monkeypatch):
-    from estimators.cli import main
+    from estimators.apps.cli import main
 
     monkeypatch.setattr(rep, "reproduce", lambda **k: pytest.fail("reproduce started before the checks"))
     (tmp_path / "a_file").write_text("")
@@ -194,7 +195,7 @@ def test_reproduce_cli_rejects_bad_arguments_before_running(capsys, tmp_path, mo
 
 def test_reproduce_quick_from_the_command_line(tmp_path, capsys):
     """``reproduce --quick`` end to end: exit 0, the report on stdout, 3 seeds per cell, every file written."""
-    from estimators.cli import main
+    from estimators.apps.cli import main
 
     assert main(["reproduce", "--quick", "--no-roc", "--estimators", "dukf", "--out", str(tmp_path / "r")]) == 0
     out = capsys.readouterr().out

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 import estimators  # noqa: F401
-from estimators.cli import main
-from estimators.rl.baselines import ConstantPolicy, ProfilePolicy, evaluate, median_time
-from estimators.rl.cma_policy import (F_MIN, F_RATIO, MultisinePolicy, SpeedBandPolicy, _fitness, episode_scores,
-                                      n_params, train_cma)
+from estimators.apps.cli import main
+from estimators.apps.rl.baselines import ConstantPolicy, ProfilePolicy, evaluate, median_time
+from estimators.apps.rl.cma_policy import (F_MIN, F_RATIO, MultisinePolicy, SpeedBandPolicy, _fitness, episode_scores,
+                                           n_params, train_cma)
 from vehicle_env.profiles import make_profile
 
 

@@ -19,8 +19,8 @@ pytest.importorskip("stable_baselines3", reason="stable-baselines3 is not instal
 import torch  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
 
-from estimators.rl.baselines import HELD_OUT_SEED_BASE, evaluate  # noqa: E402
-from estimators.rl.sb3 import LearningCurve, deterministic_policy, make_sb3_vec_env  # noqa: E402
+from estimators.apps.rl.baselines import HELD_OUT_SEED_BASE, evaluate  # noqa: E402
+from estimators.apps.rl.sb3 import LearningCurve, deterministic_policy, make_sb3_vec_env  # noqa: E402
 
 KW = {"horizon": 0.3}
 EPISODES, SEED = 3, HELD_OUT_SEED_BASE + 7
@@ -91,7 +91,7 @@ def test_example_writes_the_learning_curve_artefacts(tmp_path, capsys):
     for k in ("mean_return", "identified_fraction", "outside_limits_fraction", "median_final_abs_rel_error"):
         assert res["ppo"][k] == direct[k], k
     # and the baselines' records are direct evaluations too (the random one with its own fresh seed)
-    from estimators.rl.baselines import ConstantPolicy
+    from estimators.apps.rl.baselines import ConstantPolicy
     const = evaluate(ConstantPolicy(), 2, HELD_OUT_SEED_BASE, horizon=0.3).summary("constant")
     assert res["baselines"][0]["mean_return"] == const["mean_return"]
 

@@ -11,13 +11,13 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import estimators  # noqa: F401
-from estimators.rl import TASK_IDS
+from estimators.apps.rl import TASK_IDS
 
 sb3 = pytest.importorskip("stable_baselines3", reason="stable-baselines3 is not installed (pip install '.[rl]'): "
                                                       "the SB3 tests are skipped")
 from stable_baselines3.common.env_checker import check_env  # noqa: E402
 
-from estimators.rl.sb3 import SB3VecEnv, make_sb3_vec_env  # noqa: E402
+from estimators.apps.rl.sb3 import SB3VecEnv, make_sb3_vec_env  # noqa: E402
 
 
 @pytest.mark.parametrize("env_id", TASK_IDS)

@@ -14,9 +14,9 @@ from gymnasium.vector import AutoresetMode
 
 import estimators
 import vehicle_env  # noqa: F401
-from estimators.rl import BeliefObservation, BeliefObservationVector, TASK_IDS
-from estimators.rl.wrappers import belief_features, log_space_cov
-from estimators.wrapper import EstimatorSubscription
+from estimators.apps.rl import BeliefObservation, BeliefObservationVector, TASK_IDS
+from estimators.apps.rl.wrappers import belief_features, log_space_cov
+from estimators.analysis.wrapper import EstimatorSubscription
 
 # short episodes so that autoresets happen inside the compared window
 SHORT = {"VehicleExcitation-v0": {"horizon": 0.4}, "KinematicExcitation-v0": {"horizon": 2.0},
@@ -34,7 +34,7 @@ def test_check_env_passes_with_warnings_as_errors(env_id):
 
 
 def test_prefixed_id_and_layering():
-    env = gym.make("estimators.rl:VehicleExcitation-v0")
+    env = gym.make("estimators.apps.rl:VehicleExcitation-v0")
     assert env.unwrapped.core.estimator.name == "dukf"
     # vehicle_env must not import estimators
     code = "import sys, vehicle_env; sys.exit(any(m.split('.')[0] == 'estimators' for m in sys.modules))"

@@ -7,9 +7,9 @@ import math
 
 import pytest
 
-from estimators.compiled import AVAILABLE
-from estimators.experiments.bench import MAX_TARGETS, TARGETS, format_table, missed_targets, start_times
-from estimators.experiments.peers import peers_available
+from estimators.kernels import AVAILABLE
+from estimators.apps.bench.speed import MAX_TARGETS, TARGETS, format_table, missed_targets, start_times
+from estimators.apps.bench.peers import peers_available
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba not installed")
 
@@ -42,7 +42,7 @@ def test_the_start_rows_of_the_table():
 
 @pytest.mark.skipif(peers_available() is not None, reason=str(peers_available()))
 def test_dynamax_cold_start_runs_in_a_fresh_process():
-    from estimators.experiments.peers import dynamax_cold_start
+    from estimators.apps.bench.peers import dynamax_cold_start
 
     res = dynamax_cold_start(steps=200, progress=lambda m: None)
     assert res["dynamax_cold_start_s"] > res["dynamax_cold_start_first_filter_s"] > 0

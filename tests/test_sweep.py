@@ -17,12 +17,12 @@ import pyarrow.dataset as pads
 import pytest
 
 import estimators
-from estimators.cli import main
-from estimators.experiments import runs
-from estimators.sweep import load_spec, make_report, parse_spec, run_sweep
-from estimators.sweep.plan import expand, plan_tasks
-from estimators.sweep.spec import tomllib
-from estimators.sweep.store import Store
+from estimators.apps.cli import main
+from estimators.analysis import runs
+from estimators.apps.sweep import load_spec, make_report, parse_spec, run_sweep
+from estimators.apps.sweep.plan import expand, plan_tasks
+from estimators.apps.sweep.spec import tomllib
+from estimators.apps.sweep.store import Store
 
 ROOT = Path(__file__).resolve().parent.parent
 #: columns allowed to differ between two executions of the same sweep
@@ -398,7 +398,7 @@ class _Flaky:
 
 @pytest.fixture
 def flaky():
-    from estimators import registry
+    from estimators.core import registry
 
     estimators.register("flaky", _Flaky)
     yield "flaky"
@@ -452,7 +452,7 @@ init_scale = [0.8, 1.2]
     spec_path = _write(tmp_path, spec_text)
     spec = load_spec(spec_path)
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "estimators.cli", "sweep", str(spec_path), "--out", str(out), "--workers", "2",
+    cmd = [sys.executable, "-m", "estimators.apps.cli", "sweep", str(spec_path), "--out", str(out), "--workers", "2",
            "--batch-size", "2", "--quiet"]
     env = dict(os.environ, MPLBACKEND="Agg")
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
@@ -494,7 +494,7 @@ duration = 6.0
 seeds = 30
 """)
     out = tmp_path / "o"
-    proc = subprocess.Popen([sys.executable, "-m", "estimators.cli", "sweep", str(spec_path), "--out", str(out),
+    proc = subprocess.Popen([sys.executable, "-m", "estimators.apps.cli", "sweep", str(spec_path), "--out", str(out),
                              "--workers", "2", "--batch-size", "1", "--quiet"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
@@ -523,7 +523,7 @@ def _die(task):   # a worker that dies as if killed (out of memory, a crash in n
 
 
 def test_a_dying_worker_stops_the_sweep_with_one_line(tmp_path, capsys, monkeypatch):
-    from estimators.sweep import execute
+    from estimators.apps.sweep import execute
 
     monkeypatch.setattr(execute, "run_task", _die)         # the forked workers see it too
     spec = _write(tmp_path, _spec_text("seeds = 4"))

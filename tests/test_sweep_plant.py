@@ -21,14 +21,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from estimators.cli import main
-from estimators.cli.options import OptionError
-from estimators.cli.options import parse_known as cli_parse_known
-from estimators.experiments import runs
-from estimators.sweep import SpecError, load_spec, parse_spec, run_sweep
-from estimators.sweep.execute import simulate_batch
-from estimators.sweep.plan import plan_tasks
-from estimators.sweep.spec import KEYS, SIM_AXES, VARY_AXES, tomllib
+from estimators.apps.cli import main
+from estimators.apps.cli.options import OptionError
+from estimators.apps.cli.options import parse_known as cli_parse_known
+from estimators.analysis import runs
+from estimators.apps.sweep import SpecError, load_spec, parse_spec, run_sweep
+from estimators.apps.sweep.execute import simulate_batch
+from estimators.apps.sweep.plan import plan_tasks
+from estimators.apps.sweep.spec import KEYS, SIM_AXES, VARY_AXES, tomllib
 from vehicle_env.params import VehicleParams
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -275,7 +275,7 @@ def test_magic_formula_sweep_data_saturate_and_differ_from_linear():
 
 
 def run_ids_name_the_friction(spec) -> bool:
-    from estimators.sweep.plan import expand
+    from estimators.apps.sweep.plan import expand
 
     ids = [r.run_id for g in expand(spec).values() for r in g]
     return sorted(ids) == sorted(f"dukf|sine-steer|default|seed=0|process_noise_scale=0.0|friction={f!r}"
@@ -322,7 +322,7 @@ def test_a_failing_four_wheel_run_is_a_row_with_the_told_columns(tmp_path):
     """A four-wheel error row has the columns of the others: ``J`` true is the derived inertia (the env's),
     the uncertain known ``CA`` has its NaN estimate columns, the plant columns are filled in."""
     import estimators
-    from estimators import registry
+    from estimators.core import registry
 
     estimators.register("refuse-long", _RefuseLong)
     try:

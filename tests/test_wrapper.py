@@ -8,8 +8,8 @@ import pytest
 
 import estimators
 import vehicle_env  # noqa: F401  (registers the env ids)
-from estimators.base import Estimate, Estimator
-from estimators.wrapper import EstimatorSubscription, EstimatorSubscriptionVector, subscribe
+from estimators.core.base import Estimate, Estimator
+from estimators.analysis.wrapper import EstimatorSubscription, EstimatorSubscriptionVector, subscribe
 
 
 class Spy(Estimator):

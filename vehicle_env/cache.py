@@ -3,7 +3,7 @@
 ``$VEHICLE_ESTIMATION_CACHE`` if set, else ``$XDG_CACHE_HOME/vehicle-estimation`` (an absolute
 ``XDG_CACHE_HOME``, as the XDG base-directory specification says), else ``~/.cache/vehicle-estimation``.
 Each kind of content has its subfolder: ``highway/`` (:func:`vehicle_env.profiles.highway.cache_dir`),
-``kernels/`` (:func:`estimators.compiled.cache.kernel_cache_dir`). Everything in it can be deleted at any
+``kernels/`` (:func:`estimators.kernels.cache.kernel_cache_dir`). Everything in it can be deleted at any
 time: it is rebuilt on use.
 """
 

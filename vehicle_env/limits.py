@@ -5,7 +5,7 @@ profile or a recording, steps and runs of a simulation, particles, planned runs 
 estimates the bytes it will need -- generously, from the sizes of its arrays -- and calls
 :func:`check_memory`, which refuses a request larger than this machine's memory with one
 :class:`RequestTooLarge` line (a ``ValueError``) stating the size and the limit. The formulas of the
-estimators, experiments and sweeps are in :mod:`estimators.limits`; this module holds the machine's
+estimators, experiments and sweeps are in :mod:`estimators.core.limits`; this module holds the machine's
 limit and the check, so that every layer refuses the same way.
 """
 

@@ -1,0 +1,1 @@
+"""``vehicle-estimation bench``: speed against filterpy, Gymnasium and dynamax."""

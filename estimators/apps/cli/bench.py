@@ -1,0 +1,79 @@
+"""``vehicle-estimation bench``: speed against the filterpy and Gymnasium baselines, as ratios."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+
+from .common import UsageError, check_fits, fail, strict_json
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "bench", help="measure speed against a filterpy baseline and SyncVectorEnv",
+        description=__doc__ + "\n\n(a) one Dual UKF step at B=1 against two interlinked filterpy UKFs; "
+        "(b) estimator-steps/s at B=1024 per estimator against that baseline; "
+        "(c) the native vector env against gymnasium.vector.SyncVectorEnv; "
+        "(d) the joint UKF against dynamax (JAX) online at B=1, batched at B=1024 and over a whole sequence "
+        "(needs pip install \".[peers]\"; skipped with a note otherwise); "
+        "(e) a sweep of 256 runs batched against the same runs one at a time, 2 workers against 1, Ray against "
+        "the local pool. Also the start: the default run (and each estimator's) in a fresh process with an empty "
+        "and a warm kernel cache (cold_start_s, warm_start_s), and with the peers extra dynamax's cold start "
+        "(dynamax_cold_start_s, cold_start_ratio).",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object with the raw figures")
+    p.add_argument("--batch", type=int, default=1024, help="batch size for (b) (default 1024)")
+    p.add_argument("--quick", action="store_true", help="fewer steps (noisier figures)")
+    p.add_argument("--no-compile-time", action="store_true",
+                   help="skip the cold and warm starts (two fresh processes per estimator, about 2 minutes)")
+    p.add_argument("--no-sweep", action="store_true", help="skip (e), the sweep benchmarks (about 3 minutes)")
+    p.set_defaults(func=main)
+
+
+def _check_size(batch: int) -> None:
+    """(b) runs every estimator at ``batch`` (the particle filter with its 1000 particles per run) on synthetic
+    data of 50 steps; (d) the joint UKF at ``batch`` in dynamax too (about the same again)."""
+    from estimators.core.limits import estimator_bytes, particles_of, run_bytes
+
+    need = 2 * estimator_bytes("four-wheel", batch, 3, particles_of("pf-ukf")) + run_bytes("four-wheel", 51, batch)
+    check_fits(need, "--batch", batch, f"the estimators at B = {batch}")
+
+
+def main(args: argparse.Namespace) -> int:
+    from estimators.apps.bench.speed import format_table, missed_targets, run_bench
+
+    if args.batch < 1:
+        return fail("bench", f"--batch must be >= 1, got {args.batch}")
+    try:
+        _check_size(args.batch)
+    except UsageError as exc:
+        return fail("bench", exc)
+    progress = (lambda msg: print(msg, file=sys.stderr)) if args.json else print
+    res = run_bench(batch=args.batch, quick=args.quick, progress=progress,
+                    compile_time=not args.no_compile_time, sweep=not args.no_sweep)
+    res["python"] = platform.python_version()
+    res["machine"] = platform.machine()
+    res["cpu"] = _cpu_name()
+    res["cores"] = os.cpu_count()
+    if args.json:
+        print(strict_json(res))
+    else:
+        print()
+        print(format_table(res))
+        print(f"\nmachine: {res['cpu']}, {res['cores']} cores, Python {res['python']}")
+        missed = missed_targets(res)
+        print("\nall targets met" if not missed else f"\ntargets missed: {', '.join(missed)}")
+    return 0

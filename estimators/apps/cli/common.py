@@ -1,0 +1,154 @@
+"""What the subcommands share: the usage error, and checks that run before any work starts.
+
+The contract of every subcommand: an invalid argument exits with status 2 and ONE
+line on stderr naming the option (or file) and the value, nothing is written and
+no traceback or warning is shown; and everything that can be checked is checked
+before a long run starts (output locations included).
+"""
+
+from __future__ import annotations
+
+import warnings
+import zipfile
+from pathlib import Path
+from typing import Callable, Sequence
+
+
+class UsageError(Exception):
+    """An invalid argument: exit status 2, one line on stderr."""
+
+
+def fail(command: str, exc: Exception | str) -> int:
+    """Print the one-line error of ``command`` and return the exit status 2."""
+    import sys
+
+    text = " ".join(str(exc).split())   # one line, whatever the message held
+    print(f"vehicle-estimation {command}: error: {text}", file=sys.stderr)
+    return 2
+
+
+def names_list(text: str | None, option: str, valid: Sequence[str], what: str = "name") -> tuple[str, ...] | None:
+    """``"a,b"`` -> ``("a", "b")``: every name valid, none twice, not empty; ``None`` stays ``None`` (default)."""
+    if text is None:
+        return None
+    names = tuple(s.strip() for s in text.split(","))
+    if not text.strip() or not all(names):
+        raise UsageError(f"{option} {text!r}: expected comma-separated {what}s, e.g. {','.join(valid[:2])}")
+    bad = [n for n in names if n not in valid]
+    if bad:
+        raise UsageError(f"{option}: unknown {what} {', '.join(map(repr, bad))}; valid: {', '.join(valid)}")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise UsageError(f"{option}: {', '.join(map(repr, dup))} given more than once in {text!r}")
+    return names
+
+
+def writable_file(path: str, option: str, suffixes: Sequence[str] = ()) -> Path:
+    """Check that ``path`` can be written (its folder exists and takes a file); nothing is left behind
+    (:func:`estimators.core.limits.check_output_file`, as a :class:`UsageError`)."""
+    from estimators.core.limits import OutputError, check_output_file
+
+    try:
+        return check_output_file(path, option, suffixes)
+    except OutputError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def writable_dir(path: str, option: str) -> Path:
+    """Check that the folder ``path`` exists and takes files, or can be created; nothing is created
+    (:func:`estimators.core.limits.check_output_dir`, as a :class:`UsageError`)."""
+    from estimators.core.limits import OutputError, check_output_dir
+
+    try:
+        return check_output_dir(path, option)
+    except OutputError as exc:
+        raise UsageError(str(exc)) from None
+
+
+#: what loading a profile file can raise besides ValueError (numpy / zipfile / json / a missing key)
+FILE_ERRORS = (ValueError, OSError, KeyError, TypeError, EOFError, zipfile.BadZipFile)
+
+
+def build_profile(make: Callable, name: str, option: str = "--profile", blame: Callable | None = None):
+    """``make()`` builds a profile; an error becomes one :class:`UsageError` line naming ``option`` and ``name``.
+
+    Floating-point warnings (numpy's RuntimeWarnings) while building are errors (a profile with non-finite inputs is never used), and
+    any other warning is returned for the caller to report: ``(profile, [warning messages])``. ``blame``:
+    called with the error when building failed; it may raise a more precise :class:`UsageError` (e.g. blaming
+    the vehicle rather than the profile).
+    """
+    is_file = str(name).lower().endswith((".csv", ".npz"))
+    errors = FILE_ERRORS if is_file else (ValueError,)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        warnings.simplefilter("error", RuntimeWarning)
+        try:
+            prof = make()
+        except (*errors, RuntimeWarning) as exc:
+            if blame is not None:
+                blame(exc)
+            msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            if isinstance(exc, RuntimeWarning):
+                msg = f"the profile's inputs are not finite ({msg})"
+            where = "" if str(name) in msg else f" {str(name)!r}"
+            raise UsageError(f"{option}{where}: {msg}") from None
+    return prof, [str(w.message).splitlines()[0] for w in caught]
+
+
+def check_duration(value, option: str, dt: float, what: str = "a time step") -> None:
+    """A duration option: a finite number of seconds of at least one time step ``dt``; :class:`UsageError`."""
+    import math
+
+    if value is None:
+        return
+    if not (math.isfinite(value) and value > 0):
+        raise UsageError(f"{option} must be a positive number of seconds, got {value:g}")
+    if value < dt:
+        raise UsageError(f"{option} {value:g} s is shorter than {what} ({dt:g} s)")
+
+
+def check_fits(n_bytes: float, option: str, value, what: str, remedy: str | None = None) -> None:
+    """Refuse a request whose arrays (``n_bytes``, an estimate of :mod:`estimators.core.limits`) cannot fit in this
+    machine's memory: one :class:`UsageError` line naming ``option`` and ``value``, the size and the limit."""
+    from estimators.core.limits import RequestTooLarge, check
+
+    try:
+        check(n_bytes, f"{option} {value}: {what}", remedy or f"choose a smaller {option}")
+    except RequestTooLarge as exc:
+        raise UsageError(str(exc)) from None
+
+
+def strict_json(obj) -> str:
+    """``obj`` as strict JSON (RFC 8259: no ``NaN`` or ``Infinity``): every non-finite number becomes
+    ``null``, and a top-level ``"non_finite"`` object says which (by path, e.g. ``"final_std.m"``) and what
+    it was (``"+inf"``, ``"-inf"``, ``"nan"``). numpy scalars and arrays become plain JSON."""
+    import json
+    import math
+
+    import numpy as np
+
+    notes: dict[str, str] = {}
+
+    def clean(v, path: str):
+        if isinstance(v, dict):
+            return {k: clean(x, f"{path}.{k}" if path else str(k)) for k, x in v.items()}
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        if isinstance(v, (list, tuple)):
+            return [clean(x, f"{path}[{i}]") for i, x in enumerate(v)]
+        if isinstance(v, (bool, np.bool_)):
+            return bool(v)
+        if isinstance(v, (int, np.integer)):
+            return int(v)
+        if isinstance(v, (float, np.floating)):
+            f = float(v)
+            if math.isfinite(f):
+                return f
+            notes[path] = "nan" if math.isnan(f) else ("+inf" if f > 0 else "-inf")
+            return None
+        return v
+
+    out = clean(obj, "")
+    if notes and isinstance(out, dict):
+        out["non_finite"] = notes
+    return json.dumps(out, allow_nan=False)

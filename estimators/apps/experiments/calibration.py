@@ -1,0 +1,307 @@
+"""Calibration of an estimator's uncertainty over a Monte Carlo of held-out runs.
+
+An estimator's standard deviation is a promise: ``|error| <= 2 std`` in about
+95 % of runs, ``|error| > 3 std`` in fewer than 1 %, and where it cannot keep the
+promise its ``health`` must say so. :func:`calibrate` checks the promise the way
+a user meets it: vehicles drawn from wide passenger-car ranges
+(:data:`PASSENGER_CAR_RANGES`, never the default vehicle), several built-in
+profiles, the default sensor and process noise, and a prior that is itself a
+draw from the prior the estimator is told (``theta0 = truth * exp(s eps)``,
+``s^2 = log(1 + theta_std0^2)``, so the filter's Bayesian promise applies).
+
+The result holds, per run, the final normalised errors ``z = (estimate - truth)
+/ std`` of every estimated parameter and the health flags, from which
+:class:`Calibration` derives the coverage of nominal intervals, the rate of
+"confidently wrong" runs (some ``|z| > 3`` while ``health`` is clear: neither
+diverged nor inconsistent at the end) and the false-alarm rates of ``health``
+on runs that are fine (every ``|z| <= 3``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+from scipy.stats import binom
+
+from estimators.analysis import metrics
+from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
+
+__all__ = ["PASSENGER_CAR_RANGES", "DEFAULT_PROFILES", "Calibration", "calibrate", "binomial_bounds",
+           "NOMINAL_LEVELS"]
+
+#: hidden-parameter ranges of passenger cars (compact to large SUV): the held-out vehicles of the calibration
+#: Monte Carlo, and a reasonable ``param_ranges`` for domain randomisation
+PASSENGER_CAR_RANGES: dict[str, tuple[float, float]] = {
+    "m": (1100.0, 2200.0), "lf": (1.0, 1.6), "lr": (1.2, 1.8), "Cx": (1.0e5, 2.0e5), "Cy": (3.0e4, 9.0e4)}
+DEFAULT_PROFILES: dict[str, tuple[str, ...]] = {
+    "four-wheel": ("multisine", "sine-steer", "chirp", "double-lane-change"),
+    "kinematic": ("sine-steer", "multisine", "chirp", "double-lane-change")}
+#: nominal two-sided levels of the calibration plot
+NOMINAL_LEVELS = (0.5, 0.68, 0.8, 0.9, 0.95, 0.99)
+
+
+def binomial_bounds(n: int, p: float, alpha: float = 1e-3) -> tuple[int, int]:
+    """Counts ``(lo, hi)`` outside which ``Binomial(n, p)`` falls with probability at most ``alpha`` (two-sided)."""
+    return int(binom.ppf(alpha / 2, n, p)), int(binom.isf(alpha / 2, n, p))
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Final-estimate statistics of ``N`` held-out runs of one estimator on one model."""
+
+    estimator: str
+    model: str
+    param_names: tuple
+    profile: np.ndarray             #: (N,) profile of each run
+    z: np.ndarray                   #: (N, k) (estimate - truth) / reported std, final
+    rel_error: np.ndarray           #: (N, k) estimate / truth - 1
+    rel_std: np.ndarray             #: (N, k) reported std / estimate
+    diverged: np.ndarray            #: (N,) health.diverged at the end
+    inconsistent: np.ndarray        #: (N,) health.inconsistent at the end
+    inconsistent_steps: np.ndarray  #: (N,) steps flagged inconsistent during the run
+    steps: int                      #: steps per run
+    wall_time_s: float = 0.0
+    meta: dict = field(default_factory=dict)
+    error: np.ndarray | None = None  #: (N, k) estimate - truth, final (physical units)
+    cov: np.ndarray | None = None    #: (N, k, k) the reported covariance of the final estimate
+
+    @property
+    def nees(self) -> np.ndarray:
+        """``(N,)`` final parameter NEES ``e' P^-1 e`` with the reported covariance: chi-square with ``k`` dof for
+        a calibrated Gaussian estimate (the joint check the marginal ``z`` cannot make: the parameters'
+        errors are correlated)."""
+        return np.einsum("bi,bi->b", self.error, np.linalg.solve(self.cov, self.error[..., None])[..., 0])
+
+    @property
+    def n(self) -> int:
+        return int(self.z.shape[0])
+
+    @property
+    def flagged(self) -> np.ndarray:
+        """(N,) health not clear at the end: diverged or inconsistent."""
+        return self.diverged | self.inconsistent
+
+    def coverage(self, levels=NOMINAL_LEVELS) -> np.ndarray:
+        """``(L, k)`` empirical coverage of the nominal Gaussian intervals (:func:`estimators.analysis.metrics.coverage`)."""
+        return metrics.coverage(self.z, np.ones_like(self.z), levels)
+
+    @property
+    def covered2(self) -> np.ndarray:
+        """``(k,)`` number of runs with ``|z| <= 2`` per parameter."""
+        return (np.abs(self.z) <= 2.0).sum(axis=0)
+
+    @property
+    def confidently_wrong(self) -> np.ndarray:
+        """(N,) some ``|z| > 3`` while health is clear."""
+        return (np.abs(self.z) > 3.0).any(axis=1) & ~self.flagged
+
+    @property
+    def fine(self) -> np.ndarray:
+        """(N,) every ``|z| <= 3`` (the runs on which a health flag is a false alarm)."""
+        return ~(np.abs(self.z) > 3.0).any(axis=1)
+
+    def summary(self) -> dict:
+        """JSON-able summary (one record)."""
+        fine = self.fine
+        nf = max(int(fine.sum()), 1)
+        cov = self.coverage()
+        return {
+            "estimator": self.estimator, "model": self.model, "runs": self.n, "steps": self.steps,
+            "param_names": list(self.param_names),
+            "coverage_2sigma": {p: float(c) for p, c in zip(self.param_names, self.covered2 / self.n)},
+            "coverage": {f"{lvl:g}": {p: float(c) for p, c in zip(self.param_names, row)}
+                         for lvl, row in zip(NOMINAL_LEVELS, cov)},
+            "max_abs_z": {p: float(v) for p, v in zip(self.param_names, np.abs(self.z).max(axis=0))},
+            "median_abs_error_pct": {p: float(v) for p, v in
+                                     zip(self.param_names, 100 * np.median(np.abs(self.rel_error), axis=0))},
+            "median_rel_std_pct": {p: float(v) for p, v in zip(self.param_names, 100 * np.median(self.rel_std, 0))},
+            "confidently_wrong_rate": float(self.confidently_wrong.mean()),
+            "flagged_rate": float(self.flagged.mean()),
+            "false_alarm_end_rate": float((self.flagged & fine).sum() / nf),
+            "false_alarm_ever_rate": float(((self.inconsistent_steps > 0) & fine).sum() / nf),
+            "false_alarm_step_rate": float(self.inconsistent_steps[fine].sum() / (nf * self.steps)),
+            "diverged_rate": float(self.diverged.mean()),
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def _prior_draw(truth: Mapping[str, np.ndarray], names: Sequence[str], std0: float, seed: int) -> dict:
+    s = np.sqrt(np.log1p(std0**2))
+    rng = np.random.default_rng(seed)
+    return {n: truth[n] * np.exp(s * rng.standard_normal(truth[n].shape)) for n in names}
+
+
+def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: Sequence[str] | None = None,
+              duration: float | None = None, seed: int = 0, theta_std0: float = DEFAULT_THETA_STD0,
+              ranges: Mapping[str, tuple[float, float]] | None = None, estimate: Sequence[str] | None = None,
+              progress: Callable[[str], None] | None = None, **est_kwargs) -> Calibration:
+    """Run ``estimator`` on ``runs_per_profile`` held-out vehicles per profile and collect the final statistics.
+
+    Every run: a vehicle drawn from ``ranges`` (default :data:`PASSENGER_CAR_RANGES`) by the vector env, the
+    profile driven open loop, default noise; the known parameters told exactly; the prior drawn from the
+    prior (``theta_std0``, relative). ``duration`` defaults to each profile's. Runs of one profile go through
+    the estimator as one batch.
+    """
+    from estimators.analysis import runs
+    from vehicle_env.profiles import make_profile
+
+    names = tuple(DEFAULT_ESTIMATE[model] if estimate is None else estimate)
+    profiles = tuple(DEFAULT_PROFILES[model] if profiles is None else profiles)
+    ranges = dict(PASSENGER_CAR_RANGES if ranges is None else ranges)
+    if model == "kinematic":
+        ranges = {k: v for k, v in ranges.items() if k in ("lf", "lr")}
+    zs, errs, sds, div, inc, incs, prof_of, abs_err, covs = [], [], [], [], [], [], [], [], []
+    steps = 0
+    wall = 0.0
+    for i, pname in enumerate(profiles):
+        prof = make_profile(pname, model, duration=duration, seed=seed + i)
+        sim = runs.simulate(model, prof, None, seeds=runs_per_profile, seed=seed * 7919 + 1000 * i,
+                            duration=duration, param_ranges=ranges)
+        B = sim.u.shape[1]
+        truth = {n: np.broadcast_to(np.asarray(sim.params[n], float), (B,)) for n in names}
+        init = _prior_draw(truth, names, theta_std0, seed * 104729 + i)
+        tr = runs.estimate(sim, estimator, init=init, estimate_names=names, seed=seed + 31 * i,
+                           reset_kwargs={"theta_std0": theta_std0}, **est_kwargs)
+        th, sd = tr.theta[-1], tr.theta_std[-1]
+        tv = np.stack([truth[n] for n in names], axis=1)
+        zs.append((th - tv) / sd)
+        errs.append(th / tv - 1.0)
+        abs_err.append(th - tv)
+        covs.append(np.asarray(tr.final.theta_cov, float))
+        sds.append(sd / th)
+        h = tr.final.health
+        div.append(np.asarray(h.diverged, bool))
+        inc.append(np.asarray(h.inconsistent, bool))
+        incs.append(np.asarray(tr.inconsistent_steps))
+        prof_of += [pname] * B
+        steps = sim.u.shape[0]
+        wall += tr.wall_time_s
+        if progress:
+            progress(f"  {estimator} {model} {pname}: {B} runs, ±2σ covers "
+                     f"{np.round((np.abs(zs[-1]) <= 2).mean(axis=0), 2).tolist()}")
+    return Calibration(estimator, model, names, np.array(prof_of), np.concatenate(zs), np.concatenate(errs),
+                       np.concatenate(sds), np.concatenate(div), np.concatenate(inc), np.concatenate(incs), steps,
+                       wall, {"profiles": list(profiles), "duration": duration, "seed": seed,
+                              "theta_std0": theta_std0, "ranges": ranges},
+                       np.concatenate(abs_err), np.concatenate(covs))
+
+
+# --------------------------------------------------------------------------- report
+def tidy_rows(results: Sequence[Calibration]) -> list[dict]:
+    """One row per (estimator, model, parameter): coverage at every nominal level, max |z|, errors, and the
+    run-level rates (confidently wrong, flagged, false alarms) repeated on each parameter's row."""
+    rows = []
+    for c in results:
+        s = c.summary()
+        cov = c.coverage()
+        for j, p in enumerate(c.param_names):
+            row = {"estimator": c.estimator, "model": c.model, "parameter": p, "runs": c.n,
+                   "coverage_2sigma": float(c.covered2[j] / c.n)}
+            row.update({f"coverage_{lvl:g}": float(cov[i, j]) for i, lvl in enumerate(NOMINAL_LEVELS)})
+            row.update(max_abs_z=s["max_abs_z"][p], median_abs_error_pct=s["median_abs_error_pct"][p],
+                       median_rel_std_pct=s["median_rel_std_pct"][p],
+                       confidently_wrong_rate=s["confidently_wrong_rate"], flagged_rate=s["flagged_rate"],
+                       false_alarm_end_rate=s["false_alarm_end_rate"], false_alarm_ever_rate=s["false_alarm_ever_rate"],
+                       false_alarm_step_rate=s["false_alarm_step_rate"], diverged_rate=s["diverged_rate"])
+            rows.append(row)
+    return rows
+
+
+#: probability that a standard normal lies within +-1
+ONE_SIGMA = 0.6826894921370859
+
+
+def _verdict(c: Calibration) -> str:
+    """``"calibrated"`` (the issue's criterion: +-2 std covers 90-99 % of runs, binomially, and fewer than 1 %
+    confidently wrong with health clear), then also checked at +-1 std, where a std several times too large
+    shows (the +-2 std test cannot tell 100 % from 95 % on a hundred runs): ``"under-confident"`` /
+    ``"over-confident"`` when the +-1 std coverage of some parameter is outside the binomial range of
+    68.3 % (alpha = 1e-3); ``"NOT calibrated"`` when the first criterion fails."""
+    lo, hi = binomial_bounds(c.n, 0.90), binomial_bounds(c.n, 0.99)
+    ok_cov = all(lo[0] <= k <= hi[1] for k in c.covered2)
+    ok_wrong = c.confidently_wrong.sum() <= binomial_bounds(c.n, 0.01)[1]
+    if not (ok_cov and ok_wrong):
+        return "NOT calibrated"
+    lo1, hi1 = binomial_bounds(c.n, ONE_SIGMA)
+    covered1 = (np.abs(c.z) <= 1.0).sum(axis=0)
+    under = [p for p, k in zip(c.param_names, covered1) if k > hi1]
+    over = [p for p, k in zip(c.param_names, covered1) if k < lo1]
+    if under or over:
+        side, names = ("under-confident", under) if under else ("over-confident", over)
+        return f"{side} (±1σ covers " + ", ".join(
+            f"{p} {k / c.n:.0%}" for p, k in zip(c.param_names, covered1) if p in names) + \
+            f"; calibrated: {lo1 / c.n:.0%}-{hi1 / c.n:.0%})"
+    return "calibrated"
+
+
+def write_report(out, results: Sequence[Calibration]) -> dict:
+    """Write ``calibration.md``, ``calibration.csv`` and ``calibration.png`` to ``out``; returns their paths."""
+    import csv
+    from pathlib import Path
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = tidy_rows(results)
+    with open(out / "calibration.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    md = ["# Calibration on held-out vehicles", "",
+          "Vehicles drawn uniformly from passenger-car ranges "
+          + ", ".join(f"{k} {lo:g}-{hi:g}" for k, (lo, hi) in PASSENGER_CAR_RANGES.items())
+          + "; default sensor and process noise; prior = truth x exp(s eps) with the relative prior std the filter "
+            "is told; profiles per model: " + "; ".join(f"{m}: {', '.join(p)}" for m, p in DEFAULT_PROFILES.items())
+          + ". A calibrated estimator covers the truth with +-2 std in 95.4 % of runs (accepted: binomially "
+            "compatible with 90-99 %, alpha = 1e-3) and is wrong by more than 3 std with health clear in fewer than "
+            "1 % (binomially compatible); its +-1 std covers 68.3 % (binomially compatible, else the verdict says "
+            "under- or over-confident).", "",
+          "| estimator | model | runs | ±2σ coverage per parameter | max \\|z\\| | >3σ with health clear | "
+          "flagged at the end | false alarms (healthy runs: ever / per step) | median \\|error\\| | verdict |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
+    for c in results:
+        s = c.summary()
+        cov = ", ".join(f"{p} {v:.1%}" for p, v in s["coverage_2sigma"].items())
+        mz = ", ".join(f"{v:.1f}" for v in s["max_abs_z"].values())
+        err = ", ".join(f"{v:.2f} %" for v in s["median_abs_error_pct"].values())
+        md.append(f"| {c.estimator} | {c.model} | {c.n} | {cov} | {mz} | {s['confidently_wrong_rate']:.1%} | "
+                  f"{s['flagged_rate']:.1%} | {s['false_alarm_ever_rate']:.1%} / {s['false_alarm_step_rate']:.2%} | "
+                  f"{err} | {_verdict(c)} |")
+    md += ["", "The NIS window test runs at a two-sided level of 0.1 % per step: on healthy runs about that fraction "
+           "of steps is flagged, which over a drive of thousands of steps makes a flag at some moment common "
+           "(the 'ever' column); `health.inconsistent` is the current state, divergence is sticky.", "",
+           "![calibration](calibration.png)", ""]
+    (out / "calibration.md").write_text("\n".join(md))
+    fig_path = out / "calibration.png"
+    plot_calibration(results, fig_path)
+    return {"markdown": out / "calibration.md", "csv": out / "calibration.csv", "figure": fig_path,
+            "text": "\n".join(md)}
+
+
+def plot_calibration(results: Sequence[Calibration], path) -> None:
+    """Empirical against nominal coverage, one panel per model, one line per estimator (all parameters pooled)."""
+    from estimators.analysis.plots import COLORS, LINESTYLES, _plt
+
+    plt = _plt()
+    models = sorted({c.model for c in results})
+    fig, axes = plt.subplots(1, len(models), figsize=(5.2 * len(models), 4.2), squeeze=False)
+    levels = np.asarray(NOMINAL_LEVELS)
+    for ax, model in zip(axes[0], models):
+        ax.plot([0.4, 1.0], [0.4, 1.0], color="k", lw=1, ls="--", label="calibrated")
+        for c in results:
+            if c.model != model:
+                continue
+            pooled = metrics.coverage(c.z.reshape(-1), np.ones(c.z.size), levels)
+            ax.plot(levels, pooled, marker="o", ls=LINESTYLES.get(c.estimator, "-"), lw=1.3, ms=4,
+                    color=COLORS.get(c.estimator), label=c.estimator)   # the paper variants dashed
+        ax.set_xlabel("nominal coverage")
+        ax.set_ylabel("empirical coverage")
+        ax.set_title(f"{model}: held-out vehicles")
+        ax.set_xlim(0.45, 1.0)
+        ax.set_ylim(0.3, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,7 +1,0 @@
-"""``python -m estimators.cli ...`` is ``vehicle-estimation ...``."""
-
-import sys
-
-from . import main
-
-sys.exit(main())

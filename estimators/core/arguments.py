@@ -1,0 +1,245 @@
+"""Parsing of the estimators' arguments into batch-first arrays, with one fixed rule per form.
+
+An estimator runs ``B`` filters; most of its settings can be one value for all
+runs or one value per run. The accepted forms never depend on a guess from the
+shape (``B`` may well equal the number of parameters or channels):
+
+* **per name** (parameters, state or measurement channels: ``names``, ``k`` of them):
+  a scalar (every name, every run); a 1-D sequence of ``k`` values (one per
+  name, every run); a 2-D ``(B, k)`` array (one row per run); or a mapping
+  ``{name: scalar or (B,) array}`` (per-run values by name; missing names take
+  the default where there is one). A 1-D array is *always* per name.
+* **covariance**: a ``(n, n)`` matrix (every run) or ``(B, n, n)`` (one per run),
+  symmetric positive semi-definite (definite where a Cholesky is needed).
+
+Errors are ``ValueError`` naming the argument, the name/row and the value.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from vehicle_env.params import check_real
+
+__all__ = ["per_name", "covariance", "names_arg", "rows_arg", "representable_prior", "noise_variance", "PRIOR_ROOM"]
+
+#: the factor by which an estimate may move from its prior mean before the health monitor calls it implausible
+#: (:class:`estimators.core.health.HealthMonitor`'s ``max_ratio``): a prior must stay representable over that room
+PRIOR_ROOM = 100.0
+
+
+def _fmt_shape(value) -> str:
+    try:
+        return str(np.shape(value))
+    except Exception:  # noqa: BLE001 - only for the message
+        return "?"
+
+
+def per_name(value: Any, batch: int, names: Sequence[str], what: str, default: Any = None, *,
+             positive: bool = False, nonnegative: bool = False) -> np.ndarray:
+    """``(batch, len(names))`` floats from any of the per-name forms (see the module docstring).
+
+    ``default``: used for ``value=None`` and for names a mapping leaves out (itself any non-mapping
+    form); without a default both are errors. ``positive`` / ``nonnegative`` check the values.
+    """
+    names = tuple(names)
+    k = len(names)
+    if value is None:
+        if default is None:
+            raise ValueError(f"{what} is required")
+        return per_name(default, batch, names, what, positive=positive, nonnegative=nonnegative)
+    if isinstance(value, Mapping):
+        unknown = [n for n in value if n not in names]
+        if unknown:
+            raise ValueError(f"{what}: unknown name(s) {unknown}; valid names are {list(names)}")
+        base = None
+        if len(value) < k:
+            if default is None:
+                missing = [n for n in names if n not in value]
+                raise ValueError(f"{what}: missing value(s) for {missing}")
+            base = per_name(default, batch, names, what)
+        out = np.empty((batch, k)) if base is None else base
+        for j, n in enumerate(names):
+            if n not in value:
+                continue
+            v = value[n]
+            check_real(v, f"{what}[{n!r}]")
+            try:
+                arr = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"{what}[{n!r}] must be a number or a ({batch},) array of numbers, "
+                                 f"got {v!r}") from None
+            if arr.ndim == 0:
+                out[:, j] = float(arr)
+            elif arr.shape == (batch,):
+                out[:, j] = arr
+            else:
+                raise ValueError(f"{what}[{n!r}] must be a scalar or have shape ({batch},) (one value per run), "
+                                 f"got shape {arr.shape}")
+    else:
+        if isinstance(value, str):
+            raise ValueError(f"{what} must be numbers, got the string {value!r}")
+        check_real(value, what)
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{what} must be numbers, got {value!r}") from None
+        if arr.ndim == 0:
+            out = np.full((batch, k), float(arr))
+        elif arr.ndim == 1:
+            if arr.shape != (k,):
+                raise ValueError(f"{what} must have one value per name {list(names)} ({k},), got shape {arr.shape}; "
+                                 f"per-run values are ({batch}, {k}) or a dict of ({batch},) arrays by name")
+            out = np.broadcast_to(arr, (batch, k)).copy()
+        elif arr.ndim == 2:
+            if arr.shape != (batch, k):
+                raise ValueError(f"{what} must have shape ({batch}, {k}) (runs x {list(names)}), got shape {arr.shape}")
+            out = np.array(arr, dtype=float)
+        else:
+            raise ValueError(f"{what} must be a scalar, ({k},), ({batch}, {k}) or a dict by name, "
+                             f"got shape {arr.shape}")
+    bad = ~np.isfinite(out)
+    if positive:
+        bad |= ~(out > 0)
+    elif nonnegative:
+        bad |= ~(out >= 0)
+    if bad.any():
+        b, j = np.argwhere(bad)[0]
+        need = "positive and finite" if positive else ("finite and >= 0" if nonnegative else "finite")
+        where = f", run {b}" if batch > 1 else ""
+        raise ValueError(f"{what} of {names[j]!r}{where} must be {need}, got {out[b, j]!r}")
+    return out
+
+
+def covariance(value: Any, batch: int, n: int, what: str, definite: bool = True) -> np.ndarray:
+    """``(batch, n, n)`` covariance matrices from ``(n, n)`` or ``(batch, n, n)``; checked symmetric and
+    positive (semi-)definite."""
+    if isinstance(value, (str, Mapping)):
+        raise ValueError(f"{what} must be a ({n}, {n}) or ({batch}, {n}, {n}) covariance matrix, got {value!r}")
+    check_real(value, what)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a covariance matrix of numbers, got {value!r}") from None
+    if arr.shape == (n, n):
+        out = np.broadcast_to(arr, (batch, n, n)).copy()
+    elif arr.shape == (batch, n, n):
+        out = np.array(arr, dtype=float)
+    else:
+        raise ValueError(f"{what} must be a covariance matrix of shape ({n}, {n}) or ({batch}, {n}, {n}), got "
+                         f"shape {arr.shape} (standard deviations go to the matching *_std / *_noise argument)")
+    if not np.isfinite(out).all():
+        raise ValueError(f"{what} must be finite, got {value!r}")
+    if not np.allclose(out, np.swapaxes(out, -1, -2), rtol=1e-9, atol=1e-300):
+        raise ValueError(f"{what} must be symmetric")
+    w = np.linalg.eigvalsh(out)
+    tol = 1e-12 * np.maximum(np.abs(w).max(axis=-1), 1e-300)
+    bad = (w.min(axis=-1) <= 0) if definite else (w.min(axis=-1) < -tol)
+    if bad.any():
+        b = int(np.argmax(bad))
+        kind = "positive definite" if definite else "positive semi-definite"
+        raise ValueError(f"{what} must be {kind}" + (f" (run {b})" if batch > 1 else "") +
+                         f", smallest eigenvalue {w[b].min():.3g}")
+    return out
+
+
+def representable_prior(theta: np.ndarray, rel: np.ndarray, names: Sequence[str], what: str = "theta0",
+                        std_what: str = "theta_std0") -> None:
+    """Refuse a prior that float64 cannot hold: ``theta (B, k)`` prior means (positive, finite) with relative
+    stds ``rel (B, k)`` (positive, finite) become the log-normal ``var(log theta) = log(1 + rel^2)``, and the
+    reported covariance is ``theta_i theta_j var``; that variance must be a finite, normal number even after the
+    estimate moved :data:`PRIOR_ROOM` times either way (beyond that the health monitor flags the run). Otherwise
+    ``ValueError`` naming ``what`` (or ``std_what`` when the std alone overflows), the parameter, the run and the
+    representable range."""
+    theta, rel = np.asarray(theta, float), np.asarray(rel, float)
+    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+        var = np.log1p(rel * rel)
+        sd = np.sqrt(var)
+        hi = (theta * PRIOR_ROOM * sd) ** 2
+        lo = (theta / PRIOR_ROOM * sd) ** 2
+    bad = ~(np.isfinite(hi) & (lo >= np.finfo(float).tiny))
+    if not bad.any():
+        return
+    b, j = (int(i) for i in np.argwhere(bad)[0])
+    where = f", run {b}" if theta.shape[0] > 1 else ""
+    if not np.isfinite(var[b, j]):
+        raise ValueError(f"{std_what} of {names[j]!r}{where} is {float(rel[b, j])!r}: the prior variance of log "
+                         f"{names[j]} (log(1 + std^2)) overflows float64")
+    sd = math.sqrt(float(var[b, j]))
+    if sd == 0.0:
+        raise ValueError(f"{std_what} of {names[j]!r}{where} is {float(rel[b, j])!r}: the prior variance of log "
+                         f"{names[j]} (log(1 + std^2)) underflows to 0 in float64")
+    top = math.sqrt(float(np.finfo(float).max)) / sd / PRIOR_ROOM
+    bottom = math.sqrt(float(np.finfo(float).tiny)) / sd * PRIOR_ROOM
+    raise ValueError(f"{what} of {names[j]!r}{where} is {float(theta[b, j])!r}: with a relative prior std of "
+                     f"{rel[b, j]:g} its variance cannot be represented in float64 (a prior mean must lie between {bottom:.2g} "
+                     f"and {top:.2g}, room for the estimate to move {PRIOR_ROOM:g}x included)")
+
+
+def noise_variance(std: np.ndarray, names: Sequence[str], what: str, definite: bool = False) -> np.ndarray:
+    """Variances ``std^2`` of noise standard deviations ``std (B, n)`` (finite, >= 0), refused where float64
+    cannot hold them: an overflow, and with ``definite`` (measurement noise, whose covariance must be
+    invertible) a variance that is not a positive normal number (0, or a std of 1e-320 whose square
+    underflows). ``ValueError`` naming ``what``, the channel and the value."""
+    std = np.asarray(std, float)
+    with np.errstate(under="ignore", over="ignore"):
+        var = std * std
+    if definite and np.any(~(var >= np.finfo(float).tiny)):
+        b, j = (int(i) for i in np.argwhere(~(var >= np.finfo(float).tiny))[0])
+        raise ValueError(f"{what} of {names[j]!r} must be positive, its square a normal float64 (a measurement "
+                         f"without noise makes the innovation covariance singular), got {float(std[b, j])!r}")
+    if np.any(~np.isfinite(var)):
+        b, j = (int(i) for i in np.argwhere(~np.isfinite(var))[0])
+        raise ValueError(f"{what} of {names[j]!r} is {float(std[b, j])!r}: its variance overflows float64")
+    return var
+
+
+def names_arg(value: Any, valid: Sequence[str], what: str) -> tuple[str, ...]:
+    """A tuple of names from a string (one name: ``"Cx"`` means ``("Cx",)``) or a sequence; every name in
+    ``valid``, no repeats, not empty."""
+    if isinstance(value, str):
+        names = (value,)
+    else:
+        try:
+            names = tuple(value)
+        except TypeError:
+            raise ValueError(f"{what} must be a name or a sequence of names from {list(valid)}, got {value!r}") from None
+    if not names:
+        raise ValueError(f"{what} is empty; choose a non-empty subset of {list(valid)}")
+    bad = [n for n in names if not isinstance(n, str) or n not in valid]
+    if bad:
+        raise ValueError(f"{what}: {bad} not valid; choose from {list(valid)}")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"{what}: {dup} given more than once")
+    return names
+
+
+def rows_arg(rows: Any, batch: int, what: str = "rows") -> np.ndarray:
+    """A bool mask ``(batch,)`` from ``None`` (all rows), a bool mask or integer row indices."""
+    if rows is None:
+        return np.ones(batch, dtype=bool)
+    arr = np.asarray(rows)
+    if arr.dtype == bool:
+        if arr.shape != (batch,):
+            raise ValueError(f"{what} as a mask must have shape ({batch},), got shape {arr.shape}")
+        return arr.copy()
+    if arr.ndim == 0:
+        arr = arr[None]
+    if arr.ndim != 1 or not np.issubdtype(arr.dtype, np.integer):
+        raise ValueError(f"{what} must be a bool mask of shape ({batch},) or integer row indices, got {rows!r}")
+    if arr.size and (arr.min() < 0 or arr.max() >= batch):
+        raise ValueError(f"{what} must index rows 0..{batch - 1}, got {arr.tolist()}")
+    mask = np.zeros(batch, dtype=bool)
+    mask[arr] = True
+    return mask
+
+
+def is_finite_number(v: Any) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except (TypeError, ValueError):
+        return False

@@ -1,0 +1,248 @@
+"""Health of a batch of filters: consistency (windowed NIS), divergence, outlier gating, switch-off.
+
+A filter's standard deviations are a promise; :class:`HealthMonitor` checks the
+promise the data can check, per run, every step:
+
+* **Consistency.** The normalised innovation squared ``NIS = y' S^-1 y`` of a
+  consistent filter is chi-square with ``dof`` = observed channels. Over the
+  last ``window`` steps the sum of the NIS is chi-square with the summed dof
+  (innovations of a consistent filter are white), so the window mean per dof
+  ``nis_mean`` must lie in ``[nis_low, nis_high]``, the two-sided ``1 - alpha``
+  chi-square interval (``alpha = 1e-3`` by default). Above it the filter is
+  *over-confident* (its covariance too small, or the noise under-estimated);
+  below it *under-confident* (noise over-estimated). ``inconsistent`` is either,
+  judged only once the window is full; it is the current state, not sticky.
+* **Outlier gating.** A measurement whose NIS exceeds the ``1 - gate_alpha``
+  chi-square quantile (``gate_alpha = 1e-9``: about 6 sigma, a value a
+  consistent filter essentially never sees) is *rejected*: the filter only
+  predicts that step, the rejection is counted, and the step does not enter
+  the window. One absurd reading cannot move the state.
+* **Divergence** (sticky, with the reason as a bit mask ``divergence``):
+  ``NONFINITE`` non-finite numbers appeared (the last finite belief is kept);
+  ``INCONSISTENT`` over the upper NIS bound for ``diverge_windows`` whole windows
+  in a row; ``IMPLAUSIBLE`` a parameter moved more than ``implausible_sigma``
+  prior standard deviations (in log space) or more than ``max_ratio`` times away
+  from its initial guess (with the default 30 % prior: a factor ~3.2);
+  ``LOST`` more than ``max_rejections`` measurements rejected in a row (the
+  filter no longer explains the data); ``ABSURD`` the state estimate or its std left the
+  model's physical range (``VehicleModel.state_high``, e.g. ``|vx| > 1000 m/s``),
+  or an input was beyond it (``VehicleModel.input_high``, e.g. a slip beyond 1);
+  set by :meth:`estimators.core.base.Estimator.step` on the step that did it,
+  whichever backend ran the step.
+* **Switch-off** (:class:`SwitchOff`): freeze a run's parameter filter once every
+  relative parameter std stayed below ``rel_std`` for ``hold`` seconds.
+
+All state is held in small ``(B,)`` arrays that are replaced, never mutated, so
+a :class:`Health` handed out earlier never changes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from scipy.stats import chi2
+
+__all__ = ["Health", "HealthMonitor", "SwitchOff", "NONFINITE", "INCONSISTENT", "IMPLAUSIBLE", "LOST", "ABSURD",
+           "divergence_reasons"]
+
+#: bits of ``Health.divergence``
+NONFINITE, INCONSISTENT, IMPLAUSIBLE, LOST, ABSURD = 1, 2, 4, 8, 16
+_REASONS = {NONFINITE: "non-finite numbers", INCONSISTENT: "persistently inconsistent (NIS above its bound)",
+            IMPLAUSIBLE: "a parameter implausibly far from its prior", LOST: "measurements rejected in a row",
+            ABSURD: "the state estimate or an input left the model's physical range"}
+
+
+def divergence_reasons(code: int) -> list[str]:
+    """The reasons encoded in one run's ``Health.divergence`` bit mask, in words."""
+    return [text for bit, text in _REASONS.items() if int(code) & bit]
+
+
+@dataclass(frozen=True)
+class SwitchOff:
+    """Freeze the parameter filter once it has converged (the paper's proposed extension).
+
+    When the relative standard deviation of every estimated parameter stays below
+    ``rel_std`` for ``hold`` seconds, the parameter filter of that run is switched
+    off and the state filter runs alone with the parameters fixed.
+    """
+
+    rel_std: float = 0.005
+    hold: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.rel_std) and self.rel_std > 0):
+            raise ValueError(f"SwitchOff.rel_std must be positive, got {self.rel_std!r}")
+        if not (np.isfinite(self.hold) and self.hold >= 0):
+            raise ValueError(f"SwitchOff.hold must be >= 0 seconds, got {self.hold!r}")
+
+
+class Health(NamedTuple):
+    """Per-filter health of the current estimate; every array field is ``(B,)``."""
+
+    nis: np.ndarray             #: NIS of this step's measurement (0 when nothing was observed)
+    dof: np.ndarray             #: measurement channels used this step (0 if all missing or rejected)
+    nis_mean: np.ndarray        #: mean NIS per dof over the last ``window`` steps (NaN before any)
+    nis_low: np.ndarray         #: lower bound of ``nis_mean`` (two-sided chi-square, this window's dof)
+    nis_high: np.ndarray        #: upper bound of ``nis_mean``
+    inconsistent: np.ndarray    #: bool, window full and ``nis_mean`` outside ``[nis_low, nis_high]`` now
+    overconfident: np.ndarray   #: bool, ``nis_mean > nis_high`` now (covariance too small / noise under-estimated)
+    underconfident: np.ndarray  #: bool, ``nis_mean < nis_low`` now (noise over-estimated)
+    diverged: np.ndarray        #: bool, sticky: see ``divergence`` for why
+    divergence: np.ndarray      #: int bit mask: 1 non-finite, 2 inconsistent, 4 implausible, 8 lost, 16 absurd
+    repairs: np.ndarray         #: int, covariance repairs (symmetry / positive definiteness) so far
+    missing: np.ndarray         #: int, missing measurement channels so far
+    rejected: np.ndarray        #: int, measurements rejected by the outlier gate so far
+    param_filter_on: np.ndarray  #: bool, False once the parameter filter was switched off
+    switch_off_time: np.ndarray  #: float, time the parameter filter was switched off (NaN if not)
+    ess: np.ndarray             #: effective sample size of a particle filter (NaN for Gaussian filters)
+    window: int = 100           #: steps of the NIS window
+
+    @property
+    def ok(self) -> np.ndarray:
+        """bool ``(B,)``: neither diverged nor currently inconsistent."""
+        return ~(self.diverged | self.inconsistent)
+
+    def reasons(self, run: int = 0) -> list[str]:
+        """Why run ``run`` is flagged, in words (empty when healthy)."""
+        out = divergence_reasons(int(self.divergence[run]))
+        if self.overconfident[run]:
+            out.append("over-confident now (NIS above its bound)")
+        if self.underconfident[run]:
+            out.append("under-confident now (NIS below its bound)")
+        return out
+
+
+class HealthMonitor:
+    """Per-run health bookkeeping of ``B`` filters with ``nz`` measurement channels (see the module docstring)."""
+
+    def __init__(self, B: int, nz: int, k: int, window: int = 100, alpha: float = 1e-3, gate_alpha: float | None = 1e-9,
+                 diverge_windows: int = 5, implausible_sigma: float = 4.0, max_ratio: float = 100.0,
+                 max_rejections: int = 50) -> None:
+        if isinstance(window, bool) or not isinstance(window, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(window) or int(window) != window or window < 2:
+            raise ValueError(f"nis_window must be an integer >= 2, got {window!r}")
+        if not (0 < alpha < 1):
+            raise ValueError(f"NIS test level alpha must be in (0, 1), got {alpha!r}")
+        if gate_alpha is not None and not (0 < gate_alpha < 1):
+            raise ValueError(f"gate_alpha must be in (0, 1) or None (no gating), got {gate_alpha!r}")
+        if not (implausible_sigma > 0 and max_ratio > 1):
+            raise ValueError(f"implausible_sigma must be > 0 and max_ratio > 1, got {implausible_sigma!r}, "
+                             f"{max_ratio!r}")
+        self.B, self.nz, self.k, self.window = int(B), int(nz), int(k), int(window)
+        self.alpha, self.gate_alpha = float(alpha), gate_alpha
+        self.diverge_windows, self.max_rejections = int(diverge_windows), int(max_rejections)
+        self.implausible_sigma, self.log_max_ratio = float(implausible_sigma), float(np.log(max_ratio))
+        d = np.arange(self.window * self.nz + 1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            # bounds of the window mean per dof for every possible summed dof (index 0 unused)
+            self._low = np.where(d > 0, chi2.ppf(alpha / 2, np.maximum(d, 1)) / np.maximum(d, 1), 0.0)
+            self._high = np.where(d > 0, chi2.ppf(1 - alpha / 2, np.maximum(d, 1)) / np.maximum(d, 1), np.inf)
+        self._gate = (np.full(self.nz + 1, np.inf) if gate_alpha is None else
+                      np.concatenate([[np.inf], chi2.isf(gate_alpha, np.arange(1, self.nz + 1))]))
+        B, W, k = self.B, self.window, self.k
+        self._nis_buf = np.zeros((B, W))
+        self._dof_buf = np.zeros((B, W), dtype=np.int64)
+        self._pos = 0
+        self._filled = np.zeros(B, dtype=np.int64)
+        self._nis_sum = np.zeros(B)
+        self._dof_sum = np.zeros(B, dtype=np.int64)
+        self._over_steps = np.zeros(B, dtype=np.int64)
+        self._reject_run = np.zeros(B, dtype=np.int64)
+        self.divergence = np.zeros(B, dtype=np.int64)
+        self.repairs = np.zeros(B, dtype=np.int64)
+        self.missing = np.zeros(B, dtype=np.int64)
+        self.rejected = np.zeros(B, dtype=np.int64)
+        self.param_on = np.ones(B, dtype=bool)
+        self.switch_time = np.full(B, np.nan)
+        self._below_since = np.full(B, np.nan)
+        self.phi0 = np.zeros((B, k))
+        self.phi_tol = np.full((B, k), np.inf)
+
+    # ------------------------------------------------------------------ state
+    def reset(self, rows: np.ndarray, phi0: np.ndarray, prior_var: np.ndarray) -> None:
+        """(Re)start the runs ``rows`` (bool ``(B,)``) with log-prior mean ``phi0 (B, k)`` and variances ``(B, k)``."""
+        r = rows
+        self._nis_buf = np.where(r[:, None], 0.0, self._nis_buf)
+        self._dof_buf = np.where(r[:, None], 0, self._dof_buf)
+        for name in ("_filled", "_nis_sum", "_dof_sum", "_over_steps", "_reject_run", "divergence", "repairs",
+                     "missing", "rejected"):
+            setattr(self, name, np.where(r, 0, getattr(self, name)))
+        self.param_on = np.where(r, True, self.param_on)
+        self.switch_time = np.where(r, np.nan, self.switch_time)
+        self._below_since = np.where(r, np.nan, self._below_since)
+        self.phi0 = np.where(r[:, None], phi0, self.phi0)
+        tol = np.minimum(self.implausible_sigma * np.sqrt(prior_var), self.log_max_ratio)
+        self.phi_tol = np.where(r[:, None], tol, self.phi_tol)
+
+    def gate(self, nis: np.ndarray, dof: np.ndarray) -> np.ndarray:
+        """bool ``(B,)``: the runs whose measurement passes the outlier gate (NIS below the gate for its dof)."""
+        return ~(nis > self._gate[dof])
+
+    # ------------------------------------------------------------------ per step
+    def update(self, nis: np.ndarray, dof: np.ndarray, accepted: np.ndarray, missing: np.ndarray,
+               nonfinite: np.ndarray, phi: np.ndarray, repaired: np.ndarray, t: float,
+               param_rel_std: np.ndarray | None, switch_off: SwitchOff | None, ess: np.ndarray) -> Health:
+        """Account one step and return the :class:`Health` after it.
+
+        ``nis (B,)`` of this step's measurement, ``dof (B,)`` observed channels, ``accepted (B,)`` bool (passed
+        the gate), ``missing (B,)`` missing channels this step, ``nonfinite (B,)`` runs whose belief had to be
+        restored, ``phi (B, k)`` log-parameters now, ``repaired (B,)`` repairs this step, ``param_rel_std (B, k)``
+        (for the switch-off; ``None`` when off), ``ess (B,)``.
+        """
+        W = self.window
+        nis = np.where(nonfinite, np.nan, nis)
+        used = accepted & (dof > 0) & ~nonfinite
+        dof_used = np.where(used, dof, 0)
+        nis_used = np.where(used, np.nan_to_num(nis, nan=0.0, posinf=0.0), 0.0)
+        pos = self._pos
+        self._nis_sum = self._nis_sum - self._nis_buf[:, pos] + nis_used
+        self._dof_sum = self._dof_sum - self._dof_buf[:, pos] + dof_used
+        self._nis_buf[:, pos] = nis_used
+        self._dof_buf[:, pos] = dof_used
+        self._pos = (pos + 1) % W
+        self._filled = np.minimum(self._filled + 1, W)
+        full = self._filled >= W
+        dsum = np.minimum(self._dof_sum, W * self.nz)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(dsum > 0, self._nis_sum / np.maximum(dsum, 1), np.nan)
+        low, high = self._low[dsum], self._high[dsum]
+        judge = full & (dsum > 0)
+        over = judge & (mean > high)
+        under = judge & (mean < low)
+        self._over_steps = np.where(over, self._over_steps + 1, 0)
+        rejected_now = (dof > 0) & ~accepted & ~nonfinite
+        self._reject_run = np.where(rejected_now, self._reject_run + 1, np.where(used, 0, self._reject_run))
+        code = self.divergence
+        code = code | np.where(nonfinite, NONFINITE, 0)
+        code = code | np.where(self._over_steps > self.diverge_windows * W, INCONSISTENT, 0)
+        code = code | np.where((np.abs(phi - self.phi0) > self.phi_tol).any(axis=1), IMPLAUSIBLE, 0)
+        code = code | np.where(self._reject_run > self.max_rejections, LOST, 0)
+        self.divergence = code
+        self.repairs = self.repairs + repaired
+        self.missing = self.missing + missing
+        self.rejected = self.rejected + rejected_now
+        if switch_off is not None and param_rel_std is not None:
+            below = (param_rel_std.max(axis=1) < switch_off.rel_std) & self.param_on
+            self._below_since = np.where(below, np.where(np.isnan(self._below_since), t, self._below_since), np.nan)
+            hit = below & (t - self._below_since >= switch_off.hold - 1e-12)
+            self.switch_time = np.where(hit, t, self.switch_time)
+            self.param_on = self.param_on & ~hit
+        return Health(nis=nis, dof=dof_used, nis_mean=mean, nis_low=low, nis_high=high, inconsistent=over | under,
+                      overconfident=over, underconfident=under, diverged=code != 0, divergence=code,
+                      repairs=self.repairs, missing=self.missing, rejected=self.rejected,
+                      param_filter_on=self.param_on, switch_off_time=self.switch_time, ess=np.asarray(ess, float),
+                      window=W)
+
+    def initial(self, ess: np.ndarray) -> Health:
+        """The :class:`Health` right after a reset (no measurement yet)."""
+        B = self.B
+        z = np.zeros(B)
+        f = np.zeros(B, dtype=bool)
+        dsum = np.zeros(B, dtype=np.int64)
+        return Health(nis=z, dof=dsum, nis_mean=np.full(B, np.nan), nis_low=self._low[dsum], nis_high=self._high[dsum],
+                      inconsistent=f, overconfident=f, underconfident=f, diverged=self.divergence != 0,
+                      divergence=self.divergence, repairs=self.repairs, missing=self.missing, rejected=self.rejected,
+                      param_filter_on=self.param_on, switch_off_time=self.switch_time, ess=np.asarray(ess, float),
+                      window=self.window)

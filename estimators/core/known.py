@@ -1,0 +1,114 @@
+"""What an estimator is told about the parameters it does not estimate: a value, or a mean and a std.
+
+The one parser behind ``vehicle-estimation run/estimate --known NAME=VALUE[+-STD],...`` and the sweep
+spec's ``known`` table. A known value is a positive finite number (told exactly) or a ``(mean, std)``
+tuple, both positive and finite (told with an uncertainty: the estimators estimate the parameter with
+that prior, see :class:`estimators.core.base.Uncertain`). Errors are :class:`KnownError` (a ``ValueError``)
+whose message names the parameter and the value; the callers prefix where it came from (an option,
+a spec key).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Sequence
+
+__all__ = ["KnownError", "known_value", "parse_known", "format_known", "check_known_names"]
+
+#: the separator of mean and std in text: ``0.55+-0.055``
+PM = "+-"
+
+
+class KnownError(ValueError):
+    """An invalid known value (the message names the parameter and the value)."""
+
+
+def _number(v: Any, name: str, what: str) -> float:
+    """A positive finite number from a number or its text; ``what`` is "value" or "std"."""
+    if isinstance(v, str):
+        try:
+            x = float(v)
+        except ValueError:
+            raise KnownError(f"{what} of {name!r} is not a number: {v!r}") from None
+    elif isinstance(v, (int, float)) and not isinstance(v, bool):
+        x = float(v)
+    else:
+        raise KnownError(f"{what} of {name!r} is not a number: {v!r}")
+    if not math.isfinite(x) or x <= 0:
+        raise KnownError(f"{what} of {name!r} must be a positive finite number, got {v!r}")
+    return x
+
+
+def known_value(name: str, value: Any) -> float | tuple[float, float]:
+    """One known value, normalised: ``float`` (told exactly) or ``(mean, std)`` (told with an uncertainty).
+
+    Accepts a number, a pair ``(mean, std)`` / ``[mean, std]``, or text ``"VALUE"`` / ``"MEAN+-STD"``.
+    """
+    if isinstance(value, str):
+        mean, pm, std = value.partition(PM)
+        if pm:
+            return _prior(name, _number(mean.strip(), name, "value"), _number(std.strip(), name, "std"))
+        return _number(value.strip(), name, "value")
+    if isinstance(value, (list, tuple)):
+        if len(value) != 2:
+            raise KnownError(f"{name!r} must be a value or [mean, std], got {value!r}")
+        return _prior(name, _number(value[0], name, "value"), _number(value[1], name, "std"))
+    return _number(value, name, "value")
+
+
+def _prior(name: str, mean: float, std: float) -> tuple[float, float]:
+    """A mean and std told with an uncertainty become a prior: one float64 must hold (the estimators' rule)."""
+    import numpy as np
+
+    from .arguments import representable_prior
+
+    try:
+        representable_prior(np.array([[mean]]), np.array([[std / mean]]), (name,), "the mean", "the std / mean")
+    except ValueError as exc:
+        raise KnownError(str(exc)) from None
+    return mean, std
+
+
+def parse_known(text: str, valid: Sequence[str] | None = None) -> dict:
+    """``"CA=0.55+-0.055,lf=1.5"`` -> ``{"CA": (0.55, 0.055), "lf": 1.5}``: ``NAME=VALUE`` (exactly known)
+    or ``NAME=MEAN+-STD`` (known with an uncertainty). ``valid``: the allowed names (default every
+    vehicle parameter)."""
+    if valid is None:
+        from vehicle_env.params import ALL_PARAM_NAMES as valid
+    out: dict = {}
+    if not text.strip():
+        return out
+    for item in text.split(","):
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise KnownError(f"malformed item {item!r}; expected NAME=VALUE or NAME=MEAN+-STD, "
+                             "e.g. CA=0.55+-0.055")
+        if name not in valid:
+            raise KnownError(f"unknown parameter {name!r}; valid names are {', '.join(valid)}")
+        if name in out:
+            raise KnownError(f"parameter {name!r} given twice")
+        out[name] = known_value(name, value)
+    return out
+
+
+def check_known_names(known: Mapping, model: str, names: Sequence[str], estimate: Sequence[str]) -> None:
+    """The names of what an estimator is told must be parameters of its model that it does not estimate:
+    :class:`KnownError` otherwise (the one rule of ``run/estimate --known`` and the sweep spec's ``known``)."""
+    for n in known:
+        if n not in names:
+            raise KnownError(f"unknown parameter {n!r} for the {model} model; valid names are {', '.join(names)}")
+        if n in estimate:
+            raise KnownError(f"{n!r} is estimated (estimate = {list(estimate)}): a parameter is either estimated "
+                             "or known")
+
+
+def format_known(known: Mapping, order: Sequence[str] | None = None) -> str:
+    """The inverse of :func:`parse_known`: ``{"CA": (0.55, 0.055), "lf": 1.5}`` -> ``"CA=0.55+-0.055,lf=1.5"``
+    (names in ``order`` when given; numbers as ``repr``, so the text parses back to the same floats)."""
+    names = [n for n in order if n in known] if order is not None else list(known)
+
+    def one(v) -> str:
+        return f"{float(v[0])!r}{PM}{float(v[1])!r}" if isinstance(v, tuple) else repr(float(v))
+
+    return ",".join(f"{n}={one(known[n])}" for n in names)

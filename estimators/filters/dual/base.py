@@ -1,0 +1,156 @@
+"""What the dual UKF and the dual EKF share: the conditional state belief and its regression on the parameters.
+
+The state filter runs *conditionally* on the parameters: ``(x, P)`` is the mean and
+covariance of ``x | phi`` at ``phi = phi_mean``, and ``D = d x / d phi`` (the
+recurrent sensitivity, Wan & Nelson) is the regression of the state on the
+log-parameters. With the cross covariance kept (``cross_covariance=True``) the
+joint belief is Gaussian ``p(phi) p(x | phi)`` with ``E[x | phi] = x + D (phi -
+phi_mean)``: the cross covariance is ``D Pphi`` and the marginal state covariance
+``P + D Pphi D^T``. See :mod:`estimators.filters.dual.ukf` for the derivation (Friedland's
+two-stage / bias-separated filter).
+
+Both dual filters have a compiled backend (:class:`_CompiledDual`, :mod:`estimators.filters.dual.kernel`: a kernel
+per filter, one driver); this module's numpy code and each filter's ``_dual_step`` are the reference it is
+tested against.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...kernels import layout as L
+from ...kernels.backend import CompiledMixin
+from ..gaussian import GaussianEstimator
+from ..linalg import T, mask_missing, symmetrize
+
+__all__ = ["DualFilterBase", "random_walk_regression", "joint_nis"]
+
+
+def random_walk_regression(D: np.ndarray, Pphi: np.ndarray, Pphi_pred: np.ndarray, qp: np.ndarray):
+    """Conditional state belief given the *random-walked* parameters ``phi^- = phi + w``, ``w ~ N(0, diag(qp))``.
+
+    With ``E[x | phi] = x + D (phi - phi_mean)`` and ``Cov(x | phi) = P``, the regression of ``x`` on
+    ``phi^-`` is ``D' = D Pphi (Pphi^-)^-1`` and the conditional covariance grows by
+    ``D' diag(qp) D^T``. ``D (B, nx, k)``, ``Pphi, Pphi_pred (B, k, k)``, ``qp (B, k)``.
+    Returns ``(D' (B, nx, k), dP (B, nx, nx))``.
+    """
+    Dp = T(np.linalg.solve(Pphi_pred, Pphi @ T(D)))
+    return Dp, symmetrize((Dp * qp[:, None, :]) @ T(D))
+
+
+def joint_nis(y: np.ndarray, S_joint: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """``y' S_joint^-1 y (B,)`` over the observed channels; ``inf`` where ``S_joint`` or ``y`` is not finite
+    or ``S_joint`` is singular (such a run then fails any gate).
+
+    ``y (B, m)`` the state filter's innovation, ``S_joint (B, m, m)`` its joint predictive covariance
+    ``S_x + H_p Pphi^- H_p^T``.
+    """
+    ok = np.isfinite(S_joint).all((1, 2)) & np.isfinite(y).all(1)
+    eye = np.eye(y.shape[1])
+    ym, Sm, _ = mask_missing(np.where(ok[:, None], y, 0.0), np.where(ok[:, None, None], S_joint, eye),
+                             np.zeros(y.shape + (1,)), observed)
+    try:
+        w = np.linalg.solve(Sm, ym[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return np.full(y.shape[0], np.inf)
+    return np.where(ok, np.einsum("bi,bi->b", ym, w), np.inf)
+
+
+class _CompiledDual(CompiledMixin):
+    """Compiled backend of the dual filters (:mod:`estimators.filters.dual.kernel`, every option of :class:`DualUKF
+    <estimators.filters.dual.ukf.DualUKF>` and :class:`DualEKF <estimators.filters.dual.ekf.DualEKF>` is compiled): the packing
+    of the belief ``[x (nx) | P (nx*nx) | phi (k) | Pphi (k*k) | D (nx*k)]`` and the options both filters share.
+    Each filter names its kernel (``compiled_kernels``) and adds its own options to :meth:`_kernel_options`."""
+
+    _synced = ("x", "P", "phi", "Pphi", "D", "_marg", "_qp", "_t_run", "health_monitor")
+
+    def _bel_pack(self):
+        B = self.B
+        return np.concatenate([self.x, self.P.reshape(B, -1), self.phi, self.Pphi.reshape(B, -1),
+                               self.D.reshape(B, -1)], axis=1)
+
+    def _bel_unpack(self, bel):
+        B, nx, k, d = self.B, self.model.nx, self.k, self.__dict__
+        o = np.cumsum([nx, nx * nx, k, k * k])
+        d["x"] = bel[:, :o[0]]
+        d["P"] = bel[:, o[0]:o[1]].reshape(B, nx, nx)
+        d["phi"] = bel[:, o[1]:o[2]]
+        d["Pphi"] = bel[:, o[2]:o[3]].reshape(B, k, k)
+        d["D"] = bel[:, o[3]:].reshape(B, nx, k)
+        d["_marg"] = None
+
+    def _kernel_options(self, head) -> list:
+        head[L.G_RECURRENT], head[L.G_CROSS] = float(self.recurrent), float(self.cross)
+        head[L.G_PINNOV_STATE] = float(self.param_innovation == "state")
+        return []
+
+
+class DualFilterBase(GaussianEstimator):
+    """Belief ``(x, P | phi)``, ``D = dx/dphi``, ``(phi, Pphi)`` shared by the dual UKF and dual EKF.
+
+    ``_belief`` reports the marginal state covariance ``P + D Pphi D^T`` when the cross covariance is
+    kept; restoring a run (``_set_belief``) puts back its conditional belief and its ``D``.
+    """
+
+    def _init_dual_options(self, param_innovation: str, recurrent: bool, cross_covariance) -> None:
+        if param_innovation not in ("state", "measurement"):
+            raise ValueError(f"param_innovation must be 'state' or 'measurement', got {param_innovation!r}")
+        self.param_innovation = param_innovation
+        self.recurrent = bool(recurrent)
+        if cross_covariance is None:
+            cross_covariance = self.recurrent
+        if cross_covariance and not self.recurrent:
+            raise ValueError("cross_covariance=True needs the recurrent sensitivity (recurrent=True), "
+                             f"got recurrent={recurrent!r}")
+        self.cross = bool(cross_covariance)
+
+    def _init_belief(self, x, P, phi, Pphi, rows) -> None:
+        super()._init_belief(x, P, phi, Pphi, rows)
+        zero = np.zeros((self.B, self.model.nx, self.k))
+        self.D = zero if not hasattr(self, "D") or rows.all() else np.where(rows[:, None, None], zero, self.D)
+        self._marg = None
+
+    def _belief(self):
+        if not self.cross:
+            return self.x, self.P, self.phi, self.Pphi
+        if self._marg is None or self._marg[0] is not self.P:
+            self._marg = (self.P, symmetrize(self.P + self.D @ self.Pphi @ T(self.D)))
+        return self.x, self._marg[1], self.phi, self.Pphi
+
+    def _snapshot(self):
+        return self.x, self.P, self.phi, self.Pphi, self.D
+
+    def _belief_finite(self, nis) -> np.ndarray:
+        return np.isfinite(self.x.sum(1) + self.P.sum((1, 2)) + self.phi.sum(1) + self.Pphi.sum((1, 2))
+                           + self.D.sum((1, 2)) + nis)
+
+    def _set_belief(self, x, P, phi, Pphi, D=None, *, where) -> None:
+        super()._set_belief(x, P, phi, Pphi, where=where)
+        w = np.asarray(where, bool)[:, None, None]
+        self.D = np.where(w, 0.0 if D is None else D, self.D)
+        self._marg = None
+
+    def _prepare(self, param_on):
+        """Start of a step: absorb ``D Pphi D^T`` into ``P`` where the parameter filter is off; the random walk.
+
+        Returns ``(P', D', Pphi^-)``: the conditional state belief given ``phi^-`` and the predicted
+        parameter covariance (``Pphi`` where the parameter filter is off).
+        """
+        off = ~param_on
+        if self.cross and off.any() and np.any(self.D[off] != 0):
+            marg = self.P + self.D @ self.Pphi @ T(self.D)
+            self.P = np.where(off[:, None, None], symmetrize(marg), self.P)
+            self.D = np.where(off[:, None, None], 0.0, self.D)
+        qp = self._qp if not off.any() else np.where(param_on[:, None], self._qp, 0.0)
+        Pphi_pred = self.Pphi + qp[:, :, None] * self._eye_k
+        if not self.cross:
+            return self.P, self.D, Pphi_pred
+        Dp, dP = random_walk_regression(self.D, self.Pphi, Pphi_pred, qp)
+        return self.P + dP, Dp, Pphi_pred
+
+    @property
+    def _eye_k(self) -> np.ndarray:
+        e = getattr(self, "_eye_k_cache", None)
+        if e is None:
+            e = self._eye_k_cache = np.eye(self.k)
+        return e

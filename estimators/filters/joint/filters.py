@@ -1,0 +1,192 @@
+"""Joint EKF and joint UKF baselines (Wan & Nelson): one filter on the augmented state ``a = [x, phi]``.
+
+``phi = log(theta)`` of the estimated parameters follows a random walk (variance ``q_p``, decaying by
+``gamma`` per step, kept by the base class in ``self._qp``); the augmented transition is
+``a' = [f(x, u, exp(phi)), phi]`` with process noise ``blockdiag(Q, diag(q_p))`` and the measurement
+``h(x, u, exp(phi))``. The full augmented covariance (with the state-parameter cross terms) is kept.
+
+* :class:`JointEKF`: ``F_a = [[F, (df/dtheta) diag(theta)], [0, I]]``, ``H_a = [H_x, (dh/dtheta) diag(theta)]``
+  from the exact discrete Jacobians ``model.step_jac`` / ``model.measure_jac``; Joseph-form update.
+* :class:`JointUKF`: sigma points of the augmented belief (``2 (nx + k) + 1`` points, one model call
+  for all points of all runs), re-drawn after the prediction as in filterpy 2.0.
+
+Where the parameter filter of a run is switched off its parameters are frozen: for that step the
+cross covariance and the parameter block are replaced by zero / a negligible ``1e-30 I`` (so the
+filter is the state filter with known parameters) and the stored parameter belief is put back.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from ...kernels.backend import CompiledMixin
+from ..gaussian import GaussianEstimator, cross_covariance, sigma_weights, unscented_transform
+from ..linalg import T, joseph_update
+
+#: variance standing in for a frozen (switched-off) parameter block
+_FROZEN_VAR = 1e-30
+
+
+class _Joint(GaussianEstimator):
+    """Augmented-state belief ``a (B, n)``, ``Pa (B, n, n)``, ``n = nx + k``."""
+
+    def __init__(self, model="four-wheel", estimate=None, known=None, **kwargs) -> None:
+        super().__init__(model, estimate, known, **kwargs)
+        self.n = self.model.nx + self.k
+
+    def _init_belief(self, x, P, phi, Pphi, rows) -> None:
+        super()._init_belief(x, P, phi, Pphi, rows)
+        nx = self.model.nx
+        Pa = np.zeros((self.B, self.n, self.n))
+        Pa[:, :nx, :nx] = self.P
+        Pa[:, nx:, nx:] = self.Pphi
+        self.Pa = Pa if rows.all() or not hasattr(self, "Pa") else np.where(rows[:, None, None], Pa, self.Pa)
+
+    def _sync(self) -> None:
+        nx = self.model.nx
+        self.P = self.Pa[:, :nx, :nx]
+        self.Pphi = self.Pa[:, nx:, nx:]
+
+    def _snapshot(self):
+        return self.x, self.P, self.phi, self.Pphi, self.Pa
+
+    def _set_belief(self, x, P, phi, Pphi, Pa=None, *, where) -> None:
+        super()._set_belief(x, P, phi, Pphi, where=where)
+        w = np.asarray(where, bool)
+        if Pa is None:           # restore from blocks only: cross terms dropped
+            nx = self.model.nx
+            Pa = np.zeros_like(self.Pa)
+            Pa[:, :nx, :nx], Pa[:, nx:, nx:] = P, Pphi
+        self.Pa = np.where(w[:, None, None], Pa, self.Pa)
+        self._sync()
+
+    def _augmented_prior(self, param_on):
+        """``(a (B, n), Pa (B, n, n), Qa (B, n, n))`` for this step (frozen runs decoupled)."""
+        nx, k = self.model.nx, self.k
+        a = np.concatenate([self.x, self.phi], axis=1)
+        Pa = self.Pa
+        off = ~param_on
+        if off.any():
+            Pa = Pa.copy()
+            Pa[off, :nx, nx:] = 0.0
+            Pa[off, nx:, :nx] = 0.0
+            Pa[off, nx:, nx:] = _FROZEN_VAR * np.eye(k)
+        Qa = np.zeros((self.B, self.n, self.n))
+        Qa[:, :nx, :nx] = self.Q
+        Qa[:, nx:, nx:] = np.where(param_on[:, None], self._qp, 0.0)[:, :, None] * np.eye(k)
+        return a, Pa, Qa
+
+    def _finish(self, a, Pa, param_on, broken):
+        nx = self.model.nx
+        Pa, b = self._repair(Pa)
+        broken = broken | b
+        phi = self._clip_phi(a[:, nx:])
+        off = ~param_on
+        if off.any():   # frozen parameters: keep the stored parameter belief, no cross terms
+            phi = np.where(off[:, None], self.phi, phi)
+            Pa = Pa.copy()
+            Pa[off, :nx, nx:] = 0.0
+            Pa[off, nx:, :nx] = 0.0
+            Pa[off, nx:, nx:] = self.Pphi[off]
+        self.x, self.phi, self.Pa = a[:, :nx], phi, Pa
+        self._sync()
+        if broken.any():
+            self.x = np.where(broken[:, None], np.nan, self.x)
+
+    def _step(self, u, z, observed, param_on):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return self._joint_step(u, z, observed, param_on)
+
+
+class _CompiledJoint(CompiledMixin):
+    """Packing of the augmented belief ``[a (n) | Pa (n*n)]`` for :mod:`estimators.filters.joint.kernel`."""
+
+    _synced = ("x", "phi", "Pa", "P", "Pphi", "_qp", "_t_run", "health_monitor")
+
+    def _bel_pack(self):
+        return np.concatenate([self.x, self.phi, self.Pa.reshape(self.B, -1)], axis=1)
+
+    def _bel_unpack(self, bel):
+        nx, n, d = self.model.nx, self.n, self.__dict__
+        d["x"], d["phi"] = bel[:, :nx], bel[:, nx:n]
+        Pa = d["Pa"] = bel[:, n:].reshape(self.B, n, n)
+        d["P"], d["Pphi"] = Pa[:, :nx, :nx], Pa[:, nx:, nx:]
+
+
+class JointEKF(_CompiledJoint, _Joint):
+    """Joint EKF on ``[x, log theta]`` (Wan & Nelson's baseline). Same arguments as the base class
+    (``param_noise`` default ``2e-3 sqrt(dt)``, ``param_noise_decay`` default ``exp(-dt / 20 s)``)."""
+
+    name: ClassVar[str] = "jekf"
+    compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.filters.joint.kernel:jekf_rows",)
+    #: the compiled EKF kernel still allocates its Jacobian work arrays per run and step: at B = 1024 it ran
+    #: at a fifth of the numpy reference's throughput (``vehicle-estimation bench``), so large batches keep numpy
+    _compiled_max_batch: ClassVar[int | None] = 64
+
+    def _kernel_options(self, head):
+        return []
+
+    def _joint_step(self, u, z, observed, param_on):
+        m, nx, idx = self.model, self.model.nx, self._est_idx
+        a, Pa, Qa = self._augmented_prior(param_on)
+        theta = self.full_theta(a[:, nx:])
+        th = theta[:, idx]
+        x_pred, F, G = m.step_jac(a[:, :nx], u, theta)
+        Fa = np.zeros((self.B, self.n, self.n))
+        Fa[:, :nx, :nx] = F
+        Fa[:, :nx, nx:] = G[:, :, idx] * th[:, None, :]
+        Fa[:, nx:, nx:] = np.eye(self.k)
+        a_pred = np.concatenate([x_pred, a[:, nx:]], axis=1)
+        P_pred, broken = self._repair(Fa @ Pa @ T(Fa) + Qa)
+        z_hat, Hx, Ht = m.measure_jac(x_pred, u, theta)
+        H = np.concatenate([Hx, Ht[:, :, idx] * th[:, None, :]], axis=2)           # (B, nz, n)
+        C = P_pred @ T(H)
+        S = H @ C + self.R
+        a_new, _, nis, K, b1, accepted, _ = self._gated_condition(a_pred, P_pred, z - z_hat, S, C, observed)
+        self._finish(a_new, joseph_update(P_pred, K, H, self.R), param_on, broken | b1)
+        return nis, observed.sum(axis=1), np.full(self.B, np.nan), accepted
+
+
+class JointUKF(_CompiledJoint, _Joint):
+    """Joint UKF on ``[x, log theta]``.
+
+    Args (beyond the base class): ``sigma_kind`` (``"merwe"``/``"julier"``), ``alpha=1, beta=2,
+    kappa=0`` of the augmented sigma points; ``param_noise`` default ``2e-3 sqrt(dt)``,
+    ``param_noise_decay`` default ``exp(-dt / 20 s)``.
+    """
+
+    #: on one thread the compiled step is faster than numpy up to about B = 100 (measured: B = 32 82 000 against
+    #: 39 000 run-steps/s, B = 128 94 000 against 103 000); with more threads the parallel kernel
+    _single_thread_max_batch: ClassVar[int | None] = 64
+
+    name: ClassVar[str] = "jukf"
+    compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.filters.joint.kernel:jukf_rows",)
+
+    def __init__(self, model="four-wheel", estimate=None, known=None, *, sigma_kind: str = "merwe",
+                 alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, **kwargs) -> None:
+        super().__init__(model, estimate, known, **kwargs)
+        self.w = sigma_weights(self.n, sigma_kind, alpha, beta, kappa)
+
+    def _kernel_options(self, head):
+        from ...kernels import layout as L
+
+        head[L.G_SCALE], head[L.G_NS] = self.w.scale, self.w.num
+        return [("wm", self.w.Wm), ("wc", self.w.Wc)]
+
+    def _joint_step(self, u, z, observed, param_on):
+        m, nx = self.model, self.model.nx
+        a, Pa, Qa = self._augmented_prior(param_on)
+        sa, Pa, broken = self._sigma(a, Pa, self.w)                                  # (B, S, n)
+        ub = u[:, None, :]
+        th = self.full_theta(sa[:, :, nx:])
+        sf = np.concatenate([m.step(sa[:, :, :nx], ub, th), sa[:, :, nx:]], axis=2)
+        a_pred, P_pred = unscented_transform(sf, self.w, Qa)
+        sf, P_pred, b0 = self._sigma(a_pred, P_pred, self.w)
+        zs = m.measure(sf[:, :, :nx], ub, self.full_theta(sf[:, :, nx:]))
+        zhat, S = unscented_transform(zs, self.w, self.R)
+        C = cross_covariance(sf, a_pred, zs, zhat, self.w)
+        a_new, Pa_new, nis, _, b1, accepted, _ = self._gated_condition(a_pred, P_pred, z - zhat, S, C, observed)
+        self._finish(a_new, Pa_new, param_on, broken | b0 | b1)
+        return nis, observed.sum(axis=1), np.full(self.B, np.nan), accepted

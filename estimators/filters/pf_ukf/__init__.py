@@ -1,0 +1,1 @@
+"""The Liu-West particle filter + UKF: reference, options, compiled particle loops."""

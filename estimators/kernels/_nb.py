@@ -1,0 +1,188 @@
+"""The one place numba is imported: availability, the backend switch and the ``njit`` flavour every kernel uses."""
+
+from __future__ import annotations
+
+import os
+import threading
+
+__all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR", "num_threads", "single_thread",
+           "python_callable", "select"]
+
+#: environment variable that selects the numpy reference for every built-in estimator when set to ``0``
+ENV_SWITCH = "VEHICLE_ESTIMATION_NUMBA"
+
+# numba's OpenMP threads spin at their barriers by default; on a busy machine (more runnable threads than
+# cores) that costs more than the parallel region gains. Passive waiting, unless the user chose otherwise.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# GNU OpenMP aborts a process that forks after a parallel region ran ("fork() called from a process already
+# using GNU OpenMP, this is unsafe"): reproduce's and the sweeps' process pools, Gymnasium's AsyncVectorEnv
+# and any user's multiprocessing fork. A fork-safe threading layer (TBB if installed, else numba's
+# workqueue), unless the user chose one.
+_USER_LAYER = "NUMBA_THREADING_LAYER" in os.environ
+os.environ.setdefault("NUMBA_THREADING_LAYER", "forksafe")
+
+try:  # numba is a dependency; the numpy reference stays usable without it (and for plugins)
+    import numba as _numba
+
+    if not _USER_LAYER:   # numba may have been imported (and its config read) before this module
+        _numba.config.THREADING_LAYER = "forksafe"
+    AVAILABLE = True
+    IMPORT_ERROR = None
+    prange = _numba.prange
+except ImportError as exc:  # pragma: no cover - exercised only without numba
+    _numba = None
+    AVAILABLE = False
+    IMPORT_ERROR = exc
+    prange = range
+
+
+#: mangled-name prefix of every function compiled from this package
+_OURS = "_ZN10estimators"
+_TUNING = threading.local()
+
+
+def _tune_llvm() -> bool:
+    """LLVM's loop unrolling off while numba optimises this package's kernels (and only theirs).
+
+    The kernels' loops run over a handful of states, parameters or sigma points with sizes known only at run time;
+    unrolled (with their remainder loops) they were 45 % of the LLVM code of the dual UKF's kernel and a quarter
+    of its cold compile, for no measured speed (the point loops that matter are vectorised, not unrolled). numba
+    has no per-function switch, so the two methods through which it optimises a library's code are wrapped: when
+    the module holds a function of this package, the pipeline tuning options numba builds get
+    ``loop_unrolling = False``. Other numba code in the process (a user's own kernels) is optimised as numba
+    does. If numba's internals change, nothing is wrapped (False) and the kernels compile as before."""
+    try:
+        import llvmlite.binding as llvm
+        from numba.core.codegen import CPUCodeLibrary
+        orig_builder = llvm.create_pass_builder
+        orig_functions = CPUCodeLibrary._optimize_functions
+        orig_final = CPUCodeLibrary._optimize_final_module
+    except (ImportError, AttributeError):  # pragma: no cover - another numba
+        return False
+    if getattr(CPUCodeLibrary, "_vehicle_estimation_tuning", False):
+        return True
+
+    def ours(module) -> bool:
+        return any(f.name.startswith(_OURS) for f in module.functions)
+
+    def create_pass_builder(tm, pto, *args, **kwargs):
+        if getattr(_TUNING, "on", False):
+            pto.loop_unrolling = False
+        return orig_builder(tm, pto, *args, **kwargs)
+
+    def _optimize_functions(self, ll_module):
+        prev = getattr(_TUNING, "on", False)
+        _TUNING.on = ours(ll_module)
+        try:
+            return orig_functions(self, ll_module)
+        finally:
+            _TUNING.on = prev
+
+    def _optimize_final_module(self):
+        prev = getattr(_TUNING, "on", False)
+        _TUNING.on = ours(self._final_module)
+        try:
+            return orig_final(self)
+        finally:
+            _TUNING.on = prev
+
+    llvm.create_pass_builder = create_pass_builder
+    CPUCodeLibrary._optimize_functions = _optimize_functions
+    CPUCodeLibrary._optimize_final_module = _optimize_final_module
+    CPUCodeLibrary._vehicle_estimation_tuning = True
+    return True
+
+
+LLVM_TUNED = _tune_llvm() if _numba is not None else False
+
+
+def default_backend() -> str:
+    """``"numba"`` unless numba is missing or ``VEHICLE_ESTIMATION_NUMBA=0`` is set, then ``"numpy"``."""
+    flag = os.environ.get(ENV_SWITCH, "1").strip().lower()
+    if flag in ("0", "false", "no", "off") or not AVAILABLE:
+        return "numpy"
+    return "numba"
+
+
+def num_threads() -> int:
+    """Threads a parallel kernel may use: numba's setting (``numba.set_num_threads``, else ``NUMBA_NUM_THREADS``),
+    read without launching numba's own thread pool."""
+    if _numba is None:  # pragma: no cover
+        return 1
+    from numba.np.ufunc import parallel as _parallel
+
+    if getattr(_parallel, "_is_initialized", False):    # launched (a parallel kernel ran, or set_num_threads)
+        return int(_numba.get_num_threads())
+    return int(_numba.config.NUMBA_NUM_THREADS)
+
+
+def single_thread() -> None:
+    """Compiled kernels of this process use one thread (a sweep's pool worker: the pool is the parallelism)."""
+    if _numba is not None:
+        _numba.set_num_threads(1)
+
+
+def njit(*args, parallel: bool = False, entry: bool = False, **kwargs):
+    """``numba.njit`` with the project's settings: cached on disk (compiled once per set of sources, in the user's
+    cache folder: :mod:`estimators.kernels.cache`), numpy's
+    floating-point error model (a division by zero gives inf / nan, as in the numpy reference), no fastmath
+    (results must equal the reference's to rounding).
+
+    ``entry``: the function is called from Python (a kernel's entry point). Every other function is called only
+    from compiled code and is built without numba's Python and C-callback wrappers: they are code that every
+    compiled caller would link, optimise and cache again (functions that take or return the kernels' tuples of
+    work arrays had wrappers larger than their bodies). :func:`python_callable` gives such a function a twin
+    that Python can call (tests)."""
+    if _numba is None:  # pragma: no cover
+        raise ImportError("numba is not installed") from IMPORT_ERROR
+    opts = dict(error_model="numpy", fastmath=False, parallel=parallel, nogil=True)
+    if not entry:
+        opts.update(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+    opts.update(kwargs)
+    cached = opts.pop("cache", True)
+
+    def decorate(fn):
+        disp = _numba.njit(*(args if not (args and callable(args[0])) else ()), cache=False, **opts)(fn)
+        if cached:      # in the user's cache folder (estimators.kernels.cache), not next to the source
+            from .cache import enable
+
+            enable(disp)
+        return disp
+
+    if args and callable(args[0]):
+        return decorate(args[0])
+    return decorate
+
+
+if _numba is not None:
+    from numba.core import types as _types
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def select(typingctx, cond, a, b):
+        """``a if cond else b`` of two floats without a branch (an LLVM ``select``): for branch-free kernels that LLVM
+        vectorises, and cheap for numba to type (a conditional expression is three blocks of numba IR)."""
+        if not isinstance(cond, _types.Boolean):
+            return None
+        sig = _types.float64(cond, _types.float64, _types.float64)      # numba casts the arguments to it
+
+        def codegen(context, builder, signature, args):
+            c, x, y = args
+            return builder.select(c, x, y)
+
+        return sig, codegen
+else:  # pragma: no cover
+    def select(cond, a, b):
+        return a if cond else b
+
+
+def python_callable(kernel):
+    """A twin of the compiled-only function ``kernel`` (see :func:`njit`) that Python can call: the same Python
+    function compiled with numba's wrappers, not cached (numba keys a cached function on its source, not on
+    these options, so a cached twin and the original would read each other's entries)."""
+    opts = dict(kernel.targetoptions)
+    opts.pop("no_cpython_wrapper", None)
+    opts.pop("no_cfunc_wrapper", None)
+    opts.pop("nopython", None)
+    opts["cache"] = False
+    return _numba.njit(**opts)(kernel.py_func)
