@@ -119,7 +119,7 @@ def _tree(root: Path) -> dict:
 def _forbid_work(monkeypatch) -> None:
     """Every entry point of real work fails the test: a refusal must come before any of them."""
     from estimators.analysis import logs
-    from estimators.apps.bench import speed as bench
+    from estimators.apps.bench import run as bench
     from estimators.apps.experiments import calibration, mismatch, reproduce
     from estimators.analysis import runs
     from estimators.apps.rl import cma_policy

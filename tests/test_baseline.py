@@ -12,7 +12,8 @@ import pytest
 
 import estimators
 from estimators.apps.bench.baseline import FilterpyDualUKF
-from estimators.apps.bench.speed import PAPER_GUESS, synthetic_four_wheel_data
+from estimators.apps.bench.data import synthetic_four_wheel_data
+from estimators.apps.experiments.paper import PAPER_GUESS
 from vehicle_env.defaults import INITIAL_STATE
 from vehicle_env.params import DEFAULT_PARAMS
 

@@ -8,7 +8,8 @@ import math
 import pytest
 
 from estimators.kernels import AVAILABLE
-from estimators.apps.bench.speed import MAX_TARGETS, TARGETS, format_table, missed_targets, start_times
+from estimators.apps.bench.report import MAX_TARGETS, TARGETS, format_table, missed_targets
+from estimators.apps.bench.start import start_times
 from estimators.apps.bench.peers import peers_available
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba not installed")

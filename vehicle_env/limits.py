@@ -14,11 +14,12 @@ from __future__ import annotations
 import functools
 import math
 import os
+from .errors import VehicleEstimationError
 
 __all__ = ["RequestTooLarge", "memory_limit", "check_memory", "format_bytes"]
 
 
-class RequestTooLarge(ValueError):
+class RequestTooLarge(VehicleEstimationError):
     """A request whose estimated size exceeds what this machine can hold: the message states both."""
 
 

@@ -69,6 +69,11 @@ UNITS: dict[str, str] = {
 }
 #: Defaults of the extras (at these the full layout equals the classic one).
 EXTRA_DEFAULTS: dict[str, float] = {"mu": 1.0, "b_r": 0.0, "b_ay": 0.0, "b_delta": 0.0}
+#: hidden-parameter ranges of passenger cars (compact to large SUV): the held-out vehicles of the calibration
+#: Monte Carlo (:mod:`estimators.apps.experiments.calibration`), the RL tasks' default ``param_ranges``, and a
+#: reasonable ``param_ranges`` for domain randomisation
+PASSENGER_CAR_RANGES: dict[str, tuple[float, float]] = {
+    "m": (1100.0, 2200.0), "lf": (1.0, 1.6), "lr": (1.2, 1.8), "Cx": (1.0e5, 2.0e5), "Cy": (3.0e4, 9.0e4)}
 
 
 def check_real(value: Any, what: str) -> None:

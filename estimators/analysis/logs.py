@@ -44,13 +44,14 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from vehicle_env.models import MODELS, make_model
+from vehicle_env.errors import VehicleEstimationError
 
 __all__ = ["LogError", "LogData", "LogResult", "read_log", "write_log", "estimate_log", "log_columns"]
 
 FORMATS = (".csv", ".parquet", ".npz")
 
 
-class LogError(ValueError):
+class LogError(VehicleEstimationError):
     """A log that cannot be read: the message names the file, the column and the row."""
 
 

@@ -24,7 +24,11 @@ import numpy as np
 
 from vehicle_env.params import check_real
 
-__all__ = ["per_name", "covariance", "names_arg", "rows_arg", "representable_prior", "noise_variance", "PRIOR_ROOM"]
+__all__ = ["per_name", "covariance", "names_arg", "rows_arg", "representable_prior", "noise_variance", "PRIOR_ROOM",
+           "BACKENDS", "backend_arg"]
+
+#: the backends an estimator may run on: the numpy reference and the compiled kernels
+BACKENDS = ("numpy", "numba")
 
 #: the factor by which an estimate may move from its prior mean before the health monitor calls it implausible
 #: (:class:`estimators.core.health.HealthMonitor`'s ``max_ratio``): a prior must stay representable over that room
@@ -243,3 +247,11 @@ def is_finite_number(v: Any) -> bool:
         return math.isfinite(float(v))
     except (TypeError, ValueError):
         return False
+
+
+def backend_arg(backend: Any) -> str | None:
+    """``backend``: one of :data:`BACKENDS` or ``None`` (the default: the kernels where an estimator has them and
+    numba is installed, see :func:`estimators.kernels.backend.resolve_backend`); ``ValueError`` otherwise."""
+    if backend is not None and backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {list(BACKENDS)} or None, got {backend!r}")
+    return backend

@@ -39,7 +39,7 @@ so a run's result does not depend on the batch it is part of.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Mapping, NamedTuple, Sequence
+from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
@@ -49,11 +49,12 @@ from vehicle_env.models import VehicleModel, make_model
 from vehicle_env.params import DEFAULT_PARAMS, VehicleParams, check_real
 from vehicle_env.streams import RowStreams, row_seeds
 
-from .arguments import covariance, names_arg, noise_variance, per_name, representable_prior, rows_arg
+from .arguments import backend_arg, covariance, names_arg, noise_variance, per_name, representable_prior, rows_arg
 from .health import ABSURD, Health, HealthMonitor, SwitchOff
+from .known import known_theta, split_uncertain
+from .types import Estimate, EstimateSequence, estimate_outputs
 
-__all__ = ["Estimate", "EstimateSequence", "Estimator", "Health", "SwitchOff", "DEFAULT_ESTIMATE",
-           "DEFAULT_THETA_STD0", "known_theta", "default_theta", "Uncertain", "split_uncertain"]
+__all__ = ["Estimator", "DEFAULT_ESTIMATE", "DEFAULT_THETA_STD0", "default_theta"]
 
 #: which parameters an estimator estimates by default, per model (the paper's split)
 DEFAULT_ESTIMATE = {"kinematic": ("lf", "lr"), "four-wheel": ("m", "Cx", "Cy")}
@@ -63,194 +64,10 @@ DEFAULT_THETA_STD0 = 0.3
 DEFAULT_X_STD0 = 1.0
 
 
-class Estimate(NamedTuple):
-    """Belief after a step. Arrays are batched: ``B`` filters. Never changed after it was returned."""
-
-    t: float                    #: time of the estimate (s)
-    x: np.ndarray               #: (B, nx) state mean
-    P: np.ndarray               #: (B, nx, nx) state covariance
-    theta: np.ndarray           #: (B, k) estimated parameters, physical units
-    theta_cov: np.ndarray       #: (B, k, k) their covariance
-    param_names: tuple          #: names of the k estimated parameters
-    state_names: tuple          #: names of the nx states
-    health: Health
-
-    @property
-    def params(self) -> dict[str, np.ndarray]:
-        """Estimated parameters by name, each ``(B,)``."""
-        return {n: self.theta[:, i] for i, n in enumerate(self.param_names)}
-
-    @property
-    def params_std(self) -> dict[str, np.ndarray]:
-        """Standard deviations of the estimated parameters by name, each ``(B,)``."""
-        sd = np.sqrt(np.maximum(np.diagonal(self.theta_cov, axis1=-2, axis2=-1), 0.0))
-        return {n: sd[:, i] for i, n in enumerate(self.param_names)}
-
-    @property
-    def x_std(self) -> np.ndarray:
-        """``(B, nx)`` state standard deviations."""
-        return np.sqrt(np.maximum(np.diagonal(self.P, axis1=-2, axis2=-1), 0.0))
-
-    @property
-    def batch_size(self) -> int:
-        return self.x.shape[0]
-
-
-class EstimateSequence(NamedTuple):
-    """Beliefs after every step of a recorded sequence (:meth:`Estimator.filter`): the fields of
-    :class:`Estimate` with a leading time axis ``T``; ``health`` is a :class:`Health` of ``(T, B)`` arrays."""
-
-    t: np.ndarray               #: (T,) time of each estimate (s)
-    x: np.ndarray               #: (T, B, nx)
-    P: np.ndarray               #: (T, B, nx, nx)
-    theta: np.ndarray           #: (T, B, k)
-    theta_cov: np.ndarray       #: (T, B, k, k)
-    param_names: tuple
-    state_names: tuple
-    health: Health
-
-    @property
-    def params(self) -> dict[str, np.ndarray]:
-        """Estimated parameters by name, each ``(T, B)``."""
-        return {n: self.theta[..., i] for i, n in enumerate(self.param_names)}
-
-    @property
-    def params_std(self) -> dict[str, np.ndarray]:
-        sd = np.sqrt(np.maximum(np.diagonal(self.theta_cov, axis1=-2, axis2=-1), 0.0))
-        return {n: sd[..., i] for i, n in enumerate(self.param_names)}
-
-    @property
-    def x_std(self) -> np.ndarray:
-        return np.sqrt(np.maximum(np.diagonal(self.P, axis1=-2, axis2=-1), 0.0))
-
-    def at(self, i: int) -> Estimate:
-        """The :class:`Estimate` after step ``i``."""
-        h = Health(*[a[i] if isinstance(a, np.ndarray) else a for a in self.health])
-        return Estimate(float(self.t[i]), self.x[i], self.P[i], self.theta[i], self.theta_cov[i], self.param_names,
-                        self.state_names, h)
-
-    @staticmethod
-    def from_chunks(chunks, param_names, state_names, window: int) -> "EstimateSequence":
-        """From ``[(t (n,), (x, P, theta, theta_cov, hf (n, 6, B), hi (n, 5, B), hb (n, 5, B))), ...]``."""
-        t = np.concatenate([c[0] for c in chunks])
-        cat = [np.concatenate([c[1][j] for c in chunks]) for j in range(7)]
-        hf, hi, hb = (np.moveaxis(a, 1, 0) for a in cat[4:])
-        h = Health(hf[0], hi[0], hf[1], hf[2], hf[3], hb[0], hb[1], hb[2], hb[3], hi[1], hi[2], hi[3], hi[4], hb[4],
-                   hf[4], hf[5], window)
-        return EstimateSequence(t, cat[0], cat[1], cat[2], cat[3], tuple(param_names), tuple(state_names), h)
-
-
-def estimate_outputs(e: Estimate) -> tuple:
-    """One step of :meth:`EstimateSequence.from_chunks`'s outputs from an :class:`Estimate`."""
-    h = e.health
-    hf = np.stack([h.nis, h.nis_mean, h.nis_low, h.nis_high, h.switch_off_time, h.ess])[None]
-    hi = np.stack([h.dof, h.divergence, h.repairs, h.missing, h.rejected]).astype(np.int64)[None]
-    hb = np.stack([h.inconsistent, h.overconfident, h.underconfident, h.diverged, h.param_filter_on])[None]
-    return (e.x[None], e.P[None], e.theta[None], e.theta_cov[None], hf, hi, hb)
-
-
 def default_theta(names: Sequence[str]) -> np.ndarray:
     """The default vehicle's values of ``names`` ``(len(names),)``; ``J`` its inertia (3825 kg m^2), not NaN."""
     d = DEFAULT_PARAMS.as_dict()
     return np.array([d[n] for n in names], dtype=float)
-
-
-class Uncertain(NamedTuple):
-    """A known parameter with an uncertainty: ``known={"CA": Uncertain(0.55, 0.055)}`` (or the plain tuple
-    ``(0.55, 0.055)``); ``mean`` and ``std`` are numbers or ``(B,)`` arrays (one per run)."""
-
-    mean: Any
-    std: Any
-
-
-def split_uncertain(known, batch: int, valid: Sequence[str]) -> tuple[Any, dict[str, tuple[np.ndarray, np.ndarray]]]:
-    """Separate the known parameters given with an uncertainty from the exactly known ones.
-
-    The rule (fixed, never a shape guess): a value that is a Python ``tuple`` (or an :class:`Uncertain`)
-    is ``(mean, std)``; a list or an array is per-run values (as always). Returns ``(known without them,
-    {name: (mean (B,), std (B,))})``; ``ValueError`` naming the parameter, the run and the value when a
-    mean is not positive and finite or a std is not ``> 0`` and finite (an exactly known value is a
-    plain number).
-    """
-    if not isinstance(known, Mapping):
-        return known, {}
-    plain, unc = {}, {}
-    for name, value in known.items():
-        if not isinstance(value, tuple):
-            plain[name] = value
-            continue
-        if name not in valid:
-            raise ValueError(f"known: unknown parameter name {name!r} for this model; valid names are "
-                             f"{list(valid)}")
-        if len(value) != 2:
-            raise ValueError(f"known[{name!r}] as a tuple must be (mean, std), got {value!r}")
-        out = []
-        for what, v in zip(("mean", "std"), value):
-            check_real(v, f"known[{name!r}] {what}")
-            try:
-                arr = np.asarray(v, dtype=float)
-            except (TypeError, ValueError):
-                raise ValueError(f"known[{name!r}] {what} must be a number or a ({batch},) array, got {v!r}") from None
-            if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (batch,)):
-                raise ValueError(f"known[{name!r}] {what} must be a scalar or have shape ({batch},) (one value "
-                                 f"per run), got shape {arr.shape}")
-            col = np.array(np.broadcast_to(arr, (batch,)), dtype=float)
-            bad = ~(np.isfinite(col) & (col > 0))
-            if bad.any():
-                b = int(np.argmax(bad))
-                where = f", run {b}" if batch > 1 else ""
-                hint = " (an exactly known value is a plain number)" if what == "std" else ""
-                raise ValueError(f"known[{name!r}] {what}{where} must be positive and finite, got "
-                                 f"{float(col[b])!r}{hint}")
-            out.append(col)
-        unc[name] = (out[0], out[1])
-        plain[name] = out[0]
-    return plain, unc
-
-
-def known_theta(known, names: Sequence[str], batch: int) -> np.ndarray:
-    """Full theta rows ``(batch, len(names))`` of the known (not estimated) parameters.
-
-    ``known`` is ``None`` (default vehicle), a ``VehicleParams``, or a mapping whose
-    values are scalars or ``(batch,)`` arrays (one vehicle per run); missing names
-    take the default vehicle. Every value must be positive and finite (the error
-    names the parameter, the run and the value), except ``J``: absent, ``None`` or NaN
-    means "derived from ``lf, lr, m``" (NaN in the returned column, per run).
-    """
-    names = tuple(names)
-    if known is None or isinstance(known, VehicleParams):
-        row = VehicleParams.from_any(known).theta(names)
-        return np.broadcast_to(row, (batch, len(names))).copy()
-    if not isinstance(known, Mapping):
-        raise ValueError(f"known must be a VehicleParams, a mapping or None, got {type(known).__name__}")
-    from vehicle_env.params import ALL_PARAM_NAMES
-
-    unknown = [n for n in known if n not in ALL_PARAM_NAMES]
-    if unknown:
-        raise ValueError(f"known: unknown parameter name(s) {unknown}; valid names are {list(ALL_PARAM_NAMES)}")
-    plain = tuple(n for n in names if n != "J")
-    sub = {n: v for n, v in known.items() if n in plain and v is not None}
-    out = np.full((batch, len(names)), np.nan)
-    cols = [names.index(n) for n in plain]
-    out[:, cols] = per_name(sub, batch, plain, "known", default=DEFAULT_PARAMS.theta(plain), positive=True)
-    if "J" in names and known.get("J") is not None:
-        J = known["J"]
-        check_real(J, "known['J']")
-        try:
-            arr = np.asarray(J, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"known['J'] must be a number, NaN (derived) or a ({batch},) array, got {J!r}") from None
-        if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (batch,)):
-            raise ValueError(f"known['J'] must be a scalar or have shape ({batch},) (one value per run), "
-                             f"got shape {arr.shape}")
-        col = np.broadcast_to(arr, (batch,))
-        bad = ~np.isnan(col) & ~(np.isfinite(col) & (col > 0))
-        if bad.any():
-            b = int(np.argmax(bad))
-            where = f", run {b}" if batch > 1 else ""
-            raise ValueError(f"known of 'J'{where} must be positive and finite (or NaN: derived), got {col[b]!r}")
-        out[:, names.index("J")] = col
-    return out
 
 
 # --------------------------------------------------------------------------- the base class
@@ -418,9 +235,7 @@ class Estimator:
 
     def _init_backend(self, backend) -> None:
         """A plugin (or an estimator without compiled kernel) runs the numpy reference."""
-        from ..kernels.backend import resolve_backend
-
-        if backend is not None and resolve_backend(backend) != "numpy":
+        if backend_arg(backend) not in (None, "numpy"):
             raise ValueError(f"backend={backend!r}: the {self.name!r} estimator has no compiled kernel; "
                              "use backend='numpy' (or None)")
         self.backend = "numpy"

@@ -3,7 +3,7 @@
 The one parser behind ``vehicle-estimation run/estimate --known NAME=VALUE[+-STD],...`` and the sweep
 spec's ``known`` table. A known value is a positive finite number (told exactly) or a ``(mean, std)``
 tuple, both positive and finite (told with an uncertainty: the estimators estimate the parameter with
-that prior, see :class:`estimators.core.base.Uncertain`). Errors are :class:`KnownError` (a ``ValueError``)
+that prior, see :class:`Uncertain`). Errors are :class:`KnownError` (a ``ValueError``)
 whose message names the parameter and the value; the callers prefix where it came from (an option,
 a spec key).
 """
@@ -11,15 +11,23 @@ a spec key).
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, NamedTuple, Sequence
 
-__all__ = ["KnownError", "known_value", "parse_known", "format_known", "check_known_names"]
+import numpy as np
+
+from vehicle_env.errors import VehicleEstimationError
+from vehicle_env.params import ALL_PARAM_NAMES, DEFAULT_PARAMS, VehicleParams, check_real
+
+from .arguments import per_name, representable_prior
+
+__all__ = ["KnownError", "known_value", "parse_known", "format_known", "check_known_names", "Uncertain",
+           "split_uncertain", "known_theta"]
 
 #: the separator of mean and std in text: ``0.55+-0.055``
 PM = "+-"
 
 
-class KnownError(ValueError):
+class KnownError(VehicleEstimationError):
     """An invalid known value (the message names the parameter and the value)."""
 
 
@@ -58,10 +66,6 @@ def known_value(name: str, value: Any) -> float | tuple[float, float]:
 
 def _prior(name: str, mean: float, std: float) -> tuple[float, float]:
     """A mean and std told with an uncertainty become a prior: one float64 must hold (the estimators' rule)."""
-    import numpy as np
-
-    from .arguments import representable_prior
-
     try:
         representable_prior(np.array([[mean]]), np.array([[std / mean]]), (name,), "the mean", "the std / mean")
     except ValueError as exc:
@@ -74,7 +78,7 @@ def parse_known(text: str, valid: Sequence[str] | None = None) -> dict:
     or ``NAME=MEAN+-STD`` (known with an uncertainty). ``valid``: the allowed names (default every
     vehicle parameter)."""
     if valid is None:
-        from vehicle_env.params import ALL_PARAM_NAMES as valid
+        valid = ALL_PARAM_NAMES
     out: dict = {}
     if not text.strip():
         return out
@@ -112,3 +116,99 @@ def format_known(known: Mapping, order: Sequence[str] | None = None) -> str:
         return f"{float(v[0])!r}{PM}{float(v[1])!r}" if isinstance(v, tuple) else repr(float(v))
 
     return ",".join(f"{n}={one(known[n])}" for n in names)
+
+
+class Uncertain(NamedTuple):
+    """A known parameter with an uncertainty: ``known={"CA": Uncertain(0.55, 0.055)}`` (or the plain tuple
+    ``(0.55, 0.055)``); ``mean`` and ``std`` are numbers or ``(B,)`` arrays (one per run)."""
+
+    mean: Any
+    std: Any
+
+
+def split_uncertain(known, batch: int, valid: Sequence[str]) -> tuple[Any, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """Separate the known parameters given with an uncertainty from the exactly known ones.
+
+    The rule (fixed, never a shape guess): a value that is a Python ``tuple`` (or an :class:`Uncertain`)
+    is ``(mean, std)``; a list or an array is per-run values (as always). Returns ``(known without them,
+    {name: (mean (B,), std (B,))})``; ``ValueError`` naming the parameter, the run and the value when a
+    mean is not positive and finite or a std is not ``> 0`` and finite (an exactly known value is a
+    plain number).
+    """
+    if not isinstance(known, Mapping):
+        return known, {}
+    plain, unc = {}, {}
+    for name, value in known.items():
+        if not isinstance(value, tuple):
+            plain[name] = value
+            continue
+        if name not in valid:
+            raise ValueError(f"known: unknown parameter name {name!r} for this model; valid names are "
+                             f"{list(valid)}")
+        if len(value) != 2:
+            raise ValueError(f"known[{name!r}] as a tuple must be (mean, std), got {value!r}")
+        out = []
+        for what, v in zip(("mean", "std"), value):
+            check_real(v, f"known[{name!r}] {what}")
+            try:
+                arr = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"known[{name!r}] {what} must be a number or a ({batch},) array, got {v!r}") from None
+            if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (batch,)):
+                raise ValueError(f"known[{name!r}] {what} must be a scalar or have shape ({batch},) (one value "
+                                 f"per run), got shape {arr.shape}")
+            col = np.array(np.broadcast_to(arr, (batch,)), dtype=float)
+            bad = ~(np.isfinite(col) & (col > 0))
+            if bad.any():
+                b = int(np.argmax(bad))
+                where = f", run {b}" if batch > 1 else ""
+                hint = " (an exactly known value is a plain number)" if what == "std" else ""
+                raise ValueError(f"known[{name!r}] {what}{where} must be positive and finite, got "
+                                 f"{float(col[b])!r}{hint}")
+            out.append(col)
+        unc[name] = (out[0], out[1])
+        plain[name] = out[0]
+    return plain, unc
+
+
+def known_theta(known, names: Sequence[str], batch: int) -> np.ndarray:
+    """Full theta rows ``(batch, len(names))`` of the known (not estimated) parameters.
+
+    ``known`` is ``None`` (default vehicle), a ``VehicleParams``, or a mapping whose
+    values are scalars or ``(batch,)`` arrays (one vehicle per run); missing names
+    take the default vehicle. Every value must be positive and finite (the error
+    names the parameter, the run and the value), except ``J``: absent, ``None`` or NaN
+    means "derived from ``lf, lr, m``" (NaN in the returned column, per run).
+    """
+    names = tuple(names)
+    if known is None or isinstance(known, VehicleParams):
+        row = VehicleParams.from_any(known).theta(names)
+        return np.broadcast_to(row, (batch, len(names))).copy()
+    if not isinstance(known, Mapping):
+        raise ValueError(f"known must be a VehicleParams, a mapping or None, got {type(known).__name__}")
+    unknown = [n for n in known if n not in ALL_PARAM_NAMES]
+    if unknown:
+        raise ValueError(f"known: unknown parameter name(s) {unknown}; valid names are {list(ALL_PARAM_NAMES)}")
+    plain = tuple(n for n in names if n != "J")
+    sub = {n: v for n, v in known.items() if n in plain and v is not None}
+    out = np.full((batch, len(names)), np.nan)
+    cols = [names.index(n) for n in plain]
+    out[:, cols] = per_name(sub, batch, plain, "known", default=DEFAULT_PARAMS.theta(plain), positive=True)
+    if "J" in names and known.get("J") is not None:
+        J = known["J"]
+        check_real(J, "known['J']")
+        try:
+            arr = np.asarray(J, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"known['J'] must be a number, NaN (derived) or a ({batch},) array, got {J!r}") from None
+        if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (batch,)):
+            raise ValueError(f"known['J'] must be a scalar or have shape ({batch},) (one value per run), "
+                             f"got shape {arr.shape}")
+        col = np.broadcast_to(arr, (batch,))
+        bad = ~np.isnan(col) & ~(np.isfinite(col) & (col > 0))
+        if bad.any():
+            b = int(np.argmax(bad))
+            where = f", run {b}" if batch > 1 else ""
+            raise ValueError(f"known of 'J'{where} must be positive and finite (or NaN: derived), got {col[b]!r}")
+        out[:, names.index("J")] = col
+    return out

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Sequence
 
 from vehicle_env.limits import RequestTooLarge, check_memory, format_bytes, memory_limit
+from vehicle_env.errors import VehicleEstimationError
 
 __all__ = ["RequestTooLarge", "check", "run_bytes", "estimator_bytes", "batch_bytes", "log_bytes", "plan_bytes",
            "steps_of", "particles_of", "check_time", "format_bytes", "memory_limit", "PLAN_BYTES_PER_RUN",
@@ -125,7 +126,7 @@ def plan_bytes(runs: float) -> float:
 
 
 # ------------------------------------------------------------------------------------------ outputs
-class OutputError(ValueError):
+class OutputError(VehicleEstimationError):
     """An output path that cannot be written: the message names the option and the path."""
 
 

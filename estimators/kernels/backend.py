@@ -21,11 +21,13 @@ from typing import ClassVar
 
 import numpy as np
 
+from ..core.arguments import backend_arg
+from ..core.health import Health
+from ..core.types import Estimate, EstimateSequence, estimate_outputs
 from . import layout as L
 from ._nb import AVAILABLE, default_backend, num_threads
 from .model import MC_LEN, model_config
 
-BACKENDS = ("numpy", "numba")
 #: batch size from which the kernels run in parallel over the runs (a parallel region costs more than a
 #: whole filter step of a handful of runs)
 PARALLEL_MIN_BATCH = 8
@@ -80,10 +82,8 @@ def carray(a) -> np.ndarray:
 
 
 def resolve_backend(backend) -> str:
-    if backend is None:
+    if backend_arg(backend) is None:
         return default_backend()
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {list(BACKENDS)} or None, got {backend!r}")
     if backend == "numba" and not AVAILABLE:
         raise ValueError("backend='numba' needs numba (pip install numba); use backend='numpy'")
     return backend
@@ -294,14 +294,9 @@ class CompiledMixin:
         if self.__dict__.get("_stale"):
             self._unpack()
         self._packed = None
-        from ..core.base import Estimator
-
-        return Estimator._reference_step(self, u, z)
+        return super()._reference_step(u, z)
 
     def _estimate_from(self, outs, i, t):
-        from ..core.base import Estimate
-        from ..core.health import Health
-
         xo, Po, tho, thco, hfo, hio, hbo = outs
         nis, nis_mean, low, high, swt, ess = hfo[i]
         dof, div, rep, miss, rej = hio[i]
@@ -313,8 +308,6 @@ class CompiledMixin:
     # ------------------------------------------------------------------ offline
     def _fast_filter(self, u, z):
         """Whole sequence in as few kernel calls as possible; a step the kernel cannot do goes to the reference."""
-        from ..core.base import EstimateSequence, estimate_outputs
-
         T = u.shape[0]
         dt = self.model.dt
         chunks = []

@@ -42,6 +42,7 @@ from ..models.tyre import LINEAR_SLIP_ANGLE_LIMIT, LINEAR_SLIP_RATIO_LIMIT
 from ..params import VehicleParams
 from .base import Profile, action_bounds, check_model, window_average
 from .driver import four_wheel_inputs, tyre_report
+from ..errors import VehicleEstimationError
 
 __all__ = ["convert", "ConversionError", "HIGHWAY_LENGTH", "STEERING", "NONLINEAR"]
 
@@ -52,7 +53,7 @@ STEERING = ("path", "raw")
 HIGHWAY_LENGTH = 5.0
 
 
-class ConversionError(ValueError):
+class ConversionError(VehicleEstimationError):
     """The recording cannot be converted as asked (``nonlinear="raise"``, a start below the minimum speed...)."""
 
 

@@ -90,6 +90,7 @@ import numpy as np
 
 from .base import Profile
 from .conversion import HIGHWAY_LENGTH, convert
+from ..errors import VehicleEstimationError
 
 SCENARIOS: dict[str, str] = {
     "highway-v0": "multi-lane highway traffic at 20-30 m/s",
@@ -105,7 +106,7 @@ DEFAULT_FREQUENCY = 20
 _CACHE_VERSION = 2
 
 
-class HighwayProfileError(ValueError):
+class HighwayProfileError(VehicleEstimationError):
     """highway-env cannot provide a value the profile needs (wrong ego type, missing action...)."""
 
 

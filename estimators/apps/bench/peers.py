@@ -27,9 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-import estimators
+from estimators.core.registry import make
 
-from .speed import PAPER_GUESS, synthetic_four_wheel_data
+from ..experiments.paper import PAPER_GUESS
+from .data import synthetic_four_wheel_data
 
 #: our jukf set up as dynamax can express it (a constant Q)
 PEER_OPTIONS = {"param_noise_decay": 1.0}
@@ -77,7 +78,7 @@ def dynamax_cold_start(steps: int = 6000, progress=print) -> dict:
     from . import dynamax_ukf
 
     _, us, zs = synthetic_four_wheel_data(steps, 1, seed=2)
-    est = estimators.make("jukf", model="four-wheel", batch_size=1, **PEER_OPTIONS)
+    est = make("jukf", model="four-wheel", batch_size=1, **PEER_OPTIONS)
     est.reset(theta0=PAPER_GUESS)
     progress(f"  (d) dynamax cold start: a fresh process to its first jitted filter over {steps} steps")
     with tempfile.TemporaryDirectory() as tmp:
@@ -118,7 +119,7 @@ def bench_dynamax(steps: int = 6000, batch: int = 1024, batch_steps: int = 20, o
     import jax.numpy as jnp
 
     _, us, zs = synthetic_four_wheel_data(steps, 1, seed=2)
-    est = estimators.make("jukf", model="four-wheel", batch_size=1, **PEER_OPTIONS)
+    est = make("jukf", model="four-wheel", batch_size=1, **PEER_OPTIONS)
     est.reset(theta0=PAPER_GUESS)
     jstep, jbatch, jscan = _dynamax_filter(est)
     a0 = np.concatenate([est.x[0], est.phi[0]])
@@ -171,7 +172,7 @@ def bench_dynamax(steps: int = 6000, batch: int = 1024, batch_steps: int = 20, o
     # (d2) batched, B = 1024, per step
     progress(f"  (d) batched B={batch}: {batch_steps} steps, ours (parallel kernel) and dynamax (jit + vmap)")
     _, ub, zb = synthetic_four_wheel_data(batch_steps, batch, seed=3)
-    estb = estimators.make("jukf", model="four-wheel", batch_size=batch, **PEER_OPTIONS)
+    estb = make("jukf", model="four-wheel", batch_size=batch, **PEER_OPTIONS)
     estb.reset(theta0=PAPER_GUESS)
     estb.step(ub[0], zb[0])
 

@@ -53,7 +53,10 @@ def _check_size(batch: int) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from estimators.apps.bench.speed import format_table, missed_targets, run_bench
+    from estimators.apps.bench.report import format_table, missed_targets
+    from estimators.apps.bench.run import run_bench
+
+    from . import main as cli_main
 
     if args.batch < 1:
         return fail("bench", f"--batch must be >= 1, got {args.batch}")
@@ -63,7 +66,7 @@ def main(args: argparse.Namespace) -> int:
         return fail("bench", exc)
     progress = (lambda msg: print(msg, file=sys.stderr)) if args.json else print
     res = run_bench(batch=args.batch, quick=args.quick, progress=progress,
-                    compile_time=not args.no_compile_time, sweep=not args.no_sweep)
+                    compile_time=not args.no_compile_time, sweep=not args.no_sweep, run_cli=cli_main)
     res["python"] = platform.python_version()
     res["machine"] = platform.machine()
     res["cpu"] = _cpu_name()

@@ -12,9 +12,10 @@ import warnings
 import zipfile
 from pathlib import Path
 from typing import Callable, Sequence
+from vehicle_env.errors import VehicleEstimationError
 
 
-class UsageError(Exception):
+class UsageError(VehicleEstimationError):
     """An invalid argument: exit status 2, one line on stderr."""
 
 

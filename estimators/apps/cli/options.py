@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import math
+from vehicle_env.errors import VehicleEstimationError
 
 
-class OptionError(ValueError):
+class OptionError(VehicleEstimationError):
     """An invalid option value: the commands turn it into exit status 2 and one line on stderr."""
 
 

@@ -27,14 +27,11 @@ from scipy.stats import binom
 
 from estimators.analysis import metrics
 from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
+from vehicle_env.params import PASSENGER_CAR_RANGES
 
 __all__ = ["PASSENGER_CAR_RANGES", "DEFAULT_PROFILES", "Calibration", "calibrate", "binomial_bounds",
            "NOMINAL_LEVELS"]
 
-#: hidden-parameter ranges of passenger cars (compact to large SUV): the held-out vehicles of the calibration
-#: Monte Carlo, and a reasonable ``param_ranges`` for domain randomisation
-PASSENGER_CAR_RANGES: dict[str, tuple[float, float]] = {
-    "m": (1100.0, 2200.0), "lf": (1.0, 1.6), "lr": (1.2, 1.8), "Cx": (1.0e5, 2.0e5), "Cy": (3.0e4, 9.0e4)}
 DEFAULT_PROFILES: dict[str, tuple[str, ...]] = {
     "four-wheel": ("multisine", "sine-steer", "chirp", "double-lane-change"),
     "kinematic": ("sine-steer", "multisine", "chirp", "double-lane-change")}

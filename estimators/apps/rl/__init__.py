@@ -1,17 +1,20 @@
 """RL tasks on the vehicle environments: active identification and path tracking with hidden parameters.
 
-``import estimators`` (or ``import estimators.apps.rl``) registers the task ids with Gymnasium::
+``import estimators.apps.rl`` registers the task ids with Gymnasium (:func:`register_tasks`)::
 
     env = gym.make("VehicleExcitation-v0")            # four-wheel, estimator inside, information reward
     env = gym.make("KinematicExcitation-v0")          # kinematic bicycle, the same task
     env = gym.make("VehicleTracking-v0")              # follow a path and speed with a randomised vehicle
     venv = gym.make_vec("VehicleExcitation-v0", num_envs=256, vectorization_mode="vector_entry_point")
 
-(``gym.make("estimators.apps.rl:VehicleExcitation-v0")`` imports the package itself.) The tasks live on
-the estimators' side of the layering because the excitation task holds an estimator; ``vehicle_env``
-knows nothing of them. :mod:`.wrappers` has ``BeliefObservation`` (the estimator's belief in the
-observation: the adaptation benchmark), :mod:`.baselines` the reference policies and their evaluation,
-:mod:`.cma_policy` a CMA-ES-optimised excitation, :mod:`.sb3` the Stable-Baselines3 ``VecEnv`` adapter.
+(``gym.make("estimators.apps.rl:VehicleExcitation-v0")`` imports the package itself.) ``import estimators``
+(the filters) does not: the tasks are an application of the library. The ``gymnasium.envs`` entry point in
+``pyproject.toml`` names :func:`register_tasks` for the tools that read it; Gymnasium >= 1.0 no longer loads
+those entry points itself (as for :func:`vehicle_env.registration.register_envs`). The tasks live on the
+estimators' side of the layering because the excitation task holds an estimator; ``vehicle_env`` knows
+nothing of them. :mod:`.wrappers` has ``BeliefObservation`` (the estimator's belief in the observation: the
+adaptation benchmark), :mod:`.baselines` the reference policies and their evaluation, :mod:`.cma_policy` a
+CMA-ES-optimised excitation, :mod:`.sb3` the Stable-Baselines3 ``VecEnv`` adapter.
 
 Each task's episode length is its ``horizon`` argument (internal truncation), so the specs carry no
 ``max_episode_steps`` (``gym.make(id, max_episode_steps=...)`` still adds a ``TimeLimit``).
@@ -48,8 +51,8 @@ _SPECS = {
 TASK_IDS = tuple(_SPECS)
 
 
-def register_tasks() -> None:
-    """Register :data:`TASK_IDS` with Gymnasium (idempotent)."""
+def register_tasks(*_, **__) -> None:
+    """Register :data:`TASK_IDS` with Gymnasium (idempotent; an entry point's loader may pass arguments)."""
     for env_id, (entry, vector_entry) in _SPECS.items():
         if env_id not in gym.envs.registry:
             gym.register(id=env_id, entry_point=entry, vector_entry_point=vector_entry)

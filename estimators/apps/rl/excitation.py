@@ -3,7 +3,7 @@ r"""Active identification: drive so that an online estimator identifies the hidd
 ## Description
 
 A vehicle with hidden parameters drawn per episode (``param_ranges``: domain randomisation, by default
-the passenger-car ranges of :data:`estimators.apps.experiments.calibration.PASSENGER_CAR_RANGES`, the
+the passenger-car ranges of :data:`vehicle_env.params.PASSENGER_CAR_RANGES`, the
 calibration's held-out vehicles) is driven by the agent. An internal batched
 estimator (default ``dukf``; one filter per row, all rows in one call per step) runs on the measurements
 and the applied input, exactly as a subscribed estimator would. The agent is rewarded for the
@@ -92,9 +92,9 @@ from typing import Any, Mapping
 import numpy as np
 
 import estimators as _estimators
-from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
-from estimators.apps.experiments.calibration import PASSENGER_CAR_RANGES
 from estimators.analysis.wrapper import first_observation_defaults
+from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
+from vehicle_env.params import PASSENGER_CAR_RANGES
 
 from .core import TaskCore, TaskEnv, TaskVectorEnv, check_band, check_positive
 from .wrappers import BELIEF_HIGH, BELIEF_LOW, belief_features, log_space_cov

@@ -3,7 +3,7 @@ r"""Path and speed tracking with a hidden, randomised vehicle: the adaptation be
 ## Description
 
 The four-wheel vehicle (hidden ``m, Cx, Cy`` drawn per episode from ``param_ranges``, by default the
-passenger-car ranges of :data:`estimators.apps.experiments.calibration.PASSENGER_CAR_RANGES`) must follow a
+passenger-car ranges of :data:`vehicle_env.params.PASSENGER_CAR_RANGES`) must follow a
 reference path at a reference speed. The path is a synthetic curvature profile drawn per episode (``path="synthetic"``:
 a sum of three sines in arc length, wavelengths 80-400 m, scaled so that the reference speed needs at
 most ``path_lateral_acceleration`` = 2 m/s^2) or a fixed polyline ``path=(x, y)`` such as a highway-env
@@ -65,9 +65,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .core import TaskCore, TaskEnv, TaskVectorEnv, check_positive
-from estimators.apps.experiments.calibration import PASSENGER_CAR_RANGES
+from vehicle_env.params import PASSENGER_CAR_RANGES
 
+from .core import TaskCore, TaskEnv, TaskVectorEnv, check_positive
 
 __all__ = ["TrackingCore", "VehicleTrackingEnv", "VehicleTrackingVectorEnv", "highway_path", "Path"]
 

@@ -21,7 +21,7 @@ The estimator is built for the env's model, time step, sensor and the noise the 
 (default the default vehicle) and ``prior_std`` (0.3) set its prior.
 
 Domain randomisation is the envs' ``param_ranges`` (``{name: (low, high)}``, drawn per episode);
-:data:`estimators.apps.experiments.calibration.PASSENGER_CAR_RANGES` has ranges for passenger cars.
+:data:`vehicle_env.params.PASSENGER_CAR_RANGES` has ranges for passenger cars.
 """
 
 from __future__ import annotations

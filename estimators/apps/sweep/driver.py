@@ -9,6 +9,8 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
+from vehicle_env.errors import VehicleEstimationError
+
 from .execute import EXECUTORS, execute
 from .plan import expand, plan_tasks
 from .spec import SweepSpec
@@ -17,7 +19,7 @@ from .store import SWEEP_JSON, Store, StoreError, read_column
 __all__ = ["run_sweep", "SweepOutcome", "SweepError", "package_version"]
 
 
-class SweepError(ValueError):
+class SweepError(VehicleEstimationError):
     """A sweep that cannot start (existing output, a spec that differs on --resume, bad options)."""
 
 

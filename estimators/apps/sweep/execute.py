@@ -29,6 +29,8 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
+from vehicle_env.errors import VehicleEstimationError
+
 from .plan import Run, Task
 
 __all__ = ["TaskResult", "run_task", "execute", "RayMissing", "EXECUTORS"]
@@ -46,11 +48,11 @@ class TaskResult:
     wall_time_s: float
 
 
-class RayMissing(RuntimeError):
+class RayMissing(VehicleEstimationError, RuntimeError):
     """``--executor ray`` without Ray installed."""
 
 
-class WorkerDied(RuntimeError):
+class WorkerDied(VehicleEstimationError, RuntimeError):
     """A worker process died (killed, out of memory, a crash in native code): the sweep stops; the finished
     batches are saved and ``--resume`` finishes the rest."""
 

@@ -27,6 +27,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from vehicle_env.errors import VehicleEstimationError
 
 __all__ = ["make_report", "load_rows", "summarize_rows", "ReportError", "NOMINAL_LEVELS"]
 
@@ -36,7 +37,7 @@ MAX_CATEGORIES = 12
 NOMINAL_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.683, 0.8, 0.9, 0.954, 0.99)
 
 
-class ReportError(ValueError):
+class ReportError(VehicleEstimationError):
     """Not a sweep directory, one without rows, or one whose files cannot be read (the message names the file)."""
 
 

@@ -21,6 +21,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 import numpy as np
+from vehicle_env.errors import VehicleEstimationError
 
 __all__ = ["SpecError", "SweepSpec", "Vehicle", "load_spec", "parse_spec", "KEYS", "VARY_AXES",
            "SIM_AXES", "DEFAULT_BATCH_SIZE"]
@@ -84,7 +85,7 @@ DEFAULT_TRACE_DT = 0.1
 MAX_BATCH_SIZE = 100_000
 
 
-class SpecError(ValueError):
+class SpecError(VehicleEstimationError):
     """An invalid sweep spec: the message names the key and the value."""
 
 

@@ -27,13 +27,14 @@ from typing import Sequence
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+from vehicle_env.errors import VehicleEstimationError
 
 __all__ = ["Store", "StoreError", "row_schema", "trace_schema", "SWEEP_JSON"]
 
 SWEEP_JSON = "sweep.json"
 
 
-class StoreError(ValueError):
+class StoreError(VehicleEstimationError):
     """A sweep directory whose files cannot be read (a corrupt sweep.json, a damaged batch file): the message
     names the file and what is wrong."""
 
