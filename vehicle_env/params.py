@@ -47,6 +47,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .errors import VehicleEstimationError
+
 #: Names of the parameters an estimator may estimate, in the four-wheel model's classic theta order (``J``
 #: NaN in a theta vector means "derived from ``lf, lr, m``").
 PARAM_NAMES: tuple[str, ...] = ("lf", "lr", "m", "Cx", "Cy", "CA", "J")
@@ -107,6 +109,44 @@ def check_real(value: Any, what: str) -> None:
         imag = np.flatnonzero(flat.imag)
         v = flat[imag[0]] if imag.size else (flat[0] if flat.size else 0j)
     raise ValueError(f"{what} must be real, got a complex value ({complex(v)!r})")
+
+
+def per_run_column(value: Any, num: int, what: str, *, sign: str | None = "positive", nan_ok: bool = False,
+                   per: str = "run", hint: str = "") -> np.ndarray:
+    """``(num,)`` floats from a number (every run) or one value per run (``(num,)``): the one rule of "a scalar or one
+    value per run" for every layer, the rows of a vector env (``per="row"``: its parameters) and the runs of an
+    estimator (``per="run"``: a prior, a known value or its std); the message speaks the layer's word.
+
+    ``sign``: ``"positive"`` (positive and finite), ``"finite"`` or ``None`` (any number: the caller checks);
+    ``nan_ok``: NaN allowed too (a derived ``J``); ``hint`` is appended to the message of a bad value.
+    ``ValueError`` naming ``what``, the run (row) and the value (or the shape)."""
+    check_real(value, what)
+    if sign == "positive":
+        need = "positive and finite (or NaN: derived)" if nan_ok else "positive and finite"
+        kind = "a positive finite number"
+    else:
+        need, kind = "finite", "a finite number"
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise VehicleEstimationError(f"{what} must be {kind}, got {value!r}" if per == "row" else
+                         f"{what} must be a number or a ({num},) array of numbers, got {value!r}") from None
+    if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (num,)):
+        raise VehicleEstimationError(f"{what} must be a number or an array of shape ({num},) (one value per row), got shape "
+                         f"{arr.shape}" if per == "row" else f"{what} must be a scalar or have shape ({num},) (one "
+                         f"value per run), got shape {arr.shape}")
+    col = np.array(np.broadcast_to(arr, (num,)), dtype=float)
+    if sign is None:
+        return col
+    ok = np.isfinite(col) & (col > 0.0) if sign == "positive" else np.isfinite(col)
+    if nan_ok:
+        ok |= np.isnan(col)
+    if not ok.all():
+        i = int(np.argmax(~ok))
+        if per == "row":
+            raise ValueError(f"{what}{f' of row {i}' if arr.ndim == 1 else ''} must be {kind}, got {float(col[i])!r}")
+        raise ValueError(f"{what}{f', run {i}' if num > 1 else ''} must be {need}, got {float(col[i])!r}{hint}")
+    return col
 
 
 def _check_positive(name: str, value: Any) -> float:
@@ -261,24 +301,8 @@ def param_columns(params: "VehicleParams | Mapping[str, Any] | None", num: int,
     for name in FIELD_NAMES:
         if name == "J" and J_derived:
             continue
-        value = data[name]
-        check_real(value, f"parameter {name!r}")
-        signed = name in SIGNED_PARAM_NAMES
-        kind = "a finite number" if signed else "a positive finite number"
-        try:
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"parameter {name!r} must be {kind}, got {value!r}") from None
-        if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (num,)):
-            raise ValueError(f"parameter {name!r} must be a number or an array of shape ({num},) (one value per "
-                             f"row), got shape {arr.shape}")
-        col = np.array(np.broadcast_to(arr, (num,)), dtype=float)
-        bad = ~(np.isfinite(col) if signed else (np.isfinite(col) & (col > 0.0)))
-        if bad.any():
-            i = int(np.argmax(bad))
-            row = f" of row {i}" if arr.ndim == 1 else ""
-            raise ValueError(f"parameter {name!r}{row} must be {kind}, got {float(col[i])!r}")
-        cols[name] = col
+        cols[name] = per_run_column(data[name], num, f"parameter {name!r}", per="row",
+                                    sign="finite" if name in SIGNED_PARAM_NAMES else "positive")
     if J_derived:
         cols["J"] = derived_inertia(cols["lf"], cols["lr"], cols["m"])
     return {name: cols[name] for name in FIELD_NAMES}, J_derived

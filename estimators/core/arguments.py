@@ -12,7 +12,9 @@ shape (``B`` may well equal the number of parameters or channels):
 * **covariance**: a ``(n, n)`` matrix (every run) or ``(B, n, n)`` (one per run),
   symmetric positive semi-definite (definite where a Cholesky is needed).
 
-Errors are ``ValueError`` naming the argument, the name/row and the value.
+Errors are :class:`ArgumentError` (a ``ValueError``, under the project's ``VehicleEstimationError``) naming
+the argument, the name/row and the value. The rules of the estimators' scalar options (the NIS window and
+levels, the decay) are here too, each one function that every entry point calls.
 """
 
 from __future__ import annotations
@@ -22,10 +24,18 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from vehicle_env.params import check_real
+from vehicle_env.errors import VehicleEstimationError
+from vehicle_env.params import check_real, per_run_column
 
-__all__ = ["per_name", "covariance", "names_arg", "rows_arg", "representable_prior", "noise_variance", "PRIOR_ROOM",
-           "BACKENDS", "backend_arg"]
+__all__ = ["ArgumentError", "per_name", "covariance", "names_arg", "rows_arg", "representable_prior", "noise_variance",
+           "PRIOR_ROOM", "BACKENDS", "backend_arg", "nis_window_arg", "nis_level_arg", "gate_level_arg",
+           "unit_interval_arg"]
+
+
+
+class ArgumentError(VehicleEstimationError):
+    """An argument refused: the message names it (and the name, the run) and the value."""
+
 
 #: the backends an estimator may run on: the numpy reference and the compiled kernels
 BACKENDS = ("numpy", "numba")
@@ -53,57 +63,44 @@ def per_name(value: Any, batch: int, names: Sequence[str], what: str, default: A
     k = len(names)
     if value is None:
         if default is None:
-            raise ValueError(f"{what} is required")
+            raise ArgumentError(f"{what} is required")
         return per_name(default, batch, names, what, positive=positive, nonnegative=nonnegative)
     if isinstance(value, Mapping):
         unknown = [n for n in value if n not in names]
         if unknown:
-            raise ValueError(f"{what}: unknown name(s) {unknown}; valid names are {list(names)}")
+            raise ArgumentError(f"{what}: unknown name(s) {unknown}; valid names are {list(names)}")
         base = None
         if len(value) < k:
             if default is None:
                 missing = [n for n in names if n not in value]
-                raise ValueError(f"{what}: missing value(s) for {missing}")
+                raise ArgumentError(f"{what}: missing value(s) for {missing}")
             base = per_name(default, batch, names, what)
         out = np.empty((batch, k)) if base is None else base
         for j, n in enumerate(names):
             if n not in value:
                 continue
-            v = value[n]
-            check_real(v, f"{what}[{n!r}]")
-            try:
-                arr = np.asarray(v, dtype=float)
-            except (TypeError, ValueError):
-                raise ValueError(f"{what}[{n!r}] must be a number or a ({batch},) array of numbers, "
-                                 f"got {v!r}") from None
-            if arr.ndim == 0:
-                out[:, j] = float(arr)
-            elif arr.shape == (batch,):
-                out[:, j] = arr
-            else:
-                raise ValueError(f"{what}[{n!r}] must be a scalar or have shape ({batch},) (one value per run), "
-                                 f"got shape {arr.shape}")
+            out[:, j] = per_run_column(value[n], batch, f"{what}[{n!r}]", sign=None)   # the values: checked below
     else:
         if isinstance(value, str):
-            raise ValueError(f"{what} must be numbers, got the string {value!r}")
+            raise ArgumentError(f"{what} must be numbers, got the string {value!r}")
         check_real(value, what)
         try:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
-            raise ValueError(f"{what} must be numbers, got {value!r}") from None
+            raise ArgumentError(f"{what} must be numbers, got {value!r}") from None
         if arr.ndim == 0:
             out = np.full((batch, k), float(arr))
         elif arr.ndim == 1:
             if arr.shape != (k,):
-                raise ValueError(f"{what} must have one value per name {list(names)} ({k},), got shape {arr.shape}; "
+                raise ArgumentError(f"{what} must have one value per name {list(names)} ({k},), got shape {arr.shape}; "
                                  f"per-run values are ({batch}, {k}) or a dict of ({batch},) arrays by name")
             out = np.broadcast_to(arr, (batch, k)).copy()
         elif arr.ndim == 2:
             if arr.shape != (batch, k):
-                raise ValueError(f"{what} must have shape ({batch}, {k}) (runs x {list(names)}), got shape {arr.shape}")
+                raise ArgumentError(f"{what} must have shape ({batch}, {k}) (runs x {list(names)}), got shape {arr.shape}")
             out = np.array(arr, dtype=float)
         else:
-            raise ValueError(f"{what} must be a scalar, ({k},), ({batch}, {k}) or a dict by name, "
+            raise ArgumentError(f"{what} must be a scalar, ({k},), ({batch}, {k}) or a dict by name, "
                              f"got shape {arr.shape}")
     bad = ~np.isfinite(out)
     if positive:
@@ -114,7 +111,7 @@ def per_name(value: Any, batch: int, names: Sequence[str], what: str, default: A
         b, j = np.argwhere(bad)[0]
         need = "positive and finite" if positive else ("finite and >= 0" if nonnegative else "finite")
         where = f", run {b}" if batch > 1 else ""
-        raise ValueError(f"{what} of {names[j]!r}{where} must be {need}, got {out[b, j]!r}")
+        raise ArgumentError(f"{what} of {names[j]!r}{where} must be {need}, got {out[b, j]!r}")
     return out
 
 
@@ -122,30 +119,30 @@ def covariance(value: Any, batch: int, n: int, what: str, definite: bool = True)
     """``(batch, n, n)`` covariance matrices from ``(n, n)`` or ``(batch, n, n)``; checked symmetric and
     positive (semi-)definite."""
     if isinstance(value, (str, Mapping)):
-        raise ValueError(f"{what} must be a ({n}, {n}) or ({batch}, {n}, {n}) covariance matrix, got {value!r}")
+        raise ArgumentError(f"{what} must be a ({n}, {n}) or ({batch}, {n}, {n}) covariance matrix, got {value!r}")
     check_real(value, what)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{what} must be a covariance matrix of numbers, got {value!r}") from None
+        raise ArgumentError(f"{what} must be a covariance matrix of numbers, got {value!r}") from None
     if arr.shape == (n, n):
         out = np.broadcast_to(arr, (batch, n, n)).copy()
     elif arr.shape == (batch, n, n):
         out = np.array(arr, dtype=float)
     else:
-        raise ValueError(f"{what} must be a covariance matrix of shape ({n}, {n}) or ({batch}, {n}, {n}), got "
+        raise ArgumentError(f"{what} must be a covariance matrix of shape ({n}, {n}) or ({batch}, {n}, {n}), got "
                          f"shape {arr.shape} (standard deviations go to the matching *_std / *_noise argument)")
     if not np.isfinite(out).all():
-        raise ValueError(f"{what} must be finite, got {value!r}")
+        raise ArgumentError(f"{what} must be finite, got {value!r}")
     if not np.allclose(out, np.swapaxes(out, -1, -2), rtol=1e-9, atol=1e-300):
-        raise ValueError(f"{what} must be symmetric")
+        raise ArgumentError(f"{what} must be symmetric")
     w = np.linalg.eigvalsh(out)
     tol = 1e-12 * np.maximum(np.abs(w).max(axis=-1), 1e-300)
     bad = (w.min(axis=-1) <= 0) if definite else (w.min(axis=-1) < -tol)
     if bad.any():
         b = int(np.argmax(bad))
         kind = "positive definite" if definite else "positive semi-definite"
-        raise ValueError(f"{what} must be {kind}" + (f" (run {b})" if batch > 1 else "") +
+        raise ArgumentError(f"{what} must be {kind}" + (f" (run {b})" if batch > 1 else "") +
                          f", smallest eigenvalue {w[b].min():.3g}")
     return out
 
@@ -170,15 +167,15 @@ def representable_prior(theta: np.ndarray, rel: np.ndarray, names: Sequence[str]
     b, j = (int(i) for i in np.argwhere(bad)[0])
     where = f", run {b}" if theta.shape[0] > 1 else ""
     if not np.isfinite(var[b, j]):
-        raise ValueError(f"{std_what} of {names[j]!r}{where} is {float(rel[b, j])!r}: the prior variance of log "
+        raise ArgumentError(f"{std_what} of {names[j]!r}{where} is {float(rel[b, j])!r}: the prior variance of log "
                          f"{names[j]} (log(1 + std^2)) overflows float64")
     sd = math.sqrt(float(var[b, j]))
     if sd == 0.0:
-        raise ValueError(f"{std_what} of {names[j]!r}{where} is {float(rel[b, j])!r}: the prior variance of log "
+        raise ArgumentError(f"{std_what} of {names[j]!r}{where} is {float(rel[b, j])!r}: the prior variance of log "
                          f"{names[j]} (log(1 + std^2)) underflows to 0 in float64")
     top = math.sqrt(float(np.finfo(float).max)) / sd / PRIOR_ROOM
     bottom = math.sqrt(float(np.finfo(float).tiny)) / sd * PRIOR_ROOM
-    raise ValueError(f"{what} of {names[j]!r}{where} is {float(theta[b, j])!r}: with a relative prior std of "
+    raise ArgumentError(f"{what} of {names[j]!r}{where} is {float(theta[b, j])!r}: with a relative prior std of "
                      f"{rel[b, j]:g} its variance cannot be represented in float64 (a prior mean must lie between {bottom:.2g} "
                      f"and {top:.2g}, room for the estimate to move {PRIOR_ROOM:g}x included)")
 
@@ -193,11 +190,11 @@ def noise_variance(std: np.ndarray, names: Sequence[str], what: str, definite: b
         var = std * std
     if definite and np.any(~(var >= np.finfo(float).tiny)):
         b, j = (int(i) for i in np.argwhere(~(var >= np.finfo(float).tiny))[0])
-        raise ValueError(f"{what} of {names[j]!r} must be positive, its square a normal float64 (a measurement "
+        raise ArgumentError(f"{what} of {names[j]!r} must be positive, its square a normal float64 (a measurement "
                          f"without noise makes the innovation covariance singular), got {float(std[b, j])!r}")
     if np.any(~np.isfinite(var)):
         b, j = (int(i) for i in np.argwhere(~np.isfinite(var))[0])
-        raise ValueError(f"{what} of {names[j]!r} is {float(std[b, j])!r}: its variance overflows float64")
+        raise ArgumentError(f"{what} of {names[j]!r} is {float(std[b, j])!r}: its variance overflows float64")
     return var
 
 
@@ -210,15 +207,15 @@ def names_arg(value: Any, valid: Sequence[str], what: str) -> tuple[str, ...]:
         try:
             names = tuple(value)
         except TypeError:
-            raise ValueError(f"{what} must be a name or a sequence of names from {list(valid)}, got {value!r}") from None
+            raise ArgumentError(f"{what} must be a name or a sequence of names from {list(valid)}, got {value!r}") from None
     if not names:
-        raise ValueError(f"{what} is empty; choose a non-empty subset of {list(valid)}")
+        raise ArgumentError(f"{what} is empty; choose a non-empty subset of {list(valid)}")
     bad = [n for n in names if not isinstance(n, str) or n not in valid]
     if bad:
-        raise ValueError(f"{what}: {bad} not valid; choose from {list(valid)}")
+        raise ArgumentError(f"{what}: {bad} not valid; choose from {list(valid)}")
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
-        raise ValueError(f"{what}: {dup} given more than once")
+        raise ArgumentError(f"{what}: {dup} given more than once")
     return names
 
 
@@ -229,14 +226,14 @@ def rows_arg(rows: Any, batch: int, what: str = "rows") -> np.ndarray:
     arr = np.asarray(rows)
     if arr.dtype == bool:
         if arr.shape != (batch,):
-            raise ValueError(f"{what} as a mask must have shape ({batch},), got shape {arr.shape}")
+            raise ArgumentError(f"{what} as a mask must have shape ({batch},), got shape {arr.shape}")
         return arr.copy()
     if arr.ndim == 0:
         arr = arr[None]
     if arr.ndim != 1 or not np.issubdtype(arr.dtype, np.integer):
-        raise ValueError(f"{what} must be a bool mask of shape ({batch},) or integer row indices, got {rows!r}")
+        raise ArgumentError(f"{what} must be a bool mask of shape ({batch},) or integer row indices, got {rows!r}")
     if arr.size and (arr.min() < 0 or arr.max() >= batch):
-        raise ValueError(f"{what} must index rows 0..{batch - 1}, got {arr.tolist()}")
+        raise ArgumentError(f"{what} must index rows 0..{batch - 1}, got {arr.tolist()}")
     mask = np.zeros(batch, dtype=bool)
     mask[arr] = True
     return mask
@@ -253,5 +250,37 @@ def backend_arg(backend: Any) -> str | None:
     """``backend``: one of :data:`BACKENDS` or ``None`` (the default: the kernels where an estimator has them and
     numba is installed, see :func:`estimators.kernels.backend.resolve_backend`); ``ValueError`` otherwise."""
     if backend is not None and backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {list(BACKENDS)} or None, got {backend!r}")
+        raise ArgumentError(f"backend must be one of {list(BACKENDS)} or None, got {backend!r}")
     return backend
+
+
+def _real(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+def nis_window_arg(window: Any) -> int:
+    """The NIS window: an integer >= 2 (steps)."""
+    if not _real(window) or not np.isfinite(window) or int(window) != window or window < 2:
+        raise ArgumentError(f"nis_window must be an integer >= 2, got {window!r}")
+    return int(window)
+
+
+def nis_level_arg(alpha: Any) -> float:
+    """The two-sided level of the NIS consistency test, in ``(0, 1)``."""
+    if not (_real(alpha) and 0 < alpha < 1):
+        raise ArgumentError(f"NIS test level alpha must be in (0, 1), got {alpha!r}")
+    return float(alpha)
+
+
+def gate_level_arg(alpha: Any) -> float | None:
+    """The level of the outlier gate, in ``(0, 1)``, or ``None`` (no gating)."""
+    if alpha is not None and not (_real(alpha) and 0 < alpha < 1):
+        raise ArgumentError(f"gate_alpha must be in (0, 1) or None (no gating), got {alpha!r}")
+    return alpha
+
+
+def unit_interval_arg(value: Any, what: str) -> float:
+    """A number in ``(0, 1]`` (a decay factor, a fraction)."""
+    if not (isinstance(value, (int, float, np.integer, np.floating)) and 0.0 < value <= 1.0):
+        raise ArgumentError(f"{what} must be in (0, 1], got {value!r}")
+    return float(value)

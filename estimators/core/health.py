@@ -44,6 +44,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.stats import chi2
 
+from .arguments import ArgumentError, gate_level_arg, nis_level_arg, nis_window_arg
+
 __all__ = ["Health", "HealthMonitor", "SwitchOff", "NONFINITE", "INCONSISTENT", "IMPLAUSIBLE", "LOST", "ABSURD",
            "divergence_reasons"]
 
@@ -73,9 +75,9 @@ class SwitchOff:
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.rel_std) and self.rel_std > 0):
-            raise ValueError(f"SwitchOff.rel_std must be positive, got {self.rel_std!r}")
+            raise ArgumentError(f"SwitchOff.rel_std must be positive, got {self.rel_std!r}")
         if not (np.isfinite(self.hold) and self.hold >= 0):
-            raise ValueError(f"SwitchOff.hold must be >= 0 seconds, got {self.hold!r}")
+            raise ArgumentError(f"SwitchOff.hold must be >= 0 seconds, got {self.hold!r}")
 
 
 class Health(NamedTuple):
@@ -120,15 +122,9 @@ class HealthMonitor:
     def __init__(self, B: int, nz: int, k: int, window: int = 100, alpha: float = 1e-3, gate_alpha: float | None = 1e-9,
                  diverge_windows: int = 5, implausible_sigma: float = 4.0, max_ratio: float = 100.0,
                  max_rejections: int = 50) -> None:
-        if isinstance(window, bool) or not isinstance(window, (int, float, np.integer, np.floating)) \
-                or not np.isfinite(window) or int(window) != window or window < 2:
-            raise ValueError(f"nis_window must be an integer >= 2, got {window!r}")
-        if not (0 < alpha < 1):
-            raise ValueError(f"NIS test level alpha must be in (0, 1), got {alpha!r}")
-        if gate_alpha is not None and not (0 < gate_alpha < 1):
-            raise ValueError(f"gate_alpha must be in (0, 1) or None (no gating), got {gate_alpha!r}")
+        window, alpha, gate_alpha = nis_window_arg(window), nis_level_arg(alpha), gate_level_arg(gate_alpha)
         if not (implausible_sigma > 0 and max_ratio > 1):
-            raise ValueError(f"implausible_sigma must be > 0 and max_ratio > 1, got {implausible_sigma!r}, "
+            raise ArgumentError(f"implausible_sigma must be > 0 and max_ratio > 1, got {implausible_sigma!r}, "
                              f"{max_ratio!r}")
         self.B, self.nz, self.k, self.window = int(B), int(nz), int(k), int(window)
         self.alpha, self.gate_alpha = float(alpha), gate_alpha

@@ -16,7 +16,7 @@ from typing import Any, Mapping, NamedTuple, Sequence
 import numpy as np
 
 from vehicle_env.errors import VehicleEstimationError
-from vehicle_env.params import ALL_PARAM_NAMES, DEFAULT_PARAMS, VehicleParams, check_real
+from vehicle_env.params import ALL_PARAM_NAMES, DEFAULT_PARAMS, VehicleParams, per_run_column
 
 from .arguments import per_name, representable_prior
 
@@ -147,25 +147,9 @@ def split_uncertain(known, batch: int, valid: Sequence[str]) -> tuple[Any, dict[
                              f"{list(valid)}")
         if len(value) != 2:
             raise ValueError(f"known[{name!r}] as a tuple must be (mean, std), got {value!r}")
-        out = []
-        for what, v in zip(("mean", "std"), value):
-            check_real(v, f"known[{name!r}] {what}")
-            try:
-                arr = np.asarray(v, dtype=float)
-            except (TypeError, ValueError):
-                raise ValueError(f"known[{name!r}] {what} must be a number or a ({batch},) array, got {v!r}") from None
-            if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (batch,)):
-                raise ValueError(f"known[{name!r}] {what} must be a scalar or have shape ({batch},) (one value "
-                                 f"per run), got shape {arr.shape}")
-            col = np.array(np.broadcast_to(arr, (batch,)), dtype=float)
-            bad = ~(np.isfinite(col) & (col > 0))
-            if bad.any():
-                b = int(np.argmax(bad))
-                where = f", run {b}" if batch > 1 else ""
-                hint = " (an exactly known value is a plain number)" if what == "std" else ""
-                raise ValueError(f"known[{name!r}] {what}{where} must be positive and finite, got "
-                                 f"{float(col[b])!r}{hint}")
-            out.append(col)
+        out = [per_run_column(v, batch, f"known[{name!r}] {what}",
+                              hint=" (an exactly known value is a plain number)" if what == "std" else "")
+               for what, v in zip(("mean", "std"), value)]
         unc[name] = (out[0], out[1])
         plain[name] = out[0]
     return plain, unc
@@ -195,20 +179,5 @@ def known_theta(known, names: Sequence[str], batch: int) -> np.ndarray:
     cols = [names.index(n) for n in plain]
     out[:, cols] = per_name(sub, batch, plain, "known", default=DEFAULT_PARAMS.theta(plain), positive=True)
     if "J" in names and known.get("J") is not None:
-        J = known["J"]
-        check_real(J, "known['J']")
-        try:
-            arr = np.asarray(J, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"known['J'] must be a number, NaN (derived) or a ({batch},) array, got {J!r}") from None
-        if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (batch,)):
-            raise ValueError(f"known['J'] must be a scalar or have shape ({batch},) (one value per run), "
-                             f"got shape {arr.shape}")
-        col = np.broadcast_to(arr, (batch,))
-        bad = ~np.isnan(col) & ~(np.isfinite(col) & (col > 0))
-        if bad.any():
-            b = int(np.argmax(bad))
-            where = f", run {b}" if batch > 1 else ""
-            raise ValueError(f"known of 'J'{where} must be positive and finite (or NaN: derived), got {col[b]!r}")
-        out[:, names.index("J")] = col
+        out[:, names.index("J")] = per_run_column(known["J"], batch, "known['J']", nan_ok=True)
     return out
