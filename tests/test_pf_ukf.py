@@ -10,8 +10,9 @@ from filterpy.monte_carlo import systematic_resample as fp_systematic
 
 import estimators
 from estimators.core.health import SwitchOff
-from estimators.filters.pf_ukf.filter import (RESAMPLERS, LiuWestPFUKF, liu_west_shrinkage, resample_indices,
-                                              systematic_resample)
+from estimators.filters.pf_ukf.filter import LiuWestPFUKF
+from estimators.filters.pf_ukf.resampling import (RESAMPLERS, liu_west_shrinkage, resample_indices,
+                                                  systematic_resample)
 
 from _pf_sim import simulate_four_wheel, simulate_kinematic
 

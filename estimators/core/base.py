@@ -49,12 +49,15 @@ from vehicle_env.models import VehicleModel, make_model
 from vehicle_env.params import DEFAULT_PARAMS, VehicleParams, check_real
 from vehicle_env.streams import RowStreams, row_seeds
 
-from .arguments import backend_arg, covariance, names_arg, noise_variance, per_name, representable_prior, rows_arg
+from .arguments import (ArgumentError, backend_arg, covariance, names_arg, noise_variance, per_name,
+                        representable_prior, rows_arg)
 from .health import ABSURD, Health, HealthMonitor, SwitchOff
 from .known import known_theta, split_uncertain
+from .limits import check, estimator_bytes
+from .options import EstimatorOptions
 from .types import Estimate, EstimateSequence, estimate_outputs
 
-__all__ = ["Estimator", "DEFAULT_ESTIMATE", "DEFAULT_THETA_STD0", "default_theta"]
+__all__ = ["Estimator", "DEFAULT_ESTIMATE", "DEFAULT_THETA_STD0", "default_theta", "noise_settings", "NOISE_SETTINGS"]
 
 #: which parameters an estimator estimates by default, per model (the paper's split)
 DEFAULT_ESTIMATE = {"kinematic": ("lf", "lr"), "four-wheel": ("m", "Cx", "Cy")}
@@ -68,6 +71,36 @@ def default_theta(names: Sequence[str]) -> np.ndarray:
     """The default vehicle's values of ``names`` ``(len(names),)``; ``J`` its inertia (3825 kg m^2), not NaN."""
     d = DEFAULT_PARAMS.as_dict()
     return np.array([d[n] for n in names], dtype=float)
+
+
+#: the constructor's keyword settings that are per-run noise levels (checked by :func:`noise_settings`)
+NOISE_SETTINGS = ("process_noise", "process_cov", "measurement_noise", "measurement_cov", "param_noise")
+
+
+def noise_covariance(std, cov, std_name: str, cov_name: str, channels: Sequence[str], default, batch: int,
+                     definite: bool = False) -> np.ndarray:
+    """``(batch, n, n)`` noise covariance from standard deviations ``std`` (per channel: the per-name forms of
+    :mod:`estimators.core.arguments`, default ``default``) or a covariance ``cov`` (not both)."""
+    if std is not None and cov is not None:
+        raise ArgumentError(f"give either {std_name} (standard deviations) or {cov_name} (covariance), not both")
+    if cov is not None:
+        return covariance(cov, batch, len(channels), cov_name, definite=definite)
+    s = per_name(default if std is None else std, batch, channels, std_name, nonnegative=True)
+    noise_variance(s, channels, std_name, definite)
+    return s[:, :, None] * np.eye(len(channels)) * s[:, None, :]
+
+
+def noise_settings(model: VehicleModel, batch: int, requested: Sequence[str], process_noise=None, process_cov=None,
+                   measurement_noise=None, measurement_cov=None, param_noise=None, param_rate: float = 0.0):
+    """The process and measurement noise covariances ``Q (B, nx, nx)``, ``R (B, nz, nz)`` and the parameter random
+    walk ``(B, k)`` (default ``param_rate * sqrt(dt)``) of :class:`Estimator`'s noise settings, checked."""
+    m = model
+    Q = noise_covariance(process_noise, process_cov, "process_noise", "process_cov", m.state_names,
+                         default_process_noise(m.name), batch)
+    R = noise_covariance(measurement_noise, measurement_cov, "measurement_noise", "measurement_cov",
+                         m.measurement_names, default_measurement_noise(m.name, m.sensor), batch, definite=True)
+    pn = param_rate * np.sqrt(m.dt) if param_noise is None else param_noise
+    return Q, R, per_name(pn, batch, tuple(requested), "param_noise", nonnegative=True)
 
 
 # --------------------------------------------------------------------------- the base class
@@ -105,11 +138,14 @@ class Estimator:
             ``measurement_cov``: the covariance instead (not both).
         param_noise: parameter random walk, relative std per step (log space), per parameter name;
             default :attr:`param_rate` ``* sqrt(dt)``.
-        param_noise_decay: ``gamma``: the parameter random-walk *variance* is multiplied by it each step;
-            default ``exp(-dt / decay_time)``.
-        switch_off: a :class:`SwitchOff` (or ``True`` for the default one) to freeze converged parameters.
-        nis_window, nis_alpha: window (steps) and two-sided level of the NIS consistency test.
-        gate_alpha: level of the outlier gate (``None``: no gating); see :mod:`estimators.core.health`.
+        options: the estimator's options (its family's :attr:`options_class`, or a mapping of them). The
+            options every estimator has (:class:`~estimators.core.options.EstimatorOptions`) may also be given
+            as flat keywords, as each family's (e.g. ``alpha`` for the sigma points):
+            ``param_noise_decay`` (``gamma``: the parameter random-walk *variance* is multiplied by it each
+            step; default ``exp(-dt / decay_time)``), ``switch_off`` (a :class:`SwitchOff`, or ``True`` for
+            the default one, to freeze converged parameters), ``nis_window``, ``nis_alpha`` (window (steps) and
+            two-sided level of the NIS consistency test), ``gate_alpha`` (level of the outlier gate, ``None``:
+            no gating; see :mod:`estimators.core.health`).
         backend: ``"numba"`` (compiled kernels, the default for the built-in estimators when numba is
             installed and ``VEHICLE_ESTIMATION_NUMBA`` is not ``0``) or ``"numpy"`` (the readable reference;
             always used by plugins). Both give the same numbers (to rounding, tested to 1e-9).
@@ -131,6 +167,10 @@ class Estimator:
     compiled_kernels: ClassVar[tuple[str, ...]] = ()
     #: True where a compiled kernel does the steps (set by :class:`estimators.kernels.backend.CompiledMixin`)
     _fast: bool = False
+    #: the options of this estimator family (a frozen :class:`~estimators.core.options.Options` class)
+    options_class: ClassVar[type[EstimatorOptions]] = EstimatorOptions
+    #: this estimator's defaults where they differ from its family's (the paper's variants); ``None``: the family's
+    default_options: ClassVar[EstimatorOptions | None] = None
 
     def __init__(
         self,
@@ -147,34 +187,28 @@ class Estimator:
         measurement_noise=None,
         measurement_cov=None,
         param_noise=None,
-        param_noise_decay: float | None = None,
-        switch_off: SwitchOff | bool | None = None,
-        nis_window: int = 100,
-        nis_alpha: float = 1e-3,
-        gate_alpha: float | None = 1e-9,
         backend: str | None = None,
-        **removed,
+        options: EstimatorOptions | Mapping[str, Any] | None = None,
+        **settings,
     ) -> None:
-        if "CA" in removed or "J" in removed:
-            raise TypeError(f"{type(self).__name__}: CA= and J= are no longer estimator arguments; they are "
-                            "parameters: pass known={'CA': ..., 'J': ...} (J absent = derived from lf, lr, m) "
-                            "or estimate them (estimate=(..., 'CA'))")
-        if removed:
-            raise TypeError(f"{type(self).__name__}: unexpected keyword argument(s) {sorted(removed)}")
+        #: the options (:attr:`options_class`): ``options`` on top of this estimator's defaults, the flat keywords
+        #: (``nis_window=200``, ``alpha=0.5``, ...) on top of that
+        self.options = self._options_of(options, settings)
+        o = self.options
         self.model = model if isinstance(model, VehicleModel) else make_model(model, dt=dt, sensor=sensor,
                                                                                 substeps=substeps)
         m = self.model
         if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
-            raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+            raise ArgumentError(f"batch_size must be a positive integer, got {batch_size!r}")
         self.B = B = int(batch_size)
         names = names_arg(DEFAULT_ESTIMATE[m.name] if estimate is None else estimate, m.param_names,
                           f"estimate: cannot estimate these with the {m.name} model")
-        self._check_size(m, B, len(names), window=nis_window)
+        self.check_size(m, B, len(names), o)
         known, uncertain = split_uncertain(known, B, m.param_names)
         both = [n for n in uncertain if n in names]
         if both:
-            raise ValueError(f"known: {both} given with an uncertainty but also estimated; give either "
-                             "estimate=... (with theta0/theta_std0) or known={name: (mean, std)}")
+            raise ArgumentError(f"known: {both} given with an uncertainty but also estimated; give either "
+                                "estimate=... (with theta0/theta_std0) or known={name: (mean, std)}")
         #: the parameters asked for (``estimate``) and those known with an uncertainty (``known={n: (mean, std)}``)
         self.requested = names
         self.considered = tuple(n for n in m.param_names if n in uncertain)
@@ -184,26 +218,16 @@ class Estimator:
         self.k = len(names)
         self._est_idx = np.array([m.param_names.index(n) for n in names])
         self._theta_known = known_theta(known, m.param_names, B)
-
-        self.Q = self._noise_cov(process_noise, process_cov, "process_noise", "process_cov", m.state_names,
-                                 default_process_noise(m.name))
-        self.R = self._noise_cov(measurement_noise, measurement_cov, "measurement_noise", "measurement_cov",
-                                 m.measurement_names, default_measurement_noise(m.name, m.sensor), definite=True)
-        pn = self.param_rate[m.name] * np.sqrt(m.dt) if param_noise is None else param_noise
-        pn = per_name(pn, B, self.requested, "param_noise", nonnegative=True)
+        self.Q, self.R, pn = noise_settings(m, B, self.requested, process_noise, process_cov, measurement_noise,
+                                            measurement_cov, param_noise, self.param_rate[m.name])
         # an uncertain known constant is a constant: no random walk
         self.param_noise = np.concatenate([pn, np.zeros((B, len(self.considered)))], axis=1)
-        if param_noise_decay is None:
-            param_noise_decay = 1.0 if self.decay_time is None else float(np.exp(-m.dt / self.decay_time[m.name]))
-        if not (isinstance(param_noise_decay, (int, float, np.floating)) and 0.0 < param_noise_decay <= 1.0):
-            raise ValueError(f"param_noise_decay must be in (0, 1], got {param_noise_decay!r}")
-        self.gamma = float(param_noise_decay)
-        if switch_off is True:
-            switch_off = SwitchOff()
-        if switch_off is not None and switch_off is not False and not isinstance(switch_off, SwitchOff):
-            raise ValueError(f"switch_off must be a SwitchOff, True or None, got {switch_off!r}")
-        self.switch_off = switch_off or None
-        self._monitor_args = dict(window=nis_window, alpha=nis_alpha, gate_alpha=gate_alpha)
+        if o.param_noise_decay is not None:
+            self.gamma = float(o.param_noise_decay)
+        else:
+            self.gamma = 1.0 if self.decay_time is None else float(np.exp(-m.dt / self.decay_time[m.name]))
+        self.switch_off = o.switch_off
+        self._monitor_args = dict(window=o.nis_window, alpha=o.nis_alpha, gate_alpha=o.gate_alpha)
         self.health_monitor = HealthMonitor(B, m.nz, self.k, **self._monitor_args)
         self.nis_window = self.health_monitor.window
         self._estimate: Estimate | None = None
@@ -217,37 +241,58 @@ class Estimator:
         self._absurd_any = False
         self._init_backend(backend)
 
-    def _check_size(self, model, batch: int, k: int, particles: int = 0, window=100) -> None:
+    # ------------------------------------------------------------------ options and settings
+    @classmethod
+    def defaults(cls) -> EstimatorOptions:
+        """This estimator's default options (:attr:`default_options`, else its family's :attr:`options_class`)."""
+        return cls.default_options if cls.default_options is not None else cls.options_class()
+
+    @classmethod
+    def _options_of(cls, options, flat: Mapping[str, Any]) -> EstimatorOptions:
+        if "CA" in flat or "J" in flat:
+            raise TypeError(f"{cls.__name__}: CA= and J= are no longer estimator arguments; they are "
+                            "parameters: pass known={'CA': ..., 'J': ...} (J absent = derived from lf, lr, m) "
+                            "or estimate them (estimate=(..., 'CA'))")
+        unknown = sorted(k for k in flat if k not in cls.options_class.keys())
+        if unknown:
+            raise TypeError(f"{cls.__name__}: unexpected keyword argument(s) {unknown}")
+        return cls.options_class.build(options, flat, cls.defaults())
+
+    @classmethod
+    def check_settings(cls, settings: Mapping[str, Any], model: VehicleModel,
+                       estimate: Sequence[str] | None = None) -> EstimatorOptions:
+        """Check keyword settings of this estimator without building one (a sweep spec's ``estimator_options``):
+        the options through :attr:`options_class` and the noise settings (``process_noise``, ``measurement_noise``,
+        their ``*_cov``, ``param_noise``) and ``backend`` by the rules the constructor applies, for one run of
+        ``model``. Returns the options; ``TypeError`` for a key the constructor does not take, ``ValueError``
+        (the project's) for a bad value."""
+        settings = dict(settings)
+        noise = {k: settings.pop(k) for k in NOISE_SETTINGS if k in settings}
+        backend_arg(settings.pop("backend", None))
+        options = cls._options_of(None, settings)
+        names = tuple(DEFAULT_ESTIMATE[model.name] if estimate is None else estimate)
+        cls.check_size(model, 1, len(names), options)
+        noise_settings(model, 1, names, **noise, param_rate=cls.param_rate[model.name])
+        return options
+
+    @classmethod
+    def check_size(cls, model: VehicleModel, batch: int, k: int, options: EstimatorOptions) -> None:
         """Refuse a batch whose arrays cannot fit in this machine's memory (:mod:`estimators.core.limits`), before
         anything is allocated: ``ValueError`` naming ``batch_size`` (and ``num_particles``, ``nis_window``), the
         size and the limit."""
-        from .limits import check, estimator_bytes
-
-        try:
-            window = max(int(window), 1)
-        except (TypeError, ValueError, OverflowError):
-            window = 100                     # the health monitor says what is wrong with it
+        particles, window = int(getattr(options, "num_particles", 0)), options.nis_window
         what = f"batch_size={batch}" + (f" with num_particles={particles}" if particles else "") + \
             (f" and nis_window={window}" if window != 100 else "")
-        check(estimator_bytes(model.name, batch, k, particles, window), f"{what}: a {type(self).__name__} of "
+        check(estimator_bytes(model.name, batch, k, particles, window), f"{what}: a {cls.__name__} of "
               f"{batch} runs", "choose a smaller batch_size" + (" or num_particles" if particles else "")
               + (" or nis_window" if window != 100 else ""))
 
     def _init_backend(self, backend) -> None:
         """A plugin (or an estimator without compiled kernel) runs the numpy reference."""
         if backend_arg(backend) not in (None, "numpy"):
-            raise ValueError(f"backend={backend!r}: the {self.name!r} estimator has no compiled kernel; "
+            raise ArgumentError(f"backend={backend!r}: the {self.name!r} estimator has no compiled kernel; "
                              "use backend='numpy' (or None)")
         self.backend = "numpy"
-
-    def _noise_cov(self, std, cov, std_name, cov_name, channels, default, definite=False) -> np.ndarray:
-        if std is not None and cov is not None:
-            raise ValueError(f"give either {std_name} (standard deviations) or {cov_name} (covariance), not both")
-        if cov is not None:
-            return covariance(cov, self.B, len(channels), cov_name, definite=definite)
-        s = per_name(default if std is None else std, self.B, channels, std_name, nonnegative=True)
-        noise_variance(s, channels, std_name, definite)
-        return s[:, :, None] * np.eye(len(channels)) * s[:, None, :]
 
     # ------------------------------------------------------------------ parameters
     def full_theta(self, phi: np.ndarray) -> np.ndarray:

@@ -22,14 +22,16 @@ Sizes (``steps``: time steps of a run; ``runs``: runs simulated or filtered toge
 from __future__ import annotations
 
 import math
-
 import os
 import tempfile
 from pathlib import Path
 from typing import Sequence
 
-from vehicle_env.limits import RequestTooLarge, check_memory, format_bytes, memory_limit
 from vehicle_env.errors import VehicleEstimationError
+from vehicle_env.limits import RequestTooLarge, check_memory, format_bytes, memory_limit
+from vehicle_env.models import make_model
+
+from .registry import get
 
 __all__ = ["RequestTooLarge", "check", "run_bytes", "estimator_bytes", "batch_bytes", "log_bytes", "plan_bytes",
            "steps_of", "particles_of", "check_time", "format_bytes", "memory_limit", "PLAN_BYTES_PER_RUN",
@@ -66,8 +68,6 @@ def steps_of(duration: float, dt: float) -> float:
 
 
 def _dims(model: str) -> tuple[int, int, int]:
-    from vehicle_env.models import make_model
-
     m = make_model(model)
     return m.nx, m.nu, m.nz
 
@@ -93,18 +93,12 @@ def estimator_bytes(model: str, batch: float, k: int = 3, particles: int = 0, wi
 
 def particles_of(estimator: str, options: dict | None = None) -> int:
     """Particles per run of the registered ``estimator`` with ``options`` (its ``num_particles`` option, else
-    the default of its constructor's ``num_particles``; 0 for an estimator without particles)."""
-    import inspect
-
-    from .registry import get
-
+    the default of its options, :meth:`~estimators.core.base.Estimator.defaults`; 0 for an estimator without
+    particles)."""
     if options and "num_particles" in options:
         return int(options["num_particles"])
-    try:
-        param = inspect.signature(get(estimator)).parameters.get("num_particles")
-    except (TypeError, ValueError):
-        return 0
-    return int(param.default) if param is not None and isinstance(param.default, int) else 0
+    defaults = getattr(get(estimator), "defaults", None)
+    return int(getattr(defaults(), "num_particles", 0)) if callable(defaults) else 0
 
 
 def batch_bytes(model: str, steps: float, runs: float, k: int = 3, particles: int = 0) -> float:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from importlib import import_module
 from importlib.metadata import entry_points
-from typing import Callable
+from typing import Any, Callable, Mapping, Sequence
 
 ENTRY_POINT_GROUP = "vehicle_estimation.estimators"
 
@@ -82,3 +82,16 @@ def get(name: str) -> Callable:
 def make(name: str, **kwargs):
     """Build the estimator ``name`` with ``kwargs`` (see :class:`estimators.core.base.Estimator`)."""
     return get(name)(**kwargs)
+
+
+def check_settings(name: str, settings: Mapping[str, Any], model, estimate: Sequence[str] | None = None):
+    """Check the keyword settings of the estimator ``name`` for ``model`` without running it (a sweep spec's
+    ``estimator_options``): an :class:`~estimators.core.base.Estimator` class checks them itself
+    (:meth:`~estimators.core.base.Estimator.check_settings`: the options through its options class, the noise
+    settings by the constructor's rules); a plugin factory that is not one can only be built once to see.
+    ``TypeError`` / ``ValueError`` as the constructor would raise them."""
+    factory = get(name)
+    checker = getattr(factory, "check_settings", None)
+    if callable(checker):
+        return checker(settings, model, estimate)
+    return factory(model=model, estimate=estimate, batch_size=1, **settings)

@@ -30,12 +30,15 @@ updates (gain, Joseph form, repairs) lives in :mod:`estimators.filters.linalg`.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable, ClassVar, NamedTuple
 
 import numpy as np
 from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 
+from ..core.arguments import ArgumentError
 from ..core.base import Estimator
+from ..core.options import Options
 from .linalg import T, joseph_update, kalman_condition, mask_missing, repair_covariance, sane, solve_gain, symmetrize
 
 SIGMA_KINDS = ("merwe", "julier")
@@ -58,31 +61,55 @@ class SigmaWeights(NamedTuple):
         return 2 * self.n + 1
 
 
-def sigma_weights(n: int, kind: str = "merwe", alpha: float = 1.0, beta: float = 2.0,
+@dataclass(frozen=True)
+class SigmaPoints(Options):
+    """The options of one set of sigma points: ``kind`` ``"merwe"`` (filterpy's
+    :class:`~filterpy.kalman.MerweScaledSigmaPoints`, ``alpha, beta, kappa``) or ``"julier"``
+    (:class:`~filterpy.kalman.JulierSigmaPoints`, ``kappa``; ``alpha, beta`` unused); ``kind=None`` (the dual
+    UKF's parameter points) takes the kind of the filter's other points. The checks that need the dimension
+    ``n`` are :func:`sigma_weights`'s."""
+
+    kind: str | None = "merwe"
+    alpha: float = 1.0
+    beta: float = 2.0
+    kappa: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind is not None and self.kind not in SIGMA_KINDS:
+            raise ArgumentError(f"unknown sigma-point kind {self.kind!r}; valid kinds are {list(SIGMA_KINDS)}")
+        for name in ("alpha", "beta", "kappa"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise ArgumentError(f"sigma-point {name} must be a number, got {v!r}")
+        if self.kind == "merwe" and not (np.isfinite(self.alpha) and self.alpha > 0):
+            raise ArgumentError(f"sigma-point alpha must be positive, got {self.alpha!r}")
+
+
+def sigma_weights(n: int, kind: "str | SigmaPoints" = "merwe", alpha: float = 1.0, beta: float = 2.0,
                   kappa: float = 0.0) -> SigmaWeights:
-    """Weights for ``n``-dimensional sigma points from filterpy.
+    """Weights for ``n``-dimensional sigma points from filterpy: ``kind`` a :class:`SigmaPoints`, or its fields.
 
     ``kind="merwe"``: :class:`~filterpy.kalman.MerweScaledSigmaPoints` ``(n, alpha, beta, kappa)``;
     ``kind="julier"``: :class:`~filterpy.kalman.JulierSigmaPoints` ``(n, kappa)`` (alpha, beta unused).
     """
+    points = kind if isinstance(kind, SigmaPoints) else SigmaPoints(kind, alpha, beta, kappa)
+    if points.kind is None:
+        raise ArgumentError("sigma_weights needs a sigma-point kind, got None")
+    kind, alpha, beta, kappa = points.kind, points.alpha, points.beta, points.kappa
     if int(n) != n or n < 1:
-        raise ValueError(f"sigma-point dimension must be a positive integer, got {n!r}")
+        raise ArgumentError(f"sigma-point dimension must be a positive integer, got {n!r}")
     n = int(n)
     if kind == "merwe":
-        if not (np.isfinite(alpha) and alpha > 0):
-            raise ValueError(f"sigma-point alpha must be positive, got {alpha!r}")
         if not (alpha**2 * (n + kappa) > 0):
-            raise ValueError(f"sigma-point scale alpha^2 (n + kappa) must be positive, got alpha={alpha!r}, "
-                             f"kappa={kappa!r}, n={n}")
+            raise ArgumentError(f"sigma-point scale alpha^2 (n + kappa) must be positive, got alpha={alpha!r}, "
+                                f"kappa={kappa!r}, n={n}")
         pts = MerweScaledSigmaPoints(n, alpha=alpha, beta=beta, kappa=kappa)
         scale = alpha**2 * (n + kappa)          # lambda + n
-    elif kind == "julier":
+    else:
         if not (n + kappa > 0):
-            raise ValueError(f"Julier sigma points need n + kappa > 0, got kappa={kappa!r}, n={n}")
+            raise ArgumentError(f"Julier sigma points need n + kappa > 0, got kappa={kappa!r}, n={n}")
         pts = JulierSigmaPoints(n, kappa=kappa)
         scale = n + kappa
-    else:
-        raise ValueError(f"unknown sigma-point kind {kind!r}; valid kinds are {list(SIGMA_KINDS)}")
     return SigmaWeights(np.array(pts.Wm, dtype=float), np.array(pts.Wc, dtype=float), float(scale), n)
 
 

@@ -21,7 +21,10 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 import numpy as np
+
+from estimators.core.registry import check_settings
 from vehicle_env.errors import VehicleEstimationError
+from vehicle_env.models import make_model
 
 __all__ = ["SpecError", "SweepSpec", "Vehicle", "load_spec", "parse_spec", "KEYS", "VARY_AXES",
            "SIM_AXES", "DEFAULT_BATCH_SIZE"]
@@ -654,8 +657,6 @@ def _option_value(key, v):
 
 
 def _options(data, ests, model, sensor, estimate) -> tuple:
-    import estimators
-
     opts = data.get("estimator_options", {})
     if not isinstance(opts, Mapping) or not all(isinstance(o, Mapping) for o in opts.values()):
         _fail("estimator_options", "must be a table of tables ([estimator_options.<estimator>])", opts)
@@ -665,9 +666,8 @@ def _options(data, ests, model, sensor, estimate) -> tuple:
             _fail("estimator_options", f"{est!r} is not one of the sweep's estimators ({', '.join(ests)})",
                   show=False)
         items = tuple((k, _option_value(f"estimator_options.{est}.{k}", v)) for k, v in sorted(o.items()))
-        try:   # build it once: an unknown option or a bad value fails here, before any run
-            estimators.make(est, model=model, sensor=sensor, estimate=tuple(estimate), batch_size=1,
-                            **option_kwargs(items))
+        try:   # an unknown option or a bad value fails here, before any run (the estimator's own rules)
+            check_settings(est, option_kwargs(items), make_model(model, sensor=sensor), tuple(estimate))
         except (TypeError, ValueError) as exc:
             raise SpecError(f"key 'estimator_options.{est}': {str(exc).splitlines()[0]}") from None
         out.append((est, items))

@@ -80,8 +80,9 @@ class _CompiledDual(CompiledMixin):
         d["_marg"] = None
 
     def _kernel_options(self, head) -> list:
-        head[L.G_RECURRENT], head[L.G_CROSS] = float(self.recurrent), float(self.cross)
-        head[L.G_PINNOV_STATE] = float(self.param_innovation == "state")
+        dual = self.options.dual
+        head[L.G_RECURRENT], head[L.G_CROSS] = float(dual.recurrent), float(dual.cross)
+        head[L.G_PINNOV_STATE] = float(dual.param_innovation == "state")
         return []
 
 
@@ -92,17 +93,12 @@ class DualFilterBase(GaussianEstimator):
     kept; restoring a run (``_set_belief``) puts back its conditional belief and its ``D``.
     """
 
-    def _init_dual_options(self, param_innovation: str, recurrent: bool, cross_covariance) -> None:
-        if param_innovation not in ("state", "measurement"):
-            raise ValueError(f"param_innovation must be 'state' or 'measurement', got {param_innovation!r}")
-        self.param_innovation = param_innovation
-        self.recurrent = bool(recurrent)
-        if cross_covariance is None:
-            cross_covariance = self.recurrent
-        if cross_covariance and not self.recurrent:
-            raise ValueError("cross_covariance=True needs the recurrent sensitivity (recurrent=True), "
-                             f"got recurrent={recurrent!r}")
-        self.cross = bool(cross_covariance)
+    def __init__(self, model="four-wheel", estimate=None, known=None, **kwargs) -> None:
+        super().__init__(model, estimate, known, **kwargs)
+        dual = self.options.dual           # the coupling (checked by DualOptions), read in the steps
+        self.param_innovation = dual.param_innovation
+        self.recurrent = bool(dual.recurrent)
+        self.cross = dual.cross
 
     def _init_belief(self, x, P, phi, Pphi, rows) -> None:
         super()._init_belief(x, P, phi, Pphi, rows)

@@ -50,6 +50,7 @@ from typing import ClassVar
 import numpy as np
 
 from .base import _CompiledDual, DualFilterBase, joint_nis
+from .options import PAPER_DUAL, DualEKFOptions
 from ..gaussian import ekf_predict
 from ..linalg import T, joseph_update, symmetrize
 
@@ -57,12 +58,12 @@ from ..linalg import T, joseph_update, symmetrize
 class DualEKF(_CompiledDual, DualFilterBase):
     """Dual EKF: a state EKF and a parameter EKF sharing the innovation (Algorithm 1, corrected).
 
-    Args (beyond :class:`estimators.core.base.Estimator`):
-        param_noise: relative parameter random walk per step; default ``2e-3 * sqrt(dt)``.
-        param_noise_decay: ``gamma``; default ``exp(-dt / 20 s)``.
-        recurrent: use the recurrent (total) derivative ``d x^- / d phi`` (default True).
-        param_innovation: ``"state"`` (default) or ``"measurement"``, see the module docstring.
-        cross_covariance: keep the state-parameter cross covariance ``D Pphi`` (default: ``recurrent``).
+    Options (:class:`~estimators.filters.dual.options.DualEKFOptions`, beyond those of
+    :class:`estimators.core.base.Estimator`): the coupling, ``recurrent`` (the recurrent, total, derivative
+    ``d x^- / d phi``, default True), ``param_innovation`` (``"state"``, default, or ``"measurement"``, see the
+    module docstring), ``cross_covariance`` (keep the state-parameter cross covariance ``D Pphi``, default:
+    ``recurrent``). Defaults beyond the options: ``param_noise`` ``2e-3 * sqrt(dt)``, the decay ``gamma``
+    ``exp(-dt / 20 s)``.
     """
 
     #: on one thread the compiled step is faster than numpy up to about B = 256 (measured online, ``est.step``:
@@ -74,10 +75,7 @@ class DualEKF(_CompiledDual, DualFilterBase):
     name: ClassVar[str] = "dekf"
     compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.filters.dual.kernel:dekf_rows",)
 
-    def __init__(self, model="four-wheel", estimate=None, known=None, *, recurrent: bool = True,
-                 param_innovation: str = "state", cross_covariance: bool | None = None, **kwargs) -> None:
-        super().__init__(model, estimate, known, **kwargs)
-        self._init_dual_options(param_innovation, recurrent, cross_covariance)
+    options_class: ClassVar[type] = DualEKFOptions
 
     def _step(self, u, z, observed, param_on):
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -151,8 +149,4 @@ class PaperDualEKF(DualEKF):
     """
 
     name: ClassVar[str] = "dekf-paper"
-
-    def __init__(self, model="four-wheel", estimate=None, known=None, *, recurrent: bool = False,
-                 param_innovation: str = "measurement", cross_covariance: bool | None = False, **kwargs) -> None:
-        super().__init__(model, estimate, known, recurrent=recurrent, param_innovation=param_innovation,
-                         cross_covariance=cross_covariance, **kwargs)
+    default_options: ClassVar[DualEKFOptions] = DualEKFOptions(dual=PAPER_DUAL)

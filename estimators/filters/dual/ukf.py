@@ -80,6 +80,7 @@ import numpy as np
 
 from ...kernels import layout as L
 from .base import _CompiledDual, DualFilterBase, joint_nis
+from .options import PAPER_DUAL, DualUKFOptions
 from ..gaussian import cross_covariance, sigma_weights, unscented_transform
 from ..linalg import T as _T
 from ..linalg import symmetrize
@@ -88,20 +89,18 @@ from ..linalg import symmetrize
 class DualUKF(_CompiledDual, DualFilterBase):
     """Dual UKF: a state UKF and a parameter UKF (Algorithm 2, corrected; see the module docstring).
 
-    Args (beyond :class:`estimators.core.base.Estimator`):
-        param_noise: relative parameter random walk per step; default
-            ``2e-3 * sqrt(dt)`` (0.2 % per sqrt-second: 2e-4 per step at dt 0.01 s, 6.3e-4 at 0.1 s).
-        param_noise_decay: ``gamma``; default ``exp(-dt / 20 s)`` (the random walk fades out over ~20 s,
-            as befits constant parameters).
-        sigma_kind, alpha, beta, kappa: state sigma points (``"merwe"`` or ``"julier"``), default
-            Merwe ``alpha=1, beta=2, kappa=0`` (all covariance weights non-negative).
-        param_sigma_kind, param_alpha, param_beta, param_kappa: the same for the parameter UKF.
-        redraw: re-draw the state sigma points after the prediction (default True, as filterpy).
-        param_innovation: ``"state"`` (default) or ``"measurement"``, see the module docstring.
-        recurrent: recurrent sensitivity ``D = dx/dphi`` (default True) or the paper's one-step one.
-        cross_covariance: keep the state-parameter cross covariance ``D Pphi`` (re-anchor the state at
-            the updated parameters; default: the value of ``recurrent``). ``False`` with ``recurrent=True``
-            is the classic (over-confident on integrating states) dual filter.
+    Options (:class:`~estimators.filters.dual.options.DualUKFOptions`, beyond those of
+    :class:`estimators.core.base.Estimator`): the state and the parameter sigma points (flat keywords
+    ``sigma_kind, alpha, beta, kappa`` and ``param_sigma_kind, param_alpha, param_beta, param_kappa``; default
+    Merwe ``alpha=1, beta=2, kappa=0``, all covariance weights non-negative), ``redraw`` (re-draw the state sigma
+    points after the prediction, default True, as filterpy) and the coupling (``recurrent``: the recurrent
+    sensitivity ``D = dx/dphi``, default True, or the paper's one-step one; ``cross_covariance``: keep the
+    state-parameter cross covariance ``D Pphi`` and re-anchor the state at the updated parameters, default the
+    value of ``recurrent``, ``False`` with ``recurrent=True`` is the classic, over-confident on integrating states,
+    dual filter; ``param_innovation``: ``"state"`` (default) or ``"measurement"``, see the module docstring).
+    Defaults beyond the options: ``param_noise`` ``2e-3 * sqrt(dt)`` (0.2 % per sqrt-second: 2e-4 per step at
+    dt 0.01 s, 6.3e-4 at 0.1 s); the decay ``gamma`` ``exp(-dt / 20 s)`` (the random walk fades out over ~20 s,
+    as befits constant parameters).
     """
 
     #: on one thread the compiled step is faster than numpy up to about B = 64 (measured: B = 32 51 000 against
@@ -111,16 +110,14 @@ class DualUKF(_CompiledDual, DualFilterBase):
     name: ClassVar[str] = "dukf"
     compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.filters.dual.kernel:dukf_rows",)
 
-    def __init__(self, model="four-wheel", estimate=None, known=None, *, sigma_kind: str = "merwe",
-                 alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, param_sigma_kind: str | None = None,
-                 param_alpha: float = 1.0, param_beta: float = 2.0, param_kappa: float = 0.0, redraw: bool = True,
-                 param_innovation: str = "state", recurrent: bool = True, cross_covariance: bool | None = None,
-                 **kwargs) -> None:
+    options_class: ClassVar[type] = DualUKFOptions
+
+    def __init__(self, model="four-wheel", estimate=None, known=None, **kwargs) -> None:
         super().__init__(model, estimate, known, **kwargs)
-        self._init_dual_options(param_innovation, recurrent, cross_covariance)
-        self.redraw = bool(redraw)
-        self.wx = sigma_weights(self.model.nx, sigma_kind, alpha, beta, kappa)
-        self.wp = sigma_weights(self.k, param_sigma_kind or sigma_kind, param_alpha, param_beta, param_kappa)
+        o = self.options
+        self.redraw = bool(o.redraw)
+        self.wx = sigma_weights(self.model.nx, o.state_sigma)
+        self.wp = sigma_weights(self.k, o.param_points)
 
     def _kernel_options(self, head):
         head[L.G_SCALE], head[L.G_NS] = self.wx.scale, self.wx.num
@@ -238,8 +235,4 @@ class PaperDualUKF(DualUKF):
     """
 
     name: ClassVar[str] = "dukf-paper"
-
-    def __init__(self, model="four-wheel", estimate=None, known=None, *, recurrent: bool = False,
-                 param_innovation: str = "measurement", cross_covariance: bool | None = False, **kwargs) -> None:
-        super().__init__(model, estimate, known, recurrent=recurrent, param_innovation=param_innovation,
-                         cross_covariance=cross_covariance, **kwargs)
+    default_options: ClassVar[DualUKFOptions] = DualUKFOptions(dual=PAPER_DUAL)

@@ -21,9 +21,11 @@ from typing import ClassVar
 
 import numpy as np
 
+from ...kernels import layout as L
 from ...kernels.backend import CompiledMixin
 from ..gaussian import GaussianEstimator, cross_covariance, sigma_weights, unscented_transform
 from ..linalg import T, joseph_update
+from .options import JointEKFOptions, JointUKFOptions
 
 #: variance standing in for a frozen (switched-off) parameter block
 _FROZEN_VAR = 1e-30
@@ -120,6 +122,7 @@ class JointEKF(_CompiledJoint, _Joint):
     (``param_noise`` default ``2e-3 sqrt(dt)``, ``param_noise_decay`` default ``exp(-dt / 20 s)``)."""
 
     name: ClassVar[str] = "jekf"
+    options_class: ClassVar[type] = JointEKFOptions
     compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.filters.joint.kernel:jekf_rows",)
     #: the compiled EKF kernel still allocates its Jacobian work arrays per run and step: at B = 1024 it ran
     #: at a fifth of the numpy reference's throughput (``vehicle-estimation bench``), so large batches keep numpy
@@ -152,9 +155,9 @@ class JointEKF(_CompiledJoint, _Joint):
 class JointUKF(_CompiledJoint, _Joint):
     """Joint UKF on ``[x, log theta]``.
 
-    Args (beyond the base class): ``sigma_kind`` (``"merwe"``/``"julier"``), ``alpha=1, beta=2,
-    kappa=0`` of the augmented sigma points; ``param_noise`` default ``2e-3 sqrt(dt)``,
-    ``param_noise_decay`` default ``exp(-dt / 20 s)``.
+    Options (:class:`~estimators.filters.joint.options.JointUKFOptions`, beyond the base class's): the
+    augmented sigma points ``sigma`` (flat keywords ``sigma_kind`` (``"merwe"``/``"julier"``), ``alpha=1, beta=2,
+    kappa=0``); ``param_noise`` default ``2e-3 sqrt(dt)``, ``param_noise_decay`` default ``exp(-dt / 20 s)``.
     """
 
     #: on one thread the compiled step is faster than numpy up to about B = 100 (measured: B = 32 82 000 against
@@ -163,15 +166,13 @@ class JointUKF(_CompiledJoint, _Joint):
 
     name: ClassVar[str] = "jukf"
     compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.filters.joint.kernel:jukf_rows",)
+    options_class: ClassVar[type] = JointUKFOptions
 
-    def __init__(self, model="four-wheel", estimate=None, known=None, *, sigma_kind: str = "merwe",
-                 alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, **kwargs) -> None:
+    def __init__(self, model="four-wheel", estimate=None, known=None, **kwargs) -> None:
         super().__init__(model, estimate, known, **kwargs)
-        self.w = sigma_weights(self.n, sigma_kind, alpha, beta, kappa)
+        self.w = sigma_weights(self.n, self.options.sigma)
 
     def _kernel_options(self, head):
-        from ...kernels import layout as L
-
         head[L.G_SCALE], head[L.G_NS] = self.w.scale, self.w.num
         return [("wm", self.w.Wm), ("wc", self.w.Wc)]
 
