@@ -39,7 +39,8 @@ a :class:`Health` handed out earlier never changes.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from functools import lru_cache
+from typing import NamedTuple, Sequence
 
 import numpy as np
 from scipy.stats import chi2
@@ -101,6 +102,18 @@ class Health(NamedTuple):
     ess: np.ndarray             #: effective sample size of a particle filter (NaN for Gaussian filters)
     window: int = 100           #: steps of the NIS window
 
+    @classmethod
+    def from_rows(cls, names: Sequence[str], rows: Sequence, window: int) -> "Health":
+        """The health whose field ``names[i]`` is ``rows[i]`` (every field but ``window``, in any order: the rows
+        of a compiled kernel's health outputs, named by its layout table)."""
+        return cls._make([rows[j] for j in _field_order(tuple(names))] + [window])
+
+    def where(self, rows: np.ndarray, other: "Health") -> "Health":
+        """This health for the runs ``rows`` (bool ``(B,)``), ``other``'s for the others."""
+        B = rows.shape[0]
+        return Health._make([np.where(rows, a, b) if isinstance(a, np.ndarray) and a.shape == (B,) else a
+                             for a, b in zip(self, other)])
+
     @property
     def ok(self) -> np.ndarray:
         """bool ``(B,)``: neither diverged nor currently inconsistent."""
@@ -116,8 +129,27 @@ class Health(NamedTuple):
         return out
 
 
+@lru_cache(maxsize=8)
+def _field_order(names: tuple[str, ...]) -> tuple[int, ...]:
+    fields = Health._fields[:-1]
+    if sorted(names) != sorted(fields):
+        raise ValueError(f"health rows {list(names)} are not the fields of Health {list(fields)}")
+    return tuple(names.index(f) for f in fields)
+
+
 class HealthMonitor:
-    """Per-run health bookkeeping of ``B`` filters with ``nz`` measurement channels (see the module docstring)."""
+    """Per-run health bookkeeping of ``B`` filters with ``nz`` measurement channels (see the module docstring).
+
+    Its per-run state travels as two arrays by name (:meth:`state_arrays` / :meth:`load_state_arrays`, in the
+    order of :attr:`FLOAT_STATE` and :attr:`INT_STATE`): the compiled kernels keep it packed between steps.
+    """
+
+    #: the float state per run: three ``(B,)`` columns, then the blocks ``phi0 (B, k)``, ``phi_tol (B, k)``,
+    #: ``nis_buf (B, window)``
+    FLOAT_STATE = ("nis_sum", "switch_time", "below_since", "phi0", "phi_tol", "nis_buf")
+    #: the int state per run: nine ``(B,)`` columns (``param_on`` as 0/1), then the block ``dof_buf (B, window)``
+    INT_STATE = ("filled", "dof_sum", "over_steps", "reject_run", "divergence", "repairs", "missing", "rejected",
+                 "param_on", "dof_buf")
 
     def __init__(self, B: int, nz: int, k: int, window: int = 100, alpha: float = 1e-3, gate_alpha: float | None = 1e-9,
                  diverge_windows: int = 5, implausible_sigma: float = 4.0, max_ratio: float = 100.0,
@@ -157,6 +189,39 @@ class HealthMonitor:
         self.phi_tol = np.full((B, k), np.inf)
 
     # ------------------------------------------------------------------ state
+    @property
+    def position(self) -> int:
+        """The slot of the NIS window the next step writes (the same for every run)."""
+        return self._pos
+
+    @property
+    def tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The monitor's lookup tables: the lower and upper bounds of the window's mean NIS per summed dof
+        ``(window nz + 1,)`` and the outlier gate per dof ``(nz + 1,)`` (``inf``: no gating)."""
+        return self._low, self._high, self._gate
+
+    def state_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The per-run state: float ``(B, 3 + 2 k + window)`` and int ``(B, 9 + window)`` arrays, the fields of
+        :attr:`FLOAT_STATE` and :attr:`INT_STATE` side by side."""
+        f = np.concatenate([self._nis_sum[:, None], self.switch_time[:, None], self._below_since[:, None],
+                            self.phi0, self.phi_tol, self._nis_buf], axis=1)
+        i = np.concatenate([np.stack([self._filled, self._dof_sum, self._over_steps, self._reject_run,
+                                      self.divergence, self.repairs, self.missing, self.rejected,
+                                      self.param_on.astype(np.int64)], axis=1), self._dof_buf], axis=1)
+        return f, i.astype(np.int64)
+
+    def load_state_arrays(self, floats: np.ndarray, ints: np.ndarray, position: int) -> None:
+        """Take the state of :meth:`state_arrays`' layout (copied) and the window's ``position``."""
+        k = self.k
+        self._nis_sum, self.switch_time, self._below_since = (floats[:, j].copy() for j in range(3))
+        self.phi0, self.phi_tol = floats[:, 3:3 + k].copy(), floats[:, 3 + k:3 + 2 * k].copy()
+        self._nis_buf = floats[:, 3 + 2 * k:].copy()
+        (self._filled, self._dof_sum, self._over_steps, self._reject_run, self.divergence, self.repairs,
+         self.missing, self.rejected) = (ints[:, j].copy() for j in range(8))
+        self.param_on = ints[:, 8] != 0
+        self._dof_buf = ints[:, 9:].copy()
+        self._pos = int(position)
+
     def reset(self, rows: np.ndarray, phi0: np.ndarray, prior_var: np.ndarray) -> None:
         """(Re)start the runs ``rows`` (bool ``(B,)``) with log-prior mean ``phi0 (B, k)`` and variances ``(B, k)``."""
         r = rows

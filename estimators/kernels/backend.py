@@ -9,7 +9,8 @@ health, the estimate's arrays), in parallel over the runs for large batches. Whe
 would take a rare path (a covariance repair, a singular innovation covariance, non-finite numbers) or
 raise (a bad input), the kernel stops and the step is done by the numpy reference on the unpacked
 state, so results are those of the reference on every path. The reference attributes (``x``, ``P``,
-``Pa``, ``health_monitor``, ...) stay readable: they are unpacked on first access after a compiled step.
+``Pa``, ``health_monitor``, ...: a family's :attr:`CompiledMixin._synced`) stay readable: each is a
+:class:`Synced` attribute, which unpacks the state on its first read after a compiled step.
 """
 
 from __future__ import annotations
@@ -89,12 +90,47 @@ def resolve_backend(backend) -> str:
     return backend
 
 
+#: the kernels' health output rows by name (``(T, 6, B)`` float, ``(T, 5, B)`` int, ``(T, 5, B)`` bool)
+HEALTH_ROWS = L.HF_FIELDS + L.HI_FIELDS + L.HB_FIELDS
+
+
+class Synced:
+    """A reference attribute of a compiled estimator (``x``, ``P``, ``health_monitor``, ...): while the packed
+    state is the truth (after a compiled step) the first read unpacks it (:meth:`CompiledMixin._unpack`); a
+    write sets the attribute."""
+
+    __slots__ = ("name", "slot")
+
+    def __init__(self, name: str) -> None:
+        self.name, self.slot = name, "_synced_" + name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        d = obj.__dict__
+        if d.get("_stale"):
+            obj._unpack()
+        try:
+            return d[self.slot]
+        except KeyError:
+            raise AttributeError(f"{type(obj).__name__!r} object has no attribute {self.name!r}") from None
+
+    def __set__(self, obj, value) -> None:
+        obj.__dict__[self.slot] = value
+
+
 class CompiledMixin:
     """Compiled ``step`` / ``filter`` for a built-in estimator (see the module docstring).
 
-    Subclasses name their kernel (``compiled_kernels[0]``, ``"module:function"``) and define the hooks
+    Subclasses name their kernel (``compiled_kernels[0]``, ``"module:function"``), list the reference attributes
+    the packed state holds (``_synced``: each becomes a :class:`Synced` attribute) and define the hooks
     ``_bel_pack`` / ``_bel_unpack`` / ``_kernel_options``.
     """
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        for name in cls.__dict__.get("_synced", ()):
+            setattr(cls, name, Synced(name))
 
     #: attribute names that live in the packed state while it is the truth
     _synced: ClassVar[tuple[str, ...]] = ()
@@ -118,22 +154,15 @@ class CompiledMixin:
         self._packed = None
         self._stale = False
         self._g = None
+        self._rows = None
 
     def _compiled_supported(self) -> bool:
         # the kernels know the classic parameter layout only (linear tyres, no offsets): a full-layout model
         # (Magic-Formula tyres, mu, sensor offsets) runs the numpy reference
         return self.model.name in ("kinematic", "four-wheel") and getattr(self.model, "layout", "classic") == "classic"
 
-    def __getattr__(self, name):
-        # only called for names not found normally: the reference attributes after a compiled step
-        d = self.__dict__
-        if d.get("_stale") and name in type(self)._synced:
-            self._unpack()
-            return d[name]
-        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-
-    def _build_g(self) -> np.ndarray:
-        m, hm = self.model, self.__dict__.get("health_monitor") or self._hm
+    def _build_g(self, hm) -> np.ndarray:
+        m = self.model
         nx, nz, k, nth = m.nx, m.nz, self.k, m.ntheta
         head = np.zeros(L.G_HEADER)
         head[[L.G_NX, L.G_NZ, L.G_K, L.G_NTH, L.G_NU]] = nx, nz, k, nth, m.nu
@@ -144,7 +173,7 @@ class CompiledMixin:
             head[L.G_SWON], head[L.G_SWREL], head[L.G_SWHOLD] = 1.0, self.switch_off.rel_std, self.switch_off.hold
         sections = [("mc", model_config(m)), ("idx", self._est_idx.astype(float))]
         sections += self._kernel_options(head)
-        sections += [("low", hm._low), ("high", hm._high), ("gate", hm._gate)]
+        sections += list(zip(("low", "high", "gate"), hm.tables))
         offs = {"mc": L.G_OFF_MC, "idx": L.G_OFF_IDX, "wm": L.G_OFF_WM, "wc": L.G_OFF_WC, "wm2": L.G_OFF_WM2,
                 "wc2": L.G_OFF_WC2, "low": L.G_OFF_LOW, "high": L.G_OFF_HIGH, "gate": L.G_OFF_GATE}
         parts, pos = [head], L.G_HEADER
@@ -162,16 +191,13 @@ class CompiledMixin:
         self._hm = hm
         B = self.B
         if self._g is None:
-            self._g = self._build_g()
+            self._g = self._build_g(hm)
         bel = self._bel_pack()
-        dyn_f = np.concatenate([self._qp, np.broadcast_to(self._t_run, (B,))[:, None],
-                                hm._nis_sum[:, None], hm.switch_time[:, None], hm._below_since[:, None], hm.phi0,
-                                hm.phi_tol, hm._nis_buf], axis=1)
-        dyn_i = np.concatenate([np.stack([hm._filled, hm._dof_sum, hm._over_steps, hm._reject_run, hm.divergence,
-                                          hm.repairs, hm.missing, hm.rejected, hm.param_on.astype(np.int64)], axis=1),
-                                hm._dof_buf], axis=1).astype(np.int64)
+        # the layout's dynamic part (kernels.layout): [qp | t_run | the monitor's float state], its int state
+        hm_f, dyn_i = hm.state_arrays()
+        dyn_f = np.concatenate([self._qp, np.broadcast_to(self._t_run, (B,))[:, None], hm_f], axis=1)
         self._packed = (np.ascontiguousarray(np.concatenate([bel, dyn_f], axis=1)), np.ascontiguousarray(dyn_i))
-        self._pos = hm._pos
+        self._pos = hm.position
         self._lb = bel.shape[1]
         self._cst = np.ascontiguousarray(np.concatenate(
             [self.Q.reshape(B, -1), self.R.reshape(B, -1), self._theta_known] + self._cst_extra(), axis=1))
@@ -182,35 +208,22 @@ class CompiledMixin:
 
     def _unpack(self) -> None:
         """Packed state -> reference attributes (views of the belief, copies of the health bookkeeping)."""
-        d = self.__dict__
-        d["_stale"] = False
+        self._stale = False
         sf, si = self._packed
         k = self.k
         lb = self._lb
         self._bel_unpack(sf[:, :lb])
         df = sf[:, lb:]
-        d["_qp"] = df[:, :k]
-        d["_t_run"] = df[:, k + L.DF_TRUN].copy()
+        self._qp = df[:, :k]
+        self._t_run = df[:, k + L.DF_TRUN].copy()
         hm = self._hm
-        o = k
-        hm._nis_sum = df[:, o + L.DF_NISSUM].copy()
-        hm.switch_time = df[:, o + L.DF_SWT].copy()
-        hm._below_since = df[:, o + L.DF_BELOW].copy()
-        hm.phi0 = df[:, o + 4:o + 4 + k].copy()
-        hm.phi_tol = df[:, o + 4 + k:o + 4 + 2 * k].copy()
-        hm._nis_buf = df[:, o + 4 + 2 * k:].copy()
-        for j, name in enumerate(("_filled", "_dof_sum", "_over_steps", "_reject_run", "divergence", "repairs",
-                                  "missing", "rejected")):
-            setattr(hm, name, si[:, j].copy())
-        hm.param_on = si[:, L.DI_PON] != 0
-        hm._dof_buf = si[:, L.DI_LEN:].copy()
-        hm._pos = self._pos
-        d["health_monitor"] = hm
+        hm.load_state_arrays(df[:, k + L.DF_NISSUM:], si, self._pos)
+        self.health_monitor = hm
         # the attributes may now be changed by reference code: pack again before the next compiled step
         self._packed = None
 
     def reset(self, *args, **kwargs):
-        if self.__dict__.get("_stale"):
+        if self._stale:
             self._unpack()
         self._packed = None
         return super().reset(*args, **kwargs)
@@ -220,12 +233,6 @@ class CompiledMixin:
             return super().filter(u, z)
         u, z = self._parse_sequence(u, z)
         return self._flag_absurd_sequence(self._fast_filter(u, z), u)
-
-    def _go_stale(self) -> None:
-        d = self.__dict__
-        for name in type(self)._synced:
-            d.pop(name, None)
-        d["_stale"] = True
 
     # ------------------------------------------------------------------ the compiled step
     def _run_kernel(self, us, zs):
@@ -247,7 +254,7 @@ class CompiledMixin:
         sf2 = np.empty_like(sf)
         si2 = np.empty_like(si)
         st = self._st
-        rows = self.__dict__.get("_rows")
+        rows = self._rows
         if rows is None:
             rows = self._rows = self._rows_kernel()
         run_rows(rows, B, T, us, zs, sf, sf2, si, si2, self._cst, self._g, self._pos, xo, Po, tho, thco, hfo, hio, hbo,
@@ -287,22 +294,17 @@ class CompiledMixin:
     def _commit(self, state, steps: int) -> None:
         self._packed = state
         self._pos = (self._pos + steps) % self._hm.window
-        if not self.__dict__.get("_stale"):
-            self._go_stale()
+        self._stale = True          # the reference attributes are unpacked on their next read
 
     def _reference_step(self, u, z):
-        if self.__dict__.get("_stale"):
+        if self._stale:
             self._unpack()
         self._packed = None
         return super()._reference_step(u, z)
 
     def _estimate_from(self, outs, i, t):
         xo, Po, tho, thco, hfo, hio, hbo = outs
-        nis, nis_mean, low, high, swt, ess = hfo[i]
-        dof, div, rep, miss, rej = hio[i]
-        inc, over, under, diverged, pon = hbo[i]
-        h = Health(nis, dof, nis_mean, low, high, inc, over, under, diverged, div, rep, miss, rej, pon, swt, ess,
-                   self._hm.window)
+        h = Health.from_rows(HEALTH_ROWS, (*hfo[i], *hio[i], *hbo[i]), self._hm.window)
         return Estimate(t, xo[i], Po[i], tho[i], thco[i], self.param_names, self.model.state_names, h)
 
     # ------------------------------------------------------------------ offline

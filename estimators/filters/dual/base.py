@@ -70,14 +70,14 @@ class _CompiledDual(CompiledMixin):
                                self.D.reshape(B, -1)], axis=1)
 
     def _bel_unpack(self, bel):
-        B, nx, k, d = self.B, self.model.nx, self.k, self.__dict__
+        B, nx, k = self.B, self.model.nx, self.k
         o = np.cumsum([nx, nx * nx, k, k * k])
-        d["x"] = bel[:, :o[0]]
-        d["P"] = bel[:, o[0]:o[1]].reshape(B, nx, nx)
-        d["phi"] = bel[:, o[1]:o[2]]
-        d["Pphi"] = bel[:, o[2]:o[3]].reshape(B, k, k)
-        d["D"] = bel[:, o[3]:].reshape(B, nx, k)
-        d["_marg"] = None
+        self.x = bel[:, :o[0]]
+        self.P = bel[:, o[0]:o[1]].reshape(B, nx, nx)
+        self.phi = bel[:, o[1]:o[2]]
+        self.Pphi = bel[:, o[2]:o[3]].reshape(B, k, k)
+        self.D = bel[:, o[3]:].reshape(B, nx, k)
+        self._marg = None
 
     def _kernel_options(self, head) -> list:
         dual = self.options.dual

@@ -111,10 +111,10 @@ class _CompiledJoint(CompiledMixin):
         return np.concatenate([self.x, self.phi, self.Pa.reshape(self.B, -1)], axis=1)
 
     def _bel_unpack(self, bel):
-        nx, n, d = self.model.nx, self.n, self.__dict__
-        d["x"], d["phi"] = bel[:, :nx], bel[:, nx:n]
-        Pa = d["Pa"] = bel[:, n:].reshape(self.B, n, n)
-        d["P"], d["Pphi"] = Pa[:, :nx, :nx], Pa[:, nx:, nx:]
+        nx, n = self.model.nx, self.n
+        self.x, self.phi = bel[:, :nx], bel[:, nx:n]
+        Pa = self.Pa = bel[:, n:].reshape(self.B, n, n)
+        self.P, self.Pphi = Pa[:, :nx, :nx], Pa[:, nx:, nx:]
 
 
 class JointEKF(_CompiledJoint, _Joint):
