@@ -7,6 +7,7 @@ import estimators
 from estimators.core.base import known_theta
 from estimators.core.health import IMPLAUSIBLE, divergence_reasons
 from estimators.analysis import runs
+from vehicle_env.params import DEFAULT_PARAMS
 
 
 def test_per_run_known_parameters_equal_separate_runs():
@@ -120,3 +121,23 @@ def test_entry_point_plugins_are_discovered(monkeypatch):
     assert "plugin-dukf" in registry.available()
     est = registry.make("plugin-dukf", model="kinematic", batch_size=3)
     assert est.B == 3 and est.param_names == ("lf", "lr")
+
+
+def test_the_estimator_reports_the_prior_it_used():
+    """``prior_used``: the means and relative stds the reset started from, per run and by name; a partial reset
+    changes its runs only; a parameter known with an uncertainty has the known mean and std as its prior."""
+    est = estimators.make("dukf", model="four-wheel", batch_size=3, known={"CA": (0.5, 0.05)}, backend="numpy")
+    assert est.prior_used is None
+    est.reset(theta0={"m": np.array([1400.0, 1500.0, 1600.0])}, theta_std0=0.2)
+    p = est.prior_used
+    assert p.names == ("m", "Cx", "Cy", "CA")
+    np.testing.assert_array_equal(p.theta0[:, 0], [1400.0, 1500.0, 1600.0])
+    np.testing.assert_array_equal(p.theta0[:, 1], DEFAULT_PARAMS.Cx)
+    np.testing.assert_allclose(p.theta0[:, 3], 0.5)
+    np.testing.assert_allclose(p.theta_std0[:, :3], 0.2)
+    np.testing.assert_allclose(p.theta_std0[:, 3], 0.1)              # 0.05 / 0.5: relative to the mean
+    est.reset(theta0={"m": 2000.0}, rows=[1])
+    np.testing.assert_array_equal(est.prior_used.theta0[:, 0], [1400.0, 2000.0, 1600.0])
+    assert est.prior_used.means(1)["m"] == 2000.0
+    # the log-space prior the filter starts from is the one reported
+    np.testing.assert_allclose(est.phi[:, 0], np.log(est.prior_used.theta0[:, 0]))

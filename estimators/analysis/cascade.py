@@ -56,6 +56,7 @@ class PhaseResult:
     estimate: Any                   #: the final :class:`~estimators.core.base.Estimate`
     valid: np.ndarray               #: (B,) bool, the run's episode lasted the whole profile
     known: dict                     #: parameters held fixed, name -> (B,) values
+    prior: Any = None               #: the prior the estimator started from (``Estimator.prior_used``)
 
     @property
     def final(self) -> dict[str, np.ndarray]:
@@ -146,7 +147,7 @@ def _run_phase(model: str, est_name: str, names: tuple, truth: VehicleParams, pr
         env.close()
     return PhaseResult(est_name, model, str(getattr(profile, "name", profile)), tuple(names), np.array(ts),
                        np.stack(means), np.stack(stds), info["estimates"][est_name], valid,
-                       {n: np.asarray(v, dtype=float) for n, v in known.items()})
+                       {n: np.asarray(v, dtype=float) for n, v in known.items()}, est.prior_used)
 
 
 def _std(e) -> np.ndarray:

@@ -47,6 +47,7 @@ class Trace:
     final: Any = field(default=None, repr=False)   #: the last Estimate
     inconsistent_steps: np.ndarray | None = None   #: (B,) steps the health monitor flagged inconsistent
     dof: np.ndarray | None = None  #: (T, B) measurement channels used at each step (0: none observed / rejected)
+    prior: Any = None        #: the prior the estimator started from (:attr:`Estimator.prior_used`, a ``Prior``)
 
 
 def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = None,
@@ -98,7 +99,7 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
         nees[i] = metrics.nees(e.x, e.P, sim.x[i])
     wall = time.perf_counter() - start
     return Trace(estimator, names, xs, xsd, th, thsd, nis, nees, e.health.diverged.copy(),
-                 e.health.switch_off_time.copy(), e.health.repairs.copy(), wall, e, incons, dof)
+                 e.health.switch_off_time.copy(), e.health.repairs.copy(), wall, e, incons, dof, est.prior_used)
 
 
 def summarize(sim: Simulation, trace: Trace, init: Mapping | None = None, tol: float = metrics.CONVERGENCE_TOL,
@@ -107,13 +108,18 @@ def summarize(sim: Simulation, trace: Trace, init: Mapping | None = None, tol: f
 
     A run that ended early (``sim.terminated``) is scored on the steps it lasted: its final estimate is the
     one after its last valid observation, and the state errors and convergence time cover those steps only.
+    ``initial``: the prior the estimator used (``trace.prior``); ``init`` (else the default vehicle) only for a
+    trace that does not carry it.
     """
     names = trace.param_names
     B = sim.u.shape[1]
     n = int(sim.valid_steps()[run])
     last = max(n, 1) - 1                      # a run that ended at its first step keeps the first estimate
     true = {n_: float(np.broadcast_to(sim.params[n_], (B,))[run]) for n_ in names}
-    initial = {n_: float((init or {}).get(n_, getattr(DEFAULT_PARAMS, n_))) for n_ in names}
+    if trace.prior is not None:
+        initial = trace.prior.means(run)
+    else:
+        initial = {n_: float((init or {}).get(n_, getattr(DEFAULT_PARAMS, n_))) for n_ in names}
     final = {n_: float(trace.theta[last, run, i]) for i, n_ in enumerate(names)}
     final_std = {n_: float(trace.theta_std[last, run, i]) for i, n_ in enumerate(names)}
     err = {n_: float(metrics.error_pct(final[n_], true[n_])) for n_ in names}

@@ -29,7 +29,7 @@ from vehicle_env.params import check_real, per_run_column
 
 __all__ = ["ArgumentError", "per_name", "covariance", "names_arg", "rows_arg", "representable_prior", "noise_variance",
            "PRIOR_ROOM", "BACKENDS", "backend_arg", "nis_window_arg", "nis_level_arg", "gate_level_arg",
-           "unit_interval_arg"]
+           "unit_interval_arg", "prior_names_arg"]
 
 
 
@@ -252,6 +252,14 @@ def backend_arg(backend: Any) -> str | None:
     if backend is not None and backend not in BACKENDS:
         raise ArgumentError(f"backend must be one of {list(BACKENDS)} or None, got {backend!r}")
     return backend
+
+
+def prior_names_arg(names: Sequence[str], estimated: Sequence[str]) -> None:
+    """Prior means given by name (``run --init``, a sweep spec's ``init``) are of estimated parameters only:
+    :class:`ArgumentError` naming those that are not and the estimated ones."""
+    extra = [n for n in names if n not in estimated]
+    if extra:
+        raise ArgumentError(f"{', '.join(map(repr, extra))} is not estimated (estimated: {', '.join(estimated)})")
 
 
 def _real(value: Any) -> bool:

@@ -55,7 +55,7 @@ from .health import ABSURD, Health, HealthMonitor, SwitchOff
 from .known import known_theta, split_uncertain
 from .limits import check, estimator_bytes
 from .options import EstimatorOptions
-from .types import Estimate, EstimateSequence, estimate_outputs
+from .types import Estimate, EstimateSequence, Prior, estimate_outputs
 
 __all__ = ["Estimator", "DEFAULT_ESTIMATE", "DEFAULT_THETA_STD0", "default_theta", "noise_settings", "NOISE_SETTINGS"]
 
@@ -101,6 +101,12 @@ def noise_settings(model: VehicleModel, batch: int, requested: Sequence[str], pr
                          m.measurement_names, default_measurement_noise(m.name, m.sensor), batch, definite=True)
     pn = param_rate * np.sqrt(m.dt) if param_noise is None else param_noise
     return Q, R, per_name(pn, batch, tuple(requested), "param_noise", nonnegative=True)
+
+
+def log_prior(theta0: np.ndarray, rel_std: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The log-space prior ``phi (B, k)``, ``Pphi (B, k, k)`` of means ``theta0 (B, k)`` and relative stds
+    ``(B, k)``: the log-normal with the same relative spread, ``var(log theta) = log(1 + s^2)``."""
+    return np.log(theta0), np.log1p(rel_std**2)[:, :, None] * np.eye(theta0.shape[1])
 
 
 # --------------------------------------------------------------------------- the base class
@@ -231,6 +237,7 @@ class Estimator:
         self.health_monitor = HealthMonitor(B, m.nz, self.k, **self._monitor_args)
         self.nis_window = self.health_monitor.window
         self._estimate: Estimate | None = None
+        self._prior_used: Prior | None = None
         self._u_shape, self._z_shape = (B, m.nu), (B, m.nz)
         self._x_high = m.state_high
         self._x_high_min = float(self._x_high.min())
@@ -313,6 +320,11 @@ class Estimator:
         ``theta_std0``: relative std, per-name forms, default :data:`DEFAULT_THETA_STD0`. A relative std
         ``s`` becomes the log-normal with the same relative spread, ``var(log theta) = log(1 + s^2)``.
         """
+        return log_prior(*self.prior_values(theta0, theta_std0))
+
+    def prior_values(self, theta0=None, theta_std0=None) -> tuple[np.ndarray, np.ndarray]:
+        """The prior means ``(B, k)`` and relative stds ``(B, k)`` in physical units (see :meth:`prior`),
+        checked: the one place ``theta0`` and ``theta_std0`` are validated."""
         req = self.requested
         th = per_name(theta0, self.B, req, "theta0", default=default_theta(req), positive=True)
         rel = per_name(theta_std0, self.B, req, "theta_std0 (relative prior std)",
@@ -323,8 +335,13 @@ class Estimator:
             rel_c = np.stack([self._uncertain[n][1] / self._uncertain[n][0] for n in self.considered], axis=1)
             representable_prior(th_c, rel_c, self.considered, "known (mean)", "known (std relative to the mean)")
             th, rel = np.concatenate([th, th_c], axis=1), np.concatenate([rel, rel_c], axis=1)
-        var = np.log1p(rel**2)
-        return np.log(th), var[:, :, None] * np.eye(self.k)
+        return th, rel
+
+    @property
+    def prior_used(self) -> Prior | None:
+        """The parameter prior of the last :meth:`reset` (per run: a partial reset changes its runs only);
+        ``None`` before the first. Reports read the prior here rather than recompute it."""
+        return self._prior_used
 
     # ------------------------------------------------------------------ public API
     def reset(self, x0=None, x_std0=None, P0=None, theta0=None, theta_std0=None, seed=None, rows=None) -> Estimate:
@@ -369,7 +386,8 @@ class Estimator:
                 where = f", run {b}" if B > 1 else ""
                 raise ValueError(f"x_std0 of {m.state_names[j]!r}{where} is {float(sd[b, j])!r}: its variance "
                                  "cannot be represented in float64")
-        phi, Pphi = self.prior(theta0, theta_std0)
+        th0, rel0 = self.prior_values(theta0, theta_std0)
+        phi, Pphi = log_prior(th0, rel0)
         seeds = row_seeds(seed, B, "seed")
         self._absurd = np.zeros(B, dtype=bool) if full else np.where(sel, False, self._absurd)
         self._absurd_any = bool(self._absurd.any())
@@ -390,8 +408,10 @@ class Estimator:
         health = self.health_monitor.initial(ess)
         if not full and self._estimate is not None:
             prev = self._estimate.health
-            health = Health(*[np.where(sel, a, b) if isinstance(a, np.ndarray) and a.shape == (B,) else a
-                              for a, b in zip(health, prev)])
+            health = health.where(sel, prev)
+            th0 = np.where(sel[:, None], th0, self._prior_used.theta0)
+            rel0 = np.where(sel[:, None], rel0, self._prior_used.theta_std0)
+        self._prior_used = Prior(self.param_names, th0, rel0)
         self._estimate = self._make_estimate(health)
         return self._estimate
 

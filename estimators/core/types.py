@@ -9,7 +9,21 @@ import numpy as np
 
 from .health import Health
 
-__all__ = ["Estimate", "EstimateSequence", "estimate_outputs"]
+__all__ = ["Estimate", "EstimateSequence", "Prior", "estimate_outputs"]
+
+
+class Prior(NamedTuple):
+    """The parameter prior an estimator started from (:attr:`Estimator.prior_used
+    <estimators.core.base.Estimator.prior_used>`): per run, in physical units, by name (the estimated
+    parameters, then those known with an uncertainty, whose prior is the known mean and std)."""
+
+    names: tuple                #: the k parameter names
+    theta0: np.ndarray          #: (B, k) prior means
+    theta_std0: np.ndarray      #: (B, k) relative prior standard deviations
+
+    def means(self, run: int = 0) -> dict[str, float]:
+        """The prior means of run ``run`` by name."""
+        return {n: float(self.theta0[run, i]) for i, n in enumerate(self.names)}
 
 
 class Estimate(NamedTuple):

@@ -105,6 +105,7 @@ class Parsed:
 def validate(args) -> Parsed:
     """Check every argument before anything runs; returns the parsed pieces."""
     import estimators
+    from estimators.core.arguments import ArgumentError, prior_names_arg
     from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
     from estimators.core.known import KnownError, check_known_names
     from estimators.core.limits import run_bytes, steps_of
@@ -150,9 +151,10 @@ def validate(args) -> Parsed:
         est = names_list(args.estimate, "--estimate", valid, "parameter") or DEFAULT_ESTIMATE[m]
         est_names[m] = tuple(est)
     all_est = {n for est in est_names.values() for n in est}
-    extra = [n for n in init if n not in all_est]
-    if extra:
-        raise UsageError(f"--init: {', '.join(extra)} is not estimated (estimated: {', '.join(sorted(all_est))})")
+    try:
+        prior_names_arg(init, sorted(all_est))
+    except ArgumentError as exc:
+        raise UsageError(f"--init: {exc}") from None
     check_init(sorted(all_est), init, DEFAULT_THETA_STD0, "--init", "the prior std")
     if args.plot is not None:
         if args.model == "cascade":
@@ -210,7 +212,7 @@ def _single(args, parsed: Parsed, model: str) -> tuple[dict, object, object]:
     trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed.estimate[model], seed=args.seed,
                           known=known)
     considered = {n: v for n, v in parsed.known.items() if isinstance(v, tuple)}
-    summary = runs.summarize(sim, trace, init={**(init or {}), **{n: v[0] for n, v in considered.items()}})
+    summary = runs.summarize(sim, trace)        # its "initial": the prior the estimator used
     summary["crlb_std"] = runs.crlb_std(sim, trace.param_names, {n: v[1] for n, v in considered.items()})
     return summary, sim, trace
 
@@ -221,7 +223,6 @@ def _cascade(args, parsed: Parsed) -> dict:
 
     from estimators.analysis import metrics
     from estimators.analysis.cascade import run_cascade
-    from vehicle_env.params import DEFAULT_PARAMS
 
     res = run_cascade(true_params=parsed.true, estimator=args.estimator,
                       kinematic_profile=parsed.profiles["kinematic"],
@@ -242,7 +243,7 @@ def _cascade(args, parsed: Parsed) -> dict:
         "steps": steps,
         "duration_s": round(float(res.kinematic.t[-1] + res.four_wheel.t[-1]), 9),
         "true": {n: res.truth[n] for n in names},
-        "initial": {n: float(parsed.init.get(n, getattr(DEFAULT_PARAMS, n))) for n in names},
+        "initial": {**res.kinematic.prior.means(0), **res.four_wheel.prior.means(0)},   # the priors the phases used
         "final": {n: float(res.params[n][0]) for n in names},
         "final_std": {n: float(res.params_std[n][0]) for n in names},
         "error_pct": {n: float(100 * res.errors[n][0]) for n in names},

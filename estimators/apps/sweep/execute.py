@@ -214,16 +214,10 @@ def _estimate_batch(task: Task, runs: list[Run], sim):
     known = {**R.plant_known(sim), **dict(task.known)} if task.known else None   # None: told the truth
     trace = R.estimate(sim, task.estimator, init=init, estimate_names=names, seed=[r.seed for r in runs],
                        known=known, reset_kwargs=reset_kwargs or None, **option_kwargs(task.options))
-    return trace, init
+    return trace
 
 
-def _row_init(init, names, b):
-    if init is None:
-        return None
-    return {n: float(np.asarray(init[n])[b]) if np.ndim(init[n]) else float(init[n]) for n in names if n in init}
-
-
-def _rows(task: Task, runs: list[Run], sim, trace, init, notes, batch_warnings: str) -> list[dict]:
+def _rows(task: Task, runs: list[Run], sim, trace, notes, batch_warnings: str) -> list[dict]:
     """One row per run from :func:`runs.summarize` (the ``run --json`` object) plus the sweep's extras."""
     from estimators.analysis import runs as R
 
@@ -244,12 +238,8 @@ def _rows(task: Task, runs: list[Run], sim, trace, init, notes, batch_warnings: 
         dsum = dof.sum(axis=0)
         nis_mean = np.where(dsum > 0, np.where(used, trace.nis, 0.0).sum(axis=0) / np.maximum(dsum, 1), np.nan)
     out = []
-    told = {n: v[0] for n, v in task.known if n in task.considered}    # their prior mean is the told mean
     for b, r in enumerate(runs):
-        init_b = _row_init(init, names, b)
-        if told:
-            init_b = {**(init_b or {}), **told}
-        s = R.summarize(sim, trace, init=init_b, run=b)
+        s = R.summarize(sim, trace, run=b)          # its "initial": the prior the estimator used
         row = _base_row(task, r)
         row.update({f"true_{p}": float(true_all[p][b]) for p in model_params})
         for p in names:
@@ -345,9 +335,9 @@ def _run(task: Task, runs: list[Run]):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         sim, notes = simulate_batch(task, runs)
-        trace, init = _estimate_batch(task, runs, sim)
+        trace = _estimate_batch(task, runs, sim)
     batch_warn = "; ".join(dict.fromkeys(f"{w.category.__name__}: {_clean(w.message)}" for w in caught))
-    rows = _rows(task, runs, sim, trace, init, notes, batch_warn)
+    rows = _rows(task, runs, sim, trace, notes, batch_warn)
     traces = _trace_table(task, runs, sim, trace) if task.traces else None
     return rows, traces
 

@@ -22,6 +22,7 @@ else:  # pragma: no cover - Python 3.10
 
 import numpy as np
 
+from estimators.core.arguments import ArgumentError, prior_names_arg
 from estimators.core.registry import check_settings
 from vehicle_env.errors import VehicleEstimationError
 from vehicle_env.models import make_model
@@ -610,11 +611,11 @@ def _init(data, estimate, vary) -> tuple:
         _fail("init", "must be a table name = value", init)
     if any(a == "init_scale" for a, _ in vary):
         _fail("init", "cannot be combined with vary.init_scale (both set the prior mean)", show=False)
-    out = []
-    for n, v in init.items():
-        if n not in estimate:
-            _fail("init", f"{n!r} is not estimated (estimated: {', '.join(estimate)})", show=False)
-        out.append((n, _param_value("init", n, v)))
+    try:
+        prior_names_arg(init, estimate)
+    except ArgumentError as exc:
+        _fail("init", str(exc), show=False)
+    out = [(n, _param_value("init", n, v)) for n, v in init.items()]
     return tuple(sorted(out, key=lambda nv: estimate.index(nv[0])))
 
 
