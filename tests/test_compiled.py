@@ -44,7 +44,9 @@ def _states(model, n, rng):
                                       ("kinematic", {"substeps": 2})])
 def test_model_kernels_equal_the_numpy_models(name, kw):
     from estimators.compiled import model as K
+    from estimators.compiled._nb import python_callable
 
+    step, step_jac, measure, measure_jac = map(python_callable, (K.step, K.step_jac, K.measure, K.measure_jac))
     model = make_model(name, **kw)
     mc = K.model_config(model)
     x, u, th = _states(model, 20, np.random.default_rng(0))
@@ -53,18 +55,18 @@ def test_model_kernels_equal_the_numpy_models(name, kw):
     np.testing.assert_allclose(xn, model.step(x, u, th), rtol=1e-14)
     for i in range(len(x)):
         o = np.empty(model.nx)
-        K.step(x[i], u[i], th[i], mc, o)
+        step(x[i], u[i], th[i], mc, o)
         np.testing.assert_allclose(o, xn[i], rtol=1e-13)
         Fi, Gi = np.empty((model.nx, model.nx)), np.empty((model.nx, model.ntheta))
-        K.step_jac(x[i], u[i], th[i], mc, o, Fi, Gi)
+        step_jac(x[i], u[i], th[i], mc, o, Fi, Gi)
         np.testing.assert_allclose(o, xn[i], rtol=1e-13)
         np.testing.assert_allclose(Fi, F[i], rtol=1e-11, atol=1e-14)
         np.testing.assert_allclose(Gi, G[i], rtol=1e-11, atol=1e-14 * np.abs(G[i]).max())
         zi = np.empty(model.nz)
-        K.measure(x[i], u[i], th[i], mc, zi)
+        measure(x[i], u[i], th[i], mc, zi)
         np.testing.assert_allclose(zi, z[i], rtol=1e-13)
         Hxi, Hti = np.empty((model.nz, model.nx)), np.empty((model.nz, model.ntheta))
-        K.measure_jac(x[i], u[i], th[i], mc, zi, Hxi, Hti)
+        measure_jac(x[i], u[i], th[i], mc, zi, Hxi, Hti)
         np.testing.assert_allclose(zi, z[i], rtol=1e-13)
         np.testing.assert_allclose(Hxi, Hx[i], rtol=1e-11, atol=1e-14)
         np.testing.assert_allclose(Hti, Ht[i], rtol=1e-11, atol=1e-14 * max(np.abs(Ht[i]).max(), 1.0))
@@ -76,7 +78,7 @@ def test_atan2_is_within_two_ulp_of_numpy():
     from estimators.compiled._nb import njit
     from estimators.compiled.elementary import atan2
 
-    @njit
+    @njit(entry=True)
     def many(y, x, out):
         for i in range(y.shape[0]):
             out[i] = atan2(y[i], x[i])
@@ -105,11 +107,12 @@ def test_atan2_is_within_two_ulp_of_numpy():
 def test_step_points_equals_the_numpy_model(name):
     """The model step laid out across points (sigma points, particles) with their own parameters."""
     from estimators.compiled import model as K
+    from estimators.compiled._nb import python_callable
 
     model = make_model(name)
     x, u, th = _states(model, 13, np.random.default_rng(1))
     out = np.empty_like(x)
-    K.step_points(x, u[0], th, K.model_config(model), out, np.empty((K.FW_POINT_ROWS, len(x))))
+    python_callable(K.step_points)(x, u[0], th, K.model_config(model), out, np.empty((K.FW_POINT_ROWS, len(x))))
     np.testing.assert_allclose(out, model.step(x, np.broadcast_to(u[0], u.shape), th), rtol=1e-13)
 
 
@@ -488,22 +491,29 @@ def test_one_thread_keeps_numpy_for_large_batches(name, limit, monkeypatch):
     assert estimators.make(name, batch_size=2 * limit)._fast
 
 
-def test_a_changed_source_file_drops_the_kernel_cache(tmp_path):
-    """numba keys a cached kernel on its own file only: when any file of the compiled package changes, the cache
-    index files go (a stale inlined callee would otherwise keep running); unchanged sources keep them."""
-    from estimators.compiled._nb import drop_stale_cache
+def test_llvm_loop_unrolling_is_off_for_the_kernels_only():
+    """The kernels compile without LLVM's loop unrolling (a quarter of the dual UKF's cold compile, no speed); numba
+    code outside the package (a user's) keeps numba's pipeline: the same loop compiles to fewer instructions in the
+    package than outside it."""
+    import numba
 
-    (tmp_path / "a.py").write_text("x = 1\n")
-    (tmp_path / "b.py").write_text("y = 2\n")
-    cache = tmp_path / "__pycache__"
-    cache.mkdir()
-    (cache / "old.nbi").write_text("")
-    drop_stale_cache(tmp_path)                      # no stamp yet: whatever is cached predates the check
-    assert not (cache / "old.nbi").exists() and (cache / "kernels.sha256").exists()
-    (cache / "k.nbi").write_text("")
-    (cache / "k.nbc").write_text("")
-    drop_stale_cache(tmp_path)                      # nothing changed
-    assert (cache / "k.nbi").exists()
-    (tmp_path / "b.py").write_text("y = 3\n")     # a callee's file changed
-    drop_stale_cache(tmp_path)
-    assert not (cache / "k.nbi").exists() and (cache / "k.nbc").exists()
+    from estimators.compiled import linalg
+    from estimators.compiled._nb import LLVM_TUNED, python_callable
+
+    assert LLVM_TUNED
+
+    def user_copy(dst, src):        # linalg.copy1's body, compiled as a user's function
+        for i in range(src.shape[0]):
+            dst[i] = src[i]
+
+    def size(disp):
+        lib = next(iter(disp.overloads.values())).library
+        return sum(len(list(b.instructions)) for f in lib._final_module.functions if "copy" in f.name
+                   and not f.name.startswith(("_ZN7cpython", "cfunc")) for b in f.blocks)
+
+    a, b = np.zeros(5), np.ones(5)
+    ours, theirs = python_callable(linalg.copy1), numba.njit(user_copy)
+    ours(a, b)
+    theirs(a, b)
+    assert (a == 1).all()
+    assert size(ours) < 0.8 * size(theirs), (size(ours), size(theirs))
