@@ -104,12 +104,12 @@ class DualUKF(_CompiledDual, DualFilterBase):
             is the classic (over-confident on integrating states) dual filter.
     """
 
-    #: on one thread the compiled step is faster than numpy up to about B = 64 (measured: B = 32 51 000 against
-    #: 41 000 run-steps/s, B = 128 64 000 against 74 000); with more threads it runs on chunks of runs
-    _single_thread_max_batch: ClassVar[int | None] = 64
-
     name: ClassVar[str] = "dukf"
     compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.compiled.dual:dukf_rows",)
+    #: from B = 8 the kernel across runs (one thread, CPU per run-step: B = 4 15.7 against 15.3 us, B = 8 13 against
+    #: 20 us, B = 1024 2.1 against 9.0 us; numpy 11 us at B = 1024, so no batch size keeps numpy on one thread)
+    _soa_kernel: ClassVar[str | None] = "estimators.compiled.soa_dual:dukf_soa_rows"
+    _soa_min_batch: ClassVar[int] = 8
 
     def __init__(self, model="four-wheel", estimate=None, known=None, *, sigma_kind: str = "merwe",
                  alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, param_sigma_kind: str | None = None,

@@ -157,12 +157,12 @@ class JointUKF(_CompiledJoint, _Joint):
     ``param_noise_decay`` default ``exp(-dt / 20 s)``.
     """
 
-    #: on one thread the compiled step is faster than numpy up to about B = 100 (measured: B = 32 82 000 against
-    #: 39 000 run-steps/s, B = 128 94 000 against 103 000); with more threads the parallel kernel
-    _single_thread_max_batch: ClassVar[int | None] = 64
-
     name: ClassVar[str] = "jukf"
     compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.compiled.joint:jukf_rows",)
+    #: from B = 4 the kernel across runs (one thread, CPU per run-step: B = 2 34 against 33 us, B = 4 21 against
+    #: 24 us, B = 1024 2.0 against 6.7 us; numpy 9.2 us at B = 1024, so no batch size keeps numpy on one thread)
+    _soa_kernel: ClassVar[str | None] = "estimators.compiled.soa_joint:jukf_soa_rows"
+    _soa_min_batch: ClassVar[int] = 4
 
     def __init__(self, model="four-wheel", estimate=None, known=None, *, sigma_kind: str = "merwe",
                  alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, **kwargs) -> None:

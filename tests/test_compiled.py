@@ -477,7 +477,7 @@ def test_a_process_forked_after_a_parallel_kernel_works(tmp_path):
         assert m_one == pytest.approx(m_parent, rel=1e-12) and m_batch == pytest.approx(m_parent, rel=1e-12)
 
 
-@pytest.mark.parametrize("name, limit", [("dukf", 64), ("jukf", 64), ("dekf", 256), ("dekf-paper", 256)])
+@pytest.mark.parametrize("name, limit", [("dekf", 256), ("dekf-paper", 256)])   # jukf, dukf: test_soa.py
 def test_one_thread_keeps_numpy_for_large_batches(name, limit, monkeypatch):
     """On one thread (a sweep's pool worker) the per-run kernel is slower than numpy's batched arrays above
     B = 64 (dekf: 256; measured, see the class attribute): the estimator then uses the reference; with more

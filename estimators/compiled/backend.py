@@ -106,18 +106,26 @@ class CompiledMixin:
     #: the same when the kernels run on one thread (``numba.set_num_threads(1)``, a sweep's pool worker, a
     #: one-core machine): the per-run kernel against numpy's batched array operations on one core
     _single_thread_max_batch: ClassVar[int | None] = None
+    #: the filter's kernel across runs (``"module:function"``, the arguments of ``compiled_kernels[0]``: the runs of
+    #: a chunk side by side in the innermost loops, :mod:`estimators.compiled.soa_common`) and the batch size from
+    #: which it replaces the per-run kernel (then ``_single_thread_max_batch`` does not apply)
+    _soa_kernel: ClassVar[str | None] = None
+    _soa_min_batch: ClassVar[int] = 64
 
     # ------------------------------------------------------------------ set-up
     def _init_backend(self, backend) -> None:
         self.backend = resolve_backend(backend)
         limits = [self._compiled_max_batch]
-        if self._single_thread_max_batch is not None and num_threads() <= 1:
+        if self._single_thread_max_batch is not None and num_threads() <= 1 and not self._use_soa():
             limits.append(self._single_thread_max_batch)
         self._fast = self.backend == "numba" and self._compiled_supported() and all(
             n is None or self.B <= n for n in limits)
         self._packed = None
         self._stale = False
         self._g = None
+
+    def _use_soa(self) -> bool:
+        return self._soa_kernel is not None and self.B >= self._soa_min_batch
 
     def _compiled_supported(self) -> bool:
         # the kernels know the classic parameter layout only (linear tyres, no offsets): a full-layout model
@@ -264,7 +272,7 @@ class CompiledMixin:
         whole kernel, and numba's parallel launch cost about a millisecond per call at B = 1024 (measured with
         the joint UKF's former ``prange`` kernel: 4.45 ms per step called one step at a time against 3.33 ms per
         step within one call)."""
-        module, _, name = self.compiled_kernels[0].partition(":")
+        module, _, name = (self._soa_kernel if self._use_soa() else self.compiled_kernels[0]).partition(":")
         return getattr(import_module(module), name)
 
     def _fast_step(self, u, z):
