@@ -343,3 +343,45 @@ def test_the_kernel_is_chosen_by_batch_size(monkeypatch):
         est = estimators.make(name, batch_size=1024)
         assert est._fast and est._use_soa()
         monkeypatch.undo()
+
+
+@pytest.mark.parametrize("sensor, substeps", [("full-state", 1), ("imu", 1), ("imu", 2)])
+def test_magic_formula_step_across_runs_equals_the_numpy_model(sensor, substeps):
+    """The Magic-Formula four-wheel step and sensors across runs (full theta: friction ``mu`` per point, including
+    ``mu`` low enough to saturate the tyres, the steering and sensor offsets, J derived or given) against
+    :mod:`vehicle_env.models` (``tyre="magic-formula"``), to 1e-12; its constants are the plant's."""
+    from estimators.compiled import soa_model as SM
+    from estimators.compiled._nb import njit
+    from estimators.compiled.model import model_config
+    from vehicle_env.models import magic_formula as mf
+
+    assert SM.GRAVITY == mf.GRAVITY
+    assert (SM.MF_C_LON, SM.MF_E_LON) == mf.SHAPE["longitudinal"] and (SM.MF_C_LAT, SM.MF_E_LAT) == mf.SHAPE["lateral"]
+    model = make_model("four-wheel", tyre="magic-formula", sensor=sensor, substeps=substeps)
+    assert model.ntheta == 11
+
+    @njit(entry=True)
+    def points(X, TH, U, mc, OUT, Z, S, nc):
+        wk = np.empty((SM.POINT_ROWS, X.shape[2]))
+        SM.mf_step_points(X, 0, TH, U, mc, OUT, 0, S, nc, wk)
+        SM.mf_measure_points(OUT, 0, 0, TH, U, mc, Z, S, nc)
+
+    S, C, nc = 5, 16, 13
+    rng = np.random.default_rng(4)
+    x, u, th = _states(make_model("four-wheel"), S * nc, rng)
+    u[:, :4] *= 5.0                                            # slips up to about 0.1: past the longitudinal peak
+    th = np.column_stack([th, rng.uniform(0.2, 1.1, S * nc), rng.normal(0, 0.01, S * nc),
+                          rng.normal(0, 0.2, S * nc), rng.normal(0, 0.01, S * nc)])
+    x, th, u = x.reshape(S, nc, 3), th.reshape(S, nc, 11), u[:nc]
+    X, TH, U = (np.full((S, 3, C), np.nan), np.full((S, 11, C), np.nan), np.full((5, C), np.nan))
+    X[:, :, :nc], TH[:, :, :nc], U[:, :nc] = np.moveaxis(x, 2, 1), np.moveaxis(th, 2, 1), u.T
+    OUT, Z = np.full_like(X, np.nan), np.full_like(X, np.nan)
+    points(X, TH, U, model_config(model), OUT, Z, S, nc)
+    ub = np.broadcast_to(u, (S, nc, 5))
+    xn = model.step(x, ub, th)
+    np.testing.assert_allclose(np.moveaxis(OUT[:, :, :nc], 1, 2), xn, rtol=1e-12, atol=1e-12 * np.abs(xn).max())
+    z = model.measure(xn, ub, th)
+    np.testing.assert_allclose(np.moveaxis(Z[:, :, :nc], 1, 2), z, rtol=1e-12, atol=1e-12 * np.abs(z).max())
+    assert np.isnan(OUT[:, :, nc:]).all() and np.isnan(Z[:, :, nc:]).all()
+    lin = make_model("four-wheel", sensor=sensor, substeps=substeps)
+    assert np.abs(lin.step(x, ub, th[..., :7]) - xn).max() > 1e-3      # the tyres saturate: not the linear model

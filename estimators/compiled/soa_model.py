@@ -14,8 +14,12 @@ Arrays (``C`` the chunk's capacity, ``nc <= C`` the runs in it):
   kinematic: ``tan delta``), :func:`input_terms`;
 * scratch ``wk (POINT_ROWS, C)``.
 
-The tyre law is a separate inlined function (:func:`linear_axles`: the axles' lateral forces from the slip
-angles); a Magic-Formula law replaces it and its terms (:func:`fw_terms`) without touching the integrator.
+The tyre law is a separate inlined function: the integrator (:func:`_fw_points`) takes the per-point terms and the
+forces as functions, the linear law's (:func:`fw_terms`, :func:`linear_axles` in :func:`fw_forces`) or the
+Magic-Formula law's (:func:`mf_terms`, :func:`mf_axles` in :func:`mf_forces`: full parameter layout, friction
+``mu``, the steering offset ``b_delta``; :func:`mf_step_points`, :func:`mf_measure_points` with the sensor offsets
+``b_r``, ``b_ay``). The filter kernels call :func:`step_points` (linear tyres, classic layout) only: the
+Magic-Formula step is not yet wired into them (its copy of the integrator would be compiled into every kernel).
 """
 
 from __future__ import annotations
@@ -27,9 +31,9 @@ from .elementary import atan2
 from .model import FOUR_WHEEL, IMU
 from .soa_math import sin_cos
 
-#: rows of the scratch array of :func:`step_points`: the 11 per-point terms, the state (4), the last stage's
-#: derivative (4), the weighted sum of the stages' (4), the kinematic model's per-point beta terms (2)
-POINT_ROWS = 25
+#: rows of the scratch array of :func:`step_points`: the per-point terms (at most 14), the state, the last stage's
+#: derivative and the weighted sum of the stages' (3 each; the kinematic model's 4 each from row 11)
+POINT_ROWS = 23
 
 
 @njit(inline="always")
@@ -87,37 +91,145 @@ def fw_forces(vx, vy, r, k):
 
 
 @njit(inline="always")
-def _fw_points(X, x0, TH, U, US, mc, OUT, o0, S, nc, wk):
+def fw_load(wk, c):
+    """The 11 terms of :func:`fw_terms` from the rows ``0 .. 10`` of ``wk``."""
+    return (wk[0, c], wk[1, c], wk[2, c], wk[3, c], wk[4, c], wk[5, c], wk[6, c], wk[7, c], wk[8, c], wk[9, c],
+            wk[10, c])
+
+
+@njit(inline="always")
+def _fw_points(terms, load, forces, X, x0, TH, U, US, mc, OUT, o0, S, nc, wk):
+    """RK4 over the points of every run with the tyre law ``terms`` (per point: a tuple of at most 14 floats, kept in
+    the rows ``0 ..`` of ``wk`` and read back by ``load``) and ``forces`` (``(Y, vx_dot, vy_dot, r_dot)`` at a state);
+    the stages one after the other over all points through one call site of ``forces``, in the reference's order of
+    operations: stage ``s`` at ``x + c_s k_{s-1}``, then ``x + h / 6 (k_1 + 2 k_2 + 2 k_3 + k_4)``."""
     h = mc[2] / mc[3]
     nsub = int(mc[3])
     for i in range(S):
         for c in range(nc):
-            k = fw_terms(TH, i, U, US, mc, c)
-            for j in range(11):
+            k = terms(TH, i, U, US, mc, c)
+            for j in range(len(k)):
                 wk[j, c] = k[j]
-            wk[11, c], wk[12, c], wk[13, c] = X[i, x0, c], X[i, x0 + 1, c], X[i, x0 + 2, c]
+            wk[14, c], wk[15, c], wk[16, c] = X[i, x0, c], X[i, x0 + 1, c], X[i, x0 + 2, c]
         for _ in range(nsub):
             for st in range(4):
                 first = st == 0
                 cs = h if st == 3 else 0.5 * h
                 w = 1.0 if first or st == 3 else 2.0
                 for c in range(nc):
-                    k = (wk[0, c], wk[1, c], wk[2, c], wk[3, c], wk[4, c], wk[5, c], wk[6, c], wk[7, c], wk[8, c],
-                         wk[9, c], wk[10, c])
-                    vx, vy, r = wk[11, c], wk[12, c], wk[13, c]
-                    _, ka, kb, kc = fw_forces(select(first, vx, vx + cs * wk[15, c]),
-                                              select(first, vy, vy + cs * wk[16, c]),
-                                              select(first, r, r + cs * wk[17, c]), k)
-                    wk[15, c], wk[16, c], wk[17, c] = ka, kb, kc
-                    wk[19, c] = select(first, ka, wk[19, c] + w * ka)
-                    wk[20, c] = select(first, kb, wk[20, c] + w * kb)
-                    wk[21, c] = select(first, kc, wk[21, c] + w * kc)
+                    k = load(wk, c)
+                    vx, vy, r = wk[14, c], wk[15, c], wk[16, c]
+                    _, ka, kb, kc = forces(select(first, vx, vx + cs * wk[17, c]),
+                                           select(first, vy, vy + cs * wk[18, c]),
+                                           select(first, r, r + cs * wk[19, c]), k)
+                    wk[17, c], wk[18, c], wk[19, c] = ka, kb, kc
+                    wk[20, c] = select(first, ka, wk[20, c] + w * ka)
+                    wk[21, c] = select(first, kb, wk[21, c] + w * kb)
+                    wk[22, c] = select(first, kc, wk[22, c] + w * kc)
             for c in range(nc):
-                wk[11, c] = wk[11, c] + (h / 6.0) * wk[19, c]
-                wk[12, c] = wk[12, c] + (h / 6.0) * wk[20, c]
-                wk[13, c] = wk[13, c] + (h / 6.0) * wk[21, c]
+                wk[14, c] = wk[14, c] + (h / 6.0) * wk[20, c]
+                wk[15, c] = wk[15, c] + (h / 6.0) * wk[21, c]
+                wk[16, c] = wk[16, c] + (h / 6.0) * wk[22, c]
         for c in range(nc):
-            OUT[i, o0, c], OUT[i, o0 + 1, c], OUT[i, o0 + 2, c] = wk[11, c], wk[12, c], wk[13, c]
+            OUT[i, o0, c], OUT[i, o0 + 1, c], OUT[i, o0 + 2, c] = wk[14, c], wk[15, c], wk[16, c]
+
+
+# --------------------------------------------------------------------------- Magic-Formula tyres (full layout)
+#: :data:`vehicle_env.models.magic_formula.GRAVITY` and ``SHAPE`` (tested equal): the kernels compile from this
+#: package's sources only
+GRAVITY = 9.81
+MF_C_LON, MF_E_LON, MF_C_LAT, MF_E_LAT = 1.65, 0.0, 1.3, 0.0
+#: columns of the full theta (:data:`vehicle_env.params.FULL_PARAM_NAMES`)
+I_MU, I_BR, I_BAY, I_BDELTA = 7, 8, 9, 10
+
+
+@njit(inline="always")
+def magic_formula(x, stiffness, peak, C, E):
+    """:func:`vehicle_env.models.magic_formula.magic_formula` of floats, branch-free (``atan`` as ``atan2(., 1)``,
+    :func:`~.soa_math.sin_cos`); with ``E = 0`` (a constant) the curvature term is left out, as it is exactly 0."""
+    return magic_formula_b(x, stiffness / (C * peak), peak, C, E)
+
+
+@njit(inline="always")
+def magic_formula_b(x, B, peak, C, E):
+    """:func:`magic_formula` with its ``B = stiffness / (C peak)`` given (constant over a step: computed once)."""
+    Bx = B * x
+    phi = Bx if E == 0.0 else Bx - E * (Bx - atan2(Bx, 1.0))
+    return peak * sin_cos(C * atan2(phi, 1.0))[0]
+
+
+@njit(inline="always")
+def mf_terms(TH, i, U, US, mc, c):
+    """:func:`vehicle_env.models.magic_formula.car_terms` of point ``i`` of run ``c`` (full theta): ``(delta, cos,
+    sin, lf, lr, Bf, Br, CA, Df, Dr, FxF, FxR, 1 / m, 1 / J)``; the steering that acts is ``u[4] - b_delta`` (per point:
+    ``b_delta`` may be estimated), the longitudinal forces are the Magic Formula of the four slips; the lateral
+    law's ``B`` of each axle ``Bf, Br`` (in place of ``Cy``, which only enters through them)."""
+    lf, lr, m, Cx, Cy, CA, J, mu = (TH[i, 0, c], TH[i, 1, c], TH[i, 2, c], TH[i, 3, c], TH[i, 4, c], TH[i, 5, c],
+                                    TH[i, 6, c], TH[i, I_MU, c])
+    delta = U[4, c] - TH[i, I_BDELTA, c]
+    s, co = sin_cos(delta)
+    w = 0.5 * m * GRAVITY / (lf + lr)
+    Df, Dr = mu * (w * lr), mu * (w * lf)
+    FxF = magic_formula(U[0, c], Cx, Df, MF_C_LON, MF_E_LON) + magic_formula(U[1, c], Cx, Df, MF_C_LON, MF_E_LON)
+    FxR = magic_formula(U[2, c], Cx, Dr, MF_C_LON, MF_E_LON) + magic_formula(U[3, c], Cx, Dr, MF_C_LON, MF_E_LON)
+    J = select(math.isnan(J), ((lf + lr) / 2.0) ** 2 * m, J)
+    return (delta, co, s, lf, lr, Cy / (MF_C_LAT * Df), Cy / (MF_C_LAT * Dr), CA, Df, Dr, FxF, FxR, 1.0 / m, 1.0 / J)
+
+
+@njit(inline="always")
+def mf_load(wk, c):
+    """The 14 terms of :func:`mf_terms` from the rows ``0 .. 13`` of ``wk``."""
+    return (wk[0, c], wk[1, c], wk[2, c], wk[3, c], wk[4, c], wk[5, c], wk[6, c], wk[7, c], wk[8, c], wk[9, c],
+            wk[10, c], wk[11, c], wk[12, c], wk[13, c])
+
+
+@njit(inline="always")
+def mf_axles(aF, aR, k):
+    """The Magic-Formula tyre law: the axles' lateral forces ``(F_yF, F_yR)`` (two tyres each) of the slip angles."""
+    Bf, Br, Df, Dr = k[5], k[6], k[8], k[9]
+    return (2.0 * magic_formula_b(aF, Bf, Df, MF_C_LAT, MF_E_LAT), 2.0 * magic_formula_b(aR, Br, Dr, MF_C_LAT, MF_E_LAT))
+
+
+@njit(inline="always")
+def mf_forces(vx, vy, r, k):
+    """:func:`vehicle_env.models.magic_formula.car_forces` with :func:`vehicle_env.models.body.body_derivatives`:
+    ``(Y, vx_dot, vy_dot, r_dot)``."""
+    delta, co, s, lf, lr, CA, FxF, FxR, inv_m, inv_J = k[0], k[1], k[2], k[3], k[4], k[7], k[10], k[11], k[12], k[13]
+    aF = delta - atan2(vy + lf * r, vx)
+    aR = -atan2(vy - lr * r, vx)
+    FyF, FyR = mf_axles(aF, aR, k)
+    lat_f = FxF * s + FyF * co
+    X = FxF * co - FyF * s + FxR - CA * vx * vx
+    Y = lat_f + FyR
+    N = lf * lat_f - lr * FyR
+    return Y, vy * r + X * inv_m, Y * inv_m - vx * r, N * inv_J
+
+
+@njit
+def mf_step_points(X, x0, TH, U, mc, OUT, o0, S, nc, wk):
+    """:func:`step_points` of the four-wheel model with Magic-Formula tyres (full theta ``TH (S, 11, C)``)."""
+    _fw_points(mf_terms, mf_load, mf_forces, X, x0, TH, U, U, mc, OUT, o0, S, nc, wk)
+
+
+@njit
+def mf_measure_points(X, x0, r0, TH, U, mc, Z, S, nc):
+    """:func:`measure_points` of the Magic-Formula model (full theta): ``[vx, vy, r + b_r]`` (full-state) or ``[vx,
+    Y / m + b_ay, r + b_r]`` (imu)."""
+    imu = int(mc[1]) == IMU
+    for i in range(S):
+        r = r0 + i
+        for c in range(nc):
+            vx, vy, yr = X[r, x0, c], X[r, x0 + 1, c], X[r, x0 + 2, c]
+            Z[i, 0, c] = vx
+            Z[i, 2, c] = yr + TH[r, I_BR, c]
+        if imu:
+            for c in range(nc):
+                k = mf_terms(TH, r, U, U, mc, c)
+                Y = mf_forces(X[r, x0, c], X[r, x0 + 1, c], X[r, x0 + 2, c], k)[0]
+                Z[i, 1, c] = Y / TH[r, 2, c] + TH[r, I_BAY, c]
+        else:
+            for c in range(nc):
+                Z[i, 1, c] = X[r, x0 + 1, c]
 
 
 # --------------------------------------------------------------------------- kinematic
@@ -167,7 +279,7 @@ def step_points(X, x0, TH, U, US, mc, OUT, o0, S, nc, wk):
     """RK4 steps of the points ``X[:S, x0:x0 + nx, :nc]`` with their parameters ``TH`` into ``OUT[:S, o0:o0 + nx,
     :nc]`` (``US``: :func:`input_terms` of this step; ``wk (POINT_ROWS, C)`` scratch)."""
     if int(mc[0]) == FOUR_WHEEL:
-        _fw_points(X, x0, TH, U, US, mc, OUT, o0, S, nc, wk)
+        _fw_points(fw_terms, fw_load, fw_forces, X, x0, TH, U, US, mc, OUT, o0, S, nc, wk)
     else:
         _kin_points(X, x0, TH, U, US, mc, OUT, o0, S, nc, wk)
 
