@@ -219,9 +219,8 @@ def mf_measure_points(X, x0, r0, TH, U, mc, Z, S, nc):
     for i in range(S):
         r = r0 + i
         for c in range(nc):
-            vx, vy, yr = X[r, x0, c], X[r, x0 + 1, c], X[r, x0 + 2, c]
-            Z[i, 0, c] = vx
-            Z[i, 2, c] = yr + TH[r, I_BR, c]
+            Z[i, 0, c] = X[r, x0, c]
+            Z[i, 2, c] = X[r, x0 + 2, c] + TH[r, I_BR, c]
         if imu:
             for c in range(nc):
                 k = mf_terms(TH, r, U, U, mc, c)

@@ -457,7 +457,9 @@ def format_table(res: dict) -> str:
                  "ours_jukf_batch_step_s", "dynamax_batch_step_s"),
                 ("dynamax_sequence_ratio", "(d) joint UKF offline sequence, B=1, per step",
                  "ours_jukf_sequence_step_s", "dynamax_sequence_step_s")):
-            lines.append(f"| {label} | {_fmt_s(res[ours])} | {_fmt_s(res[dyn])} (dynamax) | {res[key]:.2f}x | "
+            spread = (f" (median of {res['dynamax_batch_repeats']}, {res[key + '_min']:.2f}-{res[key + '_max']:.2f})"
+                      if key + "_min" in res else "")
+            lines.append(f"| {label} | {_fmt_s(res[ours])} | {_fmt_s(res[dyn])} (dynamax) | {res[key]:.2f}x{spread} | "
                          f"≥ {TARGETS[key]:g}x |")
         lines.append(f"| (d) estimates, ours vs dynamax | | | max rel. diff {res['dynamax_max_rel_diff']:.1e} | ≤ 1e-6 |")
     elif "dynamax_skipped" in res:

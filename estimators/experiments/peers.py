@@ -11,7 +11,8 @@ batched with ``jax.vmap``; a whole sequence with ``jax.lax.scan``. The estimates
 (``max |relative difference|``), and the three modes are timed as throughput ratios ours / dynamax:
 
 * ``dynamax_step_ratio``: B = 1, one step per Python call (ours ``est.step``, dynamax its jitted step);
-* ``dynamax_batch_ratio``: B = 1024 per step (ours parallel over the runs, dynamax ``jit(vmap)``), all cores;
+* ``dynamax_batch_ratio``: B = 1024 per step (ours the kernel across runs on chunks of runs in threads, dynamax
+  ``jit(vmap)``), all cores; the median of three interleaved repetitions (``_min``, ``_max`` their spread);
 * ``dynamax_sequence_ratio``: B = 1, the whole recorded sequence (ours ``est.filter``, dynamax ``lax.scan``).
 """
 
@@ -110,10 +111,11 @@ def _stepped(step, mean, cov, us, zs) -> float:
 
 
 def bench_dynamax(steps: int = 6000, batch: int = 1024, batch_steps: int = 20, online_steps: int = 1000,
-                  progress=print, cold_start: bool = True) -> dict:
+                  progress=print, cold_start: bool = True, batch_repeats: int = 3) -> dict:
     """The three modes of part (d), measured in this process, and the agreement of the estimates; first (before JAX
     is imported here) dynamax's cold start in a fresh process (:func:`dynamax_cold_start`) unless ``cold_start`` is
-    False."""
+    False. The batched mode is ``batch_repeats`` interleaved repetitions: ``dynamax_batch_ratio`` their median,
+    ``dynamax_batch_ratio_min`` / ``_max`` the spread."""
     out: dict = dynamax_cold_start(progress=progress) if cold_start else {}
     import jax.numpy as jnp
 
@@ -186,8 +188,12 @@ def bench_dynamax(steps: int = 6000, batch: int = 1024, batch_steps: int = 20, o
     ubj, zbj = [jnp.asarray(ub[i]) for i in range(batch_steps)], [jnp.asarray(zb[i]) for i in range(batch_steps)]
     _block(jbatch(mb, cb, ubj[0], zbj[0])[0])
 
-    t_ours = min(ours_batch() for _ in range(2))
-    t_dyn = min(_stepped(jbatch, mb, cb, ubj, zbj) for _ in range(2))
-    out.update(ours_jukf_batch_step_s=t_ours, dynamax_batch_step_s=t_dyn, dynamax_batch_ratio=t_dyn / t_ours,
-               dynamax_batch=batch)
+    # interleaved repetitions (ours, dynamax, ours, dynamax, ...): the load of a shared machine moves between them;
+    # each repetition's ratio, the median of them and their spread
+    reps = [(ours_batch(), _stepped(jbatch, mb, cb, ubj, zbj)) for _ in range(batch_repeats)]
+    t_ours, t_dyn = np.array(reps).T
+    ratios = t_dyn / t_ours
+    out.update(ours_jukf_batch_step_s=float(np.median(t_ours)), dynamax_batch_step_s=float(np.median(t_dyn)),
+               dynamax_batch_ratio=float(np.median(ratios)), dynamax_batch_ratio_min=float(ratios.min()),
+               dynamax_batch_ratio_max=float(ratios.max()), dynamax_batch_repeats=batch_repeats, dynamax_batch=batch)
     return out
