@@ -6,7 +6,7 @@ import os
 import threading
 
 __all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR", "num_threads", "single_thread",
-           "python_callable", "select"]
+           "python_callable", "select", "pow2"]
 
 #: environment variable that selects the numpy reference for every built-in estimator when set to ``0``
 ENV_SWITCH = "VEHICLE_ESTIMATION_NUMBA"
@@ -171,9 +171,33 @@ if _numba is not None:
             return builder.select(c, x, y)
 
         return sig, codegen
+
+    @_intrinsic
+    def pow2(typingctx, kf):
+        """``2 ** k`` of an integral float ``k`` in ``[-1022, 1023]``, from its bits (``(k + 1023) << 52``) without a
+        conversion to an integer type (the magic-number trick: ``k + 1.5 * 2^52`` holds ``k`` in its low mantissa
+        bits), so that a loop over it vectorises on any x86-64 (:func:`estimators.compiled.soa_math.exp`)."""
+        if not isinstance(kf, _types.Float):
+            return None
+        sig = _types.float64(_types.float64)
+
+        def codegen(context, builder, signature, args):
+            from llvmlite import ir
+
+            i64, f64 = ir.IntType(64), ir.DoubleType()
+            t = builder.fadd(args[0], ir.Constant(f64, 6755399441055744.0))
+            b = builder.bitcast(t, i64)
+            b = builder.add(b, ir.Constant(i64, 1023))
+            b = builder.shl(b, ir.Constant(i64, 52))
+            return builder.bitcast(b, f64)
+
+        return sig, codegen
 else:  # pragma: no cover
     def select(cond, a, b):
         return a if cond else b
+
+    def pow2(kf):
+        return 2.0 ** kf
 
 
 def python_callable(kernel):

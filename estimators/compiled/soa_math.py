@@ -7,7 +7,7 @@ a batch side by side in their innermost loops, so every function called there mu
 ``atan2`` is :func:`estimators.compiled.elementary.atan2` (already branch-free).
 
 * :func:`exp`: Cephes' ``exp`` (S. L. Moshier: ``x = k ln 2 + r`` with ``ln 2`` in two parts, ``exp(r) = 1 + 2 r
-  P(r^2) / (Q(r^2) - r P(r^2))``), the power ``2^k`` built from its bits (:func:`pow2`); within 2 ulp of
+  P(r^2) / (Q(r^2) - r P(r^2))``), the power ``2^k`` built from its bits (:func:`~estimators.compiled._nb.pow2`); within 2 ulp of
   ``np.exp`` for ``|x| < 708`` (``tests/test_soa.py``). Above ``709.78`` it is ``inf``, below ``-708.39`` it is 0
   (``np.exp`` returns subnormal numbers down to ``-745.1``: the kernels' parameters are clipped to a factor
   ``1e4`` around their prior, far from either end), NaN stays NaN.
@@ -22,34 +22,7 @@ import math
 
 import numpy as np
 
-from ._nb import _numba, njit, select
-
-if _numba is not None:
-    from llvmlite import ir as _ir
-    from numba.core import types as _types
-    from numba.extending import intrinsic as _intrinsic
-
-    @_intrinsic
-    def pow2(typingctx, kf):
-        """``2 ** k`` of an integral float ``k`` in ``[-1022, 1023]``, from its bits (``(k + 1023) << 52``) without a
-        conversion to an integer type (the magic-number trick: ``k + 1.5 * 2^52`` holds ``k`` in its low mantissa
-        bits), so that a loop over it vectorises on any x86-64."""
-        if not isinstance(kf, _types.Float):
-            return None
-        sig = _types.float64(_types.float64)
-
-        def codegen(context, builder, signature, args):
-            i64, f64 = _ir.IntType(64), _ir.DoubleType()
-            t = builder.fadd(args[0], _ir.Constant(f64, 6755399441055744.0))
-            b = builder.bitcast(t, i64)
-            b = builder.add(b, _ir.Constant(i64, 1023))
-            b = builder.shl(b, _ir.Constant(i64, 52))
-            return builder.bitcast(b, f64)
-
-        return sig, codegen
-else:  # pragma: no cover
-    def pow2(kf):
-        return 2.0 ** kf
+from ._nb import njit, pow2, select
 
 _LOG2E = 1.4426950408889634073599
 _C1 = 6.93145751953125e-1
