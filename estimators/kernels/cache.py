@@ -37,7 +37,7 @@ __all__ = ["KERNEL_SOURCES", "KernelCacheWarning", "kernel_cache_dir", "source_k
 
 #: the source files kernels are compiled from, as globs relative to the folder holding the ``estimators``
 #: package (a kernel may only use code and constants from these files)
-KERNEL_SOURCES = ("estimators/kernels/*.py", "estimators/filters/*/kernel.py")
+KERNEL_SOURCES = ("estimators/kernels/*.py", "estimators/filters/*/kernel*.py")
 
 _PROJECT = Path(__file__).resolve().parents[2]      # the folder holding the estimators package
 _STATE: dict = {"dir": None, "read_only": False, "warned": False, "error": None}

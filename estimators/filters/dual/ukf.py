@@ -103,12 +103,12 @@ class DualUKF(_CompiledDual, DualFilterBase):
     as befits constant parameters).
     """
 
-    #: on one thread the compiled step is faster than numpy up to about B = 64 (measured: B = 32 51 000 against
-    #: 41 000 run-steps/s, B = 128 64 000 against 74 000); with more threads it runs on chunks of runs
-    _single_thread_max_batch: ClassVar[int | None] = 64
-
     name: ClassVar[str] = "dukf"
     compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.filters.dual.kernel:dukf_rows",)
+    #: from B = 8 the kernel across runs (one thread, CPU per run-step: B = 4 15.7 against 15.3 us, B = 8 13 against
+    #: 20 us, B = 1024 2.1 against 9.0 us; numpy 11 us at B = 1024, so no batch size keeps numpy on one thread)
+    _soa_kernel: ClassVar[str | None] = "estimators.filters.dual.kernel_soa:dukf_soa_rows"
+    _soa_min_batch: ClassVar[int] = 8
 
     options_class: ClassVar[type] = DualUKFOptions
 
