@@ -26,7 +26,14 @@ _EXPORTS = {"Estimate": "estimators.core.types", "EstimateSequence": "estimators
             "available": "estimators.core.registry", "ENTRY_POINT_GROUP": "estimators.core.registry",
             "VehicleEstimationError": "vehicle_env.errors", "FisherResult": "estimators.analysis.fisher.model",
             "fisher_information": "estimators.analysis.fisher.model",
-            "crlb_for_simulation": "estimators.analysis.fisher.model"}
+            "crlb_for_simulation": "estimators.analysis.fisher.model", "Prior": "estimators.core.types",
+            # the options objects (one per estimator family)
+            "EstimatorOptions": "estimators.core.options", "SigmaPoints": "estimators.filters.gaussian",
+            "DualOptions": "estimators.filters.dual.options", "DualUKFOptions": "estimators.filters.dual.options",
+            "DualEKFOptions": "estimators.filters.dual.options",
+            "JointEKFOptions": "estimators.filters.joint.options",
+            "JointUKFOptions": "estimators.filters.joint.options",
+            "PFUKFOptions": "estimators.filters.pf_ukf.options"}
 
 __all__ = list(_EXPORTS)
 
