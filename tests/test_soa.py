@@ -25,8 +25,8 @@ from test_compiled import (
 )
 
 import estimators
+from estimators.core.health import SwitchOff
 from estimators.kernels import AVAILABLE
-from estimators.health import SwitchOff
 from vehicle_env.models import make_model
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba not installed")

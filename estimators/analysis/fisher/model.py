@@ -88,331 +88,17 @@ the bound for all three parameters).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import NamedTuple, Sequence
+from typing import Sequence
 
 import numpy as np
 
 from vehicle_env.models import VehicleModel
 
+from .kalman import fisher_linear_gaussian, kf_init, kf_step, mask_measurement, swap
+from .result import RCOND, FisherResult, crlb_from_info, make_result
+
 __all__ = ["FisherResult", "fisher_information", "crlb_for_simulation", "crlb_from_info",
            "fisher_linear_gaussian"]
-
-#: default relative eigenvalue threshold below which a direction of the (scaled) information is unidentifiable
-RCOND = 1e-10
-#: a parameter whose squared component in the null space exceeds this is unidentifiable
-_NULL_COMPONENT = 1e-6
-
-
-# ----------------------------------------------------------------------------- result
-@dataclass(frozen=True, eq=False)
-class FisherResult:
-    """Fisher information and Cramér-Rao bounds of ``B`` drives (frozen).
-
-    Attributes
-    ----------
-    param_names : tuple of str, the ``k`` estimated parameters (order of every ``k`` axis)
-    theta : (B, k) true values of the estimated parameters
-    info : (B, k, k) Fisher information about ``theta`` (physical units)
-    crlb_cov : (B, k, k) Cramér-Rao bound on the covariance (``info^-1``; rows/columns of an
-        unidentifiable parameter: ``inf`` on the diagonal, 0 elsewhere)
-    crlb_std : (B, k) bound on the standard deviation, physical units (``inf`` if unidentifiable)
-    crlb_rel_std : (B, k) ``crlb_std / |theta|``, i.e. the bound on ``std(log theta)`` to first order
-    identifiable : (B, k) bool, ``False`` where the parameter lies in a null direction of ``info``
-    singular : (B,) bool, the run's information has a null direction (some parameter unidentifiable)
-    process_noise : bool, whether process noise was part of the model
-    """
-
-    param_names: tuple
-    theta: np.ndarray
-    info: np.ndarray
-    crlb_cov: np.ndarray
-    crlb_std: np.ndarray
-    crlb_rel_std: np.ndarray
-    identifiable: np.ndarray
-    singular: np.ndarray
-    process_noise: bool
-
-    @property
-    def crlb_log_std(self) -> np.ndarray:
-        """(B, k) bound on ``std(log theta)`` (first order: ``= crlb_rel_std``)."""
-        return self.crlb_rel_std
-
-    @property
-    def log_info(self) -> np.ndarray:
-        """(B, k, k) Fisher information about ``log theta``: ``theta_i theta_j I_ij``."""
-        return self.info * self.theta[:, :, None] * self.theta[:, None, :]
-
-    def _col(self, name: str) -> int:
-        if name not in self.param_names:
-            raise ValueError(f"unknown parameter name {name!r}; this result holds {list(self.param_names)}")
-        return self.param_names.index(name)
-
-    def std(self, name: str) -> np.ndarray:
-        """(B,) bound on the std of parameter ``name``, physical units."""
-        return self.crlb_std[:, self._col(name)]
-
-    def rel_std(self, name: str) -> np.ndarray:
-        """(B,) relative bound on the std of parameter ``name``."""
-        return self.crlb_rel_std[:, self._col(name)]
-
-
-# ----------------------------------------------------------------------------- bounds from information
-def crlb_from_info(info, rcond: float = RCOND) -> tuple[np.ndarray, np.ndarray]:
-    """Cramér-Rao covariance bound ``(cov (B, k, k), identifiable (B, k))`` from ``info (B, k, k)``.
-
-    The information is scaled to unit diagonal (zero-information parameters
-    keep a zero row) and eigen-decomposed; eigenvalues at or below
-    ``rcond * max eigenvalue`` are null directions. A parameter with a
-    component in a null direction (squared component above 1e-6) is
-    unidentifiable: ``inf`` variance, zero covariances with the others. The
-    rest get the pseudo-inverse, which for a parameter orthogonal to the null
-    space is its bound. Raises ``ValueError`` if ``info`` is not finite, not
-    square or has a negative diagonal.
-    """
-    I = np.asarray(info, dtype=float)
-    if I.ndim < 2 or I.shape[-1] != I.shape[-2]:
-        raise ValueError(f"info must have shape (..., k, k), got shape {I.shape}")
-    if not np.isfinite(I).all():
-        raise ValueError("info must be finite, got non-finite entries")
-    if not (np.isfinite(rcond) and 0 < rcond < 1):
-        raise ValueError(f"rcond must be in (0, 1), got {rcond!r}")
-    I = 0.5 * (I + np.swapaxes(I, -1, -2))
-    d = np.diagonal(I, axis1=-2, axis2=-1)
-    if (d < 0).any():
-        raise ValueError(f"info has a negative diagonal entry ({d.min()!r}); it is not an information matrix")
-    k = I.shape[-1]
-    pos = d > 0
-    scale = np.where(pos, 1.0 / np.sqrt(np.where(pos, d, 1.0)), 0.0)           # (..., k)
-    N = I * scale[..., :, None] * scale[..., None, :]
-    w, V = np.linalg.eigh(N)                                                   # ascending
-    wmax = np.max(w, axis=-1, keepdims=True)
-    null = w <= rcond * np.maximum(wmax, 1.0)             # N has a unit diagonal: wmax >= 1 if there is any information
-    inv_w = np.where(null, 0.0, 1.0 / np.where(null, 1.0, w))
-    covn = (V * inv_w[..., None, :]) @ np.swapaxes(V, -1, -2)
-    null_component = np.sum(V**2 * null[..., None, :], axis=-1)                # (..., k)
-    identifiable = pos & (null_component <= _NULL_COMPONENT)
-    cov = covn * scale[..., :, None] * scale[..., None, :]
-    both = identifiable[..., :, None] & identifiable[..., None, :]
-    cov = np.where(both, cov, 0.0)
-    eye = np.eye(k, dtype=bool)
-    cov = np.where(eye & ~identifiable[..., None, :], np.inf, cov)
-    return cov, identifiable
-
-
-def _result(names, theta_est, info, rcond, process_noise) -> FisherResult:
-    cov, ident = crlb_from_info(info, rcond)
-    var = np.diagonal(cov, axis1=-2, axis2=-1)
-    std = np.sqrt(var)                       # inf stays inf; var >= 0 (pseudo-inverse of a PSD matrix)
-    rel = std / np.abs(theta_est)
-    info = 0.5 * (info + np.swapaxes(info, -1, -2))
-    for a in (theta_est, info, cov, std, rel, ident):
-        a.setflags(write=False)
-    singular = ~ident.all(axis=-1)
-    singular.setflags(write=False)
-    return FisherResult(tuple(names), theta_est, info, cov, std, rel, ident, singular, bool(process_noise))
-
-
-# ----------------------------------------------------------------------------- linear Gaussian core
-class _KFState(NamedTuple):
-    """Filter-sensitivity state after the update with ``z_{k-1}`` (or the prior for ``k = 0``)."""
-    Pf: np.ndarray     # (B, nx, nx) filtered covariance
-    dPf: np.ndarray    # (B, p, nx, nx) its derivatives
-    md: np.ndarray     # (B, p, nx) mean of the filtered estimate's sensitivity d xhat_{k|k} / d theta
-    Xi: np.ndarray     # (B, n, n) covariance of [e_k, xhat_{k|k}, D_{k|k,1..p}] (deviations, fluctuations)
-
-
-def _kf_init(P0, dP0, p) -> _KFState:
-    B, nx = P0.shape[0], P0.shape[-1]
-    n = nx * (2 + p)
-    Xi = np.zeros((B, n, n))
-    Xi[:, :nx, :nx] = P0
-    return _KFState(P0.copy(), dP0.copy(), np.zeros((B, p, nx)), Xi)
-
-
-def _T(a):
-    return np.swapaxes(a, -1, -2)
-
-
-def _kf_step(st: _KFState, A, dA, Q, dQ, C, dC, dy, R, dR) -> tuple[_KFState, np.ndarray]:
-    """One predict + update of the innovation-form Fisher information; returns ``(state, dI (B, p, p))``.
-
-    ``A (B, nx, nx)`` maps ``x_k`` to ``x_{k+1}``, ``C (B, nz, nx)`` measures ``x_{k+1}`` (``z_k``);
-    ``dA (B, p, nx, nx)``, ``dC (B, p, nz, nx)``, ``dQ (B, p, nx, nx)``, ``dR (B, p, nz, nz)`` their
-    derivatives; ``dy (B, nz, p)`` the derivative of the mean of ``z_k``.
-    """
-    Pf, dPf, md, Xi = st
-    B, p, nx = md.shape
-    nz = C.shape[-2]
-    n = Xi.shape[-1]
-    AT = _T(A)
-    # --- predict
-    P = A @ Pf @ AT + Q
-    t1 = dA @ (Pf @ AT)[:, None]
-    dP = t1 + _T(t1) + A[:, None] @ dPf @ AT[:, None] + dQ
-    md_p = np.einsum("bij,bpj->bpi", A, md)
-    Phi = np.zeros((B, n, n))
-    Phi[:, :nx, :nx] = A
-    Phi[:, nx:2 * nx, nx:2 * nx] = A
-    for i in range(p):
-        r = (2 + i) * nx
-        Phi[:, r:r + nx, nx:2 * nx] = dA[:, i]
-        Phi[:, r:r + nx, r:r + nx] = A
-    Xi = Phi @ Xi @ _T(Phi)
-    Xi[:, :nx, :nx] += Q
-    # --- innovation
-    CT = _T(C)
-    PCT = P @ CT
-    S = C @ PCT + R
-    S = 0.5 * (S + _T(S))
-    Sinv = np.linalg.inv(S)
-    Sinv = 0.5 * (Sinv + _T(Sinv))
-    t2 = dC @ PCT[:, None]
-    dS = t2 + _T(t2) + C[:, None] @ dP @ CT[:, None] + dR
-    K = PCT @ Sinv
-    dK = (dP @ CT[:, None] + P[:, None] @ _T(dC) - K[:, None] @ dS) @ Sinv[:, None]
-    mdnu = -np.swapaxes(dy, -1, -2) - np.einsum("bzj,bpj->bpz", C, md_p)             # (B, p, nz)
-    mean_term = np.einsum("bpz,bzy,bqy->bpq", mdnu, Sinv, mdnu)
-    M = np.zeros((B, p, nz, n))
-    for i in range(p):
-        r = (2 + i) * nx
-        M[:, i, :, nx:2 * nx] = -dC[:, i]
-        M[:, i, :, r:r + nx] = -C
-    U = Sinv[:, None] @ M @ Xi[:, None]                                              # (B, p, nz, n)
-    cov_term = np.einsum("bjam,biam->bij", U, M)
-    V = Sinv[:, None] @ dS                                                           # (B, p, nz, nz)
-    trace_term = 0.5 * np.einsum("biac,bjca->bij", V, V)
-    dI = mean_term + cov_term + trace_term
-    dI = 0.5 * (dI + _T(dI))
-    # --- update
-    KS = K @ S
-    Pf = P - KS @ _T(K)
-    Pf = 0.5 * (Pf + _T(Pf))
-    t3 = dK @ _T(KS)[:, None]
-    dPf = dP - t3 - _T(t3) - K[:, None] @ dS @ _T(K)[:, None]
-    md = md_p + np.einsum("bxz,bpz->bpx", K, mdnu)
-    KC = K @ C
-    ImKC = np.eye(nx) - KC
-    Phu = np.zeros((B, n, n))
-    Phu[:, :nx, :nx] = np.eye(nx)
-    Phu[:, nx:2 * nx, :nx] = KC
-    Phu[:, nx:2 * nx, nx:2 * nx] = ImKC
-    Gam = np.zeros((B, n, nz))
-    Gam[:, nx:2 * nx] = K
-    for i in range(p):
-        r = (2 + i) * nx
-        dKC = dK[:, i] @ C
-        Phu[:, r:r + nx, :nx] = dKC
-        Phu[:, r:r + nx, nx:2 * nx] = -dKC - K @ dC[:, i]
-        Phu[:, r:r + nx, r:r + nx] = ImKC
-        Gam[:, r:r + nx] = dK[:, i]
-    Xi = Phu @ Xi @ _T(Phu) + Gam @ R @ _T(Gam)
-    Xi = 0.5 * (Xi + _T(Xi))
-    return _KFState(Pf, dPf, md, Xi), dI
-
-
-def _mask_measurement(C, dC, dy, R, dR, obs):
-    """Make the unobserved channels (``obs (B, nz)`` False) independent unit-variance noise with no information."""
-    if obs is None or obs.all():
-        return C, dC, dy, R, dR
-    o = obs.astype(float)
-    C = C * o[:, :, None]
-    dC = dC * o[:, None, :, None]
-    dy = dy * o[:, :, None]
-    both = o[:, :, None] * o[:, None, :]
-    R = R * both + np.eye(R.shape[-1]) * (1.0 - o)[:, None, :]
-    dR = dR * both[:, None]
-    return C, dC, dy, R, dR
-
-
-def fisher_linear_gaussian(A, C, dA, dC, dy, Q, R, *, dQ=None, dR=None, P0=None, dP0=None,
-                           observed=None) -> np.ndarray:
-    """Exact expected Fisher information ``(B, p, p)`` of a linear Gaussian state-space model.
-
-    Model (time-varying, ``k = 0 .. T-1``; the deterministic parts of the mean are summarised by ``dy``)::
-
-        x_{k+1} = A_k x_k + b_k + w_k,   w_k ~ N(0, Q_k)        x_0 ~ N(m_0, P0)
-        z_k     = C_k x_{k+1} + d_k + v_k,   v_k ~ N(0, R_k)
-
-    Arguments with leading ``(T, B)`` axes; an array with one axis fewer is ``(B, ...)`` (constant
-    in time) and one with two fewer is shared by every run and step (sizes 1 broadcast):
-    ``A (T, B, nx, nx)``, ``C (T, B, nz, nx)``, ``dA (T, B, p, nx, nx)`` and ``dC (T, B, p, nz, nx)``
-    the derivatives with respect to the ``p`` parameters, ``dy (T, B, nz, p)`` the derivative of the
-    mean ``E[z_k]``, ``Q (T, B, nx, nx)``, ``R (T, B, nz, nz)`` positive definite, optional
-    ``dQ (T, B, p, nx, nx)``, ``dR (T, B, p, nz, nz)``, ``P0 (B, nx, nx)`` (default 0: known
-    initial state), ``dP0 (B, p, nx, nx)``, ``observed (T, B)`` or ``(T, B, nz)`` bool (a False
-    channel is missing). Computes ``sum_k E[dnu_k^T S_k^-1 dnu_k] + 0.5 tr(S_k^-1 dS_k S_k^-1 dS_k)``
-    over the Kalman filter's innovations (see the module docstring).
-    """
-    A = np.asarray(A, float)
-    if A.ndim not in (3, 4) or A.shape[-1] != A.shape[-2]:
-        raise ValueError(f"A must have shape (T, B, nx, nx) or (B, nx, nx), got shape {A.shape}")
-    nx = A.shape[-1]
-    C = np.asarray(C, float)
-    if C.ndim not in (3, 4) or C.shape[-1] != nx:
-        raise ValueError(f"C must have shape (T, B, nz, {nx}) or (B, nz, {nx}), got shape {C.shape}")
-    nz = C.shape[-2]
-    dy = np.asarray(dy, float)
-    if dy.ndim not in (3, 4) or dy.shape[-2] != nz:
-        raise ValueError(f"dy must have shape (T, B, {nz}, p) or (B, {nz}, p), got shape {dy.shape}")
-    p = dy.shape[-1]
-    shapes = {"A": (nx, nx), "C": (nz, nx), "dA": (p, nx, nx), "dC": (p, nz, nx), "dy": (nz, p),
-              "Q": (nx, nx), "R": (nz, nz), "dQ": (p, nx, nx), "dR": (p, nz, nz)}
-    given = {"A": A, "C": C, "dA": dA, "dC": dC, "dy": dy, "Q": Q, "R": R, "dQ": dQ, "dR": dR}
-    raw = {}
-    for name, a in given.items():
-        if a is None and name in ("dQ", "dR"):
-            a = np.zeros(shapes[name])
-        try:
-            a = np.asarray(a, float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} must be an array of numbers, got {a!r}") from None
-        if a.ndim > len(shapes[name]) + 2 or a.shape[max(a.ndim - len(shapes[name]), 0):] != shapes[name]:
-            raise ValueError(f"{name} must have shape (T, B) + {shapes[name]}, (B,) + {shapes[name]} or "
-                             f"{shapes[name]}, got shape {a.shape}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"{name} must be finite")
-        raw[name] = a
-    timed = [a.shape[0] for n, a in raw.items() if a.ndim == len(shapes[n]) + 2]
-    T = max(timed, default=1)
-    B = max([a.shape[-len(shapes[n]) - 1] for n, a in raw.items() if a.ndim > len(shapes[n])], default=1)
-    arrs = {}
-    for name, a in raw.items():
-        shape = shapes[name]
-        try:
-            if a.ndim == len(shape) + 2:
-                if a.shape[0] not in (1, T):
-                    raise ValueError
-                arrs[name] = np.broadcast_to(a, (a.shape[0], B) + shape)
-            else:
-                arrs[name] = np.broadcast_to(a, (B,) + shape)[None]
-        except ValueError:
-            raise ValueError(f"{name} has shape {a.shape}, which does not fit T={T} time steps and B={B} runs") \
-                from None
-    P0 = np.zeros((B, nx, nx)) if P0 is None else np.broadcast_to(np.asarray(P0, float), (B, nx, nx))
-    dP0 = np.zeros((B, p, nx, nx)) if dP0 is None else np.broadcast_to(np.asarray(dP0, float), (B, p, nx, nx))
-    obs = None
-    if observed is not None:
-        obs = np.asarray(observed, bool)
-        if obs.shape == (T, B):
-            obs = np.repeat(obs[:, :, None], nz, axis=2)
-        if obs.shape != (T, B, nz):
-            raise ValueError(f"observed must have shape ({T}, {B}) or ({T}, {B}, {nz}), got shape {obs.shape}")
-
-    def at(name, k):
-        a = arrs[name]
-        a = a[k] if a.shape[0] == T else a[0]
-        return np.broadcast_to(a, (B,) + a.shape[1:])
-
-    st = _kf_init(P0, dP0, p)
-    info = np.zeros((B, p, p))
-    for k in range(T):
-        Ck, dCk, dyk, Rk, dRk = _mask_measurement(at("C", k), at("dC", k), at("dy", k), at("R", k), at("dR", k),
-                                                  None if obs is None else obs[k])
-        st, dI = _kf_step(st, at("A", k), at("dA", k), at("Q", k), at("dQ", k), Ck, dCk, dyk, Rk, dRk)
-        info += dI
-    return 0.5 * (info + _T(info))
-
 
 # ----------------------------------------------------------------------------- vehicle models
 def _names(model: VehicleModel, estimate_names) -> tuple[str, ...]:
@@ -582,7 +268,7 @@ def fisher_information(model: VehicleModel, u, x0, theta, estimate_names: Sequen
         raise ValueError("the Fisher information is not finite: the drive leaves the model's domain")
     if x0_unknown:
         info = _schur(info, idx.size, rcond)
-    return _result(names, theta[:, idx], info, rcond, stochastic)
+    return make_result(names, theta[:, idx], info, rcond, stochastic)
 
 
 def _schur(info, k, rcond):
@@ -594,9 +280,9 @@ def _schur(info, k, rcond):
     w, V = np.linalg.eigh(Ixx * s[:, :, None] * s[:, None, :])
     null = w <= rcond * np.maximum(w.max(axis=-1, keepdims=True), 1.0)
     inv_w = np.where(null, 0.0, 1.0 / np.where(null, 1.0, w))
-    pinv = (V * inv_w[:, None, :]) @ _T(V) * s[:, :, None] * s[:, None, :]
-    out = Itt - Itx @ pinv @ _T(Itx)
-    return 0.5 * (out + _T(out))
+    pinv = (V * inv_w[:, None, :]) @ swap(V) * s[:, :, None] * s[:, None, :]
+    out = Itt - Itx @ pinv @ swap(Itx)
+    return 0.5 * (out + swap(out))
 
 
 def _diag(v):
@@ -701,42 +387,42 @@ def _stochastic(lin, sig, Q, obs, T_eff):
     zR = np.zeros((B, p, nz, nz))
     zA = np.zeros((B, p, nx, nx))
     zC = np.zeros((B, p, nz, nx))
-    st = _kf_init(np.zeros((B, nx, nx)), zQ, p)
+    st = kf_init(np.zeros((B, nx, nx)), zQ, p)
     info = np.zeros((B, p, p))
     Pf, md = st.Pf, st.md
     for k in range(T_eff):
         F, dF, C, dC, dy = lin.step(k)
         o = obs[k] & lin.active[k][:, None]
-        C, dC, dy, Rk, dRk = _mask_measurement(C, zC if dC is None else dC, dy, R, zR, o)
+        C, dC, dy, Rk, dRk = mask_measurement(C, zC if dC is None else dC, dy, R, zR, o)
         if lin.derivatives:
-            st, dI = _kf_step(st, F, zA if dF is None else dF, Q, zQ, C, dC, dy, Rk, dRk)
+            st, dI = kf_step(st, F, zA if dF is None else dF, Q, zQ, C, dC, dy, Rk, dRk)
         else:
-            Pf, md, dI = _kf_step_mean(Pf, md, F, Q, C, dy, Rk)
+            Pf, md, dI = kf_step_mean(Pf, md, F, Q, C, dy, Rk)
         info += dI
     return info
 
 
-def _kf_step_mean(Pf, md, A, Q, C, dy, R):
-    """:func:`_kf_step` when every derivative of the linearisation is zero (``covariance_terms=False``): then
+def kf_step_mean(Pf, md, A, Q, C, dy, R):
+    """:func:`kf_step` when every derivative of the linearisation is zero (``covariance_terms=False``): then
     ``dP = dS = dK = 0``, the sensitivity blocks of ``Xi`` stay zero and the information is the mean term alone, so
-    only ``P`` and the mean sensitivity ``md`` are propagated, with :func:`_kf_step`'s operations (the same numbers
+    only ``P`` and the mean sensitivity ``md`` are propagated, with :func:`kf_step`'s operations (the same numbers
     to the bit, a quarter of the work). Returns ``(Pf, md, dI)``."""
-    AT = _T(A)
+    AT = swap(A)
     P = A @ Pf @ AT + Q
     md_p = np.einsum("bij,bpj->bpi", A, md)
-    CT = _T(C)
+    CT = swap(C)
     PCT = P @ CT
     S = C @ PCT + R
-    S = 0.5 * (S + _T(S))
+    S = 0.5 * (S + swap(S))
     Sinv = np.linalg.inv(S)
-    Sinv = 0.5 * (Sinv + _T(Sinv))
+    Sinv = 0.5 * (Sinv + swap(Sinv))
     K = PCT @ Sinv
     mdnu = -np.swapaxes(dy, -1, -2) - np.einsum("bzj,bpj->bpz", C, md_p)             # (B, p, nz)
     dI = np.einsum("bpz,bzy,bqy->bpq", mdnu, Sinv, mdnu)
-    dI = 0.5 * (dI + _T(dI))
+    dI = 0.5 * (dI + swap(dI))
     KS = K @ S
-    Pf = P - KS @ _T(K)
-    Pf = 0.5 * (Pf + _T(Pf))
+    Pf = P - KS @ swap(K)
+    Pf = 0.5 * (Pf + swap(Pf))
     md = md_p + np.einsum("bxz,bpz->bpx", K, mdnu)
     return Pf, md, dI
 
