@@ -229,6 +229,33 @@ def test_four_wheel_batch_equals_elementwise(sensor):
     np.testing.assert_allclose(model.step(X, U, TH4), model.step(X, U, np.broadcast_to(TH4, shape + (7,))))
 
 
+@pytest.mark.parametrize("name,kw,rows", [("four-wheel", {}, 1), ("four-wheel", {"substeps": 2}, 3),
+                                           ("four-wheel", {}, 6), ("four-wheel", {"tyre": "magic-formula"}, 1),
+                                           ("kinematic", {}, 2)])
+def test_rollout_equals_steps(name, kw, rows):
+    # rollout steps a few four-wheel vehicles one by one on Python floats: the numbers of model.step (arrays)
+    rng = np.random.default_rng(2)
+    model = make_model(name, **kw)
+    T = 80
+    if name == "four-wheel":
+        x0 = np.array([20.0, 0.0, 0.0]) + rng.normal(size=(rows, 3)) * [3.0, 0.3, 0.1]
+        u = rng.uniform(-0.05, 0.05, size=(T, rows, 5))
+        th = TH4 * rng.uniform(0.8, 1.2, size=(rows, 7))
+        th[:, 6] = np.where(np.arange(rows) % 2 == 0, np.nan, 4000.0)              # derived and explicit J
+        if model.layout == "full":
+            th = np.concatenate([th, np.tile([0.9, 0.0, 0.0, 0.0], (rows, 1))], axis=1)
+    else:
+        x0 = rng.normal(size=(rows, 4)) + [0, 0, 0, 10]
+        u = rng.uniform([-0.5, -3], [0.5, 3], size=(T, rows, 2))
+        th = rng.uniform(1.0, 2.0, size=(rows, 2))
+    out = model.rollout(x0, u, th)
+    x, ref = x0, np.empty_like(out)
+    for k in range(T):
+        x = ref[k] = model.step(x, u[k], th)
+    np.testing.assert_array_equal(out, ref)
+    np.testing.assert_array_equal(model.rollout(x0[0], u[:, 0], th[0]), ref[:, 0])      # one vehicle, no batch axis
+
+
 def test_kinematic_batch_equals_elementwise():
     rng = np.random.default_rng(1)
     shape = (2, 3)

@@ -88,7 +88,7 @@ import numpy as np
 from ..params import FULL_PARAM_NAMES, PARAM_NAMES
 from . import magic_formula as mf
 from .body import SENSORS, body_derivatives, inertia, sensor_jac, sensor_output
-from .integrate import rk4_step, rk4_step_jac
+from .integrate import rk4_step, rk4_step_floats, rk4_step_jac
 from .tyre import slip_angles
 
 __all__ = ["STATE_NAMES", "INPUT_NAMES", "PARAM_ORDER", "PARAM_ORDER_FULL", "SENSORS", "TYRES", "inertia",
@@ -337,6 +337,46 @@ def step(x, u, theta, dt: float = 0.01, substeps: int = 1, tyre: str = "linear")
     """One discrete step (RK4, zero-order-hold input) ``x_next (..., 3)``."""
     f = frozen_ode(u, theta, tyre)
     return rk4_step(lambda x_, u_, p_: f(x_), np.asarray(x, float), u, theta, dt, substeps)
+
+
+def _atan2_float(y: float, x: float) -> float:
+    """numpy's ``arctan2`` on two floats (its result differs from ``math.atan2`` in the last bit at times)."""
+    return float(np.arctan2(y, x))
+
+
+def float_step_terms(u, theta) -> list[StepTerms] | None:
+    """The :class:`StepTerms` of each row of ``u (n, 5)`` with ``theta (7,)`` (the classic layout, linear tyres) on
+    Python floats, computed in one array call: what :func:`forces` needs to step one vehicle on floats with the
+    array path's numbers (with :func:`_atan2_float`). ``None`` for another layout (the array path then)."""
+    theta = np.asarray(theta, dtype=float)
+    if theta.shape != (_N_CLASSIC,):
+        return None
+    u = np.asarray(u, dtype=float)
+    terms = _step_terms(u, theta)
+    n = u.shape[0]
+    if n == 1:
+        return [StepTerms(*(v.item() for v in terms))]
+    cols = [v.tolist() if np.ndim(v) else [v.item()] * n for v in terms]
+    return [StepTerms(*row) for row in zip(*cols)]
+
+
+def float_ode(k: StepTerms):
+    """``(vx, vy, r) -> (vx_dot, vy_dot, r_dot)`` on floats for the terms ``k`` of :func:`float_step_terms`."""
+    return lambda vx, vy, r: forces(vx, vy, r, k, _atan2_float)[1]
+
+
+def rollout(x0, u, theta, dt: float = 0.01, substeps: int = 1):
+    """The noise-free trajectory ``(T, 3)`` of ONE vehicle (``x0 (3,)``, ``u (T, 5)``, ``theta (7,)`` classic) on
+    Python floats: the numbers of ``T`` calls of :func:`step` (tested equal), several times faster for one vehicle;
+    ``None`` where the layout is not the classic one."""
+    terms = float_step_terms(u, theta)
+    if terms is None:
+        return None
+    out = np.empty((len(terms), 3))
+    x = tuple(float(v) for v in np.asarray(x0, dtype=float))
+    for k, kt in enumerate(terms):
+        x = out[k] = rk4_step_floats(float_ode(kt), x, dt, substeps)
+    return out
 
 
 def step_jac(x, u, theta, dt: float = 0.01, substeps: int = 1, tyre: str = "linear", input_jac: bool = False):

@@ -34,6 +34,22 @@ def rk4_step(f: Ode, x: np.ndarray, u: np.ndarray, theta: np.ndarray, dt: float,
     return x
 
 
+def rk4_step_floats(f, x: tuple, dt: float, substeps: int = 1) -> tuple:
+    """:func:`rk4_step` of ONE state on Python floats: ``f(*x) -> x_dot`` (tuples). The same operations in the same
+    order as the array path, so the same numbers where ``f`` computes what the array ``f`` computes (IEEE
+    arithmetic is the same on floats and float64 arrays); a sequential simulation of one vehicle spends most of its
+    time in numpy's per-call overhead on the array path."""
+    h = dt / substeps
+    a, b = 0.5 * h, h / 6.0
+    for _ in range(substeps):
+        k1 = f(*x)
+        k2 = f(*[xi + a * ki for xi, ki in zip(x, k1)])
+        k3 = f(*[xi + a * ki for xi, ki in zip(x, k2)])
+        k4 = f(*[xi + h * ki for xi, ki in zip(x, k3)])
+        x = tuple(xi + b * (q1 + 2.0 * q2 + 2.0 * q3 + q4) for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4))
+    return x
+
+
 def rk4_step_jac(
     jac: OdeJac, x: np.ndarray, u: np.ndarray, theta: np.ndarray, dt: float, substeps: int = 1
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -42,6 +42,9 @@ import numpy as np
 
 from . import four_wheel, kinematic
 
+#: :meth:`VehicleModel.rollout` steps up to this many four-wheel vehicles one by one on Python floats (above it the
+#: array path over all of them is faster)
+_FLOAT_ROWS = 4
 
 
 @dataclass(frozen=True)
@@ -201,6 +204,31 @@ class VehicleModel:
     def step(self, x, u, theta):
         self._check_theta(theta)
         return self._mod.step(x, u, theta, self.dt, self.substeps, **self._tyre())
+
+    def rollout(self, x0, u, theta):
+        """The noise-free trajectory of a whole input sequence: ``(T, ..., nx)``, the state after each step
+        ``x_k = step(x_{k-1}, u[k - 1], theta)`` from ``x0 (..., nx)`` with the inputs ``u (T, ..., nu)`` (held over
+        their steps) and ``theta (..., ntheta)``; the same numbers as ``T`` calls of :meth:`step`."""
+        self._check_theta(theta)
+        u = np.asarray(u, dtype=float)
+        x = np.asarray(x0, dtype=float)
+        out = np.empty((u.shape[0],) + np.broadcast_shapes(x.shape, u.shape[1:-1] + x.shape[-1:]))
+        rows = out[0, ..., 0].size
+        if self._mod is four_wheel and self.tyre == "linear" and rows <= _FLOAT_ROWS and out.shape[0] > 1:
+            # a few vehicles: each on Python floats (four_wheel.rollout), where numpy's per-call cost would dominate
+            th = np.broadcast_to(np.asarray(theta, dtype=float), out.shape[1:-1] + (self.ntheta,))
+            xb = np.broadcast_to(x, out.shape[1:])
+            ub = np.broadcast_to(u, out.shape[:-1] + u.shape[-1:])
+            for i in np.ndindex(out.shape[1:-1]):
+                one = four_wheel.rollout(xb[i], ub[(slice(None),) + i], th[i], self.dt, self.substeps)
+                if one is None:
+                    break
+                out[(slice(None),) + i] = one
+            else:
+                return out
+        for k in range(u.shape[0]):
+            x = out[k] = self._mod.step(x, u[k], theta, self.dt, self.substeps, **self._tyre())
+        return out
 
     def step_jac(self, x, u, theta, input_jac: bool = False):
         """``(x_next, F, G)``; with ``input_jac`` also ``Gu = dx_next/du (..., nx, nu)``."""
