@@ -159,7 +159,8 @@ import numpy as np
 
 from ..defaults import MIN_SPEED
 from ..models.four_wheel import PARAM_ORDER_FULL, STATE_HIGH, TYRES
-from ..models.integrate import rk4_step
+from ..models import four_wheel
+from ..models.integrate import rk4_step, rk4_step_floats
 from ..params import check_real
 from .base import VehicleEnv, VehicleVectorEnv
 from .config import SimConfig
@@ -249,6 +250,11 @@ class FourWheelSim(VehicleSim):
         return arr
 
     def _advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        if self.num == 1 and self.tyre == "linear":
+            terms = four_wheel.float_step_terms(u, self._plant_theta[0])
+            if terms is not None:       # one vehicle: on Python floats, the same numbers (numpy's per-call cost)
+                return np.array([rk4_step_floats(_pose_ode(four_wheel.float_ode(terms[0])), tuple(x[0].tolist()),
+                                                 self.dt, self.substeps)])
         ode = self.model.frozen_ode(u, self._plant_theta)   # the model's own step ODE (its tyre, theta per row)
 
         def f(xe, u_, th):
@@ -272,6 +278,18 @@ class FourWheelSim(VehicleSim):
     @property
     def pose(self) -> np.ndarray:
         return self.x[:, 3:6]
+
+
+def _pose_ode(ode):
+    """The extended state's derivative ``(vx, vy, r, X, Y, psi) -> ...`` on floats (what ``_advance``'s array ``f``
+    computes: the dynamics, then the pose rates in the ground frame, with numpy's ``cos``/``sin``)."""
+
+    def f(vx, vy, r, X, Y, psi):
+        dvx, dvy, dr = ode(vx, vy, r)
+        c, s = float(np.cos(psi)), float(np.sin(psi))
+        return dvx, dvy, dr, vx * c - vy * s, vx * s + vy * c, r
+
+    return f
 
 
 class FourWheelVehicleEnv(VehicleEnv):
