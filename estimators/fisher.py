@@ -231,7 +231,7 @@ def _kf_init(P0, dP0, p) -> _KFState:
 
 
 def _T(a):
-    return np.swapaxes(a, -1, -2)
+    return a.swapaxes(-1, -2)
 
 
 def _kf_step(st: _KFState, A, dA, Q, dQ, C, dC, dy, R, dR) -> tuple[_KFState, np.ndarray]:
@@ -610,8 +610,9 @@ def _hold(active_k, new, old):
     return new if active_k.all() else np.where(active_k.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
 
 
-class _Linearisation:
-    """Walks the trajectory: sensitivities ``S_k = dx_k/dphi`` of ``phi = (theta[idx], [x0])`` and,
+class _StepLinearisation:
+    """Walks the trajectory one step at a time (the reference of :class:`_Linearisation`, which computes the
+    same in blocks of steps): sensitivities ``S_k = dx_k/dphi`` of ``phi = (theta[idx], [x0])`` and,
     if ``derivatives``, the total derivatives of ``F_k`` and ``Hx_k`` along ``phi`` by central
     differences at the ``1 + 2p`` points ``(x_k +- h_i S_k e_i, phi +- h_i e_i)``, in one model call."""
 
@@ -679,6 +680,114 @@ class _Linearisation:
             _finite_or_raise(dF, k, "linearisation")
         self.x, self.S = x_next, S_next
         return F, dF, Hx, dHx, dy
+
+
+#: model points (steps x runs x finite-difference points) per block of :class:`_Linearisation` (a few MB of work arrays)
+_BLOCK_POINTS = 8192
+
+
+class _Linearisation(_StepLinearisation):
+    """:class:`_StepLinearisation` batched along the trajectory: the states of a block of steps are known first
+    (the given trajectory, or the noise-free one from ``model.rollout``), so the model Jacobians of the whole
+    block go through ``step_jac`` and ``measure_jac`` in one call each, with the steps as a leading batch axis
+    (one call of 6000 steps instead of 6000 calls of one: numpy's per-call cost dominates at few runs); only the
+    sensitivity recursion ``S_{k+1} = F_k S_k + G_k`` runs step by step. The finite-difference points of the
+    derivatives need ``S_k``, so they are a second call per block. ``step(k)`` returns what
+    :meth:`_StepLinearisation.step` returns (tested equal to rounding), for ``k = 0, 1, 2, ...`` in order."""
+
+    def __init__(self, model, u, x0, theta, idx, x0_unknown, x_given, active, derivatives, fd_step):
+        super().__init__(model, u, x0, theta, idx, x0_unknown, x_given, active, derivatives, fd_step)
+        self.T = u.shape[0]
+        self.block = int(max(1, min(self.T, _BLOCK_POINTS // (self.B * self.npts))))
+        self._k0 = self._k1 = 0
+        self._out = None
+
+    def step(self, k):
+        if k == self._k1:
+            self._advance(k)
+        elif not self._k0 <= k < self._k1:
+            raise RuntimeError(f"_Linearisation.step({k}): steps are taken in order (next {self._k1})")
+        j = k - self._k0
+        F, dF, Hx, dHx, dy = self._out
+        return F[j], None if dF is None else dF[j], Hx[j], None if dHx is None else dHx[j], dy[j]
+
+    def _trajectory(self, k0, k1):
+        """``(n + 1, B, nx)``: the state before step ``k0`` and after each step ``k0 .. k1 - 1`` (held after a
+        run's last active step, as :meth:`_StepLinearisation.step` holds it)."""
+        n = k1 - k0
+        X = np.empty((n + 1, self.B, self.nx))
+        X[0] = self.x
+        if self.x_given is not None:
+            X[1:] = self.x_given[k0:k1]
+        else:
+            X[1:] = self.model.rollout(self.x, self.u[k0:k1], self.theta)
+        act = self.active[k0:k1]
+        if not act.all():      # a run's states after its last active step are that step's (active is a prefix)
+            pos = np.cumsum(act, axis=0)                                       # (n, B) in 0 .. n
+            X[1:] = np.take_along_axis(X, pos[:, :, None], axis=0)
+        return X
+
+    def _advance(self, k0):
+        k1 = min(self.T, k0 + self.block)
+        n, B, nx, p, k = k1 - k0, self.B, self.nx, self.p, self.idx.size
+        X = self._trajectory(k0, k1)
+        act = self.active[k0:k1]
+        U = self.u[k0:k1]
+        TH = np.broadcast_to(self.theta, (n,) + self.theta.shape)
+        _, F, G_all = self.model.step_jac(X[:-1], U, TH)
+        G = np.zeros((n, B, nx, p))
+        G[..., :k] = G_all[..., self.idx]
+        if not act.all():
+            F = np.where(act[:, :, None, None], F, self.eye)
+            G = np.where(act[:, :, None, None], G, 0.0)
+        S = np.empty((n + 1, B, nx, p))
+        S[0] = self.S
+        for j in range(n):
+            S[j + 1] = F[j] @ S[j] + G[j]
+        Xn, Sn = X[1:], S[1:]
+        dF = dHx = None
+        if self.derivatives:
+            d = self.npts
+            Ud = np.broadcast_to(U, (d,) + U.shape)
+            THd = np.broadcast_to(self.TH[:, None], (d, n) + self.theta.shape)
+            _, F_pts, _ = self.model.step_jac(self._block_points(X[:-1], S[:-1]), Ud, THd)
+            _, Hx_pts, Hp_pts = self.model.measure_jac(self._block_points(Xn, Sn), Ud, THd)
+            Hx, Hp = Hx_pts[0], Hp_pts[0]
+            dF = self._block_central(F_pts)
+            if not act.all():
+                dF = np.where(act[:, :, None, None, None], dF, 0.0)
+            dHx = self._block_central(Hx_pts)
+        else:
+            _, Hx, Hp = self.model.measure_jac(Xn, U, TH)
+        dy = Hx @ Sn
+        dy[..., :k] += Hp[..., self.idx]
+        bad_x = _first_nonfinite(Xn)
+        bad_f = _first_nonfinite(dF) if dF is not None else None
+        if bad_x is not None and (bad_f is None or bad_x[0] <= bad_f[0]):
+            _finite_or_raise(Xn[bad_x[0]], k0 + bad_x[0], "state")
+        if bad_f is not None:
+            _finite_or_raise(dF[bad_f[0]], k0 + bad_f[0], "linearisation")
+        self.x, self.S = X[-1], S[-1]
+        self._k0, self._k1 = k0, k1
+        self._out = (F, dF, Hx, dHx, dy)
+
+    def _block_points(self, xc, S):                     # (n, B, nx), (n, B, nx, p) -> (npts, n, B, nx)
+        X = np.empty((self.npts,) + xc.shape)
+        X[0] = xc
+        dx = np.moveaxis(S * self.h[:, None, :], -1, 0)                          # (p, n, B, nx)
+        X[1::2] = xc[None] + dx
+        X[2::2] = xc[None] - dx
+        return X
+
+    def _block_central(self, J):                        # (npts, n, B, a, b) -> (n, B, p, a, b)
+        d = (J[1::2] - J[2::2]) / (2.0 * self.h.T[:, None, :, None, None])
+        return np.moveaxis(d, 0, 2)
+
+
+def _first_nonfinite(a):
+    """``(step,)`` of the first step of ``a (n, ...)`` with a non-finite entry, or ``None``."""
+    ok = np.isfinite(a).reshape(a.shape[0], -1).all(axis=-1)
+    return None if ok.all() else (int(np.argmin(ok)),)
 
 
 def _deterministic(lin, sig, obs, T_eff):

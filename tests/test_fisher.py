@@ -429,6 +429,67 @@ def test_unobserved_tail_equals_shorter_drive(stochastic):
     np.testing.assert_allclose(res.info[0], full.info[0], rtol=1e-12)
 
 
+def _per_step(monkeypatch):
+    """fisher_information with the per-step linearisation (the reference of the batched one)."""
+    import estimators.fisher as fisher
+
+    monkeypatch.setattr(fisher, "_Linearisation", fisher._StepLinearisation)
+
+
+@pytest.mark.parametrize("case", ["imu", "kinematic", "x0-unknown", "recorded", "terminated", "blocks"])
+@pytest.mark.parametrize("terms", ["deterministic", "mean", "covariance"])
+def test_batched_linearisation_equals_the_per_step_one(monkeypatch, case, terms):
+    import estimators.fisher as fisher
+
+    B, T = 2, 120
+    model, names = make_model("four-wheel", sensor="imu"), ("lf", "m", "Cy")
+    u = np.stack([four_wheel_drive(T=T, phase=p) for p in (0.0, 0.9)], axis=1)
+    x0 = np.array([[20.0, 0.0, 0.0], [22.0, 0.05, 0.01]])
+    theta = np.stack([TH4, TH4B])
+    sig, q = measurement_noise("four-wheel", "imu"), 3 * process_noise("four-wheel")
+    kw = {}
+    if case == "kinematic":
+        model, names, theta, sig, q = KIN, ("lf", "lr"), np.stack([TH2, TH2 * 1.1]), measurement_noise("kinematic"), \
+            10 * process_noise("kinematic")
+        u = np.stack([kinematic_drive(T=T, phase=p) for p in (0.0, 0.9)], axis=1)
+        x0 = np.array([[0.0, 0.0, 0.1, 10.0], [1.0, 0.0, 0.0, 12.0]])
+    elif case == "x0-unknown":
+        kw["x0_unknown"] = True
+    elif case == "recorded":
+        xs = model.rollout(x0, u, theta)
+        kw["x"] = xs + 1e-3 * np.random.default_rng(0).normal(size=xs.shape)
+    elif case == "terminated":                    # run 1 stops observing at step 70: held afterwards
+        obs = np.ones((T, B), bool)
+        obs[70:, 1] = False
+        kw["observed"] = obs
+    elif case == "blocks":                        # blocks of 7 steps and a last short one
+        monkeypatch.setattr(fisher, "_BLOCK_POINTS", 7 * B * (1 + 2 * len(names)))
+    if terms == "deterministic":
+        q = None
+    kw["covariance_terms"] = terms == "covariance"
+    res = fisher_information(model, u, x0, theta, names, sig, q, **kw)
+    _per_step(monkeypatch)
+    ref = fisher_information(model, u, x0, theta, names, sig, q, **kw)
+    # the same operations on the same numbers, with the steps as a batch axis: equal to the bit here
+    np.testing.assert_array_equal(res.info, ref.info)
+    assert np.all(res.info[:, range(len(names)), range(len(names))] > 0)
+
+
+def test_batched_linearisation_raises_at_the_same_step(monkeypatch):
+    u = np.zeros((50, 1, 5))
+    u[20:, 0, 0] = u[20:, 0, 1] = 1e200
+    for q in (None, [5e-4, 5e-4, 1e-4]):
+        msgs = []
+        for per_step in (False, True):
+            if per_step:
+                _per_step(monkeypatch)
+            with pytest.raises(ValueError, match="not finite") as err:
+                fisher_information(FW, u, [20.0, 0, 0], TH4, ("m",), [0.1, 0.1, 0.01], q)
+            msgs.append(str(err.value))
+        assert msgs[0] == msgs[1] and "state of run 0 is not finite at step 20" in msgs[0]
+        monkeypatch.undo()
+
+
 # ------------------------------------------------------------------ units, log space
 def test_relative_and_log_space_bounds():
     u = four_wheel_drive()[:, None]
