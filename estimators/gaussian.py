@@ -10,8 +10,9 @@ Conventions (filterpy's, so filterpy is the oracle of the tests):
 * ``Q`` is the *process* noise covariance and ``R`` the *measurement* noise
   covariance (the paper, like Thrun, writes them the other way round).
 * Sigma points are those of :class:`filterpy.kalman.MerweScaledSigmaPoints`
-  (default) or :class:`filterpy.kalman.JulierSigmaPoints`: the weights are taken
-  from filterpy; the points ``x, x + L[:, i], x - L[:, i]`` with the lower
+  (default) or :class:`filterpy.kalman.JulierSigmaPoints`: the weights are filterpy's
+  (its formulas, tested equal to its classes to the bit; importing ``filterpy.kalman`` imports
+  ``scipy.stats``, a second of every run's start); the points ``x, x + L[:, i], x - L[:, i]`` with the lower
   Cholesky factor ``L`` of ``c P`` (``c = lambda + n`` resp. ``n + kappa``) are
   made here with a batched Cholesky. filterpy uses the upper factor
   ``U = L^T`` and its rows, i.e. the same points.
@@ -33,7 +34,6 @@ from __future__ import annotations
 from typing import Callable, ClassVar, NamedTuple
 
 import numpy as np
-from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 
 from .base import Estimator
 from .linalg import T, joseph_update, kalman_condition, mask_missing, repair_covariance, sane, solve_gain, symmetrize
@@ -60,10 +60,12 @@ class SigmaWeights(NamedTuple):
 
 def sigma_weights(n: int, kind: str = "merwe", alpha: float = 1.0, beta: float = 2.0,
                   kappa: float = 0.0) -> SigmaWeights:
-    """Weights for ``n``-dimensional sigma points from filterpy.
+    """Weights for ``n``-dimensional sigma points, filterpy's.
 
-    ``kind="merwe"``: :class:`~filterpy.kalman.MerweScaledSigmaPoints` ``(n, alpha, beta, kappa)``;
-    ``kind="julier"``: :class:`~filterpy.kalman.JulierSigmaPoints` ``(n, kappa)`` (alpha, beta unused).
+    ``kind="merwe"``: those of :class:`~filterpy.kalman.MerweScaledSigmaPoints` ``(n, alpha, beta, kappa)``;
+    ``kind="julier"``: those of :class:`~filterpy.kalman.JulierSigmaPoints` ``(n, kappa)`` (alpha, beta unused).
+    Computed with filterpy's own expressions in its order (``tests/test_gaussian.py`` compares them with its
+    classes, to the bit) rather than by importing ``filterpy.kalman``, which imports ``scipy.stats``.
     """
     if int(n) != n or n < 1:
         raise ValueError(f"sigma-point dimension must be a positive integer, got {n!r}")
@@ -74,16 +76,23 @@ def sigma_weights(n: int, kind: str = "merwe", alpha: float = 1.0, beta: float =
         if not (alpha**2 * (n + kappa) > 0):
             raise ValueError(f"sigma-point scale alpha^2 (n + kappa) must be positive, got alpha={alpha!r}, "
                              f"kappa={kappa!r}, n={n}")
-        pts = MerweScaledSigmaPoints(n, alpha=alpha, beta=beta, kappa=kappa)
+        lambda_ = alpha**2 * (n + kappa) - n        # MerweScaledSigmaPoints._compute_weights
+        c = .5 / (n + lambda_)
+        Wc = np.full(2 * n + 1, c)
+        Wm = np.full(2 * n + 1, c)
+        Wc[0] = lambda_ / (n + lambda_) + (1 - alpha**2 + beta)
+        Wm[0] = lambda_ / (n + lambda_)
         scale = alpha**2 * (n + kappa)          # lambda + n
     elif kind == "julier":
         if not (n + kappa > 0):
             raise ValueError(f"Julier sigma points need n + kappa > 0, got kappa={kappa!r}, n={n}")
-        pts = JulierSigmaPoints(n, kappa=kappa)
+        Wm = np.full(2 * n + 1, .5 / (n + kappa))    # JulierSigmaPoints._compute_weights
+        Wm[0] = kappa / (n + kappa)
+        Wc = Wm
         scale = n + kappa
     else:
         raise ValueError(f"unknown sigma-point kind {kind!r}; valid kinds are {list(SIGMA_KINDS)}")
-    return SigmaWeights(np.array(pts.Wm, dtype=float), np.array(pts.Wc, dtype=float), float(scale), n)
+    return SigmaWeights(np.array(Wm, dtype=float), np.array(Wc, dtype=float), float(scale), n)
 
 
 def sigma_points(x: np.ndarray, P: np.ndarray, w: SigmaWeights) -> np.ndarray:

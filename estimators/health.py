@@ -42,7 +42,8 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy.stats import chi2
+
+from .metrics import chi2_isf, chi2_ppf
 
 __all__ = ["Health", "HealthMonitor", "SwitchOff", "NONFINITE", "INCONSISTENT", "IMPLAUSIBLE", "LOST", "ABSURD",
            "divergence_reasons"]
@@ -137,10 +138,10 @@ class HealthMonitor:
         d = np.arange(self.window * self.nz + 1)
         with np.errstate(divide="ignore", invalid="ignore"):
             # bounds of the window mean per dof for every possible summed dof (index 0 unused)
-            self._low = np.where(d > 0, chi2.ppf(alpha / 2, np.maximum(d, 1)) / np.maximum(d, 1), 0.0)
-            self._high = np.where(d > 0, chi2.ppf(1 - alpha / 2, np.maximum(d, 1)) / np.maximum(d, 1), np.inf)
+            self._low = np.where(d > 0, chi2_ppf(alpha / 2, np.maximum(d, 1)) / np.maximum(d, 1), 0.0)
+            self._high = np.where(d > 0, chi2_ppf(1 - alpha / 2, np.maximum(d, 1)) / np.maximum(d, 1), np.inf)
         self._gate = (np.full(self.nz + 1, np.inf) if gate_alpha is None else
-                      np.concatenate([[np.inf], chi2.isf(gate_alpha, np.arange(1, self.nz + 1))]))
+                      np.concatenate([[np.inf], chi2_isf(gate_alpha, np.arange(1, self.nz + 1))]))
         B, W, k = self.B, self.window, self.k
         self._nis_buf = np.zeros((B, W))
         self._dof_buf = np.zeros((B, W), dtype=np.int64)

@@ -15,10 +15,24 @@ without the CLI::
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import chi2
 
 #: relative band that counts as "converged" (the paper's convergence criterion is not stated; 2 % is ours)
 CONVERGENCE_TOL = 0.02
+
+
+def chi2_ppf(q, df) -> np.ndarray:
+    """``scipy.stats.chi2.ppf(q, df)`` for ``0 < q < 1``: its own formula, ``2 gammaincinv(df / 2, q)``, through
+    ``scipy.special`` (the same numbers; importing ``scipy.stats`` costs about a second, every run)."""
+    from scipy.special import gammaincinv
+
+    return 2 * gammaincinv(np.asarray(df, dtype=float) / 2, q)
+
+
+def chi2_isf(p, df) -> np.ndarray:
+    """``scipy.stats.chi2.isf(p, df)`` for ``0 < p < 1``: its own formula, ``chdtri(df, p)`` (see :func:`chi2_ppf`)."""
+    from scipy.special import chdtri
+
+    return chdtri(df, p)
 
 
 def error_pct(final, true) -> np.ndarray:
@@ -109,7 +123,7 @@ def chi2_interval(dof: int, n_samples: int, confidence: float = 0.95) -> tuple[f
     average lies in ``chi2.ppf([a/2, 1-a/2], N dof) / N`` with probability ``confidence``.
     """
     a = 1.0 - confidence
-    lo, hi = chi2.ppf([a / 2, 1 - a / 2], n_samples * dof)
+    lo, hi = chi2_ppf(np.array([a / 2, 1 - a / 2]), n_samples * dof)
     return float(lo / n_samples), float(hi / n_samples)
 
 

@@ -44,6 +44,19 @@ def test_sigma_points_match_filterpy(kind, fp):
     np.testing.assert_allclose(cov, P, atol=1e-12)
 
 
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 7, 10])
+@pytest.mark.parametrize("kind,alpha,beta,kappa", [("merwe", 1.0, 2.0, 0.0), ("merwe", 0.3, 2.0, 1.0),
+                                                   ("merwe", 1e-3, 0.0, 3.0), ("merwe", 0.5, 2.5, -0.5),
+                                                   ("julier", 1.0, 2.0, 0.5), ("julier", 1.0, 2.0, 3.0)])
+def test_sigma_weights_are_filterpys_to_the_bit(n, kind, alpha, beta, kappa):
+    # the weights are computed with filterpy's expressions (its classes import scipy.stats): the same numbers
+    ref = (MerweScaledSigmaPoints(n, alpha=alpha, beta=beta, kappa=kappa) if kind == "merwe"
+           else JulierSigmaPoints(n, kappa=kappa))
+    w = sigma_weights(n, kind, alpha=alpha, beta=beta, kappa=kappa)
+    assert w.Wm.tobytes() == np.asarray(ref.Wm, float).tobytes()
+    assert w.Wc.tobytes() == np.asarray(ref.Wc, float).tobytes()
+
+
 def test_bad_sigma_settings_raise():
     with pytest.raises(ValueError, match="kind"):
         sigma_weights(3, "cubature")
