@@ -29,6 +29,10 @@ from vehicle_env.streams import row_seeds
 
 
 
+#: steps x runs per call of ``Estimator.filter`` in :func:`estimate`
+_FILTER_CHUNK = 16384
+
+
 @dataclass(frozen=True)
 class Simulation:
     """Recorded data of ``B`` runs: ``t (T,)``, ``u (T, B, nu)`` applied inputs,
@@ -374,16 +378,21 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     nis, nees = np.empty((T, B)), np.empty((T, B))
     dof = np.empty((T, B), dtype=np.int64)
     start = time.perf_counter()
-    e = None
     incons = np.zeros(B, dtype=np.int64)
     u_in = sim.u if sim.u_measured is None else sim.u_measured     # what the car measured
-    for i in range(T):
-        e = est.step(u_in[i], sim.z[i])
-        incons += e.health.inconsistent
-        xs[i], xsd[i] = e.x, np.sqrt(np.diagonal(e.P, axis1=1, axis2=2))
-        th[i], thsd[i] = e.theta, np.sqrt(np.diagonal(e.theta_cov, axis1=1, axis2=2))
-        nis[i], dof[i] = e.health.nis, e.health.dof
-        nees[i] = metrics.nees(e.x, e.P, sim.x[i])
+    # the recorded sequence through est.filter (the same as T calls of est.step; a compiled estimator runs each
+    # chunk in one kernel call), in chunks of steps that bound the memory of the per-step covariances
+    chunk = max(1, _FILTER_CHUNK // B)
+    for i0 in range(0, T, chunk):
+        i1 = min(T, i0 + chunk)
+        seq = est.filter(u_in[i0:i1], sim.z[i0:i1])
+        h = seq.health
+        incons += h.inconsistent.sum(axis=0)
+        xs[i0:i1], xsd[i0:i1] = seq.x, np.sqrt(np.diagonal(seq.P, axis1=2, axis2=3))
+        th[i0:i1], thsd[i0:i1] = seq.theta, np.sqrt(np.diagonal(seq.theta_cov, axis1=2, axis2=3))
+        nis[i0:i1], dof[i0:i1] = h.nis, h.dof
+        nees[i0:i1] = metrics.nees(seq.x, seq.P, sim.x[i0:i1])
+    e = est.estimate
     wall = time.perf_counter() - start
     return Trace(estimator, names, xs, xsd, th, thsd, nis, nees, e.health.diverged.copy(),
                  e.health.switch_off_time.copy(), e.health.repairs.copy(), wall, e, incons, dof)
