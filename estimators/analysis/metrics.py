@@ -15,7 +15,8 @@ without the CLI::
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import chi2
+
+from ..core.chi2 import chi2_isf, chi2_ppf  # noqa: F401  (the chi-square quantiles: one home, in core)
 
 #: relative band that counts as "converged" (the paper's convergence criterion is not stated; 2 % is ours)
 CONVERGENCE_TOL = 0.02
@@ -109,7 +110,7 @@ def chi2_interval(dof: int, n_samples: int, confidence: float = 0.95) -> tuple[f
     average lies in ``chi2.ppf([a/2, 1-a/2], N dof) / N`` with probability ``confidence``.
     """
     a = 1.0 - confidence
-    lo, hi = chi2.ppf([a / 2, 1 - a / 2], n_samples * dof)
+    lo, hi = chi2_ppf(np.array([a / 2, 1 - a / 2]), n_samples * dof)
     return float(lo / n_samples), float(hi / n_samples)
 
 

@@ -10,8 +10,9 @@ Conventions (filterpy's, so filterpy is the oracle of the tests):
 * ``Q`` is the *process* noise covariance and ``R`` the *measurement* noise
   covariance (the paper, like Thrun, writes them the other way round).
 * Sigma points are those of :class:`filterpy.kalman.MerweScaledSigmaPoints`
-  (default) or :class:`filterpy.kalman.JulierSigmaPoints`: the weights are taken
-  from filterpy; the points ``x, x + L[:, i], x - L[:, i]`` with the lower
+  (default) or :class:`filterpy.kalman.JulierSigmaPoints`: the weights are filterpy's
+  (its formulas, tested equal to its classes to the bit; importing ``filterpy.kalman`` imports
+  ``scipy.stats``, a second of every run's start); the points ``x, x + L[:, i], x - L[:, i]`` with the lower
   Cholesky factor ``L`` of ``c P`` (``c = lambda + n`` resp. ``n + kappa``) are
   made here with a batched Cholesky. filterpy uses the upper factor
   ``U = L^T`` and its rows, i.e. the same points.
@@ -34,7 +35,6 @@ from dataclasses import dataclass
 from typing import Callable, ClassVar, NamedTuple
 
 import numpy as np
-from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 
 from ..core.arguments import ArgumentError
 from ..core.base import Estimator
@@ -87,10 +87,12 @@ class SigmaPoints(Options):
 
 def sigma_weights(n: int, kind: "str | SigmaPoints" = "merwe", alpha: float = 1.0, beta: float = 2.0,
                   kappa: float = 0.0) -> SigmaWeights:
-    """Weights for ``n``-dimensional sigma points from filterpy: ``kind`` a :class:`SigmaPoints`, or its fields.
+    """Weights for ``n``-dimensional sigma points, filterpy's: ``kind`` a :class:`SigmaPoints`, or its fields.
 
-    ``kind="merwe"``: :class:`~filterpy.kalman.MerweScaledSigmaPoints` ``(n, alpha, beta, kappa)``;
-    ``kind="julier"``: :class:`~filterpy.kalman.JulierSigmaPoints` ``(n, kappa)`` (alpha, beta unused).
+    ``kind="merwe"``: those of :class:`~filterpy.kalman.MerweScaledSigmaPoints` ``(n, alpha, beta, kappa)``;
+    ``kind="julier"``: those of :class:`~filterpy.kalman.JulierSigmaPoints` ``(n, kappa)`` (alpha, beta unused).
+    Computed with filterpy's own expressions in its order (``tests/test_gaussian.py`` compares them with its
+    classes, to the bit) rather than by importing ``filterpy.kalman``, which imports ``scipy.stats``.
     """
     points = kind if isinstance(kind, SigmaPoints) else SigmaPoints(kind, alpha, beta, kappa)
     if points.kind is None:
@@ -103,14 +105,21 @@ def sigma_weights(n: int, kind: "str | SigmaPoints" = "merwe", alpha: float = 1.
         if not (alpha**2 * (n + kappa) > 0):
             raise ArgumentError(f"sigma-point scale alpha^2 (n + kappa) must be positive, got alpha={alpha!r}, "
                                 f"kappa={kappa!r}, n={n}")
-        pts = MerweScaledSigmaPoints(n, alpha=alpha, beta=beta, kappa=kappa)
+        lambda_ = alpha**2 * (n + kappa) - n        # MerweScaledSigmaPoints._compute_weights
+        c = .5 / (n + lambda_)
+        Wc = np.full(2 * n + 1, c)
+        Wm = np.full(2 * n + 1, c)
+        Wc[0] = lambda_ / (n + lambda_) + (1 - alpha**2 + beta)
+        Wm[0] = lambda_ / (n + lambda_)
         scale = alpha**2 * (n + kappa)          # lambda + n
     else:
         if not (n + kappa > 0):
             raise ArgumentError(f"Julier sigma points need n + kappa > 0, got kappa={kappa!r}, n={n}")
-        pts = JulierSigmaPoints(n, kappa=kappa)
+        Wm = np.full(2 * n + 1, .5 / (n + kappa))    # JulierSigmaPoints._compute_weights
+        Wm[0] = kappa / (n + kappa)
+        Wc = Wm
         scale = n + kappa
-    return SigmaWeights(np.array(pts.Wm, dtype=float), np.array(pts.Wc, dtype=float), float(scale), n)
+    return SigmaWeights(np.array(Wm, dtype=float), np.array(Wc, dtype=float), float(scale), n)
 
 
 def sigma_points(x: np.ndarray, P: np.ndarray, w: SigmaWeights) -> np.ndarray:

@@ -28,7 +28,7 @@ def kf_init(P0, dP0, p) -> _KFState:
 
 def swap(a):
     """The last two axes swapped (a batched transpose)."""
-    return np.swapaxes(a, -1, -2)
+    return a.swapaxes(-1, -2)
 
 
 def kf_step(st: _KFState, A, dA, Q, dQ, C, dC, dy, R, dR) -> tuple[_KFState, np.ndarray]:

@@ -94,7 +94,8 @@ import numpy as np
 
 from vehicle_env.models import VehicleModel
 
-from .kalman import fisher_linear_gaussian, kf_init, kf_step, mask_measurement, swap
+from .kalman import fisher_linear_gaussian
+from .linearise import _deterministic, _diag, _finite_or_raise, _Linearisation, _schur, _stochastic
 from .result import RCOND, FisherResult, crlb_from_info, make_result
 
 __all__ = ["FisherResult", "fisher_information", "crlb_for_simulation", "crlb_from_info",
@@ -132,14 +133,6 @@ def _per_run(value, name: str, B: int, n: int, labels: Sequence[str], allow_zero
         need = "non-negative" if allow_zero else "positive"
         raise ValueError(f"{name} must be {need} and finite: run {b}, channel {labels[j]!r} is {a[b, j]!r}")
     return np.array(a)
-
-
-def _finite_or_raise(x, k, what):
-    ok = np.isfinite(x).reshape(x.shape[0], -1).all(axis=-1)
-    if not ok.all():
-        b = int(np.flatnonzero(~ok)[0])
-        raise ValueError(f"the {what} of run {b} is not finite at step {k}: the drive leaves the model's domain "
-                         "(e.g. the four-wheel model at vx <= 0); shorten the drive or mark those steps unobserved")
 
 
 def fisher_information(model: VehicleModel, u, x0, theta, estimate_names: Sequence[str], measurement_noise,
@@ -271,163 +264,6 @@ def fisher_information(model: VehicleModel, u, x0, theta, estimate_names: Sequen
     return make_result(names, theta[:, idx], info, rcond, stochastic)
 
 
-def _schur(info, k, rcond):
-    """Effective information ``I_tt - I_tx I_xx^+ I_xt`` of the first ``k`` of ``(B, k + n, k + n)``."""
-    Itt, Itx, Ixx = info[:, :k, :k], info[:, :k, k:], info[:, k:, k:]
-    d = np.diagonal(Ixx, axis1=-2, axis2=-1)
-    pos = d > 0
-    s = np.where(pos, 1.0 / np.sqrt(np.where(pos, d, 1.0)), 0.0)
-    w, V = np.linalg.eigh(Ixx * s[:, :, None] * s[:, None, :])
-    null = w <= rcond * np.maximum(w.max(axis=-1, keepdims=True), 1.0)
-    inv_w = np.where(null, 0.0, 1.0 / np.where(null, 1.0, w))
-    pinv = (V * inv_w[:, None, :]) @ swap(V) * s[:, :, None] * s[:, None, :]
-    out = Itt - Itx @ pinv @ swap(Itx)
-    return 0.5 * (out + swap(out))
-
-
-def _diag(v):
-    out = np.zeros(v.shape + (v.shape[-1],))
-    i = np.arange(v.shape[-1])
-    out[..., i, i] = v
-    return out
-
-
-def _hold(active_k, new, old):
-    return new if active_k.all() else np.where(active_k.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
-
-
-class _Linearisation:
-    """Walks the trajectory: sensitivities ``S_k = dx_k/dphi`` of ``phi = (theta[idx], [x0])`` and,
-    if ``derivatives``, the total derivatives of ``F_k`` and ``Hx_k`` along ``phi`` by central
-    differences at the ``1 + 2p`` points ``(x_k +- h_i S_k e_i, phi +- h_i e_i)``, in one model call."""
-
-    def __init__(self, model, u, x0, theta, idx, x0_unknown, x_given, active, derivatives, fd_step):
-        B, nx = x0.shape
-        self.model, self.u, self.theta, self.idx = model, u, theta, idx
-        self.x_given, self.active, self.derivatives = x_given, active, derivatives
-        k = idx.size
-        self.p = p = k + (nx if x0_unknown else 0)
-        self.nx, self.B = nx, B
-        self.x = x0
-        self.S = np.zeros((B, nx, p))
-        if x0_unknown:
-            self.S[:, :, k:] = np.eye(nx)
-        self.eye = np.eye(nx)
-        self.npts = 1 + 2 * p if derivatives else 1
-        h = np.empty((B, p))
-        h[:, :k] = fd_step * theta[:, idx]
-        if x0_unknown:
-            h[:, k:] = fd_step * np.maximum(np.abs(x0), 1.0)
-        self.h = h
-        dth = np.zeros((self.npts, B, theta.shape[1]))
-        if derivatives:
-            for i in range(k):
-                dth[1 + 2 * i, :, idx[i]] = h[:, i]
-                dth[2 + 2 * i, :, idx[i]] = -h[:, i]
-        self.TH = theta[None] + dth if derivatives else theta
-        self.zG = np.zeros((B, nx, p - k))
-        self.zH = np.zeros((B, model.nz, p - k))
-
-    def _points(self, xc, S):
-        if not self.derivatives:
-            return xc
-        X = np.empty((self.npts, self.B, self.nx))
-        X[0] = xc
-        dx = np.moveaxis(S * self.h[:, None, :], -1, 0)                          # (p, B, nx)
-        X[1::2] = xc[None] + dx
-        X[2::2] = xc[None] - dx
-        return X
-
-    def _central(self, J):                                                       # (npts, B, a, b) -> (B, p, a, b)
-        d = (J[1::2] - J[2::2]) / (2.0 * self.h.T[:, :, None, None])
-        return np.moveaxis(d, 0, 1)
-
-    def step(self, k):
-        """Advance over step ``k``: returns ``(F, dF or None, Hx, dHx or None, dy (B, nz, p))``."""
-        a = self.active[k]
-        u = self.u[k] if not self.derivatives else np.broadcast_to(self.u[k], (self.npts,) + self.u[k].shape)
-        x_all, F_all, G_all = self.model.step_jac(self._points(self.x, self.S), u, self.TH)
-        c = (lambda arr: arr[0]) if self.derivatives else (lambda arr: arr)
-        x_next = c(x_all) if self.x_given is None else self.x_given[k]
-        x_next = _hold(a, x_next, self.x)
-        _finite_or_raise(x_next, k, "state")
-        F = _hold(a, c(F_all), self.eye)
-        G = np.concatenate([c(G_all)[..., self.idx], self.zG], axis=-1)
-        G = _hold(a, G, 0.0)
-        S_next = F @ self.S + G
-        _, Hx_all, Hp_all = self.model.measure_jac(self._points(x_next, S_next), u, self.TH)
-        Hx = c(Hx_all)
-        dy = Hx @ S_next + np.concatenate([c(Hp_all)[..., self.idx], self.zH], axis=-1)
-        dF = dHx = None
-        if self.derivatives:
-            dF = _hold(a, self._central(F_all), 0.0)
-            dHx = self._central(Hx_all)
-            _finite_or_raise(dF, k, "linearisation")
-        self.x, self.S = x_next, S_next
-        return F, dF, Hx, dHx, dy
-
-
-def _deterministic(lin, sig, obs, T_eff):
-    """Sensitivity propagation ``S_{k+1} = F_k S_k + G_k``, ``I = sum H_k^T R^-1 H_k`` (B, p, p)."""
-    w = 1.0 / sig**2                                                            # (B, nz)
-    info = np.zeros((lin.B, lin.p, lin.p))
-    for k in range(T_eff):
-        _, _, _, _, H = lin.step(k)
-        H = H * obs[k][:, :, None]                                              # (B, nz, p)
-        info += np.einsum("bzi,bz,bzj->bij", H, w, H)
-    return info
-
-
-def _stochastic(lin, sig, Q, obs, T_eff):
-    """Innovation-form information of the model linearised along the trajectory (B, p, p)."""
-    B, nx, p = lin.B, lin.nx, lin.p
-    nz = sig.shape[1]
-    R = _diag(sig**2)
-    zQ = np.zeros((B, p, nx, nx))
-    zR = np.zeros((B, p, nz, nz))
-    zA = np.zeros((B, p, nx, nx))
-    zC = np.zeros((B, p, nz, nx))
-    st = kf_init(np.zeros((B, nx, nx)), zQ, p)
-    info = np.zeros((B, p, p))
-    Pf, md = st.Pf, st.md
-    for k in range(T_eff):
-        F, dF, C, dC, dy = lin.step(k)
-        o = obs[k] & lin.active[k][:, None]
-        C, dC, dy, Rk, dRk = mask_measurement(C, zC if dC is None else dC, dy, R, zR, o)
-        if lin.derivatives:
-            st, dI = kf_step(st, F, zA if dF is None else dF, Q, zQ, C, dC, dy, Rk, dRk)
-        else:
-            Pf, md, dI = kf_step_mean(Pf, md, F, Q, C, dy, Rk)
-        info += dI
-    return info
-
-
-def kf_step_mean(Pf, md, A, Q, C, dy, R):
-    """:func:`kf_step` when every derivative of the linearisation is zero (``covariance_terms=False``): then
-    ``dP = dS = dK = 0``, the sensitivity blocks of ``Xi`` stay zero and the information is the mean term alone, so
-    only ``P`` and the mean sensitivity ``md`` are propagated, with :func:`kf_step`'s operations (the same numbers
-    to the bit, a quarter of the work). Returns ``(Pf, md, dI)``."""
-    AT = swap(A)
-    P = A @ Pf @ AT + Q
-    md_p = np.einsum("bij,bpj->bpi", A, md)
-    CT = swap(C)
-    PCT = P @ CT
-    S = C @ PCT + R
-    S = 0.5 * (S + swap(S))
-    Sinv = np.linalg.inv(S)
-    Sinv = 0.5 * (Sinv + swap(Sinv))
-    K = PCT @ Sinv
-    mdnu = -np.swapaxes(dy, -1, -2) - np.einsum("bzj,bpj->bpz", C, md_p)             # (B, p, nz)
-    dI = np.einsum("bpz,bzy,bqy->bpq", mdnu, Sinv, mdnu)
-    dI = 0.5 * (dI + swap(dI))
-    KS = K @ S
-    Pf = P - KS @ swap(K)
-    Pf = 0.5 * (Pf + swap(Pf))
-    md = md_p + np.einsum("bxz,bpz->bpx", K, mdnu)
-    return Pf, md, dI
-
-
-# ----------------------------------------------------------------------------- simulations
 def crlb_for_simulation(sim, estimate_names: Sequence[str] | None = None, process_noise: bool = True, *,
                         measurement_noise=None, process_noise_std=None, x0_unknown: bool = False,
                         trajectory: str = "nominal", model: VehicleModel | None = None,
