@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 import estimators
-from estimators.base import known_theta
-from estimators.health import IMPLAUSIBLE, divergence_reasons
-from estimators.experiments import runs
+from estimators.core.base import known_theta
+from estimators.core.health import IMPLAUSIBLE, divergence_reasons
+from estimators.analysis import runs
+from vehicle_env.params import DEFAULT_PARAMS
 
 
 def test_per_run_known_parameters_equal_separate_runs():
@@ -94,14 +95,14 @@ def test_unknown_estimator_lists_the_valid_ones():
 
 def test_plugin_registration_works_everywhere(capsys):
     """A registered third-party estimator runs through the same pipeline as a built-in."""
-    from estimators.dual_ukf import DualUKF
+    from estimators.filters.dual.ukf import DualUKF
 
     class MyFilter(DualUKF):
         name = "my-filter"
 
     estimators.register("my-filter", MyFilter, overwrite=True)
     assert "my-filter" in estimators.available()
-    from estimators.cli import main
+    from estimators.apps.cli import main
 
     assert main(["run", "--estimator", "my-filter", "--duration", "1", "--json"]) == 0
     assert '"estimator": "my-filter"' in capsys.readouterr().out
@@ -111,12 +112,32 @@ def test_entry_point_plugins_are_discovered(monkeypatch):
     """Estimators declared in the ``vehicle_estimation.estimators`` entry-point group are found by name."""
     from importlib.metadata import EntryPoint
 
-    from estimators import registry
+    from estimators.core import registry
 
-    ep = EntryPoint(name="plugin-dukf", value="estimators.dual_ukf:DualUKF", group=registry.ENTRY_POINT_GROUP)
+    ep = EntryPoint(name="plugin-dukf", value="estimators.filters.dual.ukf:DualUKF", group=registry.ENTRY_POINT_GROUP)
     monkeypatch.setattr(registry, "entry_points", lambda group: [ep] if group == registry.ENTRY_POINT_GROUP else [])
     monkeypatch.setattr(registry, "_plugins_loaded", False)
     monkeypatch.setattr(registry, "_registered", {})
     assert "plugin-dukf" in registry.available()
     est = registry.make("plugin-dukf", model="kinematic", batch_size=3)
     assert est.B == 3 and est.param_names == ("lf", "lr")
+
+
+def test_the_estimator_reports_the_prior_it_used():
+    """``prior_used``: the means and relative stds the reset started from, per run and by name; a partial reset
+    changes its runs only; a parameter known with an uncertainty has the known mean and std as its prior."""
+    est = estimators.make("dukf", model="four-wheel", batch_size=3, known={"CA": (0.5, 0.05)}, backend="numpy")
+    assert est.prior_used is None
+    est.reset(theta0={"m": np.array([1400.0, 1500.0, 1600.0])}, theta_std0=0.2)
+    p = est.prior_used
+    assert p.names == ("m", "Cx", "Cy", "CA")
+    np.testing.assert_array_equal(p.theta0[:, 0], [1400.0, 1500.0, 1600.0])
+    np.testing.assert_array_equal(p.theta0[:, 1], DEFAULT_PARAMS.Cx)
+    np.testing.assert_allclose(p.theta0[:, 3], 0.5)
+    np.testing.assert_allclose(p.theta_std0[:, :3], 0.2)
+    np.testing.assert_allclose(p.theta_std0[:, 3], 0.1)              # 0.05 / 0.5: relative to the mean
+    est.reset(theta0={"m": 2000.0}, rows=[1])
+    np.testing.assert_array_equal(est.prior_used.theta0[:, 0], [1400.0, 2000.0, 1600.0])
+    assert est.prior_used.means(1)["m"] == 2000.0
+    # the log-space prior the filter starts from is the one reported
+    np.testing.assert_allclose(est.phi[:, 0], np.log(est.prior_used.theta0[:, 0]))

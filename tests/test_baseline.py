@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 import estimators
-from estimators.experiments.baseline import FilterpyDualUKF
-from estimators.experiments.bench import PAPER_GUESS, synthetic_four_wheel_data
+from estimators.apps.bench.baseline import FilterpyDualUKF
+from estimators.apps.bench.data import synthetic_four_wheel_data
+from estimators.apps.experiments.paper import PAPER_GUESS
 from vehicle_env.defaults import INITIAL_STATE
 from vehicle_env.params import DEFAULT_PARAMS
 

@@ -25,8 +25,8 @@ from test_compiled import (
 )
 
 import estimators
-from estimators.compiled import AVAILABLE
-from estimators.health import SwitchOff
+from estimators.core.health import SwitchOff
+from estimators.kernels import AVAILABLE
 from vehicle_env.models import make_model
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba not installed")
@@ -38,8 +38,8 @@ SOA = ["jukf", "dukf", "dukf-paper"]
 def soa(monkeypatch):
     """Every batch size takes the kernels across runs (their own switch points are measured for speed, not
     correctness)."""
-    from estimators.dual_ukf import DualUKF
-    from estimators.joint import JointUKF
+    from estimators.filters.dual.ukf import DualUKF
+    from estimators.filters.joint.filters import JointUKF
 
     monkeypatch.setattr(JointUKF, "_soa_min_batch", 1)
     monkeypatch.setattr(DualUKF, "_soa_min_batch", 1)
@@ -54,8 +54,8 @@ def test_exp_and_sin_cos_are_within_two_ulp_of_numpy():
     of the exact value): 2 ulp (``exp`` over ``|x| < 708``, ``sin, cos`` over ``|x| < 1e5`` away from their zeros,
     where the bound is one of the argument's scale; up to ``1e8`` 1e-8 absolute), the ends and
     special values as documented (``exp``: inf above 709.78, 0 below -708.4, NaN; ``sin, cos``: NaN of inf)."""
-    from estimators.compiled._nb import njit
-    from estimators.compiled.soa_math import exp, sin_cos
+    from estimators.kernels._nb import njit
+    from estimators.kernels.soa_math import exp, sin_cos
 
     @njit(entry=True)
     def many(x, e, s, c):
@@ -93,8 +93,8 @@ def test_exp_and_sin_cos_are_within_two_ulp_of_numpy():
 
 
 def _points_kernel():
-    from estimators.compiled import soa_model as SM
-    from estimators.compiled._nb import njit
+    from estimators.kernels import soa_model as SM
+    from estimators.kernels._nb import njit
 
     @njit(entry=True)
     def points(X, TH, U, mc, OUT, Z, S, nc):
@@ -115,7 +115,7 @@ def test_model_step_across_runs_equals_the_numpy_model(name, kw):
     """RK4 step and sensor of 5 points of 13 runs (a chunk of 16: not a multiple of the SIMD width, the last three
     columns untouched), each point with its own parameters (CA and J among them, J derived where NaN), against
     :mod:`vehicle_env.models`, to 1e-13."""
-    from estimators.compiled.model import model_config
+    from estimators.kernels.model import model_config
 
     model = make_model(name, **kw)
     S, C, nc = 5, 16, 13
@@ -141,12 +141,12 @@ def test_model_step_across_runs_equals_the_numpy_model(name, kw):
 def test_the_model_step_across_runs_is_vectorised():
     """LLVM vectorises the point loops across runs: the four-wheel step's divisions (the slip angles' atan2) are
     packed ones (``divpd`` / ``vdivpd``)."""
-    from estimators.compiled import soa_model as SM
-    from estimators.compiled._nb import python_callable
+    from estimators.kernels import soa_model as SM
+    from estimators.kernels._nb import python_callable
 
     fn = python_callable(SM.step_points)
     model = make_model("four-wheel")
-    from estimators.compiled.model import model_config
+    from estimators.kernels.model import model_config
 
     X, TH, U = np.ones((3, 3, 8)), np.ones((3, 5, 8)), np.zeros((5, 8))
     fn(X, 0, TH, U, np.ones((4, 8)), model_config(model), np.empty_like(X), 0, 3, 8, np.empty((SM.POINT_ROWS, 8)))
@@ -193,13 +193,13 @@ def test_soa_step_equals_the_numpy_reference(soa, name, model, B, duration, kw):
 def test_soa_chunks_and_threads(name):
     """Two threads, each with a full chunk and a partial one (B = 2 CHUNK + 5), at the estimators' own switch point
     (no patching): the kernel across runs, equal to the reference."""
-    from estimators.compiled.soa_common import CHUNK
+    from estimators.kernels.soa_common import CHUNK
 
     _soa_equality(name, "four-wheel", 2 * CHUNK + 5, 0.15)
 
 
 def _broken_scale(kernel):
-    from estimators.compiled import layout as L
+    from estimators.kernels import layout as L
 
     def rows(b0, b1, T, us, zs, sf, sf2, si, si2, cst, g, *rest):
         g = g.copy()
@@ -209,7 +209,7 @@ def _broken_scale(kernel):
 
 
 def _broken_gate(kernel):
-    from estimators.compiled import layout as L
+    from estimators.kernels import layout as L
 
     def rows(b0, b1, T, us, zs, sf, sf2, si, si2, cst, g, *rest):
         g = g.copy()
@@ -332,7 +332,7 @@ def test_soa_rare_paths_go_to_the_reference(soa, name, B, bad_run):
 def test_the_kernel_is_chosen_by_batch_size(monkeypatch):
     """The per-run kernel below the measured switch point, the kernel across runs from it; on one thread (a sweep's
     worker) the kernel across runs also for large batches (it beats numpy's batched arrays at every size)."""
-    from estimators.compiled import backend
+    from estimators.kernels import backend
 
     for name, n in (("jukf", 4), ("dukf", 8)):
         small, large = estimators.make(name, batch_size=n - 1), estimators.make(name, batch_size=n)
@@ -350,9 +350,9 @@ def test_magic_formula_step_across_runs_equals_the_numpy_model(sensor, substeps)
     """The Magic-Formula four-wheel step and sensors across runs (full theta: friction ``mu`` per point, including
     ``mu`` low enough to saturate the tyres, the steering and sensor offsets, J derived or given) against
     :mod:`vehicle_env.models` (``tyre="magic-formula"``), to 1e-12; its constants are the plant's."""
-    from estimators.compiled import soa_model as SM
-    from estimators.compiled._nb import njit
-    from estimators.compiled.model import model_config
+    from estimators.kernels import soa_model as SM
+    from estimators.kernels._nb import njit
+    from estimators.kernels.model import model_config
     from vehicle_env.models import magic_formula as mf
 
     assert SM.GRAVITY == mf.GRAVITY
