@@ -49,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    args.command_line = list(sys.argv[1:] if argv is None else argv)   # for the stamp of --markdown files
     return int(args.func(args) or 0)
 
 

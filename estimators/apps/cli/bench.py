@@ -3,22 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import datetime
+import json
 import os
 import platform
 import sys
 
-from .common import UsageError, check_fits, fail, strict_json
-
-
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+from .common import UsageError, check_fits, cpu_name, fail, strict_json, writable_file
 
 
 def add_parser(sub) -> None:
@@ -40,6 +31,12 @@ def add_parser(sub) -> None:
     p.add_argument("--no-compile-time", action="store_true",
                    help="skip the cold and warm starts (two fresh processes per estimator, about 2 minutes)")
     p.add_argument("--no-sweep", action="store_true", help="skip (e), the sweep benchmarks (about 3 minutes)")
+    p.add_argument("--markdown", default=None, metavar="PATH",
+                   help="also write the table to PATH, after a line that says when, on which machine, with which "
+                        "versions and by which command it was measured (for the documentation)")
+    p.add_argument("--from-json", default=None, metavar="FILE",
+                   help="measure nothing: print (and with --markdown write) the table of FILE, the output of an "
+                        "earlier bench --json")
     p.set_defaults(func=main)
 
 
@@ -61,16 +58,29 @@ def main(args: argparse.Namespace) -> int:
     if args.batch < 1:
         return fail("bench", f"--batch must be >= 1, got {args.batch}")
     try:
-        _check_size(args.batch)
+        if args.markdown:
+            writable_file(args.markdown, "--markdown", (".md",))
+        if args.from_json:
+            res = _load(args.from_json)
+        else:
+            _check_size(args.batch)
     except UsageError as exc:
         return fail("bench", exc)
-    progress = (lambda msg: print(msg, file=sys.stderr)) if args.json else print
-    res = run_bench(batch=args.batch, quick=args.quick, progress=progress,
-                    compile_time=not args.no_compile_time, sweep=not args.no_sweep, run_cli=cli_main)
-    res["python"] = platform.python_version()
-    res["machine"] = platform.machine()
-    res["cpu"] = _cpu_name()
-    res["cores"] = os.cpu_count()
+    if not args.from_json:
+        progress = (lambda msg: print(msg, file=sys.stderr)) if args.json else print
+        load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+        date = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+        res = run_bench(batch=args.batch, quick=args.quick, progress=progress,
+                        compile_time=not args.no_compile_time, sweep=not args.no_sweep, run_cli=cli_main)
+        res["date"] = date
+        res["python"] = platform.python_version()
+        res["machine"] = platform.machine()
+        res["cpu"] = cpu_name()
+        res["cores"] = os.cpu_count()
+        if load0 is not None:
+            res["loadavg_start"], res["loadavg_end"] = load0, os.getloadavg()[0]
+    if args.markdown:
+        _write_markdown(args, res)
     if args.json:
         print(strict_json(res))
     else:
@@ -80,3 +90,38 @@ def main(args: argparse.Namespace) -> int:
         missed = missed_targets(res)
         print("\nall targets met" if not missed else f"\ntargets missed: {', '.join(missed)}")
     return 0
+
+
+def _load(path: str) -> dict:
+    """An earlier ``bench --json`` output; a file that is not one is a :class:`UsageError`."""
+    try:
+        with open(path) as fh:
+            res = json.load(fh)
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"--from-json {path!r}: {exc}") from None
+    need = ("dukf_step_s", "filterpy_dual_ukf_step_s", "dukf_step_speedup", "batch", "vector_env_speedup")
+    missing = [k for k in need if not isinstance(res, dict) or k not in res]
+    if missing:
+        raise UsageError(f"--from-json {path!r}: not a bench --json output (no {', '.join(missing)})")
+    return res
+
+
+def _write_markdown(args, res: dict) -> None:
+    """The table after its stamp: when the figures were measured (``date`` of the JSON), the machine, the load
+    and, for ``--from-json``, which file they were read from."""
+    from estimators.apps.bench.report import format_table, missed_targets
+
+    from .common import write_markdown
+
+    load = ""
+    if res.get("loadavg_start") is not None:
+        load = (f" 1-min load average {res['loadavg_start']:.1f} when it started, {res.get('loadavg_end', float('nan')):.1f}"
+                " when it ended: other jobs shared the cores, so every timing is noisy (ratios measured in the same"
+                " run are less so).")
+    where = (f" Figures measured on {res.get('cpu', 'unknown')} ({res.get('cores', '?')} cores), Python "
+             f"{res.get('python', '?')}, on {res.get('date', 'an unrecorded date')} and read from "
+             f"`{args.from_json}`." if args.from_json else "")
+    missed = missed_targets(res)
+    body = format_table(res) + "\n\n" + ("All targets met." if not missed else
+                                         f"Targets missed: {', '.join(f'`{k}`' for k in missed)}.")
+    write_markdown(args.markdown, body, getattr(args, "command_line", None), source=(where + load).strip() or None)

@@ -16,7 +16,7 @@ import argparse
 import os
 import sys
 
-from .common import UsageError, check_duration, check_fits, fail, strict_json, writable_dir
+from .common import UsageError, check_duration, check_fits, fail, strict_json, writable_dir, writable_file
 
 MODELS = ("four-wheel", "kinematic")
 
@@ -33,6 +33,9 @@ def add_parser(sub) -> None:
     p.add_argument("--out", default="calibration", help="output directory (default ./calibration)")
     p.add_argument("--json", action="store_true", help="print one JSON object (a summary per estimator and model)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--markdown", default=None, metavar="PATH",
+                   help="also write calibration.md's table to PATH, after a line that says when, on which machine, "
+                        "with which versions and by which command it was made (for the documentation)")
     p.set_defaults(func=main)
 
 
@@ -89,6 +92,8 @@ def main(args: argparse.Namespace) -> int:
         return _fail(f"--seed must be >= 0, got {args.seed}")
     try:
         writable_dir(args.out, "--out")     # tried, not guessed from permissions (root passes os.access)
+        if args.markdown:
+            writable_file(args.markdown, "--markdown", (".md",))
         _check_size(args, names, models)
     except UsageError as exc:
         return _fail(str(exc))
@@ -104,6 +109,10 @@ def main(args: argparse.Namespace) -> int:
             results.append(calibrate(name, model, args.runs, duration=args.duration, seed=args.seed,
                                      progress=progress))
     rep = write_report(out, results)
+    if args.markdown:
+        from .common import write_markdown
+
+        write_markdown(args.markdown, rep["text"], getattr(args, "command_line", None), demote=1)
     if args.json:
         print(strict_json({"results": [c.summary() for c in results], "out": out}))
     else:

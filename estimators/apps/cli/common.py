@@ -153,3 +153,93 @@ def strict_json(obj) -> str:
     if notes and isinstance(out, dict):
         out["non_finite"] = notes
     return json.dumps(out, allow_nan=False)
+
+
+# ---------------------------------------------------------------------------------------------- result files
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` says."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _git_revision() -> str | None:
+    """The short commit of the package's checkout (``-dirty`` with uncommitted changes), or ``None`` when the
+    package is not in a git checkout (an installed wheel)."""
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
+                             timeout=10)
+        if sha.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return sha.stdout.strip() + ("-dirty" if dirty else "")
+
+
+def stamp(command_line: Sequence[str] | None, *, date: str | None = None, source: str | None = None) -> str:
+    """The line a result file starts with: when, on which machine, with which versions and by which command.
+
+    ``command_line``: the arguments after ``vehicle-estimation`` (``None``: ``sys.argv[1:]``). ``date``: when
+    the figures were measured (default now, UTC); ``source``: where they came from when the command only
+    rendered them (``bench --from-json FILE``).
+    """
+    import datetime
+    import os
+    import platform
+    import shlex
+    import sys
+    from importlib import metadata
+
+    argv = sys.argv[1:] if command_line is None else list(command_line)
+    now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    versions = []
+    for pkg in ("vehicle-estimation", "numpy", "numba", "gymnasium", "filterpy"):
+        try:
+            versions.append(f"{pkg} {metadata.version(pkg)}")
+        except metadata.PackageNotFoundError:
+            pass
+    git = _git_revision()
+    if git:
+        versions[0] += f" ({git})"
+    load = f", 1-min load average {os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else ""
+    cmd = "vehicle-estimation " + " ".join(shlex.quote(a) for a in argv)
+    origin = f"Measured {date}" if date else f"Written {now}"
+    text = (f"{origin} on {cpu_name()} ({os.cpu_count()} cores{load if not date else ''}), Python "
+            f"{platform.python_version()}, {', '.join(versions)}: `{cmd}`.")
+    if source:
+        text += f" {source}"
+    return text
+
+
+def write_markdown(path: str | Path, body: str, command_line: Sequence[str] | None, *, demote: int = 0,
+                   date: str | None = None, source: str | None = None) -> Path:
+    """Write ``body`` (Markdown) to ``path`` after its :func:`stamp`, for a documentation page to include.
+
+    ``demote``: push every heading down that many levels (a report's ``#`` becomes the page's ``##``); image
+    lines are dropped (their files are not next to the page).
+    """
+    lines = []
+    for line in body.splitlines():
+        if line.startswith("![") and line.rstrip().endswith(")"):
+            continue
+        if demote and line.startswith("#"):
+            line = "#" * demote + line
+        lines.append(line)
+    while lines and not lines[0].strip():
+        lines.pop(0)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(stamp(command_line, date=date, source=source) + "\n\n" + "\n".join(lines).rstrip() + "\n")
+    return path

@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import UsageError, build_profile, check_fits, fail, names_list, writable_dir
+from .common import UsageError, build_profile, check_fits, fail, names_list, writable_dir, writable_file
 
 
 def add_parser(sub) -> None:
@@ -39,6 +39,10 @@ def add_parser(sub) -> None:
                         "steady lateral acceleration of 3 m/s^2)")
     p.add_argument("--four-wheel-profile", default=None, metavar="NAME",
                    help="input profile of experiments B/C (default: multisine), e.g. highway:merge-v0")
+    p.add_argument("--markdown", default=None, metavar="PATH",
+                   help="also write report.md's tables to PATH, headings one level down and after a line that "
+                        "says when, on which machine, with which versions and by which command they were made "
+                        "(for the documentation)")
     p.set_defaults(func=main)
 
 
@@ -53,6 +57,10 @@ def main(args: argparse.Namespace) -> int:
     report = reproduce(out=args.out, jobs=args.jobs, duration_scale=0.2 if args.quick else 1.0,
                        roc=not args.no_roc, progress=progress, mismatch=args.mismatch, **kw)
     print(report["markdown"])
+    if args.markdown:
+        from .common import write_markdown
+
+        write_markdown(args.markdown, report["markdown"], getattr(args, "command_line", None), demote=1)
     return 0
 
 
@@ -88,6 +96,8 @@ def validate(args) -> dict:
         raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
     names = names_list(args.estimators, "--estimators", estimators.available(), "estimator") or ESTIMATORS
     writable_dir(args.out, "--out")
+    if args.markdown:
+        writable_file(args.markdown, "--markdown", (".md",))
     _check_size(seeds, names, args)
     profiles = {}
     for model, name in (("kinematic", args.kinematic_profile), ("four-wheel", args.four_wheel_profile)):

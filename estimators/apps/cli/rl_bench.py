@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import UsageError, check_duration, check_fits, fail, strict_json
+from .common import UsageError, check_duration, check_fits, fail, strict_json, writable_file
 
 TARGET_RATIO = 0.7
 #: default CMA-ES generations: with the default population (11) and 6 episodes per candidate about 3.3 CPU s
@@ -50,6 +50,9 @@ def add_parser(sub) -> None:
                    help="training episode length in s (default the evaluation horizon)")
     p.add_argument("--seed", type=int, default=0, help="seeds training and the held-out evaluation set (default 0)")
     p.add_argument("--quick", action="store_true", help="16 episodes, 3 generations (a smoke run)")
+    p.add_argument("--markdown", default=None, metavar="PATH",
+                   help="also write the table to PATH, after a line that says when, on which machine, with which "
+                        "versions and by which command it was made (for the documentation)")
     p.set_defaults(func=main)
 
 
@@ -116,6 +119,8 @@ def main(args: argparse.Namespace) -> int:
         check_duration(args.horizon, "--horizon", _TASK_DT, "one step of the task")
         check_duration(args.train_horizon, "--train-horizon", _TASK_DT, "one step of the task")
         _check_size(args)
+        if args.markdown:
+            writable_file(args.markdown, "--markdown", (".md",))
     except UsageError as exc:
         return _fail(exc)
     res = run(args.episodes, args.generations, args.budget, policy=args.policy, objective=args.objective,
@@ -125,6 +130,10 @@ def main(args: argparse.Namespace) -> int:
         print(strict_json(res))
     else:
         print(format_table(res))
+    if args.markdown:
+        from .common import write_markdown
+
+        write_markdown(args.markdown, format_table(res), getattr(args, "command_line", None))
     return 0
 
 
