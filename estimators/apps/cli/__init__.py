@@ -50,6 +50,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     args.command_line = list(sys.argv[1:] if argv is None else argv)   # for the stamp of --markdown files
+    if getattr(args, "markdown", None):     # the code that runs is the checkout's now, not when the run ends
+        from .common import git_revision
+
+        args.revision = git_revision()
     return int(args.func(args) or 0)
 
 

@@ -124,4 +124,5 @@ def _write_markdown(args, res: dict) -> None:
     missed = missed_targets(res)
     body = format_table(res) + "\n\n" + ("All targets met." if not missed else
                                          f"Targets missed: {', '.join(f'`{k}`' for k in missed)}.")
-    write_markdown(args.markdown, body, getattr(args, "command_line", None), source=(where + load).strip() or None)
+    write_markdown(args.markdown, body, getattr(args, "command_line", None),
+                   revision=getattr(args, "revision", None), source=(where + load).strip() or None)

@@ -112,7 +112,8 @@ def main(args: argparse.Namespace) -> int:
     if args.markdown:
         from .common import write_markdown
 
-        write_markdown(args.markdown, rep["text"], getattr(args, "command_line", None), demote=1)
+        write_markdown(args.markdown, rep["text"], getattr(args, "command_line", None),
+                   revision=getattr(args, "revision", None), demote=1)
     if args.json:
         print(strict_json({"results": [c.summary() for c in results], "out": out}))
     else:

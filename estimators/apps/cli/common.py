@@ -170,7 +170,7 @@ def cpu_name() -> str:
     return platform.processor() or "unknown"
 
 
-def _git_revision() -> str | None:
+def git_revision() -> str | None:
     """The short commit of the package's checkout (``-dirty`` with uncommitted changes), or ``None`` when the
     package is not in a git checkout (an installed wheel)."""
     import subprocess
@@ -188,12 +188,14 @@ def _git_revision() -> str | None:
     return sha.stdout.strip() + ("-dirty" if dirty else "")
 
 
-def stamp(command_line: Sequence[str] | None, *, date: str | None = None, source: str | None = None) -> str:
+def stamp(command_line: Sequence[str] | None, *, date: str | None = None, source: str | None = None,
+          revision: str | None = None) -> str:
     """The line a result file starts with: when, on which machine, with which versions and by which command.
 
     ``command_line``: the arguments after ``vehicle-estimation`` (``None``: ``sys.argv[1:]``). ``date``: when
     the figures were measured (default now, UTC); ``source``: where they came from when the command only
-    rendered them (``bench --from-json FILE``).
+    rendered them (``bench --from-json FILE``); ``revision``: the commit the command ran (default: the
+    checkout's now).
     """
     import datetime
     import os
@@ -210,7 +212,7 @@ def stamp(command_line: Sequence[str] | None, *, date: str | None = None, source
             versions.append(f"{pkg} {metadata.version(pkg)}")
         except metadata.PackageNotFoundError:
             pass
-    git = _git_revision()
+    git = revision or git_revision()
     if git:
         versions[0] += f" ({git})"
     load = f", 1-min load average {os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else ""
@@ -224,7 +226,7 @@ def stamp(command_line: Sequence[str] | None, *, date: str | None = None, source
 
 
 def write_markdown(path: str | Path, body: str, command_line: Sequence[str] | None, *, demote: int = 0,
-                   date: str | None = None, source: str | None = None) -> Path:
+                   date: str | None = None, source: str | None = None, revision: str | None = None) -> Path:
     """Write ``body`` (Markdown) to ``path`` after its :func:`stamp`, for a documentation page to include.
 
     ``demote``: push every heading down that many levels (a report's ``#`` becomes the page's ``##``); image
@@ -241,5 +243,5 @@ def write_markdown(path: str | Path, body: str, command_line: Sequence[str] | No
         lines.pop(0)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(stamp(command_line, date=date, source=source) + "\n\n" + "\n".join(lines).rstrip() + "\n")
+    path.write_text(stamp(command_line, date=date, source=source, revision=revision) + "\n\n" + "\n".join(lines).rstrip() + "\n")
     return path

@@ -60,7 +60,8 @@ def main(args: argparse.Namespace) -> int:
     if args.markdown:
         from .common import write_markdown
 
-        write_markdown(args.markdown, report["markdown"], getattr(args, "command_line", None), demote=1)
+        write_markdown(args.markdown, report["markdown"], getattr(args, "command_line", None),
+                   revision=getattr(args, "revision", None), demote=1)
     return 0
 
 

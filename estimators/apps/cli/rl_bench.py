@@ -133,7 +133,8 @@ def main(args: argparse.Namespace) -> int:
     if args.markdown:
         from .common import write_markdown
 
-        write_markdown(args.markdown, format_table(res), getattr(args, "command_line", None))
+        write_markdown(args.markdown, format_table(res), getattr(args, "command_line", None),
+                   revision=getattr(args, "revision", None))
     return 0
 
 
