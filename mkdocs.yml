@@ -4,6 +4,11 @@ site_description: >-
   particle filters, highway-env scenarios.
 docs_dir: docs
 strict: true
+# the result files are included into the pages (pymdownx.snippets), not pages of their own
+exclude_docs: |
+  results/**/*.md
+  results/**/*.json
+  results/**/*.csv
 
 theme:
   name: material
@@ -58,6 +63,9 @@ plugins:
             members_order: source
             merge_init_into_class: true
             filters: ["!^_"]
+            docstring_options:
+              warn_unknown_params: false
+              warn_missing_types: false
 
 markdown_extensions:
   - admonition
