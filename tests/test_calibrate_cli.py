@@ -19,6 +19,8 @@ from estimators.apps.experiments.calibration import calibrate
     (["--duration", "0"], "--duration"),
     (["--seed", "-3"], "--seed"),
     (["--out", "/proc/x/calibration"], "--out"),
+    (["--markdown", "/proc/x/calibration.md"], "--markdown"),
+    (["--markdown", "calibration.txt"], "--markdown"),
 ])
 def test_bad_arguments_exit_2_with_one_line(argv, match, capsys, tmp_path):
     assert main(["calibrate", "--quiet", *argv]) == 2
@@ -29,7 +31,7 @@ def test_bad_arguments_exit_2_with_one_line(argv, match, capsys, tmp_path):
 def test_json_and_files_equal_the_python_api(capsys, tmp_path):
     out = tmp_path / "cal"
     assert main(["calibrate", "--estimators", "jekf", "--model", "kinematic", "--runs", "3", "--duration", "10",
-                 "--out", str(out), "--json", "--quiet"]) == 0
+                 "--out", str(out), "--json", "--quiet", "--markdown", str(tmp_path / "page.md")]) == 0
     res = json.loads(capsys.readouterr().out)["results"]
     ref = calibrate("jekf", "kinematic", 3, duration=10.0, seed=0).summary()
     assert res[0]["coverage_2sigma"] == ref["coverage_2sigma"]
@@ -40,3 +42,6 @@ def test_json_and_files_equal_the_python_api(capsys, tmp_path):
     assert float(rows[0]["coverage_2sigma"]) == pytest.approx(ref["coverage_2sigma"]["lf"])
     assert (out / "calibration.png").stat().st_size > 1000 and "| jekf | kinematic | 12 |" in \
         (out / "calibration.md").read_text()
+    page = (tmp_path / "page.md").read_text()      # --markdown: the stamp, then the table without its figure
+    assert page.startswith("Written 20") and "`vehicle-estimation calibrate --estimators jekf" in page.splitlines()[0]
+    assert "| jekf | kinematic | 12 |" in page and "calibration.png" not in page and "\n## Calibration" in page

@@ -186,7 +186,9 @@ def test_reproduce_cli_rejects_bad_arguments_before_running(capsys, tmp_path, mo
                            (["--seeds", "0"], "--seeds"),
                            (["--jobs", "0"], "--jobs"),
                            (["--out", str(tmp_path / "a_file" / "r")], "--out"),
-                           (["--out", str(tmp_path / "a_file")], "--out")):
+                           (["--out", str(tmp_path / "a_file")], "--out"),
+                           (["--markdown", str(tmp_path / "no_folder" / "r.md")], "--markdown"),
+                           (["--markdown", str(tmp_path / "r.txt")], "--markdown")):
         assert main(["reproduce", "--out", str(tmp_path / "r"), *argv]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and offender in err[0]
@@ -197,10 +199,16 @@ def test_reproduce_quick_from_the_command_line(tmp_path, capsys):
     """``reproduce --quick`` end to end: exit 0, the report on stdout, 3 seeds per cell, every file written."""
     from estimators.apps.cli import main
 
-    assert main(["reproduce", "--quick", "--no-roc", "--estimators", "dukf", "--out", str(tmp_path / "r")]) == 0
+    assert main(["reproduce", "--quick", "--no-roc", "--estimators", "dukf", "--out", str(tmp_path / "r"),
+                 "--markdown", str(tmp_path / "page.md")]) == 0
     out = capsys.readouterr().out
     assert out.startswith("# Reproduction of the paper's experiments (3 seeds")
     rows = _csv(tmp_path / "r" / "tables.csv")
     assert {r["runs"] for r in rows if r["table"] in ("I", "II", "III")} == {"3"}
     assert (tmp_path / "r" / "report.md").read_text().rstrip("\n") == out.rstrip("\n")
     assert (tmp_path / "r" / "final_estimates.csv").exists() and (tmp_path / "r" / "calibration.png").exists()
+    # --markdown: the same tables for a page, after the stamp, headings one level down
+    stamp, _, body = (tmp_path / "page.md").read_text().partition("\n\n")
+    assert stamp.startswith("Written 20") and " cores" in stamp and "`vehicle-estimation reproduce --quick" in stamp
+    assert body.startswith("## Reproduction of the paper's experiments (3 seeds")
+    assert body.count("\n### Table III") == 1 and "\n## Table" not in body

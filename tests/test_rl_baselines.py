@@ -130,10 +130,13 @@ def test_cma_training_is_reproducible_and_improves_the_return():
         train_cma(1.0, policy="linear")
 
 
-def test_rl_bench_json_and_bad_options(capsys):
+def test_rl_bench_json_and_bad_options(capsys, tmp_path):
     assert main(["rl-bench", "--json", "--episodes", "3", "--generations", "1", "--popsize", "2", "--train-episodes",
-                 "1", "--horizon", "1"]) == 0
+                 "1", "--horizon", "1", "--markdown", str(tmp_path / "rl.md")]) == 0
     out = json.loads(capsys.readouterr().out)
+    page = (tmp_path / "rl.md").read_text()
+    assert page.startswith("Written 20") and "`vehicle-estimation rl-bench --json --episodes 3" in page.splitlines()[0]
+    assert "| constant |" in page and "| cma-speed-band |" in page
     pols = [r["policy"] for r in out["records"]]
     assert pols == ["constant", "random", "sine-steer", "multisine", "cma-speed-band"]
     for r in out["records"]:
@@ -142,7 +145,8 @@ def test_rl_bench_json_and_bad_options(capsys):
     assert out["records"][0]["identified_fraction"] == 0.0     # constant steering, constant speed: m is hidden
     assert out["cma"]["generations"] == 1 and out["cma"]["train_horizon_s"] == 1.0 and out["horizon_s"] == 1.0
     for bad, opt in ((["--budget", "500"], "--budget"), (["--policy", "linear"], "--policy"),
-                     (["--generations", "0"], "--generations")):
+                     (["--generations", "0"], "--generations"), (["--markdown", "rl.txt"], "--markdown"),
+                     (["--markdown", str(tmp_path / "no_folder" / "rl.md")], "--markdown")):
         assert main(["rl-bench", *bad]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and opt in err
