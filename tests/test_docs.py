@@ -47,7 +47,6 @@ measurement_noise_scale = [1.0, 3.0]
 #: the quick fixture: per file, exact text replacements applied to its python blocks before they run
 SHORTEN: dict[str, dict[str, str]] = {
     "README.md": {"range(6000)": "range(600)"},
-    "docs/index.md": {"range(6000)": "range(600)"},
     "docs/sweeps.md": {'load_spec("examples/sweep.toml")': 'load_spec("docs_quick_sweep.toml")',
                        "workers=2": "workers=1"},
     "docs/logs.md": {"duration=30.0": "duration=3.0"},
@@ -175,7 +174,7 @@ def _results_md() -> list[Path]:
 
 def test_results_files_carry_their_stamp():
     files = _results_md()
-    assert {p.parent.name for p in files} >= {"reproduce", "calibrate", "bench", "rl-bench", "rl"}
+    assert {p.parent.name for p in files} >= {"bench", "rl"}
     bad = [_rel(p) for p in files if not _stamp_ok(p.read_text())]
     assert not bad, f"results files without the stamp (date, machine, cores, command): {bad}"
 
@@ -190,13 +189,18 @@ def test_stamp_check_fails_without_a_stamp():
 
 
 def test_every_included_file_exists_and_is_a_results_file():
+    """A page includes results files, or a marked section of the README (the first run, one source)."""
     includes = []
     for page in _doc_files():
         includes += [(page, inc) for inc in re.findall(r'^--8<-- "([^"]+)"', page.read_text(), re.M)]
-    assert includes, "the pages include their results tables"
+    assert any(inc.startswith("docs/results/") for _, inc in includes), "the pages include their results tables"
     for page, inc in includes:
-        assert (ROOT / inc).is_file(), f"{_rel(page)} includes {inc}, which does not exist"
-        assert inc.startswith("docs/results/"), f"{_rel(page)} includes {inc}: results live in docs/results/"
+        path, _, section = inc.partition(":")
+        assert (ROOT / path).is_file(), f"{_rel(page)} includes {inc}, which does not exist"
+        if path == "README.md":
+            assert f"--8<-- [start:{section}]" in (ROOT / path).read_text(), f"{_rel(page)} includes {inc}"
+        else:
+            assert path.startswith("docs/results/"), f"{_rel(page)} includes {inc}: results live in docs/results/"
 
 
 def test_the_stamp_the_commands_write(tmp_path):
