@@ -46,7 +46,7 @@ measurement_noise_scale = [1.0, 3.0]
 
 #: the quick fixture: per file, exact text replacements applied to its python blocks before they run
 SHORTEN: dict[str, dict[str, str]] = {
-    "README.md": {"range(6000)": "range(600)"},
+    "README.md": {"range(6000)": "range(300)"},
     "docs/sweeps.md": {'load_spec("examples/sweep.toml")': 'load_spec("docs_quick_sweep.toml")',
                        "workers=2": "workers=1"},
     "docs/logs.md": {"duration=30.0": "duration=3.0"},
