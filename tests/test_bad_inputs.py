@@ -1,6 +1,6 @@
 """Bad inputs, every class: refused in one line before any work or output, from the CLI and from the API.
 
-The contract (README, "Bad input"): a command given a bad value exits with status 2 and prints exactly ONE line
+The contract (docs, "Command line"): a command given a bad value exits with status 2 and prints exactly ONE line
 on stderr naming the offender (option, spec key or file), no traceback, no warning, nothing on stdout, nothing
 written; the work never starts (the functions that would do it are replaced by ones that fail the test). From
 the API the same inputs raise a ``ValueError`` naming the argument. Classes: requests too big for this machine

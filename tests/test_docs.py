@@ -50,6 +50,7 @@ SHORTEN: dict[str, dict[str, str]] = {
     "docs/sweeps.md": {'load_spec("examples/sweep.toml")': 'load_spec("docs_quick_sweep.toml")',
                        "workers=2": "workers=1"},
     "docs/logs.md": {"duration=30.0": "duration=3.0"},
+    "docs/environments.md": {"range(3000)": "range(300)"},
 }
 
 

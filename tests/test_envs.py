@@ -52,7 +52,7 @@ def test_registration_and_time_limit():
 
 
 def test_one_table_of_model_defaults():
-    """The README's numbers (kinematic 10 Hz, 1000 steps, 100 s profiles; four-wheel 100 Hz, 3000 steps,
+    """The documented numbers (kinematic 10 Hz, 1000 steps, 100 s profiles; four-wheel 100 Hz, 3000 steps,
     60 s profiles) come from vehicle_env.MODELS, and every consumer reads them there."""
     from vehicle_env.profiles import make_profile
 

@@ -102,8 +102,8 @@ def test_reproduce_mismatch_hook_writes_tidy_rows(tmp_path, monkeypatch):
     assert (tmp_path / "mismatch.md").exists() and (tmp_path / "mismatch.png").stat().st_size > 1000
 
 
-# ------------------------------------------------------------------------------- the README's table, measured
-#: the conditions re-run here (the README's table has ten; these carry its claims: a CA told 10 % wrong is
+# ------------------------------------------------------------------------- the docs' mismatch table, measured
+#: the conditions re-run here (the table has ten; these carry its claims: a CA told 10 % wrong is
 #: confidently wrong and unflagged, told with its uncertainty it is covered, beyond-linear tyres are flagged;
 #: the others cost 10-15 s each), and the estimator whose column is checked (compiled: fast)
 README_CONDITIONS = ("MF, low steer, CA told +10 %", "MF, low steer, CA +10 % ± 10 %", "MF, high steer")
@@ -111,10 +111,10 @@ README_ESTIMATOR = "dukf"
 
 
 def _readme_cells(parameter: str) -> dict:
-    """``{condition: (bias %, reported std %, beyond 3 sigma, flagged)}`` of the README's mismatch table."""
+    """``{condition: (bias %, reported std %, beyond 3 sigma, flagged)}`` of the mismatch table (docs/paper.md)."""
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
+    text = (Path(__file__).resolve().parent.parent / "docs" / "paper.md").read_text(encoding="utf-8")
     block = text.split(f"**{parameter}**: bias / reported std", 1)[1].split("\n\n", 2)[1]
     lines = [ln for ln in block.splitlines() if ln.startswith("|")]
     head = [c.strip() for c in lines[0].strip("|").split("|")]
@@ -128,8 +128,8 @@ def _readme_cells(parameter: str) -> dict:
     return out
 
 
-def test_the_readme_mismatch_table_is_what_the_experiment_measures():
-    """The README's numbers (dukf column, m and Cy, three of the ten conditions) re-measured with the same
+def test_the_docs_mismatch_table_is_what_the_experiment_measures():
+    """The mismatch table's numbers on the paper page (dukf column, m and Cy, three of the ten conditions) re-measured with the same
     experiment (10 seeds, 60 s), within bounds from the Monte Carlo's own spread: the bias within 3 standard
     errors of the mean (spread / sqrt(10)) plus the table's rounding (0.05); the mean reported std within 5 %
     plus the rounding; the shares within 3 binomial standard errors plus half a run (exact where the share is

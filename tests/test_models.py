@@ -336,7 +336,7 @@ def test_kinematic_straight_line_and_constant_acceleration():
 
 
 def _readme_four_wheel_ode(x, u, theta):
-    """The README's four-wheel equations, transcribed independently of the model code (scalars, math)."""
+    """The four-wheel equations of the docs (Environments page), transcribed independently of the model code (scalars, math)."""
     vx, vy, r = x
     s_fl, s_fr, s_rl, s_rr, d = u
     lf, lr, m, Cx, Cy, CA, J = theta
@@ -353,7 +353,7 @@ def _readme_four_wheel_ode(x, u, theta):
 
 def test_four_wheel_ode_is_the_readme_equations():
     """The batched ODE (one definition, shared by ``step``, ``step_jac`` and the profile driver) equals the
-    README's equations evaluated one point at a time; and the driver's scalar RK4 equals ``step``."""
+    the docs' equations evaluated one point at a time; and the driver's scalar RK4 equals ``step``."""
     from vehicle_env.profiles.driver import _rk4
 
     rng = np.random.default_rng(7)

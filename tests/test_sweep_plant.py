@@ -151,10 +151,10 @@ def test_resume_refuses_a_changed_plant_or_known(tmp_path, capsys):
         assert "differs" in err and repr(key) in err, err
 
 
-def test_readme_spec_table_is_keys():
-    """The README's spec-key table lists exactly :data:`KEYS` and the ``vary`` axes, with their meaning."""
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
-    section = text[text.index("### Spec keys"):]
+def test_docs_spec_table_is_keys():
+    """The spec-key table of the sweeps page lists exactly :data:`KEYS` and the ``vary`` axes, with their meaning."""
+    text = (ROOT / "docs" / "sweeps.md").read_text(encoding="utf-8")
+    section = text[text.index("## Spec keys"):]
     section = section[:section.index("\n\n", section.index("| key |"))]
     rows = {}
     for line in section.splitlines()[4:]:
@@ -165,7 +165,7 @@ def test_readme_spec_table_is_keys():
         assert rows[k][1] == KEYS[k][0]
         assert re.sub(r"[`\\]", "", rows[k][2]) == re.sub(r"[`\\]", "", KEYS[k][1]), k
     assert re.sub(r"`", "", rows["vary.friction"][2]) == VARY_AXES["friction"]
-    # the README's example of the plant keys is a valid spec
+    # the page's example of the plant keys is a valid spec
     example = text[text.index("**The plant and what the estimators are told.**"):]
     example = example[example.index("```toml") + len("```toml"):]
     spec = parse_spec(tomllib.loads(example[:example.index("```")]))
