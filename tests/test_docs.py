@@ -175,7 +175,7 @@ def _results_md() -> list[Path]:
 
 def test_results_files_carry_their_stamp():
     files = _results_md()
-    assert {p.parent.name for p in files} >= {"bench", "rl"}
+    assert {p.parent.name for p in files} >= {"reproduce", "calibrate", "bench", "rl-bench", "rl"}
     bad = [_rel(p) for p in files if not _stamp_ok(p.read_text())]
     assert not bad, f"results files without the stamp (date, machine, cores, command): {bad}"
 
