@@ -45,6 +45,7 @@ import numpy as np
 
 from vehicle_env.models import MODELS, make_model
 from vehicle_env.errors import VehicleEstimationError
+from ..core.innovations import innovation_fields
 
 __all__ = ["LogError", "LogData", "LogResult", "read_log", "write_log", "estimate_log", "log_columns"]
 
@@ -322,6 +323,7 @@ class LogResult:
             "nis_mean": None if not np.isfinite(h.nis_mean[0]) else float(h.nis_mean[0]),
             "inconsistent_fraction": float(self.inconsistent_steps / max(self.t.shape[0] - 1, 1)),
             "missing": int(h.missing[0]), "rejected": int(h.rejected[0]),
+            **innovation_fields(h, 0),
         }
 
     def write(self, path: str | os.PathLike) -> str:

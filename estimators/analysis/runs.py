@@ -22,6 +22,7 @@ from vehicle_env.simulation import Simulation, plant_known, select_runs, simulat
 
 from ..core.base import DEFAULT_ESTIMATE
 from ..core.registry import make
+from ..core.innovations import innovation_fields
 from . import metrics
 from .fisher.model import crlb_for_simulation, crlb_from_info
 
@@ -134,6 +135,7 @@ def summarize(sim: Simulation, trace: Trace, init: Mapping | None = None, tol: f
         "termination_reason": (sim.reason[run] or "terminated") if sim.terminated[run] else None,
         "clipped_steps": int(clipped.any(axis=-1).sum()),
         "clipped_channels": {inputs[j]: int(c) for j, c in enumerate(clipped.sum(axis=0)) if c},
+        **({} if trace.final is None else innovation_fields(trace.final.health, run)),
     }
 
 

@@ -51,6 +51,7 @@ from vehicle_env.streams import RowStreams, row_seeds
 
 from .arguments import backend_arg, covariance, names_arg, noise_variance, per_name, representable_prior, rows_arg
 from .health import ABSURD, Health, HealthMonitor, SwitchOff
+from .innovations import step_terms
 from .known import known_theta, split_uncertain
 from .types import Estimate, EstimateSequence, estimate_outputs
 
@@ -496,8 +497,9 @@ class Estimator:
         if self.switch_off is not None:
             rel = np.sqrt(np.diagonal(self._belief()[3], axis1=1, axis2=2))
             rel = np.where(np.arange(self.k) < len(self.requested), rel, 0.0)   # the considered ones never shrink
+        white, ll = step_terms(out[4] if len(out) > 4 else None, observed, accepted, nonfinite, nis)
         health = hm.update(nis, np.asarray(dof), accepted, missing.sum(axis=1) if any_missing else 0, nonfinite,
-                           self._belief()[2], self._take_repairs(), self._t_run, rel, self.switch_off, ess)
+                           self._belief()[2], self._take_repairs(), self._t_run, rel, self.switch_off, ess, white, ll)
         self._estimate = self._make_estimate(health)
         return self._estimate
 
@@ -514,7 +516,10 @@ class Estimator:
         raise NotImplementedError
 
     def _step(self, u, z, observed, param_on):  # pragma: no cover - abstract
-        """One predict/update. Returns ``(nis (B,), dof (B,), ess (B,) or NaN[, accepted (B,) bool])``.
+        """One predict/update. Returns ``(nis (B,), dof (B,), ess (B,) or NaN[, accepted (B,) bool[, innovation]])``;
+        ``innovation``: an :class:`estimators.core.innovations.Innovation` (the innovation and the covariance the NIS
+        is computed against), from which the log-likelihood and the whiteness test follow (without it both are
+        not reported: NaN / never flagged).
 
         ``z`` has missing channels replaced by 0 and ``observed (B, nz)`` marks the real ones; ``param_on
         (B,)`` says where the parameter filter still runs (elsewhere the parameters must stay as they are).

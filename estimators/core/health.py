@@ -29,6 +29,12 @@ promise the data can check, per run, every step:
   or an input was beyond it (``VehicleModel.input_high``, e.g. a slip beyond 1);
   set by :meth:`estimators.core.base.Estimator.step` on the step that did it,
   whichever backend ran the step.
+* **Whiteness** (:mod:`estimators.core.innovations`): the Ljung-Box statistic of each channel's whitened
+  innovations over the same window (``whiteness_lags = 10`` lags, Bonferroni over the channels at
+  ``whiteness_alpha = 1e-3``); ``correlated`` when the largest exceeds its bound, judged once the window is full,
+  the current state like ``inconsistent``. It sees a wrong model whose NIS looks fine.
+* **Log-likelihood**: the cumulative marginal log-likelihood of the data per run (``Health.log_likelihood``,
+  also :attr:`Estimate.log_likelihood <estimators.core.types.Estimate.log_likelihood>`).
 * **Switch-off** (:class:`SwitchOff`): freeze a run's parameter filter once every
   relative parameter std stayed below ``rel_std`` for ``hold`` seconds.
 
@@ -43,6 +49,8 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy.stats import chi2
+
+from .innovations import chronological, ljung_box
 
 __all__ = ["Health", "HealthMonitor", "SwitchOff", "NONFINITE", "INCONSISTENT", "IMPLAUSIBLE", "LOST", "ABSURD",
            "divergence_reasons"]
@@ -97,12 +105,16 @@ class Health(NamedTuple):
     param_filter_on: np.ndarray  #: bool, False once the parameter filter was switched off
     switch_off_time: np.ndarray  #: float, time the parameter filter was switched off (NaN if not)
     ess: np.ndarray             #: effective sample size of a particle filter (NaN for Gaussian filters)
+    whiteness: np.ndarray       #: largest Ljung-Box Q over the channels in the window (NaN until the window is full)
+    whiteness_high: np.ndarray  #: its bound: the chi-square (lags) 1 - alpha / nz quantile (Bonferroni)
+    correlated: np.ndarray      #: bool, window full and ``whiteness > whiteness_high`` now (innovations not white)
+    log_likelihood: np.ndarray  #: cumulative marginal log-likelihood of the data so far (NaN: not reported)
     window: int = 100           #: steps of the NIS window
 
     @property
     def ok(self) -> np.ndarray:
-        """bool ``(B,)``: neither diverged nor currently inconsistent."""
-        return ~(self.diverged | self.inconsistent)
+        """bool ``(B,)``: neither diverged nor currently inconsistent nor correlated."""
+        return ~(self.diverged | self.inconsistent | self.correlated)
 
     def reasons(self, run: int = 0) -> list[str]:
         """Why run ``run`` is flagged, in words (empty when healthy)."""
@@ -111,6 +123,8 @@ class Health(NamedTuple):
             out.append("over-confident now (NIS above its bound)")
         if self.underconfident[run]:
             out.append("under-confident now (NIS below its bound)")
+        if self.correlated[run]:
+            out.append("innovations not white now (Ljung-Box above its bound): the model is not the plant")
         return out
 
 
@@ -119,7 +133,7 @@ class HealthMonitor:
 
     def __init__(self, B: int, nz: int, k: int, window: int = 100, alpha: float = 1e-3, gate_alpha: float | None = 1e-9,
                  diverge_windows: int = 5, implausible_sigma: float = 4.0, max_ratio: float = 100.0,
-                 max_rejections: int = 50) -> None:
+                 max_rejections: int = 50, whiteness_lags: int = 10, whiteness_alpha: float = 1e-3) -> None:
         if isinstance(window, bool) or not isinstance(window, (int, float, np.integer, np.floating)) \
                 or not np.isfinite(window) or int(window) != window or window < 2:
             raise ValueError(f"nis_window must be an integer >= 2, got {window!r}")
@@ -139,6 +153,12 @@ class HealthMonitor:
             # bounds of the window mean per dof for every possible summed dof (index 0 unused)
             self._low = np.where(d > 0, chi2.ppf(alpha / 2, np.maximum(d, 1)) / np.maximum(d, 1), 0.0)
             self._high = np.where(d > 0, chi2.ppf(1 - alpha / 2, np.maximum(d, 1)) / np.maximum(d, 1), np.inf)
+        if isinstance(whiteness_lags, bool) or int(whiteness_lags) != whiteness_lags or whiteness_lags < 1:
+            raise ValueError(f"whiteness_lags must be a positive integer, got {whiteness_lags!r}")
+        if not (0 < whiteness_alpha < 1):
+            raise ValueError(f"whiteness_alpha must be in (0, 1), got {whiteness_alpha!r}")
+        self.lags = min(int(whiteness_lags), self.window - 1)
+        self.white_high = float(chi2.isf(float(whiteness_alpha) / self.nz, self.lags))
         self._gate = (np.full(self.nz + 1, np.inf) if gate_alpha is None else
                       np.concatenate([[np.inf], chi2.isf(gate_alpha, np.arange(1, self.nz + 1))]))
         B, W, k = self.B, self.window, self.k
@@ -159,6 +179,8 @@ class HealthMonitor:
         self._below_since = np.full(B, np.nan)
         self.phi0 = np.zeros((B, k))
         self.phi_tol = np.full((B, k), np.inf)
+        self._white_buf = np.zeros((B, W, self.nz))
+        self.log_likelihood = np.zeros(B)
 
     # ------------------------------------------------------------------ state
     def reset(self, rows: np.ndarray, phi0: np.ndarray, prior_var: np.ndarray) -> None:
@@ -166,6 +188,8 @@ class HealthMonitor:
         r = rows
         self._nis_buf = np.where(r[:, None], 0.0, self._nis_buf)
         self._dof_buf = np.where(r[:, None], 0, self._dof_buf)
+        self._white_buf = np.where(r[:, None, None], 0.0, self._white_buf)
+        self.log_likelihood = np.where(r, 0.0, self.log_likelihood)
         for name in ("_filled", "_nis_sum", "_dof_sum", "_over_steps", "_reject_run", "divergence", "repairs",
                      "missing", "rejected"):
             setattr(self, name, np.where(r, 0, getattr(self, name)))
@@ -183,13 +207,16 @@ class HealthMonitor:
     # ------------------------------------------------------------------ per step
     def update(self, nis: np.ndarray, dof: np.ndarray, accepted: np.ndarray, missing: np.ndarray,
                nonfinite: np.ndarray, phi: np.ndarray, repaired: np.ndarray, t: float,
-               param_rel_std: np.ndarray | None, switch_off: SwitchOff | None, ess: np.ndarray) -> Health:
+               param_rel_std: np.ndarray | None, switch_off: SwitchOff | None, ess: np.ndarray,
+               white: np.ndarray | None = None, log_likelihood: np.ndarray | None = None) -> Health:
         """Account one step and return the :class:`Health` after it.
 
         ``nis (B,)`` of this step's measurement, ``dof (B,)`` observed channels, ``accepted (B,)`` bool (passed
         the gate), ``missing (B,)`` missing channels this step, ``nonfinite (B,)`` runs whose belief had to be
         restored, ``phi (B, k)`` log-parameters now, ``repaired (B,)`` repairs this step, ``param_rel_std (B, k)``
-        (for the switch-off; ``None`` when off), ``ess (B,)``.
+        (for the switch-off; ``None`` when off), ``ess (B,)``; ``white (B, nz)`` the whitened innovations of the
+        used channels (0 elsewhere; ``None``: none reported) and ``log_likelihood (B,)`` this step's increment
+        (``None``: not reported, the cumulative value becomes NaN), see :mod:`estimators.core.innovations`.
         """
         W = self.window
         nis = np.where(nonfinite, np.nan, nis)
@@ -201,6 +228,9 @@ class HealthMonitor:
         self._dof_sum = self._dof_sum - self._dof_buf[:, pos] + dof_used
         self._nis_buf[:, pos] = nis_used
         self._dof_buf[:, pos] = dof_used
+        self._white_buf[:, pos] = 0.0 if white is None else np.where(used[:, None], white, 0.0)
+        self.log_likelihood = self.log_likelihood + (np.nan if log_likelihood is None else
+                                                     np.where(used, log_likelihood, 0.0))
         self._pos = (pos + 1) % W
         self._filled = np.minimum(self._filled + 1, W)
         full = self._filled >= W
@@ -211,6 +241,9 @@ class HealthMonitor:
         judge = full & (dsum > 0)
         over = judge & (mean > high)
         under = judge & (mean < low)
+        q = ljung_box(chronological(self._white_buf, pos), self.lags).max(axis=1)
+        whiteness = np.where(full, q, np.nan)
+        correlated = full & (q > self.white_high)
         self._over_steps = np.where(over, self._over_steps + 1, 0)
         rejected_now = (dof > 0) & ~accepted & ~nonfinite
         self._reject_run = np.where(rejected_now, self._reject_run + 1, np.where(used, 0, self._reject_run))
@@ -233,7 +266,8 @@ class HealthMonitor:
                       overconfident=over, underconfident=under, diverged=code != 0, divergence=code,
                       repairs=self.repairs, missing=self.missing, rejected=self.rejected,
                       param_filter_on=self.param_on, switch_off_time=self.switch_time, ess=np.asarray(ess, float),
-                      window=W)
+                      whiteness=whiteness, whiteness_high=np.full(self.B, self.white_high), correlated=correlated,
+                      log_likelihood=self.log_likelihood, window=W)
 
     def initial(self, ess: np.ndarray) -> Health:
         """The :class:`Health` right after a reset (no measurement yet)."""
@@ -245,4 +279,5 @@ class HealthMonitor:
                       inconsistent=f, overconfident=f, underconfident=f, diverged=self.divergence != 0,
                       divergence=self.divergence, repairs=self.repairs, missing=self.missing, rejected=self.rejected,
                       param_filter_on=self.param_on, switch_off_time=self.switch_time, ess=np.asarray(ess, float),
-                      window=self.window)
+                      whiteness=np.full(B, np.nan), whiteness_high=np.full(B, self.white_high), correlated=f,
+                      log_likelihood=self.log_likelihood, window=self.window)

@@ -36,6 +36,12 @@ class Estimate(NamedTuple):
         return {n: sd[:, i] for i, n in enumerate(self.param_names)}
 
     @property
+    def log_likelihood(self) -> np.ndarray:
+        """``(B,)`` cumulative marginal log-likelihood of the data since the reset, ``sum_t log N(y_t; 0, S_t)`` over
+        the observed, accepted channels (:mod:`estimators.core.innovations`); the same as ``health.log_likelihood``."""
+        return self.health.log_likelihood
+
+    @property
     def x_std(self) -> np.ndarray:
         """``(B, nx)`` state standard deviations."""
         return np.sqrt(np.maximum(np.diagonal(self.P, axis1=-2, axis2=-1), 0.0))
@@ -69,6 +75,11 @@ class EstimateSequence(NamedTuple):
         return {n: sd[..., i] for i, n in enumerate(self.param_names)}
 
     @property
+    def log_likelihood(self) -> np.ndarray:
+        """``(T, B)`` cumulative marginal log-likelihood after each step."""
+        return self.health.log_likelihood
+
+    @property
     def x_std(self) -> np.ndarray:
         return np.sqrt(np.maximum(np.diagonal(self.P, axis1=-2, axis2=-1), 0.0))
 
@@ -80,19 +91,20 @@ class EstimateSequence(NamedTuple):
 
     @staticmethod
     def from_chunks(chunks, param_names, state_names, window: int) -> "EstimateSequence":
-        """From ``[(t (n,), (x, P, theta, theta_cov, hf (n, 6, B), hi (n, 5, B), hb (n, 5, B))), ...]``."""
+        """From ``[(t (n,), (x, P, theta, theta_cov, hf (n, 9, B), hi (n, 5, B), hb (n, 6, B))), ...]``."""
         t = np.concatenate([c[0] for c in chunks])
         cat = [np.concatenate([c[1][j] for c in chunks]) for j in range(7)]
         hf, hi, hb = (np.moveaxis(a, 1, 0) for a in cat[4:])
         h = Health(hf[0], hi[0], hf[1], hf[2], hf[3], hb[0], hb[1], hb[2], hb[3], hi[1], hi[2], hi[3], hi[4], hb[4],
-                   hf[4], hf[5], window)
+                   hf[4], hf[5], hf[6], hf[7], hb[5], hf[8], window)
         return EstimateSequence(t, cat[0], cat[1], cat[2], cat[3], tuple(param_names), tuple(state_names), h)
 
 
 def estimate_outputs(e: Estimate) -> tuple:
     """One step of :meth:`EstimateSequence.from_chunks`'s outputs from an :class:`Estimate`."""
     h = e.health
-    hf = np.stack([h.nis, h.nis_mean, h.nis_low, h.nis_high, h.switch_off_time, h.ess])[None]
+    hf = np.stack([h.nis, h.nis_mean, h.nis_low, h.nis_high, h.switch_off_time, h.ess, h.whiteness, h.whiteness_high,
+                   h.log_likelihood])[None]
     hi = np.stack([h.dof, h.divergence, h.repairs, h.missing, h.rejected]).astype(np.int64)[None]
-    hb = np.stack([h.inconsistent, h.overconfident, h.underconfident, h.diverged, h.param_filter_on])[None]
+    hb = np.stack([h.inconsistent, h.overconfident, h.underconfident, h.diverged, h.param_filter_on, h.correlated])[None]
     return (e.x[None], e.P[None], e.theta[None], e.theta_cov[None], hf, hi, hb)

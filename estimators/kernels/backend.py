@@ -140,6 +140,7 @@ class CompiledMixin:
         head[L.G_GAMMA], head[L.G_W] = self.gamma, hm.window
         head[L.G_DIVW], head[L.G_MAXREJ] = hm.diverge_windows, hm.max_rejections
         head[L.G_NREQ] = len(self.requested)     # the considered parameters do not count for the switch-off
+        head[L.G_WLAGS], head[L.G_WHIGH] = hm.lags, hm.white_high
         if self.switch_off is not None:
             head[L.G_SWON], head[L.G_SWREL], head[L.G_SWHOLD] = 1.0, self.switch_off.rel_std, self.switch_off.hold
         sections = [("mc", model_config(m)), ("idx", self._est_idx.astype(float))]
@@ -166,7 +167,8 @@ class CompiledMixin:
         bel = self._bel_pack()
         dyn_f = np.concatenate([self._qp, np.broadcast_to(self._t_run, (B,))[:, None],
                                 hm._nis_sum[:, None], hm.switch_time[:, None], hm._below_since[:, None], hm.phi0,
-                                hm.phi_tol, hm._nis_buf], axis=1)
+                                hm.phi_tol, hm._nis_buf, hm.log_likelihood[:, None],
+                                hm._white_buf.reshape(B, -1)], axis=1)
         dyn_i = np.concatenate([np.stack([hm._filled, hm._dof_sum, hm._over_steps, hm._reject_run, hm.divergence,
                                           hm.repairs, hm.missing, hm.rejected, hm.param_on.astype(np.int64)], axis=1),
                                 hm._dof_buf], axis=1).astype(np.int64)
@@ -198,7 +200,11 @@ class CompiledMixin:
         hm._below_since = df[:, o + L.DF_BELOW].copy()
         hm.phi0 = df[:, o + 4:o + 4 + k].copy()
         hm.phi_tol = df[:, o + 4 + k:o + 4 + 2 * k].copy()
-        hm._nis_buf = df[:, o + 4 + 2 * k:].copy()
+        W, nz = hm.window, hm.nz
+        bufo = o + 4 + 2 * k
+        hm._nis_buf = df[:, bufo:bufo + W].copy()
+        hm.log_likelihood = df[:, bufo + W].copy()
+        hm._white_buf = df[:, bufo + W + 1:].reshape(self.B, W, nz).copy()
         for j, name in enumerate(("_filled", "_dof_sum", "_over_steps", "_reject_run", "divergence", "repairs",
                                   "missing", "rejected")):
             setattr(hm, name, si[:, j].copy())
@@ -241,9 +247,9 @@ class CompiledMixin:
         Po = np.empty((T, B, nx, nx))
         tho = np.empty((T, B, k))
         thco = np.empty((T, B, k, k))
-        hfo = np.empty((T, 6, B))
-        hio = np.empty((T, 5, B), dtype=np.int64)
-        hbo = np.empty((T, 5, B), dtype=np.bool_)
+        hfo = np.empty((T, L.NHF, B))
+        hio = np.empty((T, L.NHI, B), dtype=np.int64)
+        hbo = np.empty((T, L.NHB, B), dtype=np.bool_)
         sf2 = np.empty_like(sf)
         si2 = np.empty_like(si)
         st = self._st
@@ -298,11 +304,11 @@ class CompiledMixin:
 
     def _estimate_from(self, outs, i, t):
         xo, Po, tho, thco, hfo, hio, hbo = outs
-        nis, nis_mean, low, high, swt, ess = hfo[i]
+        nis, nis_mean, low, high, swt, ess, white, white_high, ll = hfo[i]
         dof, div, rep, miss, rej = hio[i]
-        inc, over, under, diverged, pon = hbo[i]
+        inc, over, under, diverged, pon, corr = hbo[i]
         h = Health(nis, dof, nis_mean, low, high, inc, over, under, diverged, div, rep, miss, rej, pon, swt, ess,
-                   self._hm.window)
+                   white, white_high, corr, ll, self._hm.window)
         return Estimate(t, xo[i], Po[i], tho[i], thco[i], self.param_names, self.model.state_names, h)
 
     # ------------------------------------------------------------------ offline

@@ -6,11 +6,13 @@ import math
 
 
 from ._nb import njit
+from .innovations import ljung_box_max
 from .layout import (DF_BELOW, DF_NISSUM, DF_SWT, DF_TRUN, DI_DIV, DI_DOFSUM, DI_FILLED, DI_LEN, DI_MISSING, DI_OVER,
                      DI_PON, DI_REJECTED, DI_REJRUN, DI_REPAIRS, G_DIVW, G_K, G_MAXREJ, G_NZ, G_OFF_GATE, G_OFF_HIGH,
-                     G_OFF_LOW, G_SWHOLD, G_SWON, G_SWREL, G_W)
+                     G_OFF_LOW, G_SWHOLD, G_SWON, G_SWREL, G_W, G_WHIGH, G_WLAGS)
 
 NONFINITE, INCONSISTENT, IMPLAUSIBLE, LOST = 1, 2, 4, 8
+LOG_2PI = math.log(2.0 * math.pi)
 
 
 @njit
@@ -20,14 +22,15 @@ def gate_passes(g, nis, dof):
 
 
 @njit
-def health_step(g, df, di, pos, nis, dof, accepted, n_missing, phi, rel_max, dt, hfo, hio, hbo, t, b):
+def health_step(g, df, di, pos, nis, dof, accepted, n_missing, phi, rel_max, dt, hfo, hio, hbo, t, b, e, logdet):
     """Account one step of one run in place (``df``: dynamic floats from ``qp``, ``di``: dynamic ints) and
     write its :class:`~estimators.core.health.Health` fields into ``hfo[t, :, b]``, ``hio[t, :, b]``, ``hbo[t, :, b]``
-    (``(T, 6 | 5 | 5, B)``, by index: see :func:`estimators.kernels.common.step_inputs`); ``hfo[t, 5, b]`` (the
+    (``(T, 9 | 5 | 6, B)``, by index: see :func:`estimators.kernels.common.step_inputs`); ``hfo[t, 5, b]`` (the
     ESS) is NaN.
 
     ``rel_max``: the largest relative parameter std (for the switch-off); ``dt``: the step (the run time is
-    kept in ``df``). ``pos``: the window slot of this step.
+    kept in ``df``). ``pos``: the window slot of this step. ``e (nz,)``, ``logdet``: the whitened innovation of the
+    channels used and the log-determinant of their covariance (:func:`estimators.kernels.innovations.whiten`).
     """
     k = int(g[G_K])
     W = int(g[G_W])
@@ -51,6 +54,15 @@ def health_step(g, df, di, pos, nis, dof, accepted, n_missing, phi, rel_max, dt,
     di[DI_DOFSUM] = di[DI_DOFSUM] - di[DI_LEN + pos] + dof_used
     df[bufo + pos] = nis_used
     di[DI_LEN + pos] = dof_used
+    # the log-likelihood and the whitened innovations (estimators.core.innovations.step_terms)
+    wo = bufo + W + 1
+    if used:
+        q = 0.0
+        for c in range(nz):
+            q += e[c] * e[c]
+        df[bufo + W] = df[bufo + W] + (-0.5 * (q + logdet + dof_used * LOG_2PI))
+    for c in range(nz):
+        df[wo + pos * nz + c] = e[c] if used else 0.0
     di[DI_FILLED] = min(di[DI_FILLED] + 1, W)
     full = di[DI_FILLED] >= W
     dsum = min(di[DI_DOFSUM], W * nz)
@@ -60,6 +72,8 @@ def health_step(g, df, di, pos, nis, dof, accepted, n_missing, phi, rel_max, dt,
     judge = full and dsum > 0
     over = judge and mean > high
     under = judge and mean < low
+    white = ljung_box_max(df, wo, W, nz, pos, int(g[G_WLAGS]))
+    correlated = full and white > g[G_WHIGH]
     di[DI_OVER] = di[DI_OVER] + 1 if over else 0
     rejected_now = dof > 0 and not accepted
     if rejected_now:
@@ -96,6 +110,9 @@ def health_step(g, df, di, pos, nis, dof, accepted, n_missing, phi, rel_max, dt,
     hfo[t, 3, b] = high
     hfo[t, 4, b] = df[o + DF_SWT]
     hfo[t, 5, b] = math.nan
+    hfo[t, 6, b] = white if full else math.nan
+    hfo[t, 7, b] = g[G_WHIGH]
+    hfo[t, 8, b] = df[bufo + W]
     hio[t, 0, b] = dof_used
     hio[t, 1, b] = code
     hio[t, 2, b] = di[DI_REPAIRS]
@@ -106,3 +123,4 @@ def health_step(g, df, di, pos, nis, dof, accepted, n_missing, phi, rel_max, dt,
     hbo[t, 2, b] = under
     hbo[t, 3, b] = code != 0
     hbo[t, 4, b] = di[DI_PON] != 0
+    hbo[t, 5, b] = correlated

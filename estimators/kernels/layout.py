@@ -18,27 +18,31 @@ G_RECURRENT, G_CROSS, G_PINNOV_STATE, G_REDRAW = 16, 17, 18, 19
 G_OFF_MC, G_OFF_IDX, G_OFF_WM, G_OFF_WC, G_OFF_WM2, G_OFF_WC2 = 20, 21, 22, 23, 24, 25
 G_OFF_LOW, G_OFF_HIGH, G_OFF_GATE, G_LB = 26, 27, 28, 29
 G_NREQ = 30          # the requested parameters (the first of k; the considered ones follow)
-G_HEADER = 31
+G_WLAGS, G_WHIGH = 31, 32   # the whiteness test's lags and bound (estimators.core.innovations)
+G_HEADER = 33
 
 # --- dynamic float state, after the belief (offsets relative to the start of the dynamic part)
-# [qp (k) | t_run | nis_sum | switch_time | below_since | phi0 (k) | phi_tol (k) | nis_buf (W)]
+# [qp (k) | t_run | nis_sum | switch_time | below_since | phi0 (k) | phi_tol (k) | nis_buf (W) | log_likelihood |
+#  white_buf (W * nz: slot-major)]
 DF_TRUN, DF_NISSUM, DF_SWT, DF_BELOW = 0, 1, 2, 3     # after qp
 # --- dynamic int state: [filled, dof_sum, over_steps, reject_run, divergence, repairs, missing, rejected,
 #     param_on | dof_buf (W)]
 DI_FILLED, DI_DOFSUM, DI_OVER, DI_REJRUN, DI_DIV, DI_REPAIRS, DI_MISSING, DI_REJECTED, DI_PON = range(9)
 DI_LEN = 9
 
-# --- health outputs, rows of (T, 6, B) float / (T, 5, B) int / (T, 5, B) bool
-HF_FIELDS = ("nis", "nis_mean", "nis_low", "nis_high", "switch_off_time", "ess")
+# --- health outputs, rows of (T, 9, B) float / (T, 5, B) int / (T, 6, B) bool
+HF_FIELDS = ("nis", "nis_mean", "nis_low", "nis_high", "switch_off_time", "ess", "whiteness", "whiteness_high",
+             "log_likelihood")
 HI_FIELDS = ("dof", "divergence", "repairs", "missing", "rejected")
-HB_FIELDS = ("inconsistent", "overconfident", "underconfident", "diverged", "param_filter_on")
+HB_FIELDS = ("inconsistent", "overconfident", "underconfident", "diverged", "param_filter_on", "correlated")
+NHF, NHI, NHB = len(HF_FIELDS), len(HI_FIELDS), len(HB_FIELDS)
 
 # --- per-run status of a kernel call (B, 3) int: steps done, code, channel
 ST_OK, ST_FALLBACK, ST_BAD_U, ST_INF_Z = 0, 1, 2, 3
 
 
-def dyn_float_len(k: int, W: int) -> int:
-    return k + 4 + 2 * k + W
+def dyn_float_len(k: int, W: int, nz: int) -> int:
+    return k + 4 + 2 * k + W + 1 + W * nz
 
 
 def dyn_int_len(W: int) -> int:

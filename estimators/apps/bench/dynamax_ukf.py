@@ -23,6 +23,17 @@ def build(problem: dict):
     """``(step, vmap(step), scan)`` jitted for the joint UKF ``problem``: ``step(mean, cov, u, z)`` predicts with
     ``u`` and conditions on ``z`` (dynamax's ``_predict`` then ``_condition_on``), ``scan(mean, cov, us, zs)`` runs
     a whole sequence with ``jax.lax.scan``."""
+    fns = _functions(problem)
+    return fns["step"], fns["vstep"], fns["scan"]
+
+
+def build_loglik(problem: dict):
+    """``loglik(mean, cov, us, zs)`` jitted: dynamax's marginal log-likelihood of a sequence for the joint UKF
+    ``problem`` (the sum of the log-likelihoods its ``_condition_on`` returns)."""
+    return _functions(problem)["loglik"]
+
+
+def _functions(problem: dict) -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -67,9 +78,21 @@ def build(problem: dict):
         return a[:nx]
 
     def step(mean, cov, u, z):
-        mp, Pp, _ = _predict(mean, cov, f, Q, lamb, wm, wc, u)
-        _, mc, Pc = _condition_on(mp, Pp, h, R, lamb, wm, wc, u, z)
+        mc, Pc, _ = step_ll(mean, cov, u, z)
         return mc, Pc
+
+    def step_ll(mean, cov, u, z):
+        mp, Pp, _ = _predict(mean, cov, f, Q, lamb, wm, wc, u)
+        ll, mc, Pc = _condition_on(mp, Pp, h, R, lamb, wm, wc, u, z)
+        return mc, Pc, ll
+
+    def loglik(mean, cov, us, zs):
+        """dynamax's marginal log-likelihood of the sequence (the sum of its ``_condition_on`` log-likelihoods)."""
+        def body(carry, uz):
+            mc, Pc, ll = step_ll(carry[0], carry[1], uz[0], uz[1])
+            return (mc, Pc, carry[2] + ll), None
+        (_, _, total), _ = jax.lax.scan(body, (mean, cov, jnp.zeros(())), (us, zs))
+        return total
 
     def scan(mean, cov, us, zs):
         def body(carry, uz):
@@ -78,7 +101,7 @@ def build(problem: dict):
         (mT, PT), means = jax.lax.scan(body, (mean, cov), (us, zs))
         return mT, PT, means
 
-    return jax.jit(step), jax.jit(jax.vmap(step)), jax.jit(scan)
+    return {"step": jax.jit(step), "vstep": jax.jit(jax.vmap(step)), "scan": jax.jit(scan), "loglik": jax.jit(loglik)}
 
 
 def cold_start(problem: dict, data: dict) -> dict:

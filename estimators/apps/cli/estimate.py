@@ -160,6 +160,10 @@ def _format(out: dict) -> str:
     lines.append(f"NIS mean (last window) {out['nis_mean']}, inconsistent now: {out['inconsistent']}, "
                  f"inconsistent {100 * out['inconsistent_fraction']:.1f} % of the steps; missing channels "
                  f"{out['missing']}, rejected {out['rejected']}")
+    white = out.get("whiteness")
+    lines.append(f"log-likelihood {out['log_likelihood']:.6g}; whiteness (Ljung-Box, last window) "
+                 f"{'-' if white is None else f'{white:.3g}'} of at most {out['whiteness_high']:.3g}, correlated now: "
+                 f"{out['correlated']}")
     return "\n".join(lines)
 
 

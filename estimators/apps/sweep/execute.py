@@ -31,6 +31,8 @@ import numpy as np
 
 from vehicle_env.errors import VehicleEstimationError
 
+from estimators.core.innovations import innovation_fields
+
 from .plan import Run, Task
 
 __all__ = ["TaskResult", "run_task", "execute", "RayMissing", "EXECUTORS"]
@@ -264,6 +266,7 @@ def _rows(task: Task, runs: list[Run], sim, trace, init, notes, batch_warnings: 
         row["nis_mean"] = float(nis_mean[b])
         row["diverged"] = bool(s["diverged"])
         row["inconsistent"] = bool(final.health.inconsistent[b])
+        row.update(innovation_fields(final.health, b))
         row["terminated_early"] = bool(s.get("terminated_early", sim.terminated[b]))
         row["termination_reason"] = str(s.get("termination_reason", sim.reason[b] if sim.reason else ""))
         row["steps"] = int(sim.t.shape[0])
@@ -305,7 +308,8 @@ def _error_row(task: Task, r: Run, exc: BaseException) -> dict:
         row.update({f"init_{p}": math.nan, f"final_{p}": math.nan, f"std_{p}": math.nan,
                     f"error_pct_{p}": math.nan})
     row.update({"nees": math.nan, "nis_mean": math.nan, "convergence_time_s": math.nan, "diverged": False,
-                "inconsistent": False, "terminated_early": False, "termination_reason": "", "steps": 0})
+                "inconsistent": False, "terminated_early": False, "termination_reason": "", "steps": 0,
+                "log_likelihood": math.nan, "whiteness": math.nan, "whiteness_high": math.nan, "correlated": False})
     row.update({f"state_rmse_{x}": math.nan for x in state_names})
     row["error"] = _one_line(exc)
     return row

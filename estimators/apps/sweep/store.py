@@ -59,7 +59,8 @@ def row_schema(model_params: Sequence[str], estimate: Sequence[str], axes: Seque
     for p in estimate:
         fields += [(f"init_{p}", f64), (f"final_{p}", f64), (f"std_{p}", f64), (f"error_pct_{p}", f64)]
     fields += [("nees", f64), ("nis_mean", f64), ("convergence_time_s", f64), ("diverged", b),
-               ("inconsistent", b), ("terminated_early", b), ("termination_reason", s), ("steps", i64)]
+               ("inconsistent", b), ("terminated_early", b), ("termination_reason", s), ("steps", i64),
+               ("log_likelihood", f64), ("whiteness", f64), ("whiteness_high", f64), ("correlated", b)]
     fields += [(f"state_rmse_{x}", f64) for x in state_names]
     fields += [("wall_time_s", f64), ("batch", s), ("warnings", s), ("error", s)]
     return pa.schema(fields)

@@ -49,6 +49,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from ...core.innovations import Innovation
 from .base import _CompiledDual, DualFilterBase, joint_nis
 from ..gaussian import ekf_predict
 from ..linalg import T, joseph_update, symmetrize
@@ -108,8 +109,10 @@ class DualEKF(_CompiledDual, DualFilterBase):
             Sp = Hp @ Cp + noise
         x_new, _, nis, K, b1 = self._condition(x_pred, P_pred, y, S, C, observed)
         joint = run_p and self.cross and self.param_innovation == "state"
+        S_nis = S
         if joint:   # NIS against the joint predictive covariance (Sp = S + H_p Pphi^- H_p^T)
             nis = np.where(param_on, joint_nis(y, Sp, observed), nis)
+            S_nis = np.where(param_on[:, None, None], Sp, S)
         dof = observed.sum(axis=1)
         accepted = self._gate(nis, dof)
         used = observed
@@ -138,7 +141,7 @@ class DualEKF(_CompiledDual, DualFilterBase):
         self._marg = None
         if broken.any():
             self.x = np.where(broken[:, None], np.nan, self.x)
-        return nis, dof, np.full(B, np.nan), accepted
+        return nis, dof, np.full(B, np.nan), accepted, Innovation(y, S_nis)
 
 
 class PaperDualEKF(DualEKF):

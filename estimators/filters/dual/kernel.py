@@ -31,6 +31,7 @@ from ...kernels._nb import njit
 from ...kernels.common import (all_finite1, all_finite2, est_index, full_theta, load_row, row_constants, row_work,
                                sizes, step_inputs, store_row, thetas, write_estimate)
 from ...kernels.health import gate_passes, health_step
+from ...kernels.innovations import whiten
 from ...kernels.layout import (DI_PON, G_CROSS, G_GAMMA, G_NREQ, G_NS, G_NS2, G_NU, G_OFF_MC, G_OFF_WC, G_OFF_WC2,
                                G_OFF_WM, G_OFF_WM2, G_PINNOV_STATE, G_RECURRENT, G_REDRAW, G_SCALE, G_SCALE2, G_SWON,
                                G_W, ST_FALLBACK)
@@ -418,7 +419,7 @@ def dual_rows(step, work, b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, 
     idx = est_index(g)
     rw = row_work(sf_in, si_in, cst)
     dw = (np.empty(sf_in.shape[1]), np.empty(nz, dtype=np.bool_), np.empty(nz), np.empty((nx, k)), np.empty((nx, nx)),
-          np.empty(int(g[G_NU])), np.empty(nz))
+          np.empty(int(g[G_NU])), np.empty(nz), np.empty(nz), np.empty((nz, nz)))
     for b in range(b0, b1):
         dual_row(step, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo, Po, tho, thco, hfo, hio, hbo, st,
                  wk, idx, rw, dw)
@@ -444,7 +445,10 @@ def dual_row(step, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo,
     dt = mc[2]
     row, di, cb = load_row(b, sf_in, si_in, cst, rw)
     Q, R, thk, lo, hi = row_constants(g, cb)
-    keep, obs, zz, DP, marg, u, z = dw
+    keep, obs, zz, DP, marg, u, z, ev, Lz = dw
+    pstate = g[G_PINNOV_STATE] != 0.0
+    # the innovation and the covariance the NIS is computed against (the filters' work arrays y, S, Sp)
+    y_in, S_x, S_joint = wk[0][0][9], wk[0][1][8], wk[0][1][11]
     bel = row[:Lb]
     keep = keep[:Lb]
     x = bel[:o1]
@@ -462,6 +466,9 @@ def dual_row(step, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo,
         on = di[DI_PON] != 0
         copy1(keep, bel)
         ok, nis, accepted = step(g, mc, idx, u, zz, obs, on, x, P, phi, Pphi, D, df[:k], Q, R, thk, lo, hi, wk)
+        logdet = 0.0
+        if ok:     # the innovation's whitening (a non-PD covariance: the reference's repair)
+            ok, logdet, _d = whiten(y_in, S_joint if (on and cross and pstate) else S_x, obs, accepted, Lz, ev)
         if ok:     # Estimator._belief_finite: a sum is finite iff all its terms are
             tot = nis
             for i in range(Lb):
@@ -478,7 +485,8 @@ def dual_row(step, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo,
             for j in range(nreq):
                 rel_max = max(rel_max, math.sqrt(Pphi[j, j]))
         dof = nz - nmiss
-        health_step(g, df, di, (pos0 + t) % W, nis, dof, accepted, nmiss, phi, rel_max, dt, hfo, hio, hbo, t, b)
+        health_step(g, df, di, (pos0 + t) % W, nis, dof, accepted, nmiss, phi, rel_max, dt, hfo, hio, hbo, t, b, ev,
+                    logdet)
         if cross:      # the reported state covariance is the marginal P + D Pphi D^T
             add_sandwich(P, D, Pphi, DP, marg)
             symmetrize(marg)

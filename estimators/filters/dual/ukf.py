@@ -78,6 +78,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from ...core.innovations import Innovation
 from ...kernels import layout as L
 from .base import _CompiledDual, DualFilterBase, joint_nis
 from ..gaussian import cross_covariance, sigma_weights, unscented_transform
@@ -180,10 +181,12 @@ class DualUKF(_CompiledDual, DualFilterBase):
         y = z - zhat
         x_new, P_new, nis, Ks, b3 = self._condition(x_pred, P_pred, y, S, C, observed)
         joint = run_p and self.cross and self.param_innovation == "state"
+        S_nis = S
         if run_p:
             zhat_p, Spz = unscented_transform(zpp, wp, S if self.param_innovation == "state" else self.R)
             if joint:      # NIS against the joint predictive covariance S_x + H_p Pphi^- H_p^T
                 nis = np.where(param_on, joint_nis(y, Spz, observed), nis)
+                S_nis = np.where(param_on[:, None, None], Spz, S)
         # outlier gate: a rejected measurement is treated as missing (prediction only)
         dof = observed.sum(axis=1)
         accepted = self._gate(nis, dof)
@@ -223,7 +226,7 @@ class DualUKF(_CompiledDual, DualFilterBase):
         self._marg = None
         if broken.any():     # hand non-finite runs to the base class: it restores them and flags divergence
             self.x = np.where(broken[:, None], np.nan, self.x)
-        return nis, dof, np.full(B, np.nan), accepted
+        return nis, dof, np.full(B, np.nan), accepted, Innovation(y, S_nis)
 
 
 class PaperDualUKF(DualUKF):

@@ -21,6 +21,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from ...core.innovations import Innovation
 from ...kernels.backend import CompiledMixin
 from ..gaussian import GaussianEstimator, cross_covariance, sigma_weights, unscented_transform
 from ..linalg import T, joseph_update
@@ -146,7 +147,7 @@ class JointEKF(_CompiledJoint, _Joint):
         S = H @ C + self.R
         a_new, _, nis, K, b1, accepted, _ = self._gated_condition(a_pred, P_pred, z - z_hat, S, C, observed)
         self._finish(a_new, joseph_update(P_pred, K, H, self.R), param_on, broken | b1)
-        return nis, observed.sum(axis=1), np.full(self.B, np.nan), accepted
+        return nis, observed.sum(axis=1), np.full(self.B, np.nan), accepted, Innovation(z - z_hat, S)
 
 
 class JointUKF(_CompiledJoint, _Joint):
@@ -189,4 +190,4 @@ class JointUKF(_CompiledJoint, _Joint):
         C = cross_covariance(sf, a_pred, zs, zhat, self.w)
         a_new, Pa_new, nis, _, b1, accepted, _ = self._gated_condition(a_pred, P_pred, z - zhat, S, C, observed)
         self._finish(a_new, Pa_new, param_on, broken | b0 | b1)
-        return nis, observed.sum(axis=1), np.full(self.B, np.nan), accepted
+        return nis, observed.sum(axis=1), np.full(self.B, np.nan), accepted, Innovation(z - zhat, S)

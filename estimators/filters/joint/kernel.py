@@ -18,6 +18,7 @@ from ...kernels._nb import njit
 from ...kernels.common import (all_finite1, est_index, full_theta, load_row, row_constants, row_work, sizes,
                                step_inputs, store_row, thetas, write_estimate)
 from ...kernels.health import gate_passes, health_step
+from ...kernels.innovations import whiten
 from ...kernels.layout import (DI_PON, G_GAMMA, G_NREQ, G_NS, G_NU, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W,
                                ST_FALLBACK)
 from ...kernels.linalg import (condition, condition_work, copy1, copy2, cross_covariance, is_pd, joseph, mm, mm_bt,
@@ -95,8 +96,11 @@ def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw, uw
 @njit(inline="always")
 def _gated(g, a_pred, P_pred, y, Sz, C, obs, a_new, Pa_new, K, cw):
     """Condition, gate, and condition on nothing when rejected (``GaussianEstimator._gated_condition``).
-    Returns ``(ok, nis, accepted)``; ``K`` the gain used."""
+    Returns ``(ok, nis, accepted)``; ``K`` the gain used. The innovation and its covariance are copied to ``cw[2]``,
+    ``cw[3]`` (for the log-likelihood and the whiteness test)."""
     nz = y.shape[0]
+    copy1(cw[2], y)
+    copy2(cw[3], Sz)
     dof = 0
     for j in range(nz):
         dof += 1 if obs[j] else 0
@@ -189,7 +193,8 @@ def joint_work(g):
     n = nx + k
     return (np.empty(n), np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty((n, n)),
             np.empty(nz, dtype=np.bool_), np.empty(nz), np.empty((n, n)),
-            (np.empty(nz, dtype=np.bool_), condition_work(n, nz)))
+            (np.empty(nz, dtype=np.bool_), condition_work(n, nz), np.empty(nz), np.empty((nz, nz))),
+            (np.empty(nz), np.empty((nz, nz))))
 
 
 @njit(entry=True)
@@ -234,7 +239,7 @@ def joint_row(step, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
     dt = mc[2]
     row, di, cb = load_row(b, sf_in, si_in, cst, rw)
     Q, R, thk, lo, hi = row_constants(g, cb)
-    a, Pa, Pa0, Qa, a_new, Pa_new, obs, zz, Lw, cw = wk
+    a, Pa, Pa0, Qa, a_new, Pa_new, obs, zz, Lw, cw, (ev, Lz) = wk
     for i in range(n):
         a[i] = row[i]
         for j in range(n):
@@ -250,6 +255,9 @@ def joint_row(step, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
         on = di[DI_PON] != 0
         _prior(a, Pa, df[:k], Q, nx, k, on, Pa0, Qa)
         ok, nis, accepted = step(g, mc, idx, u, zz, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw, sw)
+        logdet = 0.0
+        if ok:     # the innovation's whitening (a non-PD covariance: the reference's repair)
+            ok, logdet, _d = whiten(cw[2], cw[3], obs, accepted, Lz, ev)
         if ok:     # JointUKF._finish: repair (here: only check), clip, frozen parameters put back
             symmetrize(Pa_new)
             ok = all_finite1(Pa_new.ravel()) and is_pd(Pa_new, Lw)
@@ -291,7 +299,8 @@ def joint_row(step, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo
             for j in range(int(g[G_NREQ])):
                 rel_max = max(rel_max, math.sqrt(Pa[nx + j, nx + j]))
         dof = nz - nmiss
-        health_step(g, df, di, (pos0 + t) % W, nis, dof, accepted, nmiss, a[nx:], rel_max, dt, hfo, hio, hbo, t, b)
+        health_step(g, df, di, (pos0 + t) % W, nis, dof, accepted, nmiss, a[nx:], rel_max, dt, hfo, hio, hbo, t, b,
+                    ev, logdet)
         write_estimate(a[:nx], Pa[:nx, :nx], a[nx:], Pa[nx:, nx:], t, b, xo, Po, tho, thco)
     for i in range(n):
         row[i] = a[i]

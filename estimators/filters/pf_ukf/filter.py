@@ -56,6 +56,7 @@ from typing import ClassVar, Mapping
 import numpy as np
 
 from ...core.base import Estimator
+from ...core.innovations import LOG_2PI, Innovation
 from ...kernels.backend import carray as _c
 from ...kernels.backend import run_rows
 from ..gaussian import sigma_weights, ukf_innovation, ukf_predict
@@ -362,6 +363,9 @@ class LiuWestPFUKF(Estimator):
             self.xs = xs_pred + y @ np.swapaxes(K, 1, 2)
 
         on = param_on[:, None]
+        # the particle filter's estimate of p(z_t | z_1..t-1): sum_i w_i N(y_i; 0, S) on the used channels
+        ll = (np.logaddexp.reduce(self.logw - 0.5 * quad, axis=1)
+              - 0.5 * (np.linalg.slogdet(Sm)[1] + used.sum(axis=1) * LOG_2PI))
         logw = self.logw - 0.5 * quad
         logw = np.where(on, logw - np.logaddexp.reduce(logw, axis=1, keepdims=True), self.logw)   # frozen: as is
         self.logw = logw
@@ -379,7 +383,7 @@ class LiuWestPFUKF(Estimator):
         if need.any():
             self._resample_move(need, w)
         self._cache = None
-        return nis, dof, ess, accepted
+        return nis, dof, ess, accepted, Innovation(z - zbar, S_mix, ll)
 
     def _resample_move(self, need: np.ndarray, w: np.ndarray) -> None:
         B, M, k = self.B, self.M, self.k
