@@ -187,7 +187,8 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
             reasons[b] = str(np.asarray(info.get("termination_reason", ["terminated"] * B))[b])
             steps[b] = k
         terminated |= new
-    noisy_inputs = bool(np.any(env_noise.pop("input_noise") > 0))
+    # the measured inputs differ from the applied ones with input noise, an input delay or a steering offset
+    noisy_inputs = bool(np.any(env_noise.pop("input_noise") > 0)) or not np.array_equal(um, u)
     record(None)
     pdict = {n: (float(v[0]) if np.all(v == v[0]) else v) for n, v in true_params.items()}
     return Simulation(model, sensor, dt, t, u, z, x, x0, pdict, tuple(run_seeds), terminated, tuple(reasons),

@@ -204,7 +204,8 @@ class Estimator:
         if switch_off is not None and switch_off is not False and not isinstance(switch_off, SwitchOff):
             raise ValueError(f"switch_off must be a SwitchOff, True or None, got {switch_off!r}")
         self.switch_off = switch_off or None
-        self._monitor_args = dict(window=nis_window, alpha=nis_alpha, gate_alpha=gate_alpha)
+        self._monitor_args = dict(window=nis_window, alpha=nis_alpha, gate_alpha=gate_alpha,
+                                  whiteness_window=self._whiteness_window(nis_window))
         self.health_monitor = HealthMonitor(B, m.nz, self.k, **self._monitor_args)
         self.nis_window = self.health_monitor.window
         self._estimate: Estimate | None = None
@@ -461,6 +462,13 @@ class Estimator:
             raise ValueError(f"u and z must have the same number of steps, got {out[0].shape[0]} and "
                              f"{out[1].shape[0]}")
         return out
+
+    def _whiteness_window(self, nis_window) -> int:
+        """Steps of the whiteness test's window: 10 s of data, at least the NIS window (:mod:`estimators.core.health`)."""
+        try:
+            return max(int(nis_window), int(round(10.0 / self.model.dt)))
+        except (TypeError, ValueError):
+            return int(round(10.0 / self.model.dt))     # a bad nis_window: the monitor names it
 
     def _reference_step(self, u, z) -> Estimate:
         """:meth:`step` in numpy (the reference; plugins always take it)."""

@@ -30,9 +30,13 @@ promise the data can check, per run, every step:
   set by :meth:`estimators.core.base.Estimator.step` on the step that did it,
   whichever backend ran the step.
 * **Whiteness** (:mod:`estimators.core.innovations`): the Ljung-Box statistic of each channel's whitened
-  innovations over the same window (``whiteness_lags = 10`` lags, Bonferroni over the channels at
+  innovations over the last ``whiteness_window`` steps (default: 10 s of data, at least the NIS window: 1000
+  steps of the four-wheel model; ``whiteness_lags = 10`` lags, Bonferroni over the channels at
   ``whiteness_alpha = 1e-3``); ``correlated`` when the largest exceeds its bound, judged once the window is full,
-  the current state like ``inconsistent``. It sees a wrong model whose NIS looks fine.
+  the current state like ``inconsistent``. It sees a wrong model whose NIS looks fine (a 30 ms input delay, a
+  gyro offset). The window is long because a model error is slow beside the measurement noise: over 1 s
+  windows the statistic flagged a third of 60 s drives whose inputs were logged 30 ms late, over 10 s windows
+  all of them (false alarms at the end of healthy drives: see ``docs/realistic.md``).
 * **Log-likelihood**: the cumulative marginal log-likelihood of the data per run (``Health.log_likelihood``,
   also :attr:`Estimate.log_likelihood <estimators.core.types.Estimate.log_likelihood>`).
 * **Switch-off** (:class:`SwitchOff`): freeze a run's parameter filter once every
@@ -50,7 +54,6 @@ from typing import NamedTuple
 import numpy as np
 from scipy.stats import chi2
 
-from .innovations import chronological, ljung_box
 
 __all__ = ["Health", "HealthMonitor", "SwitchOff", "NONFINITE", "INCONSISTENT", "IMPLAUSIBLE", "LOST", "ABSURD",
            "divergence_reasons"]
@@ -133,7 +136,8 @@ class HealthMonitor:
 
     def __init__(self, B: int, nz: int, k: int, window: int = 100, alpha: float = 1e-3, gate_alpha: float | None = 1e-9,
                  diverge_windows: int = 5, implausible_sigma: float = 4.0, max_ratio: float = 100.0,
-                 max_rejections: int = 50, whiteness_lags: int = 10, whiteness_alpha: float = 1e-3) -> None:
+                 max_rejections: int = 50, whiteness_lags: int = 10, whiteness_alpha: float = 1e-3,
+                 whiteness_window: int | None = None) -> None:
         if isinstance(window, bool) or not isinstance(window, (int, float, np.integer, np.floating)) \
                 or not np.isfinite(window) or int(window) != window or window < 2:
             raise ValueError(f"nis_window must be an integer >= 2, got {window!r}")
@@ -157,7 +161,11 @@ class HealthMonitor:
             raise ValueError(f"whiteness_lags must be a positive integer, got {whiteness_lags!r}")
         if not (0 < whiteness_alpha < 1):
             raise ValueError(f"whiteness_alpha must be in (0, 1), got {whiteness_alpha!r}")
-        self.lags = min(int(whiteness_lags), self.window - 1)
+        ww = self.window if whiteness_window is None else whiteness_window
+        if isinstance(ww, bool) or int(ww) != ww or ww < 2:
+            raise ValueError(f"whiteness_window must be an integer >= 2, got {whiteness_window!r}")
+        self.white_window = int(ww)
+        self.lags = min(int(whiteness_lags), self.white_window - 1)
         self.white_high = float(chi2.isf(float(whiteness_alpha) / self.nz, self.lags))
         self._gate = (np.full(self.nz + 1, np.inf) if gate_alpha is None else
                       np.concatenate([[np.inf], chi2.isf(gate_alpha, np.arange(1, self.nz + 1))]))
@@ -179,7 +187,12 @@ class HealthMonitor:
         self._below_since = np.full(B, np.nan)
         self.phi0 = np.zeros((B, k))
         self.phi_tol = np.full((B, k), np.inf)
-        self._white_buf = np.zeros((B, W, self.nz))
+        # the whiteness window: a ring of whitened innovations, its slot and fill, and the running lag sums
+        # c_k = sum_t e_t e_{t-k} (k = 0..lags) over it (updated by the entering and the leaving sample)
+        self._white_buf = np.zeros((B, self.white_window, self.nz))
+        self._white_pos = 0
+        self._white_filled = np.zeros(B, dtype=np.int64)
+        self._white_c = np.zeros((B, self.lags + 1, self.nz))
         self.log_likelihood = np.zeros(B)
 
     # ------------------------------------------------------------------ state
@@ -189,6 +202,8 @@ class HealthMonitor:
         self._nis_buf = np.where(r[:, None], 0.0, self._nis_buf)
         self._dof_buf = np.where(r[:, None], 0, self._dof_buf)
         self._white_buf = np.where(r[:, None, None], 0.0, self._white_buf)
+        self._white_c = np.where(r[:, None, None], 0.0, self._white_c)
+        self._white_filled = np.where(r, 0, self._white_filled)
         self.log_likelihood = np.where(r, 0.0, self.log_likelihood)
         for name in ("_filled", "_nis_sum", "_dof_sum", "_over_steps", "_reject_run", "divergence", "repairs",
                      "missing", "rejected"):
@@ -228,7 +243,8 @@ class HealthMonitor:
         self._dof_sum = self._dof_sum - self._dof_buf[:, pos] + dof_used
         self._nis_buf[:, pos] = nis_used
         self._dof_buf[:, pos] = dof_used
-        self._white_buf[:, pos] = 0.0 if white is None else np.where(used[:, None], white, 0.0)
+        white_full = self._white_step(None if white is None else np.where(used[:, None] & np.isfinite(white), white,
+                                                                          0.0))
         self.log_likelihood = self.log_likelihood + (np.nan if log_likelihood is None else
                                                      np.where(used, log_likelihood, 0.0))
         self._pos = (pos + 1) % W
@@ -241,9 +257,9 @@ class HealthMonitor:
         judge = full & (dsum > 0)
         over = judge & (mean > high)
         under = judge & (mean < low)
-        q = ljung_box(chronological(self._white_buf, pos), self.lags).max(axis=1)
-        whiteness = np.where(full, q, np.nan)
-        correlated = full & (q > self.white_high)
+        q = self._white_q()
+        whiteness = np.where(white_full, q, np.nan)
+        correlated = white_full & (q > self.white_high)
         self._over_steps = np.where(over, self._over_steps + 1, 0)
         rejected_now = (dof > 0) & ~accepted & ~nonfinite
         self._reject_run = np.where(rejected_now, self._reject_run + 1, np.where(used, 0, self._reject_run))
@@ -268,6 +284,34 @@ class HealthMonitor:
                       param_filter_on=self.param_on, switch_off_time=self.switch_time, ess=np.asarray(ess, float),
                       whiteness=whiteness, whiteness_high=np.full(self.B, self.white_high), correlated=correlated,
                       log_likelihood=self.log_likelihood, window=W)
+
+    def _white_step(self, e: np.ndarray | None) -> np.ndarray:
+        """Enter this step's whitened innovations ``e (B, nz)`` (``None``: zeros) into the whiteness window: the lag
+        sums lose the products of the leaving sample and gain those of the new one. Returns bool ``(B,)``: window
+        full."""
+        Ww, pos, buf, c = self.white_window, self._white_pos, self._white_buf, self._white_c
+        lags = np.arange(self.lags + 1)
+        old = buf[:, pos]
+        c = c - old[:, None, :] * buf[:, (pos + lags) % Ww]
+        buf[:, pos] = 0.0 if e is None else e
+        c = c + buf[:, pos][:, None, :] * buf[:, (pos - lags) % Ww]
+        self._white_c = c
+        self._white_pos = (pos + 1) % Ww
+        self._white_filled = np.minimum(self._white_filled + 1, Ww)
+        return self._white_filled >= Ww
+
+    def _white_q(self) -> np.ndarray:
+        """``(B,)`` the largest Ljung-Box statistic over the channels of the whiteness window (from the lag sums; the
+        same as :func:`estimators.core.innovations.ljung_box` of the window in time order, to rounding)."""
+        n, c = self.white_window, self._white_c
+        c0 = c[:, 0]
+        k = np.arange(1, self.lags + 1)
+        acc = np.zeros(c0.shape)
+        for j in range(self.lags):          # in order, as the kernel sums
+            acc = acc + c[:, j + 1] * c[:, j + 1] / (n - k[j])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            q = np.where(c0 > 0, n * (n + 2.0) * acc / np.where(c0 > 0, c0 * c0, 1.0), 0.0)
+        return q.max(axis=1)
 
     def initial(self, ess: np.ndarray) -> Health:
         """The :class:`Health` right after a reset (no measurement yet)."""

@@ -140,7 +140,7 @@ class CompiledMixin:
         head[L.G_GAMMA], head[L.G_W] = self.gamma, hm.window
         head[L.G_DIVW], head[L.G_MAXREJ] = hm.diverge_windows, hm.max_rejections
         head[L.G_NREQ] = len(self.requested)     # the considered parameters do not count for the switch-off
-        head[L.G_WLAGS], head[L.G_WHIGH] = hm.lags, hm.white_high
+        head[L.G_WLAGS], head[L.G_WHIGH], head[L.G_WW] = hm.lags, hm.white_high, hm.white_window
         if self.switch_off is not None:
             head[L.G_SWON], head[L.G_SWREL], head[L.G_SWHOLD] = 1.0, self.switch_off.rel_std, self.switch_off.hold
         sections = [("mc", model_config(m)), ("idx", self._est_idx.astype(float))]
@@ -168,7 +168,8 @@ class CompiledMixin:
         dyn_f = np.concatenate([self._qp, np.broadcast_to(self._t_run, (B,))[:, None],
                                 hm._nis_sum[:, None], hm.switch_time[:, None], hm._below_since[:, None], hm.phi0,
                                 hm.phi_tol, hm._nis_buf, hm.log_likelihood[:, None],
-                                hm._white_buf.reshape(B, -1)], axis=1)
+                                np.full((B, 1), float(hm._white_pos)), hm._white_filled[:, None].astype(float),
+                                hm._white_c.reshape(B, -1), hm._white_buf.reshape(B, -1)], axis=1)
         dyn_i = np.concatenate([np.stack([hm._filled, hm._dof_sum, hm._over_steps, hm._reject_run, hm.divergence,
                                           hm.repairs, hm.missing, hm.rejected, hm.param_on.astype(np.int64)], axis=1),
                                 hm._dof_buf], axis=1).astype(np.int64)
@@ -204,7 +205,11 @@ class CompiledMixin:
         bufo = o + 4 + 2 * k
         hm._nis_buf = df[:, bufo:bufo + W].copy()
         hm.log_likelihood = df[:, bufo + W].copy()
-        hm._white_buf = df[:, bufo + W + 1:].reshape(self.B, W, nz).copy()
+        hm._white_pos = int(df[0, bufo + W + 1])
+        hm._white_filled = df[:, bufo + W + 2].astype(np.int64)
+        nc = (hm.lags + 1) * nz
+        hm._white_c = df[:, bufo + W + 3:bufo + W + 3 + nc].reshape(self.B, hm.lags + 1, nz).copy()
+        hm._white_buf = df[:, bufo + W + 3 + nc:].reshape(self.B, hm.white_window, nz).copy()
         for j, name in enumerate(("_filled", "_dof_sum", "_over_steps", "_reject_run", "divergence", "repairs",
                                   "missing", "rejected")):
             setattr(hm, name, si[:, j].copy())

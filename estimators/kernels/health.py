@@ -6,10 +6,10 @@ import math
 
 
 from ._nb import njit
-from .innovations import ljung_box_max
+from .innovations import white_q, white_step
 from .layout import (DF_BELOW, DF_NISSUM, DF_SWT, DF_TRUN, DI_DIV, DI_DOFSUM, DI_FILLED, DI_LEN, DI_MISSING, DI_OVER,
                      DI_PON, DI_REJECTED, DI_REJRUN, DI_REPAIRS, G_DIVW, G_K, G_MAXREJ, G_NZ, G_OFF_GATE, G_OFF_HIGH,
-                     G_OFF_LOW, G_SWHOLD, G_SWON, G_SWREL, G_W, G_WHIGH, G_WLAGS)
+                     G_OFF_LOW, G_SWHOLD, G_SWON, G_SWREL, G_W, G_WHIGH, G_WLAGS, G_WW)
 
 NONFINITE, INCONSISTENT, IMPLAUSIBLE, LOST = 1, 2, 4, 8
 LOG_2PI = math.log(2.0 * math.pi)
@@ -54,15 +54,15 @@ def health_step(g, df, di, pos, nis, dof, accepted, n_missing, phi, rel_max, dt,
     di[DI_DOFSUM] = di[DI_DOFSUM] - di[DI_LEN + pos] + dof_used
     df[bufo + pos] = nis_used
     di[DI_LEN + pos] = dof_used
-    # the log-likelihood and the whitened innovations (estimators.core.innovations.step_terms)
-    wo = bufo + W + 1
+    # the log-likelihood and the whiteness window (estimators.core.innovations.step_terms, HealthMonitor._white_step)
     if used:
         q = 0.0
         for c in range(nz):
             q += e[c] * e[c]
         df[bufo + W] = df[bufo + W] + (-0.5 * (q + logdet + dof_used * LOG_2PI))
-    for c in range(nz):
-        df[wo + pos * nz + c] = e[c] if used else 0.0
+    lags = int(g[G_WLAGS])
+    Ww = int(g[G_WW])
+    white_full = white_step(df, bufo + W + 1, Ww, nz, lags, e, used)
     di[DI_FILLED] = min(di[DI_FILLED] + 1, W)
     full = di[DI_FILLED] >= W
     dsum = min(di[DI_DOFSUM], W * nz)
@@ -72,8 +72,8 @@ def health_step(g, df, di, pos, nis, dof, accepted, n_missing, phi, rel_max, dt,
     judge = full and dsum > 0
     over = judge and mean > high
     under = judge and mean < low
-    white = ljung_box_max(df, wo, W, nz, pos, int(g[G_WLAGS]))
-    correlated = full and white > g[G_WHIGH]
+    white = white_q(df, bufo + W + 1, Ww, nz, lags)
+    correlated = white_full and white > g[G_WHIGH]
     di[DI_OVER] = di[DI_OVER] + 1 if over else 0
     rejected_now = dof > 0 and not accepted
     if rejected_now:
@@ -110,7 +110,7 @@ def health_step(g, df, di, pos, nis, dof, accepted, n_missing, phi, rel_max, dt,
     hfo[t, 3, b] = high
     hfo[t, 4, b] = df[o + DF_SWT]
     hfo[t, 5, b] = math.nan
-    hfo[t, 6, b] = white if full else math.nan
+    hfo[t, 6, b] = white if white_full else math.nan
     hfo[t, 7, b] = g[G_WHIGH]
     hfo[t, 8, b] = df[bufo + W]
     hio[t, 0, b] = dof_used

@@ -51,25 +51,45 @@ def whiten(y, S, obs, accepted, L, e):
 
 
 @njit
-def ljung_box_max(buf, o, W, nz, newest, lags):
-    """Largest zero-mean Ljung-Box ``Q`` over the channels of the ring buffer ``buf[o + slot * nz + c]`` (``W`` slots,
-    newest ``newest``), as :func:`estimators.core.innovations.ljung_box` of its time order."""
-    n = W
+def white_step(df, o, Ww, nz, lags, e, used):
+    """:meth:`estimators.core.health.HealthMonitor._white_step` of one run on its dynamic floats ``df`` from ``o``:
+    ``[slot, filled, c ((lags + 1) * nz), ring (Ww * nz)]``. Enters ``e`` (0 where not ``used``). Returns: window
+    full."""
+    pos = int(df[o])
+    co = o + 2
+    bo = co + (lags + 1) * nz
+    for c in range(nz):
+        old = df[bo + pos * nz + c]
+        for k in range(lags + 1):
+            df[co + k * nz + c] = df[co + k * nz + c] - old * df[bo + ((pos + k) % Ww) * nz + c]
+    for c in range(nz):
+        v = e[c] if used else 0.0
+        if not math.isfinite(v):
+            v = 0.0
+        df[bo + pos * nz + c] = v
+    for c in range(nz):
+        new = df[bo + pos * nz + c]
+        for k in range(lags + 1):
+            df[co + k * nz + c] = df[co + k * nz + c] + new * df[bo + ((pos - k) % Ww) * nz + c]
+    df[o] = (pos + 1) % Ww
+    df[o + 1] = min(df[o + 1] + 1.0, float(Ww))
+    return df[o + 1] >= Ww
+
+
+@njit
+def white_q(df, o, Ww, nz, lags):
+    """:meth:`estimators.core.health.HealthMonitor._white_q` of one run: the largest Ljung-Box statistic over the
+    channels, from the lag sums."""
+    co = o + 2
+    n = Ww
     best = 0.0
     for c in range(nz):
-        c0 = 0.0
-        for j in range(W):
-            v = buf[o + ((newest + 1 + j) % W) * nz + c]
-            c0 += v * v
-        if not (c0 > 0.0):
-            continue
+        c0 = df[co + c]
         acc = 0.0
-        for k in range(1, lags + 1):
-            ck = 0.0
-            for j in range(k, W):
-                ck += buf[o + ((newest + 1 + j) % W) * nz + c] * buf[o + ((newest + 1 + j - k) % W) * nz + c]
-            acc += ck * ck / (n - k)
-        q = n * (n + 2.0) * acc / (c0 * c0)
+        for j in range(lags):
+            ck = df[co + (j + 1) * nz + c]
+            acc = acc + ck * ck / (n - (j + 1))
+        q = n * (n + 2.0) * acc / (c0 * c0) if c0 > 0 else 0.0
         if q > best:
             best = q
     return best

@@ -18,12 +18,12 @@ G_RECURRENT, G_CROSS, G_PINNOV_STATE, G_REDRAW = 16, 17, 18, 19
 G_OFF_MC, G_OFF_IDX, G_OFF_WM, G_OFF_WC, G_OFF_WM2, G_OFF_WC2 = 20, 21, 22, 23, 24, 25
 G_OFF_LOW, G_OFF_HIGH, G_OFF_GATE, G_LB = 26, 27, 28, 29
 G_NREQ = 30          # the requested parameters (the first of k; the considered ones follow)
-G_WLAGS, G_WHIGH = 31, 32   # the whiteness test's lags and bound (estimators.core.innovations)
-G_HEADER = 33
+G_WLAGS, G_WHIGH, G_WW = 31, 32, 33   # the whiteness test's lags, bound and window (estimators.core.health)
+G_HEADER = 34
 
 # --- dynamic float state, after the belief (offsets relative to the start of the dynamic part)
 # [qp (k) | t_run | nis_sum | switch_time | below_since | phi0 (k) | phi_tol (k) | nis_buf (W) | log_likelihood |
-#  white_buf (W * nz: slot-major)]
+#  white_pos | white_filled | white_c ((lags + 1) * nz) | white_buf (Ww * nz: slot-major)]
 DF_TRUN, DF_NISSUM, DF_SWT, DF_BELOW = 0, 1, 2, 3     # after qp
 # --- dynamic int state: [filled, dof_sum, over_steps, reject_run, divergence, repairs, missing, rejected,
 #     param_on | dof_buf (W)]
@@ -41,8 +41,8 @@ NHF, NHI, NHB = len(HF_FIELDS), len(HI_FIELDS), len(HB_FIELDS)
 ST_OK, ST_FALLBACK, ST_BAD_U, ST_INF_Z = 0, 1, 2, 3
 
 
-def dyn_float_len(k: int, W: int, nz: int) -> int:
-    return k + 4 + 2 * k + W + 1 + W * nz
+def dyn_float_len(k: int, W: int, nz: int, Ww: int, lags: int) -> int:
+    return k + 4 + 2 * k + W + 3 + (lags + 1) * nz + Ww * nz
 
 
 def dyn_int_len(W: int) -> int:

@@ -30,13 +30,40 @@ from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
 from vehicle_env.params import PASSENGER_CAR_RANGES
 
 __all__ = ["PASSENGER_CAR_RANGES", "DEFAULT_PROFILES", "Calibration", "calibrate", "binomial_bounds",
-           "NOMINAL_LEVELS"]
+           "NOMINAL_LEVELS", "WORLDS", "World"]
 
 DEFAULT_PROFILES: dict[str, tuple[str, ...]] = {
     "four-wheel": ("multisine", "sine-steer", "chirp", "double-lane-change"),
     "kinematic": ("sine-steer", "multisine", "chirp", "double-lane-change")}
 #: nominal two-sided levels of the calibration plot
 NOMINAL_LEVELS = (0.5, 0.68, 0.8, 0.9, 0.95, 0.99)
+
+
+@dataclass(frozen=True)
+class World:
+    """The plant of a calibration: sensor, the env's keywords, fixed true parameters and extra parameter ranges."""
+
+    name: str
+    description: str
+    sensor: str = "full-state"
+    plant: Mapping = field(default_factory=dict)     #: env keywords (tyre, input_noise, input_delay, ...)
+    true: Mapping = field(default_factory=dict)      #: fixed true parameters beyond the drawn vehicle (offsets)
+    ranges: Mapping = field(default_factory=dict)    #: parameter ranges beyond the vehicle's (mu)
+    models: tuple = ("four-wheel", "kinematic")
+
+
+#: the worlds of ``vehicle-estimation calibrate --world``: ``ideal`` (the plant is the estimators' model) and
+#: ``realistic`` (issue 21's: what a car's log differs by; the same settings as ``examples/realistic_sweep.toml``)
+WORLDS: dict[str, World] = {
+    "ideal": World("ideal", "the plant is the estimators' model (linear tyres, no offsets, exact inputs)"),
+    "realistic": World(
+        "realistic", "Magic-Formula tyres at friction 0.5-1.0 (uniform), slips measured with noise 0.002, steering "
+        "with noise 0.1 deg, gyro offset 0.005 rad/s, lateral-acceleration offset 0.05 m/s^2, inputs logged 20 ms "
+        "late, the imu sensor with its default noise", sensor="imu",
+        plant={"tyre": "magic-formula", "input_noise": (0.002, 0.002, 0.002, 0.002, float(np.radians(0.1))),
+               "input_delay": 0.02},
+        true={"b_r": 0.005, "b_ay": 0.05}, ranges={"mu": (0.5, 1.0)}, models=("four-wheel",)),
+}
 
 
 def binomial_bounds(n: int, p: float, alpha: float = 1e-3) -> tuple[int, int]:
@@ -63,6 +90,8 @@ class Calibration:
     meta: dict = field(default_factory=dict)
     error: np.ndarray | None = None  #: (N, k) estimate - truth, final (physical units)
     cov: np.ndarray | None = None    #: (N, k, k) the reported covariance of the final estimate
+    correlated: np.ndarray | None = None  #: (N,) health.correlated at the end (the whiteness test)
+    world: str = "ideal"
 
     @property
     def nees(self) -> np.ndarray:
@@ -77,8 +106,14 @@ class Calibration:
 
     @property
     def flagged(self) -> np.ndarray:
-        """(N,) health not clear at the end: diverged or inconsistent."""
-        return self.diverged | self.inconsistent
+        """(N,) health not clear at the end: diverged, inconsistent or correlated (the whiteness test)."""
+        corr = np.zeros_like(self.diverged) if self.correlated is None else self.correlated
+        return self.diverged | self.inconsistent | corr
+
+    @property
+    def beyond3(self) -> np.ndarray:
+        """(N,) some ``|z| > 3`` (health flagged or not)."""
+        return (np.abs(self.z) > 3.0).any(axis=1)
 
     def coverage(self, levels=NOMINAL_LEVELS) -> np.ndarray:
         """``(L, k)`` empirical coverage of the nominal Gaussian intervals (:func:`estimators.analysis.metrics.coverage`)."""
@@ -108,6 +143,14 @@ class Calibration:
             "estimator": self.estimator, "model": self.model, "runs": self.n, "steps": self.steps,
             "param_names": list(self.param_names),
             "coverage_2sigma": {p: float(c) for p, c in zip(self.param_names, self.covered2 / self.n)},
+            "coverage_1sigma": {p: float(c) for p, c in
+                                zip(self.param_names, (np.abs(self.z) <= 1.0).sum(axis=0) / self.n)},
+            "beyond_3sigma_rate": float(self.beyond3.mean()),
+            "flagged_beyond_3sigma": (None if not self.beyond3.any() else
+                                      float((self.flagged & self.beyond3).sum() / self.beyond3.sum())),
+            "whiteness_false_alarm_end_rate": float(
+                ((np.zeros_like(self.diverged) if self.correlated is None else self.correlated) & fine).sum() / nf),
+            "world": self.world,
             "coverage": {f"{lvl:g}": {p: float(c) for p, c in zip(self.param_names, row)}
                          for lvl, row in zip(NOMINAL_LEVELS, cov)},
             "max_abs_z": {p: float(v) for p, v in zip(self.param_names, np.abs(self.z).max(axis=0))},
@@ -133,33 +176,45 @@ def _prior_draw(truth: Mapping[str, np.ndarray], names: Sequence[str], std0: flo
 def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: Sequence[str] | None = None,
               duration: float | None = None, seed: int = 0, theta_std0: float = DEFAULT_THETA_STD0,
               ranges: Mapping[str, tuple[float, float]] | None = None, estimate: Sequence[str] | None = None,
-              progress: Callable[[str], None] | None = None, **est_kwargs) -> Calibration:
+              progress: Callable[[str], None] | None = None, world: str | World = "ideal",
+              **est_kwargs) -> Calibration:
     """Run ``estimator`` on ``runs_per_profile`` held-out vehicles per profile and collect the final statistics.
 
     Every run: a vehicle drawn from ``ranges`` (default :data:`PASSENGER_CAR_RANGES`) by the vector env, the
     profile driven open loop, default noise; the known parameters told exactly; the prior drawn from the
     prior (``theta_std0``, relative). ``duration`` defaults to each profile's. Runs of one profile go through
-    the estimator as one batch.
+    the estimator as one batch. ``world``: the plant (:data:`WORLDS`; ``"realistic"``: Magic-Formula tyres, noisy
+    and delayed inputs, sensor offsets); the estimators are today's (their model's parameters told exactly, the
+    plant's others unknown to them).
     """
     from estimators.analysis import runs
     from vehicle_env.profiles import make_profile
+
+    w = WORLDS[world] if isinstance(world, str) else world
+    if model not in w.models:
+        raise ValueError(f"the {w.name} world is a {' / '.join(w.models)} plant, not {model}")
 
     names = tuple(DEFAULT_ESTIMATE[model] if estimate is None else estimate)
     profiles = tuple(DEFAULT_PROFILES[model] if profiles is None else profiles)
     ranges = dict(PASSENGER_CAR_RANGES if ranges is None else ranges)
     if model == "kinematic":
         ranges = {k: v for k, v in ranges.items() if k in ("lf", "lr")}
-    zs, errs, sds, div, inc, incs, prof_of, abs_err, covs = [], [], [], [], [], [], [], [], []
+    ranges.update(w.ranges)
+    zs, errs, sds, div, inc, incs, prof_of, abs_err, covs, cor = [], [], [], [], [], [], [], [], [], []
     steps = 0
     wall = 0.0
     for i, pname in enumerate(profiles):
         prof = make_profile(pname, model, duration=duration, seed=seed + i)
-        sim = runs.simulate(model, prof, None, seeds=runs_per_profile, seed=seed * 7919 + 1000 * i,
-                            duration=duration, param_ranges=ranges)
+        sim = runs.simulate(model, prof, dict(w.true) or None, seeds=runs_per_profile, seed=seed * 7919 + 1000 * i,
+                            duration=duration, param_ranges=ranges, sensor=w.sensor, **w.plant)
         B = sim.u.shape[1]
         truth = {n: np.broadcast_to(np.asarray(sim.params[n], float), (B,)) for n in names}
         init = _prior_draw(truth, names, theta_std0, seed * 104729 + i)
-        tr = runs.estimate(sim, estimator, init=init, estimate_names=names, seed=seed + 31 * i,
+        from vehicle_env.models import make_model
+
+        model_names = make_model(model).param_names     # the estimators' (classic) model: told these exactly
+        known = {n: v for n, v in runs.plant_known(sim).items() if n in model_names}
+        tr = runs.estimate(sim, estimator, init=init, estimate_names=names, seed=seed + 31 * i, known=known,
                            reset_kwargs={"theta_std0": theta_std0}, **est_kwargs)
         th, sd = tr.theta[-1], tr.theta_std[-1]
         tv = np.stack([truth[n] for n in names], axis=1)
@@ -171,6 +226,7 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
         h = tr.final.health
         div.append(np.asarray(h.diverged, bool))
         inc.append(np.asarray(h.inconsistent, bool))
+        cor.append(np.asarray(h.correlated, bool))
         incs.append(np.asarray(tr.inconsistent_steps))
         prof_of += [pname] * B
         steps = sim.u.shape[0]
@@ -181,8 +237,9 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
     return Calibration(estimator, model, names, np.array(prof_of), np.concatenate(zs), np.concatenate(errs),
                        np.concatenate(sds), np.concatenate(div), np.concatenate(inc), np.concatenate(incs), steps,
                        wall, {"profiles": list(profiles), "duration": duration, "seed": seed,
-                              "theta_std0": theta_std0, "ranges": ranges},
-                       np.concatenate(abs_err), np.concatenate(covs))
+                              "theta_std0": theta_std0, "ranges": ranges, "world": w.name,
+                              "world_description": w.description},
+                       np.concatenate(abs_err), np.concatenate(covs), np.concatenate(cor), w.name)
 
 
 # --------------------------------------------------------------------------- report
