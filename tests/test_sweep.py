@@ -637,3 +637,39 @@ def test_example_spec_runs_shortened(tmp_path):
                                                                                 rel=1e-12)
             inside = (rows[f"final_{p}"] - rows[f"true_{p}"]).abs() <= 2 * rows[f"std_{p}"]
             assert every.loc[est, f"coverage_2sigma_{p}"] == pytest.approx(inside.mean(), rel=1e-12)
+
+
+def test_realistic_example_spec_runs_shortened(tmp_path):
+    """``examples/realistic_sweep.toml``: the realistic world's plant (Magic-Formula tyres, input noise, 20 ms input
+    delay, gyro and accelerometer offsets) reaches the simulation, and the rows carry the likelihood and whiteness."""
+    from estimators.apps.sweep.execute import plant_kwargs, simulate_batch
+    from estimators.apps.sweep.spec import SpecError
+
+    data = tomllib.loads((ROOT / "examples" / "realistic_sweep.toml").read_text())
+    full = parse_spec(data, base_dir=ROOT / "examples")
+    assert full.run_count == 384 and full.input_delay == 0.02 and dict(full.offsets) == {"b_r": 0.005, "b_ay": 0.05}
+    data.update(duration=2.0, estimators=["dukf"], profiles=["multisine"])
+    data["vehicle_ranges"]["count"] = 1
+    data["vary"]["friction"] = [0.5]
+    spec = parse_spec(data, base_dir=ROOT / "examples")
+    res = run_sweep(spec, tmp_path / "rw", workers=1, quiet=True)
+    df = _rows(tmp_path / "rw")
+    assert res.failed == 0 and len(df) == 1
+    assert np.isfinite(df["log_likelihood"]).all() and df["whiteness_high"].iloc[0] > 0
+    task = plan_tasks(spec)[0]
+    kw = plant_kwargs(task, [r.axis_values for r in task.runs])
+    assert kw["tyre"] == "magic-formula" and kw["input_delay"] == 0.02 and kw["input_noise"][4] == 0.001745
+    sim, _ = simulate_batch(task, list(task.runs))
+    assert sim.u_measured is not None                     # the estimators get the inputs as logged
+    r = list(sim_model_names(sim)).index("r")
+    assert np.mean(sim.z[:, 0, r] - sim.x[:, 0, 2]) == pytest.approx(0.005, abs=0.002)    # the gyro's offset
+    with pytest.raises(SpecError, match="input_delay"):
+        parse_spec({**data, "input_delay": 0.015}, base_dir=ROOT / "examples")
+    with pytest.raises(SpecError, match="b_ay"):
+        parse_spec({**data, "sensor": "full-state"}, base_dir=ROOT / "examples")
+
+
+def sim_model_names(sim):
+    from vehicle_env.models import make_model
+
+    return make_model(sim.model, sensor=sim.sensor).measurement_names

@@ -7,6 +7,11 @@ and ``calibration.png`` (empirical against nominal coverage) to ``--out``:
 coverage of the ±2σ interval per parameter, the rate of runs wrong by more
 than 3σ while ``health`` is clear, and the false-alarm rates of ``health`` on
 runs that are fine. Plugins work too (``--estimators my-filter``).
+``--world realistic`` drives a plant that differs from the estimators' model as a
+car does (Magic-Formula tyres at friction 0.5-1.0, noisy slips and steering, gyro
+and lateral-acceleration offsets, inputs logged 20 ms late, the imu sensor; the
+four-wheel model only) with today's filters: how often health flags the runs
+that end beyond 3 std.
 Invalid arguments exit with status 2 and one line naming the offender.
 """
 
@@ -30,6 +35,12 @@ def add_parser(sub) -> None:
     p.add_argument("--runs", type=int, default=32, help="held-out vehicles per profile (default 32)")
     p.add_argument("--duration", type=float, default=None, help="seconds per run (default: each profile's)")
     p.add_argument("--seed", type=int, default=0, help="seed of the vehicles, noise and priors (default 0)")
+    p.add_argument("--world", default="ideal", choices=("ideal", "realistic"),
+                   help="the plant: ideal (= the estimators' model, default) or realistic (issue 21's: Magic-Formula "
+                        "tyres, noisy and delayed inputs, sensor offsets; four-wheel only)")
+    p.add_argument("--profiles", default=None,
+                   help="comma-separated profiles (default: multisine,sine-steer,chirp,double-lane-change / the "
+                        "kinematic set)")
     p.add_argument("--out", default="calibration", help="output directory (default ./calibration)")
     p.add_argument("--json", action="store_true", help="print one JSON object (a summary per estimator and model)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -73,7 +84,21 @@ def main(args: argparse.Namespace) -> int:
             return _fail(f"--estimators: {args.estimators!r} names an estimator twice")
     if args.model not in MODELS + ("both",):
         return _fail(f"--model: unknown model {args.model!r}; valid: four-wheel, kinematic, both")
-    models = MODELS if args.model == "both" else (args.model,)
+    from estimators.apps.experiments.calibration import WORLDS
+
+    world = WORLDS[args.world]
+    models = tuple(m for m in MODELS if m in world.models) if args.model == "both" else (args.model,)
+    if any(m not in world.models for m in models):
+        return _fail(f"--world {args.world}: a {' / '.join(world.models)} plant; --model {args.model} is not")
+    profiles = None
+    if args.profiles is not None:
+        from vehicle_env.profiles import profile_names
+
+        profiles = tuple(s.strip() for s in args.profiles.split(","))
+        bad = [p for p in profiles if p not in profile_names()]
+        if bad or not all(profiles):
+            return _fail(f"--profiles: unknown profile {', '.join(bad) or repr(args.profiles)}; available: "
+                         f"{', '.join(profile_names())}")
     if args.runs < 2:
         return _fail(f"--runs must be >= 2, got {args.runs}")
     if args.duration is not None and not (0 < args.duration <= 3600):
@@ -102,7 +127,7 @@ def main(args: argparse.Namespace) -> int:
             if progress:
                 progress(f"calibrating {name} on the {model} model ({args.runs} vehicles per profile)")
             results.append(calibrate(name, model, args.runs, duration=args.duration, seed=args.seed,
-                                     progress=progress))
+                                     progress=progress, world=world, profiles=profiles))
     rep = write_report(out, results)
     if args.json:
         print(strict_json({"results": [c.summary() for c in results], "out": out}))

@@ -251,14 +251,16 @@ def tidy_rows(results: Sequence[Calibration]) -> list[dict]:
         s = c.summary()
         cov = c.coverage()
         for j, p in enumerate(c.param_names):
-            row = {"estimator": c.estimator, "model": c.model, "parameter": p, "runs": c.n,
-                   "coverage_2sigma": float(c.covered2[j] / c.n)}
+            row = {"world": c.world, "estimator": c.estimator, "model": c.model, "parameter": p, "runs": c.n,
+                   "coverage_2sigma": float(c.covered2[j] / c.n), "coverage_1sigma": s["coverage_1sigma"][p]}
             row.update({f"coverage_{lvl:g}": float(cov[i, j]) for i, lvl in enumerate(NOMINAL_LEVELS)})
             row.update(max_abs_z=s["max_abs_z"][p], median_abs_error_pct=s["median_abs_error_pct"][p],
                        median_rel_std_pct=s["median_rel_std_pct"][p],
                        confidently_wrong_rate=s["confidently_wrong_rate"], flagged_rate=s["flagged_rate"],
                        false_alarm_end_rate=s["false_alarm_end_rate"], false_alarm_ever_rate=s["false_alarm_ever_rate"],
-                       false_alarm_step_rate=s["false_alarm_step_rate"], diverged_rate=s["diverged_rate"])
+                       false_alarm_step_rate=s["false_alarm_step_rate"], diverged_rate=s["diverged_rate"],
+                       beyond_3sigma_rate=s["beyond_3sigma_rate"], flagged_beyond_3sigma=s["flagged_beyond_3sigma"],
+                       whiteness_false_alarm_end_rate=s["whiteness_false_alarm_end_rate"])
             rows.append(row)
     return rows
 
@@ -302,29 +304,36 @@ def write_report(out, results: Sequence[Calibration]) -> dict:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
+    worlds = sorted({c.world for c in results})
     md = ["# Calibration on held-out vehicles", "",
           "Vehicles drawn uniformly from passenger-car ranges "
           + ", ".join(f"{k} {lo:g}-{hi:g}" for k, (lo, hi) in PASSENGER_CAR_RANGES.items())
           + "; default sensor and process noise; prior = truth x exp(s eps) with the relative prior std the filter "
-            "is told; profiles per model: " + "; ".join(f"{m}: {', '.join(p)}" for m, p in DEFAULT_PROFILES.items())
+            "is told; profiles: " + "; ".join(sorted({f"{c.model}: {', '.join(c.meta['profiles'])}" for c in results}))
+          + ". World: " + "; ".join(f"{w}: {WORLDS[w].description}" for w in worlds if w in WORLDS)
           + ". A calibrated estimator covers the truth with +-2 std in 95.4 % of runs (accepted: binomially "
             "compatible with 90-99 %, alpha = 1e-3) and is wrong by more than 3 std with health clear in fewer than "
             "1 % (binomially compatible); its +-1 std covers 68.3 % (binomially compatible, else the verdict says "
-            "under- or over-confident).", "",
-          "| estimator | model | runs | ±2σ coverage per parameter | max \\|z\\| | >3σ with health clear | "
-          "flagged at the end | false alarms (healthy runs: ever / per step) | median \\|error\\| | verdict |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
+            "under- or over-confident). Health = diverged, NIS-inconsistent or whiteness-correlated at the end.", "",
+          "| world | estimator | model | runs | ±2σ coverage per parameter | ±1σ coverage | max \\|z\\| | beyond 3σ | "
+          "of those flagged | >3σ with health clear | flagged at the end | false alarms (healthy runs: ever / per "
+          "step; whiteness at the end) | median \\|error\\| | verdict |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in results:
         s = c.summary()
         cov = ", ".join(f"{p} {v:.1%}" for p, v in s["coverage_2sigma"].items())
+        cov1 = ", ".join(f"{p} {v:.1%}" for p, v in s["coverage_1sigma"].items())
         mz = ", ".join(f"{v:.1f}" for v in s["max_abs_z"].values())
         err = ", ".join(f"{v:.2f} %" for v in s["median_abs_error_pct"].values())
-        md.append(f"| {c.estimator} | {c.model} | {c.n} | {cov} | {mz} | {s['confidently_wrong_rate']:.1%} | "
-                  f"{s['flagged_rate']:.1%} | {s['false_alarm_ever_rate']:.1%} / {s['false_alarm_step_rate']:.2%} | "
-                  f"{err} | {_verdict(c)} |")
+        fb = "-" if s["flagged_beyond_3sigma"] is None else f"{s['flagged_beyond_3sigma']:.1%}"
+        md.append(f"| {c.world} | {c.estimator} | {c.model} | {c.n} | {cov} | {cov1} | {mz} | "
+                  f"{s['beyond_3sigma_rate']:.1%} | {fb} | {s['confidently_wrong_rate']:.1%} | "
+                  f"{s['flagged_rate']:.1%} | {s['false_alarm_ever_rate']:.1%} / {s['false_alarm_step_rate']:.2%}; "
+                  f"{s['whiteness_false_alarm_end_rate']:.1%} | {err} | {_verdict(c)} |")
     md += ["", "The NIS window test runs at a two-sided level of 0.1 % per step: on healthy runs about that fraction "
            "of steps is flagged, which over a drive of thousands of steps makes a flag at some moment common "
-           "(the 'ever' column); `health.inconsistent` is the current state, divergence is sticky.", "",
+           "(the 'ever' column); `health.inconsistent` and `health.correlated` are the current state, divergence is "
+           "sticky.", "",
            "![calibration](calibration.png)", ""]
     (out / "calibration.md").write_text("\n".join(md))
     fig_path = out / "calibration.png"

@@ -164,6 +164,8 @@ def plant_kwargs(task: Task, axes: list[dict]) -> dict:
         kw["friction"] = float(task.friction)
     if task.input_noise is not None:
         kw["input_noise"] = list(task.input_noise) if isinstance(task.input_noise, tuple) else task.input_noise
+    if task.input_delay:
+        kw["input_delay"] = float(task.input_delay)
     return kw
 
 
@@ -183,7 +185,9 @@ def simulate_batch(task: Task, runs: list[Run]):
     ax = [r.axis_values for r in uniq]
     mscale = [a.get("measurement_noise_scale", 1.0) for a in ax]
     pscale = [a.get("process_noise_scale", 1.0) for a in ax]
-    sim = R.simulate(task.model, profiles, _true_columns([_vehicle_params(r) for r in uniq]),
+    true = _true_columns([_vehicle_params(r) for r in uniq])
+    true.update({n: float(v) for n, v in task.offsets})          # the sensor offsets: parameters of the plant
+    sim = R.simulate(task.model, profiles, true,
                      seeds=[r.seed for r in uniq], sensor=task.sensor, duration=task.duration,
                      measurement_noise_scale=None if all(s == 1.0 for s in mscale) else np.array(mscale),
                      process_noise_scale=None if all(s == 1.0 for s in pscale) else np.array(pscale),

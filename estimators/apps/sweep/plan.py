@@ -72,6 +72,8 @@ class Task:
     friction: float = 1.0  #: the plant's friction (unless "friction" is an axis: per run)
     input_noise: object = None   #: the plant's input noise std: None, a float or a tuple (one per channel)
     known: tuple = ()     #: what the estimators are told: ((name, value or (mean, std)), ...)
+    input_delay: float = 0.0   #: the plant's input delay (s)
+    offsets: tuple = ()   #: the plant's sensor offsets ((name, value), ...)
 
     @property
     def size(self) -> int:
@@ -170,6 +172,6 @@ def plan_tasks(spec: SweepSpec, skip: set | frozenset = frozenset(), batch_size:
                               spec.sensor, est, spec.estimate, spec.init,
                               dict(spec.estimator_options).get(est, ()), spec.axes, spec.traces, spec.trace_dt,
                               tuple(batch), tyre=spec.tyre, friction=spec.friction, input_noise=spec.input_noise,
-                              known=spec.known))
+                              known=spec.known, input_delay=spec.input_delay, offsets=spec.offsets))
     tasks.sort(key=lambda t: -t.size)
     return tasks

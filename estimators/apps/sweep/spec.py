@@ -50,6 +50,12 @@ KEYS: dict[str, tuple[str, str]] = {
                                                  "(four-wheel s_FL, s_FR, s_RL, s_RR, delta; kinematic delta, "
                                                  "a), each >= 0 (default 0, exact); the estimators get the "
                                                  "measured action"),
+    "input_delay": ("number", "seconds the plant's inputs reach the log late (the vehicle moves under the action "
+                              "given that long before; the estimators get the action as logged), >= 0, a multiple "
+                              "of the step (default 0; four-wheel and kinematic)"),
+    "offsets": ("table", "the plant's sensor offsets (four-wheel): b_r (gyro, rad/s), b_ay (lateral "
+                         "accelerometer of the imu sensor, m/s^2), b_delta (steering-angle sensor, rad); measured = "
+                         "true + offset (default 0; the estimators do not model them)"),
     "known": ("table", "what the estimators are told about model parameters they do not estimate, as `run "
                        "--known`: name = value (told exactly), name = [mean, std] or name = \"mean+-std\" "
                        "(told with an uncertainty: estimated with that prior, its columns follow the "
@@ -131,6 +137,8 @@ class SweepSpec:
     friction: float = 1.0            #: the plant's (vary.friction, when given, sets it per run instead)
     input_noise: Any = None          #: None (no noise), a float (every channel) or a tuple (one per channel)
     known: tuple = ()                #: ((name, value or (mean, std)), ...) in the model's parameter order
+    input_delay: float = 0.0         #: the plant's input delay (s)
+    offsets: tuple = ()              #: the plant's sensor offsets ((name, value), ...)
     source: dict = field(default_factory=dict, compare=False, hash=False)   #: the mapping as read
 
     @property
@@ -176,6 +184,8 @@ class SweepSpec:
             "tyre": self.tyre, "friction": self.friction,
             "input_noise": list(self.input_noise) if isinstance(self.input_noise, tuple) else self.input_noise,
             "known": {n: list(v) if isinstance(v, tuple) else v for n, v in self.known},
+            **({"input_delay": self.input_delay} if self.input_delay else {}),
+            **({"offsets": dict(self.offsets)} if self.offsets else {}),
         }
 
 
@@ -292,6 +302,7 @@ def parse_spec(data: Mapping, base_dir=".", default_name: str = "sweep") -> Swee
     mdl = make_model(model, sensor=sensor)
     tyre, friction = _tyre_friction(data, model)
     input_noise = _input_noise(data, model, mdl.input_names)
+    input_delay, offsets = _input_delay(data, model), _offsets(data, model, sensor)
 
     estimate = _string_list(data, "estimate", default=DEFAULT_ESTIMATE[model])
     bad = [n for n in estimate if n not in mdl.param_names]
@@ -334,7 +345,8 @@ def parse_spec(data: Mapping, base_dir=".", default_name: str = "sweep") -> Swee
                      duration=duration, seeds=seeds, estimate=tuple(estimate), sensor=sensor, vehicles=vehicles,
                      vary=vary, init=init, estimator_options=options, traces=traces, trace_dt=trace_dt,
                      batch_size=int(batch_size), description=description, tyre=tyre, friction=friction,
-                     input_noise=input_noise, known=known, source=dict(data))
+                     input_noise=input_noise, known=known, input_delay=input_delay, offsets=offsets,
+                     source=dict(data))
     if spec.run_count == 0:  # pragma: no cover - every factor is checked non-empty above
         raise SpecError("the grid is empty: the sweep would have no runs")
     return spec
@@ -417,6 +429,34 @@ def _input_noise(data, model: str, channels) -> Any:
     if any(x < 0 for x in v):
         _fail("input_noise", what, v)
     return tuple(float(x) for x in v)
+
+
+def _input_delay(data, model: str) -> float:
+    if "input_delay" not in data:
+        return 0.0
+    from vehicle_env.models import DEFAULT_DT
+
+    v = data["input_delay"]
+    dt = float(DEFAULT_DT[model])
+    what = f"must be a number of seconds >= 0, a multiple of the {model} model's step {dt:g} s"
+    if not _is_number(v) or v < 0 or abs(v / dt - round(v / dt)) > 1e-9:
+        _fail("input_delay", what, v)
+    return float(v)
+
+
+def _offsets(data, model: str, sensor: str) -> tuple:
+    if "offsets" not in data:
+        return ()
+    v = data["offsets"]
+    names = ("b_r", "b_ay", "b_delta")
+    if model != "four-wheel":
+        _fail("offsets", "the sensor offsets are four-wheel parameters", v)
+    if not isinstance(v, Mapping) or not all(n in names for n in v) or not all(_is_number(x) for x in v.values()):
+        _fail("offsets", f"must be a table of numbers with names from {', '.join(names)}", v)
+    if "b_ay" in v and sensor != "imu":
+        _fail("offsets.b_ay", 'the lateral-acceleration offset needs sensor = "imu" (the full-state sensor '
+                              "measures no acceleration)", v["b_ay"])
+    return tuple((n, float(v[n])) for n in names if n in v)
 
 
 def _known(data, model: str, names, estimate) -> tuple:
