@@ -308,6 +308,7 @@ class LogResult:
     estimate: Any = field(repr=False)
     crlb_std: dict | None = None
     inconsistent_steps: int = 0
+    latency: dict | None = None     #: the input delay used (s) and, when estimated, its profile
 
     def summary(self) -> dict:
         """The JSON object of ``vehicle-estimation estimate --json``."""
@@ -324,6 +325,7 @@ class LogResult:
             "inconsistent_fraction": float(self.inconsistent_steps / max(self.t.shape[0] - 1, 1)),
             "missing": int(h.missing[0]), "rejected": int(h.rejected[0]),
             **innovation_fields(h, 0),
+            **(self.latency or {"latency_s": 0.0}),
         }
 
     def write(self, path: str | os.PathLike) -> str:
@@ -360,14 +362,33 @@ def _initial_state(model, z0, R):
 def estimate_log(log: LogData | str | os.PathLike, model: str = "four-wheel", sensor: str = "full-state",
                  estimator: str = "dukf", init: Mapping | None = None, known: Mapping | None = None,
                  estimate: Sequence[str] | None = None, theta_std0=None, seed: int = 0, crlb: bool = True,
-                 **est_kwargs) -> LogResult:
+                 latency: float | str = 0.0, **est_kwargs) -> LogResult:
     """Run ``estimator`` on a log (a path or a :class:`LogData`); ``init`` the parameter guess (default the
     default vehicle), ``known`` what the estimator is told (forms of :class:`estimators.core.base.Estimator`,
     ``(mean, std)`` for an uncertainty), ``est_kwargs`` the estimator's other settings (noise levels ...).
-    With ``crlb`` the Cramér-Rao bound is computed along the estimated trajectory at the final estimate."""
+    With ``crlb`` the Cramér-Rao bound is computed along the estimated trajectory at the final estimate.
+    ``latency``: the inputs' delay in seconds (the vehicle moved under the input logged that long before;
+    :func:`estimators.analysis.latency.shift_inputs`) or ``"auto"``: the delay of the 0-200 ms grid with the largest
+    marginal log-likelihood (:func:`estimators.analysis.latency.latency_profile`), then the estimate at it."""
+    import dataclasses
+
     import estimators
 
+    from .latency import latency_profile, latency_steps, shift_inputs
+
     data = log if isinstance(log, LogData) else read_log(log, model, sensor)
+    lat = None
+    if isinstance(latency, str):
+        if latency != "auto":
+            raise ValueError(f"latency must be seconds or 'auto', got {latency!r}")
+        prof = latency_profile(data, estimator, init=init, known=known, estimate=estimate, theta_std0=theta_std0,
+                               seed=seed, **est_kwargs)
+        lat = prof.summary()
+        latency = prof.best
+    d = latency_steps(float(latency), data.dt)
+    lat = {**(lat or {}), "latency_s": float(latency)}
+    if d:
+        data = dataclasses.replace(data, u=shift_inputs(data.u, d))
     est = estimators.make(estimator, model=data.model, sensor=data.sensor, dt=data.dt, estimate=estimate,
                           known=known, batch_size=1, **est_kwargs)
     x0, sd0 = _initial_state(est.model, data.z[0], est.R[0])
@@ -384,7 +405,7 @@ def estimate_log(log: LogData | str | os.PathLike, model: str = "four-wheel", se
             e.health.nis[0]
         incons += int(e.health.inconsistent[0])
     bound = _crlb_along(est, data, xs, e) if crlb else None
-    return LogResult(data, estimator, est.param_names, data.t, th, thsd, xs, xsd, nis, e, bound, incons)
+    return LogResult(data, estimator, est.param_names, data.t, th, thsd, xs, xsd, nis, e, bound, incons, lat)
 
 
 def _crlb_along(est, data: LogData, xs, e) -> dict | None:

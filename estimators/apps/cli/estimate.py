@@ -45,6 +45,10 @@ def add_parser(sub) -> None:
                    help="sensor noise std (one value or one per measured channel; default the automotive defaults)")
     p.add_argument("--process-noise", default=None, metavar="STD[,STD...]",
                    help="process noise std per state per step (default the environments')")
+    p.add_argument("--latency", default="0", metavar="SECONDS|auto",
+                   help="the inputs' delay: the vehicle moved under the input logged SECONDS before (a multiple of "
+                        "dt; the first rows get the first input), or auto: the delay of 0-200 ms (steps of dt) with "
+                        "the largest marginal log-likelihood, with its 95 %% profile-likelihood interval (default 0)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     p.add_argument("--out", default=None, metavar="FILE", help="write the time series (.csv, .parquet or .npz)")
     p.add_argument("--plot", default=None, metavar="PNG", help="write a figure of the estimates with +-2 std")
@@ -113,12 +117,20 @@ def validate(args) -> dict:
         writable_file(args.plot, "--plot", (".png",))
     if os.path.realpath(args.data) in {os.path.realpath(p) for p in (args.out, args.plot) if p is not None}:
         raise UsageError(f"--out/--plot {args.data!r} would overwrite the log --data")
+    latency = args.latency
+    if latency != "auto":
+        try:
+            latency = float(latency)
+        except ValueError:
+            raise UsageError(f"--latency must be a number of seconds >= 0 or 'auto', got {args.latency!r}") from None
+        if not (math.isfinite(latency) and 0 <= latency <= 10):
+            raise UsageError(f"--latency must be a number of seconds in [0, 10] or 'auto', got {args.latency!r}")
     kw = {}
     if mnoise is not None:
         kw["measurement_noise"] = mnoise
     if pnoise is not None:
         kw["process_noise"] = pnoise
-    return {"names": tuple(names), "init": init, "known": known, "kw": kw}
+    return {"names": tuple(names), "init": init, "known": known, "kw": kw, "latency": latency}
 
 
 def main(args: argparse.Namespace) -> int:
@@ -135,8 +147,16 @@ def main(args: argparse.Namespace) -> int:
     names = v["names"]
     print(f"estimating {', '.join(names)} with {args.estimator} on {data.t.shape[0]} rows of {args.data} "
           f"(dt {data.dt:g} s)", file=sys.stderr)
+    if v["latency"] != "auto":
+        from estimators.analysis.latency import latency_steps
+
+        try:
+            latency_steps(v["latency"], data.dt)
+        except ValueError as exc:
+            return _fail(f"--latency: {exc}")
     res = estimate_log(data, estimator=args.estimator, init=v["init"] or None, known=v["known"] or None,
-                       estimate=names, theta_std0=args.init_std, crlb=not args.no_crlb, **v["kw"])
+                       estimate=names, theta_std0=args.init_std, crlb=not args.no_crlb, latency=v["latency"],
+                       **v["kw"])
     out = res.summary()
     if args.out:
         res.write(args.out)
@@ -160,6 +180,14 @@ def _format(out: dict) -> str:
     lines.append(f"NIS mean (last window) {out['nis_mean']}, inconsistent now: {out['inconsistent']}, "
                  f"inconsistent {100 * out['inconsistent_fraction']:.1f} % of the steps; missing channels "
                  f"{out['missing']}, rejected {out['rejected']}")
+    if "latency_interval_s" in out:
+        lo, hi = out["latency_interval_s"]
+        lines.append(f"input latency (auto, largest log-likelihood over 0-200 ms): {1000 * out['latency_s']:.0f} ms, "
+                     f"95 % profile interval [{1000 * lo:.0f}, {1000 * hi:.0f}] ms"
+                     + ("" if out["latency_comparable"] else " (the delays' filters rejected different measurements: "
+                        "their likelihoods are not comparable)"))
+    elif out.get("latency_s"):
+        lines.append(f"input latency (given): {1000 * out['latency_s']:.0f} ms")
     white = out.get("whiteness")
     lines.append(f"log-likelihood {out['log_likelihood']:.6g}; whiteness (Ljung-Box, last window) "
                  f"{'-' if white is None else f'{white:.3g}'} of at most {out['whiteness_high']:.3g}, correlated now: "
