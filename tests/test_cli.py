@@ -14,7 +14,8 @@ from estimators.apps.experiments.paper import PAPER_GUESS
 
 RUN_KEYS = {"model", "estimator", "profile", "seed", "steps", "duration_s", "true", "initial", "final", "final_std",
             "error_pct", "convergence_time_s", "state_rmse", "diverged", "terminated_early", "termination_reason",
-            "clipped_steps", "clipped_channels", "crlb_std", "wall_time_s"}
+            "clipped_steps", "clipped_channels", "crlb_std", "wall_time_s",
+            "log_likelihood", "whiteness", "whiteness_high", "correlated"}
 
 
 def _run_json(capsys, *argv):

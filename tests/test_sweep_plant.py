@@ -151,15 +151,26 @@ def test_resume_refuses_a_changed_plant_or_known(tmp_path, capsys):
         assert "differs" in err and repr(key) in err, err
 
 
-def test_readme_spec_table_is_keys():
-    """The README's spec-key table lists exactly :data:`KEYS` and the ``vary`` axes, with their meaning."""
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
+def _key_table(text: str) -> dict:
     section = text[text.index("### Spec keys"):]
-    section = section[:section.index("\n\n", section.index("| key |"))]
+    section = section[section.index("| key |"):]
+    section = section[:section.index("\n\n")]
     rows = {}
-    for line in section.splitlines()[4:]:
+    for line in section.splitlines()[2:]:
         cells = [c.strip() for c in line.strip().strip("|").split(" | ")]
         rows[cells[0].strip("`")] = cells
+    return rows
+
+
+def test_readme_spec_table_is_keys():
+    """The README's spec-key table (with the plant keys of the realistic world, documented in docs/realistic.md's
+    table of the same form) lists exactly :data:`KEYS` and the ``vary`` axes, with their meaning."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    rows = _key_table(text)
+    extra = _key_table((ROOT / "docs" / "realistic.md").read_text(encoding="utf-8"))
+    for k, cells in extra.items():
+        assert k not in rows and re.sub(r"[`\\]", "", cells[2]) == re.sub(r"[`\\]", "", KEYS[k][1]), k
+    rows.update(extra)
     assert set(rows) == set(KEYS) | {f"vary.{a}" for a in VARY_AXES}
     for k in ("tyre", "friction", "input_noise", "known"):
         assert rows[k][1] == KEYS[k][0]

@@ -119,8 +119,12 @@ def step_terms(innovation: Innovation | None, observed: np.ndarray, accepted: np
 def innovation_fields(health, run: int = 0) -> dict:
     """The innovations' verdict of run ``run`` at the end, for every output (``run --json``, ``estimate --json``, the
     sweep's columns): ``log_likelihood`` (cumulative marginal log-likelihood), ``whiteness`` (the largest Ljung-Box
-    statistic over the channels in the last window; NaN before it is full), ``whiteness_high`` (its bound) and
+    statistic over the channels in the last window; ``None`` before it is full), ``whiteness_high`` (its bound) and
     ``correlated`` (the whiteness test flags the run: its model is not the plant); see
     :mod:`estimators.core.innovations`."""
-    return {"log_likelihood": float(health.log_likelihood[run]), "whiteness": float(health.whiteness[run]),
+    def num(v):
+        v = float(v)
+        return v if np.isfinite(v) else None
+
+    return {"log_likelihood": num(health.log_likelihood[run]), "whiteness": num(health.whiteness[run]),
             "whiteness_high": float(health.whiteness_high[run]), "correlated": bool(health.correlated[run])}

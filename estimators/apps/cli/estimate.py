@@ -189,7 +189,8 @@ def _format(out: dict) -> str:
     elif out.get("latency_s"):
         lines.append(f"input latency (given): {1000 * out['latency_s']:.0f} ms")
     white = out.get("whiteness")
-    lines.append(f"log-likelihood {out['log_likelihood']:.6g}; whiteness (Ljung-Box, last window) "
+    ll = out.get("log_likelihood")
+    lines.append(f"log-likelihood {'-' if ll is None else f'{ll:.6g}'}; whiteness (Ljung-Box, last window) "
                  f"{'-' if white is None else f'{white:.3g}'} of at most {out['whiteness_high']:.3g}, correlated now: "
                  f"{out['correlated']}")
     return "\n".join(lines)

@@ -163,6 +163,10 @@ class Calibration:
             "false_alarm_ever_rate": float(((self.inconsistent_steps > 0) & fine).sum() / nf),
             "false_alarm_step_rate": float(self.inconsistent_steps[fine].sum() / (nf * self.steps)),
             "diverged_rate": float(self.diverged.mean()),
+            "inconsistent_rate": float(self.inconsistent.mean()),
+            "correlated_rate": float(((np.zeros_like(self.diverged) if self.correlated is None else self.correlated)
+                                      ).mean()),
+            "fine_runs": int(fine.sum()),
             "wall_time_s": self.wall_time_s,
         }
 
@@ -316,8 +320,8 @@ def write_report(out, results: Sequence[Calibration]) -> dict:
             "1 % (binomially compatible); its +-1 std covers 68.3 % (binomially compatible, else the verdict says "
             "under- or over-confident). Health = diverged, NIS-inconsistent or whiteness-correlated at the end.", "",
           "| world | estimator | model | runs | ±2σ coverage per parameter | ±1σ coverage | max \\|z\\| | beyond 3σ | "
-          "of those flagged | >3σ with health clear | flagged at the end | false alarms (healthy runs: ever / per "
-          "step; whiteness at the end) | median \\|error\\| | verdict |",
+          "of those flagged | >3σ with health clear | flagged at the end (diverged / NIS / whiteness) | false alarms "
+          "(healthy runs: ever / per step; whiteness at the end) | median \\|error\\| | verdict |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in results:
         s = c.summary()
@@ -328,8 +332,12 @@ def write_report(out, results: Sequence[Calibration]) -> dict:
         fb = "-" if s["flagged_beyond_3sigma"] is None else f"{s['flagged_beyond_3sigma']:.1%}"
         md.append(f"| {c.world} | {c.estimator} | {c.model} | {c.n} | {cov} | {cov1} | {mz} | "
                   f"{s['beyond_3sigma_rate']:.1%} | {fb} | {s['confidently_wrong_rate']:.1%} | "
-                  f"{s['flagged_rate']:.1%} | {s['false_alarm_ever_rate']:.1%} / {s['false_alarm_step_rate']:.2%}; "
-                  f"{s['whiteness_false_alarm_end_rate']:.1%} | {err} | {_verdict(c)} |")
+                  f"{s['flagged_rate']:.1%} ({s['diverged_rate']:.0%} / {s['inconsistent_rate']:.0%} / "
+                  f"{s['correlated_rate']:.0%}) | "
+                  + (f"{s['false_alarm_ever_rate']:.1%} / {s['false_alarm_step_rate']:.2%}; "
+                     f"{s['whiteness_false_alarm_end_rate']:.1%} ({s['fine_runs']} runs)" if s["fine_runs"] else
+                     "- (no healthy run)")
+                  + f" | {err} | {_verdict(c)} |")
     md += ["", "The NIS window test runs at a two-sided level of 0.1 % per step: on healthy runs about that fraction "
            "of steps is flagged, which over a drive of thousands of steps makes a flag at some moment common "
            "(the 'ever' column); `health.inconsistent` and `health.correlated` are the current state, divergence is "

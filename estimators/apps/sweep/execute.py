@@ -270,7 +270,7 @@ def _rows(task: Task, runs: list[Run], sim, trace, init, notes, batch_warnings: 
         row["nis_mean"] = float(nis_mean[b])
         row["diverged"] = bool(s["diverged"])
         row["inconsistent"] = bool(final.health.inconsistent[b])
-        row.update(innovation_fields(final.health, b))
+        row.update({k: math.nan if v is None else v for k, v in innovation_fields(final.health, b).items()})
         row["terminated_early"] = bool(s.get("terminated_early", sim.terminated[b]))
         row["termination_reason"] = str(s.get("termination_reason", sim.reason[b] if sim.reason else ""))
         row["steps"] = int(sim.t.shape[0])

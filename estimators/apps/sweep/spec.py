@@ -50,7 +50,7 @@ KEYS: dict[str, tuple[str, str]] = {
                                                  "(four-wheel s_FL, s_FR, s_RL, s_RR, delta; kinematic delta, "
                                                  "a), each >= 0 (default 0, exact); the estimators get the "
                                                  "measured action"),
-    "input_delay": ("number", "seconds the plant's inputs reach the log late (the vehicle moves under the action "
+    "input_delay": ("number", "the plant's input delay in seconds (the vehicle moves under the action "
                               "given that long before; the estimators get the action as logged), >= 0, a multiple "
                               "of the step (default 0; four-wheel and kinematic)"),
     "offsets": ("table", "the plant's sensor offsets (four-wheel): b_r (gyro, rad/s), b_ay (lateral "
