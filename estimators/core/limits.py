@@ -82,10 +82,12 @@ def run_bytes(model: str, steps: float, runs: float = 1, k: int = 3) -> float:
 def estimator_bytes(model: str, batch: float, k: int = 3, particles: int = 0, window: int = 100) -> float:
     """The belief and work arrays of one estimator of ``batch`` runs (sigma points and Jacobians of the
     augmented ``nx + k`` state; for a particle filter ``particles`` per run, each with its state, weights and
-    the work arrays of its step), plus the health monitor's NIS window of ``window`` steps."""
+    the work arrays of its step), plus the health monitor's NIS window of ``window`` steps and its whiteness
+    window (at most 1000 steps: the ring, the packed copies of the compiled backend)."""
     nx, nu, nz = _dims(model)
     n = nx + k
     per_run = 8 * (40 * n * n + 2 * float(window) * (nz + 1)) + 4096       # + the run's random stream
+    per_run += 8 * 4 * 1000 * nz
     if particles:
         per_run += 8 * int(particles) * (20 * (k + nx) + 8)
     return float(batch) * per_run
