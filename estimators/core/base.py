@@ -52,6 +52,7 @@ from vehicle_env.streams import RowStreams, row_seeds
 from .arguments import (ArgumentError, backend_arg, covariance, names_arg, noise_variance, per_name,
                         representable_prior, rows_arg)
 from .health import ABSURD, Health, HealthMonitor, SwitchOff
+from .innovations import step_terms
 from .known import known_theta, split_uncertain
 from .limits import check, estimator_bytes
 from .options import EstimatorOptions
@@ -233,7 +234,8 @@ class Estimator:
         else:
             self.gamma = 1.0 if self.decay_time is None else float(np.exp(-m.dt / self.decay_time[m.name]))
         self.switch_off = o.switch_off
-        self._monitor_args = dict(window=o.nis_window, alpha=o.nis_alpha, gate_alpha=o.gate_alpha)
+        self._monitor_args = dict(window=o.nis_window, alpha=o.nis_alpha, gate_alpha=o.gate_alpha,
+                                  whiteness_window=self._whiteness_window(o.nis_window))
         self.health_monitor = HealthMonitor(B, m.nz, self.k, **self._monitor_args)
         self.nis_window = self.health_monitor.window
         self._estimate: Estimate | None = None
@@ -526,6 +528,13 @@ class Estimator:
                              f"{out[1].shape[0]}")
         return out
 
+    def _whiteness_window(self, nis_window) -> int:
+        """Steps of the whiteness test's window: 10 s of data, at least the NIS window (:mod:`estimators.core.health`)."""
+        try:
+            return max(int(nis_window), int(round(10.0 / self.model.dt)))
+        except (TypeError, ValueError):
+            return int(round(10.0 / self.model.dt))     # a bad nis_window: the monitor names it
+
     def _reference_step(self, u, z) -> Estimate:
         """:meth:`step` in numpy (the reference; plugins always take it)."""
         if self._estimate is None:
@@ -561,8 +570,9 @@ class Estimator:
         if self.switch_off is not None:
             rel = np.sqrt(np.diagonal(self._belief()[3], axis1=1, axis2=2))
             rel = np.where(np.arange(self.k) < len(self.requested), rel, 0.0)   # the considered ones never shrink
+        white, ll = step_terms(out[4] if len(out) > 4 else None, observed, accepted, nonfinite, nis)
         health = hm.update(nis, np.asarray(dof), accepted, missing.sum(axis=1) if any_missing else 0, nonfinite,
-                           self._belief()[2], self._take_repairs(), self._t_run, rel, self.switch_off, ess)
+                           self._belief()[2], self._take_repairs(), self._t_run, rel, self.switch_off, ess, white, ll)
         self._estimate = self._make_estimate(health)
         return self._estimate
 
@@ -579,7 +589,10 @@ class Estimator:
         raise NotImplementedError
 
     def _step(self, u, z, observed, param_on):  # pragma: no cover - abstract
-        """One predict/update. Returns ``(nis (B,), dof (B,), ess (B,) or NaN[, accepted (B,) bool])``.
+        """One predict/update. Returns ``(nis (B,), dof (B,), ess (B,) or NaN[, accepted (B,) bool[, innovation]])``;
+        ``innovation``: an :class:`estimators.core.innovations.Innovation` (the innovation and the covariance the NIS
+        is computed against), from which the log-likelihood and the whiteness test follow (without it both are
+        not reported: NaN / never flagged).
 
         ``z`` has missing channels replaced by 0 and ``observed (B, nz)`` marks the real ones; ``param_on
         (B,)`` says where the parameter filter still runs (elsewhere the parameters must stay as they are).

@@ -90,7 +90,7 @@ def resolve_backend(backend) -> str:
     return backend
 
 
-#: the kernels' health output rows by name (``(T, 6, B)`` float, ``(T, 5, B)`` int, ``(T, 5, B)`` bool)
+#: the kernels' health output rows by name (``(T, NHF, B)`` float, ``(T, NHI, B)`` int, ``(T, NHB, B)`` bool: kernels.layout)
 HEALTH_ROWS = L.HF_FIELDS + L.HI_FIELDS + L.HB_FIELDS
 
 
@@ -177,6 +177,7 @@ class CompiledMixin:
         head[L.G_GAMMA], head[L.G_W] = self.gamma, hm.window
         head[L.G_DIVW], head[L.G_MAXREJ] = hm.diverge_windows, hm.max_rejections
         head[L.G_NREQ] = len(self.requested)     # the considered parameters do not count for the switch-off
+        head[L.G_WLAGS], head[L.G_WHIGH], head[L.G_WW] = hm.lags, hm.white_high, hm.white_window
         if self.switch_off is not None:
             head[L.G_SWON], head[L.G_SWREL], head[L.G_SWHOLD] = 1.0, self.switch_off.rel_std, self.switch_off.hold
         sections = [("mc", model_config(m)), ("idx", self._est_idx.astype(float))]
@@ -256,9 +257,9 @@ class CompiledMixin:
         Po = np.empty((T, B, nx, nx))
         tho = np.empty((T, B, k))
         thco = np.empty((T, B, k, k))
-        hfo = np.empty((T, 6, B))
-        hio = np.empty((T, 5, B), dtype=np.int64)
-        hbo = np.empty((T, 5, B), dtype=np.bool_)
+        hfo = np.empty((T, L.NHF, B))
+        hio = np.empty((T, L.NHI, B), dtype=np.int64)
+        hbo = np.empty((T, L.NHB, B), dtype=np.bool_)
         sf2 = np.empty_like(sf)
         si2 = np.empty_like(si)
         st = self._st

@@ -8,7 +8,9 @@ the Python driver (:class:`estimators.kernels.backend.CompiledMixin`) calls eith
 Lc)`` (:func:`load_chunk`), its belief and constants are transposed into arrays whose last axis is the run
 (``(..., C)``), the steps run across the chunk's runs, and the belief is transposed back (:func:`store_chunk`).
 The health bookkeeping stays in the rows (one run at a time, :func:`estimators.kernels.health.health_step`):
-it is a few scalars per run and step.
+it is a few scalars per run and step; so does the innovation's whitening for the log-likelihood and the whiteness
+test (:func:`whiten_chunk`: the per-run kernels' :func:`estimators.kernels.innovations.whiten`, ``O(nz^3)`` per run
+and step beside the sigma points' ``O(n^3)``).
 
 A chunk moves in lockstep: where one of its runs meets a bad input or a step that needs the numpy reference,
 the whole chunk stops at that step (its belief that of the step before), as the per-run kernel stops that run;
@@ -22,7 +24,8 @@ import math
 
 import numpy as np
 
-from ._nb import njit
+from ._nb import njit, select
+from .innovations import whiten
 from .layout import ST_BAD_U, ST_INF_Z, ST_OK
 from .soa_math import exp
 
@@ -177,3 +180,33 @@ def set_status(st, b, nc, stop, code, run, ch):
         st[b + c, 0] = stop
         st[b + c, 1] = code if c == run else ST_OK
         st[b + c, 2] = ch if c == run else 0
+
+
+@njit
+def whiten_work(nz, C):
+    """The work arrays of :func:`whiten_chunk`: ``yv (nz,)``, ``Sv (nz, nz)``, ``ob (nz,)`` bool, ``Lz (nz, nz)``,
+    ``EV (C, nz)``, ``LD (C,)``."""
+    return (np.empty(nz), np.empty((nz, nz)), np.empty(nz, dtype=np.bool_), np.empty((nz, nz)), np.zeros((C, nz)),
+            np.zeros(C))
+
+
+@njit
+def whiten_chunk(Y, S, S2, use2, OBS, acc, bad, nc, ww):
+    """The innovation ``Y (nz, C)`` of each run of the chunk whitened against its covariance, ``S (nz, nz, C)``, or
+    ``S2`` where ``use2[c] != 0`` (the dual filters' joint predictive covariance, where the NIS uses it), on the
+    channels used (``OBS (nz, C)`` 1.0 observed, ``acc (C,)`` 1.0 accepted by the gate): the per-run kernels'
+    :func:`estimators.kernels.innovations.whiten`, run by run. Into ``EV[c]``, ``LD[c]`` (of ``ww``,
+    :func:`whiten_work`): the whitened innovation and the log-determinant; ``bad[c] = 1`` where the covariance
+    restricted to the used channels is not positive definite or not finite (the reference does that step)."""
+    yv, Sv, ob, Lz, EV, LD = ww
+    nz = Y.shape[0]
+    for c in range(nc):
+        T = S2 if use2[c] != 0.0 else S
+        for i in range(nz):
+            yv[i] = Y[i, c]
+            ob[i] = OBS[i, c] != 0.0
+            for j in range(nz):
+                Sv[i, j] = T[i, j, c]
+        ok, ld, _d = whiten(yv, Sv, ob, acc[c] != 0.0, Lz, EV[c])
+        LD[c] = ld
+        bad[c] = select(ok, bad[c], 1.0)

@@ -31,6 +31,8 @@ import numpy as np
 
 from vehicle_env.errors import VehicleEstimationError
 
+from estimators.core.innovations import innovation_fields
+
 from .plan import Run, Task
 
 __all__ = ["TaskResult", "run_task", "execute", "RayMissing", "EXECUTORS"]
@@ -162,6 +164,8 @@ def plant_kwargs(task: Task, axes: list[dict]) -> dict:
         kw["friction"] = float(task.friction)
     if task.input_noise is not None:
         kw["input_noise"] = list(task.input_noise) if isinstance(task.input_noise, tuple) else task.input_noise
+    if task.input_delay:
+        kw["input_delay"] = float(task.input_delay)
     return kw
 
 
@@ -181,7 +185,9 @@ def simulate_batch(task: Task, runs: list[Run]):
     ax = [r.axis_values for r in uniq]
     mscale = [a.get("measurement_noise_scale", 1.0) for a in ax]
     pscale = [a.get("process_noise_scale", 1.0) for a in ax]
-    sim = R.simulate(task.model, profiles, _true_columns([_vehicle_params(r) for r in uniq]),
+    true = _true_columns([_vehicle_params(r) for r in uniq])
+    true.update({n: float(v) for n, v in task.offsets})          # the sensor offsets: parameters of the plant
+    sim = R.simulate(task.model, profiles, true,
                      seeds=[r.seed for r in uniq], sensor=task.sensor, duration=task.duration,
                      measurement_noise_scale=None if all(s == 1.0 for s in mscale) else np.array(mscale),
                      process_noise_scale=None if all(s == 1.0 for s in pscale) else np.array(pscale),
@@ -254,6 +260,7 @@ def _rows(task: Task, runs: list[Run], sim, trace, notes, batch_warnings: str) -
         row["nis_mean"] = float(nis_mean[b])
         row["diverged"] = bool(s["diverged"])
         row["inconsistent"] = bool(final.health.inconsistent[b])
+        row.update({k: math.nan if v is None else v for k, v in innovation_fields(final.health, b).items()})
         row["terminated_early"] = bool(s.get("terminated_early", sim.terminated[b]))
         row["termination_reason"] = str(s.get("termination_reason", sim.reason[b] if sim.reason else ""))
         row["steps"] = int(sim.t.shape[0])
@@ -295,7 +302,8 @@ def _error_row(task: Task, r: Run, exc: BaseException) -> dict:
         row.update({f"init_{p}": math.nan, f"final_{p}": math.nan, f"std_{p}": math.nan,
                     f"error_pct_{p}": math.nan})
     row.update({"nees": math.nan, "nis_mean": math.nan, "convergence_time_s": math.nan, "diverged": False,
-                "inconsistent": False, "terminated_early": False, "termination_reason": "", "steps": 0})
+                "inconsistent": False, "terminated_early": False, "termination_reason": "", "steps": 0,
+                "log_likelihood": math.nan, "whiteness": math.nan, "whiteness_high": math.nan, "correlated": False})
     row.update({f"state_rmse_{x}": math.nan for x in state_names})
     row["error"] = _one_line(exc)
     return row

@@ -62,6 +62,8 @@ from ...kernels.soa_common import (
     to_soa,
     vec_from_soa,
     vec_to_soa,
+    whiten_chunk,
+    whiten_work,
     write_outputs,
 )
 from ...kernels.soa_linalg import (
@@ -359,6 +361,10 @@ def dukf_soa_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0,
     wk = dukf_soa_work(g, C)
     XN, PN, PHN, PPN, DN = wk[1][0], wk[1][1], wk[1][2], wk[1][3], wk[1][4]
     phi1 = np.empty(k)
+    pstate = g[G_PINNOV_STATE] != 0.0
+    ww = whiten_work(nz, C)
+    EV, LD = ww[4], ww[5]
+    joint = np.zeros(C)
     for b in range(b0, b1, C):
         nc = min(C, b1 - b)
         load_chunk(b, nc, sf_in, si_in, cst, F, I, CB)
@@ -378,6 +384,12 @@ def dukf_soa_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0,
                 on[c] = 1.0 if I[c, DI_PON] != 0 else 0.0
             nis, acc, bad = _dukf_step(g, mc, idx, U, Z, OBS, nmiss, on, F, Lb, X, P, PHI, PPHI, D, Q, R, thk, lo,
                                        hi, nc, wk)
+            # the state filter's innovation whitened against the covariance its NIS used (S_x, or the joint
+            # predictive S_x + H_p Pphi^- H_p^T where on with cross_covariance and param_innovation="state"): the
+            # log-likelihood and the whiteness test (the per-run kernel's dual_row)
+            for c in range(nc):
+                joint[c] = 1.0 if (cross and pstate and on[c] != 0.0) else 0.0
+            whiten_chunk(wk[0][15], wk[0][13], wk[0][17], joint, OBS, acc, bad, nc, ww)
             failed = False
             for c in range(nc):
                 failed |= bad[c] != 0.0
@@ -411,7 +423,7 @@ def dukf_soa_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0,
                 for j in range(k):
                     phi1[j] = PHI[j, c]
                 health_step(g, df, I[c], pos, nis[c], nz - nmiss[c], acc[c] != 0.0, nmiss[c], phi1, rel_max, dt,
-                            hfo, hio, hbo, t, b + c)
+                            hfo, hio, hbo, t, b + c, EV[c], LD[c])
             if cross:      # the reported state covariance is the marginal P + D Pphi D^T
                 add_sandwich(P, D, PPHI, DS, MARG, nc)
                 symmetrize(MARG, nc)
