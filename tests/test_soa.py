@@ -228,6 +228,57 @@ def test_the_soa_equality_check_fails_on_a_broken_kernel(soa, name, broken):
         _soa_equality(name, "four-wheel", 3, 0.5, broken=broken)
 
 
+@pytest.fixture
+def short_whiteness(monkeypatch):
+    """A whiteness window of 40 steps (its default is 10 s: 1000 four-wheel steps), so that a short drive fills
+    it and samples leave it: the Ljung-Box statistic and its lag sums are then compared, not only NaN."""
+    from estimators.core.base import Estimator
+
+    monkeypatch.setattr(Estimator, "_whiteness_window", lambda self, nis_window: 40)
+
+
+@pytest.mark.parametrize("name, kw", [("jukf", {}), ("dukf", {}), ("dukf", {"cross_covariance": False}),
+                                      ("dukf", {"switch_off": SwitchOff(rel_std=0.3, hold=0.05)})])
+def test_soa_log_likelihood_and_whiteness_equal_the_reference(soa, short_whiteness, name, kw):
+    """The kernels across runs carry the cumulative log-likelihood and the whiteness window (its slot, fill, lag
+    sums and ring) as the reference does: every step's ``log_likelihood``, ``whiteness``, ``whiteness_high`` and
+    ``correlated`` to 1e-9 (in :func:`_soa_equality`'s comparison of every health field), the monitor's packed
+    state after the drive too; the dual UKF whitens against the joint predictive covariance where its NIS does
+    (the default), against ``S_x`` without the cross covariance and once a run's parameter filter is off."""
+    ref, fast = _soa_equality(name, "four-wheel", 6, 1.0, **kw)
+    h = fast.estimate.health
+    assert fast.health_monitor.white_window == 40
+    assert np.isfinite(h.whiteness).all() and np.isfinite(h.log_likelihood).all()     # not a comparison of NaNs
+    assert np.ptp(h.log_likelihood) > 0 and np.ptp(h.whiteness) > 0
+    if "switch_off" in kw:
+        assert not h.param_filter_on.all()
+    (rf, ri), (ff, fi) = ref.health_monitor.state_arrays(), fast.health_monitor.state_arrays()
+    np.testing.assert_allclose(ff, rf, rtol=RTOL, atol=1e-12)
+    np.testing.assert_array_equal(fi, ri)
+
+
+def _broken_output(field):
+    """A kernel whose health output row ``field`` is off by a relative 1e-7 (its state untouched)."""
+    from estimators.kernels import layout as L
+
+    j = L.HF_FIELDS.index(field)
+
+    def wrap(kernel):
+        def rows(b0, b1, T, us, zs, sf, sf2, si, si2, cst, g, pos0, xo, Po, tho, thco, hfo, *rest):
+            kernel(b0, b1, T, us, zs, sf, sf2, si, si2, cst, g, pos0, xo, Po, tho, thco, hfo, *rest)
+            hfo[:, j, b0:b1] *= 1.0 + 1e-7
+        return rows
+    return wrap
+
+
+@pytest.mark.parametrize("field", ["log_likelihood", "whiteness"])
+def test_the_soa_check_fails_on_a_wrong_log_likelihood_or_whiteness(soa, short_whiteness, field):
+    """Negative control: the comparison above fails when the kernel's log-likelihood or whiteness statistic is off
+    by a relative 1e-7."""
+    with pytest.raises(AssertionError, match=field):
+        _soa_equality("dukf", "four-wheel", 3, 1.0, broken=_broken_output(field))
+
+
 def _options_equal(name, kw):
     """Every step of ``name`` with options ``kw`` in the kernel across runs (none handed to the reference), equal to
     the reference to 1e-9 (the dual filters' ``D`` included)."""
