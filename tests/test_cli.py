@@ -187,6 +187,10 @@ def test_run_cascade_equals_the_python_api(capsys):
     assert out["true"]["lf"] == 1.3 and out["initial"]["m"] == 1500.0 and out["initial"]["Cx"] == 150000.0
     assert out["steps"] == 40 + 400            # 4 s of each phase: kinematic dt 0.1 s, four-wheel 0.01 s
     assert out["terminated_early"] is False and out["termination_reason"] is None
+    phases = (res.kinematic.estimate.health, res.four_wheel.estimate.health)
+    assert out["log_likelihood"] == pytest.approx(sum(float(h.log_likelihood[0]) for h in phases), rel=1e-12)
+    assert out["correlated"] is any(bool(h.correlated[0]) for h in phases)
+    assert out["whiteness"] is None and out["whiteness_high"] is None      # two tests, one per phase
 
 
 def test_particle_filter_runs_are_reproducible(capsys):

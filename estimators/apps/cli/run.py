@@ -255,7 +255,21 @@ def _cascade(args, parsed: Parsed) -> dict:
         "termination_reason": "; ".join(reasons) if ended else None,
         "clipped_steps": None,      # the cascade does not record the applied inputs
         "clipped_channels": None,
+        **_cascade_innovations(res.kinematic.estimate.health, res.four_wheel.estimate.health),
     }
+
+
+def _cascade_innovations(*phases) -> dict:
+    """The innovations' keys of a single run (:func:`estimators.core.innovations.innovation_fields`) for the cascade:
+    the log-likelihood of both phases' data (independent drives: the sum; ``None`` where a phase reports none),
+    ``correlated`` when either phase's whiteness test flags it; ``whiteness`` and its bound ``None`` (two tests of
+    different channels and bounds, one per phase: ``estimate`` and the API give each)."""
+    from estimators.core.innovations import innovation_fields
+
+    fields = [innovation_fields(h, 0) for h in phases]
+    lls = [f["log_likelihood"] for f in fields]
+    return {"log_likelihood": None if None in lls else float(sum(lls)), "whiteness": None, "whiteness_high": None,
+            "correlated": any(f["correlated"] for f in fields)}
 
 
 def main(args: argparse.Namespace) -> int:
