@@ -528,12 +528,10 @@ class Estimator:
                              f"{out[1].shape[0]}")
         return out
 
-    def _whiteness_window(self, nis_window) -> int:
-        """Steps of the whiteness test's window: 10 s of data, at least the NIS window (:mod:`estimators.core.health`)."""
-        try:
-            return max(int(nis_window), int(round(10.0 / self.model.dt)))
-        except (TypeError, ValueError):
-            return int(round(10.0 / self.model.dt))     # a bad nis_window: the monitor names it
+    def _whiteness_window(self, nis_window: int) -> int:
+        """Steps of the whiteness test's window: 10 s of data, at least the NIS window (:mod:`estimators.core.health`;
+        ``nis_window`` checked by the options)."""
+        return max(int(nis_window), int(round(10.0 / self.model.dt)))
 
     def _reference_step(self, u, z) -> Estimate:
         """:meth:`step` in numpy (the reference; plugins always take it)."""

@@ -90,7 +90,8 @@ def resolve_backend(backend) -> str:
     return backend
 
 
-#: the kernels' health output rows by name (``(T, NHF, B)`` float, ``(T, NHI, B)`` int, ``(T, NHB, B)`` bool: kernels.layout)
+#: the kernels' health output rows by name (``(T, NHF, B)`` float, ``(T, NHI, B)`` int, ``(T, NHB, B)`` bool;
+#: :mod:`estimators.kernels.layout`)
 HEALTH_ROWS = L.HF_FIELDS + L.HI_FIELDS + L.HB_FIELDS
 
 
