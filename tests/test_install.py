@@ -24,7 +24,7 @@ import pytest
 from estimators.kernels import AVAILABLE
 
 ROOT = Path(__file__).resolve().parents[1]
-KERNEL = "dual.dukf_rows"
+KERNEL = "kernel.dukf_rows"
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(not AVAILABLE, reason="numba not installed")]
 

@@ -4,7 +4,7 @@ The delay is the plant's ``input_delay`` (:mod:`vehicle_env.envs.config`): the v
 the input logged at row ``k - d`` (actuators and the logger's time stamps disagree by ``d`` steps).
 :func:`shift_inputs` undoes a known delay of ``d`` steps: row ``k`` is given the input logged at ``k - d``; the
 first ``d`` rows, which have no earlier input, get the first logged input (kept, not dropped: a log that starts
-at a steady state loses nothing). :func:`latency_profile` runs the estimator for every delay of a
+at a steady state loses nothing). :func:`estimators.analysis.logs.latency_profile` runs the estimator for every delay of a
 grid (0-200 ms in steps of the log's ``dt`` by default) as ONE batch of filters on the shifted inputs and
 compares their marginal log-likelihoods (:attr:`Estimate.log_likelihood
 <estimators.core.types.Estimate.log_likelihood>`): the delay the data prefer is the argmax, and the delays with
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-__all__ = ["shift_inputs", "latency_steps", "latency_profile", "LatencyProfile", "MAX_AUTO_LATENCY"]
+__all__ = ["shift_inputs", "latency_steps", "latency_grid", "LatencyProfile", "MAX_AUTO_LATENCY"]
 
 #: the largest delay of the ``--latency auto`` grid (s)
 MAX_AUTO_LATENCY = 0.2
@@ -43,6 +43,11 @@ def shift_inputs(u: np.ndarray, steps: int) -> np.ndarray:
     if steps <= 0:
         return u.copy()
     return np.concatenate([np.repeat(u[:1], steps, axis=0), u[:-steps]], axis=0)
+
+
+def latency_grid(dt: float, max_latency: float = MAX_AUTO_LATENCY) -> np.ndarray:
+    """The delays of ``--latency auto``: 0 to ``max_latency`` in steps of ``dt`` (s)."""
+    return np.arange(int(round(max_latency / dt)) + 1) * dt
 
 
 @dataclass(frozen=True)
@@ -74,28 +79,3 @@ class LatencyProfile:
         return {"latency_s": self.best, "latency_interval_s": [lo, hi], "latency_comparable": self.comparable,
                 "latency_grid_s": [float(d) for d in self.delays],
                 "latency_log_likelihood": [float(v) for v in self.log_likelihood]}
-
-
-def latency_profile(data, estimator: str = "dukf", init=None, known=None, estimate=None, theta_std0=None,
-                    delays=None, seed: int = 0, **est_kwargs) -> LatencyProfile:
-    """The log-likelihood of the log ``data`` (:class:`estimators.analysis.logs.LogData`) at every delay of
-    ``delays`` (s; default 0 to :data:`MAX_AUTO_LATENCY` in steps of ``dt``): one batch of ``len(delays)`` filters,
-    each on the inputs shifted by its delay, started as :func:`estimators.analysis.logs.estimate_log` starts one."""
-    import estimators
-
-    from .logs import _initial_state
-
-    if delays is None:
-        delays = np.arange(int(round(MAX_AUTO_LATENCY / data.dt)) + 1) * data.dt
-    delays = np.asarray(delays, dtype=float)
-    steps = [latency_steps(float(d), data.dt) for d in delays]
-    G = len(steps)
-    est = estimators.make(estimator, model=data.model, sensor=data.sensor, dt=data.dt, estimate=estimate,
-                          known=known, batch_size=G, **est_kwargs)
-    x0, sd0 = _initial_state(est.model, data.z[0], est.R[0])
-    est.reset(x0=x0, x_std0=sd0, theta0=init, theta_std0=theta_std0, seed=seed)
-    u = np.stack([shift_inputs(data.u, s)[:-1] for s in steps], axis=1)          # (T - 1, G, nu)
-    z = np.ascontiguousarray(np.broadcast_to(data.z[1:, None, :], (data.z.shape[0] - 1, G, data.z.shape[1])))
-    seq = est.filter(u, z)
-    h = seq.at(seq.t.shape[0] - 1).health
-    return LatencyProfile(delays, np.asarray(h.log_likelihood, float), np.asarray(h.rejected))

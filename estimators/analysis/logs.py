@@ -47,7 +47,8 @@ from vehicle_env.models import MODELS, make_model
 from vehicle_env.errors import VehicleEstimationError
 from ..core.innovations import innovation_fields
 
-__all__ = ["LogError", "LogData", "LogResult", "read_log", "write_log", "estimate_log", "log_columns"]
+__all__ = ["LogError", "LogData", "LogResult", "read_log", "write_log", "estimate_log", "log_columns",
+           "latency_profile"]
 
 FORMATS = (".csv", ".parquet", ".npz")
 
@@ -369,12 +370,12 @@ def estimate_log(log: LogData | str | os.PathLike, model: str = "four-wheel", se
     With ``crlb`` the Cramér-Rao bound is computed along the estimated trajectory at the final estimate.
     ``latency``: the inputs' delay in seconds (the vehicle moved under the input logged that long before;
     :func:`estimators.analysis.latency.shift_inputs`) or ``"auto"``: the delay of the 0-200 ms grid with the largest
-    marginal log-likelihood (:func:`estimators.analysis.latency.latency_profile`), then the estimate at it."""
+    marginal log-likelihood (:func:`latency_profile`), then the estimate at it."""
     import dataclasses
 
     import estimators
 
-    from .latency import latency_profile, latency_steps, shift_inputs
+    from .latency import latency_steps, shift_inputs
 
     data = log if isinstance(log, LogData) else read_log(log, model, sensor)
     lat = None
@@ -429,3 +430,29 @@ def _crlb_along(est, data: LogData, xs, e) -> dict | None:
     cov, ident = crlb_from_info(info)
     sd = np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1))[0]
     return {n: (float(sd[j]) if ident[0, j] and np.isfinite(sd[j]) else None) for j, n in enumerate(names)}
+
+
+def latency_profile(data, estimator: str = "dukf", init=None, known=None, estimate=None, theta_std0=None,
+                    delays=None, seed: int = 0, **est_kwargs) -> LatencyProfile:
+    """The log-likelihood of the log ``data`` (:class:`estimators.analysis.logs.LogData`) at every delay of
+    ``delays`` (s; default 0 to :data:`MAX_AUTO_LATENCY` in steps of ``dt``): one batch of ``len(delays)`` filters,
+    each on the inputs shifted by its delay, started as :func:`estimate_log` starts one (see
+    :mod:`estimators.analysis.latency`)."""
+    import estimators
+
+    from .latency import LatencyProfile, latency_grid, latency_steps, shift_inputs
+
+    if delays is None:
+        delays = latency_grid(data.dt)
+    delays = np.asarray(delays, dtype=float)
+    steps = [latency_steps(float(d), data.dt) for d in delays]
+    G = len(steps)
+    est = estimators.make(estimator, model=data.model, sensor=data.sensor, dt=data.dt, estimate=estimate,
+                          known=known, batch_size=G, **est_kwargs)
+    x0, sd0 = _initial_state(est.model, data.z[0], est.R[0])
+    est.reset(x0=x0, x_std0=sd0, theta0=init, theta_std0=theta_std0, seed=seed)
+    u = np.stack([shift_inputs(data.u, s)[:-1] for s in steps], axis=1)          # (T - 1, G, nu)
+    z = np.ascontiguousarray(np.broadcast_to(data.z[1:, None, :], (data.z.shape[0] - 1, G, data.z.shape[1])))
+    seq = est.filter(u, z)
+    h = seq.at(seq.t.shape[0] - 1).health
+    return LatencyProfile(delays, np.asarray(h.log_likelihood, float), np.asarray(h.rejected))

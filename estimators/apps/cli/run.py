@@ -254,7 +254,19 @@ def _cascade(args, parsed: Parsed) -> dict:
         "termination_reason": "; ".join(reasons) if ended else None,
         "clipped_steps": None,      # the cascade does not record the applied inputs
         "clipped_channels": None,
+        # the innovations: the log-likelihood of both phases' data (independent drives: the sum), the whiteness
+        # statistic of the four-wheel phase, correlated if either phase's whiteness test flags
+        **_cascade_innovations(res.kinematic.estimate.health, res.four_wheel.estimate.health),
     }
+
+
+def _cascade_innovations(hk, hf) -> dict:
+    from estimators.core.innovations import innovation_fields
+
+    k, f = innovation_fields(hk, 0), innovation_fields(hf, 0)
+    ll = None if k["log_likelihood"] is None or f["log_likelihood"] is None else k["log_likelihood"] + \
+        f["log_likelihood"]
+    return {**f, "log_likelihood": ll, "correlated": k["correlated"] or f["correlated"]}
 
 
 def main(args: argparse.Namespace) -> int:
