@@ -190,7 +190,9 @@ def test_run_cascade_equals_the_python_api(capsys):
     phases = (res.kinematic.estimate.health, res.four_wheel.estimate.health)
     assert out["log_likelihood"] == pytest.approx(sum(float(h.log_likelihood[0]) for h in phases), rel=1e-12)
     assert out["correlated"] is any(bool(h.correlated[0]) for h in phases)
-    assert out["whiteness"] is None and out["whiteness_high"] is None      # two tests, one per phase
+    # the whiteness statistic and its bound: the four-wheel phase's (4 s: its 10 s window is not full yet)
+    assert out["whiteness"] is None and np.isnan(phases[1].whiteness[0])
+    assert out["whiteness_high"] == pytest.approx(float(phases[1].whiteness_high[0]), rel=1e-12)
 
 
 def test_particle_filter_runs_are_reproducible(capsys):
