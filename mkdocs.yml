@@ -28,6 +28,7 @@ nav:
   - Getting started: index.md
   - Environments: environments.md
   - Estimators: estimators.md
+  - A realistic world: realistic.md
   - The paper: paper.md
   - Scenario sweeps: sweeps.md
   - Measured logs: logs.md

@@ -14,7 +14,8 @@ from estimators.apps.experiments.paper import PAPER_GUESS
 
 RUN_KEYS = {"model", "estimator", "profile", "seed", "steps", "duration_s", "true", "initial", "final", "final_std",
             "error_pct", "convergence_time_s", "state_rmse", "diverged", "terminated_early", "termination_reason",
-            "clipped_steps", "clipped_channels", "crlb_std", "wall_time_s"}
+            "clipped_steps", "clipped_channels", "crlb_std", "wall_time_s",
+            "log_likelihood", "whiteness", "whiteness_high", "correlated"}
 
 
 def _run_json(capsys, *argv):
@@ -186,6 +187,12 @@ def test_run_cascade_equals_the_python_api(capsys):
     assert out["true"]["lf"] == 1.3 and out["initial"]["m"] == 1500.0 and out["initial"]["Cx"] == 150000.0
     assert out["steps"] == 40 + 400            # 4 s of each phase: kinematic dt 0.1 s, four-wheel 0.01 s
     assert out["terminated_early"] is False and out["termination_reason"] is None
+    phases = (res.kinematic.estimate.health, res.four_wheel.estimate.health)
+    assert out["log_likelihood"] == pytest.approx(sum(float(h.log_likelihood[0]) for h in phases), rel=1e-12)
+    assert out["correlated"] is any(bool(h.correlated[0]) for h in phases)
+    # the whiteness statistic and its bound: the four-wheel phase's (4 s: its 10 s window is not full yet)
+    assert out["whiteness"] is None and np.isnan(phases[1].whiteness[0])
+    assert out["whiteness_high"] == pytest.approx(float(phases[1].whiteness_high[0]), rel=1e-12)
 
 
 def test_particle_filter_runs_are_reproducible(capsys):

@@ -29,6 +29,16 @@ promise the data can check, per run, every step:
   or an input was beyond it (``VehicleModel.input_high``, e.g. a slip beyond 1);
   set by :meth:`estimators.core.base.Estimator.step` on the step that did it,
   whichever backend ran the step.
+* **Whiteness** (:mod:`estimators.core.innovations`): the Ljung-Box statistic of each channel's whitened
+  innovations over the last ``whiteness_window`` steps (default: 10 s of data, at least the NIS window: 1000
+  steps of the four-wheel model; ``whiteness_lags = 10`` lags, Bonferroni over the channels at
+  ``whiteness_alpha = 1e-3``); ``correlated`` when the largest exceeds its bound, judged once the window is full,
+  the current state like ``inconsistent``. It sees a wrong model whose NIS looks fine (a 30 ms input delay, a
+  gyro offset). The window is long because a model error is slow beside the measurement noise: over 1 s
+  windows the statistic flagged a third of 60 s drives whose inputs were logged 30 ms late, over 10 s windows
+  all of them (false alarms at the end of healthy drives: see ``docs/realistic.md``).
+* **Log-likelihood**: the cumulative marginal log-likelihood of the data per run (``Health.log_likelihood``,
+  also :attr:`Estimate.log_likelihood <estimators.core.types.Estimate.log_likelihood>`).
 * **Switch-off** (:class:`SwitchOff`): freeze a run's parameter filter once every
   relative parameter std stayed below ``rel_std`` for ``hold`` seconds.
 
@@ -46,6 +56,7 @@ import numpy as np
 
 from .arguments import ArgumentError, gate_level_arg, nis_level_arg, nis_window_arg
 from .chi2 import chi2_isf, chi2_ppf
+
 
 __all__ = ["Health", "HealthMonitor", "SwitchOff", "NONFINITE", "INCONSISTENT", "IMPLAUSIBLE", "LOST", "ABSURD",
            "divergence_reasons"]
@@ -100,6 +111,10 @@ class Health(NamedTuple):
     param_filter_on: np.ndarray  #: bool, False once the parameter filter was switched off
     switch_off_time: np.ndarray  #: float, time the parameter filter was switched off (NaN if not)
     ess: np.ndarray             #: effective sample size of a particle filter (NaN for Gaussian filters)
+    whiteness: np.ndarray       #: largest Ljung-Box Q over the channels in the window (NaN until the window is full)
+    whiteness_high: np.ndarray  #: its bound: the chi-square (lags) 1 - alpha / nz quantile (Bonferroni)
+    correlated: np.ndarray      #: bool, window full and ``whiteness > whiteness_high`` now (innovations not white)
+    log_likelihood: np.ndarray  #: cumulative marginal log-likelihood of the data so far (NaN: not reported)
     window: int = 100           #: steps of the NIS window
 
     @classmethod
@@ -116,8 +131,8 @@ class Health(NamedTuple):
 
     @property
     def ok(self) -> np.ndarray:
-        """bool ``(B,)``: neither diverged nor currently inconsistent."""
-        return ~(self.diverged | self.inconsistent)
+        """bool ``(B,)``: neither diverged nor currently inconsistent nor correlated."""
+        return ~(self.diverged | self.inconsistent | self.correlated)
 
     def reasons(self, run: int = 0) -> list[str]:
         """Why run ``run`` is flagged, in words (empty when healthy)."""
@@ -126,6 +141,8 @@ class Health(NamedTuple):
             out.append("over-confident now (NIS above its bound)")
         if self.underconfident[run]:
             out.append("under-confident now (NIS below its bound)")
+        if self.correlated[run]:
+            out.append("innovations not white now (Ljung-Box above its bound): the model is not the plant")
         return out
 
 
@@ -145,15 +162,19 @@ class HealthMonitor:
     """
 
     #: the float state per run: three ``(B,)`` columns, then the blocks ``phi0 (B, k)``, ``phi_tol (B, k)``,
-    #: ``nis_buf (B, window)``
-    FLOAT_STATE = ("nis_sum", "switch_time", "below_since", "phi0", "phi_tol", "nis_buf")
+    #: ``nis_buf (B, window)``, three ``(B,)`` columns (the cumulative log-likelihood, the whiteness window's slot,
+    #: the same for every run, and its fill), then the blocks ``white_c (B, (lags + 1) nz)`` (the running lag sums,
+    #: lag-major) and ``white_buf (B, white_window nz)`` (the ring of whitened innovations, slot-major)
+    FLOAT_STATE = ("nis_sum", "switch_time", "below_since", "phi0", "phi_tol", "nis_buf", "log_likelihood",
+                   "white_pos", "white_filled", "white_c", "white_buf")
     #: the int state per run: nine ``(B,)`` columns (``param_on`` as 0/1), then the block ``dof_buf (B, window)``
     INT_STATE = ("filled", "dof_sum", "over_steps", "reject_run", "divergence", "repairs", "missing", "rejected",
                  "param_on", "dof_buf")
 
     def __init__(self, B: int, nz: int, k: int, window: int = 100, alpha: float = 1e-3, gate_alpha: float | None = 1e-9,
                  diverge_windows: int = 5, implausible_sigma: float = 4.0, max_ratio: float = 100.0,
-                 max_rejections: int = 50) -> None:
+                 max_rejections: int = 50, whiteness_lags: int = 10, whiteness_alpha: float = 1e-3,
+                 whiteness_window: int | None = None) -> None:
         window, alpha, gate_alpha = nis_window_arg(window), nis_level_arg(alpha), gate_level_arg(gate_alpha)
         if not (implausible_sigma > 0 and max_ratio > 1):
             raise ArgumentError(f"implausible_sigma must be > 0 and max_ratio > 1, got {implausible_sigma!r}, "
@@ -167,6 +188,16 @@ class HealthMonitor:
             # bounds of the window mean per dof for every possible summed dof (index 0 unused)
             self._low = np.where(d > 0, chi2_ppf(alpha / 2, np.maximum(d, 1)) / np.maximum(d, 1), 0.0)
             self._high = np.where(d > 0, chi2_ppf(1 - alpha / 2, np.maximum(d, 1)) / np.maximum(d, 1), np.inf)
+        if isinstance(whiteness_lags, bool) or int(whiteness_lags) != whiteness_lags or whiteness_lags < 1:
+            raise ArgumentError(f"whiteness_lags must be a positive integer, got {whiteness_lags!r}")
+        if not (0 < whiteness_alpha < 1):
+            raise ArgumentError(f"whiteness_alpha must be in (0, 1), got {whiteness_alpha!r}")
+        ww = self.window if whiteness_window is None else whiteness_window
+        if isinstance(ww, bool) or int(ww) != ww or ww < 2:
+            raise ArgumentError(f"whiteness_window must be an integer >= 2, got {whiteness_window!r}")
+        self.white_window = int(ww)
+        self.lags = min(int(whiteness_lags), self.white_window - 1)
+        self.white_high = float(chi2_isf(float(whiteness_alpha) / self.nz, self.lags))
         self._gate = (np.full(self.nz + 1, np.inf) if gate_alpha is None else
                       np.concatenate([[np.inf], chi2_isf(gate_alpha, np.arange(1, self.nz + 1))]))
         B, W, k = self.B, self.window, self.k
@@ -187,6 +218,13 @@ class HealthMonitor:
         self._below_since = np.full(B, np.nan)
         self.phi0 = np.zeros((B, k))
         self.phi_tol = np.full((B, k), np.inf)
+        # the whiteness window: a ring of whitened innovations, its slot and fill, and the running lag sums
+        # c_k = sum_t e_t e_{t-k} (k = 0..lags) over it (updated by the entering and the leaving sample)
+        self._white_buf = np.zeros((B, self.white_window, self.nz))
+        self._white_pos = 0
+        self._white_filled = np.zeros(B, dtype=np.int64)
+        self._white_c = np.zeros((B, self.lags + 1, self.nz))
+        self.log_likelihood = np.zeros(B)
 
     # ------------------------------------------------------------------ state
     @property
@@ -201,10 +239,13 @@ class HealthMonitor:
         return self._low, self._high, self._gate
 
     def state_arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        """The per-run state: float ``(B, 3 + 2 k + window)`` and int ``(B, 9 + window)`` arrays, the fields of
-        :attr:`FLOAT_STATE` and :attr:`INT_STATE` side by side."""
+        """The per-run state: float ``(B, 6 + 2 k + window + (lags + 1 + white_window) nz)`` and int
+        ``(B, 9 + window)`` arrays, the fields of :attr:`FLOAT_STATE` and :attr:`INT_STATE` side by side."""
+        B = self.B
         f = np.concatenate([self._nis_sum[:, None], self.switch_time[:, None], self._below_since[:, None],
-                            self.phi0, self.phi_tol, self._nis_buf], axis=1)
+                            self.phi0, self.phi_tol, self._nis_buf, self.log_likelihood[:, None],
+                            np.full((B, 1), float(self._white_pos)), self._white_filled[:, None].astype(float),
+                            self._white_c.reshape(B, -1), self._white_buf.reshape(B, -1)], axis=1)
         i = np.concatenate([np.stack([self._filled, self._dof_sum, self._over_steps, self._reject_run,
                                       self.divergence, self.repairs, self.missing, self.rejected,
                                       self.param_on.astype(np.int64)], axis=1), self._dof_buf], axis=1)
@@ -215,7 +256,17 @@ class HealthMonitor:
         k = self.k
         self._nis_sum, self.switch_time, self._below_since = (floats[:, j].copy() for j in range(3))
         self.phi0, self.phi_tol = floats[:, 3:3 + k].copy(), floats[:, 3 + k:3 + 2 * k].copy()
-        self._nis_buf = floats[:, 3 + 2 * k:].copy()
+        W, nz, B = self.window, self.nz, self.B
+        o = 3 + 2 * k
+        self._nis_buf = floats[:, o:o + W].copy()
+        o += W
+        self.log_likelihood = floats[:, o].copy()
+        self._white_pos = int(floats[0, o + 1])
+        self._white_filled = floats[:, o + 2].astype(np.int64)
+        o += 3
+        nc = (self.lags + 1) * nz
+        self._white_c = floats[:, o:o + nc].reshape(B, self.lags + 1, nz).copy()
+        self._white_buf = floats[:, o + nc:o + nc + self.white_window * nz].reshape(B, self.white_window, nz).copy()
         (self._filled, self._dof_sum, self._over_steps, self._reject_run, self.divergence, self.repairs,
          self.missing, self.rejected) = (ints[:, j].copy() for j in range(8))
         self.param_on = ints[:, 8] != 0
@@ -227,6 +278,10 @@ class HealthMonitor:
         r = rows
         self._nis_buf = np.where(r[:, None], 0.0, self._nis_buf)
         self._dof_buf = np.where(r[:, None], 0, self._dof_buf)
+        self._white_buf = np.where(r[:, None, None], 0.0, self._white_buf)
+        self._white_c = np.where(r[:, None, None], 0.0, self._white_c)
+        self._white_filled = np.where(r, 0, self._white_filled)
+        self.log_likelihood = np.where(r, 0.0, self.log_likelihood)
         for name in ("_filled", "_nis_sum", "_dof_sum", "_over_steps", "_reject_run", "divergence", "repairs",
                      "missing", "rejected"):
             setattr(self, name, np.where(r, 0, getattr(self, name)))
@@ -244,13 +299,16 @@ class HealthMonitor:
     # ------------------------------------------------------------------ per step
     def update(self, nis: np.ndarray, dof: np.ndarray, accepted: np.ndarray, missing: np.ndarray,
                nonfinite: np.ndarray, phi: np.ndarray, repaired: np.ndarray, t: float,
-               param_rel_std: np.ndarray | None, switch_off: SwitchOff | None, ess: np.ndarray) -> Health:
+               param_rel_std: np.ndarray | None, switch_off: SwitchOff | None, ess: np.ndarray,
+               white: np.ndarray | None = None, log_likelihood: np.ndarray | None = None) -> Health:
         """Account one step and return the :class:`Health` after it.
 
         ``nis (B,)`` of this step's measurement, ``dof (B,)`` observed channels, ``accepted (B,)`` bool (passed
         the gate), ``missing (B,)`` missing channels this step, ``nonfinite (B,)`` runs whose belief had to be
         restored, ``phi (B, k)`` log-parameters now, ``repaired (B,)`` repairs this step, ``param_rel_std (B, k)``
-        (for the switch-off; ``None`` when off), ``ess (B,)``.
+        (for the switch-off; ``None`` when off), ``ess (B,)``; ``white (B, nz)`` the whitened innovations of the
+        used channels (0 elsewhere; ``None``: none reported) and ``log_likelihood (B,)`` this step's increment
+        (``None``: not reported, the cumulative value becomes NaN), see :mod:`estimators.core.innovations`.
         """
         W = self.window
         nis = np.where(nonfinite, np.nan, nis)
@@ -262,6 +320,10 @@ class HealthMonitor:
         self._dof_sum = self._dof_sum - self._dof_buf[:, pos] + dof_used
         self._nis_buf[:, pos] = nis_used
         self._dof_buf[:, pos] = dof_used
+        white_full = self._white_step(None if white is None else np.where(used[:, None] & np.isfinite(white), white,
+                                                                          0.0))
+        self.log_likelihood = self.log_likelihood + (np.nan if log_likelihood is None else
+                                                     np.where(used, log_likelihood, 0.0))
         self._pos = (pos + 1) % W
         self._filled = np.minimum(self._filled + 1, W)
         full = self._filled >= W
@@ -272,6 +334,9 @@ class HealthMonitor:
         judge = full & (dsum > 0)
         over = judge & (mean > high)
         under = judge & (mean < low)
+        q = self._white_q()
+        whiteness = np.where(white_full, q, np.nan)
+        correlated = white_full & (q > self.white_high)
         self._over_steps = np.where(over, self._over_steps + 1, 0)
         rejected_now = (dof > 0) & ~accepted & ~nonfinite
         self._reject_run = np.where(rejected_now, self._reject_run + 1, np.where(used, 0, self._reject_run))
@@ -294,7 +359,36 @@ class HealthMonitor:
                       overconfident=over, underconfident=under, diverged=code != 0, divergence=code,
                       repairs=self.repairs, missing=self.missing, rejected=self.rejected,
                       param_filter_on=self.param_on, switch_off_time=self.switch_time, ess=np.asarray(ess, float),
-                      window=W)
+                      whiteness=whiteness, whiteness_high=np.full(self.B, self.white_high), correlated=correlated,
+                      log_likelihood=self.log_likelihood, window=W)
+
+    def _white_step(self, e: np.ndarray | None) -> np.ndarray:
+        """Enter this step's whitened innovations ``e (B, nz)`` (``None``: zeros) into the whiteness window: the lag
+        sums lose the products of the leaving sample and gain those of the new one. Returns bool ``(B,)``: window
+        full."""
+        Ww, pos, buf, c = self.white_window, self._white_pos, self._white_buf, self._white_c
+        lags = np.arange(self.lags + 1)
+        old = buf[:, pos]
+        c = c - old[:, None, :] * buf[:, (pos + lags) % Ww]
+        buf[:, pos] = 0.0 if e is None else e
+        c = c + buf[:, pos][:, None, :] * buf[:, (pos - lags) % Ww]
+        self._white_c = c
+        self._white_pos = (pos + 1) % Ww
+        self._white_filled = np.minimum(self._white_filled + 1, Ww)
+        return self._white_filled >= Ww
+
+    def _white_q(self) -> np.ndarray:
+        """``(B,)`` the largest Ljung-Box statistic over the channels of the whiteness window (from the lag sums; the
+        same as :func:`estimators.core.innovations.ljung_box` of the window in time order, to rounding)."""
+        n, c = self.white_window, self._white_c
+        c0 = c[:, 0]
+        k = np.arange(1, self.lags + 1)
+        acc = np.zeros(c0.shape)
+        for j in range(self.lags):          # in order, as the kernel sums
+            acc = acc + c[:, j + 1] * c[:, j + 1] / (n - k[j])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            q = np.where(c0 > 0, n * (n + 2.0) * acc / np.where(c0 > 0, c0 * c0, 1.0), 0.0)
+        return q.max(axis=1)
 
     def initial(self, ess: np.ndarray) -> Health:
         """The :class:`Health` right after a reset (no measurement yet)."""
@@ -306,4 +400,5 @@ class HealthMonitor:
                       inconsistent=f, overconfident=f, underconfident=f, diverged=self.divergence != 0,
                       divergence=self.divergence, repairs=self.repairs, missing=self.missing, rejected=self.rejected,
                       param_filter_on=self.param_on, switch_off_time=self.switch_time, ess=np.asarray(ess, float),
-                      window=self.window)
+                      whiteness=np.full(B, np.nan), whiteness_high=np.full(B, self.white_high), correlated=f,
+                      log_likelihood=self.log_likelihood, window=self.window)

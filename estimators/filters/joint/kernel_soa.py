@@ -52,6 +52,8 @@ from ...kernels.soa_common import (
     to_soa,
     vec_from_soa,
     vec_to_soa,
+    whiten_chunk,
+    whiten_work,
     write_outputs,
 )
 from ...kernels.soa_linalg import (
@@ -87,7 +89,8 @@ def _prior(PA, on, nx, k, PA0, nc):
 def _jukf_step(g, mc, idx, U, Z, OBS, nmiss, on, A, PA, F, Lb, Q, R, thk, lo, hi, nx, k, nc, wk):
     """One joint UKF step of the chunk into ``AN, PN`` (``A, PA`` untouched): predict, gated update, repair check,
     clip, frozen parameters put back. Returns ``nis (C,)``, ``accepted (C,)`` (1.0 / 0.0); ``bad[c] = 1`` where the
-    reference must do this step."""
+    reference must do this step. The innovation ``Y = wk[13]`` and its covariance ``SZ = wk[11]`` are left for the
+    whitening (:func:`~estimators.kernels.soa_common.whiten_chunk`)."""
     n = nx + k
     nz = Z.shape[0]
     S = int(g[G_NS])
@@ -191,6 +194,9 @@ def jukf_soa_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0,
           np.empty((n, C)), np.empty((n, n, C)), np.empty((n, nz, C)), np.empty(C), np.empty(C), np.empty(C),
           condition_work(n, nz, C))
     phi1 = np.empty(k)
+    ww = whiten_work(nz, C)
+    EV, LD = ww[4], ww[5]
+    zero = np.zeros(C)
     for b in range(b0, b1, C):
         nc = min(C, b1 - b)
         load_chunk(b, nc, sf_in, si_in, cst, F, I, CB)
@@ -207,6 +213,8 @@ def jukf_soa_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0,
                 on[c] = 1.0 if I[c, DI_PON] != 0 else 0.0
             nis, acc, bad = _jukf_step(g, mc, idx, U, Z, OBS, nmiss, on, A, PA, F, Lb, Q, R, thk, lo, hi, nx, k, nc,
                                        wk)
+            # the innovation y = z - z_hat and S (with R) whitened: the log-likelihood and the whiteness test
+            whiten_chunk(wk[13], wk[11], wk[11], zero, OBS, acc, bad, nc, ww)
             failed = False
             for c in range(nc):
                 failed |= bad[c] != 0.0
@@ -233,7 +241,7 @@ def jukf_soa_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0,
                     phi1[j] = A[nx + j, c]
                 dof = nz - nmiss[c]
                 health_step(g, df, I[c], pos, nis[c], dof, acc[c] != 0.0, nmiss[c], phi1, rel_max, dt, hfo, hio,
-                            hbo, t, b + c)
+                            hbo, t, b + c, EV[c], LD[c])
             write_outputs(A, PA, 0, A, PA, nx, t, b, nc, xo, Po, tho, thco)
         vec_from_soa(A, F, 0, nc)
         from_soa(PA, F, n, nc)
