@@ -111,10 +111,11 @@ README_ESTIMATOR = "dukf"
 
 
 def _readme_cells(parameter: str) -> dict:
-    """``{condition: (bias %, reported std %, beyond 3 sigma, flagged)}`` of the mismatch table (docs/paper.md)."""
+    """``{condition: (bias %, reported std %, beyond 3 sigma, flagged)}`` of the mismatch table of the report the
+    paper page includes (docs/results/reproduce/report.md, written by ``reproduce --mismatch --markdown``)."""
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parent.parent / "docs" / "paper.md").read_text(encoding="utf-8")
+    text = (Path(__file__).resolve().parent.parent / "docs" / "results" / "reproduce" / "report.md").read_text(encoding="utf-8")
     block = text.split(f"**{parameter}**: bias / reported std", 1)[1].split("\n\n", 2)[1]
     lines = [ln for ln in block.splitlines() if ln.startswith("|")]
     head = [c.strip() for c in lines[0].strip("|").split("|")]
