@@ -37,28 +37,18 @@ def _setup(name, model_name, sensor, **kw):
     return d, est, m, idx, nx, th, a0, P0, Qa, R
 
 
-@pytest.mark.parametrize("model_name,sensor", CASES)
-def test_jukf_reproduces_filterpy_ukf_on_augmented_state(model_name, sensor):
-    d, est, m, idx, nx, th, a0, P0, Qa, R = _setup("jukf", model_name, sensor, alpha=0.7)
+def filterpy_steps(name, model_name, sensor, **kw):
+    """The joint filter ``name`` (``"jukf"`` or ``"jekf"``) and filterpy's UKF / EKF on the augmented state
+    ``[x, log theta]`` stepped side by side on the same data: yields ``(est, estimate, filterpy_filter)`` after
+    every step (the oracle of this file's tests and of the log-likelihood's in test_likelihood.py)."""
+    d, est, m, idx, nx, th, a0, P0, Qa, R = _setup(name, model_name, sensor, **kw)
     n = len(a0)
-    f = UnscentedKalmanFilter(n, m.nz, m.dt, hx=lambda a, u: m.measure(a[:nx], u, th(a[nx:])),
-                              fx=lambda a, dt, u: np.concatenate([m.step(a[:nx], u, th(a[nx:])), a[nx:]]),
-                              points=MerweScaledSigmaPoints(n, 0.7, 2.0, 0.0))
-    f.x, f.P, f.Q, f.R = a0.copy(), P0.copy(), Qa, R
-    for k in range(d.u.shape[0]):
-        e = est.step(d.u[k, :1], d.z[k, :1])
-        f.predict(u=d.u[k, 0])
-        f.update(d.z[k, 0], u=d.u[k, 0])
-        np.testing.assert_allclose(e.x[0], f.x[:nx], rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(np.log(e.theta[0]), f.x[nx:], rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(est.Pa[0], f.P, rtol=1e-9, atol=1e-14)
-
-
-@pytest.mark.parametrize("model_name,sensor", CASES)
-def test_jekf_reproduces_filterpy_ekf_on_augmented_state(model_name, sensor):
-    d, est, m, idx, nx, th, a0, P0, Qa, R = _setup("jekf", model_name, sensor)
-    n = len(a0)
-    f = ExtendedKalmanFilter(n, m.nz)
+    if name == "jukf":
+        f = UnscentedKalmanFilter(n, m.nz, m.dt, hx=lambda a, u: m.measure(a[:nx], u, th(a[nx:])),
+                                  fx=lambda a, dt, u: np.concatenate([m.step(a[:nx], u, th(a[nx:])), a[nx:]]),
+                                  points=MerweScaledSigmaPoints(n, kw["alpha"], 2.0, 0.0))
+    else:
+        f = ExtendedKalmanFilter(n, m.nz)
     f.x, f.P, f.Q, f.R = a0.copy(), P0.copy(), Qa, R
 
     def Ha(a, u):
@@ -69,17 +59,39 @@ def test_jekf_reproduces_filterpy_ekf_on_augmented_state(model_name, sensor):
     for k in range(d.u.shape[0]):
         u = d.u[k, 0]
         e = est.step(d.u[k, :1], d.z[k, :1])
-        t = th(f.x[nx:])
-        xn, F, G = m.step_jac(f.x[:nx], u, t)
-        Fa = np.eye(n)
-        Fa[:nx, :nx], Fa[:nx, nx:] = F, G[:, idx] * t[idx]
-        f.F = Fa
-        f.predict_x = lambda u_=0, _xn=xn: setattr(f, "x", np.concatenate([_xn, f.x[nx:]]))
-        f.predict()
-        f.update(d.z[k, 0], HJacobian=lambda a, _u=u: Ha(a, _u), Hx=lambda a, _u=u: m.measure(a[:nx], _u, th(a[nx:])))
-        np.testing.assert_allclose(e.x[0], f.x[:nx], rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(np.log(e.theta[0]), f.x[nx:], rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(est.Pa[0], f.P, rtol=1e-9, atol=1e-14)
+        if name == "jukf":
+            f.predict(u=u)
+            f.update(d.z[k, 0], u=u)
+        else:
+            t = th(f.x[nx:])
+            xn, F, G = m.step_jac(f.x[:nx], u, t)
+            Fa = np.eye(n)
+            Fa[:nx, :nx], Fa[:nx, nx:] = F, G[:, idx] * t[idx]
+            f.F = Fa
+            f.predict_x = lambda u_=0, _xn=xn: setattr(f, "x", np.concatenate([_xn, f.x[nx:]]))
+            f.predict()
+            f.update(d.z[k, 0], HJacobian=lambda a, _u=u: Ha(a, _u),
+                     Hx=lambda a, _u=u: m.measure(a[:nx], _u, th(a[nx:])))
+        yield est, e, f
+
+
+def _assert_same(est, e, f):
+    nx = est.model.nx
+    np.testing.assert_allclose(e.x[0], f.x[:nx], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.log(e.theta[0]), f.x[nx:], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(est.Pa[0], f.P, rtol=1e-9, atol=1e-14)
+
+
+@pytest.mark.parametrize("model_name,sensor", CASES)
+def test_jukf_reproduces_filterpy_ukf_on_augmented_state(model_name, sensor):
+    for est, e, f in filterpy_steps("jukf", model_name, sensor, alpha=0.7):
+        _assert_same(est, e, f)
+
+
+@pytest.mark.parametrize("model_name,sensor", CASES)
+def test_jekf_reproduces_filterpy_ekf_on_augmented_state(model_name, sensor):
+    for est, e, f in filterpy_steps("jekf", model_name, sensor):
+        _assert_same(est, e, f)
 
 
 @pytest.mark.parametrize("name", ["jukf", "jekf"])

@@ -7,14 +7,13 @@ from its own ``y`` and ``S``), dynamax's ``marginal_loglik`` terms of the same j
 
 import numpy as np
 import pytest
-from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 from scipy.stats import multivariate_normal
 
 import estimators
 from estimators.core.innovations import Innovation
 
 from _sim import simulate
-from test_joint import _setup
+from test_joint import filterpy_steps
 
 PRIOR = {"m": 1500.0, "Cx": 1.7e5, "Cy": 4.5e4}
 FILTERS = ["jukf", "jekf", "dukf", "dekf", "dukf-paper", "dekf-paper", "pf-ukf"]
@@ -98,44 +97,15 @@ def test_pf_ukf_log_likelihood_is_its_particle_estimate():
 def test_jukf_log_likelihood_equals_filterpys(model_name, sensor):
     """The joint UKF (default backend) against filterpy's UKF on the augmented state: the sum of filterpy's
     ``log_likelihood`` after every update."""
-    d, est, m, idx, nx, th, a0, P0, Qa, R = _setup("jukf", model_name, sensor, alpha=0.7)
-    n = len(a0)
-    f = UnscentedKalmanFilter(n, m.nz, m.dt, hx=lambda a, u: m.measure(a[:nx], u, th(a[nx:])),
-                              fx=lambda a, dt, u: np.concatenate([m.step(a[:nx], u, th(a[nx:])), a[nx:]]),
-                              points=MerweScaledSigmaPoints(n, 0.7, 2.0, 0.0))
-    f.x, f.P, f.Q, f.R = a0.copy(), P0.copy(), Qa, R
     ll = 0.0
-    for k in range(d.u.shape[0]):
-        e = est.step(d.u[k, :1], d.z[k, :1])
-        f.predict(u=d.u[k, 0])
-        f.update(d.z[k, 0], u=d.u[k, 0])
+    for _, e, f in filterpy_steps("jukf", model_name, sensor, alpha=0.7):
         ll += f.log_likelihood
         np.testing.assert_allclose(e.log_likelihood[0], ll, rtol=1e-9)
 
 
 def test_jekf_log_likelihood_equals_filterpys():
-    d, est, m, idx, nx, th, a0, P0, Qa, R = _setup("jekf", "four-wheel", "full-state")
-    n = len(a0)
-    f = ExtendedKalmanFilter(n, m.nz)
-    f.x, f.P, f.Q, f.R = a0.copy(), P0.copy(), Qa, R
-
-    def Ha(a, u):
-        t = th(a[nx:])
-        _, Hx, Ht = m.measure_jac(a[:nx], u, t)
-        return np.concatenate([Hx, Ht[:, idx] * t[idx]], axis=1)
-
     ll = 0.0
-    for k in range(d.u.shape[0]):
-        u = d.u[k, 0]
-        e = est.step(d.u[k, :1], d.z[k, :1])
-        t = th(f.x[nx:])
-        xn, F, G = m.step_jac(f.x[:nx], u, t)
-        Fa = np.eye(n)
-        Fa[:nx, :nx], Fa[:nx, nx:] = F, G[:, idx] * t[idx]
-        f.F = Fa
-        f.predict_x = lambda u_=0, _xn=xn: setattr(f, "x", np.concatenate([_xn, f.x[nx:]]))
-        f.predict()
-        f.update(d.z[k, 0], HJacobian=lambda a, _u=u: Ha(a, _u), Hx=lambda a, _u=u: m.measure(a[:nx], _u, th(a[nx:])))
+    for _, e, f in filterpy_steps("jekf", "four-wheel", "full-state"):
         ll += f.log_likelihood
         np.testing.assert_allclose(e.log_likelihood[0], ll, rtol=1e-9)
 
