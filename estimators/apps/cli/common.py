@@ -189,13 +189,14 @@ def git_revision() -> str | None:
 
 
 def stamp(command_line: Sequence[str] | None, *, date: str | None = None, source: str | None = None,
-          revision: str | None = None) -> str:
+          revision: str | None = None, program: str = "vehicle-estimation") -> str:
     """The line a result file starts with: when, on which machine, with which versions and by which command.
 
     ``command_line``: the arguments after ``vehicle-estimation`` (``None``: ``sys.argv[1:]``). ``date``: when
     the figures were measured (default now, UTC); ``source``: where they came from when the command only
     rendered them (``bench --from-json FILE``); ``revision``: the commit the command ran (default: the
-    checkout's now).
+    checkout's now); ``program``: what the command line follows (an example script writes
+    ``"python examples/<script>.py"``).
     """
     import datetime
     import os
@@ -216,7 +217,7 @@ def stamp(command_line: Sequence[str] | None, *, date: str | None = None, source
     if git:
         versions[0] += f" ({git})"
     load = f", 1-min load average {os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else ""
-    cmd = "vehicle-estimation " + " ".join(shlex.quote(a) for a in argv)
+    cmd = " ".join([program] + [shlex.quote(a) for a in argv])
     origin = f"Measured {date}" if date else f"Written {now}"
     text = (f"{origin} on {cpu_name()} ({os.cpu_count()} cores{load if not date else ''}), Python "
             f"{platform.python_version()}, {', '.join(versions)}: `{cmd}`.")
@@ -226,11 +227,12 @@ def stamp(command_line: Sequence[str] | None, *, date: str | None = None, source
 
 
 def write_markdown(path: str | Path, body: str, command_line: Sequence[str] | None, *, demote: int = 0,
-                   date: str | None = None, source: str | None = None, revision: str | None = None) -> Path:
+                   date: str | None = None, source: str | None = None, revision: str | None = None,
+                   program: str = "vehicle-estimation") -> Path:
     """Write ``body`` (Markdown) to ``path`` after its :func:`stamp`, for a documentation page to include.
 
     ``demote``: push every heading down that many levels (a report's ``#`` becomes the page's ``##``); image
-    lines are dropped (their files are not next to the page).
+    lines are dropped (their files are not next to the page); ``program``: as in :func:`stamp`.
     """
     lines = []
     for line in body.splitlines():
@@ -243,5 +245,5 @@ def write_markdown(path: str | Path, body: str, command_line: Sequence[str] | No
         lines.pop(0)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(stamp(command_line, date=date, source=source, revision=revision) + "\n\n" + "\n".join(lines).rstrip() + "\n")
+    path.write_text(stamp(command_line, date=date, source=source, revision=revision, program=program) + "\n\n" + "\n".join(lines).rstrip() + "\n")
     return path
