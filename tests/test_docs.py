@@ -84,6 +84,38 @@ def test_mkdocs_build_strict(tmp_path):
         assert section in env_page, section
 
 
+GYM_SECTIONS = ("Description", "Action Space", "Observation Space", "Rewards", "Starting State", "Episode End",
+                "Arguments", "Version History")
+
+
+def _missing_sections(doc: str | None) -> list[str]:
+    return [s for s in GYM_SECTIONS if not re.search(rf"^\s*## {s}\s*$", doc or "", re.M)]
+
+
+@pytest.mark.parametrize("path", ["vehicle_env.envs.four_wheel.FourWheelVehicleEnv",
+                                  "vehicle_env.envs.kinematic.KinematicBicycleEnv",
+                                  "estimators.apps.rl.excitation.VehicleExcitationEnv",
+                                  "estimators.apps.rl.excitation.KinematicExcitationEnv",
+                                  "estimators.apps.rl.tracking.VehicleTrackingEnv"])
+def test_env_classes_have_gymnasium_sections(path):
+    """Every environment class's own docstring has Gymnasium's sections as headings (as cartpole.py), in order."""
+    import importlib
+
+    mod, _, name = path.rpartition(".")
+    cls = getattr(importlib.import_module(mod), name)
+    doc = cls.__dict__.get("__doc__")
+    assert not _missing_sections(doc), f"{path}: missing {_missing_sections(doc)}"
+    at = [re.search(rf"^\s*## {s}\s*$", doc, re.M).start() for s in GYM_SECTIONS]
+    assert at == sorted(at), f"{path}: the sections are not in Gymnasium's order"
+    assert doc != importlib.import_module(mod).__doc__, f"{path}: the docstring is the module's"
+
+
+def test_section_check_fails_on_a_missing_section():
+    """Negative control: a docstring without its Version History is caught."""
+    doc = "\n".join(f"    ## {s}\n\n    text" for s in GYM_SECTIONS[:-1])
+    assert _missing_sections(doc) == ["Version History"]
+
+
 # ------------------------------------------------------------------------------------------------ code blocks
 def _blocks(path: Path):
     from sybil import Sybil

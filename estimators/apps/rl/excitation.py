@@ -1,88 +1,10 @@
-r"""Active identification: drive so that an online estimator identifies the hidden parameters fast.
+"""Active identification: drive so that an online estimator identifies the hidden parameters fast.
 
-## Description
-
-A vehicle with hidden parameters drawn per episode (``param_ranges``: domain randomisation, by default
-the passenger-car ranges of :data:`vehicle_env.params.PASSENGER_CAR_RANGES`, the
-calibration's held-out vehicles) is driven by the agent. An internal batched
-estimator (default ``dukf``; one filter per row, all rows in one call per step) runs on the measurements
-and the applied input, exactly as a subscribed estimator would. The agent is rewarded for the
-*information* the estimator gains about the parameters, and penalised for leaving the safety limits.
-``VehicleExcitation-v0`` is the four-wheel model (estimating ``m, Cx, Cy``), ``KinematicExcitation-v0``
-the kinematic bicycle (estimating ``lf, lr``).
-
-## Action Space
-
-``Box(-1, 1, (2,), float32)``: ``[steer, accel]``, normalised (see :mod:`estimators.apps.rl.core`):
-``steer = 1`` is the steering whose steady-state lateral acceleration at the current speed is
-``max_lateral_acceleration`` (``delta_max(v) = min(max_steer, atan(L a_lat_max / v^2))``); ``accel = 1``
-is ``max_longitudinal_acceleration`` (default 2 m/s^2), realised on the four-wheel model by the inverse
-tyre model's slips (front-wheel drive; ``accel = 0`` holds the speed against the drag). Out-of-box
-actions are clipped (``info["action_clipped"]``); NaN/inf or a wrong shape raises ``ValueError``.
-
-## Observation Space
-
-``Box(float32)`` of ``nz + 2k + 2`` numbers (four-wheel 11, kinematic 10):
-
-| part | size | what |
-|---|---|---|
-| measurement | ``nz`` | the noisy sensor reading (four-wheel ``[vx, vy, r]``, kinematic ``[x, y, psi, v]``) |
-| belief mean | ``k`` | ``log(theta_hat / theta_prior)`` per estimated parameter, clipped to ±10 |
-| belief spread | ``k`` | ``log`` of the std of ``log theta`` (≈ log relative std), clipped to [-20, 5] |
-| speed | 1 | the estimator's filtered speed (m/s; ``hypot(vx, vy)`` or ``v``) |
-| time | 1 | ``t / horizon`` in [0, 1] |
-
-The belief part is what :class:`estimators.apps.rl.wrappers.BeliefObservation` appends (one function,
-:func:`estimators.apps.rl.wrappers.belief_features`).
-
-## Rewards
-
-Per step, the information gained by the estimator minus the penalties:
-
-``r = 0.5 (logdet P_prev - logdet P) - dt (w_lat e_lat + w_speed e_speed)``
-
-with ``P`` the ``(k, k)`` covariance of ``log theta`` (so the return of an episode is
-``0.5 log(det P_0 / det P_T)`` minus the penalties: the total information gained, in nats),
-``e_lat = max(0, |a_y| - a_lat_max) / a_lat_max`` (relative excess of the true lateral acceleration)
-and ``e_speed = max(0, v_lo - v, v - v_hi)`` (m/s outside the speed band). Defaults
-``w_lat = 10`` per second, ``w_speed = 1`` per (m/s s): a second at 25 % above the lateral limit costs
-2.5 nats, a second 1 m/s outside the band 1 nat (the whole identification is worth about 10 nats).
-
-## Starting State
-
-``initial_state`` (default: straight ahead at the middle of the speed band: four-wheel ``[22, 0, 0]``,
-kinematic ``[0, 0, 0, 12]``); the estimator starts from the prior ``prior`` (default the geometric mean
-of each range) with relative std ``prior_std`` (0.3) and the first measurement as its state.
-
-## Episode End
-
-1. Termination: the plant's own (four-wheel ``vx < min_speed``, a non-finite or out-of-range state;
-   ``info["termination_reason"]``).
-2. Truncation: after ``horizon`` seconds (default 20 s four-wheel, 30 s kinematic).
-
-## Info
-
-``"t"``, ``"measurement"``, ``"applied_action"`` (physical input), ``"action_clipped"``, ``"state"``,
-``"pose"``, ``"params"`` (truth), ``"termination_reason"``, and by estimated parameter name:
-``"estimate"``, ``"estimate_std"``, ``"rel_error"`` (``theta_hat / theta - 1``), ``"rel_std"``; then
-``"identified_at"`` (first time every relative std was below ``identified_rel_std``, default 0.02;
-``None`` before), ``"information_gain"``, ``"penalty"``, ``"lateral_acceleration"``, ``"speed"`` (true),
-``"within_limits"``, ``"diverged"`` (the estimator's health flag). The vector env gives ``(N,)`` arrays
-(``identified_at`` NaN where not yet).
-
-## Arguments
-
-```python
-gym.make("VehicleExcitation-v0", estimator="dukf", estimate=None, estimator_kwargs=None, prior=None,
-         prior_std=0.3, param_ranges=PASSENGER_CAR_RANGES (m, Cx, Cy), params=None, horizon=20.0,
-         max_lateral_acceleration=4.0, max_longitudinal_acceleration=2.0, speed_band=(15, 29),
-         lateral_weight=10.0, speed_weight=1.0, identified_rel_std=0.02, dt=None, sensor="full-state",
-         measurement_noise=None, process_noise=None, initial_state=None, max_steer=0.5)
-```
-
-Every randomised parameter must be estimated (the estimator is told the others, which are fixed).
-``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` gives the native vector env
-(one estimator of ``batch_size=N``; an ending row gets its own estimator row reset).
+Two tasks, one core (:class:`ExcitationCore`, ``N`` rows in numpy arrays): ``VehicleExcitation-v0``
+(:class:`VehicleExcitationEnv`, the four-wheel model, estimating ``m, Cx, Cy``) and ``KinematicExcitation-v0``
+(:class:`KinematicExcitationEnv`, the kinematic bicycle, estimating ``lf, lr``), each with its native vector
+env. The env classes' docstrings have Gymnasium's sections (Description, Action Space, Observation Space,
+Rewards, Starting State, Episode End, Arguments, Version History).
 """
 
 from __future__ import annotations
@@ -270,7 +192,100 @@ class _Kinematic:
 
 
 class VehicleExcitationEnv(_FourWheel, TaskEnv):
-    __doc__ = __doc__
+    r"""Active identification on the four-wheel model: drive so that an online estimator identifies ``m, Cx, Cy`` fast.
+
+    ## Description
+
+    A vehicle with hidden parameters drawn per episode (``param_ranges``: domain randomisation, by default
+    the passenger-car ranges of :data:`vehicle_env.params.PASSENGER_CAR_RANGES`, the
+    calibration's held-out vehicles) is driven by the agent. An internal batched
+    estimator (default ``dukf``; one filter per row, all rows in one call per step) runs on the measurements
+    and the applied input, exactly as a subscribed estimator would. The agent is rewarded for the
+    *information* the estimator gains about the parameters, and penalised for leaving the safety limits.
+    ``VehicleExcitation-v0`` is the four-wheel model (estimating ``m, Cx, Cy``), ``KinematicExcitation-v0``
+    the kinematic bicycle (estimating ``lf, lr``).
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)``: ``[steer, accel]``, normalised (see :mod:`estimators.apps.rl.core`):
+    ``steer = 1`` is the steering whose steady-state lateral acceleration at the current speed is
+    ``max_lateral_acceleration`` (``delta_max(v) = min(max_steer, atan(L a_lat_max / v^2))``); ``accel = 1``
+    is ``max_longitudinal_acceleration`` (default 2 m/s^2), realised on the four-wheel model by the inverse
+    tyre model's slips (front-wheel drive; ``accel = 0`` holds the speed against the drag). Out-of-box
+    actions are clipped (``info["action_clipped"]``); NaN/inf or a wrong shape raises ``ValueError``.
+
+    ## Observation Space
+
+    ``Box(float32)`` of ``nz + 2k + 2`` numbers (four-wheel 11, kinematic 10):
+
+    | part | size | what |
+    |---|---|---|
+    | measurement | ``nz`` | the noisy sensor reading (four-wheel ``[vx, vy, r]``, kinematic ``[x, y, psi, v]``) |
+    | belief mean | ``k`` | ``log(theta_hat / theta_prior)`` per estimated parameter, clipped to ±10 |
+    | belief spread | ``k`` | ``log`` of the std of ``log theta`` (≈ log relative std), clipped to [-20, 5] |
+    | speed | 1 | the estimator's filtered speed (m/s; ``hypot(vx, vy)`` or ``v``) |
+    | time | 1 | ``t / horizon`` in [0, 1] |
+
+    The belief part is what :class:`estimators.apps.rl.wrappers.BeliefObservation` appends (one function,
+    :func:`estimators.apps.rl.wrappers.belief_features`).
+
+    ## Rewards
+
+    Per step, the information gained by the estimator minus the penalties:
+
+    ``r = 0.5 (logdet P_prev - logdet P) - dt (w_lat e_lat + w_speed e_speed)``
+
+    with ``P`` the ``(k, k)`` covariance of ``log theta`` (so the return of an episode is
+    ``0.5 log(det P_0 / det P_T)`` minus the penalties: the total information gained, in nats),
+    ``e_lat = max(0, |a_y| - a_lat_max) / a_lat_max`` (relative excess of the true lateral acceleration)
+    and ``e_speed = max(0, v_lo - v, v - v_hi)`` (m/s outside the speed band). Defaults
+    ``w_lat = 10`` per second, ``w_speed = 1`` per (m/s s): a second at 25 % above the lateral limit costs
+    2.5 nats, a second 1 m/s outside the band 1 nat (the whole identification is worth about 10 nats).
+
+    ## Starting State
+
+    ``initial_state`` (default: straight ahead at the middle of the speed band: four-wheel ``[22, 0, 0]``,
+    kinematic ``[0, 0, 0, 12]``); the estimator starts from the prior ``prior`` (default the geometric mean
+    of each range) with relative std ``prior_std`` (0.3) and the first measurement as its state.
+
+    ## Episode End
+
+    1. Termination: the plant's own (four-wheel ``vx < min_speed``, a non-finite or out-of-range state;
+       ``info["termination_reason"]``).
+    2. Truncation: after ``horizon`` seconds (default 20 s four-wheel, 30 s kinematic).
+
+    ## Info
+
+    ``"t"``, ``"measurement"``, ``"applied_action"`` (physical input), ``"action_clipped"``, ``"state"``,
+    ``"pose"``, ``"params"`` (truth), ``"termination_reason"``, and by estimated parameter name:
+    ``"estimate"``, ``"estimate_std"``, ``"rel_error"`` (``theta_hat / theta - 1``), ``"rel_std"``; then
+    ``"identified_at"`` (first time every relative std was below ``identified_rel_std``, default 0.02;
+    ``None`` before), ``"information_gain"``, ``"penalty"``, ``"lateral_acceleration"``, ``"speed"`` (true),
+    ``"within_limits"``, ``"diverged"`` (the estimator's health flag). The vector env gives ``(N,)`` arrays
+    (``identified_at`` NaN where not yet).
+
+    ## Arguments
+
+    ```python
+    gym.make("VehicleExcitation-v0", estimator="dukf", estimate=None, estimator_kwargs=None, prior=None,
+             prior_std=0.3, param_ranges=PASSENGER_CAR_RANGES (m, Cx, Cy), params=None, horizon=20.0,
+             max_lateral_acceleration=4.0, max_longitudinal_acceleration=2.0, speed_band=(15, 29),
+             lateral_weight=10.0, speed_weight=1.0, identified_rel_std=0.02, dt=None, sensor="full-state",
+             measurement_noise=None, process_noise=None, initial_state=None, max_steer=0.5)
+    ```
+
+    Every randomised parameter must be estimated (the estimator is told the others, which are fixed).
+    ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` gives the native vector env
+    (one estimator of ``batch_size=N``; an ending row gets its own estimator row reset).
+
+    ## Version History
+
+    * v0: the four-wheel task (estimating ``m, Cx, Cy`` with ``dukf`` by default), the information reward
+      with the lateral-limit and speed-band penalties, ``identified_at``; domain randomisation over the
+      passenger-car ranges; the lateral acceleration of the penalty from the plant's own tyres
+      (Magic-Formula when ``tyre="magic-formula"``).
+    """
+
     core_cls = ExcitationCore
 
 
@@ -282,7 +297,62 @@ class VehicleExcitationVectorEnv(_FourWheel, TaskVectorEnv):
 
 
 class KinematicExcitationEnv(_Kinematic, TaskEnv):
-    __doc__ = __doc__
+    r"""Active identification on the kinematic bicycle: drive so that an online estimator identifies ``lf, lr`` fast.
+
+    ## Description
+
+    The kinematic counterpart of :class:`VehicleExcitationEnv` (``KinematicExcitation-v0``): the same core,
+    reward and limits on the kinematic bicycle of :mod:`vehicle_env.models.kinematic`, whose hidden
+    ``lf, lr`` are drawn per episode from ``param_ranges`` (default the passenger-car ranges of ``lf, lr``)
+    and estimated by the internal batched estimator (default ``dukf``).
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)``: ``[steer, accel]``, normalised as in :class:`VehicleExcitationEnv`; the
+    kinematic model takes the longitudinal acceleration ``accel * max_longitudinal_acceleration`` as its input
+    ``a`` directly (no tyre model).
+
+    ## Observation Space
+
+    ``Box(float32)`` of 10 numbers: the measurement ``[x, y, psi, v]`` (4), ``log(theta_hat / theta_prior)`` of
+    ``lf, lr`` (2, clipped to ±10), the log std of ``log theta`` (2, clipped to [-20, 5]), the filtered speed
+    ``v`` (m/s) and ``t / horizon``.
+
+    ## Rewards
+
+    As :class:`VehicleExcitationEnv`: ``r = 0.5 (logdet P_prev - logdet P) - dt (w_lat e_lat + w_speed e_speed)``
+    with ``P`` the ``(2, 2)`` covariance of ``log [lf, lr]`` and the lateral acceleration ``v^2 / R`` of the
+    bicycle (``v psi_dot``).
+
+    ## Starting State
+
+    ``initial_state`` (default ``[0, 0, 0, 12]``: at the origin, heading east, 12 m/s, the middle of the default
+    speed band 8-16 m/s); the estimator starts from the prior (default the geometric mean of each range, relative
+    std ``prior_std`` 0.3) with the first measurement as its state.
+
+    ## Episode End
+
+    1. Termination: the plant's own (a non-finite or out-of-range state; ``info["termination_reason"]``).
+    2. Truncation: after ``horizon`` seconds (default 30 s).
+
+    ## Arguments
+
+    ```python
+    gym.make("KinematicExcitation-v0", estimator="dukf", estimate=None, estimator_kwargs=None, prior=None,
+             prior_std=0.3, param_ranges=PASSENGER_CAR_RANGES (lf, lr), params=None, horizon=30.0,
+             max_lateral_acceleration=4.0, max_longitudinal_acceleration=2.0, speed_band=(8, 16),
+             lateral_weight=10.0, speed_weight=1.0, identified_rel_std=0.02, dt=None, sensor="full-state",
+             measurement_noise=None, process_noise=None, initial_state=None, max_steer=0.5)
+    ```
+
+    ``info`` has the keys of :class:`VehicleExcitationEnv`'s.
+
+    ## Version History
+
+    * v0: the kinematic task (estimating ``lf, lr``), the same reward, limits and ``identified_at`` as
+      ``VehicleExcitation-v0``.
+    """
+
     core_cls = ExcitationCore
 
 

@@ -1,62 +1,10 @@
-r"""Path and speed tracking with a hidden, randomised vehicle: the adaptation benchmark.
+"""Path and speed tracking with a hidden, randomised vehicle: the adaptation benchmark.
 
-## Description
-
-The four-wheel vehicle (hidden ``m, Cx, Cy`` drawn per episode from ``param_ranges``, by default the
-passenger-car ranges of :data:`vehicle_env.params.PASSENGER_CAR_RANGES`) must follow a
-reference path at a reference speed. The path is a synthetic curvature profile drawn per episode (``path="synthetic"``:
-a sum of three sines in arc length, wavelengths 80-400 m, scaled so that the reference speed needs at
-most ``path_lateral_acceleration`` = 2 m/s^2) or a fixed polyline ``path=(x, y)`` such as a highway-env
-road (:func:`highway_path`, e.g. the ``racetrack-v0`` circuit), whose reference speed is
-``min(speed, sqrt(path_lateral_acceleration / |kappa|))``. The task holds no estimator: wrapped in
-:class:`estimators.apps.rl.wrappers.BeliefObservation` the policy sees the online estimator's belief
-about the car, and the same task becomes the adaptation benchmark (does the belief help across cars?).
-
-## Action Space
-
-``Box(-1, 1, (2,), float32)``: ``[steer, accel]``, normalised as in :mod:`estimators.apps.rl.core` (steering
-scaled to ``max_lateral_acceleration`` at the current speed, default 4 m/s^2; ``accel = 1`` is
-``max_longitudinal_acceleration``, 2 m/s^2, through the inverse tyre model).
-
-## Observation Space
-
-``Box(float32)`` of 12 numbers: the measurement ``[vx, vy, r]``; the tracking errors ``e_y`` (m, left of
-the path positive), ``e_psi`` (rad, wrapped), ``e_v = speed - v_ref`` (m/s); the reference speed ``v_ref``;
-the path curvature times 100 m at 0, 10, 20 and 40 m ahead; ``t / horizon``. The errors come from the
-true pose (a perfect localisation, noise-free); the vehicle parameters are never observed.
-
-## Rewards
-
-``r = -dt (w_y e_y^2 + w_psi e_psi^2 + w_v e_v^2 + w_u |a|^2)`` per step, ``a`` the normalised action;
-defaults ``w_y = 1 /m^2``, ``w_psi = 10 /rad^2``, ``w_v = 0.1 /(m/s)^2``, ``w_u = 0.1`` (per second).
-A perfect follower collects 0.
-
-## Starting State
-
-On the path's start, heading along it, at the reference speed (``[v_ref, 0, 0]``, pose 0).
-
-## Episode End
-
-1. Termination: ``|e_y| > corridor`` (default 2 m: the car left the road corridor), or the plant's own
-   termination (``info["termination_reason"]`` says which).
-2. Truncation: ``horizon`` seconds (default 30 s) or the end of the path.
-
-## Info
-
-The plant's (``"state"``, ``"pose"``, ``"params"``, ``"applied_action"``, ``"measurement"``, ...) plus
-``"lateral_error"``, ``"heading_error"``, ``"speed_error"``, ``"v_ref"``, ``"progress"`` (m along the path).
-
-## Arguments
-
-```python
-gym.make("VehicleTracking-v0", path="synthetic", speed=(15.0, 25.0), horizon=30.0, corridor=2.0,
-         weights=(1.0, 10.0, 0.1, 0.1), path_lateral_acceleration=2.0, param_ranges=PASSENGER_CAR_RANGES
-         (m, Cx, Cy), params=None, max_lateral_acceleration=4.0, max_longitudinal_acceleration=2.0,
-         dt=None, sensor="full-state", measurement_noise=None, process_noise=None, max_steer=0.5)
-```
-
-``speed``: the synthetic path's reference speed is drawn per episode from this range (a number: fixed);
-for a fixed polyline, the top speed.
+``VehicleTracking-v0`` (:class:`VehicleTrackingEnv`, its native vector env :class:`VehicleTrackingVectorEnv`):
+the four-wheel vehicle follows a reference path at a reference speed; the paths are :class:`Path` objects
+(synthetic per episode, or a polyline such as :func:`highway_path`). The env class's docstring has
+Gymnasium's sections (Description, Action Space, Observation Space, Rewards, Starting State, Episode End,
+Arguments, Version History).
 """
 
 from __future__ import annotations
@@ -259,7 +207,73 @@ class TrackingCore(TaskCore):
 
 
 class VehicleTrackingEnv(TaskEnv):
-    __doc__ = __doc__
+    r"""Path and speed tracking with a hidden, randomised vehicle: the adaptation benchmark.
+
+    ## Description
+
+    The four-wheel vehicle (hidden ``m, Cx, Cy`` drawn per episode from ``param_ranges``, by default the
+    passenger-car ranges of :data:`vehicle_env.params.PASSENGER_CAR_RANGES`) must follow a
+    reference path at a reference speed. The path is a synthetic curvature profile drawn per episode (``path="synthetic"``:
+    a sum of three sines in arc length, wavelengths 80-400 m, scaled so that the reference speed needs at
+    most ``path_lateral_acceleration`` = 2 m/s^2) or a fixed polyline ``path=(x, y)`` such as a highway-env
+    road (:func:`highway_path`, e.g. the ``racetrack-v0`` circuit), whose reference speed is
+    ``min(speed, sqrt(path_lateral_acceleration / |kappa|))``. The task holds no estimator: wrapped in
+    :class:`estimators.apps.rl.wrappers.BeliefObservation` the policy sees the online estimator's belief
+    about the car, and the same task becomes the adaptation benchmark (does the belief help across cars?).
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)``: ``[steer, accel]``, normalised as in :mod:`estimators.apps.rl.core` (steering
+    scaled to ``max_lateral_acceleration`` at the current speed, default 4 m/s^2; ``accel = 1`` is
+    ``max_longitudinal_acceleration``, 2 m/s^2, through the inverse tyre model).
+
+    ## Observation Space
+
+    ``Box(float32)`` of 12 numbers: the measurement ``[vx, vy, r]``; the tracking errors ``e_y`` (m, left of
+    the path positive), ``e_psi`` (rad, wrapped), ``e_v = speed - v_ref`` (m/s); the reference speed ``v_ref``;
+    the path curvature times 100 m at 0, 10, 20 and 40 m ahead; ``t / horizon``. The errors come from the
+    true pose (a perfect localisation, noise-free); the vehicle parameters are never observed.
+
+    ## Rewards
+
+    ``r = -dt (w_y e_y^2 + w_psi e_psi^2 + w_v e_v^2 + w_u |a|^2)`` per step, ``a`` the normalised action;
+    defaults ``w_y = 1 /m^2``, ``w_psi = 10 /rad^2``, ``w_v = 0.1 /(m/s)^2``, ``w_u = 0.1`` (per second).
+    A perfect follower collects 0.
+
+    ## Starting State
+
+    On the path's start, heading along it, at the reference speed (``[v_ref, 0, 0]``, pose 0).
+
+    ## Episode End
+
+    1. Termination: ``|e_y| > corridor`` (default 2 m: the car left the road corridor), or the plant's own
+       termination (``info["termination_reason"]`` says which).
+    2. Truncation: ``horizon`` seconds (default 30 s) or the end of the path.
+
+    ## Info
+
+    The plant's (``"state"``, ``"pose"``, ``"params"``, ``"applied_action"``, ``"measurement"``, ...) plus
+    ``"lateral_error"``, ``"heading_error"``, ``"speed_error"``, ``"v_ref"``, ``"progress"`` (m along the path).
+
+    ## Arguments
+
+    ```python
+    gym.make("VehicleTracking-v0", path="synthetic", speed=(15.0, 25.0), horizon=30.0, corridor=2.0,
+             weights=(1.0, 10.0, 0.1, 0.1), path_lateral_acceleration=2.0, param_ranges=PASSENGER_CAR_RANGES
+             (m, Cx, Cy), params=None, max_lateral_acceleration=4.0, max_longitudinal_acceleration=2.0,
+             dt=None, sensor="full-state", measurement_noise=None, process_noise=None, max_steer=0.5)
+    ```
+
+    ``speed``: the synthetic path's reference speed is drawn per episode from this range (a number: fixed);
+    for a fixed polyline, the top speed.
+
+    ## Version History
+
+    * v0: the tracking task on the four-wheel model (hidden ``m, Cx, Cy`` drawn per episode), synthetic paths
+      or a fixed polyline, the quadratic tracking reward and the road corridor; no estimator inside (wrap it in
+      :class:`~estimators.apps.rl.wrappers.BeliefObservation`).
+    """
+
     core_cls = TrackingCore
 
 
