@@ -38,7 +38,7 @@ nav:
   - Development:
       - development.md
       - Package layout: layout.md
-      - Highway-env scenarios (historical): scenarios.md
+      - Highway-env scenarios: scenarios.md
   - API reference:
       - api/index.md
       - Environments and models: api/vehicle_env.md
