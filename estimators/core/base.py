@@ -361,6 +361,9 @@ class Estimator:
             rows: ``None`` (all runs) or the runs to restart (bool mask ``(B,)`` or indices); the others keep
                 their belief, health and random streams. Per-run arguments are given for all ``B`` runs and
                 used for the selected ones.
+
+        Returns:
+            Estimate: the belief of the ``B`` runs after the reset (``x (B, nx)``, ``theta (B, k)``, ...).
         """
         m, B = self.model, self.B
         sel = rows_arg(rows, B)
@@ -439,7 +442,18 @@ class Estimator:
         """Predict with the applied input ``u (B, nu)`` and condition on ``z (B, nz)``.
 
         A NaN in ``z`` means that channel is missing this step; the update uses the rest (all NaN:
-        prediction only). ``(nu,)`` / ``(nz,)`` are accepted when ``B = 1``.
+        prediction only).
+
+        Args:
+            u: ``(B, nu)`` the input applied over the step (``(nu,)`` accepted when ``B = 1``); finite.
+            z: ``(B, nz)`` the measurement at the end of the step (``(nz,)`` when ``B = 1``); NaN = missing.
+
+        Returns:
+            Estimate: the belief after the step (``x (B, nx)``, ``P (B, nx, nx)``, ``theta (B, k)``,
+            ``theta_cov (B, k, k)``, ``health``).
+
+        Raises:
+            ValueError: a wrong shape or a non-finite input, naming the run and the channel.
         """
         e = self._fast_step(u, z) if self._fast else self._reference_step(u, z)
         ua = u if type(u) is np.ndarray else np.asarray(u, dtype=float)     # checked by the step already
@@ -498,9 +512,16 @@ class Estimator:
         return seq._replace(health=h._replace(divergence=code, diverged=code != 0))
 
     def filter(self, u, z) -> EstimateSequence:
-        """Filter a whole recorded sequence: ``u (T, B, nu)`` applied inputs, ``z (T, B, nz)`` observations
-        (``(T, nu)`` / ``(T, nz)`` when ``B = 1``); the same as ``T`` calls of :meth:`step` (the compiled
-        backend does them in one kernel call). Continues from the current belief; returns every step's belief."""
+        """Filter a whole recorded sequence: the same as ``T`` calls of :meth:`step` (the compiled backend does
+        them in one kernel call), continuing from the current belief.
+
+        Args:
+            u: ``(T, B, nu)`` applied inputs (``(T, nu)`` when ``B = 1``).
+            z: ``(T, B, nz)`` observations (``(T, nz)`` when ``B = 1``); NaN = missing.
+
+        Returns:
+            EstimateSequence: every step's belief (``x (T, B, nx)``, ``theta (T, B, k)``, ...).
+        """
         u, z = self._parse_sequence(u, z)
         chunks = []
         for i in range(u.shape[0]):

@@ -69,22 +69,14 @@ def _jsonable(obj: Any) -> Any:
 class Profile:
     """A sampled, zero-order-hold input profile (see the module docstring).
 
-    Attributes
-    ----------
-    name : str
-        profile name (``"sine-steer"``, ``"highway:roundabout-v0"``, a file path, ...)
-    model : str
-        ``"kinematic"`` (``u = [delta, a]``) or ``"four-wheel"`` (``u = [s_FL, s_FR, s_RL, s_RR, delta]``)
-    u : ndarray (T, nu)
-        the inputs, ``u[k]`` held over ``[k dt, (k+1) dt)``
-    dt : float
-        sample period (s)
-    initial_state : ndarray (nx,)
-        suggested initial state of the environment
-    metadata : dict
-        JSON-serialisable description of how the profile was made
-    signals : dict[str, ndarray (T,)]
-        extra traces sampled on the same grid
+    Attributes:
+        name: profile name (``"sine-steer"``, ``"highway:roundabout-v0"``, a file path, ...).
+        model: ``"kinematic"`` (``u = [delta, a]``) or ``"four-wheel"`` (``u = [s_FL, s_FR, s_RL, s_RR, delta]``).
+        u: ``(T, nu)`` the inputs, ``u[k]`` held over ``[k dt, (k+1) dt)``.
+        dt: sample period (s).
+        initial_state: ``(nx,)`` suggested initial state of the environment.
+        metadata: JSON-serialisable description of how the profile was made.
+        signals: extra traces ``{name: (T,)}`` sampled on the same grid.
     """
 
     name: str

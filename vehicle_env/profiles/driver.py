@@ -45,28 +45,20 @@ def four_wheel_inputs(delta, v_ref, a_ref, dt: float, params=None, drive: str = 
                       conversion: str = "tracking", x0=None):
     """Slips for a speed plan, and the resulting noise-free four-wheel trajectory.
 
-    Parameters
-    ----------
-    delta, v_ref, a_ref : array (T,)
-        steering (rad), reference speed at ``t_k`` (m/s) and reference acceleration
-        over ``[t_k, t_k + dt)`` (m/s^2), on the grid ``t_k = k dt``
-    dt : float
-        step (s) of the grid and of the simulation
-    params : VehicleParams | dict | None
-        the simulated vehicle's true parameters (default vehicle if None)
-    drive : "front" | "rear" | "all"
-    conversion : "tracking" | "simple" (see the module docstring)
-    x0 : array (3,), optional
-        initial ``[vx, vy, r]``; default ``[v_ref[0], 0, 0]``
+    Args:
+        delta: ``(T,)`` steering (rad) on the grid ``t_k = k dt``.
+        v_ref: ``(T,)`` reference speed at ``t_k`` (m/s).
+        a_ref: ``(T,)`` reference acceleration over ``[t_k, t_k + dt)`` (m/s^2).
+        dt: step (s) of the grid and of the simulation.
+        params: the simulated vehicle's true parameters (``VehicleParams``, a dict; default vehicle if None).
+        drive: ``"front"``, ``"rear"`` or ``"all"``.
+        conversion: ``"tracking"`` or ``"simple"`` (see the module docstring).
+        x0: ``(3,)`` initial ``[vx, vy, r]``; default ``[v_ref[0], 0, 0]``.
 
-    Returns
-    -------
-    u : ndarray (T, 5)
-        ``[s_FL, s_FR, s_RL, s_RR, delta]``
-    x : ndarray (T + 1, 3)
-        simulated states at ``t_0 .. t_T`` (``x[0] = x0``)
-    alpha : ndarray (T, 2)
-        front and rear slip angles at each ``t_k`` (rad)
+    Returns:
+        tuple: ``u (T, 5)`` the inputs ``[s_FL, s_FR, s_RL, s_RR, delta]``; ``x (T + 1, 3)`` the simulated
+        states at ``t_0 .. t_T`` (``x[0] = x0``); ``alpha (T, 2)`` the front and rear slip angles at each
+        ``t_k`` (rad).
     """
     if drive not in DRIVES:
         raise ValueError(f"unknown drive {drive!r}; valid drives are {sorted(DRIVES)}")

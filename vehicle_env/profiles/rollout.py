@@ -56,22 +56,21 @@ def rollout(env_or_id: Any, profile, seed: int | None = 0, steps: int | None = N
             **env_kwargs: Any) -> Rollout:
     """Run ``profile`` through an environment and collect the episode.
 
-    Parameters
-    ----------
-    env_or_id : str | gymnasium.Env
-        an env id (``"FourWheelVehicle-v0"``, ``"KinematicBicycle-v0"``), built with
-        ``gym.make(env_or_id, **env_kwargs)`` (``max_episode_steps`` defaults to the
-        number of steps, so the profile is not cut by the registered limit; without
-        ``steps`` the id must be one of :data:`~vehicle_env.models.spec.ENV_IDS`, whose
-        model's ``dt`` sets the number of steps), or an env instance (``env_kwargs``
-        must then be empty; it is not closed)
-    profile : callable t -> action, with ``initial_state`` (e.g. a :class:`Profile`)
-    seed : int | None
-        ``reset(seed=seed)``
-    steps : int | None
-        number of steps; default ``round(profile.duration / env.dt)``
-    initial_state : array (nx,), optional
-        default ``profile.initial_state`` (passed as ``reset(options={"initial_state": ...})``)
+    Args:
+        env_or_id: an env id (``"FourWheelVehicle-v0"``, ``"KinematicBicycle-v0"``), built with
+            ``gym.make(env_or_id, **env_kwargs)`` (``max_episode_steps`` defaults to the number of steps, so
+            the profile is not cut by the registered limit; without ``steps`` the id must be one of
+            :data:`~vehicle_env.models.spec.ENV_IDS`, whose model's ``dt`` sets the number of steps), or a
+            ``gymnasium.Env`` instance (``env_kwargs`` must then be empty; it is not closed).
+        profile: callable ``t -> action`` with ``initial_state`` (e.g. a :class:`Profile`).
+        seed: ``reset(seed=seed)``.
+        steps: number of steps; default ``round(profile.duration / env.dt)``.
+        initial_state: ``(nx,)``; default ``profile.initial_state`` (passed as
+            ``reset(options={"initial_state": ...})``).
+        **env_kwargs: keywords of ``gym.make`` when ``env_or_id`` is an id.
+
+    Returns:
+        Rollout: the episode's arrays.
     """
     import gymnasium as gym
 

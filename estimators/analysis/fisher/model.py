@@ -140,37 +140,39 @@ def fisher_information(model: VehicleModel, u, x0, theta, estimate_names: Sequen
                        covariance_terms: bool = True, fd_step: float = 1e-5, rcond: float = RCOND) -> FisherResult:
     """Fisher information and Cramér-Rao bounds of the estimated parameters for ``B`` drives.
 
-    Parameters
-    ----------
-    model : VehicleModel (any model, any sensor; ``make_model(name, dt, sensor)``)
-    u : (T, B, nu) inputs; ``u[k]`` is applied over step ``k`` and ``z_k`` measures ``x_{k+1}``
-    x0 : (B, nx) or (nx,) true initial state
-    theta : (B, ntheta) or (ntheta,) true full parameter vector in ``model.param_names`` order (four-wheel:
-        ``CA``, ``J`` included; NaN ``J`` = derived from ``lf, lr, m``, then ``J`` cannot be estimated)
-    estimate_names : the ``k`` estimated parameters, a subset of ``model.param_names`` (the others known)
-    measurement_noise : (nz,) or (B, nz) measurement noise std per channel (> 0)
-    process_noise : None, or (nx,) / (B, nx) process noise std per state per step (>= 0). ``None`` or
-        all zeros: the exact deterministic-trajectory information; otherwise the exact information
-        of the model linearised along the trajectory (module docstring).
-    x0_unknown : False (the initial state is known exactly) or True: ``x0`` is an unknown, non-random
-        nuisance; the information is computed for ``(theta, x0)`` and ``info`` is the effective
-        information of ``theta`` (the Schur complement ``I_tt - I_tx I_xx^+ I_xt``)
-    x : None (noise-free trajectory from ``x0``, the default) or (T, B, nx) the trajectory to linearise
-        along (e.g. the recorded true states ``sim.x``); ``x[k]`` is the state after step ``k``
-    observed : None (all observed), (T, B) or (T, B, nz) bool; False = missing observation/channel
-        (e.g. after a run terminated). A run with nothing observed from some step on stops there.
-    covariance_terms : with process noise, include ``dF/dtheta`` and ``dHx/dtheta`` (central
-        differences with relative step ``fd_step``); False keeps only the mean part (faster)
-    rcond : relative eigenvalue threshold of an unidentifiable direction (see :func:`crlb_from_info`)
+    Args:
+        model: any model, any sensor (``make_model(name, dt, sensor)``).
+        u: ``(T, B, nu)`` inputs; ``u[k]`` is applied over step ``k`` and ``z_k`` measures ``x_{k+1}``.
+        x0: ``(B, nx)`` or ``(nx,)`` true initial state.
+        theta: ``(B, ntheta)`` or ``(ntheta,)`` true full parameter vector in ``model.param_names`` order
+            (four-wheel: ``CA``, ``J`` included; NaN ``J`` = derived from ``lf, lr, m``, then ``J`` cannot be
+            estimated).
+        estimate_names: the ``k`` estimated parameters, a subset of ``model.param_names`` (the others known).
+        measurement_noise: ``(nz,)`` or ``(B, nz)`` measurement noise std per channel (> 0).
+        process_noise: ``None``, or ``(nx,)`` / ``(B, nx)`` process noise std per state per step (>= 0).
+            ``None`` or all zeros: the exact deterministic-trajectory information; otherwise the exact
+            information of the model linearised along the trajectory (module docstring).
+        x0_unknown: ``False`` (the initial state is known exactly) or ``True``: ``x0`` is an unknown,
+            non-random nuisance; the information is computed for ``(theta, x0)`` and ``info`` is the
+            effective information of ``theta`` (the Schur complement ``I_tt - I_tx I_xx^+ I_xt``).
+        x: ``None`` (noise-free trajectory from ``x0``, the default) or ``(T, B, nx)`` the trajectory to
+            linearise along (e.g. the recorded true states ``sim.x``); ``x[k]`` is the state after step ``k``.
+        observed: ``None`` (all observed), ``(T, B)`` or ``(T, B, nz)`` bool; ``False`` = missing
+            observation/channel (e.g. after a run terminated). A run with nothing observed from some step
+            on stops there.
+        covariance_terms: with process noise, include ``dF/dtheta`` and ``dHx/dtheta`` (central
+            differences with relative step ``fd_step``); ``False`` keeps only the mean part (faster).
+        fd_step: relative step of those central differences.
+        rcond: relative eigenvalue threshold of an unidentifiable direction (see :func:`crlb_from_info`).
 
-    Returns
-    -------
-    FisherResult with ``info (B, k, k)``, ``crlb_cov (B, k, k)``, ``crlb_std (B, k)``,
-    ``crlb_rel_std (B, k)``, ``identifiable (B, k)``, ``singular (B,)``, ``param_names``.
+    Returns:
+        FisherResult: ``info (B, k, k)``, ``crlb_cov (B, k, k)``, ``crlb_std (B, k)``,
+        ``crlb_rel_std (B, k)``, ``identifiable (B, k)``, ``singular (B,)``, ``param_names``.
 
-    Raises ``ValueError`` naming the argument and the value on bad input, or if the trajectory
-    becomes non-finite at an observed step (the model has no other notion of its domain: the
-    four-wheel model below ``vx ~ 1 m/s``, where the environment terminates, is the caller's care).
+    Raises:
+        ValueError: naming the argument and the value on bad input, or if the trajectory becomes
+            non-finite at an observed step (the model has no other notion of its domain: the four-wheel
+            model below ``vx ~ 1 m/s``, where the environment terminates, is the caller's care).
     """
     if not isinstance(model, VehicleModel):
         raise ValueError(f"model must be a VehicleModel (vehicle_env.models.make_model), got {model!r}")

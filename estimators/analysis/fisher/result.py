@@ -19,18 +19,17 @@ _NULL_COMPONENT = 1e-6
 class FisherResult:
     """Fisher information and Cramér-Rao bounds of ``B`` drives (frozen).
 
-    Attributes
-    ----------
-    param_names : tuple of str, the ``k`` estimated parameters (order of every ``k`` axis)
-    theta : (B, k) true values of the estimated parameters
-    info : (B, k, k) Fisher information about ``theta`` (physical units)
-    crlb_cov : (B, k, k) Cramér-Rao bound on the covariance (``info^-1``; rows/columns of an
-        unidentifiable parameter: ``inf`` on the diagonal, 0 elsewhere)
-    crlb_std : (B, k) bound on the standard deviation, physical units (``inf`` if unidentifiable)
-    crlb_rel_std : (B, k) ``crlb_std / |theta|``, i.e. the bound on ``std(log theta)`` to first order
-    identifiable : (B, k) bool, ``False`` where the parameter lies in a null direction of ``info``
-    singular : (B,) bool, the run's information has a null direction (some parameter unidentifiable)
-    process_noise : bool, whether process noise was part of the model
+    Attributes:
+        param_names: the ``k`` estimated parameters (order of every ``k`` axis).
+        theta: ``(B, k)`` true values of the estimated parameters.
+        info: ``(B, k, k)`` Fisher information about ``theta`` (physical units).
+        crlb_cov: ``(B, k, k)`` Cramér-Rao bound on the covariance (``info^-1``; rows/columns of an
+            unidentifiable parameter: ``inf`` on the diagonal, 0 elsewhere).
+        crlb_std: ``(B, k)`` bound on the standard deviation, physical units (``inf`` if unidentifiable).
+        crlb_rel_std: ``(B, k)`` ``crlb_std / |theta|``, i.e. the bound on ``std(log theta)`` to first order.
+        identifiable: ``(B, k)`` bool, ``False`` where the parameter lies in a null direction of ``info``.
+        singular: ``(B,)`` bool, the run's information has a null direction (some parameter unidentifiable).
+        process_noise: whether process noise was part of the model.
     """
 
     param_names: tuple
