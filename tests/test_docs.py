@@ -236,6 +236,79 @@ def test_every_included_file_exists_and_is_a_results_file():
             assert path.startswith("docs/results/"), f"{_rel(page)} includes {inc}: results live in docs/results/"
 
 
+#: tables on the pages whose cells may be bare numbers: settings and definitions, not measurements
+#: (page, header row as its cells joined by " | ") -> what the numbers are
+SETTINGS_TABLES = {
+    ("docs/environments.md", "model | state | input | parameters | default dt"): "the models' default time steps",
+    ("docs/rl.md", "m [kg] | Cx [N] | Cy [N/rad] | lf [m] | lr [m]"):
+        "the passenger-car ranges of the held-out vehicles (vehicle_env.params.PASSENGER_CAR_RANGES)",
+}
+#: a cell that is only a number with its unit, interval, percentage or spread: what a results table holds
+_NUMERIC_CELL = re.compile(r"[\d\s.,;:%()\[\]±×/<>≈~+\-−–]*\d[\d\s.,;:%()\[\]±×/<>≈~+\-−–]*"
+                           r"(?:\s*(?:ms|s|%|rad|m/s|Hz|kg|x|×))?")
+
+
+def _tables(text: str) -> list[list[tuple[int, list[str]]]]:
+    """The Markdown tables outside fenced code: per table its rows as ``(line number, cells)``; a code span's
+    ``|`` does not split a cell."""
+    out, cur, fenced = [], [], False
+    for i, line in enumerate(text.splitlines(), 1):
+        if line.lstrip().startswith("```"):
+            fenced = not fenced
+        elif not fenced and line.lstrip().startswith("|"):
+            bare = re.sub(r"`[^`]*`", "`code`", line.replace("\\|", ""))
+            cur.append((i, [c.strip() for c in bare.strip().strip("|").split("|")]))
+            continue
+        if cur:
+            out.append(cur)
+            cur = []
+    if cur:
+        out.append(cur)
+    return out
+
+
+def _hand_typed_results(name: str, text: str) -> list[str]:
+    """Rows of tables that carry a bare number (a measured-looking cell) and are not listed settings."""
+    bad = []
+    for table in _tables(text):
+        header = " | ".join(table[0][1])
+        if (name, header) in SETTINGS_TABLES:
+            continue
+        for line, row in table[2:]:
+            if any(c and c != "`code`" and _NUMERIC_CELL.fullmatch(c.replace("`code`", "").strip()) for c in row):
+                bad.append(f"{name}:{line}: {' | '.join(row)}")
+                break
+    return bad
+
+
+def test_no_results_table_typed_by_hand():
+    """A results table on a page is an included file a command wrote (the stamp check above); a table typed into
+    a page may hold words, code and settings, and bare numbers only where it is a listed settings table. A new
+    measured table pasted into a page fails here: write it with the command's ``--markdown`` (or an example
+    script's stamped file) and include it. Prose is not checked (the review is)."""
+    bad = []
+    for page in _doc_files():
+        bad += _hand_typed_results(_rel(page), page.read_text())
+    assert not bad, "tables of numbers typed into a page (include the file a command wrote instead):\n" + \
+        "\n".join(bad)
+    for name, header in SETTINGS_TABLES:       # the allow-list names tables that exist
+        assert any(" | ".join(t[0][1]) == header for t in _tables((ROOT / name).read_text())), (name, header)
+
+
+def test_hand_typed_table_check_fails_on_a_pasted_results_table():
+    """Negative controls: the latency table once typed into the realistic page, a row of the scenarios page's
+    first tables and a settings table under another header are caught; a table of words and code is not."""
+    latency = ("| true delay | found | 95 % interval | LL(best) - LL(0 ms) | LL(best) - LL(second best) |\n"
+               "|---|---|---|---|---|\n| 0 ms | 0 ms | [0, 0] ms | 0 | 60.6 |\n")
+    assert _hand_typed_results("docs/realistic.md", latency)
+    scen = "| scenario (seed) | m | Cx |\n|---|---|---|\n| merge-v0 (1) | 0.7 (1.4; 1.5) | 0.8 (1.4; 1.3) |\n"
+    assert _hand_typed_results("docs/scenarios.md", scen)
+    moved = "| model | state | input | parameters | dt |\n|---|---|---|---|---|\n| k | `x` | `u` | `lf` | 0.1 s |\n"
+    assert _hand_typed_results("docs/environments.md", moved)
+    words = "| field | meaning |\n|---|---|\n| `nis` | NIS of this step, `|z|` in `(B,)` |\n| `dof` | channels |\n"
+    assert not _hand_typed_results("docs/estimators.md", words)
+
+
 def test_the_stamp_the_commands_write(tmp_path):
     """``--markdown`` writes the stamp the check above accepts (``bench --from-json``: measures nothing)."""
     from estimators.apps.cli import main
