@@ -6,9 +6,14 @@ docs_dir: docs
 strict: true
 # the result files are included into the pages (pymdownx.snippets), not pages of their own
 exclude_docs: |
+  hooks.py
   results/**/*.md
   results/**/*.json
   results/**/*.csv
+
+# the docstrings' Sphinx roles (:func:`x`) shown as code on the API pages
+hooks:
+  - docs/hooks.py
 
 theme:
   name: material
@@ -65,6 +70,8 @@ plugins:
             merge_init_into_class: true
             filters: ["!^_"]
             docstring_options:
+              # "Returns:" items are "Type: description" (Google style without a named value)
+              returns_named_value: false
               warn_unknown_params: false
               warn_missing_types: false
 

@@ -109,6 +109,10 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
         profile (callable ``profile(t)``) shared by all runs, or a sequence of ``B`` profiles.
         ``duration`` defaults to the profile's (per-run profiles must then agree).
     ``env_kwargs`` go to the environment (``param_ranges``, noise levels, ``tyre``, ``input_noise``, ...).
+
+    Returns:
+        Simulation: ``t (T,)``, ``u (T, B, nu)``, ``z (T, B, nz)``, ``x (T, B, nx)``, ``x0 (B, nx)``, the true
+            ``params`` by name, and (with input noise or delay) ``u_measured (T, B, nu)``.
     """
     if model not in ENV_IDS:
         raise ValueError(f"unknown model {model!r}; valid models are {list(ENV_IDS)}")

@@ -450,7 +450,7 @@ class Estimator:
 
         Returns:
             Estimate: the belief after the step (``x (B, nx)``, ``P (B, nx, nx)``, ``theta (B, k)``,
-            ``theta_cov (B, k, k)``, ``health``).
+                ``theta_cov (B, k, k)``, ``health``).
 
         Raises:
             ValueError: a wrong shape or a non-finite input, naming the run and the channel.

@@ -80,7 +80,20 @@ def get(name: str) -> Callable:
 
 
 def make(name: str, **kwargs):
-    """Build the estimator ``name`` with ``kwargs`` (see :class:`estimators.core.base.Estimator`)."""
+    """Build the estimator ``name`` with ``kwargs`` (see :class:`estimators.core.base.Estimator`).
+
+    Args:
+        name: a built-in (``"dukf"``, ``"dekf"``, ``"pf-ukf"``, ``"jukf"``, ``"jekf"``, the paper variants) or a
+            registered plugin (:func:`available` lists them).
+        **kwargs: the estimator's keywords (``model``, ``estimate``, ``known``, ``batch_size`` ``B``, noise
+            levels, options).
+
+    Returns:
+        Estimator: ``B`` filters; call ``reset`` before ``step``.
+
+    Raises:
+        ValueError: an unknown name (naming it and the available ones) or a bad keyword value.
+    """
     return get(name)(**kwargs)
 
 

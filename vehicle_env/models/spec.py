@@ -254,11 +254,24 @@ class VehicleModel:
 
 def make_model(name: str, dt: float | None = None, sensor: str = "full-state", substeps: int = 1,
                tyre: str = "linear", layout: str | None = None, **removed) -> VehicleModel:
-    """Build a :class:`VehicleModel`; ``dt`` defaults to the model's (:data:`MODELS`: 0.1 s kinematic, 0.01 s
-    four-wheel). ``tyre`` (four-wheel): ``"linear"`` or ``"magic-formula"``; ``layout`` (four-wheel):
-    ``"classic"`` (7 parameters) or ``"full"`` (11: ``+ mu, b_r, b_ay, b_delta``), default classic for linear
-    tyres and full for Magic-Formula ones. ``CA=`` / ``J=`` raise ``TypeError``: they are parameters now (in
-    ``theta``)."""
+    """Build a :class:`VehicleModel`.
+
+    Args:
+        name: ``"kinematic"`` or ``"four-wheel"``.
+        dt: the step (s); default the model's (:data:`MODELS`: 0.1 s kinematic, 0.01 s four-wheel).
+        sensor: ``"full-state"`` or (four-wheel) ``"imu"``.
+        substeps: RK4 substeps per step.
+        tyre: (four-wheel) ``"linear"`` or ``"magic-formula"``.
+        layout: (four-wheel) ``"classic"`` (7 parameters) or ``"full"`` (11: ``+ mu, b_r, b_ay, b_delta``),
+            default classic for linear tyres and full for Magic-Formula ones.
+
+    Returns:
+        VehicleModel: pure batched functions of ``x (..., nx)``, ``u (..., nu)``, ``theta (..., ntheta)``.
+
+    Raises:
+        ValueError: an unknown model name.
+        TypeError: ``CA=`` / ``J=``: they are parameters now (in ``theta``).
+    """
     _removed_constants("make_model", removed)
     if name not in MODELS:
         raise ValueError(f"unknown model {name!r}; valid models are {list(MODEL_NAMES)}")

@@ -81,16 +81,27 @@ def _check_size(model: str, duration, dt) -> None:
 
 def make_profile(name: str, model: str, params=None, duration: float | None = None, seed: int = 0,
                  dt: float | None = None, **kw) -> Profile:
-    """Build the profile ``name`` for ``model`` (``"kinematic"`` or ``"four-wheel"``).
+    """Build the profile ``name`` for ``model``.
 
-    ``params``: the simulated vehicle's true parameters (the profile plays a
-    driver who knows the car; default vehicle if None). ``duration`` (s),
-    ``seed``, ``dt`` (sample period; default the model's env dt); other keywords
-    go to :func:`~vehicle_env.profiles.synthetic.make_synthetic` or
-    :func:`~vehicle_env.profiles.highway.highway_profile` (e.g. ``speed=``,
-    ``amplitude=``, ``frequency=``, ``config=``, ``drive=``). A file is loaded as is
-    when its model matches, or converted when it is a ``[delta, a]`` recording with
+    A file is loaded as is when its model matches, or converted when it is a ``[delta, a]`` recording with
     a speed signal and ``model="four-wheel"``; ``duration`` then truncates it.
+
+    Args:
+        name: a built-in profile (``"sine-steer"``, ``"multisine"``, ``"chirp"``, ``"double-lane-change"``,
+            ...), ``"highway:<scenario>"`` or a ``.csv`` / ``.npz`` file.
+        model: ``"kinematic"`` or ``"four-wheel"``.
+        params: the simulated vehicle's true parameters (the profile plays a driver who knows the car;
+            default vehicle if None).
+        duration: seconds (default the profile's own).
+        seed: the profile's random draws (multisine phases, highway-env scenario).
+        dt: sample period (default the model's env dt).
+        **kw: to :func:`~vehicle_env.profiles.synthetic.make_synthetic` or
+            :func:`~vehicle_env.profiles.highway.highway_profile` (e.g. ``speed=``, ``amplitude=``,
+            ``frequency=``, ``config=``, ``drive=``).
+
+    Returns:
+        Profile: ``u (T, nu)`` sampled every ``dt``, callable as ``profile(t)`` (zero-order hold), with its
+            ``initial_state (nx,)`` and ``metadata``.
     """
     if model not in MODEL_INPUTS:
         raise ValueError(f"unknown model {model!r}; valid models are {list(MODEL_INPUTS)}")

@@ -57,8 +57,8 @@ def four_wheel_inputs(delta, v_ref, a_ref, dt: float, params=None, drive: str = 
 
     Returns:
         tuple: ``u (T, 5)`` the inputs ``[s_FL, s_FR, s_RL, s_RR, delta]``; ``x (T + 1, 3)`` the simulated
-        states at ``t_0 .. t_T`` (``x[0] = x0``); ``alpha (T, 2)`` the front and rear slip angles at each
-        ``t_k`` (rad).
+            states at ``t_0 .. t_T`` (``x[0] = x0``); ``alpha (T, 2)`` the front and rear slip angles at each
+            ``t_k`` (rad).
     """
     if drive not in DRIVES:
         raise ValueError(f"unknown drive {drive!r}; valid drives are {sorted(DRIVES)}")

@@ -167,7 +167,7 @@ def fisher_information(model: VehicleModel, u, x0, theta, estimate_names: Sequen
 
     Returns:
         FisherResult: ``info (B, k, k)``, ``crlb_cov (B, k, k)``, ``crlb_std (B, k)``,
-        ``crlb_rel_std (B, k)``, ``identifiable (B, k)``, ``singular (B,)``, ``param_names``.
+            ``crlb_rel_std (B, k)``, ``identifiable (B, k)``, ``singular (B,)``, ``param_names``.
 
     Raises:
         ValueError: naming the argument and the value on bad input, or if the trajectory becomes
