@@ -75,6 +75,10 @@ def test_mkdocs_build_strict(tmp_path):
                  "api/core/index.html", "performance/index.html", "rl/index.html"):
         assert (site / page).is_file(), page
     assert "estimators.core.base.Estimator" in (site / "api/core/index.html").read_text()
+    # the docstrings' Sphinx roles are shown as code (docs/hooks.py), not as raw ':func:' text
+    raw = [p.relative_to(site).as_posix() for p in (site / "api").rglob("*.html")
+           if re.search(r":(class|func|meth|mod|data|attr|exc|obj):<code>", p.read_text())]
+    assert not raw, f"raw Sphinx roles on {raw}"
     assert "dukf_step_speedup" in (site / "performance/index.html").read_text() or \
         "dual UKF step" in (site / "performance/index.html").read_text()
     # Gymnasium's docstring sections of the environment classes are on the API page
@@ -318,3 +322,17 @@ def test_the_stamp_the_commands_write(tmp_path):
     text = out.read_text()
     assert _stamp_ok(text) and "read from" in text and "| (a) dual UKF step, B=1 |" in text
     assert main(["bench", "--from-json", str(ROOT / "README.md"), "--markdown", str(out)]) == 2
+
+
+def test_role_hook_shows_code():
+    """The hook's conversions, and the raw form the build check above looks for is what it removes."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("docs_hooks", DOCS / "hooks.py")
+    hooks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hooks)
+    html = ("see :func:<code>make</code>, :class:<code>~vehicle_env.params.VehicleParams</code> and "
+            ":meth:<code>prior &lt;estimators.core.base.Estimator.prior_used&gt;</code>")
+    out = hooks.on_page_content(html)
+    assert out == "see <code>make</code>, <code>VehicleParams</code> and <code>prior</code>"
+    assert re.search(r":(class|func|meth):<code>", html) and not re.search(r":(class|func|meth):<code>", out)
