@@ -1,6 +1,6 @@
 """What the estimators learn from each highway-env scenario: the tables of the scenarios page.
 
-    python examples/highway_identifiability.py [--runs 8] [--estimator dukf] [--out docs/results/scenarios]
+    python examples/highway_identifiability.py [--runs 8] [--estimator dukf] [--scenarios NAMES] [--out DIR]
 
 For every scenario profile (``make_profile("highway:<scenario>", model, params=true, seed=S)``, the IDM ego
 recorded at 20 Hz, 40 s requested, the scenario seeds of the page), ``--runs`` noise realisations in one
@@ -72,13 +72,22 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=8, help="noise realisations per drive, one batch (default 8)")
     ap.add_argument("--estimator", default="dukf", help="the estimator (default dukf)")
+    ap.add_argument("--scenarios", default=None,
+                    help="comma-separated scenario names of the table (default all: "
+                         + ", ".join(dict.fromkeys(s[1] for s in SCENARIOS)) + ")")
     ap.add_argument("--out", default="docs/results/scenarios", help="folder of tables.md")
     args = ap.parse_args(argv)
     argv = sys.argv[1:] if argv is None else list(argv)
     B, name = args.runs, args.estimator
+    known = {s[1] for s in SCENARIOS}
+    wanted = known if args.scenarios is None else {s.strip() for s in args.scenarios.split(",") if s.strip()}
+    if wanted - known:
+        ap.error(f"--scenarios: unknown {sorted(wanted - known)}; valid are {sorted(known)}")
 
     kin_rows, fw_rows, drives = [], [], []
     for label, scenario, seed, cfg in SCENARIOS:
+        if scenario not in wanted:
+            continue
         for vlabel, true, init in KIN_CASES:
             prof = _profile(scenario, seed, cfg, "kinematic", true)
             sim = runs.simulate("kinematic", prof, true, seeds=B, seed=0)

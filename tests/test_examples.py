@@ -41,3 +41,36 @@ def test_cascade_example_returns_all_five(capsys):
         assert res.params[n].shape == (2,)
     # even 30 s of the kinematic phase moves lf, lr from 1.6 / 1.4 towards 1.3 / 1.7
     assert np.all(res.params["lf"] < 1.5) and np.all(res.params["lr"] > 1.5)
+
+
+def _stamped(text, script):
+    first = text.splitlines()[0]
+    return first.startswith("Written ") and f"`python examples/{script}" in first and "cores" in first
+
+
+def test_realistic_checks_write_stamped_tables(tmp_path, capsys):
+    """The realistic page's script, shortened: both files stamped with its command line; the log whose inputs the
+    plant followed 30 ms late is found at 30 ms, the one without a delay at 0 ms; the healthy drives (model =
+    plant) raise no whiteness flag at the default window."""
+    _main("realistic_checks.py")(["--runs", "2", "--duration", "12", "--series", "200", "--latency-duration", "10",
+                                  "--out", str(tmp_path)])
+    lat = (tmp_path / "latency.md").read_text()
+    white = (tmp_path / "whiteness.md").read_text()
+    assert _stamped(lat, "realistic_checks.py") and _stamped(white, "realistic_checks.py")
+    assert "| 0 ms | 0 ms |" in lat and "| 30 ms | 30 ms |" in lat
+    healthy = next(line for line in white.splitlines() if line.startswith("| healthy"))
+    assert healthy.split("|")[3].strip().startswith("0 of 2"), healthy          # window 1000 steps
+    assert "| 1000 | 200 |" in white
+
+
+def test_highway_identifiability_writes_its_tables(tmp_path, monkeypatch, capsys):
+    """The scenarios page's script on one scenario (roundabout-v0, 2 runs; a cold recording cache): the three
+    tables, stamped; the roundabout drive is the 30-s one the scenario tests use."""
+    monkeypatch.setenv("VEHICLE_ESTIMATION_CACHE", str(tmp_path / "cache"))
+    _main("highway_identifiability.py")(["--runs", "2", "--scenarios", "roundabout-v0", "--out", str(tmp_path)])
+    text = (tmp_path / "tables.md").read_text()
+    assert _stamped(text, "highway_identifiability.py")
+    for head in ("### The drives", "### Kinematic model", "### Four-wheel model"):
+        assert head in text
+    assert "| roundabout-v0 (1) | 30 |" in text
+    assert sum(line.startswith("| roundabout-v0 (1) | 1.") for line in text.splitlines()) == 2   # two vehicles
