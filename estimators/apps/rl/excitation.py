@@ -32,7 +32,8 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 
 
 class ExcitationCore(TaskCore):
-    """``N`` rows of the excitation task (see the module docstring for the arguments)."""
+    """``N`` rows of the excitation task (the arguments: :class:`VehicleExcitationEnv`,
+    :class:`KinematicExcitationEnv`)."""
 
     def __init__(self, num: int = 1, *, model: str = "four-wheel", estimator: str = "dukf", estimate=None,
                  estimator_kwargs: Mapping[str, Any] | None = None, prior: Mapping[str, float] | None = None,

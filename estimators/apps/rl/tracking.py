@@ -90,7 +90,7 @@ def highway_path(scenario: str = "racetrack-v0", lane: int = 0, laps: int = 3) -
 
 
 class TrackingCore(TaskCore):
-    """``N`` rows of the tracking task (see the module docstring for the arguments)."""
+    """``N`` rows of the tracking task (the arguments: :class:`VehicleTrackingEnv`)."""
 
     def __init__(self, num: int = 1, *, path: Any = "synthetic", speed=(15.0, 25.0), horizon: float = 30.0,
                  corridor: float = 2.0, weights: Sequence[float] = (1.0, 10.0, 0.1, 0.1),
@@ -212,11 +212,11 @@ class VehicleTrackingEnv(TaskEnv):
     ## Description
 
     The four-wheel vehicle (hidden ``m, Cx, Cy`` drawn per episode from ``param_ranges``, by default the
-    passenger-car ranges of :data:`vehicle_env.params.PASSENGER_CAR_RANGES`) must follow a
-    reference path at a reference speed. The path is a synthetic curvature profile drawn per episode (``path="synthetic"``:
-    a sum of three sines in arc length, wavelengths 80-400 m, scaled so that the reference speed needs at
-    most ``path_lateral_acceleration`` = 2 m/s^2) or a fixed polyline ``path=(x, y)`` such as a highway-env
-    road (:func:`highway_path`, e.g. the ``racetrack-v0`` circuit), whose reference speed is
+    passenger-car ranges of :data:`vehicle_env.params.PASSENGER_CAR_RANGES`) must follow a reference path at
+    a reference speed. The path is a synthetic curvature profile drawn per episode (``path="synthetic"``: a sum
+    of three sines in arc length, wavelengths 80-400 m, scaled so that the reference speed needs at most
+    ``path_lateral_acceleration`` = 2 m/s^2) or a fixed polyline ``path=(x, y)`` such as a highway-env road
+    (:func:`highway_path`, e.g. the ``racetrack-v0`` circuit), whose reference speed is
     ``min(speed, sqrt(path_lateral_acceleration / |kappa|))``. The task holds no estimator: wrapped in
     :class:`estimators.apps.rl.wrappers.BeliefObservation` the policy sees the online estimator's belief
     about the car, and the same task becomes the adaptation benchmark (does the belief help across cars?).
