@@ -9,7 +9,7 @@ __all__ = ["TARGETS", "MAX_TARGETS", "missed_targets", "format_table"]
 
 TARGETS = {"dukf_step_speedup": 20.0, "dukf_batch_speedup": 100.0, "vector_env_speedup": 50.0,
            "dynamax_step_ratio": 2.0, "dynamax_batch_ratio": 1.5, "dynamax_sequence_ratio": 1.0,
-           "sweep_batching_speedup": 20.0, "sweep_workers_speedup": 1.6,
+           "sweep_batching_speedup": 20.0, "sweep_parallel_efficiency": 0.8,
            "excitation_vector_speedup": 20.0, "cold_start_ratio": 0.5}
 #: targets that are upper bounds (seconds for the starts: the default run's, and every other estimator's first run)
 MAX_TARGETS = {"sweep_ray_overhead": 0.25, "cold_start_s": 15.0, "warm_start_s": 3.0,
@@ -76,28 +76,45 @@ def format_table(res: dict) -> str:
         lines.append(f"| (e) sweep: result row size, task memory | {res['sweep_bytes_per_row']:.0f} B/row (Parquet) | | "
                      f"peak RSS {res['sweep_task_peak_rss_mb']:.0f} MB for {res['sweep_task_runs']} runs (worker "
                      f"{res['sweep_worker_base_rss_mb']:.0f} MB before) | |")
-        lines.append(f"| (e) sweep, 2 workers | {res['sweep_2_workers_s']:.1f} s | {res['sweep_1_worker_s']:.1f} s "
-                     f"(1 worker) | {res['sweep_workers_speedup']:.2f}x | ≥ {TARGETS['sweep_workers_speedup']:.1f}x |")
-        lines.append(f"| (e) sweep, CPU time 2 workers / 1 | {res['sweep_2_workers_cpu_s']:.1f} s | "
-                     f"{res['sweep_1_worker_cpu_s']:.1f} s | at best {res['sweep_workers_cpu_bound']:.2f}x on 2 idle "
-                     f"cores | |")
+        lines += _scaling_rows(res)
     if "sweep_plan_s" in res:
         lines.append(f"| (e) planning a sweep of {res['sweep_plan_runs']:,} runs | {res['sweep_plan_s']:.1f} s, "
                      f"{res['sweep_plan_mb']:.0f} MB ({res['sweep_plan_tasks']} batches) | | | |")
         lines.append(f"| (e) traces per run ({res['sweep_trace_samples_per_run']} samples) | "
                      f"{res['sweep_trace_bytes_per_run'] / 1e3:.0f} kB (Parquet) | | | |")
     if "sweep_ray_overhead" in res:
-        lines.append(f"| (e) sweep on Ray, 2 CPUs, instance running | {res['sweep_ray_s']:.1f} s | "
-                     f"{res['sweep_2_workers_s']:.1f} s (local pool, 2 workers) | "
+        N, local = res.get("sweep_scaling_workers", 2), res.get("sweep_n_workers_s", res.get("sweep_2_workers_s"))
+        lines.append(f"| (e) sweep on Ray, {N} CPUs, instance running | {res['sweep_ray_s']:.1f} s | "
+                     f"{local:.1f} s (local pool, {N} workers) | "
                      f"{100 * res['sweep_ray_overhead']:+.0f} % | ≤ +{100 * MAX_TARGETS['sweep_ray_overhead']:.0f} % |")
         lines.append(f"| (e) sweep on Ray, starting its instance | {res['sweep_ray_cold_s']:.1f} s | "
-                     f"{res['sweep_2_workers_s']:.1f} s | {100 * res['sweep_ray_overhead_with_startup']:+.0f} % | |")
+                     f"{local:.1f} s | {100 * res['sweep_ray_overhead_with_startup']:+.0f} % | |")
     if "excitation_vector_speedup" in res:
         lines.append(f"| (f) excitation task env-steps/s, {res['excitation_num_envs']} envs (estimator inside) | "
                      f"{res['excitation_native_steps_per_s']:,.0f} (native) | {res['excitation_sync_steps_per_s']:,.0f} "
                      f"(SyncVectorEnv) | {res['excitation_vector_speedup']:.0f}x | "
                      f"≥ {TARGETS['excitation_vector_speedup']:.0f}x |")
     return "\n".join(lines)
+
+
+def _scaling_rows(res: dict) -> list[str]:
+    """(e)'s scaling rows; a file of an earlier bench (2 workers against 1 worker on all threads) gets its row."""
+    if "sweep_parallel_efficiency" not in res:
+        return [f"| (e) sweep, 2 workers | {res['sweep_2_workers_s']:.1f} s | {res['sweep_1_worker_s']:.1f} s "
+                f"(1 worker on every thread) | {res['sweep_workers_speedup']:.2f}x | |"]
+    N, n = res["sweep_scaling_workers"], res["sweep_runs"]
+    spread = (f"median of {res['sweep_repeats']}, {res['sweep_parallel_efficiency_min']:.2f}-"
+              f"{res['sweep_parallel_efficiency_max']:.2f}")
+    return [f"| (e) sweep throughput, {N} workers / {N} x 1 worker (one thread each) | "
+            f"{res['sweep_throughput_n_runs_s']:.0f} runs/s | {res['sweep_throughput_1_runs_s']:.0f} runs/s (1 worker) "
+            f"| efficiency {res['sweep_parallel_efficiency']:.2f} ({spread}) | "
+            f"≥ {TARGETS['sweep_parallel_efficiency']:g} |",
+            f"| (e) sweep CPU time, 1 worker / {N} workers | {res['sweep_1_worker_cpu_s']:.1f} s | "
+            f"{res['sweep_n_workers_cpu_s']:.1f} s | efficiency {res['sweep_parallel_efficiency_cpu']:.2f} (the work "
+            f"the workers add; other jobs do not change it) | |",
+            f"| (e) sweep, 1 process on {N} threads | {res['sweep_threads_s']:.1f} s | {res['sweep_1_worker_s']:.1f} s "
+            f"(1 worker, 1 thread) | {res['sweep_threads_speedup']:.2f}x ({N} processes: "
+            f"{res['sweep_workers_speedup']:.2f}x; {n} runs) | |"]
 
 
 def _fmt_s(sec: float) -> str:

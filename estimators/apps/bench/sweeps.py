@@ -1,11 +1,12 @@
-"""Part (e) of ``vehicle-estimation bench``: sweeps batched, on 1 and 2 workers and on Ray, against their runs one at
-a time through the single-run path (``vehicle-estimation run --json``), and what a large sweep costs the driver.
+"""Part (e) of ``vehicle-estimation bench``: sweeps batched, on 1 and N = cores workers and on Ray, against their runs
+one at a time through the single-run path (``vehicle-estimation run --json``), and what a large sweep costs the driver.
 
 ``sweep_batching_speedup`` -- the same 256 runs one at a time through the single-run path (the command line's
-``run``, handed in as ``run_cli``, in this process) against the sweep with 1 worker; ``sweep_workers_speedup``
--- 1 worker against 2 workers; ``sweep_ray_overhead`` -- Ray (2 CPUs, instance already running, as on a
-cluster) against the local pool of 2 workers, ``t_ray / t_local - 1``; ``sweep_ray_overhead_with_startup``
-includes starting the local Ray instance.
+``run``, handed in as ``run_cli``, in this process) against the sweep with 1 worker; ``sweep_parallel_efficiency``
+-- throughput (runs/s) of N workers over N times that of 1, every worker on one compiled-kernel thread
+(:func:`_scaling`); ``sweep_ray_overhead`` -- Ray (N CPUs, instance already running, as on a cluster) against
+the local pool of N workers, ``t_ray / t_local - 1``; ``sweep_ray_overhead_with_startup`` includes starting the
+local Ray instance.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import gc
 import io
 import multiprocessing as mp
 import os
+import statistics
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -83,14 +85,44 @@ def bench_sweep_scale(n_runs: int = 10**6, progress=print) -> dict:
     return out
 
 
+def _median(values) -> float:
+    return float(statistics.median(values))
+
+
+def _scaling(timed, n: int, repeats: int, cores: int) -> dict:
+    """The sweep's scaling: 1 worker and ``N = cores`` worker processes, each on one compiled-kernel thread (and, for
+    comparison, this process with its kernels on ``N`` threads), ``repeats`` times interleaved. Throughput is runs
+    per second; ``sweep_parallel_efficiency`` = throughput(N) / (N throughput(1)), the median of the repeats' (each
+    repeat's pair measured back to back), with its range; ``sweep_parallel_efficiency_cpu`` the same from CPU time
+    (``cpu(1) / cpu(N)``: the work the N workers add, which other jobs on the machine do not change)."""
+    N = max(cores, 2)
+    one, many, thr = [], [], []
+    for i in range(repeats):
+        one.append(timed(f"1 worker, 1 thread, repeat {i + 1}", workers=1, threads=1))
+        many.append(timed(f"{N} workers, repeat {i + 1}", workers=N))
+        thr.append(timed(f"1 process, {N} threads, repeat {i + 1}", workers=1, threads=N))
+    eff = [a[0] / (N * b[0]) for a, b in zip(one, many)]
+    eff_cpu = [a[1] / b[1] for a, b in zip(one, many)]
+    w1, wn, wt = (_median(w for w, _ in x) for x in (one, many, thr))
+    return {"sweep_scaling_workers": N, "sweep_repeats": repeats,
+            "sweep_1_worker_s": w1, "sweep_1_worker_cpu_s": _median(c for _, c in one),
+            "sweep_n_workers_s": wn, "sweep_n_workers_cpu_s": _median(c for _, c in many), "sweep_threads_s": wt,
+            "sweep_throughput_1_runs_s": n / w1, "sweep_throughput_n_runs_s": n / wn,
+            "sweep_parallel_efficiency": _median(eff), "sweep_parallel_efficiency_min": min(eff),
+            "sweep_parallel_efficiency_max": max(eff), "sweep_parallel_efficiency_cpu": _median(eff_cpu),
+            "sweep_workers_speedup": w1 / wn, "sweep_threads_speedup": w1 / wt,
+            "sweep_scaling_walls_s": {"1_worker": [w for w, _ in one], "n_workers": [w for w, _ in many],
+                                      "threads": [w for w, _ in thr]}}
+
+
 def bench_sweep(run_cli: Callable[[list], int], quick: bool = False, ray: bool = True, singles: int | None = None,
-                repeats: int = 2, progress=print) -> dict:
+                repeats: int = 3, progress=print) -> dict:
     """(e): the sweep :data:`BENCH_SWEEP` batched (1 and 2 workers, Ray) against its runs one at a time.
 
     ``run_cli``: the command line's ``main`` (argv -> exit status), whose ``run --json`` is the single-run path
     (handed in by the command: the benchmark sits below the command line). The single-run path is timed on ``singles`` of the 256 runs (every ``256 / singles``-th, default 32;
-    each run's cost does not depend on the others) and scaled to all of them. The sweeps are timed
-    ``repeats`` times, interleaved, and the fastest kept (the cold Ray start once).
+    each run's cost does not depend on the others) and scaled to all of them. The scaling sweeps are timed
+    ``repeats`` times, interleaved, and their medians kept (:func:`_scaling`); Ray's the fastest (its cold start once).
     """
     data = dict(BENCH_SWEEP)
     if quick:
@@ -117,16 +149,7 @@ def bench_sweep(run_cli: Callable[[list], int], quick: bool = False, ray: bool =
                 raise RuntimeError(f"benchmark sweep {label}: batches failed and were redone run by run")
             return wall, cpu
 
-        # interleaved repeats, the fastest of each kept: the machine may be shared with other jobs
-        one, two = [], []
-        for i in range(repeats):
-            one.append(timed(f"1 worker, repeat {i + 1}", workers=1))
-            two.append(timed(f"2 workers, repeat {i + 1}", workers=2))
-        (out["sweep_1_worker_s"], out["sweep_1_worker_cpu_s"]) = min(one)
-        (out["sweep_2_workers_s"], out["sweep_2_workers_cpu_s"]) = min(two)
-        out["sweep_repeats"] = repeats
-        # CPU time does not depend on other jobs: two workers on two idle cores could at best give this speedup
-        out["sweep_workers_cpu_bound"] = 2.0 * out["sweep_1_worker_cpu_s"] / out["sweep_2_workers_cpu_s"]
+        out.update(_scaling(timed, n, repeats, os.cpu_count() or 1))
         if ray:
             try:
                 import ray as ray_mod
@@ -134,16 +157,17 @@ def bench_sweep(run_cli: Callable[[list], int], quick: bool = False, ray: bool =
                 ray_mod = None
                 progress("  (e) Ray is not installed: no sweep_ray_overhead")
             if ray_mod is not None:
-                out["sweep_ray_cold_s"] = timed("ray starting its instance", executor="ray", workers=2)[0]
-                ray_mod.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+                cpus = out["sweep_scaling_workers"]
+                out["sweep_ray_cold_s"] = timed("ray starting its instance", executor="ray", workers=cpus)[0]
+                ray_mod.init(num_cpus=cpus, include_dashboard=False, logging_level="ERROR")
                 try:
                     out["sweep_ray_s"] = min(timed(f"ray instance running, repeat {i + 1}", executor="ray",
-                                                   workers=2)[0] for i in range(repeats))
+                                                   workers=cpus)[0] for i in range(repeats))
                 finally:
                     ray_mod.shutdown()
-                out["sweep_ray_overhead"] = out["sweep_ray_s"] / out["sweep_2_workers_s"] - 1.0
-                out["sweep_ray_overhead_with_startup"] = out["sweep_ray_cold_s"] / out["sweep_2_workers_s"] - 1.0
-        files = list((Path(tmp) / "1_worker_repeat_1" / "runs").glob("*.parquet"))
+                out["sweep_ray_overhead"] = out["sweep_ray_s"] / out["sweep_n_workers_s"] - 1.0
+                out["sweep_ray_overhead_with_startup"] = out["sweep_ray_cold_s"] / out["sweep_n_workers_s"] - 1.0
+        files = list((Path(tmp) / "1_worker_1_thread_repeat_1" / "runs").glob("*.parquet"))
         out["sweep_bytes_per_row"] = sum(f.stat().st_size for f in files) / n
         out["sweep_batch_files_1_worker"] = len(files)
     task = plan_tasks(spec, batch_size=n, workers=1)[0]
@@ -162,6 +186,5 @@ def bench_sweep(run_cli: Callable[[list], int], quick: bool = False, ray: bool =
     per_run = (time.perf_counter() - t0) / len(picks)
     out.update(sweep_single_run_s=per_run, sweep_single_runs_timed=len(picks),
                sweep_singles_total_s=per_run * n,
-               sweep_batching_speedup=per_run * n / out["sweep_1_worker_s"],
-               sweep_workers_speedup=out["sweep_1_worker_s"] / out["sweep_2_workers_s"])
+               sweep_batching_speedup=per_run * n / out["sweep_1_worker_s"])
     return out

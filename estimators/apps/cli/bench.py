@@ -20,7 +20,7 @@ def add_parser(sub) -> None:
         "(c) the native vector env against gymnasium.vector.SyncVectorEnv; "
         "(d) the joint UKF against dynamax (JAX) online at B=1, batched at B=1024 and over a whole sequence "
         "(needs pip install \".[peers]\"; skipped with a note otherwise); "
-        "(e) a sweep of 256 runs batched against the same runs one at a time, 2 workers against 1, Ray against "
+        "(e) a sweep of 256 runs batched against the same runs one at a time, its throughput on N = cores workers against 1 (one thread each: sweep_parallel_efficiency), Ray against "
         "the local pool. Also the start: the default run (and each estimator's) in a fresh process with an empty "
         "and a warm kernel cache (cold_start_s, warm_start_s), and with the peers extra dynamax's cold start "
         "(dynamax_cold_start_s, cold_start_ratio).",

@@ -12,6 +12,7 @@ from pathlib import Path
 from vehicle_env.errors import VehicleEstimationError
 
 from .execute import EXECUTORS, execute
+from .parallel import Parallelism, across_runs_min_batch, choose
 from .plan import expand, plan_tasks
 from .spec import SweepSpec
 from .store import SWEEP_JSON, Store, StoreError, read_column
@@ -58,8 +59,12 @@ def _first_difference(a: dict, b: dict) -> str:
 
 def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str = "local",
               ray_address: str | None = None, resume: bool = False, quiet: bool = False,
-              batch_size: int | None = None, stream=None) -> SweepOutcome:
+              batch_size: int | None = None, stream=None, threads: int | None = None) -> SweepOutcome:
     """Run every run of ``spec`` not yet in ``out`` and write the dataset (see :mod:`estimators.apps.sweep.store`).
+
+    ``workers``: ``None`` chooses processes or threads (:func:`~estimators.apps.sweep.parallel.choose`), ``1`` runs
+    in this process (its compiled kernels on ``threads`` threads; ``None``: as numba is set), more are worker
+    processes with one thread each. The choice is printed in one line and kept in ``sweep.json``.
 
     Raises :class:`SweepError` before anything is written when ``out`` already holds a sweep and ``resume``
     is false, or holds a different sweep. ``KeyboardInterrupt`` leaves the finished batches in place.
@@ -108,14 +113,16 @@ def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str
     except StoreError as exc:
         raise SweepError(f"--resume: {exc}; move it away, or use another --out") from None
     total = spec.run_count
-    workers = workers or (os.cpu_count() or 1)
+    par = _parallelism(spec, workers, executor, batch_size, threads)
+    workers = par.workers
     _check_batches(spec, workers, executor, ray_address, batch_size)
     if not quiet:     # before the planning, which takes a while for millions of runs
         from estimators.core.limits import MAX_RUN_STEPS_PER_S
 
         work = total * spec.steps
         print(f"sweep {spec.name}: {total:,} runs of {spec.steps:,} steps ({work:.3g} run-steps, at least "
-              f"{work / MAX_RUN_STEPS_PER_S:.3g} CPU s); planning the batches", file=stream or sys.stderr, flush=True)
+              f"{work / MAX_RUN_STEPS_PER_S:.3g} CPU s); {par.line()}; planning the batches",
+              file=stream or sys.stderr, flush=True)
     all_ids = {r.run_id for runs in expand(spec).values() for r in runs}
     done &= all_ids
     tasks = plan_tasks(spec, skip=done, batch_size=batch_size, workers=workers)
@@ -125,7 +132,7 @@ def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str
         store.prepare()
     meta = {"name": spec.name, "spec": spec_dict, "version": package_version(), "run_count": total,
             "created": (meta or {}).get("created") or datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "status": "running", "executor": executor, "workers": workers}
+            "status": "running", "executor": executor, "workers": workers, "parallelism": par.as_dict()}
     store.write_meta(meta)
     start = time.perf_counter()
     ran = 0
@@ -138,7 +145,9 @@ def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str
         tqdm.monitor_interval = monitor
     status = "interrupted"
     try:
-        for res in execute(tasks, executor=executor, workers=workers, ray_address=ray_address, quiet=quiet):
+        in_process = par.mode == "threads" and (par.chosen or threads is not None)
+        for res in execute(tasks, executor=executor, workers=workers, ray_address=ray_address, quiet=quiet,
+                           threads=par.threads if in_process else None):
             store.write_batch(res.task_id, res.rows, res.traces)
             ran += res.n_runs
             bar.update(res.n_runs)
@@ -154,6 +163,27 @@ def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str
         if status == "complete":
             store.cleanup()
     return SweepOutcome(Path(out), total, len(done), ran, failed, time.perf_counter() - start, len(tasks))
+
+
+def _parallelism(spec: SweepSpec, workers, executor: str, batch_size, threads) -> Parallelism:
+    """What runs where: :func:`~estimators.apps.sweep.parallel.choose` for ``workers=None`` on the local executor
+    (from the spec's group sizes, as :func:`_check_batches` sees them), else what was asked."""
+    import os
+
+    cores = os.cpu_count() or 1
+    if executor == "ray":
+        n = workers or cores
+        return Parallelism("processes", n, 1, f"Ray tasks, one CPU each{'' if workers else f', {n} CPUs'}",
+                           chosen=False)
+    if workers is None:
+        groups = len(spec.profiles) * len(spec.estimators)
+        bs = int(spec.batch_size if batch_size is None else batch_size)
+        return choose([spec.run_count // groups] * groups, cores, bs, across_runs_min_batch(spec.estimators))
+    if workers == 1:
+        from estimators.kernels._nb import num_threads
+
+        return Parallelism("threads", 1, int(threads or num_threads()), "--workers 1", chosen=False)
+    return Parallelism("processes", int(workers), 1, f"--workers {workers}", chosen=False)
 
 
 def _check_batches(spec: SweepSpec, workers: int, executor: str, ray_address, batch_size) -> None:

@@ -33,6 +33,7 @@ from vehicle_env.errors import VehicleEstimationError
 
 from estimators.core.innovations import innovation_fields
 
+from .parallel import numba_threads
 from .plan import Run, Task
 
 __all__ = ["TaskResult", "run_task", "execute", "RayMissing", "EXECUTORS"]
@@ -105,13 +106,18 @@ def _build_profile(task: Task, run: Run):
     return prof, "; ".join(dict.fromkeys(notes))
 
 
+#: whether a profile kind (path, model, duration) uses the seed, as :func:`_profiles` found it in this process
+_SEEDED: dict = {}
+
+
 def _profiles(task: Task, runs: list[Run]) -> dict:
     """Each distinct profile of the runs, built once: ``{(vehicle, seed or None): (profile, notes)}``.
 
     A profile depends on the vehicle and, when it uses it, on the seed. highway-env scenarios do (one
     recording per seed); for the others the first vehicle's profile is built with two of the task's seeds
-    and compared: identical inputs and initial state mean the seed is unused (``sine-steer``; ``multisine``
-    draws its phases from it) and each vehicle is built once. Either way every run gets exactly what
+    and compared (once per profile kind in a process: the answer does not depend on the vehicle): identical
+    inputs and initial state mean the seed is unused (``sine-steer``; ``multisine`` draws its phases from it)
+    and each vehicle is built once. Either way every run gets exactly what
     ``make_profile(..., seed=<its seed>)`` builds. Look a run up with :func:`_profile_key`.
     """
     from vehicle_env.profiles import HIGHWAY_PREFIX
@@ -119,13 +125,14 @@ def _profiles(task: Task, runs: list[Run]) -> dict:
     r0 = runs[0]
     first = _build_profile(task, r0)
     other = next((r for r in runs if r.vehicle == r0.vehicle and r.seed != r0.seed), None)
-    seeded = task.profile_path.startswith(HIGHWAY_PREFIX)
+    kind = (task.profile_path, task.model, task.duration)
+    seeded = task.profile_path.startswith(HIGHWAY_PREFIX) or _SEEDED.get(kind, False)
     built = {}
-    if other is not None and not seeded:
+    if other is not None and not seeded and kind not in _SEEDED:    # once per profile kind and worker process
         second = _build_profile(task, other)
         a, b = first[0], second[0]
-        seeded = not (np.array_equal(np.asarray(a.u), np.asarray(b.u))
-                      and np.array_equal(np.asarray(a.initial_state), np.asarray(b.initial_state)))
+        seeded = _SEEDED[kind] = not (np.array_equal(np.asarray(a.u), np.asarray(b.u))
+                                      and np.array_equal(np.asarray(a.initial_state), np.asarray(b.initial_state)))
         if seeded:
             built[(other.vehicle, other.seed)] = second
     built[(r0.vehicle, r0.seed if seeded else None)] = first
@@ -309,44 +316,16 @@ def _error_row(task: Task, r: Run, exc: BaseException) -> dict:
     return row
 
 
-def _trace_table(task: Task, runs: list[Run], sim, trace):
-    """Decimated traces in long format: ``<p>``, ``std_<p>``, ``error_<x>`` (estimate - truth), ``std_<x>``."""
-    import pyarrow as pa
-
-    from .store import trace_schema
-
-    _, state_names = _names(task.model, task.sensor)
-    every = max(1, int(round(task.trace_dt / sim.dt)))
-    idx = np.arange(every - 1, sim.t.shape[0], every)
-    names = trace.param_names
-    blocks = [trace.theta[idx], trace.theta_std[idx], trace.x[idx] - sim.x[idx], trace.x_std[idx]]
-    variables = list(names) + [f"std_{p}" for p in names] + [f"error_{x}" for x in state_names] + \
-        [f"std_{x}" for x in state_names]
-    vals = np.concatenate(blocks, axis=2)                      # (n_t, B, n_var)
-    nt, B, nv = vals.shape
-    vals = vals.transpose(1, 0, 2)                             # (B, n_t, n_var): run, time, variable
-    run_idx = np.repeat(np.arange(B, dtype=np.int32), nt * nv)
-    t = np.tile(np.repeat(sim.t[idx], nv), B)
-    var_idx = np.tile(np.arange(nv, dtype=np.int32), B * nt)
-    cols = {
-        "run_id": pa.DictionaryArray.from_arrays(pa.array(run_idx), pa.array([r.run_id for r in runs])),
-        "estimator": pa.DictionaryArray.from_arrays(pa.array(np.zeros(run_idx.size, np.int32)),
-                                                    pa.array([task.estimator])),
-        "t": pa.array(t),
-        "variable": pa.DictionaryArray.from_arrays(pa.array(var_idx), pa.array(variables)),
-        "value": pa.array(vals.reshape(-1)),
-    }
-    return pa.table(cols, schema=trace_schema())
-
-
 def _run(task: Task, runs: list[Run]):
+    from .store import trace_table
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         sim, notes = simulate_batch(task, runs)
         trace = _estimate_batch(task, runs, sim)
     batch_warn = "; ".join(dict.fromkeys(f"{w.category.__name__}: {_clean(w.message)}" for w in caught))
     rows = _rows(task, runs, sim, trace, notes, batch_warn)
-    traces = _trace_table(task, runs, sim, trace) if task.traces else None
+    traces = trace_table(task, runs, sim, trace, _names(task.model, task.sensor)[1]) if task.traces else None
     return rows, traces
 
 
@@ -393,18 +372,14 @@ def run_task(task: Task) -> TaskResult:
 
 
 # ------------------------------------------------------------------------------- executors
-def _ignore_sigint() -> None:   # pool workers: Ctrl-C is the parent's to handle
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 def _init_worker() -> None:
     """A local pool worker: Ctrl-C is the parent's, and the compiled kernels run on one thread (the workers
     are the parallelism; a forked worker keeps the parent's numba settings, so the environment is not enough)."""
+    import signal
+
     from estimators.kernels._nb import single_thread
 
-    _ignore_sigint()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     single_thread()
 
 
@@ -419,10 +394,11 @@ def _mp_context():
     return mp.get_context("spawn")
 
 
-def _local(tasks: list[Task], workers: int) -> Iterator[TaskResult]:
-    if workers <= 1 or len(tasks) <= 1:
-        for t in tasks:
-            yield run_task(t)
+def _local(tasks: list[Task], workers: int, threads: int | None = None) -> Iterator[TaskResult]:
+    if workers <= 1 or len(tasks) <= 1:    # in this process, its kernels on ``threads`` threads (None: as set)
+        with numba_threads(threads):
+            for t in tasks:
+                yield run_task(t)
         return
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
@@ -511,11 +487,12 @@ def _ray(tasks: list[Task], workers: int | None, address: str | None, quiet: boo
 
 
 def execute(tasks: Iterable[Task], executor: str = "local", workers: int | None = None,
-            ray_address: str | None = None, quiet: bool = False) -> Iterator[TaskResult]:
-    """Run ``tasks``; yields each :class:`TaskResult` as its task finishes (in completion order)."""
+            ray_address: str | None = None, quiet: bool = False, threads: int | None = None) -> Iterator[TaskResult]:
+    """Run ``tasks``; yields each :class:`TaskResult` as its task finishes (in completion order). ``threads``: the
+    compiled kernels' threads when the local executor runs the tasks in this process (``workers`` 1)."""
     tasks = list(tasks)
     if executor == "local":
-        yield from _local(tasks, workers or os.cpu_count() or 1)
+        yield from _local(tasks, workers or os.cpu_count() or 1, threads)
     elif executor == "ray":
         yield from _ray(tasks, workers, ray_address, quiet)
     else:

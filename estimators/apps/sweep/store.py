@@ -29,7 +29,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from vehicle_env.errors import VehicleEstimationError
 
-__all__ = ["Store", "StoreError", "row_schema", "trace_schema", "SWEEP_JSON"]
+__all__ = ["Store", "StoreError", "row_schema", "trace_schema", "trace_table", "SWEEP_JSON"]
 
 SWEEP_JSON = "sweep.json"
 
@@ -175,3 +175,31 @@ class Store:
             self.tmp_dir.rmdir()
         except OSError:
             pass
+
+
+def trace_table(task, runs, sim, trace, state_names):
+    """A batch's decimated traces in long format (``task``, its ``runs``, their simulation and estimator trace; the
+    model's ``state_names``): ``<p>``, ``std_<p>``, ``error_<x>`` (estimate - truth), ``std_<x>``."""
+    import numpy as np
+
+    every = max(1, int(round(task.trace_dt / sim.dt)))
+    idx = np.arange(every - 1, sim.t.shape[0], every)
+    names = trace.param_names
+    blocks = [trace.theta[idx], trace.theta_std[idx], trace.x[idx] - sim.x[idx], trace.x_std[idx]]
+    variables = list(names) + [f"std_{p}" for p in names] + [f"error_{x}" for x in state_names] + \
+        [f"std_{x}" for x in state_names]
+    vals = np.concatenate(blocks, axis=2)                      # (n_t, B, n_var)
+    nt, B, nv = vals.shape
+    vals = vals.transpose(1, 0, 2)                             # (B, n_t, n_var): run, time, variable
+    run_idx = np.repeat(np.arange(B, dtype=np.int32), nt * nv)
+    t = np.tile(np.repeat(sim.t[idx], nv), B)
+    var_idx = np.tile(np.arange(nv, dtype=np.int32), B * nt)
+    cols = {
+        "run_id": pa.DictionaryArray.from_arrays(pa.array(run_idx), pa.array([r.run_id for r in runs])),
+        "estimator": pa.DictionaryArray.from_arrays(pa.array(np.zeros(run_idx.size, np.int32)),
+                                                    pa.array([task.estimator])),
+        "t": pa.array(t),
+        "variable": pa.DictionaryArray.from_arrays(pa.array(var_idx), pa.array(variables)),
+        "value": pa.array(vals.reshape(-1)),
+    }
+    return pa.table(cols, schema=trace_schema())
