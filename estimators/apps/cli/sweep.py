@@ -33,7 +33,9 @@ def add_parser(sub) -> None:
     p.add_argument("spec", metavar="SPEC", help="the sweep spec (.toml); keys: see the README")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (must not hold another sweep)")
     p.add_argument("--workers", default=None, metavar="N",
-                   help="worker processes (local) or CPUs of the Ray instance started here (default: the "
+                   help="worker processes, one compiled-kernel thread each (local; 1: this process on every "
+                        "thread) or CPUs of the Ray instance started here (default: local chooses processes or "
+                        "this process on every thread, whichever is faster for the spec, and says which; Ray: the "
                         "number of cores)")
     p.add_argument("--executor", default="local", metavar="local|ray",
                    help="local (a process pool, the default) or ray (Ray tasks; pip install '.[ray]')")
