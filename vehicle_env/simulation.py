@@ -8,7 +8,7 @@ observations and the hidden truth in a :class:`Simulation`; :func:`select_runs` 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -54,6 +54,13 @@ class Simulation:
     steps: np.ndarray | None = None    #: (B,) steps each run lasted (T unless it terminated early)
 
     u_measured: np.ndarray | None = None  #: (T, B, nu) the inputs as measured (input noise); None: = u
+    #: the full layout's true extras (``mu`` and the offsets, scalars or ``(B,)``; a Magic-Formula plant), else empty
+    extra_params: dict = field(default_factory=dict)
+
+    @property
+    def all_params(self) -> dict:
+        """``params`` and ``extra_params`` together: every true parameter by name."""
+        return {**self.params, **self.extra_params}
 
     def valid_steps(self) -> np.ndarray:
         """``(B,)`` number of recorded steps of each run before it ended (``T`` for a run that did not end)."""
@@ -79,7 +86,8 @@ def select_runs(sim: Simulation, rows) -> Simulation:
                    measurement_noise=rows2d(sim.measurement_noise), process_noise=rows2d(sim.process_noise),
                    clipped=None if sim.clipped is None else sim.clipped[:, idx],
                    steps=None if sim.steps is None else sim.steps[idx],
-                   u_measured=None if sim.u_measured is None else sim.u_measured[:, idx])
+                   u_measured=None if sim.u_measured is None else sim.u_measured[:, idx],
+                   extra_params={n: per_run(v) for n, v in sim.extra_params.items()})
 
 
 def _profile(profile, model: str, params: VehicleParams, duration: float | None, seed: int):
@@ -161,6 +169,7 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     z0, x0, info, record, env_noise = _run_vector_env(model, B, true_arg, sensor, reset_seed, T, initial_rows,
                                                       kwargs)
     true_params = {n: np.asarray(v, float) for n, v in info["params"].items()}
+    extra = {n: np.asarray(v, float) for n, v in info.get("extra_params", {}).items()}
     nu = actions.shape[-1]
     u = np.empty((T, B, nu))
     um = np.empty((T, B, nu))
@@ -190,10 +199,11 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     # the measured inputs differ from the applied ones with input noise, an input delay or a steering offset
     noisy_inputs = bool(np.any(env_noise.pop("input_noise") > 0)) or not np.array_equal(um, u)
     record(None)
-    pdict = {n: (float(v[0]) if np.all(v == v[0]) else v) for n, v in true_params.items()}
+    pdict, edict = ({n: (float(v.reshape(-1)[0]) if np.all(v == v.reshape(-1)[0]) else v) for n, v in d.items()}
+                    for d in (true_params, extra))
     return Simulation(model, sensor, dt, t, u, z, x, x0, pdict, tuple(run_seeds), terminated, tuple(reasons),
                       np.asarray(z0, float), x_nom, noise["measurement_noise"], noise["process_noise"], clipped,
-                      steps, um if noisy_inputs else None)
+                      steps, um if noisy_inputs else None, edict)
 
 
 def _one_or_per_run(rows) -> np.ndarray:

@@ -48,7 +48,7 @@ from vehicle_env.errors import VehicleEstimationError
 from ..core.innovations import innovation_fields
 
 __all__ = ["LogError", "LogData", "LogResult", "read_log", "write_log", "estimate_log", "log_columns",
-           "latency_profile"]
+           "latency_profile", "compare_tyres"]
 
 FORMATS = (".csv", ".parquet", ".npz")
 
@@ -310,12 +310,15 @@ class LogResult:
     crlb_std: dict | None = None
     inconsistent_steps: int = 0
     latency: dict | None = None     #: the input delay used (s) and, when estimated, its profile
+    backend: str = "numpy"          #: the backend that ran (a full-layout model: the numpy reference)
+    tyre: str = "linear"            #: the estimator's tyre law
 
     def summary(self) -> dict:
         """The JSON object of ``vehicle-estimation estimate --json``."""
         h = self.estimate.health
         return {
             "model": self.log.model, "sensor": self.log.sensor, "estimator": self.estimator, "log": self.log.path,
+            "tyre": self.tyre, "backend": self.backend,
             "steps": int(self.t.shape[0] - 1), "dt": self.log.dt, "gap_rows_filled": int(self.log.filled),
             "final": {n: float(self.theta[-1, i]) for i, n in enumerate(self.param_names)},
             "final_std": {n: float(self.theta_std[-1, i]) for i, n in enumerate(self.param_names)},
@@ -405,8 +408,31 @@ def estimate_log(log: LogData | str | os.PathLike, model: str = "four-wheel", se
         th[i], thsd[i], xs[i], xsd[i], nis[i] = e.theta[0], np.sqrt(np.diag(e.theta_cov[0])), e.x[0], e.x_std[0], \
             e.health.nis[0]
         incons += int(e.health.inconsistent[0])
-    bound = _crlb_along(est, data, xs, e) if crlb else None
-    return LogResult(data, estimator, est.param_names, data.t, th, thsd, xs, xsd, nis, e, bound, incons, lat)
+    # the Fisher information knows the classic layout only (the full layout's bound is not implemented yet)
+    bound = _crlb_along(est, data, xs, e) if crlb and est.model.layout == "classic" else None
+    return LogResult(data, estimator, est.param_names, data.t, th, thsd, xs, xsd, nis, e, bound, incons, lat,
+                     est.backend, est.model.tyre)
+
+
+def compare_tyres(log: LogData | str | os.PathLike, model: str = "four-wheel", sensor: str = "full-state",
+                  estimate: Sequence[str] | None = None, init: Mapping | None = None, **kwargs) -> dict:
+    """Linear and Magic-Formula tyres on the same log (:func:`estimate_log` twice, the same settings; the linear
+    filter estimates the same names without ``mu``, which it has not): both results, their marginal
+    log-likelihoods and which the data prefer (the larger; the Magic-Formula model has ``mu`` more, so a gain
+    below about 1 is no evidence: see the docs). Returns ``{"linear": LogResult, "magic-formula": LogResult,
+    "log_likelihood": {tyre: ll}, "preferred": tyre, "gain": ll_mf - ll_lin}``."""
+    data = log if isinstance(log, LogData) else read_log(log, model, sensor)
+    names = tuple(estimate) if estimate is not None else ("m", "Cx", "Cy", "mu")
+    out: dict = {}
+    for tyre in ("linear", "magic-formula"):
+        nm = tuple(n for n in names if tyre == "magic-formula" or n != "mu")
+        ini = None if init is None else {n: v for n, v in init.items() if n in nm}
+        out[tyre] = estimate_log(data, estimate=nm, init=ini, tyre=tyre, layout="full", **kwargs)
+    ll = {t: float(out[t].estimate.log_likelihood[0]) for t in ("linear", "magic-formula")}
+    out["log_likelihood"] = ll
+    out["preferred"] = max(ll, key=lambda t: (np.nan_to_num(ll[t], nan=-np.inf), t == "linear"))
+    out["gain"] = ll["magic-formula"] - ll["linear"]
+    return out
 
 
 def _crlb_along(est, data: LogData, xs, e) -> dict | None:
@@ -414,7 +440,7 @@ def _crlb_along(est, data: LogData, xs, e) -> dict | None:
     or all ``None`` if the estimated trajectory leaves the model's domain)."""
     from .fisher.model import crlb_from_info, fisher_information
 
-    theta = est.full_theta(np.log(e.theta))[0]
+    theta = est.full_theta(est.phi_of(e.theta))[0]
     names = est.param_names
     obs = np.isfinite(data.z[1:])
     try:

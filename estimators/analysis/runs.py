@@ -52,11 +52,13 @@ class Trace:
     inconsistent_steps: np.ndarray | None = None   #: (B,) steps the health monitor flagged inconsistent
     dof: np.ndarray | None = None  #: (T, B) measurement channels used at each step (0: none observed / rejected)
     prior: Any = None        #: the prior the estimator started from (:attr:`Estimator.prior_used`, a ``Prior``)
+    backend: str | None = None  #: the backend that ran (``"numpy"`` for a full-layout model whatever was asked)
 
 
 def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = None,
              estimate_names: Sequence[str] | None = None, known: Mapping | None = None,
-             x0=None, reset_kwargs: Mapping | None = None, seed: int = 0, **est_kwargs) -> Trace:
+             x0=None, reset_kwargs: Mapping | None = None, seed: int = 0, latency_steps: int = 0,
+             **est_kwargs) -> Trace:
     """Run ``estimator`` over the recorded data of ``sim``, all runs in lockstep.
 
     ``seed`` seeds the runs' random streams (particle filters), so a run is reproducible: an int ``s`` (run
@@ -65,11 +67,17 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     (e.g. ``theta_std0``), ``known`` ``{name: (B,) array}`` (default: the simulated truth) and ``est_kwargs``
     (e.g. ``measurement_noise`` ``(B, nz)``, the noise the estimator is told).
     ``known``: what the estimator is told (default :func:`plant_known`, the truth); the estimated names are
-    dropped from it. With input noise the estimator gets ``sim.u_measured``.
+    dropped from it. With input noise the estimator gets ``sim.u_measured``. ``latency_steps``: a known delay of the
+    logged inputs, realigned (:func:`estimators.analysis.latency.shift_inputs`) before the estimator gets them.
     """
     T, B = sim.u.shape[:2]
     names = tuple(DEFAULT_ESTIMATE[sim.model] if estimate_names is None else estimate_names)
-    known = plant_known(sim) if known is None else dict(known)
+    if known is None:     # the truth, as far as the estimator's model has the parameter (mu, offsets: full layout)
+        names_m = make_model(sim.model, tyre=est_kwargs.get("tyre") or "linear",
+                             layout=est_kwargs.get("layout")).param_names
+        known = {n: v for n, v in {**plant_known(sim), **sim.extra_params}.items() if n in names_m}
+    else:
+        known = dict(known)
     est = make(estimator, model=sim.model, sensor=sim.sensor, dt=sim.dt, estimate=names,
                           known={k_: v for k_, v in known.items() if k_ not in names}, batch_size=B, **est_kwargs)
     # initial state belief (never the hidden truth): the first observation where the sensor measures the
@@ -93,6 +101,10 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     start = time.perf_counter()
     incons = np.zeros(B, dtype=np.int64)
     u_in = sim.u if sim.u_measured is None else sim.u_measured     # what the car measured
+    if latency_steps:
+        from .latency import shift_inputs
+
+        u_in = shift_inputs(u_in, int(latency_steps))
     # the recorded sequence through est.filter (the same as T calls of est.step; a compiled estimator runs each
     # chunk in one kernel call), in chunks of steps that bound the memory of the per-step covariances
     chunk = max(1, _FILTER_CHUNK // B)
@@ -108,7 +120,8 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     e = est.estimate
     wall = time.perf_counter() - start
     return Trace(estimator, names, xs, xsd, th, thsd, nis, nees, e.health.diverged.copy(),
-                 e.health.switch_off_time.copy(), e.health.repairs.copy(), wall, e, incons, dof, est.prior_used)
+                 e.health.switch_off_time.copy(), e.health.repairs.copy(), wall, e, incons, dof, est.prior_used,
+                 est.backend)
 
 
 def summarize(sim: Simulation, trace: Trace, init: Mapping | None = None, tol: float = metrics.CONVERGENCE_TOL,
@@ -124,7 +137,8 @@ def summarize(sim: Simulation, trace: Trace, init: Mapping | None = None, tol: f
     B = sim.u.shape[1]
     n = int(sim.valid_steps()[run])
     last = max(n, 1) - 1                      # a run that ended at its first step keeps the first estimate
-    true = {n_: float(np.broadcast_to(sim.params[n_], (B,))[run]) for n_ in names}
+    every = sim.all_params
+    true = {n_: float(np.broadcast_to(every[n_], (B,))[run]) for n_ in names}
     if trace.prior is not None:
         initial = trace.prior.means(run)
     else:

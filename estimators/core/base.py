@@ -12,11 +12,12 @@ arrays (a single run is ``B = 1``) and exposes::
 time of the previous observation) and then conditions on ``z``, i.e. it
 follows the Gymnasium loop ``z = env.step(u)``.
 
-Parameters are estimated in log space, ``phi = log(theta)``: every estimated
-parameter stays positive whatever the filter does, and relative settings
-("a random walk of 0.25 % of the parameter per step") become plain standard
-deviations of ``phi``. The estimate reports physical values:
-``theta = exp(phi_mean)`` and ``cov(theta) = diag(theta) cov(phi) diag(theta)``
+Each parameter is estimated in its own space (:mod:`estimators.core.params`): a
+positive one in log space, ``phi = log(theta)`` (it stays positive whatever the
+filter does, and relative settings, "a random walk of 0.25 % of the parameter per
+step", become plain standard deviations of ``phi``), a signed one (the sensor
+offsets) as it is, with absolute settings. The estimate reports physical values:
+``theta = theta(phi_mean)`` and ``cov(theta) = J cov(phi) J`` with ``J = dtheta/dphi``
 (first-order).
 
 Arguments that may differ per run follow one fixed rule
@@ -43,75 +44,31 @@ from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
-from vehicle_env.defaults import INITIAL_STATE, measurement_noise as default_measurement_noise
-from vehicle_env.defaults import process_noise as default_process_noise
+from vehicle_env.defaults import INITIAL_STATE
 from vehicle_env.models import VehicleModel, make_model
-from vehicle_env.params import DEFAULT_PARAMS, VehicleParams, check_real
+from vehicle_env.params import VehicleParams
 from vehicle_env.streams import RowStreams, row_seeds
 
-from .arguments import (ArgumentError, backend_arg, covariance, names_arg, noise_variance, per_name,
-                        representable_prior, rows_arg)
-from .health import ABSURD, Health, HealthMonitor, SwitchOff
+from .arguments import ArgumentError, backend_arg, covariance, names_arg, per_name, representable_prior, rows_arg
+from .health import Health, HealthMonitor, SwitchOff  # noqa: F401 (SwitchOff: re-exported)
 from .innovations import step_terms
+from .inputs import InputChecks
 from .known import known_theta, split_uncertain
-from .limits import check, estimator_bytes
 from .options import EstimatorOptions
-from .types import Estimate, EstimateSequence, Prior, estimate_outputs
+from .params import (DEFAULT_ESTIMATE, DEFAULT_THETA_STD0, NOISE_SETTINGS, ParamSpace, default_theta,  # noqa: F401
+                     log_prior, noise_covariance, noise_settings)
+from .ranges import RangeChecks
+from .settings import Settings
+from .types import Estimate, Prior
 
 __all__ = ["Estimator", "DEFAULT_ESTIMATE", "DEFAULT_THETA_STD0", "default_theta", "noise_settings", "NOISE_SETTINGS"]
 
-#: which parameters an estimator estimates by default, per model (the paper's split)
-DEFAULT_ESTIMATE = {"kinematic": ("lf", "lr"), "four-wheel": ("m", "Cx", "Cy")}
-#: default relative prior std of every estimated parameter
-DEFAULT_THETA_STD0 = 0.3
 #: default initial state std (every state channel) when neither ``x_std0`` nor ``P0`` is given
 DEFAULT_X_STD0 = 1.0
 
 
-def default_theta(names: Sequence[str]) -> np.ndarray:
-    """The default vehicle's values of ``names`` ``(len(names),)``; ``J`` its inertia (3825 kg m^2), not NaN."""
-    d = DEFAULT_PARAMS.as_dict()
-    return np.array([d[n] for n in names], dtype=float)
-
-
-#: the constructor's keyword settings that are per-run noise levels (checked by :func:`noise_settings`)
-NOISE_SETTINGS = ("process_noise", "process_cov", "measurement_noise", "measurement_cov", "param_noise")
-
-
-def noise_covariance(std, cov, std_name: str, cov_name: str, channels: Sequence[str], default, batch: int,
-                     definite: bool = False) -> np.ndarray:
-    """``(batch, n, n)`` noise covariance from standard deviations ``std`` (per channel: the per-name forms of
-    :mod:`estimators.core.arguments`, default ``default``) or a covariance ``cov`` (not both)."""
-    if std is not None and cov is not None:
-        raise ArgumentError(f"give either {std_name} (standard deviations) or {cov_name} (covariance), not both")
-    if cov is not None:
-        return covariance(cov, batch, len(channels), cov_name, definite=definite)
-    s = per_name(default if std is None else std, batch, channels, std_name, nonnegative=True)
-    noise_variance(s, channels, std_name, definite)
-    return s[:, :, None] * np.eye(len(channels)) * s[:, None, :]
-
-
-def noise_settings(model: VehicleModel, batch: int, requested: Sequence[str], process_noise=None, process_cov=None,
-                   measurement_noise=None, measurement_cov=None, param_noise=None, param_rate: float = 0.0):
-    """The process and measurement noise covariances ``Q (B, nx, nx)``, ``R (B, nz, nz)`` and the parameter random
-    walk ``(B, k)`` (default ``param_rate * sqrt(dt)``) of :class:`Estimator`'s noise settings, checked."""
-    m = model
-    Q = noise_covariance(process_noise, process_cov, "process_noise", "process_cov", m.state_names,
-                         default_process_noise(m.name), batch)
-    R = noise_covariance(measurement_noise, measurement_cov, "measurement_noise", "measurement_cov",
-                         m.measurement_names, default_measurement_noise(m.name, m.sensor), batch, definite=True)
-    pn = param_rate * np.sqrt(m.dt) if param_noise is None else param_noise
-    return Q, R, per_name(pn, batch, tuple(requested), "param_noise", nonnegative=True)
-
-
-def log_prior(theta0: np.ndarray, rel_std: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The log-space prior ``phi (B, k)``, ``Pphi (B, k, k)`` of means ``theta0 (B, k)`` and relative stds
-    ``(B, k)``: the log-normal with the same relative spread, ``var(log theta) = log(1 + s^2)``."""
-    return np.log(theta0), np.log1p(rel_std**2)[:, :, None] * np.eye(theta0.shape[1])
-
-
 # --------------------------------------------------------------------------- the base class
-class Estimator:
+class Estimator(Settings, InputChecks, RangeChecks):
     """Base class of all estimators: argument handling, log-parameters, health, switch-off, per-run streams.
 
     Subclasses set ``name`` and implement :meth:`_init_belief`, :meth:`_step`,
@@ -136,15 +93,22 @@ class Estimator:
             walk, so its uncertainty enters the reported covariance of the others (where the data say
             nothing about it, e.g. ``CA`` with a derived ``J``, it stays at its prior); it is reported
             with the estimated parameters (``Estimate.param_names`` = ``requested + considered``).
-        sensor, dt, substeps: build the model when ``model`` is a name.
+        sensor, dt, substeps, tyre, layout: build the model when ``model`` is a name (``tyre="magic-formula"``:
+            the plant's saturating tyres, with the full layout: ``mu`` and the offsets ``b_r, b_ay, b_delta``
+            become estimable, see :mod:`estimators.core.params`; such a model runs the numpy reference).
         batch_size: number ``B`` of independent filters.
         process_noise: state random-walk std per step (per state name; scalar, ``(nx,)``, ``(B, nx)`` or
             dict); default the env's (:mod:`vehicle_env.defaults`). ``process_cov``: the covariance
             ``(nx, nx)`` / ``(B, nx, nx)`` instead (not both).
         measurement_noise: std per measurement channel (same forms); default the env's.
             ``measurement_cov``: the covariance instead (not both).
-        param_noise: parameter random walk, relative std per step (log space), per parameter name;
-            default :attr:`param_rate` ``* sqrt(dt)``.
+        input_noise: std of the measured input per input channel (per-name forms; default ``None`` = 0, the input
+            is exact): the joint filters model the true input of the noisy channels as a latent state, the
+            measured one as its measurement (:mod:`estimators.filters.joint.latent`); ``input_walk``: the latent
+            input's integrated random walk (std per step of its rate's increment; default 0.3 x ``input_noise``).
+        param_noise: parameter random walk per step and parameter name: a relative std (log space) for a
+            positive parameter, an absolute one for a signed offset; default :attr:`param_rate` ``* sqrt(dt)``
+            (``mu`` x10, the offsets 0: :data:`~estimators.core.params.RATE_FACTOR`).
         options: the estimator's options (its family's :attr:`options_class`, or a mapping of them). The
             options every estimator has (:class:`~estimators.core.options.EstimatorOptions`) may also be given
             as flat keywords, as each family's (e.g. ``alpha`` for the sigma points):
@@ -172,6 +136,8 @@ class Estimator:
     #: the compiled kernels (``"module:function"``) a run of this estimator may call with ``backend="numba"``:
     #: what ``vehicle-estimation compile`` warms (:mod:`estimators.kernels.warm`); none for the numpy-only ones
     compiled_kernels: ClassVar[tuple[str, ...]] = ()
+    #: whether ``input_noise=`` (a latent input, :mod:`estimators.filters.joint.latent`) is supported
+    supports_input_noise: ClassVar[bool] = False
     #: True where a compiled kernel does the steps (set by :class:`estimators.kernels.backend.CompiledMixin`)
     _fast: bool = False
     #: the options of this estimator family (a frozen :class:`~estimators.core.options.Options` class)
@@ -188,12 +154,16 @@ class Estimator:
         sensor: str = "full-state",
         dt: float | None = None,
         substeps: int = 1,
+        tyre: str | None = None,
+        layout: str | None = None,
         batch_size: int = 1,
         process_noise=None,
         process_cov=None,
         measurement_noise=None,
         measurement_cov=None,
         param_noise=None,
+        input_noise=None,
+        input_walk=None,
         backend: str | None = None,
         options: EstimatorOptions | Mapping[str, Any] | None = None,
         **settings,
@@ -202,8 +172,14 @@ class Estimator:
         #: (``nis_window=200``, ``alpha=0.5``, ...) on top of that
         self.options = self._options_of(options, settings)
         o = self.options
-        self.model = model if isinstance(model, VehicleModel) else make_model(model, dt=dt, sensor=sensor,
-                                                                                substeps=substeps)
+        if isinstance(model, VehicleModel):
+            if (tyre is not None and tyre != model.tyre) or (layout is not None and layout != model.layout):
+                raise ArgumentError(f"tyre={tyre!r}, layout={layout!r} given with a model of tyre={model.tyre!r}, "
+                                    f"layout={model.layout!r}: give the model or its name with tyre=/layout=")
+            self.model = model
+        else:
+            self.model = make_model(model, dt=dt, sensor=sensor, substeps=substeps, tyre=tyre or "linear",
+                                    layout=layout)
         m = self.model
         if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
             raise ArgumentError(f"batch_size must be a positive integer, got {batch_size!r}")
@@ -224,7 +200,14 @@ class Estimator:
         self.param_names = names
         self.k = len(names)
         self._est_idx = np.array([m.param_names.index(n) for n in names])
+        #: the parameters' spaces (log for the positive ones, identity for the signed offsets)
+        self.space = ParamSpace(names)
         self._theta_known = known_theta(known, m.param_names, B)
+        if input_noise is not None and np.any(np.asarray(input_noise, dtype=object) != 0) and \
+                not self.supports_input_noise:
+            raise ArgumentError(f"input_noise={input_noise!r}: the {self.name!r} estimator has no latent input yet; "
+                                "use 'jukf' or 'jekf' (or input_noise=None)")
+        self._input_noise, self._input_walk = input_noise, input_walk
         self.Q, self.R, pn = noise_settings(m, B, self.requested, process_noise, process_cov, measurement_noise,
                                             measurement_cov, param_noise, self.param_rate[m.name])
         # an uncertain known constant is a constant: no random walk
@@ -251,57 +234,14 @@ class Estimator:
         self._init_backend(backend)
 
     # ------------------------------------------------------------------ options and settings
-    @classmethod
-    def defaults(cls) -> EstimatorOptions:
-        """This estimator's default options (:attr:`default_options`, else its family's :attr:`options_class`)."""
-        return cls.default_options if cls.default_options is not None else cls.options_class()
-
-    @classmethod
-    def _options_of(cls, options, flat: Mapping[str, Any]) -> EstimatorOptions:
-        if "CA" in flat or "J" in flat:
-            raise TypeError(f"{cls.__name__}: CA= and J= are no longer estimator arguments; they are "
-                            "parameters: pass known={'CA': ..., 'J': ...} (J absent = derived from lf, lr, m) "
-                            "or estimate them (estimate=(..., 'CA'))")
-        unknown = sorted(k for k in flat if k not in cls.options_class.keys())
-        if unknown:
-            raise TypeError(f"{cls.__name__}: unexpected keyword argument(s) {unknown}")
-        return cls.options_class.build(options, flat, cls.defaults())
-
-    @classmethod
-    def check_settings(cls, settings: Mapping[str, Any], model: VehicleModel,
-                       estimate: Sequence[str] | None = None) -> EstimatorOptions:
-        """Check keyword settings of this estimator without building one (a sweep spec's ``estimator_options``):
-        the options through :attr:`options_class` and the noise settings (``process_noise``, ``measurement_noise``,
-        their ``*_cov``, ``param_noise``) and ``backend`` by the rules the constructor applies, for one run of
-        ``model``. Returns the options; ``TypeError`` for a key the constructor does not take, ``ValueError``
-        (the project's) for a bad value."""
-        settings = dict(settings)
-        noise = {k: settings.pop(k) for k in NOISE_SETTINGS if k in settings}
-        backend_arg(settings.pop("backend", None))
-        options = cls._options_of(None, settings)
-        names = tuple(DEFAULT_ESTIMATE[model.name] if estimate is None else estimate)
-        cls.check_size(model, 1, len(names), options)
-        noise_settings(model, 1, names, **noise, param_rate=cls.param_rate[model.name])
-        return options
-
-    @classmethod
-    def check_size(cls, model: VehicleModel, batch: int, k: int, options: EstimatorOptions) -> None:
-        """Refuse a batch whose arrays cannot fit in this machine's memory (:mod:`estimators.core.limits`), before
-        anything is allocated: ``ValueError`` naming ``batch_size`` (and ``num_particles``, ``nis_window``), the
-        size and the limit."""
-        particles, window = int(getattr(options, "num_particles", 0)), options.nis_window
-        what = f"batch_size={batch}" + (f" with num_particles={particles}" if particles else "") + \
-            (f" and nis_window={window}" if window != 100 else "")
-        check(estimator_bytes(model.name, batch, k, particles, window), f"{what}: a {cls.__name__} of "
-              f"{batch} runs", "choose a smaller batch_size" + (" or num_particles" if particles else "")
-              + (" or nis_window" if window != 100 else ""))
-
     def _init_backend(self, backend) -> None:
         """A plugin (or an estimator without compiled kernel) runs the numpy reference."""
         if backend_arg(backend) not in (None, "numpy"):
             raise ArgumentError(f"backend={backend!r}: the {self.name!r} estimator has no compiled kernel; "
                              "use backend='numpy' (or None)")
         self.backend = "numpy"
+        #: one line when the backend asked for is not the one that runs (e.g. a full-layout model), else None
+        self.backend_note = None
 
     # ------------------------------------------------------------------ parameters
     def full_theta(self, phi: np.ndarray) -> np.ndarray:
@@ -311,31 +251,39 @@ class Estimator:
             raise ValueError(f"phi must be batch-first (B={self.B}, ..., k), got shape {phi.shape}")
         theta = np.empty(lead + (self.model.ntheta,))
         theta[...] = self._theta_known.reshape((self.B,) + (1,) * (len(lead) - 1) + (self.model.ntheta,))
-        theta[..., self._est_idx] = np.exp(phi)
+        theta[..., self._est_idx] = self.space.theta(phi)
         return theta
 
+    def phi_of(self, theta: np.ndarray) -> np.ndarray:
+        """The filter-space parameters ``phi (..., k)`` of physical values ``theta (..., k)`` (inverse of the map in
+        :meth:`full_theta`)."""
+        return self.space.phi(theta)
+
     def prior(self, theta0=None, theta_std0=None) -> tuple[np.ndarray, np.ndarray]:
-        """Log-space prior mean ``(B, k)`` and covariance ``(B, k, k)`` from a guess and its relative std.
+        """Filter-space prior mean ``(B, k)`` and covariance ``(B, k, k)`` from a guess and its std.
 
         ``theta0``: per-name forms, default the default vehicle (names a dict leaves out too; ``J``: its
-        inertia ``((lf + lr) / 2)^2 m`` = 3825 kg m^2);
-        ``theta_std0``: relative std, per-name forms, default :data:`DEFAULT_THETA_STD0`. A relative std
-        ``s`` becomes the log-normal with the same relative spread, ``var(log theta) = log(1 + s^2)``.
+        inertia ``((lf + lr) / 2)^2 m`` = 3825 kg m^2; ``mu`` 1, the offsets 0);
+        ``theta_std0``: per-name forms, **relative** for a positive parameter (default :data:`DEFAULT_THETA_STD0`:
+        a relative std ``s`` becomes the log-normal with the same relative spread, ``var(log theta) = log(1 +
+        s^2)``), **absolute** for a signed one (default :data:`~estimators.core.params.SIGNED_STD0`).
         """
-        return log_prior(*self.prior_values(theta0, theta_std0))
+        return self.space.prior(*self.prior_values(theta0, theta_std0))
 
     def prior_values(self, theta0=None, theta_std0=None) -> tuple[np.ndarray, np.ndarray]:
-        """The prior means ``(B, k)`` and relative stds ``(B, k)`` in physical units (see :meth:`prior`),
-        checked: the one place ``theta0`` and ``theta_std0`` are validated."""
+        """The prior means ``(B, k)`` and stds ``(B, k)`` (relative / absolute: see :meth:`prior`) in physical
+        units, checked: the one place ``theta0`` and ``theta_std0`` are validated."""
         req = self.requested
-        th = per_name(theta0, self.B, req, "theta0", default=default_theta(req), positive=True)
-        rel = per_name(theta_std0, self.B, req, "theta_std0 (relative prior std)",
-                       default=DEFAULT_THETA_STD0, positive=True)
-        representable_prior(th, rel, req)
+        th, rel = ParamSpace(req).prior_values(theta0, theta_std0, self.B)
         if self.considered:             # known with an uncertainty: the prior is the known mean and std
+            sp = ParamSpace(self.considered)
             th_c = np.stack([self._uncertain[n][0] for n in self.considered], axis=1)
-            rel_c = np.stack([self._uncertain[n][1] / self._uncertain[n][0] for n in self.considered], axis=1)
-            representable_prior(th_c, rel_c, self.considered, "known (mean)", "known (std relative to the mean)")
+            rel_c = np.stack([self._uncertain[n][1] / np.where(g, self._uncertain[n][0], 1.0)
+                              for n, g in zip(self.considered, sp.log)], axis=1)
+            if sp.log.any():
+                li = np.flatnonzero(sp.log)
+                representable_prior(th_c[:, li], rel_c[:, li], tuple(self.considered[i] for i in li), "known (mean)",
+                                    "known (std relative to the mean)")
             th, rel = np.concatenate([th, th_c], axis=1), np.concatenate([rel, rel_c], axis=1)
         return th, rel
 
@@ -355,7 +303,8 @@ class Estimator:
             x_std0: initial state std (per state name); default 1.0 on every state.
             P0: the initial state covariance ``(nx, nx)`` / ``(B, nx, nx)`` instead of ``x_std0`` (not both).
             theta0: initial parameter guess (per parameter name); default the default vehicle.
-            theta_std0: relative prior std of each parameter (default 0.3).
+            theta_std0: prior std of each parameter: relative for a positive one (default 0.3), absolute for a
+                signed offset (default :data:`~estimators.core.params.SIGNED_STD0`).
             seed: seed of the runs' random streams (particle filters): an int ``s`` (run ``i`` uses ``s + i``),
                 a sequence of ``B`` ints, or ``None`` (fresh entropy).
             rows: ``None`` (all runs) or the runs to restart (bool mask ``(B,)`` or indices); the others keep
@@ -389,7 +338,7 @@ class Estimator:
                 raise ValueError(f"x_std0 of {m.state_names[j]!r}{where} is {float(sd[b, j])!r}: its variance "
                                  "cannot be represented in float64")
         th0, rel0 = self.prior_values(theta0, theta_std0)
-        phi, Pphi = log_prior(th0, rel0)
+        phi, Pphi = self.space.prior(th0, rel0)
         seeds = row_seeds(seed, B, "seed")
         self._absurd = np.zeros(B, dtype=bool) if full else np.where(sel, False, self._absurd)
         self._absurd_any = bool(self._absurd.any())
@@ -404,7 +353,7 @@ class Estimator:
             self.streams.reseed(sel, [np.random.default_rng(seeds[i]) for i in np.flatnonzero(sel)])
             self._qp = np.where(sel[:, None], self.param_noise**2, self._qp)
             self._t_run = np.where(sel, 0.0, self._t_run)
-        self.health_monitor.reset(sel, phi, np.diagonal(Pphi, axis1=1, axis2=2))
+        self.health_monitor.reset(sel, phi, np.diagonal(Pphi, axis1=1, axis2=2), capped=self.space.log)
         self._init_belief(x, P, phi, Pphi, sel)
         ess = self._ess() if hasattr(self, "_ess") else np.full(B, np.nan)
         health = self.health_monitor.initial(ess)
@@ -417,24 +366,6 @@ class Estimator:
         self._estimate = self._make_estimate(health)
         return self._estimate
 
-    def _parse_step_input(self, value, shape, what: str) -> np.ndarray:
-        if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == shape:
-            return value
-        if value is None:
-            raise ValueError(f"{what} is None; pass an array of shape {shape} (NaN marks a missing channel)"
-                             if what == "z" else f"{what} is None; pass an array of shape {shape}")
-        check_real(value, "input u" if what == "u" else "observation z")
-        try:
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{what} must be an array of numbers of shape {shape}, got {value!r}") from None
-        if arr.shape == shape[1:] and self.B == 1:
-            return arr.reshape(shape)
-        if arr.shape != shape:
-            hint = f" ({shape[1:]} is accepted only when batch_size == 1)" if arr.shape == shape[1:] else ""
-            raise ValueError(f"{what} must have shape {shape}, got shape {arr.shape}{hint}")
-        return arr
-
     def step(self, u, z) -> Estimate:
         """Predict with the applied input ``u (B, nu)`` and condition on ``z (B, nz)``.
 
@@ -446,87 +377,6 @@ class Estimator:
         if not self._absurd_any and self._within_ranges(e.x, e.P, ua):
             return e
         return self._flag_absurd(e, ua.reshape(self._u_shape))
-
-    def _within_ranges(self, x: np.ndarray, P: np.ndarray, u: np.ndarray) -> bool:
-        """Every state, std and input within the smallest of the model's ranges (for a covariance, ``max(P)`` is
-        its largest variance): nothing to flag, the common case, checked cheaply (a few runs: in Python floats,
-        whose min/max cost a fraction of numpy's reductions on tiny arrays)."""
-        lim, ulim = self._x_high_min, self._u_high_min
-        if x.size <= 64:
-            xh, uh = self._x_high_list, self._u_high_list
-            return (all(-h <= v <= h for row in x.tolist() for v, h in zip(row, xh))
-                    and max(P.ravel().tolist()) <= lim * lim
-                    and all(-h <= v <= h for row in u.reshape(self._u_shape).tolist() for v, h in zip(row, uh)))
-        return bool(-lim <= x.min() and x.max() <= lim and P.max() <= lim * lim and -ulim <= u.min()
-                    and u.max() <= ulim)
-
-    def _absurd_rows(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
-        """bool ``x.shape[:-1]``: a state mean or std beyond the model's physical range (or not finite)."""
-        var = np.diagonal(P, axis1=-2, axis2=-1)
-        with np.errstate(invalid="ignore"):
-            ok = (np.abs(x) <= self._x_high) & (var <= self._x_high**2)
-        return ~ok.all(axis=-1)
-
-    def _flag_absurd(self, e: Estimate, u: np.ndarray | None = None) -> Estimate:
-        """Flag (sticky, divergence bit ``ABSURD``) the runs whose state estimate or its std left the model's physical
-        range (``model.state_high``), or whose input was beyond the model's (``model.input_high``), on the step
-        that did it, whichever backend did the step."""
-        new = self._absurd_rows(e.x, e.P)
-        if u is not None:
-            new = new | (np.abs(u) > self._u_high).any(axis=1)
-        self._absurd = self._absurd | new
-        self._absurd_any = bool(self._absurd.any())
-        if not self._absurd.any():
-            return e
-        h = e.health
-        code = h.divergence | np.where(self._absurd, ABSURD, 0)
-        self._estimate = e._replace(health=h._replace(divergence=code, diverged=code != 0))
-        return self._estimate
-
-    def _flag_absurd_sequence(self, seq: EstimateSequence, u: np.ndarray) -> EstimateSequence:
-        """:meth:`_flag_absurd` for every step of a filtered sequence (``seq.x (T, B, nx)``, inputs
-        ``u (T, B, nu)``)."""
-        new = self._absurd_rows(seq.x, seq.P) | (np.abs(u) > self._u_high).any(axis=-1)
-        if not (new.any() or self._absurd.any()):
-            return seq
-        mask = np.logical_or.accumulate(new | self._absurd[None], axis=0)
-        self._absurd = mask[-1].copy()
-        self._absurd_any = bool(self._absurd.any())
-        h = seq.health
-        code = h.divergence | np.where(mask, ABSURD, 0)
-        self._flag_absurd(self._estimate)
-        return seq._replace(health=h._replace(divergence=code, diverged=code != 0))
-
-    def filter(self, u, z) -> EstimateSequence:
-        """Filter a whole recorded sequence: ``u (T, B, nu)`` applied inputs, ``z (T, B, nz)`` observations
-        (``(T, nu)`` / ``(T, nz)`` when ``B = 1``); the same as ``T`` calls of :meth:`step` (the compiled
-        backend does them in one kernel call). Continues from the current belief; returns every step's belief."""
-        u, z = self._parse_sequence(u, z)
-        chunks = []
-        for i in range(u.shape[0]):
-            e = self.step(u[i], z[i])
-            chunks.append((np.array([e.t]), estimate_outputs(e)))
-        return EstimateSequence.from_chunks(chunks, self.param_names, self.model.state_names, self.nis_window)
-
-    def _parse_sequence(self, u, z):
-        if self._estimate is None:
-            raise RuntimeError(f"{type(self).__name__}.filter() called before reset()")
-        out = []
-        for what, value, shape in (("u", u, self._u_shape), ("z", z, self._z_shape)):
-            check_real(value, what)
-            try:
-                arr = np.array(value, dtype=float)
-            except (TypeError, ValueError):
-                raise ValueError(f"{what} must be an array of numbers of shape (T,) + {shape}, got {value!r}") from None
-            if arr.ndim == 2 and self.B == 1:
-                arr = arr[:, None, :]
-            if arr.ndim != 3 or arr.shape[1:] != shape or arr.shape[0] < 1:
-                raise ValueError(f"{what} must have shape (T,) + {shape} with T >= 1, got shape {arr.shape}")
-            out.append(np.ascontiguousarray(arr))
-        if out[0].shape[0] != out[1].shape[0]:
-            raise ValueError(f"u and z must have the same number of steps, got {out[0].shape[0]} and "
-                             f"{out[1].shape[0]}")
-        return out
 
     def _whiteness_window(self, nis_window: int) -> int:
         """Steps of the whiteness test's window: 10 s of data, at least the NIS window (:mod:`estimators.core.health`;
@@ -567,7 +417,8 @@ class Estimator:
         rel = None
         if self.switch_off is not None:
             rel = np.sqrt(np.diagonal(self._belief()[3], axis1=1, axis2=2))
-            rel = np.where(np.arange(self.k) < len(self.requested), rel, 0.0)   # the considered ones never shrink
+            # the considered ones never shrink; the signed ones (absolute stds) never count for the switch-off
+            rel = np.where((np.arange(self.k) < len(self.requested)) & self.space.log, rel, 0.0)
         white, ll = step_terms(out[4] if len(out) > 4 else None, observed, accepted, nonfinite, nis)
         health = hm.update(nis, np.asarray(dof), accepted, missing.sum(axis=1) if any_missing else 0, nonfinite,
                            self._belief()[2], self._take_repairs(), self._t_run, rel, self.switch_off, ess, white, ll)
@@ -632,6 +483,6 @@ class Estimator:
 
     def _make_estimate(self, health: Health) -> Estimate:
         x, P, phi, Pphi = self._belief()[:4]
-        theta = np.exp(phi)
-        theta_cov = theta[:, :, None] * Pphi * theta[:, None, :]
+        theta = self.space.theta(phi)
+        theta_cov = self.space.cov(theta, Pphi)
         return Estimate(self.t, x, P, theta, theta_cov, self.param_names, self.model.state_names, health)

@@ -273,8 +273,10 @@ class HealthMonitor:
         self._dof_buf = ints[:, 9:].copy()
         self._pos = int(position)
 
-    def reset(self, rows: np.ndarray, phi0: np.ndarray, prior_var: np.ndarray) -> None:
-        """(Re)start the runs ``rows`` (bool ``(B,)``) with log-prior mean ``phi0 (B, k)`` and variances ``(B, k)``."""
+    def reset(self, rows: np.ndarray, phi0: np.ndarray, prior_var: np.ndarray, capped=True) -> None:
+        """(Re)start the runs ``rows`` (bool ``(B,)``) with the prior mean ``phi0 (B, k)`` and variances ``(B, k)`` of
+        the filter-space parameters. ``capped`` (bool or ``(k,)``): where the implausible distance is also capped
+        at ``log(max_ratio)`` (a log parameter; a signed one, in its own units, only in prior sigmas)."""
         r = rows
         self._nis_buf = np.where(r[:, None], 0.0, self._nis_buf)
         self._dof_buf = np.where(r[:, None], 0, self._dof_buf)
@@ -289,7 +291,8 @@ class HealthMonitor:
         self.switch_time = np.where(r, np.nan, self.switch_time)
         self._below_since = np.where(r, np.nan, self._below_since)
         self.phi0 = np.where(r[:, None], phi0, self.phi0)
-        tol = np.minimum(self.implausible_sigma * np.sqrt(prior_var), self.log_max_ratio)
+        tol = self.implausible_sigma * np.sqrt(prior_var)
+        tol = np.where(capped, np.minimum(tol, self.log_max_ratio), tol)
         self.phi_tol = np.where(r[:, None], tol, self.phi_tol)
 
     def gate(self, nis: np.ndarray, dof: np.ndarray) -> np.ndarray:

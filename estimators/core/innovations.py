@@ -47,6 +47,8 @@ class Innovation(NamedTuple):
     y: np.ndarray               #: (B, nz) innovation z - z_hat (missing channels: anything finite)
     S: np.ndarray               #: (B, nz, nz) the covariance the NIS is computed against
     log_likelihood: np.ndarray | None = None  #: (B,) the filter's own increment (particle filter); None: Gaussian
+    #: (B,) the measured inputs' own increment (a latent-input filter: the joint likelihood of readings and inputs)
+    input_log_likelihood: np.ndarray | None = None
 
 
 def _masked(y: np.ndarray, S: np.ndarray, used: np.ndarray):
@@ -113,7 +115,10 @@ def step_terms(innovation: Innovation | None, observed: np.ndarray, accepted: np
         else:
             ll = -0.5 * (np.einsum("bi,bi->b", e, e) + logdet + dof * LOG_2PI)
     run = used.any(axis=1)
-    return e, np.where(run, ll, 0.0)
+    ll = np.where(run, ll, 0.0)
+    if innovation.input_log_likelihood is not None:
+        ll = ll + np.where(nonfinite, 0.0, innovation.input_log_likelihood)
+    return e, ll
 
 
 def innovation_fields(health, run: int = 0) -> dict:

@@ -3,7 +3,8 @@
 The one parser behind ``vehicle-estimation run/estimate --known NAME=VALUE[+-STD],...`` and the sweep
 spec's ``known`` table. A known value is a positive finite number (told exactly) or a ``(mean, std)``
 tuple, both positive and finite (told with an uncertainty: the estimators estimate the parameter with
-that prior, see :class:`Uncertain`). Errors are :class:`KnownError` (a ``ValueError``)
+that prior, see :class:`Uncertain`); the value (mean) of a signed offset (``b_r, b_ay, b_delta``) may be
+zero or negative, its std is absolute. Errors are :class:`KnownError` (a ``ValueError``)
 whose message names the parameter and the value; the callers prefix where it came from (an option,
 a spec key).
 """
@@ -16,7 +17,7 @@ from typing import Any, Mapping, NamedTuple, Sequence
 import numpy as np
 
 from vehicle_env.errors import VehicleEstimationError
-from vehicle_env.params import ALL_PARAM_NAMES, DEFAULT_PARAMS, VehicleParams, per_run_column
+from vehicle_env.params import ALL_PARAM_NAMES, DEFAULT_PARAMS, FIELD_NAMES, SIGNED_PARAM_NAMES, VehicleParams, per_run_column
 
 from .arguments import per_name, representable_prior
 
@@ -32,7 +33,8 @@ class KnownError(VehicleEstimationError):
 
 
 def _number(v: Any, name: str, what: str) -> float:
-    """A positive finite number from a number or its text; ``what`` is "value" or "std"."""
+    """A positive finite number from a number or its text; ``what`` is "value" or "std" (the value of a signed
+    parameter, :data:`vehicle_env.params.SIGNED_PARAM_NAMES`, any finite number)."""
     if isinstance(v, str):
         try:
             x = float(v)
@@ -42,6 +44,10 @@ def _number(v: Any, name: str, what: str) -> float:
         x = float(v)
     else:
         raise KnownError(f"{what} of {name!r} is not a number: {v!r}")
+    if what == "value" and name in SIGNED_PARAM_NAMES:
+        if not math.isfinite(x):
+            raise KnownError(f"{what} of {name!r} must be a finite number, got {v!r}")
+        return x
     if not math.isfinite(x) or x <= 0:
         raise KnownError(f"{what} of {name!r} must be a positive finite number, got {v!r}")
     return x
@@ -66,6 +72,8 @@ def known_value(name: str, value: Any) -> float | tuple[float, float]:
 
 def _prior(name: str, mean: float, std: float) -> tuple[float, float]:
     """A mean and std told with an uncertainty become a prior: one float64 must hold (the estimators' rule)."""
+    if name in SIGNED_PARAM_NAMES:          # absolute std: nothing to represent beyond a finite number
+        return mean, std
     try:
         representable_prior(np.array([[mean]]), np.array([[std / mean]]), (name,), "the mean", "the std / mean")
     except ValueError as exc:
@@ -148,6 +156,7 @@ def split_uncertain(known, batch: int, valid: Sequence[str]) -> tuple[Any, dict[
         if len(value) != 2:
             raise ValueError(f"known[{name!r}] as a tuple must be (mean, std), got {value!r}")
         out = [per_run_column(v, batch, f"known[{name!r}] {what}",
+                              sign="finite" if what == "mean" and name in SIGNED_PARAM_NAMES else "positive",
                               hint=" (an exactly known value is a plain number)" if what == "std" else "")
                for what, v in zip(("mean", "std"), value)]
         unc[name] = (out[0], out[1])
@@ -161,7 +170,7 @@ def known_theta(known, names: Sequence[str], batch: int) -> np.ndarray:
     ``known`` is ``None`` (default vehicle), a ``VehicleParams``, or a mapping whose
     values are scalars or ``(batch,)`` arrays (one vehicle per run); missing names
     take the default vehicle. Every value must be positive and finite (the error
-    names the parameter, the run and the value), except ``J``: absent, ``None`` or NaN
+    names the parameter, the run and the value; a signed offset any finite number), except ``J``: absent, ``None`` or NaN
     means "derived from ``lf, lr, m``" (NaN in the returned column, per run).
     """
     names = tuple(names)
@@ -170,14 +179,18 @@ def known_theta(known, names: Sequence[str], batch: int) -> np.ndarray:
         return np.broadcast_to(row, (batch, len(names))).copy()
     if not isinstance(known, Mapping):
         raise ValueError(f"known must be a VehicleParams, a mapping or None, got {type(known).__name__}")
-    unknown = [n for n in known if n not in ALL_PARAM_NAMES]
+    valid = FIELD_NAMES if any(n in names for n in FIELD_NAMES[len(ALL_PARAM_NAMES):]) else ALL_PARAM_NAMES
+    unknown = [n for n in known if n not in valid]
     if unknown:
-        raise ValueError(f"known: unknown parameter name(s) {unknown}; valid names are {list(ALL_PARAM_NAMES)}")
-    plain = tuple(n for n in names if n != "J")
-    sub = {n: v for n, v in known.items() if n in plain and v is not None}
+        raise ValueError(f"known: unknown parameter name(s) {unknown}; valid names are {list(valid)}")
     out = np.full((batch, len(names)), np.nan)
-    cols = [names.index(n) for n in plain]
-    out[:, cols] = per_name(sub, batch, plain, "known", default=DEFAULT_PARAMS.theta(plain), positive=True)
+    for signed, group in ((False, tuple(n for n in names if n != "J" and n not in SIGNED_PARAM_NAMES)),
+                          (True, tuple(n for n in names if n in SIGNED_PARAM_NAMES))):
+        if not group:
+            continue
+        sub = {n: v for n, v in known.items() if n in group and v is not None}
+        cols = [names.index(n) for n in group]
+        out[:, cols] = per_name(sub, batch, group, "known", default=DEFAULT_PARAMS.theta(group), positive=not signed)
     if "J" in names and known.get("J") is not None:
         out[:, names.index("J")] = per_run_column(known["J"], batch, "known['J']", nan_ok=True)
     return out

@@ -37,6 +37,10 @@ class Estimate(NamedTuple):
     param_names: tuple          #: names of the k estimated parameters
     state_names: tuple          #: names of the nx states
     health: Health
+    #: ``(B, nu)`` the filter's estimate of the true input of this step where it models input noise (``input_noise=``:
+    #: the latent input; the channels without noise are the given input), else ``None``
+    u: np.ndarray | None = None
+    u_std: np.ndarray | None = None   #: ``(B, nu)`` its std (0 on the channels without noise), else ``None``
 
     @property
     def params(self) -> dict[str, np.ndarray]:

@@ -221,27 +221,27 @@ class GaussianEstimator(Estimator):
     """Belief storage and robustness shared by the dual / joint EKF and UKF estimators.
 
     Holds ``x (B, nx)``, ``P (B, nx, nx)``, ``phi (B, k)``, ``Pphi (B, k, k)``
-    (log-space parameters). Subclasses implement ``_step``. Log-parameters are
+    (filter-space parameters). Subclasses implement ``_step``. Log-parameters are
     clipped to ``phi0 +- log(max_param_ratio)`` (a factor 1e4 around the prior by
-    default): a guard against absurd data, never active in normal operation (the
+    default), signed ones to ``phi0 +- max_param_ratio`` prior stds: a guard against absurd data, never active in normal operation (the
     health monitor flags a parameter long before, see :mod:`estimators.core.health`).
     """
 
     max_param_ratio: ClassVar[float] = 1e4
 
     def _init_belief(self, x, P, phi, Pphi, rows) -> None:
-        lim = np.log(self.max_param_ratio)
+        lo, hi = self.space.clip_limits(phi, Pphi, self.max_param_ratio)
         if rows.all() or not hasattr(self, "x"):
             self.x, self.P, self.phi, self.Pphi = x.copy(), symmetrize(P), phi.copy(), symmetrize(Pphi)
-            self._phi_lo, self._phi_hi = phi - lim, phi + lim
+            self._phi_lo, self._phi_hi = lo, hi
             return
         r1, r2 = rows[:, None], rows[:, None, None]
         self.x = np.where(r1, x, self.x)
         self.P = np.where(r2, symmetrize(P), self.P)
         self.phi = np.where(r1, phi, self.phi)
         self.Pphi = np.where(r2, symmetrize(Pphi), self.Pphi)
-        self._phi_lo = np.where(r1, phi - lim, self._phi_lo)
-        self._phi_hi = np.where(r1, phi + lim, self._phi_hi)
+        self._phi_lo = np.where(r1, lo, self._phi_lo)
+        self._phi_hi = np.where(r1, hi, self._phi_hi)
 
     def _belief(self):
         return self.x, self.P, self.phi, self.Pphi

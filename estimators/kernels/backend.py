@@ -95,6 +95,12 @@ def resolve_backend(backend) -> str:
 HEALTH_ROWS = L.HF_FIELDS + L.HI_FIELDS + L.HB_FIELDS
 
 
+def full_layout_note(model) -> str:
+    """The one line an estimator of a model the kernels do not know (the full layout) says about its backend."""
+    return (f"backend: numpy reference (the compiled kernels know the classic parameter layout only; this "
+            f"{getattr(model, 'tyre', 'linear')}-tyre model has the full layout)")
+
+
 class Synced:
     """A reference attribute of a compiled estimator (``x``, ``P``, ``health_monitor``, ...): while the packed
     state is the truth (after a compiled step) the first read unpacks it (:meth:`CompiledMixin._unpack`); a
@@ -152,6 +158,9 @@ class CompiledMixin:
     # ------------------------------------------------------------------ set-up
     def _init_backend(self, backend) -> None:
         self.backend = resolve_backend(backend)
+        self.backend_note = None
+        if self.backend == "numba" and not self._compiled_supported():
+            self.backend, self.backend_note = "numpy", full_layout_note(self.model)
         limits = [self._compiled_max_batch]
         if self._single_thread_max_batch is not None and num_threads() <= 1 and not self._use_soa():
             limits.append(self._single_thread_max_batch)

@@ -38,6 +38,9 @@ def add_parser(sub) -> None:
     p.add_argument("--world", default="ideal", choices=("ideal", "realistic"),
                    help="the plant: ideal (= the estimators' model, default) or realistic (issue 21's: Magic-Formula "
                         "tyres, noisy and delayed inputs, sensor offsets; four-wheel only)")
+    p.add_argument("--options", default="off", choices=("off", "on"),
+                   help="the estimators' options: off (today's filters, default) or on (matching the world: "
+                        "Magic-Formula tyres with mu and the offsets estimated, input noise told, delay known)")
     p.add_argument("--profiles", default=None,
                    help="comma-separated profiles (default: multisine,sine-steer,chirp,double-lane-change / the "
                         "kinematic set)")
@@ -132,7 +135,7 @@ def main(args: argparse.Namespace) -> int:
             if progress:
                 progress(f"calibrating {name} on the {model} model ({args.runs} vehicles per profile)")
             results.append(calibrate(name, model, args.runs, duration=args.duration, seed=args.seed,
-                                     progress=progress, world=world, profiles=profiles))
+                                     progress=progress, world=world, profiles=profiles, options=args.options))
     rep = write_report(out, results)
     if args.markdown:
         from .common import write_markdown

@@ -33,6 +33,12 @@ def add_parser(sub) -> None:
     p.add_argument("--model", default="four-wheel", help="four-wheel (default) or kinematic")
     p.add_argument("--sensor", default="full-state", help="four-wheel sensor: full-state (default) or imu")
     p.add_argument("--estimator", default="dukf", help="estimator name (default dukf)")
+    p.add_argument("--tyre", default="linear", choices=("linear", "magic-formula"),
+                   help="the estimator's tyres: linear (default) or magic-formula (saturating, with the friction "
+                        "coefficient mu and the sensor offsets b_r, b_ay, b_delta as parameters; numpy reference)")
+    p.add_argument("--compare-tyres", action="store_true",
+                   help="run linear and Magic-Formula tyres on the log and report both log-likelihoods and which "
+                        "the data prefer (--estimate names both estimate; mu only the Magic-Formula one)")
     p.add_argument("--estimate", default=None, metavar="NAMES",
                    help="comma-separated parameters to estimate (default lf,lr kinematic; m,Cx,Cy four-wheel)")
     p.add_argument("--init", default="", metavar="NAME=VALUE,...", help="initial guess (default: the default car)")
@@ -79,6 +85,10 @@ def validate(args) -> dict:
         model = make_model(args.model, sensor=args.sensor)
     except ValueError as exc:
         raise UsageError(f"--sensor: {exc}") from None
+    if args.tyre != "linear" or args.compare_tyres:
+        if args.model != "four-wheel":
+            raise UsageError(f"--tyre/--compare-tyres: the {args.model} model has no tyres (four-wheel only)")
+        model = make_model(args.model, sensor=args.sensor, tyre="magic-formula")
     names = names_list(args.estimate, "--estimate", model.param_names, "parameter") or DEFAULT_ESTIMATE[args.model]
     init = parse_assignments(args.init, "--init")
     try:
@@ -130,6 +140,8 @@ def validate(args) -> dict:
         kw["measurement_noise"] = mnoise
     if pnoise is not None:
         kw["process_noise"] = pnoise
+    if args.tyre != "linear":
+        kw["tyre"] = args.tyre
     return {"names": tuple(names), "init": init, "known": known, "kw": kw, "latency": latency}
 
 
@@ -154,10 +166,15 @@ def main(args: argparse.Namespace) -> int:
             latency_steps(v["latency"], data.dt)
         except ValueError as exc:
             return _fail(f"--latency: {exc}")
+    if args.compare_tyres:
+        return _compare(args, v, data)
     res = estimate_log(data, estimator=args.estimator, init=v["init"] or None, known=v["known"] or None,
                        estimate=names, theta_std0=args.init_std, crlb=not args.no_crlb, latency=v["latency"],
                        **v["kw"])
     out = res.summary()
+    if res.backend == "numpy" and res.tyre != "linear":
+        print("backend: numpy reference (the compiled kernels know the classic parameter layout only)",
+              file=sys.stderr)
     if args.out:
         res.write(args.out)
     if args.plot:
@@ -166,6 +183,28 @@ def main(args: argparse.Namespace) -> int:
         print(strict_json(out))
     else:
         print(_format(out))
+    return 0
+
+
+def _compare(args, v: dict, data) -> int:
+    """``--compare-tyres``: both tyre laws on the log; the JSON object holds each run's summary."""
+    from estimators.analysis.logs import compare_tyres
+
+    kw = {k: x for k, x in v["kw"].items() if k != "tyre"}
+    res = compare_tyres(data, estimate=v["names"], init=v["init"] or None, estimator=args.estimator,
+                        known=v["known"] or None, theta_std0=args.init_std, crlb=False, latency=v["latency"], **kw)
+    out = {"compare_tyres": {"log_likelihood": res["log_likelihood"], "preferred": res["preferred"],
+                             "gain": res["gain"]},
+           "linear": res["linear"].summary(), "magic-formula": res["magic-formula"].summary()}
+    if args.json:
+        print(strict_json(out))
+        return 0
+    for tyre in ("linear", "magic-formula"):
+        print(f"## {tyre} tyres\n\n{_format(out[tyre])}\n")
+    ll = res["log_likelihood"]
+    print(f"log-likelihood: linear {ll['linear']:.6g}, magic-formula {ll['magic-formula']:.6g}; the data prefer "
+          f"{res['preferred']} tyres (gain of the Magic-Formula model {res['gain']:+.3g}; it has mu as one "
+          "parameter more)")
     return 0
 
 

@@ -17,8 +17,10 @@ def parse_known(text: str, option: str = "--known") -> dict:
     from estimators.core.known import KnownError
     from estimators.core.known import parse_known as parse
 
+    from vehicle_env.params import FIELD_NAMES
+
     try:
-        return parse(text)
+        return parse(text, FIELD_NAMES)     # every parameter; the command checks them against its model
     except KnownError as exc:
         raise OptionError(f"{option}: {exc}") from None
 

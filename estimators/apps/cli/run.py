@@ -42,6 +42,10 @@ def add_parser(sub) -> None:
                    help="true vehicle parameters (names not given take the default vehicle)")
     p.add_argument("--init", default="", metavar="NAME=VALUE,...",
                    help="initial parameter guess (default: the estimator's default prior)")
+    p.add_argument("--estimator-tyre", default="linear", choices=("linear", "magic-formula"),
+                   help="the estimator's tyres (default linear; --tyre is the plant's): magic-formula estimates "
+                        "with saturating tyres, mu and the offsets b_r, b_ay, b_delta become estimable "
+                        "(numpy reference)")
     p.add_argument("--estimate", default=None, metavar="NAMES",
                    help="comma-separated parameters to estimate (default lf,lr kinematic; m,Cx,Cy four-wheel)")
     p.add_argument("--duration", type=float, default=None, help="seconds to simulate (default: the profile's)")
@@ -58,9 +62,10 @@ def parse_assignments(text: str, option: str) -> dict[str, float]:
     """``"m=1700,Cx=1.5e5"`` -> ``{"m": 1700.0, "Cx": 150000.0}``, validated (the parser of ``--known``,
     :func:`estimators.core.known.parse_known`, without uncertainties)."""
     from estimators.core.known import KnownError, parse_known
+    from vehicle_env.params import FIELD_NAMES
 
     try:
-        out = parse_known(text)
+        out = parse_known(text, FIELD_NAMES)
     except KnownError as exc:
         raise UsageError(f"{option}: {exc}") from None
     for name, v in out.items():
@@ -79,7 +84,9 @@ def check_init(names, init: dict, rel_std: float, option: str = "--init", std_op
     from estimators.core.arguments import representable_prior
     from estimators.core.base import default_theta
 
-    names = tuple(names)
+    from vehicle_env.params import SIGNED_PARAM_NAMES
+
+    names = tuple(n for n in names if n not in SIGNED_PARAM_NAMES)     # a signed offset's std is absolute
     theta = np.array([[init.get(n, d) for n, d in zip(names, default_theta(names))]])
     try:
         representable_prior(theta, np.full_like(theta, rel_std), names, option, std_option)
@@ -146,8 +153,10 @@ def validate(args) -> Parsed:
         raise UsageError("--estimate does not apply to --model cascade (it estimates lf,lr on the kinematic model, "
                          "then m,Cx,Cy on the four-wheel model)")
     est_names = {}
+    if args.estimator_tyre != "linear" and args.model != "four-wheel":
+        raise UsageError(f"--estimator-tyre: the {args.model} model has no tyres (four-wheel only)")
     for m in models:
-        valid = make_model(m).param_names
+        valid = make_model(m, tyre=args.estimator_tyre if m == "four-wheel" else "linear").param_names
         est = names_list(args.estimate, "--estimate", valid, "parameter") or DEFAULT_ESTIMATE[m]
         est_names[m] = tuple(est)
     all_est = {n for est in est_names.values() for n in est}
@@ -176,7 +185,8 @@ def validate(args) -> Parsed:
         raise UsageError("--known/--tyre/--friction/--input-noise: not available with --model cascade")
     try:
         for m in ([] if args.model == "cascade" else models):
-            check_known_names(known, m, make_model(m).param_names, est_names[m])
+            check_known_names(known, m, make_model(m, tyre=args.estimator_tyre if m == "four-wheel" else "linear"
+                                                   ).param_names, est_names[m])
     except KnownError as exc:
         raise UsageError(f"--known: {exc}") from None
     return Parsed(models, true, init, est_names, profiles, sensor, tuple(notes), known, env)
@@ -203,17 +213,26 @@ def _profile(args, model: str, true, true_given: dict):
 
 def _single(args, parsed: Parsed, model: str) -> tuple[dict, object, object]:
     from estimators.analysis import runs
+    from vehicle_env.models import make_model
 
     sim = runs.simulate(model, parsed.profiles[model], parsed.true, seeds=1, seed=args.seed,
                         sensor=parsed.sensor if model == "four-wheel" else "full-state", duration=args.duration,
                         **parsed.env)
     init = {n: parsed.init[n] for n in parsed.estimate[model] if n in parsed.init} or None
-    known = {**runs.plant_known(sim), **parsed.known}   # told the truth unless --known says otherwise
+    tyre = getattr(args, "estimator_tyre", "linear")
+    kw = {} if tyre == "linear" else {"tyre": tyre}
+    valid = make_model(model, tyre=tyre).param_names
+    # told the truth (as far as the estimator's model has the parameter) unless --known says otherwise
+    known = {**{n: v for n, v in {**runs.plant_known(sim), **sim.extra_params}.items() if n in valid}, **parsed.known}
     trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed.estimate[model], seed=args.seed,
-                          known=known)
+                          known=known, **kw)
     considered = {n: v for n, v in parsed.known.items() if isinstance(v, tuple)}
     summary = runs.summarize(sim, trace)        # its "initial": the prior the estimator used
-    summary["crlb_std"] = runs.crlb_std(sim, trace.param_names, {n: v[1] for n, v in considered.items()})
+    # the Fisher information knows the classic layout only (the full layout's bound is not implemented yet)
+    summary["crlb_std"] = None if kw else runs.crlb_std(sim, trace.param_names,
+                                                        {n: v[1] for n, v in considered.items()})
+    if kw:       # a full-layout estimator: its tyres and the backend that ran (the numpy reference) in the output
+        summary["estimator_tyre"], summary["backend"] = tyre, trace.backend
     return summary, sim, trace
 
 
@@ -286,6 +305,9 @@ def main(args: argparse.Namespace) -> int:
         summary, sim, trace = _single(args, parsed, args.model)
         sims = (sim, trace)
         planned = int(sim.t.shape[0])
+        if summary.get("estimator_tyre", "linear") != "linear":
+            print(f"vehicle-estimation run: backend: {trace.backend} (the compiled kernels know the classic parameter "
+                  "layout only)", file=sys.stderr)
     out = {"model": args.model, "estimator": args.estimator, "profile": args.profile, "seed": args.seed}
     out.update(summary)
     out["wall_time_s"] = round(time.perf_counter() - start, 4)

@@ -172,15 +172,43 @@ class Calibration:
 
 
 def _prior_draw(truth: Mapping[str, np.ndarray], names: Sequence[str], std0: float, seed: int) -> dict:
+    """A prior mean drawn from the prior the estimator is told: log-normal around a positive truth (relative
+    ``std0``), normal around a signed one (its absolute default std, :data:`~estimators.core.params.SIGNED_STD0`)."""
+    from estimators.core.params import SIGNED_STD0
+
     s = np.sqrt(np.log1p(std0**2))
     rng = np.random.default_rng(seed)
-    return {n: truth[n] * np.exp(s * rng.standard_normal(truth[n].shape)) for n in names}
+    return {n: truth[n] + SIGNED_STD0[n] * rng.standard_normal(truth[n].shape) if n in SIGNED_STD0 else
+            truth[n] * np.exp(s * rng.standard_normal(truth[n].shape)) for n in names}
+
+
+#: ``calibrate --options on``: the estimators' options that match the realistic world (:func:`matching_options`)
+OPTIONS_ON_ESTIMATE = ("m", "Cx", "Cy", "mu", "b_r", "b_ay")
+
+
+def matching_options(w: World, sim, model: str) -> tuple[tuple, dict]:
+    """The estimated names and the estimator keywords that match the plant of world ``w`` (``--options on``):
+    Magic-Formula tyres with ``mu`` and the offsets estimated, the input noise told (a latent input, its walk
+    measured from the logged inputs: :func:`estimators.filters.joint.latent.input_walk_from`) and the input delay
+    known (the inputs realigned). Only estimators with a latent input take the input noise (the joint filters)."""
+    from estimators.analysis.latency import latency_steps
+    from estimators.filters.joint.latent import input_walk_from
+
+    kw: dict = {"tyre": w.plant.get("tyre", "linear"), "layout": "full"}
+    noise = w.plant.get("input_noise")
+    if noise is not None:
+        u = sim.u if sim.u_measured is None else sim.u_measured
+        kw.update(input_noise=list(noise), input_walk=input_walk_from(u, noise))
+    if w.plant.get("input_delay"):
+        kw["latency_steps"] = latency_steps(float(w.plant["input_delay"]), sim.dt)
+    names = OPTIONS_ON_ESTIMATE if kw["tyre"] == "magic-formula" else tuple(n for n in OPTIONS_ON_ESTIMATE if n != "mu")
+    return names, kw
 
 
 def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: Sequence[str] | None = None,
               duration: float | None = None, seed: int = 0, theta_std0: float = DEFAULT_THETA_STD0,
               ranges: Mapping[str, tuple[float, float]] | None = None, estimate: Sequence[str] | None = None,
-              progress: Callable[[str], None] | None = None, world: str | World = "ideal",
+              progress: Callable[[str], None] | None = None, world: str | World = "ideal", options: str = "off",
               **est_kwargs) -> Calibration:
     """Run ``estimator`` on ``runs_per_profile`` held-out vehicles per profile and collect the final statistics.
 
@@ -189,7 +217,9 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
     prior (``theta_std0``, relative). ``duration`` defaults to each profile's. Runs of one profile go through
     the estimator as one batch. ``world``: the plant (:data:`WORLDS`; ``"realistic"``: Magic-Formula tyres, noisy
     and delayed inputs, sensor offsets); the estimators are today's (their model's parameters told exactly, the
-    plant's others unknown to them).
+    plant's others unknown to them). ``options="on"``: the estimators' options that match the world
+    (:func:`matching_options`: Magic-Formula tyres, ``mu`` and the offsets estimated, input noise told, the delay
+    known); ``estimate`` is then :data:`OPTIONS_ON_ESTIMATE`.
     """
     from estimators.analysis import runs
     from vehicle_env.profiles import make_profile
@@ -198,6 +228,8 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
     if model not in w.models:
         raise ValueError(f"the {w.name} world is a {' / '.join(w.models)} plant, not {model}")
 
+    if options not in ("off", "on"):
+        raise ValueError(f"options must be 'off' or 'on', got {options!r}")
     names = tuple(DEFAULT_ESTIMATE[model] if estimate is None else estimate)
     profiles = tuple(DEFAULT_PROFILES[model] if profiles is None else profiles)
     ranges = dict(PASSENGER_CAR_RANGES if ranges is None else ranges)
@@ -212,14 +244,22 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
         sim = runs.simulate(model, prof, dict(w.true) or None, seeds=runs_per_profile, seed=seed * 7919 + 1000 * i,
                             duration=duration, param_ranges=ranges, sensor=w.sensor, **w.plant)
         B = sim.u.shape[1]
-        truth = {n: np.broadcast_to(np.asarray(sim.params[n], float), (B,)) for n in names}
+        kw = dict(est_kwargs)
+        if options == "on":
+            names, on = matching_options(w, sim, model)
+            if not estimators_latent(estimator):
+                on = {k: v for k, v in on.items() if k not in ("input_noise", "input_walk")}
+            kw.update(on)
+        truth = {n: np.broadcast_to(np.asarray(sim.all_params[n], float), (B,)) for n in names}
         init = _prior_draw(truth, names, theta_std0, seed * 104729 + i)
         from vehicle_env.models import make_model
 
-        model_names = make_model(model).param_names     # the estimators' (classic) model: told these exactly
-        known = {n: v for n, v in runs.plant_known(sim).items() if n in model_names}
+        # the estimators' model (classic, or full with options on): told the others exactly
+        model_names = make_model(model, tyre=kw.get("tyre") or "linear", layout=kw.get("layout")).param_names
+        known = {n: v for n, v in {**runs.plant_known(sim), **sim.extra_params}.items() if n in model_names}
         tr = runs.estimate(sim, estimator, init=init, estimate_names=names, seed=seed + 31 * i, known=known,
-                           reset_kwargs={"theta_std0": theta_std0}, **est_kwargs)
+                           reset_kwargs={"theta_std0": {n: theta_std0 for n in names if n not in ("b_r", "b_ay",
+                                                                                              "b_delta")}}, **kw)
         th, sd = tr.theta[-1], tr.theta_std[-1]
         tv = np.stack([truth[n] for n in names], axis=1)
         zs.append((th - tv) / sd)
@@ -240,10 +280,18 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
                      f"{np.round((np.abs(zs[-1]) <= 2).mean(axis=0), 2).tolist()}")
     return Calibration(estimator, model, names, np.array(prof_of), np.concatenate(zs), np.concatenate(errs),
                        np.concatenate(sds), np.concatenate(div), np.concatenate(inc), np.concatenate(incs), steps,
-                       wall, {"profiles": list(profiles), "duration": duration, "seed": seed,
+                       wall, {"profiles": list(profiles), "duration": duration, "seed": seed, "options": options,
                               "theta_std0": theta_std0, "ranges": ranges, "world": w.name,
                               "world_description": w.description},
-                       np.concatenate(abs_err), np.concatenate(covs), np.concatenate(cor), w.name)
+                       np.concatenate(abs_err), np.concatenate(covs), np.concatenate(cor),
+                       w.name if options == "off" else f"{w.name} (options on)")
+
+
+def estimators_latent(name: str) -> bool:
+    """Whether the registered estimator ``name`` takes ``input_noise`` (a latent input)."""
+    from estimators.core.registry import get
+
+    return bool(getattr(get(name), "supports_input_noise", False))
 
 
 # --------------------------------------------------------------------------- report
@@ -314,7 +362,13 @@ def write_report(out, results: Sequence[Calibration]) -> dict:
           + ", ".join(f"{k} {lo:g}-{hi:g}" for k, (lo, hi) in PASSENGER_CAR_RANGES.items())
           + "; default sensor and process noise; prior = truth x exp(s eps) with the relative prior std the filter "
             "is told; profiles: " + "; ".join(sorted({f"{c.model}: {', '.join(c.meta['profiles'])}" for c in results}))
-          + ". World: " + "; ".join(f"{w}: {WORLDS[w].description}" for w in worlds if w in WORLDS)
+          + ". World: " + "; ".join(f"{w}: {WORLDS[w.split(' (')[0]].description}" for w in worlds
+                                    if w.split(" (")[0] in WORLDS)
+          + ("" if not any(w.endswith("(options on)") for w in worlds) else
+             ". Options on: the estimators' model matches the world: Magic-Formula tyres with the friction mu and "
+             "the offsets b_r, b_ay estimated (priors: mu 30 % relative, b_r 0.01 rad/s, b_ay 0.1 m/s^2 absolute), "
+             "the input noise told (a latent input, the joint filters only; the dual filters and the particle "
+             "filter get the rest), the 20 ms input delay known (inputs realigned)")
           + ". A calibrated estimator covers the truth with +-2 std in 95.4 % of runs (accepted: binomially "
             "compatible with 90-99 %, alpha = 1e-3) and is wrong by more than 3 std with health clear in fewer than "
             "1 % (binomially compatible); its +-1 std covers 68.3 % (binomially compatible, else the verdict says "

@@ -88,7 +88,7 @@ class DualEKF(_CompiledDual, DualFilterBase):
         phi, Pphi = self.phi, self.Pphi
         P_prev, Dp, Pphi_pred = self._prepare(param_on)
         theta = self.full_theta(phi)
-        th_est = theta[:, idx]                                                      # (B, k)
+        th_est = self.space.jac(theta[:, idx])          # (B, k) dtheta/dphi: theta (log) or 1 (identity)
         # 2. state EKF
         x_pred, F, G = m.step_jac(self.x, u, theta)
         x_pred, P_pred = ekf_predict(x_pred, P_prev, F, self.Q)

@@ -26,6 +26,7 @@ from ...kernels import layout as L
 from ...kernels.backend import CompiledMixin
 from ..gaussian import GaussianEstimator, cross_covariance, sigma_weights, unscented_transform
 from ..linalg import T, joseph_update
+from .latent import input_update, latent_setup, latent_transition, true_input
 from .options import JointEKFOptions, JointUKFOptions
 
 #: variance standing in for a frozen (switched-off) parameter block
@@ -33,70 +34,125 @@ _FROZEN_VAR = 1e-30
 
 
 class _Joint(GaussianEstimator):
-    """Augmented-state belief ``a (B, n)``, ``Pa (B, n, n)``, ``n = nx + k``."""
+    """Augmented-state belief ``a (B, n)``, ``Pa (B, n, n)``, ``n = nx + k (+ 2 nl)``: the state, the filter-space
+    parameters and, with ``input_noise``, the latent input ``[u (nl), du (nl)]`` of the noisy channels
+    (:mod:`estimators.filters.joint.latent`)."""
+
+    supports_input_noise = True
 
     def __init__(self, model="four-wheel", estimate=None, known=None, **kwargs) -> None:
         super().__init__(model, estimate, known, **kwargs)
-        self.n = self.model.nx + self.k
+        self.latent = latent_setup(self.model, self.B, self._input_noise, self._input_walk)
+        self.nl = 0 if self.latent is None else self.latent.nl
+        self.n = self.model.nx + self.k + 2 * self.nl
+        if self.latent is not None:
+            self._fast = False           # the kernels have no latent input: the numpy reference runs
+            self.backend_note = self.backend_note or "backend: numpy reference (input_noise: the kernels have no " \
+                "latent input)"
+            self.backend = "numpy"
+
+    @property
+    def _pk(self) -> slice:
+        return slice(self.model.nx, self.model.nx + self.k)
 
     def _init_belief(self, x, P, phi, Pphi, rows) -> None:
         super()._init_belief(x, P, phi, Pphi, rows)
-        nx = self.model.nx
+        nx, pk = self.model.nx, self._pk
         Pa = np.zeros((self.B, self.n, self.n))
         Pa[:, :nx, :nx] = self.P
-        Pa[:, nx:, nx:] = self.Pphi
-        self.Pa = Pa if rows.all() or not hasattr(self, "Pa") else np.where(rows[:, None, None], Pa, self.Pa)
+        Pa[:, pk, pk] = self.Pphi
+        lat = np.zeros((self.B, 2 * self.nl))
+        if self.latent is not None:
+            j = np.arange(pk.stop, self.n)
+            Pa[:, j, j] = self.latent.P0
+        full = rows.all() or not hasattr(self, "Pa")
+        self.Pa = Pa if full else np.where(rows[:, None, None], Pa, self.Pa)
+        self.lat = lat if full else np.where(rows[:, None], lat, self.lat)
 
     def _sync(self) -> None:
-        nx = self.model.nx
+        nx, pk = self.model.nx, self._pk
         self.P = self.Pa[:, :nx, :nx]
-        self.Pphi = self.Pa[:, nx:, nx:]
+        self.Pphi = self.Pa[:, pk, pk]
 
     def _snapshot(self):
-        return self.x, self.P, self.phi, self.Pphi, self.Pa
+        return self.x, self.P, self.phi, self.Pphi, self.Pa, self.lat
 
-    def _set_belief(self, x, P, phi, Pphi, Pa=None, *, where) -> None:
+    def _set_belief(self, x, P, phi, Pphi, Pa=None, lat=None, *, where) -> None:
         super()._set_belief(x, P, phi, Pphi, where=where)
         w = np.asarray(where, bool)
         if Pa is None:           # restore from blocks only: cross terms dropped
-            nx = self.model.nx
+            nx, pk = self.model.nx, self._pk
             Pa = np.zeros_like(self.Pa)
-            Pa[:, :nx, :nx], Pa[:, nx:, nx:] = P, Pphi
+            Pa[:, :nx, :nx], Pa[:, pk, pk] = P, Pphi
+            Pa[:, pk.stop:, pk.stop:] = self.Pa[:, pk.stop:, pk.stop:]
         self.Pa = np.where(w[:, None, None], Pa, self.Pa)
+        if lat is not None:
+            self.lat = np.where(w[:, None], lat, self.lat)
         self._sync()
 
-    def _augmented_prior(self, param_on):
-        """``(a (B, n), Pa (B, n, n), Qa (B, n, n))`` for this step (frozen runs decoupled)."""
-        nx, k = self.model.nx, self.k
-        a = np.concatenate([self.x, self.phi], axis=1)
+    def _augmented_prior(self, param_on, u):
+        """``(a (B, n), Pa (B, n, n), Qa (B, n, n), input log-likelihood (B,) or None)`` for this step (frozen runs
+        decoupled; a latent input conditioned on the measured input ``u`` first)."""
+        nx, k, pk = self.model.nx, self.k, self._pk
+        a = np.concatenate([self.x, self.phi, self.lat], axis=1) if self.nl else \
+            np.concatenate([self.x, self.phi], axis=1)
         Pa = self.Pa
         off = ~param_on
         if off.any():
             Pa = Pa.copy()
-            Pa[off, :nx, nx:] = 0.0
-            Pa[off, nx:, :nx] = 0.0
-            Pa[off, nx:, nx:] = _FROZEN_VAR * np.eye(k)
+            Pa[off, pk, :] = 0.0
+            Pa[off, :, pk] = 0.0
+            Pa[off, pk, pk] = _FROZEN_VAR * np.eye(k)
         Qa = np.zeros((self.B, self.n, self.n))
         Qa[:, :nx, :nx] = self.Q
-        Qa[:, nx:, nx:] = np.where(param_on[:, None], self._qp, 0.0)[:, :, None] * np.eye(k)
-        return a, Pa, Qa
+        Qa[:, pk, pk] = np.where(param_on[:, None], self._qp, 0.0)[:, :, None] * np.eye(k)
+        ll_u = None
+        if self.nl:
+            a, Pa, ll_u = input_update(a, Pa, u, self.latent, pk.stop)
+        return a, Pa, Qa, ll_u
+
+    def _model_input(self, u, a_or_sigmas):
+        """The input the model steps with: ``u``, or with the latent input of ``a (B, [S,] n)``."""
+        if not self.nl:
+            return u if a_or_sigmas.ndim == 2 else u[:, None, :]
+        i0 = self._pk.stop
+        return true_input(u, a_or_sigmas[..., i0:i0 + self.nl], self.latent)
 
     def _finish(self, a, Pa, param_on, broken):
-        nx = self.model.nx
+        nx, pk = self.model.nx, self._pk
+        if self.nl:              # the latent input moves on to the next step (its value of this step reported)
+            j = np.arange(pk.stop, pk.stop + self.nl)
+            self._u_now = (a[:, j], np.sqrt(np.maximum(Pa[:, j, j], 0.0)))
+            a, Pa = latent_transition(a, Pa, self.latent, pk.stop)
         Pa, b = self._repair(Pa)
         broken = broken | b
-        phi = self._clip_phi(a[:, nx:])
+        phi = self._clip_phi(a[:, pk])
         off = ~param_on
         if off.any():   # frozen parameters: keep the stored parameter belief, no cross terms
             phi = np.where(off[:, None], self.phi, phi)
             Pa = Pa.copy()
-            Pa[off, :nx, nx:] = 0.0
-            Pa[off, nx:, :nx] = 0.0
-            Pa[off, nx:, nx:] = self.Pphi[off]
+            Pa[off, pk, :] = 0.0
+            Pa[off, :, pk] = 0.0
+            Pa[off, pk, pk] = self.Pphi[off]
         self.x, self.phi, self.Pa = a[:, :nx], phi, Pa
+        self.lat = a[:, pk.stop:]
         self._sync()
         if broken.any():
             self.x = np.where(broken[:, None], np.nan, self.x)
+
+    def _make_estimate(self, health):
+        e = super()._make_estimate(health)
+        if not self.nl:
+            return e
+        u = np.broadcast_to(np.asarray(getattr(self, "_u_last", np.zeros(self.model.nu)), float),
+                            (self.B, self.model.nu)).copy()
+        sd = np.zeros_like(u)
+        now = getattr(self, "_u_now", None)
+        if now is None or now[0].shape[0] != self.B:      # before the first step: the prior
+            j = np.arange(self._pk.stop, self._pk.stop + self.nl)
+            now = (self.lat[:, :self.nl], np.sqrt(self.Pa[:, j, j]))
+        u[:, self.latent.ch], sd[:, self.latent.ch] = now
+        return e._replace(u=u, u_std=sd)
 
     def _step(self, u, z, observed, param_on):
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -133,24 +189,34 @@ class JointEKF(_CompiledJoint, _Joint):
         return []
 
     def _joint_step(self, u, z, observed, param_on):
-        m, nx, idx = self.model, self.model.nx, self._est_idx
-        a, Pa, Qa = self._augmented_prior(param_on)
-        theta = self.full_theta(a[:, nx:])
-        th = theta[:, idx]
-        x_pred, F, G = m.step_jac(a[:, :nx], u, theta)
+        m, nx, idx, pk = self.model, self.model.nx, self._est_idx, self._pk
+        self._u_last = u
+        a, Pa, Qa, ll_u = self._augmented_prior(param_on, u)
+        theta = self.full_theta(a[:, pk])
+        th = self.space.jac(theta[:, idx])              # dtheta/dphi: theta (log) or 1 (identity)
+        ut = self._model_input(u, a)
+        x_pred, F, G, Gu = m.step_jac(a[:, :nx], ut, theta, input_jac=True) if self.nl else \
+            m.step_jac(a[:, :nx], ut, theta) + (None,)
         Fa = np.zeros((self.B, self.n, self.n))
         Fa[:, :nx, :nx] = F
-        Fa[:, :nx, nx:] = G[:, :, idx] * th[:, None, :]
-        Fa[:, nx:, nx:] = np.eye(self.k)
+        Fa[:, :nx, pk] = G[:, :, idx] * th[:, None, :]
+        Fa[:, pk.start:, pk.start:] = np.eye(self.n - nx)
+        if self.nl:       # dx'/du of the latent input (the rate du enters through u's transition, later)
+            Fa[:, :nx, pk.stop:pk.stop + self.nl] = Gu[:, :, self.latent.ch]
         a_pred = np.concatenate([x_pred, a[:, nx:]], axis=1)
         P_pred, broken = self._repair(Fa @ Pa @ T(Fa) + Qa)
-        z_hat, Hx, Ht = m.measure_jac(x_pred, u, theta)
-        H = np.concatenate([Hx, Ht[:, :, idx] * th[:, None, :]], axis=2)           # (B, nz, n)
+        if self.nl:
+            z_hat, Hx, Ht, Hu = m.measure_jac(x_pred, ut, theta, input_jac=True)
+            H = np.concatenate([Hx, Ht[:, :, idx] * th[:, None, :], Hu[:, :, self.latent.ch],
+                                np.zeros((self.B, m.nz, self.nl))], axis=2)
+        else:
+            z_hat, Hx, Ht = m.measure_jac(x_pred, ut, theta)
+            H = np.concatenate([Hx, Ht[:, :, idx] * th[:, None, :]], axis=2)       # (B, nz, n)
         C = P_pred @ T(H)
         S = H @ C + self.R
         a_new, _, nis, K, b1, accepted, _ = self._gated_condition(a_pred, P_pred, z - z_hat, S, C, observed)
         self._finish(a_new, joseph_update(P_pred, K, H, self.R), param_on, broken | b1)
-        return nis, observed.sum(axis=1), np.full(self.B, np.nan), accepted, Innovation(z - z_hat, S)
+        return nis, observed.sum(axis=1), np.full(self.B, np.nan), accepted, Innovation(z - z_hat, S, None, ll_u)
 
 
 class JointUKF(_CompiledJoint, _Joint):
@@ -178,17 +244,17 @@ class JointUKF(_CompiledJoint, _Joint):
         return [("wm", self.w.Wm), ("wc", self.w.Wc)]
 
     def _joint_step(self, u, z, observed, param_on):
-        m, nx = self.model, self.model.nx
-        a, Pa, Qa = self._augmented_prior(param_on)
+        m, nx, pk = self.model, self.model.nx, self._pk
+        self._u_last = u
+        a, Pa, Qa, ll_u = self._augmented_prior(param_on, u)
         sa, Pa, broken = self._sigma(a, Pa, self.w)                                  # (B, S, n)
-        ub = u[:, None, :]
-        th = self.full_theta(sa[:, :, nx:])
-        sf = np.concatenate([m.step(sa[:, :, :nx], ub, th), sa[:, :, nx:]], axis=2)
+        th = self.full_theta(sa[:, :, pk])
+        sf = np.concatenate([m.step(sa[:, :, :nx], self._model_input(u, sa), th), sa[:, :, nx:]], axis=2)
         a_pred, P_pred = unscented_transform(sf, self.w, Qa)
         sf, P_pred, b0 = self._sigma(a_pred, P_pred, self.w)
-        zs = m.measure(sf[:, :, :nx], ub, self.full_theta(sf[:, :, nx:]))
+        zs = m.measure(sf[:, :, :nx], self._model_input(u, sf), self.full_theta(sf[:, :, pk]))
         zhat, S = unscented_transform(zs, self.w, self.R)
         C = cross_covariance(sf, a_pred, zs, zhat, self.w)
         a_new, Pa_new, nis, _, b1, accepted, _ = self._gated_condition(a_pred, P_pred, z - zhat, S, C, observed)
         self._finish(a_new, Pa_new, param_on, broken | b0 | b1)
-        return nis, observed.sum(axis=1), np.full(self.B, np.nan), accepted, Innovation(z - zhat, S)
+        return nis, observed.sum(axis=1), np.full(self.B, np.nan), accepted, Innovation(z - zhat, S, None, ll_u)

@@ -154,7 +154,12 @@ class LiuWestPFUKF(Estimator):
         the rest of the step is this class's numpy code in both backends."""
         from ...kernels.backend import resolve_backend
 
+        from ...kernels.backend import full_layout_note
+
         self.backend = resolve_backend(backend)
+        self.backend_note = None
+        if self.backend == "numba" and getattr(self.model, "layout", "classic") != "classic":
+            self.backend, self.backend_note = "numpy", full_layout_note(self.model)
         self._kernels = self.backend == "numba" and self.model.name in ("kinematic", "four-wheel")
         self._mc = None
 

@@ -1,0 +1,155 @@
+"""Magic-Formula tyres, the friction coefficient and sensor offsets inside the estimators, on a plant that has them.
+
+The plant is the environment (``tyre="magic-formula"``, offsets as env parameters, vehicles and friction drawn
+by its ``param_ranges``); the estimators are told neither the vehicle nor the friction nor the offsets. The
+check is the uncertainty promise itself: the truth within 2 reported std. Tolerance: 6 runs x 6 parameters =
+36 intervals per filter; a calibrated filter covers each with probability 0.954, so at least 30 covered fails
+with probability 0.6 % (binomial; the parameters of one run are correlated, which widens that a little). The
+negative control is today's linear-tyre filter on the same logs: its ``Cx`` lies beyond 2 std in most runs.
+"""
+
+import json
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from estimators.analysis import runs
+from vehicle_env.simulation import simulate
+
+NAMES = ("m", "Cx", "Cy", "mu", "b_r", "b_ay")
+RANGES = {"mu": (0.5, 0.9), "m": (1300.0, 2000.0), "Cx": (1.2e5, 1.8e5), "Cy": (4e4, 7e4)}
+B = 6
+
+
+@pytest.fixture
+def out_json(capsys):
+    def read():
+        return json.loads(capsys.readouterr().out)
+    return read
+
+
+@lru_cache(maxsize=1)
+def _plant():
+    return simulate("four-wheel", "double-lane-change", {"b_r": 0.005, "b_ay": -0.05}, seeds=B, seed=11,
+                    sensor="imu", duration=20.0, tyre="magic-formula", param_ranges=RANGES)
+
+
+def _z(estimator, tyre, names):
+    sim = _plant()
+    truth = sim.all_params
+    rng = np.random.default_rng(5)
+    init = {n: np.zeros(B) if n in ("b_r", "b_ay") else
+            np.broadcast_to(truth[n], (B,)) * np.exp(np.sqrt(np.log1p(0.09)) * rng.standard_normal(B)) for n in names}
+    tr = runs.estimate(sim, estimator, init=init, estimate_names=names, tyre=tyre, layout="full")
+    tv = np.stack([np.broadcast_to(truth[n], (B,)) for n in names], axis=1)
+    return (tr.theta[-1] - tv) / tr.theta_std[-1], tr
+
+
+@pytest.mark.parametrize("estimator", ["dukf", "jukf"])
+def test_magic_formula_estimator_recovers_vehicle_friction_and_offsets(estimator):
+    z, tr = _z(estimator, "magic-formula", NAMES)
+    covered = int((np.abs(z) <= 2).sum())
+    assert covered >= 30, f"{estimator}: |z| <= 2 in {covered} of 36: {np.round(z, 1)}"
+    assert np.isfinite(z).all() and not tr.final.health.diverged.any()
+    # mu is learnt on this drive (it nears the limit): its std shrinks well below the prior's 30 %
+    std_mu = tr.theta_std[-1][:, NAMES.index("mu")] / tr.theta[-1][:, NAMES.index("mu")]
+    assert np.median(std_mu) < 0.15
+    # negative control: the linear-tyre filter (full layout, the same offsets estimated) on the same logs
+    zl, _ = _z(estimator, "linear", ("m", "Cx", "Cy", "b_r", "b_ay"))
+    assert (np.abs(zl[:, 1]) <= 2).sum() <= 1, f"linear tyres cover Cx: {np.round(zl[:, 1], 1)}"
+    assert np.abs(zl[:, 1]).min() > np.abs(z[:, 1]).max()
+
+
+def _mf_log(tmp_path, friction=0.6, duration=8.0, seed=3):
+    from estimators.analysis.logs import write_log
+
+    sim = simulate("four-wheel", "double-lane-change", {"m": 1600.0}, seeds=1, seed=seed, duration=duration,
+                   tyre="magic-formula", friction=friction, sensor="imu")
+    t = np.concatenate([[0.0], sim.t])
+    u = np.concatenate([sim.u[:, 0], sim.u[-1:, 0]])
+    z = np.concatenate([sim.z0[:1], sim.z[:, 0]])
+    return write_log(tmp_path / f"mf{seed}.csv", t, u, z, sensor="imu"), sim
+
+
+def test_compare_tyres_prefers_magic_formula_on_a_magic_formula_log(tmp_path, out_json):
+    """``estimate --compare-tyres``: on a log of a Magic-Formula plant near its limit (friction 0.6, a double lane
+    change) the marginal likelihood of the Magic-Formula filter is larger (by far more than the one parameter it
+    has more could buy: a gain > 10); the linear filter's own log-likelihood is reported too. Negative control: the
+    plant's tyres linear (the estimators' model), where the data give the Magic-Formula filter no such gain."""
+    from estimators.apps.cli import main
+
+    path, _ = _mf_log(tmp_path)
+    argv = ["estimate", "--data", str(path), "--sensor", "imu", "--compare-tyres", "--estimate", "m,Cx,Cy,mu",
+            "--json"]
+    assert main(argv) == 0
+    out = out_json()
+    ll = out["compare_tyres"]["log_likelihood"]
+    assert out["compare_tyres"]["preferred"] == "magic-formula" and ll["magic-formula"] - ll["linear"] > 10
+    assert out["magic-formula"]["backend"] == "numpy" and out["magic-formula"]["tyre"] == "magic-formula"
+    assert "mu" in out["magic-formula"]["final"] and "mu" not in out["linear"]["final"]
+    # negative control: a linear plant
+    from estimators.analysis.logs import compare_tyres, write_log
+
+    sim = simulate("four-wheel", "double-lane-change", {"m": 1600.0}, seeds=1, seed=3, duration=8.0, sensor="imu")
+    t = np.concatenate([[0.0], sim.t])
+    lin = write_log(tmp_path / "lin.csv", t, np.concatenate([sim.u[:, 0], sim.u[-1:, 0]]),
+                    np.concatenate([sim.z0[:1], sim.z[:, 0]]), sensor="imu")
+    res = compare_tyres(lin, sensor="imu", estimate=("m", "Cx", "Cy", "mu"), crlb=False)
+    assert res["gain"] < 10
+
+
+def test_estimate_and_run_take_the_estimator_tyre(tmp_path, out_json):
+    from estimators.apps.cli import main
+
+    path, _ = _mf_log(tmp_path, duration=3.0)
+    assert main(["estimate", "--data", str(path), "--sensor", "imu", "--tyre", "magic-formula", "--estimate",
+                 "m,mu,b_r", "--init", "b_r=-0.001", "--known", "b_ay=0", "--json"]) == 0
+    out = out_json()
+    assert set(out["final"]) == {"m", "mu", "b_r"} and out["backend"] == "numpy" and out["crlb_std"] is None
+    assert main(["estimate", "--data", str(path), "--sensor", "imu", "--estimate", "mu"]) == 2   # linear: no mu
+    assert main(["run", "--tyre", "magic-formula", "--friction", "0.7", "--estimator-tyre", "magic-formula",
+                 "--estimate", "m,mu", "--duration", "1", "--sensor", "imu", "--json"]) == 0
+    out = out_json()
+    assert out["estimator_tyre"] == "magic-formula" and out["backend"] == "numpy" and out["true"]["mu"] == 0.7
+    assert main(["run", "--model", "kinematic", "--estimator-tyre", "magic-formula"]) == 2
+
+
+NOISE = [0.002, 0.002, 0.002, 0.002, float(np.radians(0.1))]
+
+
+@pytest.mark.parametrize("estimator", ["jukf", "jekf"])
+def test_latent_input_keeps_the_promise_where_noisy_inputs_break_it(estimator):
+    """Input noise (slips 0.002, steering 0.1 deg) on the plant (the env's ``input_noise``; the estimator gets the
+    measured inputs). Told the noise, the joint filters' latent input keeps ``m, Cx, Cy`` within 2 std (at least 16
+    of 18 intervals: a calibrated filter fails that with probability 4 %); not told (today's filter, the negative
+    control), the same logs are beyond 3 std in most runs. ``input_noise=0`` is today's filter exactly."""
+    from estimators.filters.joint.latent import input_walk_from
+
+    sim = simulate("four-wheel", "multisine", seeds=6, seed=21, sensor="imu", duration=15.0, input_noise=NOISE,
+                   param_ranges={"m": (1300.0, 2000.0), "Cx": (1.2e5, 1.8e5), "Cy": (4e4, 7e4)})
+    names = ("m", "Cx", "Cy")
+    rng = np.random.default_rng(5)
+    init = {n: np.broadcast_to(sim.params[n], (6,)) * np.exp(0.29 * rng.standard_normal(6)) for n in names}
+    tv = np.stack([np.broadcast_to(sim.params[n], (6,)) for n in names], axis=1)
+
+    def z(**kw):
+        tr = runs.estimate(sim, estimator, init=init, estimate_names=names, **kw)
+        return (tr.theta[-1] - tv) / tr.theta_std[-1], tr
+
+    told, tr = z(input_noise=NOISE, input_walk=input_walk_from(sim.u_measured, NOISE))
+    assert (np.abs(told) <= 2).sum() >= 16, np.round(told, 1)
+    assert tr.final.u.shape == (6, 5) and (tr.final.u_std > 0).all() and tr.backend == "numpy"
+    not_told, _ = z()
+    assert (np.abs(not_told) > 3).any(axis=1).sum() >= 3, np.round(not_told, 1)
+    zero, _ = z(input_noise=0.0)
+    np.testing.assert_array_equal(zero, not_told)
+
+
+def test_input_noise_refused_where_there_is_no_latent_input():
+    import estimators
+    from estimators.core.arguments import ArgumentError
+
+    with pytest.raises(ArgumentError, match="no latent input yet"):
+        estimators.make("dukf", input_noise=0.002)
+    estimators.make("dukf", input_noise=0.0)
