@@ -153,3 +153,24 @@ def test_input_noise_refused_where_there_is_no_latent_input():
     with pytest.raises(ArgumentError, match="no latent input yet"):
         estimators.make("dukf", input_noise=0.002)
     estimators.make("dukf", input_noise=0.0)
+
+
+def test_input_noise_from_the_cli_and_the_sweep_settings(tmp_path, out_json):
+    import estimators
+    from estimators.apps.cli import main
+    from estimators.core.arguments import ArgumentError
+    from vehicle_env.models import make_model
+
+    path, _ = _mf_log(tmp_path, duration=2.0)
+    assert main(["estimate", "--data", str(path), "--sensor", "imu", "--estimator", "jukf", "--input-noise",
+                 "0.002,0.002,0.002,0.002,0.0017", "--json", "--no-crlb"]) == 0
+    assert np.isfinite(out_json()["log_likelihood"])
+    assert main(["estimate", "--data", str(path), "--sensor", "imu", "--input-noise", "0.002"]) == 2   # dukf: none
+    assert main(["run", "--estimator", "jekf", "--input-noise", "0.002", "--estimator-input-noise", "0.002",
+                 "--duration", "1", "--json"]) == 0
+    assert np.isfinite(out_json()["log_likelihood"])
+    assert main(["run", "--estimator", "dukf", "--estimator-input-noise", "0.002", "--duration", "1"]) == 2
+    m = make_model("four-wheel")
+    estimators.get("jukf").check_settings({"input_noise": 0.002, "input_walk": 1e-4}, m)
+    with pytest.raises(ArgumentError, match="no latent input"):
+        estimators.get("dukf").check_settings({"input_noise": 0.002}, m)

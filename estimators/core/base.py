@@ -415,10 +415,12 @@ class Estimator(Settings, InputChecks, RangeChecks):
         self._t_run = self._t_run + m.dt
         self._qp = self._qp * self.gamma
         rel = None
-        if self.switch_off is not None:
+        counted = (np.arange(self.k) < len(self.requested)) & self.space.log
+        if self.switch_off is not None and (counted.any() or self.space.all_log):
             rel = np.sqrt(np.diagonal(self._belief()[3], axis1=1, axis2=2))
-            # the considered ones never shrink; the signed ones (absolute stds) never count for the switch-off
-            rel = np.where((np.arange(self.k) < len(self.requested)) & self.space.log, rel, 0.0)
+            # the considered ones never shrink; the signed ones (absolute stds) never count for the switch-off (an
+            # estimator of offsets only never switches off)
+            rel = np.where(counted, rel, 0.0)
         white, ll = step_terms(out[4] if len(out) > 4 else None, observed, accepted, nonfinite, nis)
         health = hm.update(nis, np.asarray(dof), accepted, missing.sum(axis=1) if any_missing else 0, nonfinite,
                            self._belief()[2], self._take_repairs(), self._t_run, rel, self.switch_off, ess, white, ll)

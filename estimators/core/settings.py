@@ -40,16 +40,26 @@ class Settings:
                        estimate: Sequence[str] | None = None) -> EstimatorOptions:
         """Check keyword settings of this estimator without building one (a sweep spec's ``estimator_options``):
         the options through :attr:`options_class` and the noise settings (``process_noise``, ``measurement_noise``,
-        their ``*_cov``, ``param_noise``) and ``backend`` by the rules the constructor applies, for one run of
+        their ``*_cov``, ``param_noise``, ``input_noise``, ``input_walk``) and ``backend`` by the rules the constructor applies, for one run of
         ``model``. Returns the options; ``TypeError`` for a key the constructor does not take, ``ValueError``
         (the project's) for a bad value."""
         settings = dict(settings)
         noise = {k: settings.pop(k) for k in NOISE_SETTINGS if k in settings}
         backend_arg(settings.pop("backend", None))
+        inputs = {k: settings.pop(k) for k in ("input_noise", "input_walk") if k in settings}
         options = cls._options_of(None, settings)
         names = tuple(DEFAULT_ESTIMATE[model.name] if estimate is None else estimate)
         cls.check_size(model, 1, len(names), options)
         noise_settings(model, 1, names, **noise, param_rate=cls.param_rate[model.name])
+        if inputs:
+            from .arguments import ArgumentError, per_name
+
+            s = per_name(inputs.get("input_noise", 0.0), 1, model.input_names, "input_noise", nonnegative=True)
+            if s.any() and not cls.supports_input_noise:
+                raise ArgumentError(f"input_noise: the {cls.name!r} estimator has no latent input yet; use 'jukf' or "
+                                    "'jekf'")
+            if "input_walk" in inputs:
+                per_name(inputs["input_walk"], 1, model.input_names, "input_walk", nonnegative=True)
         return options
 
     @classmethod

@@ -51,6 +51,10 @@ def add_parser(sub) -> None:
                    help="sensor noise std (one value or one per measured channel; default the automotive defaults)")
     p.add_argument("--process-noise", default=None, metavar="STD[,STD...]",
                    help="process noise std per state per step (default the environments')")
+    p.add_argument("--input-noise", default=None, metavar="STD[,STD...]",
+                   help="std of the logged inputs (one value, or one per input channel; default 0: exact): the "
+                        "joint filters (jukf, jekf) model the true input as a latent state, its walk measured "
+                        "from the log")
     p.add_argument("--latency", default="0", metavar="SECONDS|auto",
                    help="the inputs' delay: the vehicle moved under the input logged SECONDS before (a multiple of "
                         "dt; the first rows get the first input), or auto: the delay of 0-200 ms (steps of dt) with "
@@ -95,6 +99,7 @@ def validate(args) -> dict:
         known = parse_known(args.known)
         mnoise = parse_channels(args.measurement_noise, "--measurement-noise", model.measurement_names)
         pnoise = parse_channels(args.process_noise, "--process-noise", model.state_names)
+        inoise = parse_channels(args.input_noise, "--input-noise", model.input_names)
     except OptionError as exc:
         raise UsageError(str(exc)) from None
     extra = [n for n in init if n not in names]
@@ -142,6 +147,11 @@ def validate(args) -> dict:
         kw["process_noise"] = pnoise
     if args.tyre != "linear":
         kw["tyre"] = args.tyre
+    if inoise is not None and inoise != 0:
+        if not getattr(estimators.get(args.estimator), "supports_input_noise", False):
+            raise UsageError(f"--input-noise: the {args.estimator} estimator has no latent input yet; use "
+                             "--estimator jukf or jekf")
+        kw["input_noise"] = inoise
     return {"names": tuple(names), "init": init, "known": known, "kw": kw, "latency": latency}
 
 
@@ -166,6 +176,10 @@ def main(args: argparse.Namespace) -> int:
             latency_steps(v["latency"], data.dt)
         except ValueError as exc:
             return _fail(f"--latency: {exc}")
+    if "input_noise" in v["kw"]:          # the latent input's walk, measured from the logged inputs
+        from estimators.filters.joint.latent import input_walk_from
+
+        v["kw"]["input_walk"] = input_walk_from(data.u, v["kw"]["input_noise"])
     if args.compare_tyres:
         return _compare(args, v, data)
     res = estimate_log(data, estimator=args.estimator, init=v["init"] or None, known=v["known"] or None,

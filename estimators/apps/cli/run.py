@@ -25,7 +25,7 @@ import time
 from dataclasses import dataclass, field
 
 from .common import UsageError, build_profile, check_fits, fail, names_list, strict_json, writable_file
-from .options import OptionError, add_plant_options, parse_known, plant_kwargs
+from .options import OptionError, add_plant_options, parse_channels, parse_known, plant_kwargs
 
 MODELS = ("kinematic", "four-wheel", "cascade")
 SENSORS = ("full-state", "imu")
@@ -46,6 +46,9 @@ def add_parser(sub) -> None:
                    help="the estimator's tyres (default linear; --tyre is the plant's): magic-formula estimates "
                         "with saturating tyres, mu and the offsets b_r, b_ay, b_delta become estimable "
                         "(numpy reference)")
+    p.add_argument("--estimator-input-noise", default=None, metavar="STD[,STD...]",
+                   help="the input noise the estimator is told (default 0; --input-noise is the plant's): jukf and "
+                        "jekf model the true input as a latent state, its walk measured from the logged inputs")
     p.add_argument("--estimate", default=None, metavar="NAMES",
                    help="comma-separated parameters to estimate (default lf,lr kinematic; m,Cx,Cy four-wheel)")
     p.add_argument("--duration", type=float, default=None, help="seconds to simulate (default: the profile's)")
@@ -107,6 +110,7 @@ class Parsed:
     warnings: tuple          #: the profile builder's warnings, reported before the run
     known: dict = field(default_factory=dict)   #: --known: what the estimator is told (default the truth)
     env: dict = field(default_factory=dict)     #: --tyre/--friction/--input-noise: the plant's env keywords
+    input_noise: object = None                  #: --estimator-input-noise: what the estimator is told
 
 
 def validate(args) -> Parsed:
@@ -189,7 +193,21 @@ def validate(args) -> Parsed:
                                                    ).param_names, est_names[m])
     except KnownError as exc:
         raise UsageError(f"--known: {exc}") from None
-    return Parsed(models, true, init, est_names, profiles, sensor, tuple(notes), known, env)
+    inoise = None
+    if args.estimator_input_noise is not None:
+        if args.model == "cascade":
+            raise UsageError("--estimator-input-noise: not available with --model cascade")
+        try:
+            inoise = parse_channels(args.estimator_input_noise, "--estimator-input-noise",
+                                    make_model(args.model).input_names)
+        except OptionError as exc:
+            raise UsageError(str(exc)) from None
+        if inoise == 0:
+            inoise = None
+        elif not getattr(estimators.get(args.estimator), "supports_input_noise", False):
+            raise UsageError(f"--estimator-input-noise: the {args.estimator} estimator has no latent input yet; use "
+                             "--estimator jukf or jekf")
+    return Parsed(models, true, init, est_names, profiles, sensor, tuple(notes), known, env, inoise)
 
 
 def _profile(args, model: str, true, true_given: dict):
@@ -221,11 +239,18 @@ def _single(args, parsed: Parsed, model: str) -> tuple[dict, object, object]:
     init = {n: parsed.init[n] for n in parsed.estimate[model] if n in parsed.init} or None
     tyre = getattr(args, "estimator_tyre", "linear")
     kw = {} if tyre == "linear" else {"tyre": tyre}
+    if parsed.input_noise is not None:
+        from estimators.filters.joint.latent import input_walk_from
+
+        um = sim.u if sim.u_measured is None else sim.u_measured
+        ekw = {"input_noise": parsed.input_noise, "input_walk": input_walk_from(um, parsed.input_noise)}
+    else:
+        ekw = {}
     valid = make_model(model, tyre=tyre).param_names
     # told the truth (as far as the estimator's model has the parameter) unless --known says otherwise
     known = {**{n: v for n, v in {**runs.plant_known(sim), **sim.extra_params}.items() if n in valid}, **parsed.known}
     trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed.estimate[model], seed=args.seed,
-                          known=known, **kw)
+                          known=known, **kw, **ekw)
     considered = {n: v for n, v in parsed.known.items() if isinstance(v, tuple)}
     summary = runs.summarize(sim, trace)        # its "initial": the prior the estimator used
     # the Fisher information knows the classic layout only (the full layout's bound is not implemented yet)
