@@ -174,3 +174,31 @@ def test_input_noise_from_the_cli_and_the_sweep_settings(tmp_path, out_json):
     estimators.get("jukf").check_settings({"input_noise": 0.002, "input_walk": 1e-4}, m)
     with pytest.raises(ArgumentError, match="no latent input"):
         estimators.get("dukf").check_settings({"input_noise": 0.002}, m)
+
+
+def test_mu_std_says_when_the_drive_never_nears_the_limit():
+    """A gentle drive (steering 0.004 rad at 20 m/s: lateral acceleration ~0.5 m/s^2, far from the limit) tells the
+    filter nothing about the friction: mu's reported std stays at its prior (30 %, within a tenth of it) and the truth
+    (0.8) lies within it; on a drive near the limit (0.05 rad, friction 0.6: the negative control) the same filter
+    learns mu to a few percent."""
+    import estimators
+    from vehicle_env.defaults import measurement_noise, process_noise
+    from vehicle_env.models import make_model
+
+    m = make_model("four-wheel", tyre="magic-formula", sensor="imu")
+    out = {}
+    for amp, mu in ((0.004, 0.8), (0.05, 0.6)):
+        rng = np.random.default_rng(0)
+        theta = m.theta_from({"m": 1600.0, "mu": mu})
+        x = np.array([20.0, 0, 0, 0, 0, 0])[:m.nx]
+        est = estimators.make("jukf", tyre="magic-formula", sensor="imu", estimate=("m", "Cx", "Cy", "mu"))
+        est.reset(x0=x, x_std0=0.1)
+        for k in range(1000):
+            u = np.array([0.004, 0.004, 0, 0, amp * np.sin(2 * np.pi * 0.5 * k * 0.01)])
+            x = m.step(x, u, theta) + rng.normal(0, process_noise("four-wheel"))
+            e = est.step(u, m.measure(x, u, theta) + rng.normal(0, measurement_noise("four-wheel", "imu")))
+        out[amp] = (float(e.params["mu"][0]), float(e.params_std["mu"][0]))
+    mu_g, sd_g = out[0.004]
+    assert abs(sd_g / mu_g - 0.3) < 0.03 and abs(mu_g - 0.8) < sd_g
+    mu_l, sd_l = out[0.05]
+    assert sd_l / mu_l < 0.05 and abs(mu_l - 0.6) < 3 * sd_l

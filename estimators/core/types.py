@@ -19,7 +19,7 @@ class Prior(NamedTuple):
 
     names: tuple                #: the k parameter names
     theta0: np.ndarray          #: (B, k) prior means
-    theta_std0: np.ndarray      #: (B, k) relative prior standard deviations
+    theta_std0: np.ndarray      #: (B, k) prior stds: relative (positive parameters), absolute (signed offsets)
 
     def means(self, run: int = 0) -> dict[str, float]:
         """The prior means of run ``run`` by name."""

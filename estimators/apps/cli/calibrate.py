@@ -11,7 +11,9 @@ runs that are fine. Plugins work too (``--estimators my-filter``).
 car does (Magic-Formula tyres at friction 0.5-1.0, noisy slips and steering, gyro
 and lateral-acceleration offsets, inputs logged 20 ms late, the imu sensor; the
 four-wheel model only) with today's filters: how often health flags the runs
-that end beyond 3 std.
+that end beyond 3 std; with ``--options on`` the estimators match that world
+(Magic-Formula tyres with mu and the offsets estimated, the input noise told
+where the filter has a latent input, the delay known).
 Invalid arguments exit with status 2 and one line naming the offender.
 """
 
