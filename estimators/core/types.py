@@ -19,7 +19,7 @@ class Prior(NamedTuple):
 
     names: tuple                #: the k parameter names
     theta0: np.ndarray          #: (B, k) prior means
-    theta_std0: np.ndarray      #: (B, k) relative prior standard deviations
+    theta_std0: np.ndarray      #: (B, k) prior stds: relative (positive parameters), absolute (signed offsets)
 
     def means(self, run: int = 0) -> dict[str, float]:
         """The prior means of run ``run`` by name."""
@@ -37,6 +37,10 @@ class Estimate(NamedTuple):
     param_names: tuple          #: names of the k estimated parameters
     state_names: tuple          #: names of the nx states
     health: Health
+    #: ``(B, nu)`` the filter's estimate of the true input of this step where it models input noise (``input_noise=``:
+    #: the latent input; the channels without noise are the given input), else ``None``
+    u: np.ndarray | None = None
+    u_std: np.ndarray | None = None   #: ``(B, nu)`` its std (0 on the channels without noise), else ``None``
 
     @property
     def params(self) -> dict[str, np.ndarray]:

@@ -11,7 +11,9 @@ runs that are fine. Plugins work too (``--estimators my-filter``).
 car does (Magic-Formula tyres at friction 0.5-1.0, noisy slips and steering, gyro
 and lateral-acceleration offsets, inputs logged 20 ms late, the imu sensor; the
 four-wheel model only) with today's filters: how often health flags the runs
-that end beyond 3 std.
+that end beyond 3 std; with ``--options on`` the estimators match that world
+(Magic-Formula tyres with mu and the offsets estimated, the input noise told
+where the filter has a latent input, the delay known).
 Invalid arguments exit with status 2 and one line naming the offender.
 """
 
@@ -38,6 +40,9 @@ def add_parser(sub) -> None:
     p.add_argument("--world", default="ideal", choices=("ideal", "realistic"),
                    help="the plant: ideal (= the estimators' model, default) or realistic (issue 21's: Magic-Formula "
                         "tyres, noisy and delayed inputs, sensor offsets; four-wheel only)")
+    p.add_argument("--options", default="off", choices=("off", "on"),
+                   help="the estimators' options: off (today's filters, default) or on (matching the world: "
+                        "Magic-Formula tyres with mu and the offsets estimated, input noise told, delay known)")
     p.add_argument("--profiles", default=None,
                    help="comma-separated profiles (default: multisine,sine-steer,chirp,double-lane-change / the "
                         "kinematic set)")
@@ -132,7 +137,7 @@ def main(args: argparse.Namespace) -> int:
             if progress:
                 progress(f"calibrating {name} on the {model} model ({args.runs} vehicles per profile)")
             results.append(calibrate(name, model, args.runs, duration=args.duration, seed=args.seed,
-                                     progress=progress, world=world, profiles=profiles))
+                                     progress=progress, world=world, profiles=profiles, options=args.options))
     rep = write_report(out, results)
     if args.markdown:
         from .common import write_markdown
