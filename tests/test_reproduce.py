@@ -9,7 +9,9 @@ import pytest
 
 from estimators.apps.experiments import jobs, paper
 from estimators.analysis import runs
+from estimators.apps.experiments import datasets, markdown
 from estimators.apps.experiments import reproduce as rep
+from estimators.apps.experiments.rows import Row
 
 
 def test_paper_settings_reading():
@@ -46,14 +48,14 @@ def test_the_simulation_records_its_noise_and_the_project_setting_is_told_it():
 
 def test_lateral_acceleration_is_v_times_the_heading_rate():
     """Against finite differences of the true heading of a noise-free drive (O(dt) agreement)."""
-    prof = rep.build_profile(rep.DATA["A"], 40.0)
+    prof = datasets.build_profile(datasets.DATA["A"], 40.0)
     sim = runs.simulate("kinematic", prof, None, seeds=1, duration=40.0, process_noise=0.0)
     psi, v = sim.x[:, 0, 2], sim.x[:, 0, 3]
     fd = v[1:] * np.diff(psi) / sim.dt
-    a = rep.lateral_acceleration(sim)[1:, 0]
+    a = datasets.lateral_acceleration(sim)[1:, 0]
     assert np.max(np.abs(a - fd)) < 0.05 * np.max(np.abs(fd))
     # the schedule: the steady v^2 sin(beta) / lr reaches the design value at the sine's peaks and never exceeds it
-    assert np.max(np.abs(fd)) == pytest.approx(rep.LATERAL_ACCEL_A, rel=0.03)
+    assert np.max(np.abs(fd)) == pytest.approx(datasets.LATERAL_ACCEL_A, rel=0.03)
 
 
 @pytest.fixture(scope="module")
@@ -116,9 +118,9 @@ def test_tables_equal_a_hand_computation_from_the_raw_estimates(quick_report):
 def test_raw_estimates_are_the_estimators_on_the_same_data(quick_report):
     """An independent re-run: simulate data set C again, run dukf with the project's settings."""
     out, _, _, _ = quick_report
-    ds = rep.DATA["C"]
+    ds = datasets.DATA["C"]
     dur = ds.duration * 0.05
-    sim = runs.simulate(ds.model, rep.build_profile(ds, dur), None, seeds=3, duration=dur, **ds.env)
+    sim = runs.simulate(ds.model, datasets.build_profile(ds, dur), None, seeds=3, duration=dur, **ds.env)
     trace = runs.estimate(sim, "dukf", init=paper.PAPER_GUESS, estimate_names=("m", "Cx", "Cy"),
                           measurement_noise=sim.measurement_noise)
     raw = {(int(x["run"]), x["parameter"]): float(x["estimate"]) for x in _csv(out / "final_estimates.csv")
@@ -133,10 +135,10 @@ def test_the_markdown_shows_the_rows_and_says_diverged_in_words(quick_report):
     md = (out / "report.md").read_text()
     for r in report["rows"]:
         if r.table in ("I", "III", "II") and r.diverged < r.runs:
-            assert rep._num(r.value, r.std) in md
-    row = rep.Row("I", "A", "paper", "PF+UKF", "project", "pf-ukf", "lf", float("nan"), float("nan"), float("nan"),
+            assert markdown._num(r.value, r.std) in md
+    row = Row("I", "A", "paper", "PF+UKF", "project", "pf-ukf", "lf", float("nan"), float("nan"), float("nan"),
                   1.7785, 1.5, runs=10, diverged=10, unit="m")
-    table = "\n".join(rep._param_table([row, row._replace(quantity="lr", paper=1.2431)], "I", ("lf", "lr"), "T"))
+    table = "\n".join(markdown._param_table([row, row._replace(quantity="lr", paper=1.2431)], "I", ("lf", "lr"), "T"))
     assert "diverged (10/10 runs)" in table and "%" not in table.split("pf-ukf")[1].split("|")[4]
 
 
@@ -171,7 +173,7 @@ def test_experiment_a_is_within_the_kinematic_model(quick_report):
     _, report, _, _ = quick_report
     peak = {r.data: r.value for r in report["rows"] if r.table == "profiles" and r.quantity ==
             "peak lateral acceleration"}
-    assert peak["A"] <= rep.LATERAL_ACCEL_LIMIT and peak["C"] <= rep.LATERAL_ACCEL_LIMIT
+    assert peak["A"] <= datasets.LATERAL_ACCEL_LIMIT and peak["C"] <= datasets.LATERAL_ACCEL_LIMIT
 
 
 def test_reproduce_cli_rejects_bad_arguments_before_running(capsys, tmp_path, monkeypatch):

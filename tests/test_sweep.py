@@ -21,7 +21,7 @@ from estimators.apps.cli import main
 from estimators.analysis import runs
 from estimators.apps.sweep import load_spec, make_report, parse_spec, run_sweep
 from estimators.apps.sweep.plan import expand, plan_tasks
-from estimators.apps.sweep.spec import tomllib
+from estimators.apps.sweep.spec.parse import tomllib
 from estimators.apps.sweep.store import Store
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -28,7 +28,8 @@ from estimators.analysis import runs
 from estimators.apps.sweep import SpecError, load_spec, parse_spec, run_sweep
 from estimators.apps.sweep.execute import simulate_batch
 from estimators.apps.sweep.plan import plan_tasks
-from estimators.apps.sweep.spec import KEYS, SIM_AXES, VARY_AXES, tomllib
+from estimators.apps.sweep.spec import KEYS, SIM_AXES, VARY_AXES
+from estimators.apps.sweep.spec.parse import tomllib
 from vehicle_env.params import VehicleParams
 
 ROOT = Path(__file__).resolve().parent.parent
