@@ -31,9 +31,11 @@ import gymnasium as gym
 import numpy as np
 
 from vehicle_env.params import VehicleParams
+from vehicle_env.profiles import make_profile
 
 from ..core.registry import make
 from .wrapper import EstimatorSubscriptionVector
+
 
 KINEMATIC_PARAMS = ("lf", "lr")
 FOUR_WHEEL_PARAMS = ("m", "Cx", "Cy")
@@ -180,8 +182,6 @@ def run_cascade(true_params=None, estimator="dukf", *, kinematic_profile="sine-s
     Returns:
         :class:`CascadeResult`.
     """
-    from vehicle_env.profiles import make_profile
-
     truth = VehicleParams.from_any(true_params)
     if int(batch_size) != batch_size or batch_size < 1:
         raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")

@@ -36,6 +36,7 @@ estimates were the truth).
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import os
 from dataclasses import dataclass, field
@@ -43,9 +44,19 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from vehicle_env.models import MODELS, make_model
+import estimators
+from vehicle_env.defaults import INITIAL_STATE
 from vehicle_env.errors import VehicleEstimationError
+from vehicle_env.models import MODELS, make_model
+
 from ..core.innovations import innovation_fields
+from ..core.limits import RequestTooLarge, check, log_bytes
+from .fisher.model import crlb_from_info, fisher_information
+from .latency import LatencyProfile, latency_grid, latency_steps, shift_inputs
+
+# pyarrow is imported in the functions that read or write Parquet logs (the library must not import it at
+# import time: import-linter contract).
+
 
 __all__ = ["LogError", "LogData", "LogResult", "read_log", "write_log", "estimate_log", "log_columns",
            "latency_profile"]
@@ -226,7 +237,6 @@ def read_log(path: str | os.PathLike, model: str = "four-wheel", sensor: str = "
                        f"dt = {dt:g} s (median step) by {off[i]:.2f} steps")
     T = int(k[-1]) + 1
     if T > n:       # gaps: the grid is longer than the log; is it too long for this machine?
-        from ..core.limits import RequestTooLarge, check, log_bytes
 
         i = int(np.argmax(np.diff(k))) + 1
         try:
@@ -346,8 +356,6 @@ class LogResult:
 
 def _initial_state(model, z0, R):
     """Row 0's measurement as the initial state where the sensor measures a state channel directly."""
-    from vehicle_env.defaults import INITIAL_STATE
-
     x0 = np.array(INITIAL_STATE[model.name], dtype=float)
     sd = np.ones(model.nx)
     r = np.sqrt(np.diag(R))
@@ -371,12 +379,6 @@ def estimate_log(log: LogData | str | os.PathLike, model: str = "four-wheel", se
     ``latency``: the inputs' delay in seconds (the vehicle moved under the input logged that long before;
     :func:`estimators.analysis.latency.shift_inputs`) or ``"auto"``: the delay of the 0-200 ms grid with the largest
     marginal log-likelihood (:func:`latency_profile`), then the estimate at it."""
-    import dataclasses
-
-    import estimators
-
-    from .latency import latency_steps, shift_inputs
-
     data = log if isinstance(log, LogData) else read_log(log, model, sensor)
     lat = None
     if isinstance(latency, str):
@@ -412,8 +414,6 @@ def estimate_log(log: LogData | str | os.PathLike, model: str = "four-wheel", se
 def _crlb_along(est, data: LogData, xs, e) -> dict | None:
     """CRLB std by name along the estimated trajectory at the final estimate (``None`` where unidentifiable,
     or all ``None`` if the estimated trajectory leaves the model's domain)."""
-    from .fisher.model import crlb_from_info, fisher_information
-
     theta = est.full_theta(np.log(e.theta))[0]
     names = est.param_names
     obs = np.isfinite(data.z[1:])
@@ -438,10 +438,6 @@ def latency_profile(data, estimator: str = "dukf", init=None, known=None, estima
     ``delays`` (s; default 0 to :data:`MAX_AUTO_LATENCY` in steps of ``dt``): one batch of ``len(delays)`` filters,
     each on the inputs shifted by its delay, started as :func:`estimate_log` starts one (see
     :mod:`estimators.analysis.latency`)."""
-    import estimators
-
-    from .latency import LatencyProfile, latency_grid, latency_steps, shift_inputs
-
     if delays is None:
         delays = latency_grid(data.dt)
     delays = np.asarray(delays, dtype=float)

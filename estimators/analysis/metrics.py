@@ -18,6 +18,8 @@ import numpy as np
 
 from ..core.chi2 import chi2_isf, chi2_ppf  # noqa: F401  (the chi-square quantiles: one home, in core)
 
+# scipy is imported in the function that needs it (`import estimators` stays free of scipy).
+
 #: relative band that counts as "converged" (the paper's convergence criterion is not stated; 2 % is ours)
 CONVERGENCE_TOL = 0.02
 

@@ -7,7 +7,11 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from vehicle_env.models import make_model
 from vehicle_env.params import UNITS
+
+# matplotlib is imported in the functions that draw (the library must not import it: import-linter contract).
+
 
 COLORS = {"dekf": "tab:blue", "dukf": "tab:orange", "pf-ukf": "tab:green", "jekf": "tab:red", "jukf": "tab:purple",
           "dekf-paper": "tab:blue", "dukf-paper": "tab:orange"}
@@ -66,7 +70,6 @@ def plot_run(sim, trace, path, title: str = "", run: int = 0):
     plt = _plt()
     names = list(trace.param_names)
     nx = sim.x.shape[2]
-    from vehicle_env.models import make_model
 
     snames = make_model(sim.model).state_names
     fig, axes = plt.subplots(len(names) + nx, 1, figsize=(8, 1.9 * (len(names) + nx) + 0.6), sharex=True,

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+# scipy is imported in the functions that need it (`import estimators` stays free of scipy).
+
 __all__ = ["chi2_ppf", "chi2_isf"]
 
 

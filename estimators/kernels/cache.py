@@ -31,7 +31,11 @@ import os
 import platform
 import sys
 import warnings
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+
+from vehicle_env.cache import CACHE_ENV, cache_root
+
 
 __all__ = ["KERNEL_SOURCES", "KernelCacheWarning", "kernel_cache_dir", "source_key", "enable", "cache_state"]
 
@@ -63,8 +67,6 @@ def source_key(files=None) -> str:
 
 
 def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
     try:
         return version("vehicle-estimation")
     except PackageNotFoundError:      # a source tree on sys.path, not installed
@@ -73,8 +75,6 @@ def _version() -> str:
 
 def kernel_cache_dir() -> Path:
     """The kernel cache folder of these sources (see the module docstring); nothing is created."""
-    from vehicle_env.cache import CACHE_ENV, cache_root
-
     if not os.environ.get(CACHE_ENV) and _numba_cache_dir():
         root = Path(_numba_cache_dir()).expanduser().absolute() / "vehicle-estimation"
     else:

@@ -16,6 +16,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ..core.registry import available, get, make
+
+# numba is imported in the function that listens to its compile events (the kernels compile lazily).
+
+
 __all__ = ["KernelReport", "kernel_table", "warm"]
 
 #: estimator options for the drive: the particle filter resamples at every step (its move kernel compiles too),
@@ -43,8 +48,6 @@ class KernelReport:
 def kernel_table(names: Sequence[str] | None = None) -> dict[str, list[str]]:
     """``{kernel: [estimator names]}`` of the estimators ``names`` (default: every registered one), in order of first
     use; estimators without compiled kernels (the numpy-only plugins) are left out."""
-    from ..core.registry import available, get
-
     table: dict[str, list[str]] = {}
     for name in (available() if names is None else names):
         for kernel in getattr(get(name), "compiled_kernels", ()):
@@ -59,8 +62,6 @@ def _dispatcher(kernel: str):
 
 def _drive(name: str) -> None:
     """A few steps of estimator ``name`` on a four-wheel drive, compiled backend (what a run calls)."""
-    from ..core.registry import make
-
     est = make(name, model="four-wheel", batch_size=1, backend="numba", **_DRIVE_OPTIONS.get(name, {}))
     est.reset()
     u = np.array([[0.01, 0.01, 0.005, 0.005, 0.02]])

@@ -41,6 +41,8 @@ from typing import Any
 import numpy as np
 
 from . import four_wheel, kinematic
+from ..params import VehicleParams
+
 
 #: :meth:`VehicleModel.rollout` steps up to this many four-wheel vehicles one by one on Python floats (above it the
 #: array path over all of them is faster)
@@ -247,8 +249,6 @@ class VehicleModel:
     def theta_from(self, params) -> np.ndarray:
         """Full theta ``(ntheta,)`` from a :class:`~vehicle_env.params.VehicleParams` or mapping (NaN ``J``:
         derived)."""
-        from ..params import VehicleParams
-
         return VehicleParams.from_any(params).theta(self.param_names)
 
 

@@ -18,16 +18,19 @@ for the scenarios of :mod:`~vehicle_env.profiles.highway`, or a path to a ``.csv
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from .base import MODEL_INPUTS, Profile, window_average
-from .driver import four_wheel_inputs
 from .conversion import ConversionError, convert
+from .driver import four_wheel_inputs
 from .highway import SCENARIOS, HighwayProfileError, cache_dir, highway_profile, record_scenario, simulate_scenario
+from ..limits import check_memory
+from ..models import DEFAULT_DT, MODELS
 from .recorded import load_profile, save_profile
 from .rollout import Rollout, rollout
-from .synthetic import DESCRIPTIONS as BUILTIN_PROFILES
-from .synthetic import make_synthetic
+from .synthetic import DESCRIPTIONS as BUILTIN_PROFILES, make_synthetic
+
 
 __all__ = ["Profile", "make_profile", "list_profiles", "profile_names", "rollout", "Rollout", "load_profile",
            "save_profile", "make_synthetic", "highway_profile", "record_scenario", "simulate_scenario", "convert",
@@ -56,11 +59,6 @@ SAMPLE_BYTES = 512
 
 def _check_size(model: str, duration, dt) -> None:
     """A profile of ``duration`` seconds at ``dt`` must fit in this machine's memory (before it is built)."""
-    import math
-
-    from ..limits import check_memory
-    from ..models import DEFAULT_DT, MODELS
-
     what = "duration"
     if duration is None:
         if dt is None:

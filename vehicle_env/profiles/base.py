@@ -26,8 +26,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..models import kinematic as _kin
+from ..envs.four_wheel import FourWheelSim
+from ..envs.kinematic import KinematicSim
 from ..models import four_wheel as _fw
+from ..models import kinematic as _kin
 from ..params import check_real
 
 MODEL_INPUTS: dict[str, tuple[str, ...]] = {"kinematic": _kin.INPUT_NAMES, "four-wheel": _fw.INPUT_NAMES}
@@ -37,10 +39,7 @@ MODEL_STATES: dict[str, tuple[str, ...]] = {"kinematic": _kin.STATE_NAMES, "four
 def action_bounds(model: str) -> tuple[np.ndarray, np.ndarray]:
     """The environment's action box ``(low (nu,), high (nu,))``: actions outside are clipped by the env."""
     check_model(model)
-    if model == "kinematic":
-        from ..envs.kinematic import KinematicSim as Sim
-    else:
-        from ..envs.four_wheel import FourWheelSim as Sim
+    Sim = KinematicSim if model == "kinematic" else FourWheelSim
     return np.array(Sim.action_low, dtype=float), np.array(Sim.action_high, dtype=float)
 
 

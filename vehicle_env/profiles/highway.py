@@ -86,11 +86,18 @@ import os
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+import gymnasium as gym
 import numpy as np
 
 from .base import Profile
+from ..cache import cache_root
 from .conversion import HIGHWAY_LENGTH, convert
 from ..errors import VehicleEstimationError
+from .recorded import load_profile, save_profile
+
+# highway_env is imported in the functions that simulate a scenario (its import time, and it registers its
+# own environments).
+
 
 SCENARIOS: dict[str, str] = {
     "highway-v0": "multi-lane highway traffic at 20-30 m/s",
@@ -119,8 +126,6 @@ def check_scenario(scenario: str) -> str:
 def cache_dir() -> Path:
     """The subfolder ``highway`` of the project's cache folder (:func:`vehicle_env.cache.cache_root`:
     ``$VEHICLE_ESTIMATION_CACHE``, else ``$XDG_CACHE_HOME/vehicle-estimation``, else ``~/.cache/vehicle-estimation``)."""
-    from ..cache import cache_root
-
     return cache_root() / "highway"
 
 
@@ -136,7 +141,6 @@ def cache_path(scenario: str, seed: int, duration: float, frequency: int, config
 # --- simulation ----------------------------------------------------------------------------------
 def _make_env(scenario: str, frequency: int, policy_frequency: int, duration: float, config: Mapping | None,
               own_behaviour: bool = True):
-    import gymnasium as gym
     import highway_env  # noqa: F401  (registers the scenarios)
 
     cfg = {"simulation_frequency": int(frequency), "policy_frequency": int(policy_frequency),
@@ -165,8 +169,6 @@ def _restore_idm_class_defaults() -> None:
 
 def _idle_action(env):
     """A no-op action of the scenario's action space (the IDM ego ignores it)."""
-    import gymnasium as gym
-
     at = env.unwrapped.action_type
     if hasattr(at, "actions_indexes") and "IDLE" in at.actions_indexes:
         return at.actions_indexes["IDLE"]
@@ -326,8 +328,6 @@ def record_scenario(scenario: str, seed: int = 0, duration: float | None = None,
                     policy: Callable | None = None, target_speed: float | None = None,
                     cache: bool = True) -> Profile:
     """The raw recording of :func:`simulate_scenario`, read from / written to the disk cache."""
-    from .recorded import load_profile, save_profile
-
     check_scenario(scenario)
     duration = DEFAULT_DURATION if duration is None else float(duration)
     if policy is not None or not cache:

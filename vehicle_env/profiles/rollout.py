@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
+import gymnasium as gym
 import numpy as np
 
 from ..models.spec import model_info
@@ -73,10 +74,6 @@ def rollout(env_or_id: Any, profile, seed: int | None = 0, steps: int | None = N
     initial_state : array (nx,), optional
         default ``profile.initial_state`` (passed as ``reset(options={"initial_state": ...})``)
     """
-    import gymnasium as gym
-
-    import vehicle_env  # noqa: F401  (registers the env ids)
-
     own = isinstance(env_or_id, str)
     if own:
         if steps is None:

@@ -45,12 +45,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from .base import Profile, check_model
+from .driver import CONVERSIONS, four_wheel_inputs, tyre_report
+from ..models import make_model
 from ..models.integrate import rk4_step
 from ..models.spec import model_info
 from ..models.tyre import DRIVES
 from ..params import VehicleParams
-from .base import Profile, check_model
-from .driver import CONVERSIONS, four_wheel_inputs, tyre_report
+
 
 DESCRIPTIONS: dict[str, str] = {
     "constant": "constant steering on the default speed schedule",
@@ -189,8 +191,6 @@ def _dlc_kinematic(a, v0, dt, lf, lr, transition: float = 30.0, offset: float = 
     the kinematic relation ``chi_dot ~ v sin(beta) / lr``. Returns
     ``(delta (T,), states (T+1, 4))``.
     """
-    from ..models import make_model
-
     model = make_model("kinematic", dt=dt)
     theta = np.array([lf, lr])
     T = a.shape[0]

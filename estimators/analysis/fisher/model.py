@@ -92,11 +92,15 @@ from typing import Sequence
 
 import numpy as np
 
-from vehicle_env.models import VehicleModel
+from vehicle_env import defaults
+from vehicle_env.models import VehicleModel, make_model
+from vehicle_env.params import explicit_inertia
 
+from ...core.base import DEFAULT_ESTIMATE
 from .kalman import fisher_linear_gaussian
-from .linearise import _deterministic, _diag, _finite_or_raise, _Linearisation, _schur, _stochastic
+from .linearise import _Linearisation, _deterministic, _diag, _finite_or_raise, _schur, _stochastic
 from .result import RCOND, FisherResult, crlb_from_info, make_result
+
 
 __all__ = ["FisherResult", "fisher_information", "crlb_for_simulation", "crlb_from_info",
            "fisher_linear_gaussian"]
@@ -284,12 +288,6 @@ def crlb_for_simulation(sim, estimate_names: Sequence[str] | None = None, proces
     equals the derived one, and is a parameter of its own (independent of ``m``) elsewhere or when it is
     among ``estimate_names`` (then its true value is the plant's inertia).
     """
-    from vehicle_env import defaults
-    from vehicle_env.models import make_model
-    from vehicle_env.params import explicit_inertia
-
-    from ...core.base import DEFAULT_ESTIMATE
-
     if trajectory not in ("nominal", "recorded"):
         raise ValueError(f"trajectory must be 'nominal' or 'recorded', got {trajectory!r}")
     if not isinstance(process_noise, (bool, np.bool_)):

@@ -1,9 +1,11 @@
 """The ``vehicle-estimation`` command line.
 
-Each subcommand lives in its own module of this package and exposes
-``add_parser(subparsers)``, which registers an ``argparse`` sub-parser and sets
-``func`` (a callable taking the parsed ``argparse.Namespace`` and returning an
-exit status) as its default.
+:data:`COMMANDS` is the table of subcommands: for each, the ``"module:function"`` that adds its ``argparse``
+sub-parser (a light module: argparse and constants, its docstring the ``--help`` description; most live in
+:mod:`estimators.apps.cli.parsers`) and the ``"module:function"`` that runs it (takes the parsed
+``argparse.Namespace``, returns an exit status). A handler's module imports what it uses at its top and is
+imported only when its subcommand runs, so ``vehicle-estimation --help`` imports no estimation library.
+A sub-parser can name another handler (``profiles record``) by setting the default ``handler``.
 """
 
 from __future__ import annotations
@@ -12,9 +14,28 @@ import argparse
 import importlib
 import sys
 
-#: subcommand modules, in the order ``--help`` lists them
-SUBCOMMANDS = ("run", "estimate", "reproduce", "calibrate", "mismatch", "sweep", "report", "bench", "profiles",
-               "rl-bench", "compile")
+from .common import git_revision
+
+#: subcommand -> ("module:function" adding its sub-parser, "module:function" running it), in --help's order
+COMMANDS = {
+    "run": ("estimators.apps.cli.run:add_parser", "estimators.apps.cli.run:main"),
+    "estimate": ("estimators.apps.cli.estimate:add_parser", "estimators.apps.cli.estimate:main"),
+    "reproduce": ("estimators.apps.cli.parsers.reproduce:add_parser", "estimators.apps.cli.reproduce:main"),
+    "calibrate": ("estimators.apps.cli.parsers.calibrate:add_parser", "estimators.apps.cli.calibrate:main"),
+    "mismatch": ("estimators.apps.cli.parsers.mismatch:add_parser", "estimators.apps.cli.mismatch:main"),
+    "sweep": ("estimators.apps.cli.parsers.sweep:add_parser", "estimators.apps.cli.sweep:main"),
+    "report": ("estimators.apps.cli.parsers.report:add_parser", "estimators.apps.cli.report:main"),
+    "bench": ("estimators.apps.cli.parsers.bench:add_parser", "estimators.apps.cli.bench:main"),
+    "profiles": ("estimators.apps.cli.parsers.profiles:add_parser", "estimators.apps.cli.profiles:list_main"),
+    "rl-bench": ("estimators.apps.cli.parsers.rl_bench:add_parser", "estimators.apps.cli.rl_bench:main"),
+    "compile": ("estimators.apps.cli.parsers.compile:add_parser", "estimators.apps.cli.compile:main"),
+}
+
+
+def resolve(target: str):
+    """The object a ``"module:function"`` string names (its module imported now)."""
+    module, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module), attr)
 
 
 class Parser(argparse.ArgumentParser):
@@ -33,8 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Online dual state and parameter estimation of road vehicles.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in SUBCOMMANDS:
-        importlib.import_module(f"{__name__}.{name.replace('-', '_')}").add_parser(sub)
+    for name, (add_parser, handler) in COMMANDS.items():
+        resolve(add_parser)(sub)
+        sub.choices[name].set_defaults(handler=handler)
     return parser
 
 
@@ -46,15 +68,13 @@ def main(argv: list[str] | None = None) -> int:
         if exc.code == 2:
             return 2
         raise
-    if not getattr(args, "func", None):
+    if not getattr(args, "handler", None):
         parser.print_help()
         return 0
     args.command_line = list(sys.argv[1:] if argv is None else argv)   # for the stamp of --markdown files
     if getattr(args, "markdown", None):     # the code that runs is the checkout's now, not when the run ends
-        from .common import git_revision
-
         args.revision = git_revision()
-    return int(args.func(args) or 0)
+    return int(resolve(args.handler)(args) or 0)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,18 +1,7 @@
 """``vehicle-estimation calibrate``: is each estimator's reported std honest on held-out vehicles?
 
-Runs a Monte Carlo per estimator and model (vehicles drawn from passenger-car
-ranges, several built-in profiles, default noise, the prior drawn from the
-prior the estimator is told) and writes ``calibration.md``, ``calibration.csv``
-and ``calibration.png`` (empirical against nominal coverage) to ``--out``:
-coverage of the ±2σ interval per parameter, the rate of runs wrong by more
-than 3σ while ``health`` is clear, and the false-alarm rates of ``health`` on
-runs that are fine. Plugins work too (``--estimators my-filter``).
-``--world realistic`` drives a plant that differs from the estimators' model as a
-car does (Magic-Formula tyres at friction 0.5-1.0, noisy slips and steering, gyro
-and lateral-acceleration offsets, inputs logged 20 ms late, the imu sensor; the
-four-wheel model only) with today's filters: how often health flags the runs
-that end beyond 3 std.
-Invalid arguments exit with status 2 and one line naming the offender.
+What the command does; its arguments, defaults and ``--help`` text are in
+:mod:`estimators.apps.cli.parsers.calibrate`.
 """
 
 from __future__ import annotations
@@ -21,33 +10,18 @@ import argparse
 import os
 import sys
 
-from .common import UsageError, check_duration, check_fits, fail, strict_json, writable_dir, writable_file
+import estimators
+from estimators.apps.experiments import calibration
+from estimators.core.base import DEFAULT_ESTIMATE
+from estimators.core.limits import batch_bytes, particles_of, steps_of
+from vehicle_env.models import DEFAULT_DT, MODELS as MODEL_INFO
+from vehicle_env.profiles import profile_names
+
+from .common import (UsageError, check_duration, check_fits, fail, strict_json, writable_dir, writable_file,
+                     write_markdown)
+
 
 MODELS = ("four-wheel", "kinematic")
-
-
-def add_parser(sub) -> None:
-    p = sub.add_parser("calibrate", help="check the estimators' uncertainty on held-out vehicles",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--estimators", default=None,
-                   help="comma-separated estimators (default: dekf,dukf,pf-ukf,jekf,jukf,dekf-paper,dukf-paper)")
-    p.add_argument("--model", default="both", help="four-wheel, kinematic or both (default both)")
-    p.add_argument("--runs", type=int, default=32, help="held-out vehicles per profile (default 32)")
-    p.add_argument("--duration", type=float, default=None, help="seconds per run (default: each profile's)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the vehicles, noise and priors (default 0)")
-    p.add_argument("--world", default="ideal", choices=("ideal", "realistic"),
-                   help="the plant: ideal (= the estimators' model, default) or realistic (issue 21's: Magic-Formula "
-                        "tyres, noisy and delayed inputs, sensor offsets; four-wheel only)")
-    p.add_argument("--profiles", default=None,
-                   help="comma-separated profiles (default: multisine,sine-steer,chirp,double-lane-change / the "
-                        "kinematic set)")
-    p.add_argument("--out", default="calibration", help="output directory (default ./calibration)")
-    p.add_argument("--json", action="store_true", help="print one JSON object (a summary per estimator and model)")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    p.add_argument("--markdown", default=None, metavar="PATH",
-                   help="also write calibration.md's table to PATH, after a line that says when, on which machine, "
-                        "with which versions and by which command it was made (for the documentation)")
-    p.set_defaults(func=main)
 
 
 def _fail(msg) -> int:
@@ -59,21 +33,15 @@ DEFAULT_ESTIMATORS = ("dekf", "dukf", "pf-ukf", "jekf", "jukf", "dekf-paper", "d
 
 def _check_size(args, names, models) -> None:
     """One profile's runs go through an estimator as one batch: refuse a batch this machine cannot hold."""
-    from estimators.core.base import DEFAULT_ESTIMATE
-    from estimators.core.limits import batch_bytes, particles_of, steps_of
-    from vehicle_env.models import MODELS
-
     particles = max(particles_of(n) for n in names)
     for model in models:
-        duration = MODELS[model].duration if args.duration is None else args.duration
-        steps = steps_of(duration, MODELS[model].dt)
+        duration = MODEL_INFO[model].duration if args.duration is None else args.duration
+        steps = steps_of(duration, MODEL_INFO[model].dt)
         check_fits(batch_bytes(model, steps, args.runs, len(DEFAULT_ESTIMATE[model]), particles), "--runs",
                    args.runs, f"a batch of {args.runs} {model} runs of {steps:.3g} steps")
 
 
 def main(args: argparse.Namespace) -> int:
-    import estimators
-
     names = DEFAULT_ESTIMATORS
     if args.estimators is not None:
         names = tuple(s.strip() for s in args.estimators.split(","))
@@ -87,16 +55,13 @@ def main(args: argparse.Namespace) -> int:
             return _fail(f"--estimators: {args.estimators!r} names an estimator twice")
     if args.model not in MODELS + ("both",):
         return _fail(f"--model: unknown model {args.model!r}; valid: four-wheel, kinematic, both")
-    from estimators.apps.experiments.calibration import WORLDS
 
-    world = WORLDS[args.world]
+    world = calibration.WORLDS[args.world]
     models = tuple(m for m in MODELS if m in world.models) if args.model == "both" else (args.model,)
     if any(m not in world.models for m in models):
         return _fail(f"--world {args.world}: a {' / '.join(world.models)} plant; --model {args.model} is not")
     profiles = None
     if args.profiles is not None:
-        from vehicle_env.profiles import profile_names
-
         profiles = tuple(s.strip() for s in args.profiles.split(","))
         bad = [p for p in profiles if p not in profile_names()]
         if bad or not all(profiles):
@@ -107,8 +72,6 @@ def main(args: argparse.Namespace) -> int:
     if args.duration is not None and not (0 < args.duration <= 3600):
         return _fail(f"--duration must be in (0, 3600] seconds, got {args.duration}")
     try:
-        from vehicle_env.models import DEFAULT_DT
-
         for m in models:
             check_duration(args.duration, "--duration", DEFAULT_DT[m], f"one step of the {m} model")
     except UsageError as exc:
@@ -123,7 +86,6 @@ def main(args: argparse.Namespace) -> int:
     except UsageError as exc:
         return _fail(str(exc))
     out = os.path.abspath(args.out)
-    from estimators.apps.experiments.calibration import calibrate, write_report
 
     progress = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     results = []
@@ -131,12 +93,10 @@ def main(args: argparse.Namespace) -> int:
         for name in names:
             if progress:
                 progress(f"calibrating {name} on the {model} model ({args.runs} vehicles per profile)")
-            results.append(calibrate(name, model, args.runs, duration=args.duration, seed=args.seed,
+            results.append(calibration.calibrate(name, model, args.runs, duration=args.duration, seed=args.seed,
                                      progress=progress, world=world, profiles=profiles))
-    rep = write_report(out, results)
+    rep = calibration.write_report(out, results)
     if args.markdown:
-        from .common import write_markdown
-
         write_markdown(args.markdown, rep["text"], getattr(args, "command_line", None),
                    revision=getattr(args, "revision", None), demote=1)
     if args.json:

@@ -8,10 +8,23 @@ before a long run starts (output locations included).
 
 from __future__ import annotations
 
+import datetime
+import json
+import math
+import os
+import platform
+import shlex
+import subprocess
+import sys
 import warnings
 import zipfile
+from importlib import metadata
 from pathlib import Path
 from typing import Callable, Sequence
+
+import numpy as np
+
+from estimators.core.limits import OutputError, RequestTooLarge, check, check_output_dir, check_output_file
 from vehicle_env.errors import VehicleEstimationError
 
 
@@ -21,8 +34,6 @@ class UsageError(VehicleEstimationError):
 
 def fail(command: str, exc: Exception | str) -> int:
     """Print the one-line error of ``command`` and return the exit status 2."""
-    import sys
-
     text = " ".join(str(exc).split())   # one line, whatever the message held
     print(f"vehicle-estimation {command}: error: {text}", file=sys.stderr)
     return 2
@@ -47,8 +58,6 @@ def names_list(text: str | None, option: str, valid: Sequence[str], what: str = 
 def writable_file(path: str, option: str, suffixes: Sequence[str] = ()) -> Path:
     """Check that ``path`` can be written (its folder exists and takes a file); nothing is left behind
     (:func:`estimators.core.limits.check_output_file`, as a :class:`UsageError`)."""
-    from estimators.core.limits import OutputError, check_output_file
-
     try:
         return check_output_file(path, option, suffixes)
     except OutputError as exc:
@@ -58,8 +67,6 @@ def writable_file(path: str, option: str, suffixes: Sequence[str] = ()) -> Path:
 def writable_dir(path: str, option: str) -> Path:
     """Check that the folder ``path`` exists and takes files, or can be created; nothing is created
     (:func:`estimators.core.limits.check_output_dir`, as a :class:`UsageError`)."""
-    from estimators.core.limits import OutputError, check_output_dir
-
     try:
         return check_output_dir(path, option)
     except OutputError as exc:
@@ -98,8 +105,6 @@ def build_profile(make: Callable, name: str, option: str = "--profile", blame: C
 
 def check_duration(value, option: str, dt: float, what: str = "a time step") -> None:
     """A duration option: a finite number of seconds of at least one time step ``dt``; :class:`UsageError`."""
-    import math
-
     if value is None:
         return
     if not (math.isfinite(value) and value > 0):
@@ -111,8 +116,6 @@ def check_duration(value, option: str, dt: float, what: str = "a time step") -> 
 def check_fits(n_bytes: float, option: str, value, what: str, remedy: str | None = None) -> None:
     """Refuse a request whose arrays (``n_bytes``, an estimate of :mod:`estimators.core.limits`) cannot fit in this
     machine's memory: one :class:`UsageError` line naming ``option`` and ``value``, the size and the limit."""
-    from estimators.core.limits import RequestTooLarge, check
-
     try:
         check(n_bytes, f"{option} {value}: {what}", remedy or f"choose a smaller {option}")
     except RequestTooLarge as exc:
@@ -123,11 +126,6 @@ def strict_json(obj) -> str:
     """``obj`` as strict JSON (RFC 8259: no ``NaN`` or ``Infinity``): every non-finite number becomes
     ``null``, and a top-level ``"non_finite"`` object says which (by path, e.g. ``"final_std.m"``) and what
     it was (``"+inf"``, ``"-inf"``, ``"nan"``). numpy scalars and arrays become plain JSON."""
-    import json
-    import math
-
-    import numpy as np
-
     notes: dict[str, str] = {}
 
     def clean(v, path: str):
@@ -158,8 +156,6 @@ def strict_json(obj) -> str:
 # ---------------------------------------------------------------------------------------------- result files
 def cpu_name() -> str:
     """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` says."""
-    import platform
-
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
@@ -173,8 +169,6 @@ def cpu_name() -> str:
 def git_revision() -> str | None:
     """The short commit of the package's checkout (``-dirty`` with uncommitted changes), or ``None`` when the
     package is not in a git checkout (an installed wheel)."""
-    import subprocess
-
     here = Path(__file__).resolve().parent
     try:
         sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
@@ -197,13 +191,6 @@ def stamp(command_line: Sequence[str] | None, *, date: str | None = None, source
     rendered them (``bench --from-json FILE``); ``revision``: the commit the command ran (default: the
     checkout's now).
     """
-    import datetime
-    import os
-    import platform
-    import shlex
-    import sys
-    from importlib import metadata
-
     argv = sys.argv[1:] if command_line is None else list(command_line)
     now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     versions = []

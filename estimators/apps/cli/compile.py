@@ -1,19 +1,7 @@
 """``vehicle-estimation compile``: compile the estimators' numba kernels ahead of time, into the kernel cache.
 
-The first compiled estimate of a process otherwise compiles its kernel (seconds to tens of seconds, once per
-set of sources: the kernels are cached). Run this when building a container image, on a fresh cluster node
-(before Ray workers start) or in CI, and every later process reads the kernels from the cache.
-
-The cache folder is ``$VEHICLE_ESTIMATION_CACHE/kernels/``, by default
-``$XDG_CACHE_HOME/vehicle-estimation/kernels/`` or ``~/.cache/vehicle-estimation/kernels/`` (under
-``$NUMBA_CACHE_DIR/vehicle-estimation/`` when only numba's variable is set), one subfolder per package
-version and set of kernel sources. One line per kernel: compiled (with its wall and CPU time) or already in
-the cache. Exits 1 when the cache folder cannot be written (the kernels compiled, but nothing was kept).
-
-Examples::
-
-    vehicle-estimation compile                       # every built-in estimator's kernels
-    vehicle-estimation compile --estimator dukf      # only what dukf (and dukf-paper) use
+What the command does; its arguments, defaults and ``--help`` text are in
+:mod:`estimators.apps.cli.parsers.compile`.
 """
 
 from __future__ import annotations
@@ -22,21 +10,15 @@ import argparse
 import sys
 import time
 
+from estimators.core.registry import available, get
+from estimators.kernels import AVAILABLE, IMPORT_ERROR
+from estimators.kernels.cache import cache_state, kernel_cache_dir
+from estimators.kernels.warm import kernel_table, warm
+
 from .common import UsageError, fail
 
 
-def add_parser(sub) -> None:
-    p = sub.add_parser("compile", help="compile the estimators' kernels ahead of time (for images, nodes, CI)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--estimator", nargs="+", metavar="NAME", default=None,
-                   help="compile only the kernels these estimators use (default: every estimator with kernels)")
-    p.set_defaults(func=main)
-
-
 def _names(args) -> list[str] | None:
-    from estimators.kernels import AVAILABLE, IMPORT_ERROR
-    from estimators.core.registry import available, get
-
     if not AVAILABLE:
         raise UsageError(f"numba is not installed ({IMPORT_ERROR}): there is nothing to compile")
     if args.estimator is None:
@@ -56,8 +38,6 @@ def main(args: argparse.Namespace) -> int:
         names = _names(args)
     except UsageError as exc:
         return fail("compile", exc)
-    from estimators.kernels.cache import cache_state, kernel_cache_dir
-    from estimators.kernels.warm import kernel_table, warm
 
     table = kernel_table(names)
     width = max(len(k.rpartition(":")[2]) for k in table)

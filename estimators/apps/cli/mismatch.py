@@ -1,12 +1,7 @@
 """``vehicle-estimation mismatch``: the four-wheel experiment on plants that differ from the estimators' model.
 
-Magic-Formula tyres at two steering levels, CA told 10 % wrong (with and without
-its uncertainty), slip inputs measured with noise; for each estimator the bias,
-the reported std, the fraction of runs with |error| > 3 std and the fraction
-flagged by health, plus the Cramér-Rao bounds that show what identifies m.
-Writes ``mismatch.md``, ``mismatch.csv`` and ``mismatch.png`` to ``--out``.
-``reproduce --mismatch`` runs the same inside the full report (tidy rows under
-table ``mismatch`` in ``tables.csv``).
+What the command does; its arguments, defaults and ``--help`` text are in
+:mod:`estimators.apps.cli.parsers.mismatch`.
 """
 
 from __future__ import annotations
@@ -15,27 +10,17 @@ import argparse
 import math
 import sys
 
+import estimators
+from estimators.apps.experiments import mismatch
+from estimators.apps.experiments.mismatch import conditions
+from estimators.core.limits import batch_bytes, particles_of, steps_of
+from vehicle_env.models import DEFAULT_DT
+
 from .common import UsageError, check_duration, check_fits, fail, writable_dir
-
-
-def add_parser(sub) -> None:
-    p = sub.add_parser("mismatch", help="the four-wheel experiment where the plant is not the model",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="results", metavar="DIR", help="output directory (default results)")
-    p.add_argument("--seeds", type=int, default=10, help="noise realisations per condition (default 10)")
-    p.add_argument("--duration", type=float, default=60.0, help="seconds per run (default 60)")
-    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
-    p.add_argument("--estimators", default=None, metavar="A,B", help="estimators (default all five built-ins)")
-    p.add_argument("--quick", action="store_true", help="3 seeds, 20 s, for a smoke run")
-    p.set_defaults(func=main)
 
 
 def _check_size(names, seeds: int, duration: float, jobs: int) -> None:
     """Each condition is one batch of ``seeds`` runs, ``jobs`` of them at a time (at most one per condition)."""
-    from estimators.apps.experiments.mismatch import conditions
-    from estimators.core.limits import batch_bytes, particles_of, steps_of
-    from vehicle_env.models import DEFAULT_DT
-
     steps = steps_of(duration, DEFAULT_DT["four-wheel"])
     particles = max(particles_of(n) for n in names)
     parallel = min(jobs, len(conditions()))
@@ -46,9 +31,6 @@ def _check_size(names, seeds: int, duration: float, jobs: int) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    import estimators
-    from estimators.apps.experiments import mismatch
-
     names = mismatch.ESTIMATORS if args.estimators is None else tuple(
         s.strip() for s in args.estimators.split(",") if s.strip())
     bad = [n for n in names if n not in estimators.available()]

@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import math
+
+from estimators.core.known import KnownError, parse_known as parse
+from vehicle_env.envs import FourWheelVehicleEnv, KinematicBicycleEnv
 from vehicle_env.errors import VehicleEstimationError
+from vehicle_env.models import make_model
 
 
 class OptionError(VehicleEstimationError):
@@ -14,9 +18,6 @@ def parse_known(text: str, option: str = "--known") -> dict:
     """``"CA=0.55+-0.055,lf=1.5"`` -> ``{"CA": (0.55, 0.055), "lf": 1.5}``: ``NAME=VALUE`` (exactly known)
     or ``NAME=MEAN+-STD`` (known with an uncertainty, see :class:`estimators.core.base.Uncertain`); the parser
     is :func:`estimators.core.known.parse_known` (the sweep spec's ``known`` uses it too)."""
-    from estimators.core.known import KnownError
-    from estimators.core.known import parse_known as parse
-
     try:
         return parse(text)
     except KnownError as exc:
@@ -58,8 +59,6 @@ def add_plant_options(p) -> None:
 
 def plant_kwargs(args, model: str) -> dict:
     """Env keywords of the plant options; ``OptionError`` on a bad value (checked by building one env)."""
-    from vehicle_env.models import make_model
-
     kw = {}
     if args.tyre != "linear":
         kw["tyre"] = args.tyre
@@ -69,8 +68,6 @@ def plant_kwargs(args, model: str) -> dict:
     if noise is not None:
         kw["input_noise"] = noise
     if kw:
-        from vehicle_env.envs import FourWheelVehicleEnv, KinematicBicycleEnv
-
         cls = FourWheelVehicleEnv if model == "four-wheel" else KinematicBicycleEnv
         try:
             cls(**kw)

@@ -1,51 +1,23 @@
 """``vehicle-estimation profiles``: list the input profiles, record highway-env ones.
 
-Examples::
-
-    vehicle-estimation profiles                      # built-ins and highway-env scenarios
-    vehicle-estimation profiles record roundabout-v0 --seed 1 --duration 20 --out roundabout.npz
-    vehicle-estimation profiles record highway:merge-v0 --model four-wheel --frequency 50 --out merge.csv
-
-``record`` writes the profile converted for ``--model`` (default ``raw``: the
-ego's recorded ``[delta, a]`` at the simulation frequency with its pose and
-speed, which ``make_profile(FILE, "kinematic" | "four-wheel")`` converts on
-load). The recording is taken from / stored in the cache (``highway/`` of
-``$VEHICLE_ESTIMATION_CACHE``, default ``$XDG_CACHE_HOME/vehicle-estimation`` or
-``~/.cache/vehicle-estimation``).
-Invalid arguments exit with status 2 and a one-line message naming the offender.
+What the command does; its arguments, defaults and ``--help`` text are in
+:mod:`estimators.apps.cli.parsers.profiles`.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import warnings
 
+from estimators.core.limits import steps_of
+from vehicle_env.models import DEFAULT_DT
+from vehicle_env.profiles import SCENARIOS, convert, list_profiles, save_profile
+import vehicle_env.profiles as profiles
+from vehicle_env.profiles.highway import DEFAULT_DURATION, DEFAULT_FREQUENCY
+
 from .common import UsageError, check_duration, check_fits, fail, writable_file
-
-MODELS = ("raw", "kinematic", "four-wheel")
-
-
-def add_parser(sub) -> None:
-    p = sub.add_parser("profiles", help="list input profiles; record highway-env scenarios", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.set_defaults(func=list_main)
-    actions = p.add_subparsers(dest="profiles_action", metavar="ACTION")
-    r = actions.add_parser("record", help="record a highway-env scenario to a .csv/.npz profile file",
-                           description="Record a highway-env scenario (ego driven by highway-env's IDM) to a "
-                                       "profile file.")
-    r.add_argument("scenario", metavar="SCENARIO", help="scenario id, e.g. roundabout-v0 (or highway:roundabout-v0)")
-    r.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
-    r.add_argument("--duration", type=float, default=None, help="seconds to record (default 40; the scenario "
-                                                                "may end earlier)")
-    r.add_argument("--frequency", type=int, default=None, metavar="HZ", help="simulation frequency (default 20)")
-    r.add_argument("--model", default="raw", help=f"one of {', '.join(MODELS)} (default raw)")
-    r.add_argument("--dt", type=float, default=None, help="sample period of the converted profile "
-                                                         "(default: the model's env dt)")
-    r.add_argument("--out", required=True, metavar="FILE", help="output file, .csv or .npz")
-    r.add_argument("--no-cache", action="store_true", help="re-simulate even if a cached recording exists")
-    r.set_defaults(func=record_main)
+from .parsers.profiles import MODELS
 
 
 def _fail(msg: str) -> int:
@@ -53,8 +25,6 @@ def _fail(msg: str) -> int:
 
 
 def list_main(args) -> int:
-    from vehicle_env.profiles import list_profiles
-
     items = list_profiles()
     width = max(len(k) for k in items)
     for name, desc in items.items():
@@ -67,10 +37,6 @@ _SAMPLE_BYTES = 1024
 
 
 def _check_size(args, freq: int) -> None:
-    from estimators.core.limits import steps_of
-    from vehicle_env.models import DEFAULT_DT
-    from vehicle_env.profiles.highway import DEFAULT_DURATION
-
     duration = DEFAULT_DURATION if args.duration is None else args.duration
     samples = duration * freq
     check_fits(samples * _SAMPLE_BYTES, "--duration" if args.duration is not None else "--frequency",
@@ -83,9 +49,6 @@ def _check_size(args, freq: int) -> None:
 
 
 def record_main(args) -> int:
-    from vehicle_env.profiles import SCENARIOS, convert, record_scenario, save_profile
-    from vehicle_env.profiles.highway import DEFAULT_FREQUENCY
-
     scenario = args.scenario[len("highway:"):] if args.scenario.startswith("highway:") else args.scenario
     if scenario not in SCENARIOS:
         return _fail(f"unknown scenario {args.scenario!r}; valid scenarios are {', '.join(SCENARIOS)}")
@@ -110,7 +73,7 @@ def record_main(args) -> int:
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UserWarning)
-            prof = record_scenario(scenario, seed=args.seed, duration=args.duration, frequency=freq,
+            prof = profiles.record_scenario(scenario, seed=args.seed, duration=args.duration, frequency=freq,
                                    cache=not args.no_cache)
             if args.model != "raw":
                 prof = convert(prof, args.model, dt=args.dt)

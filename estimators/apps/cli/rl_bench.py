@@ -1,59 +1,27 @@
 """``vehicle-estimation rl-bench``: excitation policies on VehicleExcitation-v0, held-out vehicles and seeds.
 
-Evaluates, on the same ``--episodes`` held-out episodes (vehicles drawn from the task's passenger-car
-ranges, seeds ``1_000_000 + 1000 * --seed + i``, never used for training; the task's horizon, threshold
-and safety limits): a constant input, uniform random actions, the built-in ``sine-steer`` and
-``multisine`` profiles replayed open loop, and a parametric excitation optimised with CMA-ES (``cma``)
-on training episodes (seeds from ``--seed``, below 1_000_000): by default the closed-loop speed-band
-excitation (``--policy speed-band``) trained on full-horizon episodes for the evaluation's own criterion
-(``--objective identification-time``: the median time to identification plus the safety penalties),
-``--generations`` generations or ``--budget`` CPU seconds, whichever ends first. Reports per policy the
-mean return, the median time at which every parameter's relative std fell below the task's threshold
-(2 %; an episode that never gets there counts as never, so the median is "never" when fewer than half
-do), the identified fraction, the final errors and how often they were within 2 std, and the time
-spent outside the safety limits; then the CMA-ES policy's median identification time over the best
-built-in profile's (target <= 0.7), and the run's CPU and wall time.
+What the command does; its arguments, defaults and ``--help`` text are in
+:mod:`estimators.apps.cli.parsers.rl_bench`.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+import time
 
-from .common import UsageError, check_duration, check_fits, fail, strict_json, writable_file
+import gymnasium as gym
+
+from estimators.apps.rl import cma_policy
+from estimators.apps.rl.baselines import HELD_OUT_SEED_BASE, ConstantPolicy, ProfilePolicy, RandomPolicy, evaluate
+from estimators.apps.rl.cma_policy import OBJECTIVES, POLICIES
+from estimators.core.limits import RequestTooLarge, check_time, estimator_bytes, steps_of
+
+from .common import UsageError, check_duration, check_fits, fail, strict_json, writable_file, write_markdown
+
 
 TARGET_RATIO = 0.7
-#: default CMA-ES generations: with the default population (11) and 6 episodes per candidate about 3.3 CPU s
-#: each on this project's 2-core machine, so that training and evaluation fit in 2 minutes
-DEFAULT_GENERATIONS = 28
-
-
-def add_parser(sub) -> None:
-    p = sub.add_parser("rl-bench", help="baselines and a CMA-ES excitation on VehicleExcitation-v0",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--json", action="store_true", help="print one JSON object (a record per policy)")
-    p.add_argument("--episodes", type=int, default=64, help="held-out evaluation episodes per policy (default 64)")
-    p.add_argument("--generations", type=int, default=DEFAULT_GENERATIONS,
-                   help=f"CMA-ES generations (default {DEFAULT_GENERATIONS})")
-    p.add_argument("--budget", type=float, default=100.0,
-                   help="CMA-ES training CPU time cap in seconds (default 100; at most 120)")
-    p.add_argument("--policy", default="speed-band",
-                   help="parametrisation: speed-band (default, closed-loop speed) or multisine (open loop)")
-    p.add_argument("--objective", default="identification-time",
-                   help="CMA-ES objective: identification-time (default) or return")
-    p.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default cma's, 11 for speed-band)")
-    p.add_argument("--train-episodes", type=int, default=6,
-                   help="training episodes per candidate and generation (default 6)")
-    p.add_argument("--horizon", type=float, default=None,
-                   help="evaluation episode length in s (default the task's, 20)")
-    p.add_argument("--train-horizon", type=float, default=None,
-                   help="training episode length in s (default the evaluation horizon)")
-    p.add_argument("--seed", type=int, default=0, help="seeds training and the held-out evaluation set (default 0)")
-    p.add_argument("--quick", action="store_true", help="16 episodes, 3 generations (a smoke run)")
-    p.add_argument("--markdown", default=None, metavar="PATH",
-                   help="also write the table to PATH, after a line that says when, on which machine, with which "
-                        "versions and by which command it was made (for the documentation)")
-    p.set_defaults(func=main)
 
 
 def _fail(msg) -> int:
@@ -69,8 +37,6 @@ def _check_size(args) -> None:
     (population x training episodes rows) and the replayed profiles (one sample per step of the horizon);
     time: one CMA-ES generation must fit in ``--budget`` (training starts a generation only while the budget
     lasts, so a generation longer than the budget would run unbounded)."""
-    from estimators.core.limits import RequestTooLarge, check_time, estimator_bytes, steps_of
-
     horizon = _TASK_HORIZON if args.horizon is None else args.horizon
     train_h = horizon if args.train_horizon is None else args.train_horizon
     pop = args.popsize or 12                         # cma's default for the policies' 11 / 19 parameters: 11 / 12
@@ -89,10 +55,6 @@ def _check_size(args) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    import math
-
-    from estimators.apps.rl.cma_policy import OBJECTIVES, POLICIES
-
     if args.quick:
         args.episodes, args.generations = 16, 3
     if args.episodes < 1:
@@ -131,8 +93,6 @@ def main(args: argparse.Namespace) -> int:
     else:
         print(format_table(res))
     if args.markdown:
-        from .common import write_markdown
-
         write_markdown(args.markdown, format_table(res), getattr(args, "command_line", None),
                    revision=getattr(args, "revision", None))
     return 0
@@ -142,14 +102,6 @@ def run(episodes: int, generations: int, budget: float, *, policy: str = "speed-
         objective: str = "identification-time", seed: int = 0, popsize: int | None = None, train_episodes: int = 6,
         horizon: float | None = None, train_horizon: float | None = None, progress=print) -> dict:
     """Train the CMA-ES policy, evaluate every policy on the held-out set; the ``--json`` object."""
-    import time
-
-    import gymnasium as gym
-
-    import estimators  # noqa: F401  (registers the tasks)
-    from estimators.apps.rl.baselines import HELD_OUT_SEED_BASE, ConstantPolicy, ProfilePolicy, RandomPolicy, evaluate
-    from estimators.apps.rl.cma_policy import train_cma
-
     cpu0, wall0 = time.process_time(), time.perf_counter()
     env_id = "VehicleExcitation-v0"
     eval_seed = HELD_OUT_SEED_BASE + 1000 * seed
@@ -159,7 +111,7 @@ def run(episodes: int, generations: int, budget: float, *, policy: str = "speed-
     train_h = core.horizon if train_horizon is None else train_horizon
     progress(f"rl-bench: CMA-ES ({policy}, {objective}) for {generations} generations (at most {budget:g} CPU s) "
              f"on {train_h:g}-s training episodes")
-    trained = train_cma(budget, policy=policy, objective=objective, popsize=popsize,
+    trained = cma_policy.train_cma(budget, policy=policy, objective=objective, popsize=popsize,
                         episodes_per_candidate=train_episodes, train_horizon=train_h, train_seed=seed,
                         generations=generations, progress=progress, **task_kw)
     cma_name = f"cma-{policy}"

@@ -19,15 +19,21 @@ on runs that are fine (every ``|z| <= 3``).
 
 from __future__ import annotations
 
+import csv
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from scipy.stats import binom
 
-from estimators.analysis import metrics
+from estimators.analysis import metrics, runs
+from estimators.analysis.plots import COLORS, LINESTYLES, _plt
 from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
+from vehicle_env.models import make_model
 from vehicle_env.params import PASSENGER_CAR_RANGES
+from vehicle_env.profiles import make_profile
+
 
 __all__ = ["PASSENGER_CAR_RANGES", "DEFAULT_PROFILES", "Calibration", "calibrate", "binomial_bounds",
            "NOMINAL_LEVELS", "WORLDS", "World"]
@@ -191,9 +197,6 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
     and delayed inputs, sensor offsets); the estimators are today's (their model's parameters told exactly, the
     plant's others unknown to them).
     """
-    from estimators.analysis import runs
-    from vehicle_env.profiles import make_profile
-
     w = WORLDS[world] if isinstance(world, str) else world
     if model not in w.models:
         raise ValueError(f"the {w.name} world is a {' / '.join(w.models)} plant, not {model}")
@@ -214,7 +217,6 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
         B = sim.u.shape[1]
         truth = {n: np.broadcast_to(np.asarray(sim.params[n], float), (B,)) for n in names}
         init = _prior_draw(truth, names, theta_std0, seed * 104729 + i)
-        from vehicle_env.models import make_model
 
         model_names = make_model(model).param_names     # the estimators' (classic) model: told these exactly
         known = {n: v for n, v in runs.plant_known(sim).items() if n in model_names}
@@ -298,9 +300,6 @@ def _verdict(c: Calibration) -> str:
 
 def write_report(out, results: Sequence[Calibration]) -> dict:
     """Write ``calibration.md``, ``calibration.csv`` and ``calibration.png`` to ``out``; returns their paths."""
-    import csv
-    from pathlib import Path
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = tidy_rows(results)
@@ -352,8 +351,6 @@ def write_report(out, results: Sequence[Calibration]) -> dict:
 
 def plot_calibration(results: Sequence[Calibration], path) -> None:
     """Empirical against nominal coverage, one panel per model, one line per estimator (all parameters pooled)."""
-    from estimators.analysis.plots import COLORS, LINESTYLES, _plt
-
     plt = _plt()
     models = sorted({c.model for c in results})
     fig, axes = plt.subplots(1, len(models), figsize=(5.2 * len(models), 4.2), squeeze=False)

@@ -18,9 +18,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from estimators.analysis import metrics
+from estimators.analysis import metrics, runs
 from estimators.apps.experiments import paper
-from estimators.analysis import runs
+from estimators.core.health import divergence_reasons
+
 
 SETTINGS = ("paper", "project")
 #: relative initial-guess offsets of the region-of-convergence sweep (all estimated parameters together)
@@ -94,8 +95,6 @@ def _roc(job: Job, sim: runs.Simulation) -> dict:
 
 def divergence_words(trace: runs.Trace) -> tuple[str, ...]:
     """Per run, why the estimator flagged it as diverged (``""`` for a healthy run), from its health."""
-    from estimators.core.health import divergence_reasons
-
     code = getattr(trace.final.health, "divergence", np.zeros(len(trace.diverged), int))
     return tuple(", ".join(divergence_reasons(int(c))) for c in code)
 

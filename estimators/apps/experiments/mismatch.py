@@ -44,8 +44,18 @@ from typing import Sequence
 
 import numpy as np
 
+from estimators.analysis.fisher.model import fisher_information
+from vehicle_env.defaults import measurement_noise, process_noise
+from vehicle_env.models import make_model
+from vehicle_env.models.tyre import slip_angles
+from vehicle_env.profiles import make_profile
+
 from ...analysis import runs
 from .paper import PAPER_GUESS
+
+# matplotlib is imported in the function that draws the figure (its import time, and a headless backend
+# chosen first).
+
 
 ESTIMATORS = ("dekf", "dukf", "pf-ukf", "jekf", "jukf")
 STEER = {"low": {"lateral_accel": 2.0, "amplitude": 0.05}, "high": {"lateral_accel": 14.0, "amplitude": 0.3}}
@@ -89,16 +99,12 @@ def conditions() -> list[Condition]:
 
 
 def _profile(steer: str, duration: float):
-    from vehicle_env.profiles import make_profile
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)          # beyond-linear steering: that is the point
         return make_profile("multisine", "four-wheel", params=TRUE, duration=duration, seed=0, **STEER[steer])
 
 
 def _max_slip_angle(sim) -> float:
-    from vehicle_env.models.tyre import slip_angles
-
     x, u = sim.x, sim.u
     aF, aR = slip_angles(x[..., 0], x[..., 1], x[..., 2], u[..., 4], TRUE["lf"], TRUE["lr"])
     return float(np.nanmax(np.maximum(np.abs(aF), np.abs(aR))))
@@ -162,10 +168,6 @@ def run_mismatch(estimators: Sequence[str] = ESTIMATORS, seeds: int = 10, durati
 def identifiability_rows(duration: float = 60.0) -> list[dict]:
     """CRLB (with process noise) of ``m`` on the multisine drive, ``m, Cx, Cy`` estimated plus ``CA`` known or
     estimated, ``J`` derived from ``m`` or given (the true 3825 kg m^2) independently."""
-    from estimators.analysis.fisher.model import fisher_information
-    from vehicle_env.defaults import measurement_noise, process_noise
-    from vehicle_env.models import make_model
-
     model = make_model("four-wheel")
     sim = runs.simulate("four-wheel", "multisine", TRUE, seeds=1, duration=duration)   # the Table III drive
     rows = []

@@ -18,10 +18,14 @@ vehicle and noise of seed ``s + i``, the same for every policy) and returns an :
 
 from __future__ import annotations
 
+import time
 from typing import Any, Callable, NamedTuple
 
 import gymnasium as gym
 import numpy as np
+
+from vehicle_env.profiles import make_profile
+
 
 __all__ = ["ConstantPolicy", "RandomPolicy", "ProfilePolicy", "Evaluation", "evaluate", "median_time",
            "reference_policies", "HELD_OUT_SEED_BASE"]
@@ -65,8 +69,6 @@ class ProfilePolicy:
     """
 
     def __init__(self, name: str, core, seed: int = 0) -> None:
-        from vehicle_env.profiles import make_profile
-
         prof = make_profile(name, core.model_name, params=core.params, duration=core.horizon, seed=seed,
                             dt=core.dt, lateral_accel=core.a_lat_max)
         self.name = name
@@ -136,8 +138,6 @@ def evaluate(policy: Policy, episodes: int, seed: int, env_id: str = "VehicleExc
     Pass ``env`` (a native vector env with ``num_envs == episodes``) to reuse one; otherwise it is made
     with ``env_kwargs`` and closed afterwards.
     """
-    import time
-
     own = env is None
     if own:
         env = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="vector_entry_point", **env_kwargs)

@@ -55,6 +55,8 @@ import numpy as np
 
 from .baselines import HELD_OUT_SEED_BASE
 
+# cma (optional, the rl-bench dependency) is imported in the function that trains.
+
 __all__ = ["MultisinePolicy", "SpeedBandPolicy", "POLICIES", "OBJECTIVES", "CMAResult", "train_cma", "n_params"]
 
 F_MIN, F_RATIO = 0.02, 100.0

@@ -26,12 +26,17 @@ summary (``identified_at``, ``rel_error`` ... of the last step, as Python scalar
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any, Callable
 
 import gymnasium as gym
-import numpy as np
 from gymnasium.vector import AutoresetMode
+import numpy as np
+
+from .baselines import evaluate
+from .wrappers import BeliefObservationVector
+
 
 try:
     from stable_baselines3.common.callbacks import BaseCallback
@@ -111,13 +116,9 @@ def make_sb3_vec_env(env_id: str, num_envs: int, belief: str | None = None,
                      belief_kwargs: dict[str, Any] | None = None, **env_kwargs: Any) -> SB3VecEnv:
     """The native vector task ``env_id`` (``SAME_STEP`` autoreset) as an SB3 ``VecEnv``; ``belief="dukf"``
     wraps it in :class:`~estimators.apps.rl.wrappers.BeliefObservationVector` first (the adaptation benchmark)."""
-    import estimators  # noqa: F401  (registers the tasks)
-
     venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
                         autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs)
     if belief is not None:
-        from .wrappers import BeliefObservationVector
-
         venv = BeliefObservationVector(venv, estimator=belief, **(belief_kwargs or {}))
     return SB3VecEnv(venv)
 
@@ -178,8 +179,6 @@ class LearningCurve(BaseCallback):
         self._total = 0
 
     def _on_training_start(self) -> None:
-        import estimators  # noqa: F401  (registers the tasks)
-
         self._env = gym.make_vec(self.env_id, num_envs=self.episodes, vectorization_mode="vector_entry_point",
                                  **self.env_kwargs)
         self._total = int(self.locals.get("total_timesteps", 0))
@@ -204,10 +203,6 @@ class LearningCurve(BaseCallback):
             self._env = None
 
     def _checkpoint(self) -> None:
-        import os
-
-        from .baselines import evaluate
-
         w0, c0 = time.perf_counter(), time.process_time()
         ev = evaluate(deterministic_policy(self.model), self.episodes, self.seed, env=self._env)
         w1, c1 = time.perf_counter(), time.process_time()

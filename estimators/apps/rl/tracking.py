@@ -63,11 +63,16 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
+import gymnasium as gym
 import numpy as np
 
 from vehicle_env.params import PASSENGER_CAR_RANGES
 
 from .core import TaskCore, TaskEnv, TaskVectorEnv, check_positive
+
+# highway_env is imported in the function that needs its scenarios (its import time, and it registers its
+# own environments).
+
 
 __all__ = ["TrackingCore", "VehicleTrackingEnv", "VehicleTrackingVectorEnv", "highway_path", "Path"]
 
@@ -121,7 +126,6 @@ class Path:
 def highway_path(scenario: str = "racetrack-v0", lane: int = 0, laps: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """The centreline ``(x, y)`` of a highway-env road: lane ``lane`` of every road segment in the order of
     the road network (a closed circuit such as ``racetrack-v0`` is repeated ``laps`` times)."""
-    import gymnasium as gym
     import highway_env  # noqa: F401  (registers the scenarios)
 
     env = gym.make(scenario)

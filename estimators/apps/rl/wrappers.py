@@ -28,14 +28,16 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-import gymnasium as gym
-import numpy as np
 from gymnasium import spaces
+import gymnasium as gym
 from gymnasium.vector.utils import batch_space
+import numpy as np
 
-from estimators.core.base import DEFAULT_THETA_STD0
+import estimators
 from estimators.analysis.wrapper import EstimatorSubscription, EstimatorSubscriptionVector
+from estimators.core.base import DEFAULT_THETA_STD0
 from vehicle_env.params import DEFAULT_PARAMS
+
 
 __all__ = ["BeliefObservation", "BeliefObservationVector", "belief_features", "log_space_cov", "BELIEF_LOW",
            "BELIEF_HIGH"]
@@ -63,8 +65,6 @@ def belief_features(estimate, log_prior: np.ndarray) -> np.ndarray:
 
 
 def _build(env, estimator: str, batch: int, estimate, prior, prior_std, estimator_kwargs):
-    import estimators
-
     base = env.unwrapped
     model = getattr(base, "model", None)
     if model is None:

@@ -14,14 +14,8 @@ The command line: ``vehicle-estimation sweep`` and ``vehicle-estimation report``
 """
 
 from .driver import SweepError, SweepOutcome, run_sweep
+from .report import make_report
 from .spec import SpecError, SweepSpec, load_spec, parse_spec
 
 __all__ = ["load_spec", "parse_spec", "run_sweep", "make_report", "SpecError", "SweepError", "SweepSpec",
            "SweepOutcome"]
-
-
-def make_report(out, **kwargs):
-    """``vehicle-estimation report DIR`` from Python (see :func:`estimators.apps.sweep.report.make_report`)."""
-    from .report import make_report as _make
-
-    return _make(out, **kwargs)

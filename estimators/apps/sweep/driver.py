@@ -3,18 +3,29 @@
 from __future__ import annotations
 
 import json
+import math
+import os
 import sys
 import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
+from importlib.metadata import version
 from pathlib import Path
 
+from estimators.core.limits import (MAX_RUN_STEPS_PER_S, OutputError, RequestTooLarge, batch_bytes, check,
+                                    check_output_dir, particles_of, steps_of)
+import vehicle_env
 from vehicle_env.errors import VehicleEstimationError
+from vehicle_env.models import make_model
 
 from .execute import EXECUTORS, execute
 from .plan import expand, plan_tasks
 from .spec import SweepSpec
 from .store import SWEEP_JSON, Store, StoreError, read_column
+
+# ray (optional extra) and tqdm are imported in the functions that use them: ray only with --executor ray,
+# tqdm only when progress is shown.
+
 
 __all__ = ["run_sweep", "SweepOutcome", "SweepError", "package_version"]
 
@@ -36,11 +47,8 @@ class SweepOutcome:
 
 def package_version() -> str:
     try:
-        from importlib.metadata import version
-
         return version("vehicle-estimation")
     except Exception:  # noqa: BLE001 - not installed as a distribution (a bare checkout)
-        import vehicle_env
 
         return vehicle_env.__version__
 
@@ -64,8 +72,6 @@ def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str
     Raises :class:`SweepError` before anything is written when ``out`` already holds a sweep and ``resume``
     is false, or holds a different sweep. ``KeyboardInterrupt`` leaves the finished batches in place.
     """
-    import os
-
     from tqdm import tqdm
 
     if executor not in EXECUTORS:
@@ -82,7 +88,6 @@ def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str
         except ImportError:
             raise SweepError('--executor ray needs Ray: pip install "vehicle-estimation[ray]" '
                              '(from a checkout: pip install ".[ray]")') from None
-    from estimators.core.limits import OutputError, check_output_dir
 
     try:
         check_output_dir(out, "--out")
@@ -111,7 +116,6 @@ def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str
     workers = workers or (os.cpu_count() or 1)
     _check_batches(spec, workers, executor, ray_address, batch_size)
     if not quiet:     # before the planning, which takes a while for millions of runs
-        from estimators.core.limits import MAX_RUN_STEPS_PER_S
 
         work = total * spec.steps
         print(f"sweep {spec.name}: {total:,} runs of {spec.steps:,} steps ({work:.3g} run-steps, at least "
@@ -161,10 +165,6 @@ def _check_batches(spec: SweepSpec, workers: int, executor: str, ray_address, ba
     with ``--workers 1``; none with a Ray cluster's ``--ray-address``) must fit in its memory. Checked from the
     spec before the planning: every group has ``run_count / (profiles x estimators)`` runs, cut as
     :func:`~estimators.apps.sweep.plan.plan_tasks` cuts them (a resumed sweep's batches are no bigger)."""
-    import math
-
-    from estimators.core.limits import RequestTooLarge, batch_bytes, check, particles_of, steps_of
-
     if executor == "ray" and ray_address is not None:
         return
     groups = len(spec.profiles) * len(spec.estimators)
@@ -177,7 +177,6 @@ def _check_batches(spec: SweepSpec, workers: int, executor: str, ray_address, ba
     per_batch = max(batch_bytes(spec.model, steps, biggest, k, particles_of(e, spec.options(e)))
                     for e in spec.estimators)
     if spec.traces:     # long-format rows (run, time, variable, value) of every sample of every run
-        from vehicle_env.models import make_model
 
         nx = make_model(spec.model).nx
         samples = min(steps, spec.duration / spec.trace_dt) + 1

@@ -27,7 +27,16 @@ import json
 from pathlib import Path
 
 import numpy as np
+
+from estimators.analysis.plots import COLORS
+from estimators.core.limits import OutputError, RequestTooLarge, check, check_output_dir
 from vehicle_env.errors import VehicleEstimationError
+
+from .store import Store, StoreError
+
+# pandas, pyarrow, matplotlib and scipy are imported in the functions that use them: the test extra's heavy
+# libraries, loaded only when a report is written (`import estimators.apps.sweep` stays light).
+
 
 __all__ = ["make_report", "load_rows", "summarize_rows", "ReportError", "NOMINAL_LEVELS"]
 
@@ -52,9 +61,7 @@ def load_rows(out):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from estimators.core.limits import RequestTooLarge, check
 
-    from .store import Store, StoreError
 
     out = Path(out)
     meta_path = out / "sweep.json"
@@ -161,8 +168,6 @@ def _plt():
 
 
 def _color(est: str, i: int) -> str:
-    from estimators.analysis.plots import COLORS
-
     return COLORS.get(est, f"C{i % 10}")
 
 
@@ -278,8 +283,6 @@ def make_report(out, progress=None) -> dict:
     """Write ``report.md``, ``summary.csv`` and the figures into the sweep directory ``out``.
 
     Returns ``{"markdown": text, "summary": DataFrame, "files": [paths]}``."""
-    from estimators.core.limits import OutputError, check_output_dir
-
     out = Path(out)
     df, meta = load_rows(out)
     try:

@@ -1,0 +1,43 @@
+"""``vehicle-estimation calibrate``: is each estimator's reported std honest on held-out vehicles?
+
+Runs a Monte Carlo per estimator and model (vehicles drawn from passenger-car
+ranges, several built-in profiles, default noise, the prior drawn from the
+prior the estimator is told) and writes ``calibration.md``, ``calibration.csv``
+and ``calibration.png`` (empirical against nominal coverage) to ``--out``:
+coverage of the ±2σ interval per parameter, the rate of runs wrong by more
+than 3σ while ``health`` is clear, and the false-alarm rates of ``health`` on
+runs that are fine. Plugins work too (``--estimators my-filter``).
+``--world realistic`` drives a plant that differs from the estimators' model as a
+car does (Magic-Formula tyres at friction 0.5-1.0, noisy slips and steering, gyro
+and lateral-acceleration offsets, inputs logged 20 ms late, the imu sensor; the
+four-wheel model only) with today's filters: how often health flags the runs
+that end beyond 3 std.
+Invalid arguments exit with status 2 and one line naming the offender.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("calibrate", help="check the estimators' uncertainty on held-out vehicles",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--estimators", default=None,
+                   help="comma-separated estimators (default: dekf,dukf,pf-ukf,jekf,jukf,dekf-paper,dukf-paper)")
+    p.add_argument("--model", default="both", help="four-wheel, kinematic or both (default both)")
+    p.add_argument("--runs", type=int, default=32, help="held-out vehicles per profile (default 32)")
+    p.add_argument("--duration", type=float, default=None, help="seconds per run (default: each profile's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the vehicles, noise and priors (default 0)")
+    p.add_argument("--world", default="ideal", choices=("ideal", "realistic"),
+                   help="the plant: ideal (= the estimators' model, default) or realistic (issue 21's: Magic-Formula "
+                        "tyres, noisy and delayed inputs, sensor offsets; four-wheel only)")
+    p.add_argument("--profiles", default=None,
+                   help="comma-separated profiles (default: multisine,sine-steer,chirp,double-lane-change / the "
+                        "kinematic set)")
+    p.add_argument("--out", default="calibration", help="output directory (default ./calibration)")
+    p.add_argument("--json", action="store_true", help="print one JSON object (a summary per estimator and model)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--markdown", default=None, metavar="PATH",
+                   help="also write calibration.md's table to PATH, after a line that says when, on which machine, "
+                        "with which versions and by which command it was made (for the documentation)")
