@@ -116,6 +116,20 @@ def test_step_points_equals_the_numpy_model(name):
     np.testing.assert_allclose(out, model.step(x, np.broadcast_to(u[0], u.shape), th), rtol=1e-13)
 
 
+def _bad_steps_change_nothing(ref, fast, u, z):
+    """A step with a NaN input or an infinite measurement raises a message naming the offender and leaves the
+    compiled estimator's belief as it was: its next good step still equals the reference's."""
+    bad = np.array(u)
+    bad[1, 4] = np.nan
+    before = fast.estimate
+    with pytest.raises(ValueError, match="input u must be finite.*run 1.*'delta'"):
+        fast.step(bad, z)
+    with pytest.raises(ValueError, match="use NaN"):
+        fast.step(u, np.full((len(u), 3), np.inf))
+    assert fast.estimate is before
+    _compare(ref.step(u, z), fast.step(u, z), "after the errors")
+
+
 def _compare(a, b, what=""):
     """Estimates (or sequences) ``a`` (numpy) and ``b`` (numba) agree to RTOL; health flags exactly."""
     scale = lambda v: np.abs(v).max() + 1e-300  # noqa: E731
@@ -229,11 +243,10 @@ def test_the_step_an_absurd_input_drives_is_flagged_on_the_compiled_backend(name
         assert not (seq.health.divergence[:, 0] & ABSURD).any()
 
 
-@pytest.mark.parametrize("name", COMPILED)
-def test_offline_filter_equals_stepping(name):
-    """``filter`` over a recorded sequence (one kernel call) equals stepping, in both backends; a reset of one
-    row in between and the estimator continuing afterwards as well."""
-    B = 3
+def _offline_filter_equals_stepping(name, B, ks=None):
+    """``filter`` over the first half of a recorded four-wheel sequence (one kernel call) equals the reference's
+    steps (at the steps ``ks(T)``, every one by default); after a reset of row 1 the second half and one more step as
+    well. Returns ``(fast, steps, seq, T)`` for more checks of the first half."""
     d, z = _data("four-wheel", B, 1.0)
     T = d.u.shape[0]
     ref, fast = _pair(name, "four-wheel", B)
@@ -241,16 +254,25 @@ def test_offline_filter_equals_stepping(name):
     _reset(fast, d, "four-wheel", B)
     steps = [ref.step(d.u[k], z[k]) for k in range(T // 2)]
     seq = fast.filter(d.u[:T // 2], z[:T // 2])
-    assert seq.x.shape == (T // 2, B, 3) and seq.health.nis.shape == (T // 2, B)
-    for k in (0, 7, 9, T // 2 - 1):
+    for k in (range(T // 2) if ks is None else ks(T)):
         _compare(steps[k], seq.at(k), f"step {k}")
-    np.testing.assert_allclose(seq.t, [e.t for e in steps], rtol=0, atol=0)
     ref.reset(rows=[1], x0=d.x[T // 2], theta0=PRIOR, seed=5)
     fast.reset(rows=[1], x0=d.x[T // 2], theta0=PRIOR, seed=5)
     seq2 = ref.filter(d.u[T // 2:], z[T // 2:])         # the numpy backend's filter: a loop of steps
     seq3 = fast.filter(d.u[T // 2:], z[T // 2:])
     _compare(seq2, seq3, "second half")
     _compare(ref.step(d.u[-1], z[-1]), fast.step(d.u[-1], z[-1]), "a step after filter")
+    return fast, steps, seq, T
+
+
+@pytest.mark.parametrize("name", COMPILED)
+def test_offline_filter_equals_stepping(name):
+    """``filter`` over a recorded sequence (one kernel call) equals stepping, in both backends; a reset of one
+    row in between and the estimator continuing afterwards as well."""
+    B = 3
+    _, steps, seq, T = _offline_filter_equals_stepping(name, B, ks=lambda T: (0, 7, 9, T // 2 - 1))
+    assert seq.x.shape == (T // 2, B, 3) and seq.health.nis.shape == (T // 2, B)
+    np.testing.assert_allclose(seq.t, [e.t for e in steps], rtol=0, atol=0)
 
 
 def test_threaded_filter_with_a_rare_path():
@@ -290,15 +312,7 @@ def test_rare_paths_go_to_the_reference(name):
     seq_fast = fast.filter(d.u, z)
     _compare(seq_ref, seq_fast, "repair")
     assert seq_fast.health.repairs[-1].min() >= 1
-    bad = np.array(d.u[0])
-    bad[1, 4] = np.nan
-    before = fast.estimate
-    with pytest.raises(ValueError, match="input u must be finite.*run 1.*'delta'"):
-        fast.step(bad, z[0])
-    with pytest.raises(ValueError, match="use NaN"):
-        fast.step(d.u[0], np.full((B, 3), np.inf))
-    assert fast.estimate is before
-    _compare(ref.step(d.u[0], z[0]), fast.step(d.u[0], z[0]), "after the errors")
+    _bad_steps_change_nothing(ref, fast, d.u[0], z[0])
 
 
 DUKF_OPTIONS = [

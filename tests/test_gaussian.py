@@ -69,16 +69,22 @@ def test_bad_sigma_settings_raise():
 CASES = [("four-wheel", "full-state"), ("four-wheel", "imu"), ("kinematic", "full-state")]
 
 
+def _case(model_name, sensor):
+    """The model, its simulated data (1 s four-wheel, 5 s kinematic), the default vehicle's theta and the default
+    process and measurement noise covariances."""
+    model = make_model(model_name, sensor=sensor)
+    d = simulate(model_name, sensor=sensor, duration=1.0 if model_name == "four-wheel" else 5.0)
+    Q = np.diag(process_noise(model_name) ** 2)
+    R = np.diag(measurement_noise(model_name, sensor) ** 2)
+    return model, d, model.theta_from(DEFAULT_PARAMS), Q, R
+
+
 @pytest.mark.parametrize("model_name,sensor", CASES)
 def test_ukf_functions_reproduce_filterpy(model_name, sensor):
     """Our batched predict/condition_on == filterpy's UnscentedKalmanFilter, step by step, to 1e-9."""
-    model = make_model(model_name, sensor=sensor)
-    d = simulate(model_name, sensor=sensor, duration=1.0 if model_name == "four-wheel" else 5.0)
-    theta = model.theta_from(DEFAULT_PARAMS)
+    model, d, theta, Q, R = _case(model_name, sensor)
     nx, nz = model.nx, model.nz
     w = sigma_weights(nx, "merwe", alpha=0.5, beta=2.0, kappa=0.0)
-    Q = np.diag(process_noise(model_name) ** 2)
-    R = np.diag(measurement_noise(model_name, sensor) ** 2)
     B = 2
     ref = []
     for b in range(B):
@@ -107,12 +113,8 @@ def test_ukf_functions_reproduce_filterpy(model_name, sensor):
 @pytest.mark.parametrize("model_name,sensor", CASES)
 def test_ekf_functions_reproduce_filterpy(model_name, sensor):
     """EKF predict (F from step_jac) / condition_on (H from measure_jac) == filterpy's ExtendedKalmanFilter."""
-    model = make_model(model_name, sensor=sensor)
-    d = simulate(model_name, sensor=sensor, duration=1.0 if model_name == "four-wheel" else 5.0)
-    theta = model.theta_from(DEFAULT_PARAMS)
+    model, d, theta, Q, R = _case(model_name, sensor)
     nx, nz = model.nx, model.nz
-    Q = np.diag(process_noise(model_name) ** 2)
-    R = np.diag(measurement_noise(model_name, sensor) ** 2)
     f = ExtendedKalmanFilter(nx, nz)
     f.x, f.P, f.Q, f.R = d.x[0, 0] - 0.05, np.eye(nx) * 0.1, Q.copy(), R.copy()
     x, P = f.x[None].copy(), f.P[None].copy()

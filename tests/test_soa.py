@@ -16,9 +16,11 @@ from test_compiled import (
     DUKF_OPTIONS,
     PRIOR,
     RTOL,
+    _bad_steps_change_nothing,
     _compare,
     _count_fallbacks,
     _data,
+    _offline_filter_equals_stepping,
     _pair,
     _reset,
     _states,
@@ -333,21 +335,8 @@ def test_soa_switch_off_ignores_the_considered_parameters(soa, name):
 def test_soa_offline_filter_equals_stepping(soa, name):
     """``filter`` over a recorded sequence (one kernel call across runs) equals the reference's steps; a reset of one
     row in between, and the estimator continuing afterwards."""
-    B = 5
-    d, z = _data("four-wheel", B, 1.0)
-    T = d.u.shape[0]
-    ref, fast = _pair(name, "four-wheel", B)
-    _reset(ref, d, "four-wheel", B)
-    _reset(fast, d, "four-wheel", B)
-    steps = [ref.step(d.u[k], z[k]) for k in range(T // 2)]
-    seq = fast.filter(d.u[:T // 2], z[:T // 2])
+    fast, _, _, _ = _offline_filter_equals_stepping(name, 5)
     assert fast._rows.__name__.endswith("_soa_rows")
-    for k in range(T // 2):
-        _compare(steps[k], seq.at(k), f"step {k}")
-    ref.reset(rows=[1], x0=d.x[T // 2], theta0=PRIOR, seed=5)
-    fast.reset(rows=[1], x0=d.x[T // 2], theta0=PRIOR, seed=5)
-    _compare(ref.filter(d.u[T // 2:], z[T // 2:]), fast.filter(d.u[T // 2:], z[T // 2:]), "second half")
-    _compare(ref.step(d.u[-1], z[-1]), fast.step(d.u[-1], z[-1]), "a step after filter")
 
 
 @pytest.mark.parametrize("name", ["jukf", "dukf"])
@@ -369,15 +358,7 @@ def test_soa_rare_paths_go_to_the_reference(soa, name, B, bad_run):
     _compare(ref.filter(d.u, z), seq, "filter")
     assert calls and fast._rows.__name__.endswith("_soa_rows")
     assert seq.health.repairs[-1, bad_run] >= 1 and seq.health.repairs[-1].sum() == seq.health.repairs[-1, bad_run]
-    bad = np.array(d.u[0])
-    bad[1, 4] = np.nan
-    before = fast.estimate
-    with pytest.raises(ValueError, match="input u must be finite.*run 1.*'delta'"):
-        fast.step(bad, z[0])
-    with pytest.raises(ValueError, match="use NaN"):
-        fast.step(d.u[0], np.full((B, 3), np.inf))
-    assert fast.estimate is before
-    _compare(ref.step(d.u[0], z[0]), fast.step(d.u[0], z[0]), "after the errors")
+    _bad_steps_change_nothing(ref, fast, d.u[0], z[0])
 
 
 def test_the_kernel_is_chosen_by_batch_size(monkeypatch):

@@ -83,11 +83,7 @@ def per_name(value: Any, batch: int, names: Sequence[str], what: str, default: A
     else:
         if isinstance(value, str):
             raise ArgumentError(f"{what} must be numbers, got the string {value!r}")
-        check_real(value, what)
-        try:
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ArgumentError(f"{what} must be numbers, got {value!r}") from None
+        arr = _floats(value, what, "numbers")
         if arr.ndim == 0:
             out = np.full((batch, k), float(arr))
         elif arr.ndim == 1:
@@ -115,16 +111,22 @@ def per_name(value: Any, batch: int, names: Sequence[str], what: str, default: A
     return out
 
 
+def _floats(value: Any, what: str, numbers: str) -> np.ndarray:
+    """``value`` as a float array: real (:func:`vehicle_env.params.check_real`), else "``what`` must be
+    ``numbers``"."""
+    check_real(value, what)
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ArgumentError(f"{what} must be {numbers}, got {value!r}") from None
+
+
 def covariance(value: Any, batch: int, n: int, what: str, definite: bool = True) -> np.ndarray:
     """``(batch, n, n)`` covariance matrices from ``(n, n)`` or ``(batch, n, n)``; checked symmetric and
     positive (semi-)definite."""
     if isinstance(value, (str, Mapping)):
         raise ArgumentError(f"{what} must be a ({n}, {n}) or ({batch}, {n}, {n}) covariance matrix, got {value!r}")
-    check_real(value, what)
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ArgumentError(f"{what} must be a covariance matrix of numbers, got {value!r}") from None
+    arr = _floats(value, what, "a covariance matrix of numbers")
     if arr.shape == (n, n):
         out = np.broadcast_to(arr, (batch, n, n)).copy()
     elif arr.shape == (batch, n, n):

@@ -31,6 +31,17 @@ def swap(a):
     return a.swapaxes(-1, -2)
 
 
+def innovation(P, C, R):
+    """``(C^T, P C^T, S, S^-1)`` of the innovation covariance ``S = C P C^T + R``, ``S`` and its inverse
+    symmetrised."""
+    CT = swap(C)
+    PCT = P @ CT
+    S = C @ PCT + R
+    S = 0.5 * (S + swap(S))
+    Sinv = np.linalg.inv(S)
+    return CT, PCT, S, 0.5 * (Sinv + swap(Sinv))
+
+
 def kf_step(st: _KFState, A, dA, Q, dQ, C, dC, dy, R, dR) -> tuple[_KFState, np.ndarray]:
     """One predict + update of the innovation-form Fisher information; returns ``(state, dI (B, p, p))``.
 
@@ -58,12 +69,7 @@ def kf_step(st: _KFState, A, dA, Q, dQ, C, dC, dy, R, dR) -> tuple[_KFState, np.
     Xi = Phi @ Xi @ swap(Phi)
     Xi[:, :nx, :nx] += Q
     # --- innovation
-    CT = swap(C)
-    PCT = P @ CT
-    S = C @ PCT + R
-    S = 0.5 * (S + swap(S))
-    Sinv = np.linalg.inv(S)
-    Sinv = 0.5 * (Sinv + swap(Sinv))
+    CT, PCT, S, Sinv = innovation(P, C, R)
     t2 = dC @ PCT[:, None]
     dS = t2 + swap(t2) + C[:, None] @ dP @ CT[:, None] + dR
     K = PCT @ Sinv

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kalman import kf_init, kf_step, mask_measurement, swap
+from .kalman import innovation, kf_init, kf_step, mask_measurement, swap
 
 
 def _finite_or_raise(x, k, what):
@@ -266,12 +266,7 @@ def kf_step_mean(Pf, md, A, Q, C, dy, R):
     AT = swap(A)
     P = A @ Pf @ AT + Q
     md_p = np.einsum("bij,bpj->bpi", A, md)
-    CT = swap(C)
-    PCT = P @ CT
-    S = C @ PCT + R
-    S = 0.5 * (S + swap(S))
-    Sinv = np.linalg.inv(S)
-    Sinv = 0.5 * (Sinv + swap(Sinv))
+    _, PCT, S, Sinv = innovation(P, C, R)
     K = PCT @ Sinv
     mdnu = -np.swapaxes(dy, -1, -2) - np.einsum("bzj,bpj->bpz", C, md_p)             # (B, p, nz)
     dI = np.einsum("bpz,bzy,bqy->bpq", mdnu, Sinv, mdnu)
