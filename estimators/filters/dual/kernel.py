@@ -133,6 +133,22 @@ def _prepare(g, on, P, D, Pphi, qp, P_prev, Dp, Pphi_pred, RHS, Mk, Mx, DS, DPD)
     return True
 
 
+@njit(inline="always")
+def dual_weights(g):
+    """``(Sx, Sp, Wm, Wc, Wm2, Wc2)``: the state and parameter filters' sigma-point counts and weights (views of
+    ``g``), as both layouts' dual UKF steps read them."""
+    Sx, Sp = int(g[G_NS]), int(g[G_NS2])
+    om, oc, om2, oc2 = int(g[G_OFF_WM]), int(g[G_OFF_WC]), int(g[G_OFF_WM2]), int(g[G_OFF_WC2])
+    return Sx, Sp, g[om:om + Sx], g[oc:oc + Sx], g[om2:om2 + Sp], g[oc2:oc2 + Sp]
+
+
+@njit(inline="always")
+def dual_flags(g):
+    """``(recurrent, cross, pstate)``: the dual options packed in ``g`` (``DualOptions.recurrent``, ``.cross`` and
+    ``.param_innovation == "state"``)."""
+    return g[G_RECURRENT] != 0.0, g[G_CROSS] != 0.0, g[G_PINNOV_STATE] != 0.0
+
+
 @njit
 def _point_cross(Y, sp, phi, Wc, out):
     """``out (n, k) = sum_i Wc_i (Y_i - Y_0)(sp_i - phi)^T``: the cross covariance of the parameter points ``sp
@@ -150,14 +166,8 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
     """One dual UKF step of one run in place (``x, P, phi, Pphi, D`` the belief). Returns ``(ok, nis, accepted)``;
     ``ok`` False: the reference must do this step (the belief is then partly overwritten: the caller keeps a copy)."""
     nx, nz, k, nth = sizes(g)
-    Sx, Sp = int(g[G_NS]), int(g[G_NS2])
-    Wm = g[int(g[G_OFF_WM]):int(g[G_OFF_WM]) + Sx]
-    Wc = g[int(g[G_OFF_WC]):int(g[G_OFF_WC]) + Sx]
-    Wm2 = g[int(g[G_OFF_WM2]):int(g[G_OFF_WM2]) + Sp]
-    Wc2 = g[int(g[G_OFF_WC2]):int(g[G_OFF_WC2]) + Sp]
-    recurrent = g[G_RECURRENT] != 0.0
-    cross = g[G_CROSS] != 0.0
-    pstate = g[G_PINNOV_STATE] != 0.0
+    Sx, Sp, Wm, Wc, Wm2, Wc2 = dual_weights(g)
+    recurrent, cross, pstate = dual_flags(g)
     (f1, f2, used, none, cwx, cwp), pts = wk
     xo, phi_new, x_pred, x_new, xin, dphi, _k1, zo, zhat, y, zhat_p, yp, th, theta = f1
     (P_prev, Pphi_pred, Dp, P_pred, _xk, Pphi_new, Ax, Lx, S, C, Ks, Spz, Cp, Ak, Kp, Cx_, Cz_, RHS, Mk, Mx,
@@ -285,9 +295,7 @@ def _dual_ekf_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk,
     covariance, meet a singular one or non-finite numbers; the belief is then partly overwritten: the caller
     keeps a copy)."""
     nx, nz, k, nth = sizes(g)
-    recurrent = g[G_RECURRENT] != 0.0
-    cross = g[G_CROSS] != 0.0
-    pstate = g[G_PINNOV_STATE] != 0.0
+    recurrent, cross, pstate = dual_flags(g)
     (f1, f2, used, none, cwx, cwp), ew = wk
     # the dual filters' vectors and matrices are _dual_step's (there Ks = K, Spz = Sp, Dn = D_new, _xk = DS)
     _xo, phi_new, x_pred, x_new, _xin, _dphi, _k1, _zo, zhat, y, _zp, _yp, _th, theta = f1

@@ -34,12 +34,7 @@ from ...kernels.layout import (
     G_NU,
     G_OFF_GATE,
     G_OFF_MC,
-    G_OFF_WC,
-    G_OFF_WC2,
-    G_OFF_WM,
-    G_OFF_WM2,
     G_PINNOV_STATE,
-    G_RECURRENT,
     G_REDRAW,
     G_SCALE,
     G_SCALE2,
@@ -77,6 +72,8 @@ from ...kernels.soa_linalg import (
     symmetrize,
     unscented_transform,
 )
+
+from .kernel import dual_flags, dual_weights
 
 
 @njit
@@ -167,14 +164,8 @@ def _dukf_step(g, mc, idx, U, Z, OBS, nmiss, on, F, Lb, X, P, PHI, PPHI, D, Q, R
     """One dual UKF step of the chunk into ``XN, PN, PHN, PPN, DN`` (the belief ``X, P, PHI, PPHI, D`` untouched).
     Returns ``nis (C,)``, ``accepted (C,)`` (1.0 / 0.0), ``bad (C,)`` (1.0: the reference must do this step)."""
     nx, nz, k, nth = sizes(g)
-    Sx, Sp = int(g[G_NS]), int(g[G_NS2])
-    Wm = g[int(g[G_OFF_WM]):int(g[G_OFF_WM]) + Sx]
-    Wc = g[int(g[G_OFF_WC]):int(g[G_OFF_WC]) + Sx]
-    Wm2 = g[int(g[G_OFF_WM2]):int(g[G_OFF_WM2]) + Sp]
-    Wc2 = g[int(g[G_OFF_WC2]):int(g[G_OFF_WC2]) + Sp]
-    recurrent = g[G_RECURRENT] != 0.0
-    cross = g[G_CROSS] != 0.0
-    pstate = g[G_PINNOV_STATE] != 0.0
+    Sx, Sp, Wm, Wc, Wm2, Wc2 = dual_weights(g)
+    recurrent, cross, pstate = dual_flags(g)
     gate = int(g[G_OFF_GATE])
     ((P1, D1, PPP, PPR, DP, RHS, DS, DPD, Lx, Lk, XP, PPd, ZH, SZ, CC, Y, ZHP, SPZ, YP, CP, CX, CZ, USED),
      (XN, PN, PHN, PPN, DN, KS, KP, nis, nisj, acc, bad), (SP, XS, TH, XO, ZS, ZP, US, pw), cwx, cwp) = wk
