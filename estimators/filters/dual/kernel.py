@@ -1,23 +1,22 @@
-"""Compiled dual UKF and dual EKF (:class:`estimators.filters.dual.ukf.DualUKF` and :class:`estimators.filters.dual.ekf.DualEKF`
-are the references): one run per call of a row function, over ``T`` steps, fused with the outlier gate, the
-health monitor and the estimate outputs. Each filter has its own entry point, :func:`dukf_rows` and
-:func:`dekf_rows` (a run compiles only the filter it uses); both are the one driver :func:`dual_rows`
-(inlined) with the filter's step, :func:`_dual_step` (UKF) or :func:`_dual_ekf_step` (EKF), and its work
-arrays, :func:`dual_ukf_work` or :func:`dual_ekf_work`; the parameter prediction (:func:`_prepare`) is
-shared.
+"""Compiled dual UKF and dual EKF (:class:`estimators.filters.dual.ukf.DualUKF` and
+:class:`estimators.filters.dual.ekf.DualEKF` are the references): one run per call of a row function, over ``T``
+steps, fused with the outlier gate, the health monitor and the estimate outputs. Each filter has its own entry point,
+:func:`dukf_rows` and :func:`dekf_rows` (a run compiles only the filter it uses); both are the one driver
+:func:`dual_rows` (inlined) with the filter's step, :func:`_dual_step` (UKF) or :func:`_dual_ekf_step` (EKF), and its
+work arrays, :func:`dual_ukf_work` or :func:`dual_ekf_work`; the parameter prediction (:func:`_prepare`) is shared.
 
-Belief row: ``[x (nx) | P (nx*nx) | phi (k) | Pphi (k*k) | D (nx*k)]`` (``P`` the conditional state
-covariance, ``D = dx/dphi``). Options from ``g``: ``G_RECURRENT``, ``G_CROSS``, ``G_PINNOV_STATE``
-(parameter innovation covariance ``S_x`` instead of ``R``), ``G_NREQ`` (the requested parameters; the
-considered ones do not count for the switch-off); the UKF's also ``G_SCALE, G_NS, wm, wc`` the state sigma
-points, ``G_SCALE2, G_NS2, wm2, wc2`` the parameter sigma points and ``G_REDRAW``.
+Belief row: ``[x (nx) | P (nx*nx) | phi (k) | Pphi (k*k) | D (nx*k)]`` (``P`` the conditional state covariance, ``D =
+dx/dphi``). Options from ``g``: ``G_RECURRENT``, ``G_CROSS``, ``G_PINNOV_STATE`` (parameter innovation covariance
+``S_x`` instead of ``R``), ``G_NREQ`` (the requested parameters; the considered ones do not count for the switch-off);
+the UKF's also ``G_SCALE, G_NS, wm, wc`` the state sigma points, ``G_SCALE2, G_NS2, wm2, wc2`` the parameter sigma
+points and ``G_REDRAW``.
 
-Where the reference would take a rare path (a failed Cholesky or a covariance that is not positive
-definite: repaired; an exactly singular innovation or parameter covariance: repaired, or ``LinAlgError``;
-non-finite numbers) the row stops and the step is the reference's. The parameter filter is computed for
-every run, also for runs whose parameter filter is off (their results are discarded, as in the reference,
-where they are computed whenever some run of the batch is on); a failure there also stops the row. The
-steps work in the arrays of their work function (no allocation per step).
+Where the reference would take a rare path (a failed Cholesky or a covariance that is not positive definite: repaired;
+an exactly singular innovation or parameter covariance: repaired, or ``LinAlgError``; non-finite numbers) the row
+stops and the step is the reference's. The parameter filter is computed for every run, also for runs whose parameter
+filter is off (their results are discarded, as in the reference, where they are computed whenever some run of the
+batch is on); a failure there also stops the row. The steps work in the arrays of their work function (no allocation
+per step).
 """
 
 from __future__ import annotations
@@ -32,12 +31,12 @@ from ...kernels.common import (all_finite1, all_finite2, est_index, full_theta, 
                                sizes, step_inputs, store_row, thetas, write_estimate)
 from ...kernels.health import gate_passes, health_step
 from ...kernels.innovations import whiten
-from ...kernels.layout import (DI_PON, G_CROSS, G_GAMMA, G_NREQ, G_NS, G_NS2, G_NU, G_OFF_MC, G_OFF_WC, G_OFF_WC2,
-                               G_OFF_WM, G_OFF_WM2, G_PINNOV_STATE, G_RECURRENT, G_REDRAW, G_SCALE, G_SCALE2, G_SWON,
-                               G_W, ST_FALLBACK)
+from ...kernels.layout import (DI_PON, G_CROSS, G_GAMMA, G_NREQ, G_NS, G_NS2, G_NU, G_OFF_MC, G_PINNOV_STATE, G_REDRAW,
+                               G_SCALE, G_SCALE2, G_SWON, G_W, ST_FALLBACK)
 from ...kernels.linalg import (add_sandwich, condition, condition_work, copy1, copy2, cross_covariance, is_pd,
                                joseph_into, lu_solve, mm, mm_bt, quad_form, sandwich_into, sigma_points, symmetrize,
                                unscented_transform)
+from .kernel_head import dual_flags, dual_weights
 
 
 @njit(inline="always")
@@ -131,22 +130,6 @@ def _prepare(g, on, P, D, Pphi, qp, P_prev, Dp, Pphi_pred, RHS, Mk, Mx, DS, DPD)
         copy2(P_prev, P)
         copy2(Dp, D)
     return True
-
-
-@njit(inline="always")
-def dual_weights(g):
-    """``(Sx, Sp, Wm, Wc, Wm2, Wc2)``: the state and parameter filters' sigma-point counts and weights (views of
-    ``g``), as both layouts' dual UKF steps read them."""
-    Sx, Sp = int(g[G_NS]), int(g[G_NS2])
-    om, oc, om2, oc2 = int(g[G_OFF_WM]), int(g[G_OFF_WC]), int(g[G_OFF_WM2]), int(g[G_OFF_WC2])
-    return Sx, Sp, g[om:om + Sx], g[oc:oc + Sx], g[om2:om2 + Sp], g[oc2:oc2 + Sp]
-
-
-@njit(inline="always")
-def dual_flags(g):
-    """``(recurrent, cross, pstate)``: the dual options packed in ``g`` (``DualOptions.recurrent``, ``.cross`` and
-    ``.param_innovation == "state"``)."""
-    return g[G_RECURRENT] != 0.0, g[G_CROSS] != 0.0, g[G_PINNOV_STATE] != 0.0
 
 
 @njit

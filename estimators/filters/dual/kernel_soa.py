@@ -73,7 +73,7 @@ from ...kernels.soa_linalg import (
     unscented_transform,
 )
 
-from .kernel import dual_flags, dual_weights
+from .kernel_head import dual_flags, dual_weights
 
 
 @njit
