@@ -476,6 +476,63 @@ def test_batched_linearisation_equals_the_per_step_one(monkeypatch, case, terms)
     assert np.all(res.info[:, range(len(names)), range(len(names))] > 0)
 
 
+@pytest.mark.parametrize("case", ["recorded", "missing", "blocks", "kinematic"])
+def test_scanned_kalman_recursion_equals_the_step_loop(monkeypatch, case):
+    """The mean-only information of few runs, scanned along the steps (kf_mean_block), against the step-by-step
+    loop of kf_step_mean (the reference, which more runs take) on a recorded 20 s drive."""
+    from estimators.analysis import runs
+    from estimators.analysis.fisher import linearise
+
+    model, names = ("kinematic", ("lf", "lr")) if case == "kinematic" else ("four-wheel", ("m", "Cx", "Cy"))
+    sim = runs.simulate(model, "sine-steer", seeds=2, duration=20.0, seed=3)
+    z = sim.z.copy()
+    if case == "missing":                          # a dropped channel, a dropped step, a terminated run
+        z[300:700, 0, 1] = np.nan
+        z[900, 0] = np.nan
+        z[1500:, 1] = np.nan
+        sim = dataclasses.replace(sim, z=z, terminated=np.array([False, True]))
+    if case == "blocks":                           # blocks of 37 steps, the last one short
+        monkeypatch.setattr(linearise, "_BLOCK_POINTS", 37 * 2)
+    trajectory = "nominal" if case == "kinematic" else "recorded"
+    kw = dict(process_noise=True, trajectory=trajectory, covariance_terms=False)
+    assert sim.u.shape[1] <= linearise.SCAN_MAX_RUNS
+    res = crlb_for_simulation(sim, names, **kw)
+    monkeypatch.setattr(linearise, "SCAN_MAX_RUNS", 0)
+    ref = crlb_for_simulation(sim, names, **kw)
+    np.testing.assert_allclose(res.info, ref.info, rtol=1e-12, atol=1e-12 * np.abs(ref.info).max())
+    assert not np.array_equal(res.info, ref.info)                           # two computations, not one
+    np.testing.assert_allclose(res.crlb_std, ref.crlb_std, rtol=1e-11)
+
+
+def test_prefix_scan_and_riccati_scan_against_sequential_folds():
+    from estimators.analysis.fisher.linearise import _affine_combine, prefix_scan, riccati_scan, swap
+
+    rng = np.random.default_rng(5)
+    for n in range(1, 12):                         # every parity of every level; a non-commutative operation
+        Phi, g = rng.normal(size=(n, 2, 3, 3)), rng.normal(size=(n, 2, 3, 4))
+        P, G = prefix_scan(_affine_combine, (Phi, g))
+        x = rng.normal(size=(2, 3, 4))
+        y = x
+        for k in range(n):
+            y = Phi[k] @ y + g[k]
+            np.testing.assert_allclose(P[k] @ x + G[k], y, rtol=1e-10, atol=1e-10)
+    n, nx, nz = 500, 3, 2
+    A = np.eye(nx) + 0.05 * rng.normal(size=(n, 1, nx, nx))
+    C = rng.normal(size=(n, 1, nz, nx))
+    Q = np.diag([1e-3, 2e-3, 5e-4])[None]
+    R = np.diag([1e-2, 3e-2])[None]
+    Pf0 = np.diag([0.1, 0.2, 0.3])[None]
+    Pfs = riccati_scan(Pf0, A, Q, C, R)
+    Pf = Pf0
+    for k in range(n):                             # the textbook Joseph-free form
+        P = A[k] @ Pf @ swap(A[k]) + Q
+        K = P @ swap(C[k]) @ np.linalg.inv(C[k] @ P @ swap(C[k]) + R)
+        Pf = (np.eye(nx) - K @ C[k]) @ P
+        np.testing.assert_allclose(Pfs[k], Pf, rtol=1e-9, atol=1e-13)
+    bad = riccati_scan(Pf0, A, 10 * Q, C, R)       # negative control: another process noise is not the same
+    assert not np.allclose(bad[-1], Pf, rtol=1e-3)
+
+
 def test_batched_linearisation_raises_at_the_same_step(monkeypatch):
     u = np.zeros((50, 1, 5))
     u[20:, 0, 0] = u[20:, 0, 1] = 1e200

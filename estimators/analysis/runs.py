@@ -168,7 +168,7 @@ def crlb_std(sim: Simulation, names: Sequence[str], priors: Mapping[str, float] 
     with the process noise (the noise the env used, ``sim.measurement_noise`` / ``sim.process_noise``,
     unless given), its mean part only
     (``covariance_terms=False``: on the default drives the covariance terms move the bound by 1e-6
-    relative, and they cost 5x the time).
+    relative, and they cost several times the time).
 
     ``priors``: ``{name: std}`` of parameters known with an uncertainty (``known={n: (mean, std)}``): their
     prior information ``1 / std^2`` is added (the Bayesian bound), so that a parameter the data do not

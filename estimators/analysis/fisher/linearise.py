@@ -1,7 +1,8 @@
 """The linearisation of a vehicle model along a trajectory for :func:`estimators.analysis.fisher.model.fisher_information`:
 the sensitivities and Jacobians (step by step, :class:`_StepLinearisation`, the reference; in blocks of steps,
-:class:`_Linearisation`), the deterministic and stochastic information sums, the Schur complement of the
-nuisance parameters."""
+:class:`_Linearisation`), the deterministic and stochastic information sums (for few runs the mean-only Kalman
+recursion is vectorised along the steps of a block: :func:`kf_mean_block`, by prefix scans), the Schur complement
+of the nuisance parameters."""
 
 from __future__ import annotations
 
@@ -43,6 +44,10 @@ def _hold(active_k, new, old):
     return new if active_k.all() else np.where(active_k.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
 
 
+#: model points (steps x runs x finite-difference points) per block of steps (a few MB of work arrays)
+_BLOCK_POINTS = 8192
+
+
 class _StepLinearisation:
     """Walks the trajectory one step at a time (the reference of :class:`_Linearisation`, which computes the
     same in blocks of steps): sensitivities ``S_k = dx_k/dphi`` of ``phi = (theta[idx], [x0])`` and,
@@ -75,6 +80,15 @@ class _StepLinearisation:
         self.TH = theta[None] + dth if derivatives else theta
         self.zG = np.zeros((B, nx, p - k))
         self.zH = np.zeros((B, model.nz, p - k))
+        self.block = int(max(1, min(u.shape[0], _BLOCK_POINTS // (B * self.npts))))
+
+    def blocks(self, T_eff):
+        """The outputs of :meth:`step` for ``k = 0 .. T_eff - 1`` in blocks of ``self.block`` steps: yields
+        ``(k0, F, dF, Hx, dHx, dy)`` with the steps ``k0 .. k0 + n - 1`` as a leading axis ``n`` (``dF, dHx``
+        ``None`` without derivatives); the same blocks as :meth:`_Linearisation.blocks`."""
+        for k0 in range(0, T_eff, self.block):
+            outs = [self.step(k) for k in range(k0, min(T_eff, k0 + self.block))]
+            yield (k0,) + tuple(None if o[0] is None else np.stack(o) for o in zip(*outs))
 
     def _points(self, xc, S):
         if not self.derivatives:
@@ -115,10 +129,6 @@ class _StepLinearisation:
         return F, dF, Hx, dHx, dy
 
 
-#: model points (steps x runs x finite-difference points) per block of :class:`_Linearisation` (a few MB of work arrays)
-_BLOCK_POINTS = 8192
-
-
 class _Linearisation(_StepLinearisation):
     """:class:`_StepLinearisation` batched along the trajectory: the states of a block of steps are known first
     (the given trajectory, or the noise-free one from ``model.rollout``), so the model Jacobians of the whole
@@ -131,9 +141,16 @@ class _Linearisation(_StepLinearisation):
     def __init__(self, model, u, x0, theta, idx, x0_unknown, x_given, active, derivatives, fd_step):
         super().__init__(model, u, x0, theta, idx, x0_unknown, x_given, active, derivatives, fd_step)
         self.T = u.shape[0]
-        self.block = int(max(1, min(self.T, _BLOCK_POINTS // (self.B * self.npts))))
         self._k0 = self._k1 = 0
         self._out = None
+
+    def blocks(self, T_eff):
+        for k0 in range(0, T_eff, self.block):
+            if k0 != self._k1:
+                raise RuntimeError(f"_Linearisation.blocks: steps are taken in order (next {self._k1})")
+            self._advance(k0)
+            n = min(T_eff, self._k1) - k0
+            yield (k0,) + tuple(None if a is None else a[:n] for a in self._out)
 
     def step(self, k):
         if k == self._k1:
@@ -227,35 +244,137 @@ def _deterministic(lin, sig, obs, T_eff):
     """Sensitivity propagation ``S_{k+1} = F_k S_k + G_k``, ``I = sum H_k^T R^-1 H_k`` (B, p, p)."""
     w = 1.0 / sig**2                                                            # (B, nz)
     info = np.zeros((lin.B, lin.p, lin.p))
-    for k in range(T_eff):
-        _, _, _, _, H = lin.step(k)
-        H = H * obs[k][:, :, None]                                              # (B, nz, p)
-        info += np.einsum("bzi,bz,bzj->bij", H, w, H)
+    for k0, _, _, _, _, H in lin.blocks(T_eff):
+        H = H * obs[k0:k0 + H.shape[0], :, :, None]                              # (n, B, nz, p)
+        info += np.einsum("nbzi,bz,nbzj->bij", H, w, H)
     return info
 
 
 def _stochastic(lin, sig, Q, obs, T_eff):
-    """Innovation-form information of the model linearised along the trajectory (B, p, p)."""
+    """Innovation-form information of the model linearised along the trajectory (B, p, p): with the derivatives
+    of the linearisation :func:`kf_step` step by step; without them :func:`kf_step_mean` step by step, or for at most
+    :data:`SCAN_MAX_RUNS` runs :func:`kf_mean_block` (the same to rounding, vectorised along the steps)."""
     B, nx, p = lin.B, lin.nx, lin.p
     nz = sig.shape[1]
     R = _diag(sig**2)
     zQ = np.zeros((B, p, nx, nx))
     zR = np.zeros((B, p, nz, nz))
-    zA = np.zeros((B, p, nx, nx))
     zC = np.zeros((B, p, nz, nx))
     st = kf_init(np.zeros((B, nx, nx)), zQ, p)
     info = np.zeros((B, p, p))
     Pf, md = st.Pf, st.md
-    for k in range(T_eff):
-        F, dF, C, dC, dy = lin.step(k)
-        o = obs[k] & lin.active[k][:, None]
-        C, dC, dy, Rk, dRk = mask_measurement(C, zC if dC is None else dC, dy, R, zR, o)
-        if lin.derivatives:
-            st, dI = kf_step(st, F, zA if dF is None else dF, Q, zQ, C, dC, dy, Rk, dRk)
-        else:
-            Pf, md, dI = kf_step_mean(Pf, md, F, Q, C, dy, Rk)
-        info += dI
+    scan = not lin.derivatives and B <= SCAN_MAX_RUNS
+    for k0, F, dF, C, dC, dy in lin.blocks(T_eff):
+        n = F.shape[0]
+        o = obs[k0:k0 + n] & lin.active[k0:k0 + n, :, None]                       # (n, B, nz)
+        if scan:
+            C, dy, Rk = mask_block(C, dy, R, o)
+            Pf, Mt, dI = kf_mean_block(Pf, swap(md), F, Q, C, dy, Rk)
+            md = swap(Mt)
+            info += dI
+            continue
+        for j in range(n):
+            Cj, dCj, dyj, Rj, dRj = mask_measurement(C[j], zC if dC is None else dC[j], dy[j], R, zR, o[j])
+            if lin.derivatives:
+                st, dI = kf_step(st, F[j], dF[j], Q, zQ, Cj, dCj, dyj, Rj, dRj)
+            else:
+                Pf, md, dI = kf_step_mean(Pf, md, F[j], Q, Cj, dyj, Rj)
+            info += dI
     return info
+
+
+def mask_block(C, dy, R, o):
+    """:func:`mask_measurement` (without derivatives) for a block of steps: ``C (n, B, nz, nx)``, ``dy (n, B, nz, p)``,
+    ``R (B, nz, nz)``, ``o (n, B, nz)`` bool; returns ``R`` as given when every channel is observed, else per step."""
+    if o.all():
+        return C, dy, R
+    w = o.astype(float)
+    both = w[..., :, None] * w[..., None, :]
+    return C * w[..., None], dy * w[..., None], R * both + np.eye(R.shape[-1]) * (1.0 - w)[..., None, :]
+
+
+def prefix_scan(combine, elems):
+    """The inclusive prefixes ``e_0, e_0 . e_1, e_0 . e_1 . e_2, ...`` of an associative ``combine(earlier, later)``
+    over ``elems`` (a tuple of arrays with the steps as a leading axis ``n``), by the work-efficient odd-even scan:
+    about ``2 n`` combinations in ``2 log2(n)`` vectorised calls of ``combine``, no Python loop over the steps."""
+    n = elems[0].shape[0]
+    if n == 1:
+        return elems
+    m = n // 2
+    pairs = prefix_scan(combine, combine(tuple(e[0:2 * m:2] for e in elems), tuple(e[1:2 * m:2] for e in elems)))
+    out = tuple(np.empty_like(e) for e in elems)
+    for o, e, q in zip(out, elems, pairs):
+        o[0], o[1:2 * m:2] = e[0], q                                          # prefixes ending at 0, 1, 3, 5, ...
+    if n > 2:                                                                 # ... and at 2, 4, ...
+        rest = combine(tuple(q[:(n - 1) // 2] for q in pairs), tuple(e[2:n:2] for e in elems))
+        for o, r in zip(out, rest):
+            o[2:n:2] = r
+    return out
+
+
+def _riccati_combine(a, b):
+    """Särkkä & García-Fernández's (2021, "Temporal parallelization of Bayesian smoothers") filtering elements
+    ``(A, C, J)`` of the covariance, ``a`` before ``b``."""
+    Ai, Ci, Ji = a
+    Aj, Cj, Jj = b
+    M = np.linalg.inv(np.eye(Ai.shape[-1]) + Ci @ Jj)
+    AjM = Aj @ M
+    C = AjM @ Ci @ swap(Aj) + Cj
+    J = (swap(Ai) @ swap(M)) @ Jj @ Ai + Ji
+    return AjM @ Ai, 0.5 * (C + swap(C)), 0.5 * (J + swap(J))
+
+
+def _affine_combine(a, b):
+    """``x -> Phi x + g``, ``a`` applied before ``b``."""
+    return b[0] @ a[0], b[0] @ a[1] + b[1]
+
+
+def riccati_scan(Pf, A, Q, C, R):
+    """The filtered covariances ``(n, B, nx, nx)`` after each of ``n`` steps of ``P = A Pf A^T + Q``,
+    ``Pf' = P - P C^T (C P C^T + R)^-1 C P`` from ``Pf (B, nx, nx)`` (``A (n, B, nx, nx)``, ``C (n, B, nz, nx)``,
+    ``Q (B, nx, nx)``, ``R (B, nz, nz)`` or ``(n, B, nz, nz)``), as a prefix scan of the filtering elements
+    (equal to the recursion to rounding, ~1e-14 relative over 6000 steps: tested)."""
+    Pk = np.broadcast_to(Q, A.shape).copy()                                   # the elements' prior: zero covariance
+    Pk[0] = A[0] @ Pf @ swap(A[0]) + Q                                        # ... but the first step's
+    CT = swap(C)
+    S = C @ Pk @ CT + R
+    ImKC = np.eye(A.shape[-1]) - Pk @ CT @ np.linalg.solve(S, C)
+    EA = ImKC @ A
+    EA[0] = 0.0
+    EC = ImKC @ Pk
+    CA = C @ A
+    EJ = swap(CA) @ np.linalg.solve(S, CA)
+    EJ[0] = 0.0
+    return prefix_scan(_riccati_combine, (EA, 0.5 * (EC + swap(EC)), 0.5 * (EJ + swap(EJ))))[1]
+
+
+#: at most this many runs, :func:`_stochastic` scans along the steps (:func:`kf_mean_block`: numpy's per-call cost
+#: dominates a step loop of few runs); with more, the step loop's calls are full of work, and the scan's extra work
+#: (about 3x) would cost more than the calls it saves
+SCAN_MAX_RUNS = 4
+
+
+def kf_mean_block(Pf, Mt, A, Q, C, dy, R):
+    """:func:`kf_step_mean` over a block of ``n`` steps, vectorised along them (``A (n, B, nx, nx)``,
+    ``C (n, B, nz, nx)``, ``dy (n, B, nz, p)``, ``R (B, nz, nz)`` or ``(n, B, nz, nz)``; ``Mt (B, nx, p)`` the
+    transposed mean sensitivity ``md``): the filtered covariances by :func:`riccati_scan`, then the gains, the mean
+    sensitivity's affine recursion ``Mt' = (I - K C) A Mt - K dy`` (a prefix scan too) and the innovations'
+    information for all steps at once. Returns ``(Pf, Mt, dI (B, p, p))``; equal to :func:`kf_step_mean` step by
+    step to rounding (tested)."""
+    Pfs = riccati_scan(Pf, A, Q, C, R)
+    P = A @ np.concatenate([Pf[None], Pfs[:-1]]) @ swap(A) + Q                    # (n, B, nx, nx) predicted
+    PCT = P @ swap(C)
+    S = C @ PCT + R
+    S = 0.5 * (S + swap(S))
+    Sinv = np.linalg.inv(S)
+    Sinv = 0.5 * (Sinv + swap(Sinv))
+    K = PCT @ Sinv                                                                # (n, B, nx, nz)
+    CA = C @ A
+    Phi, g = prefix_scan(_affine_combine, (A - K @ CA, -(K @ dy)))              # steps 0 .. j composed
+    Ms = np.concatenate([Mt[None], Phi[:-1] @ Mt + g[:-1]])                      # Mt before each step
+    nu = -dy - CA @ Ms                                                            # (n, B, nz, p)
+    dI = np.einsum("nbzp,nbzy,nbyq->bpq", nu, Sinv, nu, optimize=True)
+    return Pfs[-1], Phi[-1] @ Mt + g[-1], 0.5 * (dI + swap(dI))
 
 
 def kf_step_mean(Pf, md, A, Q, C, dy, R):
