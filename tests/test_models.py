@@ -256,6 +256,23 @@ def test_rollout_equals_steps(name, kw, rows):
     np.testing.assert_array_equal(model.rollout(x0[0], u[:, 0], th[0]), ref[:, 0])      # one vehicle, no batch axis
 
 
+def test_float_stepper_equals_float_step_terms():
+    # the one-vehicle env's per-step terms (theta's computed once) are float_step_terms' numbers, to the bit
+    rng = np.random.default_rng(4)
+    for J in (np.nan, 4000.0):
+        th = TH4 * rng.uniform(0.8, 1.2, size=7)
+        th[6] = J
+        fs = four_wheel.FloatStepper(th)
+        assert fs.matches(th.copy())
+        for _ in range(20):
+            u = rng.uniform(-0.1, 0.1, size=(1, 5))
+            assert fs.terms(u) == four_wheel.float_step_terms(u, th)[0]
+        other = th.copy()
+        other[2] *= 1.0 + 1e-15                   # negative control: another vehicle, by one bit of m
+        assert not fs.matches(other)
+        assert four_wheel.FloatStepper(other).terms(u) != fs.terms(u)
+
+
 def test_kinematic_batch_equals_elementwise():
     rng = np.random.default_rng(1)
     shape = (2, 3)

@@ -17,7 +17,8 @@ def test_rows_see_their_own_generator_whatever_the_request_pattern():
     s = RowStreams.from_seeds(10, 3, block=16)
     got_n = [[], [], []]
     got_u = [[], [], []]
-    pattern = [(5, None), (7, [True, False, True]), (40, None), (1, [False, True, False]), (13, None)]
+    pattern = [(5, None), (7, [True, False, True]), (40, None), (1, [False, True, False]), (13, None),
+               (9, [True, True, True])]
     for n, rows in pattern:
         mask = np.ones(3, bool) if rows is None else np.array(rows)
         a = s.normal(n, rows)

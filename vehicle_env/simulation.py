@@ -175,8 +175,9 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     terminated = np.zeros(B, dtype=bool)
     reasons = [""] * B
     noise = {key: _one_or_per_run(v) for key, v in env_noise.items() if key != "input_noise"}   # what the env used
+    actions = np.broadcast_to(actions, (T, B, nu))
     for k in range(T):
-        ob, term, info = record(np.broadcast_to(actions[k], (B, nu)))
+        ob, term, info = record(actions[k])
         u[k], z[k], x[k] = info["applied_action"], ob, info["state"]
         um[k] = info.get("measured_action", u[k])
         clipped[k] = info["action_clipped_channels"]
@@ -187,10 +188,11 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
             u[k, terminated], x[k, terminated] = u[k - 1, terminated], last
             um[k, terminated] = um[k - 1, terminated]
             z[k, ended], clipped[k, terminated] = np.nan, False
-        for b in np.flatnonzero(new):
-            reasons[b] = str(np.asarray(info.get("termination_reason", ["terminated"] * B))[b])
-            steps[b] = k
-        terminated |= new
+        if new.any():
+            for b in np.flatnonzero(new):
+                reasons[b] = str(np.asarray(info.get("termination_reason", ["terminated"] * B))[b])
+                steps[b] = k
+            terminated |= new
     # the measured inputs differ from the applied ones with input noise, an input delay or a steering offset
     noisy_inputs = bool(np.any(env_noise.pop("input_noise") > 0)) or not np.array_equal(um, u)
     record(None)

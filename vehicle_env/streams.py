@@ -124,21 +124,23 @@ class RowStreams:
         n = int(n)
         if n < 0:
             raise ValueError(f"cannot draw a negative number of values, got {n}")
-        if rows is None:
-            idx = None                                   # all rows
-        else:
+        idx = None                                       # all rows
+        if rows is not None:
             sel = np.asarray(rows, dtype=bool)
             if sel.shape != (self.B,):
                 raise ValueError(f"rows must be a bool mask of shape ({self.B},), got shape {sel.shape}")
-            idx = np.flatnonzero(sel)
-            if idx.size == self.B:
-                idx = None
-            elif n == 0 or idx.size == 0:
-                return np.zeros((self.B, n))
+            if not sel.all():
+                idx = np.flatnonzero(sel)
+                if n == 0 or idx.size == 0:
+                    return np.zeros((self.B, n))
         st = self._state[method]
         buf, ptr, end = st
-        short = np.flatnonzero(ptr + n > end) if idx is None else idx[ptr[idx] + n > end[idx]]
-        if short.size:
+        if idx is None:
+            over = ptr + n > end
+            short = np.flatnonzero(over) if over.any() else None
+        else:
+            short = idx[ptr[idx] + n > end[idx]]
+        if short is not None and short.size:
             width = max(buf.shape[1], self.block, 4 * n)
             if width > buf.shape[1]:
                 grown = np.full((self.B, width), np.nan)

@@ -33,6 +33,7 @@ class FourWheelSim(VehicleSim):
 
     model_name = "four-wheel"
     n_extra = 3
+    _float_stepper = None       #: :class:`~vehicle_env.models.four_wheel.FloatStepper` of the one vehicle (num 1)
     action_low = np.array([-MAX_SLIP] * 4 + [-MAX_STEER])
     action_high = -action_low
     obs_high = {"full-state": np.array([1000.0, 1000.0, 100.0]), "imu": np.array([1000.0, 1000.0, 100.0])}
@@ -105,11 +106,13 @@ class FourWheelSim(VehicleSim):
         return arr
 
     def _advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        if self.num == 1 and self.tyre == "linear":
-            terms = four_wheel.float_step_terms(u, self._plant_theta[0])
-            if terms is not None:       # one vehicle: on Python floats, the same numbers (numpy's per-call cost)
-                return np.array([rk4_step_floats(_pose_ode(four_wheel.float_ode(terms[0])), tuple(x[0].tolist()),
-                                                 self.dt, self.substeps)])
+        if self.num == 1 and self.tyre == "linear" and self._plant_theta.shape[1] == len(four_wheel.PARAM_ORDER):
+            fs = self._float_stepper
+            if fs is None or not fs.matches(self._plant_theta[0]):
+                fs = self._float_stepper = four_wheel.FloatStepper(self._plant_theta[0])
+            # one vehicle: on Python floats, the same numbers (numpy's per-call cost)
+            return np.array([rk4_step_floats(_pose_ode(four_wheel.float_ode(fs.terms(u))), tuple(x[0].tolist()),
+                                             self.dt, self.substeps)])
         ode = self.model.frozen_ode(u, self._plant_theta)   # the model's own step ODE (its tyre, theta per row)
 
         def f(xe, u_, th):

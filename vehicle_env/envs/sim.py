@@ -114,6 +114,9 @@ class VehicleSim:
         self._inp_rows = (self.input_noise > 0).any(axis=1)          # rows whose measured action is noisy
         self._meas_rows = (self.measurement_noise > 0).any(axis=1)   # rows that draw measurement noise
         self._proc_rows = (self.process_noise > 0).any(axis=1)       # rows that draw process noise
+        # whether any row does (the masks are fixed: checked once, not at every step)
+        self._any_inp, self._any_meas, self._any_proc = (bool(r.any()) for r in (self._inp_rows, self._meas_rows,
+                                                                                 self._proc_rows))
         self._configure(cfg)
         self.input_delay, self.delay_steps = _delays(cfg.input_delay, self.dt, N, per_row)
         self._dmax = int(self.delay_steps.max())
@@ -283,12 +286,13 @@ class VehicleSim:
         noisy = self._proc_rows if rows is None else self._proc_rows & rows
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             x_new = self._advance(x_old, u)
-            if noisy.any():
+            if self._any_proc if rows is None else noisy.any():
                 x_new[:, :self.nx] += self.process_noise * streams.normal(self.nx, noisy)
             bad, kinds = self._invalid(x_new)
         inp = self._inp_rows if rows is None else self._inp_rows & rows
         meas = cmd if self._input_offset is None else cmd + self._input_offset
-        self.u_measured = meas + self.input_noise * streams.normal(self.nu, inp) if inp.any() else meas.copy()
+        self.u_measured = meas + self.input_noise * streams.normal(self.nu, inp) \
+            if (self._any_inp if rows is None else inp.any()) else meas.copy()
         if rows is not None:
             bad &= rows
             kinds = [(mask & rows, fn) for mask, fn in kinds]
@@ -323,7 +327,7 @@ class VehicleSim:
         caller that reads only some rows, e.g. restarting them, discards it)."""
         z = self._measure(self.x[:, :self.nx], self.u)
         noisy = self._meas_rows if rows is None else self._meas_rows & rows
-        if noisy.any():
+        if self._any_meas if rows is None else noisy.any():
             z = z + self.measurement_noise * streams.normal(self.nz, noisy)
         return np.clip(z, -self.obs_hi, self.obs_hi)
 

@@ -360,6 +360,33 @@ def float_step_terms(u, theta) -> list[StepTerms] | None:
     return [StepTerms(*row) for row in zip(*cols)]
 
 
+class FloatStepper:
+    """:func:`float_step_terms` of one vehicle, step after step: the terms that depend on ``theta (7,)`` alone (the
+    classic layout) are computed once, with :func:`_step_terms`'s own operations, and each step computes the
+    input's (``cos, sin`` of the steering with numpy, the rest on floats): the same numbers, a fifth of the calls."""
+
+    def __init__(self, theta):
+        self.theta = np.array(theta, dtype=float)
+        self._key = self.theta.tobytes()
+        k = _step_terms(np.zeros((1, 5)), self.theta)
+        self._fixed = (k.lf.item(), k.lr.item(), k.CA.item(), k.Cy2.item(), k.inv_m.item(), k.inv_J.item())
+        self._Cx = self.theta[3].item()
+
+    def matches(self, theta) -> bool:
+        """Whether ``theta (7,)`` is still the vehicle this stepper was made for (to the bit)."""
+        return theta.tobytes() == self._key
+
+    def terms(self, u) -> StepTerms:
+        """The :class:`StepTerms` of the input ``u (1, 5)`` (what ``float_step_terms(u, theta)[0]`` returns)."""
+        lf, lr, CA, Cy2, inv_m, inv_J = self._fixed
+        u0, u1, u2, u3, delta = u[0].tolist()
+        d = u[:, 4]
+        c, s = np.cos(d).item(), np.sin(d).item()
+        FxF = self._Cx * (u0 + u1)
+        return StepTerms(delta, lf, lr, CA, Cy2, FxF * c + self._Cx * (u2 + u3), FxF * s, Cy2 * c, Cy2 * s, inv_m,
+                         inv_J)
+
+
 def float_ode(k: StepTerms):
     """``(vx, vy, r) -> (vx_dot, vy_dot, r_dot)`` on floats for the terms ``k`` of :func:`float_step_terms`."""
     return lambda vx, vy, r: forces(vx, vy, r, k, _atan2_float)[1]
