@@ -129,6 +129,7 @@ class VehicleSim:
             raise ValueError(f"max_episode_steps must be a positive integer or None, got {steps!r}")
         self.max_episode_steps = None if steps is None else int(steps)
         self.obs_hi = self.obs_high[cfg.sensor]
+        self._obs_lo = -self.obs_hi
 
         self.x = np.zeros((N, self.nx + self.n_extra))
         self.u = np.zeros((N, self.nu))
@@ -205,7 +206,7 @@ class VehicleSim:
             where = f"env {i}, " if batched else ""
             raise ValueError(f"action is not finite: {where}channel {self.input_names[j]!r} (index {j}) "
                              f"is {a[i, j]!r}")
-        c = np.clip(a, self.action_low, self.action_high)
+        c = np.minimum(np.maximum(a, self.action_low), self.action_high)     # np.clip's numbers, two calls
         return c, c != a
 
     # --- resets ----------------------------------------------------------
@@ -329,7 +330,7 @@ class VehicleSim:
         noisy = self._meas_rows if rows is None else self._meas_rows & rows
         if self._any_meas if rows is None else noisy.any():
             z = z + self.measurement_noise * streams.normal(self.nz, noisy)
-        return np.clip(z, -self.obs_hi, self.obs_hi)
+        return np.minimum(np.maximum(z, self._obs_lo), self.obs_hi)          # np.clip's numbers, two calls
 
     def _measure(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Noise-free measurement of the plant ``(N, nz)`` (``u`` the action that acts)."""
