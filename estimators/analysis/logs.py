@@ -408,8 +408,7 @@ def estimate_log(log: LogData | str | os.PathLike, model: str = "four-wheel", se
         th[i], thsd[i], xs[i], xsd[i], nis[i] = e.theta[0], np.sqrt(np.diag(e.theta_cov[0])), e.x[0], e.x_std[0], \
             e.health.nis[0]
         incons += int(e.health.inconsistent[0])
-    # the Fisher information knows the classic layout only (the full layout's bound is not implemented yet)
-    bound = _crlb_along(est, data, xs, e) if crlb and est.model.layout == "classic" else None
+    bound = _crlb_along(est, data, xs, e) if crlb else None
     return LogResult(data, estimator, est.param_names, data.t, th, thsd, xs, xsd, nis, e, bound, incons, lat,
                      est.backend, est.model.tyre)
 

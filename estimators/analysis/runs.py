@@ -176,7 +176,7 @@ def _state_names(model: str) -> tuple:
 
 
 def crlb_std(sim: Simulation, names: Sequence[str], priors: Mapping[str, float] | None = None, run: int = 0,
-             measurement_noise=None, process_noise=None) -> dict:
+             measurement_noise=None, process_noise=None, model=None) -> dict:
     """Cramér-Rao bound on the std of each of ``names`` for run ``run`` of ``sim`` (by name, in the
     parameter's units; ``None`` where unidentifiable), from :func:`estimators.analysis.fisher.model.crlb_for_simulation`
     with the process noise (the noise the env used, ``sim.measurement_noise`` / ``sim.process_noise``,
@@ -188,7 +188,9 @@ def crlb_std(sim: Simulation, names: Sequence[str], priors: Mapping[str, float] 
     prior information ``1 / std^2`` is added (the Bayesian bound), so that a parameter the data do not
     inform is bounded by its prior instead of being unidentifiable. The bound is that of the estimators'
     model at the true parameters; on a plant that differs (Magic-Formula tyres, input noise) it is the
-    bound the data would allow if the model were right.
+    bound the data would allow if the model were right. ``model``: the estimator's model (default the classic
+    layout of ``sim``'s; a full-layout one, e.g. Magic-Formula tyres with ``mu`` and the offsets: its bound, in
+    the parameters' units, absolute for the offsets as the estimators report them).
     """
     names = tuple(names)
     one = dataclasses.replace(sim, u=sim.u[:, run:run + 1], z=sim.z[:, run:run + 1], x=sim.x[:, run:run + 1],
@@ -205,7 +207,7 @@ def crlb_std(sim: Simulation, names: Sequence[str], priors: Mapping[str, float] 
     if process_noise is None:
         process_noise = row(sim.process_noise)
     res = crlb_for_simulation(one, names, process_noise=True, measurement_noise=measurement_noise,
-                              process_noise_std=process_noise, covariance_terms=False)
+                              process_noise_std=process_noise, covariance_terms=False, model=model)
     info = np.array(res.info)
     for n, sd in (priors or {}).items():
         if n in names:

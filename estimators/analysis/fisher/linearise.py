@@ -49,7 +49,7 @@ class _StepLinearisation:
     if ``derivatives``, the total derivatives of ``F_k`` and ``Hx_k`` along ``phi`` by central
     differences at the ``1 + 2p`` points ``(x_k +- h_i S_k e_i, phi +- h_i e_i)``, in one model call."""
 
-    def __init__(self, model, u, x0, theta, idx, x0_unknown, x_given, active, derivatives, fd_step):
+    def __init__(self, model, u, x0, theta, idx, x0_unknown, x_given, active, derivatives, fd_step, signed=None):
         B, nx = x0.shape
         self.model, self.u, self.theta, self.idx = model, u, theta, idx
         self.x_given, self.active, self.derivatives = x_given, active, derivatives
@@ -64,6 +64,8 @@ class _StepLinearisation:
         self.npts = 1 + 2 * p if derivatives else 1
         h = np.empty((B, p))
         h[:, :k] = fd_step * theta[:, idx]
+        if signed is not None and np.any(signed):     # a signed offset (maybe 0): a step of its scale, at least 1 unit
+            h[:, :k] = np.where(signed, fd_step * np.maximum(np.abs(theta[:, idx]), 1.0), h[:, :k])
         if x0_unknown:
             h[:, k:] = fd_step * np.maximum(np.abs(x0), 1.0)
         self.h = h
@@ -128,8 +130,8 @@ class _Linearisation(_StepLinearisation):
     derivatives need ``S_k``, so they are a second call per block. ``step(k)`` returns what
     :meth:`_StepLinearisation.step` returns (tested equal to rounding), for ``k = 0, 1, 2, ...`` in order."""
 
-    def __init__(self, model, u, x0, theta, idx, x0_unknown, x_given, active, derivatives, fd_step):
-        super().__init__(model, u, x0, theta, idx, x0_unknown, x_given, active, derivatives, fd_step)
+    def __init__(self, model, u, x0, theta, idx, x0_unknown, x_given, active, derivatives, fd_step, signed=None):
+        super().__init__(model, u, x0, theta, idx, x0_unknown, x_given, active, derivatives, fd_step, signed)
         self.T = u.shape[0]
         self.block = int(max(1, min(self.T, _BLOCK_POINTS // (self.B * self.npts))))
         self._k0 = self._k1 = 0

@@ -73,6 +73,26 @@ which is theirs. Never a ``LinAlgError`` or a NaN. The estimators work with
 ``crlb_rel_std`` (also available as ``crlb_log_std``; ``log_info`` is the
 information about ``log theta``).
 
+**The full layout** (``make_model("four-wheel", tyre="magic-formula")``, or
+``layout="full"`` with linear tyres): any subset of ``m, Cx, Cy, ..., mu, b_r,
+b_ay, b_delta`` is estimated with the model's exact parameter columns
+(``step_jac``'s ``G``, ``measure_jac``'s ``Hp``: ``mu`` through the Magic-Formula
+forces, ``b_delta`` through the steering ``u[4] - b_delta``, ``b_r`` and ``b_ay``
+added to the gyro and the accelerometer). Each parameter keeps the space the
+estimators give it (:data:`vehicle_env.params.PARAM_SPACE`, ``FisherResult.space``):
+a positive one ``log``, a signed offset ``identity`` (any finite value, 0
+included; its finite-difference step is absolute, ``fd_step * max(|theta|, 1)``).
+``crlb_std`` is in the parameter's unit, the unit of the estimators' reported std
+(absolute for an offset); ``crlb_space_std`` is the bound in the estimators' own
+space, ``std(phi)`` (relative for a positive parameter, absolute for an offset),
+the bound of ``phi_info = J I J`` with ``J = dtheta/dphi``. With linear tyres
+``mu`` has no column: it is unidentifiable (``inf``), as is ``b_ay`` without an
+accelerometer. Where the drive never nears the tyres' limit the information
+about ``mu`` is small and its bound large (above its prior, which the
+estimators carry and this classical bound does not: add ``1 / var`` to
+``phi_info`` for the Bayesian one, as :func:`estimators.analysis.runs.crlb_std`
+does for a parameter known with an uncertainty).
+
 **Measured** (default noise of :mod:`vehicle_env.defaults`, initial state known;
 relative CRLB std, sensor noise only / with process noise):
 
@@ -93,6 +113,7 @@ from typing import Sequence
 import numpy as np
 
 from vehicle_env.models import VehicleModel
+from vehicle_env.params import PARAM_SPACE
 
 from .kalman import fisher_linear_gaussian
 from .linearise import _deterministic, _diag, _finite_or_raise, _Linearisation, _schur, _stochastic
@@ -207,7 +228,9 @@ def fisher_information(model: VehicleModel, u, x0, theta, estimate_names: Sequen
         raise ValueError(f"theta must have shape ({ntheta},) or ({B}, {ntheta}) {list(model.param_names)}, "
                          f"got shape {theta.shape}")
     theta = np.array(np.broadcast_to(theta, (B, ntheta)))
-    bad = ~(np.isfinite(theta) & (theta > 0))
+    space = tuple(PARAM_SPACE.get(n, "log") for n in names)
+    signed_all = np.array([PARAM_SPACE.get(n, "log") != "log" for n in model.param_names])
+    bad = ~(np.isfinite(theta) & ((theta > 0) | signed_all))          # the offsets: any finite value
     if "J" in model.param_names:               # NaN J = derived from lf, lr, m: fine unless J is estimated
         jj = model.param_names.index("J")
         derived = np.isnan(theta[:, jj])
@@ -217,7 +240,8 @@ def fisher_information(model: VehicleModel, u, x0, theta, estimate_names: Sequen
         bad[:, jj] &= ~derived
     if bad.any():
         b_, j_ = np.argwhere(bad)[0]
-        raise ValueError(f"theta must be positive and finite: run {b_}, parameter {model.param_names[j_]!r} "
+        need = "finite" if signed_all[j_] else "positive and finite"
+        raise ValueError(f"theta must be {need}: run {b_}, parameter {model.param_names[j_]!r} "
                          f"is {theta[b_, j_]!r}")
     sig = _per_run(measurement_noise, "measurement_noise", B, nz, model.measurement_names, allow_zero=False)
     q = None if process_noise is None else _per_run(process_noise, "process_noise", B, nx, model.state_names, True)
@@ -253,7 +277,7 @@ def fisher_information(model: VehicleModel, u, x0, theta, estimate_names: Sequen
     T_eff = int(last.max()) + 1
     stochastic = q is not None and bool((q > 0).any())
     lin = _Linearisation(model, u, x0, theta, idx, bool(x0_unknown), x, active, covariance_terms and stochastic,
-                         fd_step)
+                         fd_step, signed=np.array([sp != "log" for sp in space]))
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         if stochastic:
             info = _stochastic(lin, sig, _diag(q**2), obs, T_eff)
@@ -263,13 +287,14 @@ def fisher_information(model: VehicleModel, u, x0, theta, estimate_names: Sequen
         raise ValueError("the Fisher information is not finite: the drive leaves the model's domain")
     if x0_unknown:
         info = _schur(info, idx.size, rcond)
-    return make_result(names, theta[:, idx], info, rcond, stochastic)
+    return make_result(names, theta[:, idx], info, rcond, stochastic, space)
 
 
 def crlb_for_simulation(sim, estimate_names: Sequence[str] | None = None, process_noise: bool = True, *,
                         measurement_noise=None, process_noise_std=None, x0_unknown: bool = False,
-                        trajectory: str = "nominal", model: VehicleModel | None = None,
-                        covariance_terms: bool = True, rcond: float = RCOND) -> FisherResult:
+                        trajectory: str = "nominal", model: VehicleModel | None = None, tyre: str = "linear",
+                        layout: str | None = None, covariance_terms: bool = True,
+                        rcond: float = RCOND) -> FisherResult:
     """Cramér-Rao bounds for the drives of a :func:`estimators.analysis.runs.simulate` result.
 
     ``sim`` supplies ``u (T, B, nu)``, ``x0 (B, nx)``, ``params`` (true, scalar or ``(B,)`` by name),
@@ -285,10 +310,16 @@ def crlb_for_simulation(sim, estimate_names: Sequence[str] | None = None, proces
     per run; ``J`` is derived from ``m, lf, lr`` (as the estimators assume) where the simulated ``J``
     equals the derived one, and is a parameter of its own (independent of ``m``) elsewhere or when it is
     among ``estimate_names`` (then its true value is the plant's inertia).
+
+    The full layout (``tyre="magic-formula"``, ``layout="full"`` or a ``model`` of that layout: the estimators'
+    model, whose bound this is): the true ``mu`` and offsets come from ``sim.extra_params`` (a plant without them:
+    the default vehicle's, ``mu = 1`` and no offset), and the model is driven, as the estimators are, with the
+    steering its sensor reads (the applied one plus the true ``b_delta``). Input noise and delay are not in the
+    data model: the bound is that of inputs measured without noise and aligned.
     """
     from vehicle_env import defaults
     from vehicle_env.models import make_model
-    from vehicle_env.params import explicit_inertia
+    from vehicle_env.params import DEFAULT_PARAMS, EXTRA_PARAM_NAMES, explicit_inertia
 
     from ...core.base import DEFAULT_ESTIMATE
 
@@ -300,16 +331,23 @@ def crlb_for_simulation(sim, estimate_names: Sequence[str] | None = None, proces
     T, B = u.shape[:2]
     params = dict(sim.params)
     if model is None:
-        model = make_model(sim.model, dt=sim.dt, sensor=sim.sensor)
+        model = make_model(sim.model, dt=sim.dt, sensor=sim.sensor, tyre=tyre, layout=layout)
     elif not isinstance(model, VehicleModel):
         raise ValueError(f"model must be a VehicleModel or None, got {model!r}")
     names = DEFAULT_ESTIMATE[model.name] if estimate_names is None else estimate_names
     if "J" in model.param_names and "J" in params and "J" not in names:
         params["J"] = explicit_inertia(params)          # NaN (derived) where it equals ((lf + lr) / 2)^2 m
+    if model.layout == "full":              # mu and the offsets: the plant's, else the default vehicle's
+        extras = getattr(sim, "extra_params", {}) or {}
+        for n in EXTRA_PARAM_NAMES:
+            params.setdefault(n, extras.get(n, getattr(DEFAULT_PARAMS, n)))
     missing = [n for n in model.param_names if n not in params]
     if missing:
         raise ValueError(f"sim.params lacks the true value of {missing}")
     theta = np.stack([np.broadcast_to(np.asarray(params[n], float), (B,)) for n in model.param_names], axis=-1)
+    if "b_delta" in model.param_names:      # the model steers with u[4] - b_delta: give it the sensor's reading
+        u = u.copy()
+        u[..., model.input_names.index("delta")] += theta[:, model.param_names.index("b_delta")]
     sig = defaults.measurement_noise(model.name, model.sensor) if measurement_noise is None else measurement_noise
     q = None
     if process_noise:

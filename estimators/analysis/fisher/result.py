@@ -26,10 +26,13 @@ class FisherResult:
         crlb_cov: ``(B, k, k)`` Cramér-Rao bound on the covariance (``info^-1``; rows/columns of an
             unidentifiable parameter: ``inf`` on the diagonal, 0 elsewhere).
         crlb_std: ``(B, k)`` bound on the standard deviation, physical units (``inf`` if unidentifiable).
-        crlb_rel_std: ``(B, k)`` ``crlb_std / |theta|``, i.e. the bound on ``std(log theta)`` to first order.
+        crlb_rel_std: ``(B, k)`` ``crlb_std / |theta|``, i.e. the bound on ``std(log theta)`` to first order
+            (``inf`` for a parameter whose true value is 0: an offset's bound is absolute, see ``crlb_space_std``).
         identifiable: ``(B, k)`` bool, ``False`` where the parameter lies in a null direction of ``info``.
         singular: ``(B,)`` bool, the run's information has a null direction (some parameter unidentifiable).
         process_noise: whether process noise was part of the model.
+        space: ``(k,)`` each parameter's space in the estimators (:data:`vehicle_env.params.PARAM_SPACE`):
+            ``"log"`` (a positive parameter) or ``"identity"`` (a signed offset); empty: all ``"log"``.
     """
 
     param_names: tuple
@@ -41,6 +44,29 @@ class FisherResult:
     identifiable: np.ndarray
     singular: np.ndarray
     process_noise: bool
+    space: tuple = ()
+
+    @property
+    def _jac(self) -> np.ndarray:
+        """``(B, k)`` ``dtheta/dphi`` of the estimators' spaces: ``theta`` (log) or 1 (identity)."""
+        if not self.space:
+            return self.theta
+        log = np.array([s == "log" for s in self.space])
+        return np.where(log, self.theta, 1.0)
+
+    @property
+    def crlb_space_std(self) -> np.ndarray:
+        """(B, k) bound on the std in each parameter's own space, the estimators' ``phi``: ``std(log theta)``
+        (relative, ``= crlb_rel_std``) for a positive parameter, ``std(theta)`` (absolute, its unit) for a signed
+        offset. Invariant to first order: the bound of the information about ``phi`` (:attr:`phi_info`)."""
+        return self.crlb_std / np.abs(self._jac)
+
+    @property
+    def phi_info(self) -> np.ndarray:
+        """(B, k, k) Fisher information about the estimators' ``phi`` (``J I J`` with the diagonal
+        ``J = dtheta/dphi``: ``theta_i theta_j I_ij`` between positive parameters, ``I_ij`` between offsets)."""
+        J = self._jac
+        return self.info * J[:, :, None] * J[:, None, :]
 
     @property
     def crlb_log_std(self) -> np.ndarray:
@@ -109,14 +135,16 @@ def crlb_from_info(info, rcond: float = RCOND) -> tuple[np.ndarray, np.ndarray]:
     return cov, identifiable
 
 
-def make_result(names, theta_est, info, rcond, process_noise) -> FisherResult:
+def make_result(names, theta_est, info, rcond, process_noise, space=()) -> FisherResult:
     cov, ident = crlb_from_info(info, rcond)
     var = np.diagonal(cov, axis1=-2, axis2=-1)
     std = np.sqrt(var)                       # inf stays inf; var >= 0 (pseudo-inverse of a PSD matrix)
-    rel = std / np.abs(theta_est)
+    mag = np.abs(theta_est)
+    rel = np.where(mag > 0, std / np.where(mag > 0, mag, 1.0), np.inf)      # an offset at 0: no relative bound
     info = 0.5 * (info + np.swapaxes(info, -1, -2))
     for a in (theta_est, info, cov, std, rel, ident):
         a.setflags(write=False)
     singular = ~ident.all(axis=-1)
     singular.setflags(write=False)
-    return FisherResult(tuple(names), theta_est, info, cov, std, rel, ident, singular, bool(process_noise))
+    return FisherResult(tuple(names), theta_est, info, cov, std, rel, ident, singular, bool(process_noise),
+                        tuple(space))

@@ -253,9 +253,9 @@ def _single(args, parsed: Parsed, model: str) -> tuple[dict, object, object]:
                           known=known, **kw, **ekw)
     considered = {n: v for n, v in parsed.known.items() if isinstance(v, tuple)}
     summary = runs.summarize(sim, trace)        # its "initial": the prior the estimator used
-    # the Fisher information knows the classic layout only (the full layout's bound is not implemented yet)
-    summary["crlb_std"] = None if kw else runs.crlb_std(sim, trace.param_names,
-                                                        {n: v[1] for n, v in considered.items()})
+    # the bound of the estimator's own model (its tyres and layout) at the true parameters
+    summary["crlb_std"] = runs.crlb_std(sim, trace.param_names, {n: v[1] for n, v in considered.items()},
+                                        model=make_model(model, dt=sim.dt, sensor=sim.sensor, tyre=tyre))
     if kw:       # a full-layout estimator: its tyres and the backend that ran (the numpy reference) in the output
         summary["estimator_tyre"], summary["backend"] = tyre, trace.backend
     return summary, sim, trace
