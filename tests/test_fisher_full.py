@@ -265,3 +265,60 @@ def test_crlb_for_simulation_full_layout_matches_the_direct_call():
     lin = runs.simulate("four-wheel", "multisine", seeds=1, duration=0.5, sensor="imu")
     r2 = crlb_for_simulation(lin, ("m", "b_r"), process_noise=False, layout="full", model=None)
     np.testing.assert_allclose(r2.theta[0], [lin.params["m"], 0.0])
+
+
+def test_run_and_estimate_report_the_full_layout_bound(tmp_path):
+    """runs.crlb_std with the estimator's model is crlb_for_simulation's bound (mean part, process noise); the
+    log's bound along the estimated trajectory at the final estimate (estimate_log) is close to it: within 20 % for
+    m, Cy, b_r; mu's within a factor 3 (its information depends on how near the limit the estimated friction puts
+    the drive, and the estimate of mu on a 4 s drive is some 10 % off)."""
+    from estimators.analysis import runs
+    from estimators.analysis.logs import estimate_log, write_log
+
+    names = ("m", "Cy", "mu", "b_r")
+    sim = runs.simulate("four-wheel", "multisine", {"mu": 0.7, "b_r": 0.004}, seeds=1, sensor="imu", duration=4.0,
+                        tyre="magic-formula")
+    got = runs.crlb_std(sim, names, model=MF)
+    ref = crlb_for_simulation(sim, names, process_noise=True, tyre="magic-formula", covariance_terms=False)
+    assert list(got) == list(names)
+    np.testing.assert_allclose([got[n] for n in names], ref.crlb_std[0], rtol=1e-12)
+    t = np.concatenate([[0.0], sim.t])
+    um = sim.u if sim.u_measured is None else sim.u_measured
+    u = np.concatenate([um[:, 0], um[-1:, 0]])
+    z = np.concatenate([sim.z0[:1], sim.z[:, 0]])
+    path = write_log(tmp_path / "mf.csv", t, u, z, sensor="imu")
+    res = estimate_log(path, sensor="imu", estimator="dekf", estimate=names, tyre="magic-formula")
+    bound = res.summary()["crlb_std"]
+    assert all(bound[n] is not None for n in names), bound
+    np.testing.assert_allclose([bound[n] for n in ("m", "Cy", "b_r")], ref.crlb_std[0, [0, 1, 3]], rtol=0.2)
+    assert 1 / 3 < bound["mu"] / ref.crlb_std[0, 2] < 3
+
+
+@pytest.fixture(scope="module")
+def mf_monte_carlo():
+    """16 noise seeds of one Magic-Formula vehicle (friction 0.7, 8 s multisine, imu), the Dual UKF with
+    Magic-Formula tyres from the default vehicle's prior (12-20 % off, mu 1.0): final errors and the bound."""
+    from estimators.analysis import runs
+
+    truth = {"m": 1450.0, "Cx": 1.25e5, "Cy": 6.0e4, "mu": 0.7}
+    names = tuple(truth)
+    sim = runs.simulate("four-wheel", "multisine", truth, seeds=16, seed=0, sensor="imu", duration=8.0,
+                        tyre="magic-formula")
+    tr = runs.estimate(sim, "dukf", estimate_names=names, tyre="magic-formula")
+    res = crlb_for_simulation(sim, names, process_noise=True, tyre="magic-formula", covariance_terms=False)
+    return tr.theta[-1] - np.array([truth[n] for n in names]), res.crlb_std
+
+
+def _not_below_the_bound(err, bound, alpha=1e-3):
+    """Per parameter: sum_b (err_b / bound_b)^2 is not below the alpha-quantile of chi2(B), the distribution it
+    would have for an unbiased Gaussian estimator exactly at the bound (below it: better than the bound allows)."""
+    s = np.sum((err / bound) ** 2, axis=0)
+    return s >= stats.chi2.ppf(alpha, err.shape[0])
+
+
+def test_estimator_errors_on_a_magic_formula_plant_are_not_below_the_bound(mf_monte_carlo):
+    err, bound = mf_monte_carlo
+    assert np.isfinite(bound).all()
+    assert _not_below_the_bound(err, bound).all(), np.sqrt(np.mean((err / bound) ** 2, axis=0))
+    # negative control: an output whose errors are 0.3 of the estimator's beats the bound beyond sampling
+    assert not _not_below_the_bound(0.3 * err, bound).any()

@@ -106,12 +106,14 @@ def test_estimate_and_run_take_the_estimator_tyre(tmp_path, out_json):
     assert main(["estimate", "--data", str(path), "--sensor", "imu", "--tyre", "magic-formula", "--estimate",
                  "m,mu,b_r", "--init", "b_r=-0.001", "--known", "b_ay=0", "--json"]) == 0
     out = out_json()
-    assert set(out["final"]) == {"m", "mu", "b_r"} and out["backend"] == "numpy" and out["crlb_std"] is None
+    assert set(out["final"]) == {"m", "mu", "b_r"} and out["backend"] == "numpy"
+    assert set(out["crlb_std"]) == {"m", "mu", "b_r"}          # the full layout's bound (tests/test_fisher_full.py)
     assert main(["estimate", "--data", str(path), "--sensor", "imu", "--estimate", "mu"]) == 2   # linear: no mu
     assert main(["run", "--tyre", "magic-formula", "--friction", "0.7", "--estimator-tyre", "magic-formula",
                  "--estimate", "m,mu", "--duration", "1", "--sensor", "imu", "--json"]) == 0
     out = out_json()
     assert out["estimator_tyre"] == "magic-formula" and out["backend"] == "numpy" and out["true"]["mu"] == 0.7
+    assert set(out["crlb_std"]) == {"m", "mu"} and out["crlb_std"]["m"] > 0
     assert main(["run", "--model", "kinematic", "--estimator-tyre", "magic-formula"]) == 2
 
 
