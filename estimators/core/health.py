@@ -56,6 +56,7 @@ import numpy as np
 
 from .arguments import ArgumentError, gate_level_arg, nis_level_arg, nis_window_arg
 from .chi2 import chi2_isf, chi2_ppf
+from .innovations import EMPTY_ENERGY
 
 
 __all__ = ["Health", "HealthMonitor", "SwitchOff", "NONFINITE", "INCONSISTENT", "IMPLAUSIBLE", "LOST", "ABSURD",
@@ -389,8 +390,9 @@ class HealthMonitor:
         acc = np.zeros(c0.shape)
         for j in range(self.lags):          # in order, as the kernel sums
             acc = acc + c[:, j + 1] * c[:, j + 1] / (n - k[j])
+        some = c0 > EMPTY_ENERGY * n        # not the running sums' rounding residue of a window of zeros
         with np.errstate(invalid="ignore", divide="ignore"):
-            q = np.where(c0 > 0, n * (n + 2.0) * acc / np.where(c0 > 0, c0 * c0, 1.0), 0.0)
+            q = np.where(some, n * (n + 2.0) * acc / np.where(some, c0 * c0, 1.0), 0.0)
         return q.max(axis=1)
 
     def initial(self, ess: np.ndarray) -> Health:

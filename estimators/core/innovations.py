@@ -36,9 +36,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["Innovation", "LOG_2PI", "whitened", "ljung_box", "chronological", "step_terms", "innovation_fields"]
+__all__ = ["Innovation", "LOG_2PI", "EMPTY_ENERGY", "whitened", "ljung_box", "chronological", "step_terms",
+           "innovation_fields"]
 
 LOG_2PI = float(np.log(2.0 * np.pi))
+#: a channel whose whitened innovations' mean square over the window is below this carries no evidence (``Q = 0``):
+#: nothing observed, or only the rounding residue of the health monitor's running lag sums once the observations
+#: stopped (a run that ended early: the residue's ratios made ``Q`` of a window of zeros 1e2-1e6)
+EMPTY_ENERGY = 1e-6
 
 
 class Innovation(NamedTuple):
@@ -88,15 +93,16 @@ def chronological(buf: np.ndarray, newest: int) -> np.ndarray:
 
 def ljung_box(E: np.ndarray, lags: int) -> np.ndarray:
     """Zero-mean Ljung-Box ``Q (B, nz)`` of the series ``E (B, n, nz)`` (time order) over ``lags`` lags; 0 for a
-    channel with no energy (nothing observed)."""
+    channel with no energy (mean square below :data:`EMPTY_ENERGY`: nothing observed)."""
     n = E.shape[1]
     c0 = np.einsum("btc,btc->bc", E, E)
     acc = np.zeros(c0.shape)
     for k in range(1, lags + 1):       # lags (10), not runs or points
         ck = np.einsum("btc,btc->bc", E[:, k:], E[:, :n - k])
         acc = acc + ck * ck / (n - k)
+    some = c0 > EMPTY_ENERGY * n
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(c0 > 0, n * (n + 2.0) * acc / np.where(c0 > 0, c0 * c0, 1.0), 0.0)
+        return np.where(some, n * (n + 2.0) * acc / np.where(some, c0 * c0, 1.0), 0.0)
 
 
 def step_terms(innovation: Innovation | None, observed: np.ndarray, accepted: np.ndarray, nonfinite: np.ndarray,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+from ..core.innovations import EMPTY_ENERGY
 from ._nb import njit
 
 
@@ -89,7 +90,7 @@ def white_q(df, o, Ww, nz, lags):
         for j in range(lags):
             ck = df[co + (j + 1) * nz + c]
             acc = acc + ck * ck / (n - (j + 1))
-        q = n * (n + 2.0) * acc / (c0 * c0) if c0 > 0 else 0.0
+        q = n * (n + 2.0) * acc / (c0 * c0) if c0 > EMPTY_ENERGY * n else 0.0
         if q > best:
             best = q
     return best

@@ -16,7 +16,8 @@ clear), the latent input 4-6 % (the feasibility study of issue 21, 128 held-out 
 * the model steps and measures with the latent input; the channels without noise take the given input.
 
 ``input_walk`` default: 0.3 x ``input_noise`` per channel (the median ratio the study measured from the inputs'
-second differences on its drives); :func:`input_walk_from` measures it from a recorded input sequence.
+second differences on its drives); :func:`input_walk_from` measures it from a recorded input sequence (by the
+inputs' own marginal likelihood, window by window: the walk follows the drive).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from ...core.arguments import ArgumentError, per_name
 from ...core.innovations import LOG_2PI
 
 __all__ = ["Latent", "latent_setup", "input_update", "true_input", "latent_transition", "input_walk_from",
-           "DEFAULT_WALK_RATIO"]
+           "DEFAULT_WALK_RATIO", "WALK_GRID"]
 
 #: ``input_walk`` default relative to ``input_noise`` (see the module docstring)
 DEFAULT_WALK_RATIO = 0.3
@@ -119,13 +120,46 @@ def latent_transition(a: np.ndarray, Pa: np.ndarray, lat: Latent, i0: int):
     return a, Pa
 
 
-def input_walk_from(u_measured: np.ndarray, input_noise) -> np.ndarray:
-    """``input_walk (nu,)`` measured from a recorded input sequence ``u_measured (T, ..., nu)`` and its noise std
-    ``input_noise`` (scalar or ``(nu,)``): for an integrated random walk seen with white noise,
-    ``var(second difference) = 2/3 q^2 + 6 s^2``, the variance taken robustly (1.4826 MAD: the slips jump where a
-    drive switches between accelerating and coasting); at least 5 % of the noise std."""
+#: the walks :func:`input_walk_from` considers, relative to the input noise std
+WALK_GRID = np.geomspace(1e-3, 10.0, 41)
+
+
+def _irw_log_likelihood(u: np.ndarray, s: np.ndarray, q: np.ndarray, window: int) -> np.ndarray:
+    """Log-likelihood of the measured inputs ``u (T, *S)`` under the latent model (an integrated random walk of
+    walk ``q``, seen with white noise ``s``; both broadcast to ``S``), summed per window of ``window`` steps
+    ``(n_windows, *S)`` (the scalar two-state Kalman filter, elementwise; the first 10 steps are its start)."""
+    T = u.shape[0]
+    shape = np.broadcast_shapes(u.shape[1:], np.shape(s), np.shape(q))
+    q2, r = np.broadcast_to(q * q, shape), np.broadcast_to(s * s, shape)
+    x0, x1 = np.broadcast_to(u[0], shape).copy(), np.zeros(shape)
+    p00, p01, p11 = r.copy(), np.zeros(shape), np.broadcast_to(100.0 * r, shape).copy()
+    out = np.zeros((max(T // window, 1),) + shape)
+    for t in range(1, T):                  # steps of one recorded sequence (all runs, channels, walks at once)
+        x0 = x0 + x1
+        p00, p01, p11 = p00 + 2.0 * p01 + p11 + q2 / 3.0, p01 + p11 + q2 / 2.0, p11 + q2
+        S = p00 + r
+        y = u[t] - x0
+        k0, k1 = p00 / S, p01 / S
+        x0, x1 = x0 + k0 * y, x1 + k1 * y
+        p00, p01, p11 = p00 - k0 * p00, p01 - k0 * p01, p11 - k1 * p01
+        if t >= 10:
+            out[min(t // window, out.shape[0] - 1)] -= 0.5 * (y * y / S + np.log(S))
+    return out
+
+
+def input_walk_from(u_measured: np.ndarray, input_noise, window: int = 1000) -> np.ndarray:
+    """``input_walk (..., nu)`` per run measured from a recorded input sequence ``u_measured (T, ..., nu)`` and its
+    noise std ``input_noise`` (scalar or ``(nu,)``): per window of ``window`` steps (default 10 s of the four-wheel
+    model's 100 Hz, the whiteness test's window) the walk of :data:`WALK_GRID` x noise that maximises the marginal
+    likelihood of the measured inputs under the latent model, and of those the largest (the walk the most
+    demanding stretch of the drive needs: a chirp's last seconds, a slip's jump where the drive switches between
+    accelerating and coasting). A walk from the inputs' second differences cannot see the input: at 100 Hz their
+    variance is ``6 s^2`` of noise and a 1 Hz steering adds less than 1 % of it; that estimate left a chirp's
+    latent steering lagging and its readings correlated."""
     u = np.asarray(u_measured, float)
-    d = np.diff(u, n=2, axis=0).reshape(-1, u.shape[-1])
-    robust = 1.4826 * np.median(np.abs(d - np.median(d, axis=0)), axis=0)
     s = np.broadcast_to(np.asarray(input_noise, float), (u.shape[-1],))
-    return np.sqrt(1.5 * np.maximum(robust**2 - 6 * s**2, (0.05 * s) ** 2))
+    g = WALK_GRID.reshape((-1,) + (1,) * (u.ndim - 1))
+    q = g * np.where(s > 0, s, 1.0)                                    # (G, 1.., nu)
+    ll = _irw_log_likelihood(u[:, None], np.where(s > 0, s, 1.0), q, int(window))     # (n_w, G, ..., nu)
+    best = np.take_along_axis(np.broadcast_to(q, ll.shape[1:]), ll.argmax(axis=1), axis=0)   # (n_w, ..., nu)
+    return np.where(s > 0, best.max(axis=0), 0.0)
