@@ -202,3 +202,30 @@ def test_mu_std_says_when_the_drive_never_nears_the_limit():
     assert abs(sd_g / mu_g - 0.3) < 0.03 and abs(mu_g - 0.8) < sd_g
     mu_l, sd_l = out[0.05]
     assert sd_l / mu_l < 0.05 and abs(mu_l - 0.6) < 3 * sd_l
+
+
+def test_latent_steering_follows_a_chirp_and_its_readings_stay_white():
+    """The whiteness false alarms of ``calibrate --options on`` (a third of the joint filters' healthy runs): on a
+    steering chirp (0.05 -> 1 Hz) the latent input's walk measured from the inputs' second differences was the
+    floor (those are noise at 100 Hz), the latent steering lagged the chirp's fast end and the ``ay``
+    innovations, the sharpest view of the steering, were correlated. With the walk of :func:`input_walk_from`
+    (the inputs' own likelihood, window by window) the runs end white; the negative control, the same filter with
+    the second-difference estimate's floor, ends correlated (Ljung-Box over the last 10 s)."""
+    from estimators.filters.joint.latent import input_walk_from
+
+    sim = simulate("four-wheel", "chirp", {"b_r": 0.005, "b_ay": 0.05}, seeds=2, seed=5, sensor="imu", duration=20.0,
+                   tyre="magic-formula", input_noise=NOISE, param_ranges=RANGES)
+    init = {n: np.zeros(2) if n in ("b_r", "b_ay") else np.broadcast_to(sim.all_params[n], (2,)) * 1.1 for n in NAMES}
+
+    def health(walk):
+        tr = runs.estimate(sim, "jukf", init=init, estimate_names=NAMES, tyre="magic-formula", layout="full",
+                           input_noise=NOISE, input_walk=walk)
+        return tr.final.health
+
+    h = health(input_walk_from(sim.u_measured, NOISE))
+    assert not h.correlated.any() and not h.diverged.any(), (h.whiteness, h.whiteness_high)
+    # the replaced estimate (the robust variance of the second differences less 6 s^2) is noise: it returned its
+    # floor, 0.05 sqrt(1.5) x the noise std, or about 0.6 x, by the draw of the noise (the floor on the chirps of
+    # the calibration's seed 3)
+    old = 0.05 * np.sqrt(1.5) * np.asarray(NOISE)
+    assert health(old).correlated.all()

@@ -140,3 +140,31 @@ def test_whiteness_false_alarms_on_healthy_runs_and_a_delayed_input_is_flagged(n
     assert late.u_measured is not None        # the estimator gets the inputs as logged, not as applied
     hl = runs.estimate(late, name, init=init, seed=0).final.health
     assert hl.correlated.mean() >= 0.9, hl.whiteness
+
+
+def test_a_window_emptied_by_a_run_that_ended_is_no_evidence():
+    """A run whose observations stop (a drive that ended early: every channel missing) leaves a whiteness window of
+    zeros: the running lag sums keep only their rounding residue, whose ratios once made ``Q`` 1e2-1e6 and flagged
+    the run. Now ``Q`` of that window is 0, as :func:`ljung_box` of zeros; the negative control: while the
+    correlated innovations are still in the window the run stays flagged."""
+    Ww = 200
+    hm = HealthMonitor(1, 1, 1, window=50, whiteness_window=Ww, whiteness_lags=10)
+    rng = np.random.default_rng(8)
+    x = 0.0
+    flagged_while_in = []
+    for t in range(3 * Ww):
+        x = 0.9 * x + 3.0 * rng.standard_normal()
+        e = np.array([[x if t < Ww + 50 else 0.0]])         # correlated, then nothing observed
+        h = hm.update(np.ones(1), np.ones(1, dtype=int), np.ones(1, bool), 0, np.zeros(1, bool), np.zeros((1, 1)), 0,
+                      t * 0.01, None, None, np.array([np.nan]), e, np.zeros(1))
+        if Ww <= t < Ww + 100:
+            flagged_while_in.append(bool(h.correlated[0]))
+    assert all(flagged_while_in)
+    assert h.whiteness[0] == 0.0 and not h.correlated[0]
+    # the cause: the lag sums of the window of zeros are rounding residue, and the old rule (judge where c0 > 0)
+    # read a correlation into it
+    c = hm._white_c[0, :, 0]
+    assert 0 < abs(c[0]) < 1e-9
+    k = np.arange(1, 11)
+    assert Ww * (Ww + 2) * (c[1:] ** 2 / (Ww - k)).sum() / c[0] ** 2 > h.whiteness_high[0]
+    assert ljung_box(np.zeros((1, Ww, 1)), 10)[0, 0] == 0.0
