@@ -179,7 +179,8 @@ def main(args: argparse.Namespace) -> int:
     if "input_noise" in v["kw"]:          # the latent input's walk, measured from the logged inputs
         from estimators.filters.joint.latent import input_walk_from
 
-        v["kw"]["input_walk"] = input_walk_from(data.u, v["kw"]["input_noise"])
+        walk = input_walk_from(data.u, v["kw"]["input_noise"], window=max(2, round(10.0 / data.dt)))
+        v["kw"]["input_walk"] = walk.reshape(-1, walk.shape[-1]).max(axis=0)     # one walk per channel
     if args.compare_tyres:
         return _compare(args, v, data)
     res = estimate_log(data, estimator=args.estimator, init=v["init"] or None, known=v["known"] or None,

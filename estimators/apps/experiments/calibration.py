@@ -198,7 +198,7 @@ def matching_options(w: World, sim, model: str) -> tuple[tuple, dict]:
     noise = w.plant.get("input_noise")
     if noise is not None:
         u = sim.u if sim.u_measured is None else sim.u_measured
-        kw.update(input_noise=list(noise), input_walk=input_walk_from(u, noise))
+        kw.update(input_noise=list(noise), input_walk=input_walk_from(u, noise, window=round(10.0 / sim.dt)))
     if w.plant.get("input_delay"):
         kw["latency_steps"] = latency_steps(float(w.plant["input_delay"]), sim.dt)
     names = OPTIONS_ON_ESTIMATE if kw["tyre"] == "magic-formula" else tuple(n for n in OPTIONS_ON_ESTIMATE if n != "mu")
