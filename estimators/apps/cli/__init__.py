@@ -1,7 +1,7 @@
 """The ``vehicle-estimation`` command line.
 
 :data:`COMMANDS` is the table of subcommands: for each, the ``"module:function"`` that adds its ``argparse``
-sub-parser (a light module: argparse and constants, its docstring the ``--help`` description; most live in
+sub-parser (a light module: argparse and constants, its docstring the ``--help`` description; they live in
 :mod:`estimators.apps.cli.parsers`) and the ``"module:function"`` that runs it (takes the parsed
 ``argparse.Namespace``, returns an exit status). A handler's module imports what it uses at its top and is
 imported only when its subcommand runs, so ``vehicle-estimation --help`` imports no estimation library.
@@ -18,8 +18,8 @@ from .common import git_revision
 
 #: subcommand -> ("module:function" adding its sub-parser, "module:function" running it), in --help's order
 COMMANDS = {
-    "run": ("estimators.apps.cli.run:add_parser", "estimators.apps.cli.run:main"),
-    "estimate": ("estimators.apps.cli.estimate:add_parser", "estimators.apps.cli.estimate:main"),
+    "run": ("estimators.apps.cli.parsers.run:add_parser", "estimators.apps.cli.run:main"),
+    "estimate": ("estimators.apps.cli.parsers.estimate:add_parser", "estimators.apps.cli.estimate:main"),
     "reproduce": ("estimators.apps.cli.parsers.reproduce:add_parser", "estimators.apps.cli.reproduce:main"),
     "calibrate": ("estimators.apps.cli.parsers.calibrate:add_parser", "estimators.apps.cli.calibrate:main"),
     "mismatch": ("estimators.apps.cli.parsers.mismatch:add_parser", "estimators.apps.cli.mismatch:main"),

@@ -1,18 +1,8 @@
 """``vehicle-estimation estimate``: estimation on a measured log (no simulator, no truth).
 
-Example::
-
-    vehicle-estimation estimate --data drive.csv --model four-wheel --sensor imu --estimator dukf \\
-      --init m=1500,Cx=180000,Cy=40000 --known lf=1.3,lr=1.6,CA=0.5+-0.05 --json --out estimates.csv
-
-The log (CSV, Parquet or NPZ) has a time column ``t`` (s) and the model's
-columns by name (four-wheel inputs ``s_FL, s_FR, s_RL, s_RR, delta`` and
-measurements ``vx, vy, r`` or ``vx, ay, r``; kinematic ``delta, a`` and
-``x, y, psi, v``), SI units and radians; an empty or NaN measurement cell is a
-missing measurement. ``--json`` prints one object (``model, estimator, steps,
-final, final_std, crlb_std, diverged, inconsistent, ...``); the Cramér-Rao
-bound is computed along the estimated trajectory at the estimated parameters.
-A log that cannot be read exits 2 naming the file, the column and the row.
+What the command does; its arguments, defaults and ``--help`` text are in
+:mod:`estimators.apps.cli.parsers.estimate`. matplotlib is imported in :func:`_plot` only: it is heavy and
+only ``--plot`` needs it.
 """
 
 from __future__ import annotations
@@ -22,48 +12,20 @@ import math
 import os
 import sys
 
+import numpy as np
+
+import estimators
+from estimators.analysis import logs
+from estimators.analysis.latency import latency_steps
+from estimators.core.arguments import noise_variance
+from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
+from estimators.core.known import KnownError, check_known_names
+from estimators.filters.joint.latent import input_walk_from
+from vehicle_env.models import MODELS, make_model
+
 from .common import UsageError, fail, names_list, strict_json, writable_file
 from .options import OptionError, parse_channels, parse_known
-
-
-def add_parser(sub) -> None:
-    p = sub.add_parser("estimate", help="estimate the parameters from a measured log (--data LOG)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", required=True, metavar="LOG", help="the log: .csv, .parquet or .npz")
-    p.add_argument("--model", default="four-wheel", help="four-wheel (default) or kinematic")
-    p.add_argument("--sensor", default="full-state", help="four-wheel sensor: full-state (default) or imu")
-    p.add_argument("--estimator", default="dukf", help="estimator name (default dukf)")
-    p.add_argument("--tyre", default="linear", choices=("linear", "magic-formula"),
-                   help="the estimator's tyres: linear (default) or magic-formula (saturating, with the friction "
-                        "coefficient mu and the sensor offsets b_r, b_ay, b_delta as parameters; numpy reference)")
-    p.add_argument("--compare-tyres", action="store_true",
-                   help="run linear and Magic-Formula tyres on the log and report both log-likelihoods and which "
-                        "the data prefer (--estimate names both estimate; mu only the Magic-Formula one)")
-    p.add_argument("--estimate", default=None, metavar="NAMES",
-                   help="comma-separated parameters to estimate (default lf,lr kinematic; m,Cx,Cy four-wheel)")
-    p.add_argument("--init", default="", metavar="NAME=VALUE,...", help="initial guess (default: the default car)")
-    p.add_argument("--init-std", type=float, default=None, metavar="REL",
-                   help="relative prior std of every estimated parameter (default 0.3)")
-    p.add_argument("--known", default="", metavar="NAME=VALUE[+-STD],...",
-                   help="the parameters not estimated (default: the default car's); NAME=MEAN+-STD gives an "
-                        "uncertainty, e.g. CA=0.5+-0.05")
-    p.add_argument("--measurement-noise", default=None, metavar="STD[,STD...]",
-                   help="sensor noise std (one value or one per measured channel; default the automotive defaults)")
-    p.add_argument("--process-noise", default=None, metavar="STD[,STD...]",
-                   help="process noise std per state per step (default the environments')")
-    p.add_argument("--input-noise", default=None, metavar="STD[,STD...]",
-                   help="std of the logged inputs (one value, or one per input channel; default 0: exact): the "
-                        "joint filters (jukf, jekf) model the true input as a latent state, its walk measured "
-                        "from the log")
-    p.add_argument("--latency", default="0", metavar="SECONDS|auto",
-                   help="the inputs' delay: the vehicle moved under the input logged SECONDS before (a multiple of "
-                        "dt; the first rows get the first input), or auto: the delay of 0-200 ms (steps of dt) with "
-                        "the largest marginal log-likelihood, with its 95 %% profile-likelihood interval (default 0)")
-    p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
-    p.add_argument("--out", default=None, metavar="FILE", help="write the time series (.csv, .parquet or .npz)")
-    p.add_argument("--plot", default=None, metavar="PNG", help="write a figure of the estimates with +-2 std")
-    p.add_argument("--no-crlb", action="store_true", help="skip the Cramér-Rao bound")
-    p.set_defaults(func=main)
+from .run import check_init, parse_assignments
 
 
 def _fail(msg) -> int:
@@ -72,14 +34,6 @@ def _fail(msg) -> int:
 
 def validate(args) -> dict:
     """Check every argument and the output paths before the log is read; the keywords of the estimation."""
-    import estimators
-    from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
-    from estimators.core.known import KnownError, check_known_names
-    from estimators.analysis.logs import FORMATS
-    from vehicle_env.models import MODELS, make_model
-
-    from .run import check_init, parse_assignments
-
     if args.model not in MODELS:
         raise UsageError(f"--model: unknown model {args.model!r}; valid models are {', '.join(MODELS)}")
     if args.estimator not in estimators.available():
@@ -111,10 +65,6 @@ def validate(args) -> dict:
         raise UsageError(f"--known: {exc}") from None
     if mnoise is not None and (mnoise == 0 or (isinstance(mnoise, list) and min(mnoise) <= 0)):
         raise UsageError("--measurement-noise: every std must be > 0")
-    import numpy as np
-
-    from estimators.core.arguments import noise_variance
-
     for opt, noise, chans, definite in (("--measurement-noise", mnoise, model.measurement_names, True),
                                         ("--process-noise", pnoise, model.state_names, False)):
         if noise is not None:
@@ -127,7 +77,7 @@ def validate(args) -> dict:
         raise UsageError(f"--init-std must be a positive number, got {args.init_std}")
     check_init(names, init, DEFAULT_THETA_STD0 if args.init_std is None else args.init_std, "--init", "--init-std")
     if args.out is not None:
-        writable_file(args.out, "--out", FORMATS)
+        writable_file(args.out, "--out", logs.FORMATS)
     if args.plot is not None:
         writable_file(args.plot, "--plot", (".png",))
     if os.path.realpath(args.data) in {os.path.realpath(p) for p in (args.out, args.plot) if p is not None}:
@@ -156,35 +106,29 @@ def validate(args) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from estimators.analysis.logs import LogError, estimate_log, read_log
-
     try:
         v = validate(args)
     except UsageError as exc:
         return _fail(exc)
     try:
-        data = read_log(args.data, args.model, args.sensor)
-    except LogError as exc:
+        data = logs.read_log(args.data, args.model, args.sensor)
+    except logs.LogError as exc:
         return _fail(exc)
     names = v["names"]
     print(f"estimating {', '.join(names)} with {args.estimator} on {data.t.shape[0]} rows of {args.data} "
           f"(dt {data.dt:g} s)", file=sys.stderr)
     if v["latency"] != "auto":
-        from estimators.analysis.latency import latency_steps
-
         try:
             latency_steps(v["latency"], data.dt)
         except ValueError as exc:
             return _fail(f"--latency: {exc}")
     if "input_noise" in v["kw"]:          # the latent input's walk, measured from the logged inputs
-        from estimators.filters.joint.latent import input_walk_from
-
         v["kw"]["input_walk"] = input_walk_from(data.u, v["kw"]["input_noise"])
     if args.compare_tyres:
         return _compare(args, v, data)
-    res = estimate_log(data, estimator=args.estimator, init=v["init"] or None, known=v["known"] or None,
-                       estimate=names, theta_std0=args.init_std, crlb=not args.no_crlb, latency=v["latency"],
-                       **v["kw"])
+    res = logs.estimate_log(data, estimator=args.estimator, init=v["init"] or None, known=v["known"] or None,
+                            estimate=names, theta_std0=args.init_std, crlb=not args.no_crlb,
+                            latency=v["latency"], **v["kw"])
     out = res.summary()
     if res.backend == "numpy" and res.tyre != "linear":
         print("backend: numpy reference (the compiled kernels know the classic parameter layout only)",
@@ -202,11 +146,10 @@ def main(args: argparse.Namespace) -> int:
 
 def _compare(args, v: dict, data) -> int:
     """``--compare-tyres``: both tyre laws on the log; the JSON object holds each run's summary."""
-    from estimators.analysis.logs import compare_tyres
-
     kw = {k: x for k, x in v["kw"].items() if k != "tyre"}
-    res = compare_tyres(data, estimate=v["names"], init=v["init"] or None, estimator=args.estimator,
-                        known=v["known"] or None, theta_std0=args.init_std, crlb=False, latency=v["latency"], **kw)
+    res = logs.compare_tyres(data, estimate=v["names"], init=v["init"] or None, estimator=args.estimator,
+                             known=v["known"] or None, theta_std0=args.init_std, crlb=False, latency=v["latency"],
+                             **kw)
     out = {"compare_tyres": {"log_likelihood": res["log_likelihood"], "preferred": res["preferred"],
                              "gain": res["gain"]},
            "linear": res["linear"].summary(), "magic-formula": res["magic-formula"].summary()}

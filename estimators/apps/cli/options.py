@@ -46,18 +46,6 @@ def parse_channels(text: str | None, option: str, names) -> list[float] | float 
     return vals
 
 
-def add_plant_options(p) -> None:
-    """``--tyre``, ``--friction``, ``--input-noise`` (the simulated plant) and ``--known`` (the estimator)."""
-    p.add_argument("--known", default="", metavar="NAME=VALUE[+-STD],...",
-                   help="what the estimator is told about parameters it does not estimate (default: the truth); "
-                        "NAME=MEAN+-STD gives an uncertainty, e.g. CA=0.55+-0.055")
-    p.add_argument("--tyre", default="linear", help="plant tyres: linear (the estimators' model) or magic-formula")
-    p.add_argument("--friction", type=float, default=None, help="plant friction coefficient (magic-formula; 1.0)")
-    p.add_argument("--input-noise", default=None, metavar="STD[,STD...]",
-                   help="std of the measured action (one value, or one per action channel); the estimator gets "
-                        "the measured action")
-
-
 def plant_kwargs(args, model: str) -> dict:
     """Env keywords of the plant options; ``OptionError`` on a bad value (checked by building one env)."""
     kw = {}

@@ -1,19 +1,7 @@
 """``vehicle-estimation run``: one estimation run, scriptable.
 
-Example::
-
-    vehicle-estimation run --model four-wheel --estimator dukf --profile sine-steer \\
-      --true m=1700,lf=1.5,lr=1.5,Cx=150000,Cy=50000 --init m=1500,Cx=180000,Cy=40000 \\
-      --duration 30 --seed 0 --json
-
-``--model cascade`` runs the paper's method: a kinematic phase for ``lf, lr``,
-then a four-wheel phase for ``m, Cx, Cy`` with ``lf, lr`` fixed at the kinematic
-estimate. A run whose episode ends early (e.g. the speed fell below the
-four-wheel model's ``min_speed``) is scored on the steps it lasted, and the
-summary says when and why it ended; inputs the environment had to clip are
-reported too. Invalid arguments exit with status 2 and a one-line message naming
-the offender; nothing is written then, and everything is checked before the run
-starts.
+What the command does; its arguments, defaults and ``--help`` text are in
+:mod:`estimators.apps.cli.parsers.run`.
 """
 
 from __future__ import annotations
@@ -24,51 +12,31 @@ import sys
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
+import estimators
+from estimators.analysis import cascade, metrics, runs
+from estimators.analysis.plots import plot_run
+from estimators.core.arguments import ArgumentError, prior_names_arg, representable_prior
+from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0, default_theta
+from estimators.core.innovations import innovation_fields
+from estimators.core.known import KnownError, check_known_names, parse_known as parse_values
+from estimators.core.limits import run_bytes, steps_of
+from estimators.filters.joint.latent import input_walk_from
+from vehicle_env.models import make_model
+from vehicle_env.params import FIELD_NAMES, SIGNED_PARAM_NAMES, VehicleParams
+from vehicle_env.profiles import make_profile
+
 from .common import UsageError, build_profile, check_fits, fail, names_list, strict_json, writable_file
-from .options import OptionError, add_plant_options, parse_channels, parse_known, plant_kwargs
-
-MODELS = ("kinematic", "four-wheel", "cascade")
-SENSORS = ("full-state", "imu")
-
-
-def add_parser(sub) -> None:
-    p = sub.add_parser("run", help="one estimation run (summary, --json, --plot)", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", default="four-wheel", help=f"one of {', '.join(MODELS)} (default four-wheel)")
-    p.add_argument("--estimator", default="dukf", help="estimator name (see README; default dukf)")
-    p.add_argument("--profile", default="sine-steer",
-                   help="input profile: a built-in name, highway:<scenario> or a recorded .csv/.npz file")
-    p.add_argument("--true", default="", metavar="NAME=VALUE,...",
-                   help="true vehicle parameters (names not given take the default vehicle)")
-    p.add_argument("--init", default="", metavar="NAME=VALUE,...",
-                   help="initial parameter guess (default: the estimator's default prior)")
-    p.add_argument("--estimator-tyre", default="linear", choices=("linear", "magic-formula"),
-                   help="the estimator's tyres (default linear; --tyre is the plant's): magic-formula estimates "
-                        "with saturating tyres, mu and the offsets b_r, b_ay, b_delta become estimable "
-                        "(numpy reference)")
-    p.add_argument("--estimator-input-noise", default=None, metavar="STD[,STD...]",
-                   help="the input noise the estimator is told (default 0; --input-noise is the plant's): jukf and "
-                        "jekf model the true input as a latent state, its walk measured from the logged inputs")
-    p.add_argument("--estimate", default=None, metavar="NAMES",
-                   help="comma-separated parameters to estimate (default lf,lr kinematic; m,Cx,Cy four-wheel)")
-    p.add_argument("--duration", type=float, default=None, help="seconds to simulate (default: the profile's)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the noise and of the estimator (>= 0; default 0)")
-    p.add_argument("--sensor", default=None,
-                   help="four-wheel sensor: full-state (default) or imu; the kinematic model measures its state")
-    p.add_argument("--plot", default=None, metavar="PNG", help="write a figure of the run")
-    p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
-    add_plant_options(p)
-    p.set_defaults(func=main)
+from .options import OptionError, parse_channels, parse_known, plant_kwargs
+from .parsers.run import MODELS, SENSORS
 
 
 def parse_assignments(text: str, option: str) -> dict[str, float]:
     """``"m=1700,Cx=1.5e5"`` -> ``{"m": 1700.0, "Cx": 150000.0}``, validated (the parser of ``--known``,
     :func:`estimators.core.known.parse_known`, without uncertainties)."""
-    from estimators.core.known import KnownError, parse_known
-    from vehicle_env.params import FIELD_NAMES
-
     try:
-        out = parse_known(text, FIELD_NAMES)
+        out = parse_values(text, FIELD_NAMES)
     except KnownError as exc:
         raise UsageError(f"{option}: {exc}") from None
     for name, v in out.items():
@@ -82,13 +50,6 @@ def check_init(names, init: dict, rel_std: float, option: str = "--init", std_op
     """A prior of the estimated ``names`` (guess ``init``, default the default vehicle; relative std ``rel_std``)
     that float64 cannot hold is refused before the run (the rule of
     :func:`estimators.core.arguments.representable_prior`, which the estimator's ``reset`` applies too)."""
-    import numpy as np
-
-    from estimators.core.arguments import representable_prior
-    from estimators.core.base import default_theta
-
-    from vehicle_env.params import SIGNED_PARAM_NAMES
-
     names = tuple(n for n in names if n not in SIGNED_PARAM_NAMES)     # a signed offset's std is absolute
     theta = np.array([[init.get(n, d) for n, d in zip(names, default_theta(names))]])
     try:
@@ -115,14 +76,6 @@ class Parsed:
 
 def validate(args) -> Parsed:
     """Check every argument before anything runs; returns the parsed pieces."""
-    import estimators
-    from estimators.core.arguments import ArgumentError, prior_names_arg
-    from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
-    from estimators.core.known import KnownError, check_known_names
-    from estimators.core.limits import run_bytes, steps_of
-    from vehicle_env.models import make_model
-    from vehicle_env.params import VehicleParams
-
     if args.model not in MODELS:
         raise UsageError(f"--model: unknown model {args.model!r}; valid models are {', '.join(MODELS)}")
     names = estimators.available()
@@ -211,8 +164,6 @@ def validate(args) -> Parsed:
 
 
 def _profile(args, model: str, true, true_given: dict):
-    from vehicle_env.profiles import make_profile
-
     def blame(exc):
         """A profile that builds for the default vehicle but not for ``--true``: the vehicle is the offender."""
         if not true_given:
@@ -230,9 +181,6 @@ def _profile(args, model: str, true, true_given: dict):
 
 
 def _single(args, parsed: Parsed, model: str) -> tuple[dict, object, object]:
-    from estimators.analysis import runs
-    from vehicle_env.models import make_model
-
     sim = runs.simulate(model, parsed.profiles[model], parsed.true, seeds=1, seed=args.seed,
                         sensor=parsed.sensor if model == "four-wheel" else "full-state", duration=args.duration,
                         **parsed.env)
@@ -240,8 +188,6 @@ def _single(args, parsed: Parsed, model: str) -> tuple[dict, object, object]:
     tyre = getattr(args, "estimator_tyre", "linear")
     kw = {} if tyre == "linear" else {"tyre": tyre}
     if parsed.input_noise is not None:
-        from estimators.filters.joint.latent import input_walk_from
-
         um = sim.u if sim.u_measured is None else sim.u_measured
         ekw = {"input_noise": parsed.input_noise, "input_walk": input_walk_from(um, parsed.input_noise)}
     else:
@@ -263,16 +209,11 @@ def _single(args, parsed: Parsed, model: str) -> tuple[dict, object, object]:
 
 def _cascade(args, parsed: Parsed) -> dict:
     """Both phases of the paper's cascade on one run (B = 1); the JSON keys of a single run, for all five."""
-    import numpy as np
-
-    from estimators.analysis import metrics
-    from estimators.analysis.cascade import run_cascade
-
-    res = run_cascade(true_params=parsed.true, estimator=args.estimator,
-                      kinematic_profile=parsed.profiles["kinematic"],
-                      four_wheel_profile=parsed.profiles["four-wheel"], kinematic_duration=args.duration,
-                      four_wheel_duration=args.duration, seed=args.seed, batch_size=1,
-                      init=parsed.init or None, sensor=parsed.sensor)
+    res = cascade.run_cascade(true_params=parsed.true, estimator=args.estimator,
+                              kinematic_profile=parsed.profiles["kinematic"],
+                              four_wheel_profile=parsed.profiles["four-wheel"], kinematic_duration=args.duration,
+                              four_wheel_duration=args.duration, seed=args.seed, batch_size=1,
+                              init=parsed.init or None, sensor=parsed.sensor)
     names = ("lf", "lr", "m", "Cx", "Cy")
     conv = {}
     for phase in (res.kinematic, res.four_wheel):
@@ -306,8 +247,6 @@ def _cascade(args, parsed: Parsed) -> dict:
 
 
 def _cascade_innovations(hk, hf) -> dict:
-    from estimators.core.innovations import innovation_fields
-
     k, f = innovation_fields(hk, 0), innovation_fields(hf, 0)
     ll = None if k["log_likelihood"] is None or f["log_likelihood"] is None else k["log_likelihood"] + \
         f["log_likelihood"]
@@ -337,8 +276,6 @@ def main(args: argparse.Namespace) -> int:
     out.update(summary)
     out["wall_time_s"] = round(time.perf_counter() - start, 4)
     if args.plot and sims is not None:
-        from estimators.analysis.plots import plot_run
-
         plot_run(*sims, args.plot, title=f"{args.estimator} on {args.model}, profile {args.profile}, seed {args.seed}")
     if args.json:
         print(strict_json(out))
