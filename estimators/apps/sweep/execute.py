@@ -15,26 +15,43 @@ Executors (:func:`execute`) yield :class:`TaskResult` s as tasks finish:
 process) and ``"ray"`` (Ray tasks, one CPU each, on a local instance started here
 or on the cluster at ``ray_address``). Results travel back to the caller, which
 writes them: workers need no access to the output directory.
+
+Imported inside functions: Ray (in :func:`_ray`; an optional extra, heavy to import, for ``--executor ray``
+alone) and numba (:mod:`estimators.kernels._nb`, in the workers' start-up functions; about half a second
+and 50 MB that ``import estimators.apps.sweep``, e.g. ``vehicle-estimation report``, does not need). The rest is
+imported here: :func:`run_task` needs all of it on its first task.
 """
 
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
 import os
+import re
+import signal
 import sys
 import time
 import warnings
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Iterable, Iterator
 
 import numpy as np
+import pyarrow as pa
 
-from vehicle_env.errors import VehicleEstimationError
-
+from estimators.analysis import runs as R
 from estimators.core.innovations import innovation_fields
+from estimators.core.known import format_known
+from vehicle_env.errors import VehicleEstimationError
+from vehicle_env.models import make_model
+from vehicle_env.params import PARAM_NAMES, VehicleParams
+from vehicle_env.profiles import HIGHWAY_PREFIX, make_profile
 
 from .parallel import numba_threads
 from .plan import Run, Task
+from .spec import input_noise_text, option_kwargs
+from .store import row_schema, trace_schema, trace_table
 
 __all__ = ["TaskResult", "run_task", "execute", "RayMissing", "EXECUTORS"]
 
@@ -67,16 +84,12 @@ SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS
 
 # ------------------------------------------------------------------------------- the batch runner
 def _names(model: str, sensor: str):
-    from vehicle_env.models import make_model
-
     m = make_model(model, sensor=sensor)
     return m.param_names, m.state_names
 
 
 def _clean(message) -> str:
     """The first line of a warning, without terminal colour codes."""
-    import re
-
     return re.sub(r"\x1b\[[0-9;]*m", "", str(message)).strip().splitlines()[0] if str(message).strip() else ""
 
 
@@ -86,15 +99,11 @@ def _one_line(exc: BaseException) -> str:
 
 
 def _vehicle_params(run: Run):
-    from vehicle_env.params import VehicleParams
-
     return VehicleParams.from_any(dict(run.params))
 
 
 def _build_profile(task: Task, run: Run):
     """The run's profile, exactly as ``vehicle-estimation run`` builds it; warnings are returned, not shown."""
-    from vehicle_env.profiles import make_profile
-
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         prof = make_profile(task.profile_path, task.model, params=_vehicle_params(run), duration=task.duration,
@@ -120,8 +129,6 @@ def _profiles(task: Task, runs: list[Run]) -> dict:
     and each vehicle is built once. Either way every run gets exactly what
     ``make_profile(..., seed=<its seed>)`` builds. Look a run up with :func:`_profile_key`.
     """
-    from vehicle_env.profiles import HIGHWAY_PREFIX
-
     r0 = runs[0]
     first = _build_profile(task, r0)
     other = next((r for r in runs if r.vehicle == r0.vehicle and r.seed != r0.seed), None)
@@ -151,8 +158,6 @@ def _profile_key(built: dict, r: Run) -> tuple:
 def _true_columns(vehicles: list) -> dict:
     """Per-run true parameters for ``runs.simulate``: ``{name: (B,) array}`` of every parameter; ``J`` only
     when a vehicle gives it (then the others' is their derived inertia), else it stays derived."""
-    from vehicle_env.params import PARAM_NAMES
-
     cols = {n: np.array([getattr(v, n) for v in vehicles], dtype=float) for n in PARAM_NAMES if n != "J"}
     if any(v.J is not None for v in vehicles):
         cols["J"] = np.array([v.inertia for v in vehicles], dtype=float)
@@ -180,8 +185,6 @@ def simulate_batch(task: Task, runs: list[Run]):
     """Simulate the distinct data sets of ``runs`` in one vector env; returns ``(sim, notes)`` per run.
 
     The one function that depends on the environment's per-run API (vehicles, seeds, noise)."""
-    from estimators.analysis import runs as R
-
     keys = list(dict.fromkeys(r.sim_key() for r in runs))
     first = {}
     for r in runs:
@@ -208,9 +211,6 @@ def simulate_batch(task: Task, runs: list[Run]):
 
 
 def _estimate_batch(task: Task, runs: list[Run], sim):
-    from estimators.analysis import runs as R
-    from .spec import option_kwargs
-
     B = len(runs)
     names = task.estimate
     axes = [r.axis_values for r in runs]
@@ -232,8 +232,6 @@ def _estimate_batch(task: Task, runs: list[Run], sim):
 
 def _rows(task: Task, runs: list[Run], sim, trace, notes, batch_warnings: str) -> list[dict]:
     """One row per run from :func:`runs.summarize` (the ``run --json`` object) plus the sweep's extras."""
-    from estimators.analysis import runs as R
-
     model_params, state_names = _names(task.model, task.sensor)
     names = trace.param_names
     final = trace.final
@@ -285,10 +283,6 @@ def _nees_one(e, P) -> float:
 
 
 def _base_row(task: Task, r: Run) -> dict:
-    from estimators.core.known import format_known
-
-    from .spec import input_noise_text
-
     row = {"run_id": r.run_id, "sweep": task.sweep, "estimator": r.estimator, "model": task.model,
            "profile": r.profile, "vehicle": r.vehicle, "seed": r.seed}
     row.update(r.axis_values)
@@ -317,8 +311,6 @@ def _error_row(task: Task, r: Run, exc: BaseException) -> dict:
 
 
 def _run(task: Task, runs: list[Run]):
-    from .store import trace_table
-
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         sim, notes = simulate_batch(task, runs)
@@ -331,10 +323,6 @@ def _run(task: Task, runs: list[Run]):
 
 def run_task(task: Task) -> TaskResult:
     """Run one batch; never raises for a run's error (that run's row carries it)."""
-    import pyarrow as pa
-
-    from .store import row_schema, trace_schema
-
     start = time.perf_counter()
     runs = list(task.runs)
     try:
@@ -375,8 +363,6 @@ def run_task(task: Task) -> TaskResult:
 def _init_worker() -> None:
     """A local pool worker: Ctrl-C is the parent's, and the compiled kernels run on one thread (the workers
     are the parallelism; a forked worker keeps the parent's numba settings, so the environment is not enough)."""
-    import signal
-
     from estimators.kernels._nb import single_thread
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -387,8 +373,6 @@ def _mp_context():
     """``fork`` on Linux (a worker starts in milliseconds, with this process's imports and registered
     estimators), ``spawn`` elsewhere. The workers run only this package's code; numpy's OpenBLAS and Arrow
     reinitialise their thread pools after a fork, and the sweep forks before it starts threads of its own."""
-    import multiprocessing as mp
-
     if sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods():
         return mp.get_context("fork")
     return mp.get_context("spawn")
@@ -400,9 +384,6 @@ def _local(tasks: list[Task], workers: int, threads: int | None = None) -> Itera
             for t in tasks:
                 yield run_task(t)
         return
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
-
     saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
     for k in SINGLE_THREAD_ENV:      # inherited by spawned workers (forked ones keep the loaded libraries')
         os.environ.setdefault(k, "1")
