@@ -486,11 +486,13 @@ init_scale = [0.8, 1.2]
 
 
 def test_ctrl_c_stops_the_workers_and_resume_finishes(tmp_path):
+    # 120 s drives: the 30 runs must outlast the moment the first result appears by seconds, not a fraction of one
+    # (with 6 s drives two workers finished the other 29 runs in about 2 s, and under load the signal came too late)
     spec_path = _write(tmp_path, """
 model = "kinematic"
 estimators = ["dekf"]
 profiles = ["sine-steer"]
-duration = 6.0
+duration = 120.0
 seeds = 30
 """)
     out = tmp_path / "o"
