@@ -280,7 +280,7 @@ def main(argv=None) -> dict:
     from stable_baselines3 import PPO
 
     import estimators  # noqa: F401  (registers the tasks)
-    from estimators.apps.cli.rl_bench import DEFAULT_GENERATIONS
+    from estimators.apps.cli.parsers.rl_bench import DEFAULT_GENERATIONS
     from estimators.apps.rl.baselines import HELD_OUT_SEED_BASE, evaluate, reference_policies
     from estimators.apps.rl.cma_policy import train_cma
     from estimators.apps.rl.sb3 import LearningCurve, make_sb3_vec_env
