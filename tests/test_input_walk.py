@@ -1,4 +1,4 @@
-"""The latent input's walk measured from the logged inputs (:func:`estimators.filters.joint.latent.input_walk_from`).
+"""The latent input's walk measured from the logged inputs (:func:`estimators.filters.latent.input_walk_from`).
 
 Facts from outside its code: a simulated integrated random walk of known walk ``q`` seen with white noise ``s``
 (the latent model itself: its maximum-likelihood walk must be ``q`` within a step or two of the grid), pure noise
@@ -7,7 +7,7 @@ walk must follow its fastest stretch: a sine's second difference per step ``A (2
 
 import numpy as np
 
-from estimators.filters.joint.latent import WALK_GRID, input_walk_from
+from estimators.filters.latent import WALK_GRID, input_walk_from
 
 STEP = WALK_GRID[1] / WALK_GRID[0]
 

@@ -126,7 +126,7 @@ def test_latent_input_keeps_the_promise_where_noisy_inputs_break_it(estimator):
     measured inputs). Told the noise, the joint filters' latent input keeps ``m, Cx, Cy`` within 2 std (at least 16
     of 18 intervals: a calibrated filter fails that with probability 4 %); not told (today's filter, the negative
     control), the same logs are beyond 3 std in most runs. ``input_noise=0`` is today's filter exactly."""
-    from estimators.filters.joint.latent import input_walk_from
+    from estimators.filters.latent import input_walk_from
 
     sim = simulate("four-wheel", "multisine", seeds=6, seed=21, sensor="imu", duration=15.0, input_noise=NOISE,
                    param_ranges={"m": (1300.0, 2000.0), "Cx": (1.2e5, 1.8e5), "Cy": (4e4, 7e4)})
@@ -153,8 +153,8 @@ def test_input_noise_refused_where_there_is_no_latent_input():
     from estimators.core.arguments import ArgumentError
 
     with pytest.raises(ArgumentError, match="no latent input yet"):
-        estimators.make("dukf", input_noise=0.002)
-    estimators.make("dukf", input_noise=0.0)
+        estimators.make("pf-ukf", input_noise=0.002)
+    estimators.make("pf-ukf", input_noise=0.0)
 
 
 def test_input_noise_from_the_cli_and_the_sweep_settings(tmp_path, out_json):
@@ -167,15 +167,17 @@ def test_input_noise_from_the_cli_and_the_sweep_settings(tmp_path, out_json):
     assert main(["estimate", "--data", str(path), "--sensor", "imu", "--estimator", "jukf", "--input-noise",
                  "0.002,0.002,0.002,0.002,0.0017", "--json", "--no-crlb"]) == 0
     assert np.isfinite(out_json()["log_likelihood"])
-    assert main(["estimate", "--data", str(path), "--sensor", "imu", "--input-noise", "0.002"]) == 2   # dukf: none
+    assert main(["estimate", "--data", str(path), "--sensor", "imu", "--estimator", "pf-ukf", "--input-noise",
+                 "0.002"]) == 2   # pf-ukf: none
     assert main(["run", "--estimator", "jekf", "--input-noise", "0.002", "--estimator-input-noise", "0.002",
                  "--duration", "1", "--json"]) == 0
     assert np.isfinite(out_json()["log_likelihood"])
-    assert main(["run", "--estimator", "dukf", "--estimator-input-noise", "0.002", "--duration", "1"]) == 2
+    assert main(["run", "--estimator", "pf-ukf", "--estimator-input-noise", "0.002", "--duration", "1"]) == 2
     m = make_model("four-wheel")
     estimators.get("jukf").check_settings({"input_noise": 0.002, "input_walk": 1e-4}, m)
     with pytest.raises(ArgumentError, match="no latent input"):
-        estimators.get("dukf").check_settings({"input_noise": 0.002}, m)
+        estimators.get("pf-ukf").check_settings({"input_noise": 0.002}, m)
+    estimators.get("dukf").check_settings({"input_noise": 0.002}, m)
 
 
 def test_mu_std_says_when_the_drive_never_nears_the_limit():
@@ -213,7 +215,7 @@ def test_latent_steering_follows_a_chirp_and_its_readings_stay_white():
     innovations, the sharpest view of the steering, were correlated. With the walk of :func:`input_walk_from`
     (the inputs' own likelihood, window by window) the runs end white; the negative control, the same filter with
     the second-difference estimate's floor, ends correlated (Ljung-Box over the last 10 s)."""
-    from estimators.filters.joint.latent import input_walk_from
+    from estimators.filters.latent import input_walk_from
 
     sim = simulate("four-wheel", "chirp", {"b_r": 0.005, "b_ay": 0.05}, seeds=2, seed=5, sensor="imu", duration=20.0,
                    tyre="magic-formula", input_noise=NOISE, param_ranges=RANGES)

@@ -95,8 +95,8 @@ class Estimator(Settings, InputChecks, RangeChecks):
         measurement_noise: std per measurement channel (same forms); default the env's.
             ``measurement_cov``: the covariance instead (not both).
         input_noise: std of the measured input per input channel (per-name forms; default ``None`` = 0, the input
-            is exact): the joint filters model the true input of the noisy channels as a latent state, the
-            measured one as its measurement (:mod:`estimators.filters.joint.latent`); ``input_walk``: the latent
+            is exact): the Gaussian filters (dual and joint) model the true input of the noisy channels as a latent state, the
+            measured one as its measurement (:mod:`estimators.filters.latent`); ``input_walk``: the latent
             input's integrated random walk (std per step of its rate's increment; default 0.3 x ``input_noise``).
         param_noise: parameter random walk per step and parameter name: a relative std (log space) for a
             positive parameter, an absolute one for a signed offset; default :attr:`param_rate` ``* sqrt(dt)``
@@ -128,7 +128,7 @@ class Estimator(Settings, InputChecks, RangeChecks):
     #: the compiled kernels (``"module:function"``) a run of this estimator may call with ``backend="numba"``:
     #: what ``vehicle-estimation compile`` warms (:mod:`estimators.kernels.warm`); none for the numpy-only ones
     compiled_kernels: ClassVar[tuple[str, ...]] = ()
-    #: whether ``input_noise=`` (a latent input, :mod:`estimators.filters.joint.latent`) is supported
+    #: whether ``input_noise=`` (a latent input, :mod:`estimators.filters.latent`) is supported
     supports_input_noise: ClassVar[bool] = False
     #: True where a compiled kernel does the steps (set by :class:`estimators.kernels.backend.CompiledMixin`)
     _fast: bool = False
@@ -198,7 +198,7 @@ class Estimator(Settings, InputChecks, RangeChecks):
         if input_noise is not None and np.any(np.asarray(input_noise, dtype=object) != 0) and \
                 not self.supports_input_noise:
             raise ArgumentError(f"input_noise={input_noise!r}: the {self.name!r} estimator has no latent input yet; "
-                                "use 'jukf' or 'jekf' (or input_noise=None)")
+                                "use 'dukf', 'dekf', 'jukf' or 'jekf' (or input_noise=None)")
         self._input_noise, self._input_walk = input_noise, input_walk
         self.Q, self.R, pn = noise_settings(m, B, self.requested, process_noise, process_cov, measurement_noise,
                                             measurement_cov, param_noise, self.param_rate[m.name])

@@ -56,8 +56,8 @@ class Settings:
 
             s = per_name(inputs.get("input_noise", 0.0), 1, model.input_names, "input_noise", nonnegative=True)
             if s.any() and not cls.supports_input_noise:
-                raise ArgumentError(f"input_noise: the {cls.name!r} estimator has no latent input yet; use 'jukf' or "
-                                    "'jekf'")
+                raise ArgumentError(f"input_noise: the {cls.name!r} estimator has no latent input yet; use 'dukf', "
+                                    "'dekf', 'jukf' or 'jekf'")
             if "input_walk" in inputs:
                 per_name(inputs["input_walk"], 1, model.input_names, "input_walk", nonnegative=True)
         return options

@@ -20,7 +20,7 @@ from estimators.analysis.latency import latency_steps
 from estimators.core.arguments import noise_variance
 from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
 from estimators.core.known import KnownError, check_known_names
-from estimators.filters.joint.latent import input_walk_from
+from estimators.filters.latent import input_walk_from
 from vehicle_env.models import MODELS, make_model
 
 from .common import UsageError, fail, names_list, strict_json, writable_file
@@ -100,7 +100,7 @@ def validate(args) -> dict:
     if inoise is not None and inoise != 0:
         if not getattr(estimators.get(args.estimator), "supports_input_noise", False):
             raise UsageError(f"--input-noise: the {args.estimator} estimator has no latent input yet; use "
-                             "--estimator jukf or jekf")
+                             "--estimator dukf, dekf, jukf or jekf")
         kw["input_noise"] = inoise
     return {"names": tuple(names), "init": init, "known": known, "kw": kw, "latency": latency}
 

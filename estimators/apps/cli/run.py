@@ -22,7 +22,7 @@ from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0, default_t
 from estimators.core.innovations import innovation_fields
 from estimators.core.known import KnownError, check_known_names, parse_known as parse_values
 from estimators.core.limits import run_bytes, steps_of
-from estimators.filters.joint.latent import input_walk_from
+from estimators.filters.latent import input_walk_from
 from vehicle_env.models import make_model
 from vehicle_env.params import FIELD_NAMES, SIGNED_PARAM_NAMES, VehicleParams
 from vehicle_env.profiles import make_profile
@@ -159,7 +159,7 @@ def validate(args) -> Parsed:
             inoise = None
         elif not getattr(estimators.get(args.estimator), "supports_input_noise", False):
             raise UsageError(f"--estimator-input-noise: the {args.estimator} estimator has no latent input yet; use "
-                             "--estimator jukf or jekf")
+                             "--estimator dukf, dekf, jukf or jekf")
     return Parsed(models, true, init, est_names, profiles, sensor, tuple(notes), known, env, inoise)
 
 

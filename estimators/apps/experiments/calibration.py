@@ -195,10 +195,10 @@ OPTIONS_ON_ESTIMATE = ("m", "Cx", "Cy", "mu", "b_r", "b_ay")
 def matching_options(w: World, sim, model: str) -> tuple[tuple, dict]:
     """The estimated names and the estimator keywords that match the plant of world ``w`` (``--options on``):
     Magic-Formula tyres with ``mu`` and the offsets estimated, the input noise told (a latent input, its walk
-    measured from the logged inputs: :func:`estimators.filters.joint.latent.input_walk_from`) and the input delay
-    known (the inputs realigned). Only estimators with a latent input take the input noise (the joint filters)."""
+    measured from the logged inputs: :func:`estimators.filters.latent.input_walk_from`) and the input delay
+    known (the inputs realigned). Only estimators with a latent input take the input noise (the dual and joint Gaussian filters; not pf-ukf)."""
     from estimators.analysis.latency import latency_steps
-    from estimators.filters.joint.latent import input_walk_from
+    from estimators.filters.latent import input_walk_from
 
     kw: dict = {"tyre": w.plant.get("tyre", "linear"), "layout": "full"}
     noise = w.plant.get("input_noise")
@@ -366,8 +366,7 @@ def write_report(out, results: Sequence[Calibration]) -> dict:
           + ("" if not any(w.endswith("(options on)") for w in worlds) else
              ". Options on: the estimators' model matches the world: Magic-Formula tyres with the friction mu and "
              "the offsets b_r, b_ay estimated (priors: mu 30 % relative, b_r 0.01 rad/s, b_ay 0.1 m/s^2 absolute), "
-             "the input noise told (a latent input, the joint filters only; the dual filters and the particle "
-             "filter get the rest), the 20 ms input delay known (inputs realigned)")
+             "the input noise told (a latent input in the dual and joint filters; the particle filter gets the rest), the 20 ms input delay known (inputs realigned)")
           + ". A calibrated estimator covers the truth with +-2 std in 95.4 % of runs (accepted: binomially "
             "compatible with 90-99 %, alpha = 1e-3) and is wrong by more than 3 std with health clear in fewer than "
             "1 % (binomially compatible); its +-1 std covers 68.3 % (binomially compatible, else the verdict says "

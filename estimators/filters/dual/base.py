@@ -21,6 +21,7 @@ import numpy as np
 from ...kernels import layout as L
 from ...kernels.backend import CompiledMixin
 from ..gaussian import GaussianEstimator
+from ..latent import LatentStateModel, dual_input_update, latent_estimate, latent_setup
 from ..linalg import T, mask_missing, symmetrize
 
 __all__ = ["DualFilterBase", "random_walk_regression", "joint_nis"]
@@ -91,7 +92,15 @@ class DualFilterBase(GaussianEstimator):
 
     ``_belief`` reports the marginal state covariance ``P + D Pphi D^T`` when the cross covariance is
     kept; restoring a run (``_set_belief``) puts back its conditional belief and its ``D``.
+
+    With ``input_noise`` (a latent input, :mod:`estimators.filters.latent`) the state filter's state is
+    ``[x, u, du]`` of the noisy channels (``self.x (B, nx + 2 nl)``, ``P``, ``D`` likewise; ``_belief`` reports the
+    model's state block): it steps with :attr:`state_model` (:class:`~estimators.filters.latent.LatentStateModel`),
+    conditions on the measured input first (:meth:`_input_step`) and moves the latent input on last
+    (:meth:`_latent_finish`). The compiled kernels have no latent input: such a filter runs the numpy reference.
     """
+
+    supports_input_noise = True
 
     def __init__(self, model="four-wheel", estimate=None, known=None, **kwargs) -> None:
         super().__init__(model, estimate, known, **kwargs)
@@ -99,19 +108,57 @@ class DualFilterBase(GaussianEstimator):
         self.param_innovation = dual.param_innovation
         self.recurrent = bool(dual.recurrent)
         self.cross = dual.cross
+        self.latent = latent_setup(self.model, self.B, self._input_noise, self._input_walk)
+        self.nl = 0 if self.latent is None else self.latent.nl
+        #: the model of the state filter (the model itself, or with the latent input in its state)
+        self.state_model = self.model if self.latent is None else LatentStateModel(self.model, self.latent)
+        if self.latent is not None:
+            self._fast = False           # the kernels have no latent input: the numpy reference runs
+            self.backend_note = self.backend_note or "backend: numpy reference (input_noise: the kernels have no " \
+                "latent input)"
+            self.backend = "numpy"
 
     def _init_belief(self, x, P, phi, Pphi, rows) -> None:
+        if self.nl:               # the latent input's prior: 0, its variances P0 (latent_setup)
+            nx, na = self.model.nx, self.state_model.nx
+            x = np.concatenate([x, np.zeros((self.B, 2 * self.nl))], axis=1)
+            Pa = np.zeros((self.B, na, na))
+            Pa[:, :nx, :nx] = P
+            j = np.arange(nx, na)
+            Pa[:, j, j] = self.latent.P0
+            P = Pa
         super()._init_belief(x, P, phi, Pphi, rows)
-        zero = np.zeros((self.B, self.model.nx, self.k))
+        zero = np.zeros((self.B, self.state_model.nx, self.k))
         self.D = zero if not hasattr(self, "D") or rows.all() else np.where(rows[:, None, None], zero, self.D)
         self._marg = None
+        if self.nl and rows.all():
+            self._u_now = None
+
+    @property
+    def _Qs(self) -> np.ndarray:
+        """The state filter's process noise: ``Q``, with a latent input ``blockdiag(Q, 0)`` (its walk is added by
+        :meth:`_latent_finish`)."""
+        if not self.nl:
+            return self.Q
+        c = getattr(self, "_Qs_cache", None)
+        if c is None or c[0] is not self.Q:
+            nx, na = self.model.nx, self.state_model.nx
+            Qa = np.zeros((self.B, na, na))
+            Qa[:, :nx, :nx] = self.Q
+            c = self._Qs_cache = (self.Q, Qa)
+        return c[1]
 
     def _belief(self):
+        nx = self.model.nx
         if not self.cross:
-            return self.x, self.P, self.phi, self.Pphi
-        if self._marg is None or self._marg[0] is not self.P:
-            self._marg = (self.P, symmetrize(self.P + self.D @ self.Pphi @ T(self.D)))
-        return self.x, self._marg[1], self.phi, self.Pphi
+            x, P = self.x, self.P
+        else:
+            if self._marg is None or self._marg[0] is not self.P:
+                self._marg = (self.P, symmetrize(self.P + self.D @ self.Pphi @ T(self.D)))
+            x, P = self.x, self._marg[1]
+        if self.nl:
+            x, P = x[:, :nx], P[:, :nx, :nx]
+        return x, P, self.phi, self.Pphi
 
     def _snapshot(self):
         return self.x, self.P, self.phi, self.Pphi, self.D
@@ -119,6 +166,48 @@ class DualFilterBase(GaussianEstimator):
     def _belief_finite(self, nis) -> np.ndarray:
         return np.isfinite(self.x.sum(1) + self.P.sum((1, 2)) + self.phi.sum(1) + self.Pphi.sum((1, 2))
                            + self.D.sum((1, 2)) + nis)
+
+    def _input_step(self, u, x, P, D, phi, Pphi):
+        """Condition the step's prior (after :meth:`_prepare`) on the measured input ``u`` (a latent input; else
+        unchanged). Returns ``(x, P, D, phi, Pphi, input log-likelihood (B,) or None)``."""
+        if not self.nl:
+            return x, P, D, phi, Pphi, None
+        self._u_last = u
+        return dual_input_update(x, P, D, phi, Pphi, u, self.latent, self.model.nx, self.cross)
+
+    def _latent_finish(self) -> None:
+        """End of a step: report the latent input of this step, then move it on (``[u, du] <- F [u, du]``, its walk
+        added to the conditional covariance, the regression ``D`` moved with it)."""
+        if not self.nl:
+            return
+        nx, nl, lat = self.model.nx, self.nl, self.latent
+        j = np.arange(nx, nx + nl)
+        var = self.P[:, j, j]
+        if self.cross:
+            Dj = self.D[:, j, :]
+            var = var + np.einsum("bik,bkl,bil->bi", Dj, self.Pphi, Dj)
+        self._u_now = (self.x[:, j], np.sqrt(np.maximum(var, 0.0)))
+        sl = slice(nx, nx + 2 * nl)
+        x = self.x.copy()
+        x[:, sl] = x[:, sl] @ lat.F.T
+        P = self.P.copy()
+        P[:, sl, :] = lat.F @ P[:, sl, :]
+        P[:, :, sl] = P[:, :, sl] @ lat.F.T
+        P[:, sl, sl] += lat.Q
+        D = self.D.copy()
+        D[:, sl, :] = lat.F @ D[:, sl, :]
+        self.x, self.P, self.D = x, P, D
+        self._marg = None
+
+    def _make_estimate(self, health):
+        e = super()._make_estimate(health)
+        if not self.nl:
+            return e
+        now = getattr(self, "_u_now", None)
+        if now is None or now[0].shape[0] != self.B:      # before the first step: the prior
+            j = np.arange(self.model.nx, self.model.nx + self.nl)
+            now = (self.x[:, j], np.sqrt(self.P[:, j, j]))
+        return latent_estimate(e, getattr(self, "_u_last", None), now, self.latent, self.model.nu)
 
     def _set_belief(self, x, P, phi, Pphi, D=None, *, where) -> None:
         super()._set_belief(x, P, phi, Pphi, where=where)

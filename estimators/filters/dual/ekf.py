@@ -83,15 +83,16 @@ class DualEKF(_CompiledDual, DualFilterBase):
             return self._dual_step(u, z, observed, param_on)
 
     def _dual_step(self, u, z, observed, param_on):
-        m, B, idx = self.model, self.B, self._est_idx
+        m, B, idx = self.state_model, self.B, self._est_idx
         run_p = bool(param_on.any())
-        phi, Pphi = self.phi, self.Pphi
+        Pphi = self.Pphi
         P_prev, Dp, Pphi_pred = self._prepare(param_on)
+        x_prev, P_prev, Dp, phi, Pphi_pred, ll_u = self._input_step(u, self.x, P_prev, Dp, self.phi, Pphi_pred)
         theta = self.full_theta(phi)
         th_est = self.space.jac(theta[:, idx])          # (B, k) dtheta/dphi: theta (log) or 1 (identity)
         # 2. state EKF
-        x_pred, F, G = m.step_jac(self.x, u, theta)
-        x_pred, P_pred = ekf_predict(x_pred, P_prev, F, self.Q)
+        x_pred, F, G = m.step_jac(x_prev, u, theta)
+        x_pred, P_pred = ekf_predict(x_pred, P_prev, F, self._Qs)
         P_pred, broken = self._repair(P_pred)
         z_hat, Hx, Ht = m.measure_jac(x_pred, u, theta)
         Ht_phi = Ht[:, :, idx] * th_est[:, None, :]                                 # (B, nz, k)
@@ -137,9 +138,10 @@ class DualEKF(_CompiledDual, DualFilterBase):
             self.D = D_new if not self.cross else np.where(param_on[:, None, None], D_new, 0.0)
         self.x, self.P = x_new, P_new
         self._marg = None
+        self._latent_finish()
         if broken.any():
             self.x = np.where(broken[:, None], np.nan, self.x)
-        return nis, dof, np.full(B, np.nan), accepted, Innovation(y, S_nis)
+        return nis, dof, np.full(B, np.nan), accepted, Innovation(y, S_nis, None, ll_u)
 
 
 class PaperDualEKF(DualEKF):

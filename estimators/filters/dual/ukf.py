@@ -117,7 +117,7 @@ class DualUKF(_CompiledDual, DualFilterBase):
         super().__init__(model, estimate, known, **kwargs)
         o = self.options
         self.redraw = bool(o.redraw)
-        self.wx = sigma_weights(self.model.nx, o.state_sigma)
+        self.wx = sigma_weights(self.state_model.nx, o.state_sigma)
         self.wp = sigma_weights(self.k, o.param_points)
 
     def _kernel_options(self, head):
@@ -129,7 +129,7 @@ class DualUKF(_CompiledDual, DualFilterBase):
 
     # ------------------------------------------------------------------
     def _step(self, u, z, observed, param_on):
-        m, B = self.model, self.B
+        m, B = self.state_model, self.B
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             return self._dual_step(m, B, u, z, observed, param_on)
 
@@ -137,11 +137,11 @@ class DualUKF(_CompiledDual, DualFilterBase):
         wx, wp = self.wx, self.wp
         Sx = wx.num
         run_p = bool(param_on.any())
-        x_prev = self.x
-        # 1. parameter prediction (and the conditional state belief given the random-walked parameters)
-        phi = self.phi
+        # 1. parameter prediction (and the conditional state belief given the random-walked parameters); a latent
+        # input conditioned on the measured one
         Pphi = self.Pphi
         P_prev, Dp, Pphi_pred = self._prepare(param_on)
+        x_prev, P_prev, Dp, phi, Pphi_pred, ll_u = self._input_step(u, self.x, P_prev, Dp, self.phi, Pphi_pred)
         if run_p:
             sp, Pphi_pred, broken_p = self._sigma(phi, Pphi_pred, wp)               # (B, Sp, k)
         else:
@@ -163,7 +163,7 @@ class DualUKF(_CompiledDual, DualFilterBase):
             sf, xp_p = Xn[:, :Sx], Xn[:, Sx:]
         else:
             sf = m.step(sx, ub, theta[:, None, :])
-        x_pred, P_pred = unscented_transform(sf, wx, self.Q)
+        x_pred, P_pred = unscented_transform(sf, wx, self._Qs)
         if self.redraw:
             sf, P_pred, b2 = self._sigma(x_pred, P_pred, wx)
             broken |= b2
@@ -221,9 +221,10 @@ class DualUKF(_CompiledDual, DualFilterBase):
             broken |= broken_p
         self.x, self.P = x_new, P_new
         self._marg = None
+        self._latent_finish()
         if broken.any():     # hand non-finite runs to the base class: it restores them and flags divergence
             self.x = np.where(broken[:, None], np.nan, self.x)
-        return nis, dof, np.full(B, np.nan), accepted, Innovation(y, S_nis)
+        return nis, dof, np.full(B, np.nan), accepted, Innovation(y, S_nis, None, ll_u)
 
 
 class PaperDualUKF(DualUKF):

@@ -26,7 +26,7 @@ from ...kernels import layout as L
 from ...kernels.backend import CompiledMixin
 from ..gaussian import GaussianEstimator, cross_covariance, sigma_weights, unscented_transform
 from ..linalg import T, joseph_update
-from .latent import input_update, latent_setup, latent_transition, true_input
+from ..latent import input_update, latent_setup, latent_transition, true_input
 from .options import JointEKFOptions, JointUKFOptions
 
 #: variance standing in for a frozen (switched-off) parameter block
@@ -36,7 +36,7 @@ _FROZEN_VAR = 1e-30
 class _Joint(GaussianEstimator):
     """Augmented-state belief ``a (B, n)``, ``Pa (B, n, n)``, ``n = nx + k (+ 2 nl)``: the state, the filter-space
     parameters and, with ``input_noise``, the latent input ``[u (nl), du (nl)]`` of the noisy channels
-    (:mod:`estimators.filters.joint.latent`)."""
+    (:mod:`estimators.filters.latent`)."""
 
     supports_input_noise = True
 

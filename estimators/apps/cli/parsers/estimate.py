@@ -47,7 +47,7 @@ def add_parser(sub) -> None:
                    help="process noise std per state per step (default the environments')")
     p.add_argument("--input-noise", default=None, metavar="STD[,STD...]",
                    help="std of the logged inputs (one value, or one per input channel; default 0: exact): the "
-                        "joint filters (jukf, jekf) model the true input as a latent state, its walk measured "
+                        "Gaussian filters (dukf, dekf, jukf, jekf) model the true input as a latent state, its walk measured "
                         "from the log")
     p.add_argument("--latency", default="0", metavar="SECONDS|auto",
                    help="the inputs' delay: the vehicle moved under the input logged SECONDS before (a multiple of "

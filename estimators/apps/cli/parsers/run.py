@@ -40,8 +40,8 @@ def add_parser(sub) -> None:
                         "with saturating tyres, mu and the offsets b_r, b_ay, b_delta become estimable "
                         "(numpy reference)")
     p.add_argument("--estimator-input-noise", default=None, metavar="STD[,STD...]",
-                   help="the input noise the estimator is told (default 0; --input-noise is the plant's): jukf and "
-                        "jekf model the true input as a latent state, its walk measured from the logged inputs")
+                   help="the input noise the estimator is told (default 0; --input-noise is the plant's): dukf, "
+                        "dekf, jukf and jekf model the true input as a latent state, its walk measured from the logged inputs")
     p.add_argument("--estimate", default=None, metavar="NAMES",
                    help="comma-separated parameters to estimate (default lf,lr kinematic; m,Cx,Cy four-wheel)")
     p.add_argument("--duration", type=float, default=None, help="seconds to simulate (default: the profile's)")

@@ -15,6 +15,11 @@ clear), the latent input 4-6 % (the feasibility study of issue 21, 128 held-out 
   ``--latency auto`` must maximise, the readings-only one picked 0 ms in the study);
 * the model steps and measures with the latent input; the channels without noise take the given input.
 
+Both filter families use these rules: the joint filters put ``[u, du]`` in the augmented state (after the
+parameters); the dual filters put it in the *state* filter's state (``[x, u, du]``, :class:`LatentStateModel` the
+model that filter sees), and condition on the measured input with :func:`dual_input_update` (the two-stage form of
+:func:`input_update`: the conditional state belief, its regression ``D`` on the parameters, and the parameters).
+
 ``input_walk`` default: 0.3 x ``input_noise`` per channel (the median ratio the study measured from the inputs'
 second differences on its drives); :func:`input_walk_from` measures it from a recorded input sequence (by the
 inputs' own marginal likelihood, window by window: the walk follows the drive).
@@ -26,11 +31,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ...core.arguments import ArgumentError, per_name
-from ...core.innovations import LOG_2PI
+from ..core.arguments import ArgumentError, per_name
+from ..core.innovations import LOG_2PI
 
-__all__ = ["Latent", "latent_setup", "input_update", "true_input", "latent_transition", "input_walk_from",
-           "DEFAULT_WALK_RATIO", "WALK_GRID"]
+__all__ = ["Latent", "latent_setup", "input_update", "dual_input_update", "true_input", "latent_transition",
+           "LatentStateModel", "latent_estimate", "input_walk_from", "DEFAULT_WALK_RATIO", "WALK_GRID"]
 
 #: ``input_walk`` default relative to ``input_noise`` (see the module docstring)
 DEFAULT_WALK_RATIO = 0.3
@@ -118,6 +123,107 @@ def latent_transition(a: np.ndarray, Pa: np.ndarray, lat: Latent, i0: int):
     Pa = Fa @ Pa @ Fa.T
     Pa[:, sl, sl] += lat.Q
     return a, Pa
+
+
+def dual_input_update(x, P, D, phi, Pphi, u_meas, lat: Latent, i0: int, cross: bool):
+    """Condition a dual filter's belief on the measured inputs of the noisy channels (the latent input at
+    ``x[:, i0:i0 + nl]``): the two-stage (Friedland) form of :func:`input_update` on the joint Gaussian
+    ``p(phi) p(x | phi)``, ``E[x | phi] = x + D (phi - phi_mean)``, ``Cov(x | phi) = P``.
+
+    With ``H`` the selection of the latent input, ``y = u_meas - H x``, ``H_p = H D``, ``S_x = H P H^T + R_u``:
+    ``K_x = P H^T S_x^-1``, ``x_c = x + K_x y``, ``P^+ = P - K_x S_x K_x^T``, ``D^+ = D - K_x H_p``; with the cross
+    covariance (``cross``) also the parameters, ``S = S_x + H_p Pphi H_p^T``, ``K_p = Pphi H_p^T S^-1``,
+    ``phi^+ = phi + K_p y``, ``Pphi^+ = Pphi - K_p S K_p^T``, and the state re-anchored at the new parameter mean,
+    ``x^+ = x_c + D^+ (phi^+ - phi)`` (exactly the joint filter's linear update; without ``cross`` the parameters are
+    untouched and ``D`` is the recurrent sensitivity of the classic dual filter). The log-likelihood increment is
+    that of ``y`` under ``S`` (``S_x`` without ``cross``).
+
+    ``x (B, n)``, ``P (B, n, n)``, ``D (B, n, k)``, ``phi (B, k)``, ``Pphi (B, k, k)``, ``u_meas (B, nu)``.
+    Returns ``(x, P, D, phi, Pphi, log-likelihood increment (B,))``."""
+    nl = lat.nl
+    sl = slice(i0, i0 + nl)
+    eye = np.eye(nl)
+    y = u_meas[:, lat.ch] - x[:, sl]
+    Sx = P[:, sl, sl] + lat.var[:, :, None] * eye
+    Kx = np.swapaxes(np.linalg.solve(Sx, np.swapaxes(P[:, :, sl], 1, 2)), 1, 2)      # P H^T S_x^-1 (B, n, nl)
+    x_c = x + (Kx @ y[..., None])[..., 0]
+    P = P - Kx @ Sx @ np.swapaxes(Kx, 1, 2)
+    P = 0.5 * (P + np.swapaxes(P, 1, 2))
+    Hp = D[:, sl, :]                                                                   # (B, nl, k)
+    D = D - Kx @ Hp
+    S = Sx
+    if cross:
+        Cp = Pphi @ np.swapaxes(Hp, 1, 2)                                              # (B, k, nl)
+        S = Sx + Hp @ Cp
+        Kp = np.swapaxes(np.linalg.solve(S, np.swapaxes(Cp, 1, 2)), 1, 2)
+        dphi = (Kp @ y[..., None])[..., 0]
+        phi = phi + dphi
+        Pphi = Pphi - Kp @ S @ np.swapaxes(Kp, 1, 2)
+        Pphi = 0.5 * (Pphi + np.swapaxes(Pphi, 1, 2))
+        x_c = x_c + (D @ dphi[..., None])[..., 0]
+    L = np.linalg.cholesky(S)
+    e = np.linalg.solve(L, y[..., None])[..., 0]
+    ll = -0.5 * ((e * e).sum(-1) + 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(-1) + nl * LOG_2PI)
+    return x_c, P, D, phi, Pphi, ll
+
+
+class LatentStateModel:
+    """The model a dual filter's *state* filter sees with a latent input: the state ``[x (nx), u (nl), du (nl)]``,
+    the model stepping and measuring with the latent input of the noisy channels (held over the step: the latent
+    transition is applied after the update, :func:`latent_transition`), the latent input unchanged by the step.
+    The same call signatures as the model's (``step``, ``measure``, ``step_jac``, ``measure_jac``; ``x (B, [S,]
+    nx + 2 nl)``, ``u`` broadcastable to ``(B, [S,] nu)``); the Jacobians are the model's exact ones with
+    ``dx'/du`` and ``dz/du`` of the noisy channels in the latent columns."""
+
+    def __init__(self, model, lat: Latent) -> None:
+        self.base, self.lat = model, lat
+        self.nx0, self.nl = int(model.nx), lat.nl
+        self.nx = self.nx0 + 2 * self.nl
+        self.nz, self.nu, self.ntheta = model.nz, model.nu, model.ntheta
+
+    def _input(self, X, u):
+        ut = np.array(np.broadcast_to(u, X.shape[:-1] + (self.nu,)))
+        ut[..., self.lat.ch] = X[..., self.nx0:self.nx0 + self.nl]
+        return ut
+
+    def step(self, X, u, theta):
+        xn = self.base.step(X[..., :self.nx0], self._input(X, u), theta)
+        return np.concatenate([xn, np.broadcast_to(X[..., self.nx0:], xn.shape[:-1] + (2 * self.nl,))], axis=-1)
+
+    def measure(self, X, u, theta):
+        return self.base.measure(X[..., :self.nx0], self._input(X, u), theta)
+
+    def step_jac(self, X, u, theta):
+        nx0, nl = self.nx0, self.nl
+        xn, F, G, Gu = self.base.step_jac(X[..., :nx0], self._input(X, u), theta, input_jac=True)
+        batch = F.shape[:-2]
+        Fa = np.zeros(batch + (self.nx, self.nx))
+        Fa[..., :nx0, :nx0] = F
+        Fa[..., :nx0, nx0:nx0 + nl] = Gu[..., self.lat.ch]
+        j = np.arange(nx0, self.nx)
+        Fa[..., j, j] = 1.0
+        Ga = np.zeros(batch + (self.nx, G.shape[-1]))
+        Ga[..., :nx0, :] = G
+        x_next = np.concatenate([xn, np.broadcast_to(X[..., nx0:], xn.shape[:-1] + (2 * nl,))], axis=-1)
+        return x_next, Fa, Ga
+
+    def measure_jac(self, X, u, theta):
+        nx0, nl = self.nx0, self.nl
+        z, Hx, Ht, Hu = self.base.measure_jac(X[..., :nx0], self._input(X, u), theta, input_jac=True)
+        Ha = np.zeros(Hx.shape[:-1] + (self.nx,))
+        Ha[..., :nx0] = Hx
+        Ha[..., nx0:nx0 + nl] = Hu[..., self.lat.ch]
+        return z, Ha, Ht
+
+
+def latent_estimate(e, u_last, now, lat: Latent, nu: int):
+    """``Estimate`` ``e`` with ``u (B, nu)``, ``u_std (B, nu)``: the measured input ``u_last`` with the noisy
+    channels replaced by the latent input of the step ``now = (mean (B, nl), std (B, nl))``."""
+    B = e.x.shape[0]
+    u = np.broadcast_to(np.asarray(np.zeros(nu) if u_last is None else u_last, float), (B, nu)).copy()
+    sd = np.zeros_like(u)
+    u[:, lat.ch], sd[:, lat.ch] = now
+    return e._replace(u=u, u_std=sd)
 
 
 #: the walks :func:`input_walk_from` considers, relative to the input noise std
