@@ -12,6 +12,23 @@ def test_error_pct_signed():
     np.testing.assert_allclose(metrics.error_pct([90.0, 110.0], 100.0), [-10.0, 10.0])
 
 
+def test_error_pct_of_a_zero_truth_is_a_null_without_a_warning():
+    """A sensor offset whose truth is 0: NaN (no division-by-zero warning), the other entries as before; the
+    JSON writer makes it a null and notes it."""
+    import json
+    import warnings
+
+    from estimators.apps.cli.common import strict_json as dumps
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        e = metrics.error_pct([0.003, 110.0, 0.0], [0.0, 100.0, 0.0])
+    assert np.isnan(e[0]) and np.isnan(e[2]) and e[1] == pytest.approx(10.0)
+    assert np.isnan(metrics.error_pct(0.01, 0.0))
+    out = json.loads(dumps({"error_pct": {"b_r": float(e[0])}}))
+    assert out["error_pct"]["b_r"] is None and out["non_finite"] == {"error_pct.b_r": "nan"}
+
+
 def test_convergence_time_first_time_staying_in_band():
     t = np.arange(6) * 0.5
     # truth 100; inside at step 1, leaves at step 2, inside for good from step 3

@@ -5,7 +5,7 @@ All functions are pure and batch-first: time is the first axis of traces
 without the CLI::
 
     from estimators.analysis import metrics
-    metrics.error_pct(final, true)                      # signed, 100 (final - true) / true
+    metrics.error_pct(final, true)                      # signed, 100 (final - true) / true; NaN where true = 0
     metrics.convergence_time(t, trace, true, tol=0.02)  # first time after which |rel. error| <= tol
     metrics.nees(x_est, P, x_true)                      # (T, B)
     metrics.chi2_interval(dof, n_samples)               # bounds of an averaged NEES/NIS
@@ -25,10 +25,17 @@ CONVERGENCE_TOL = 0.02
 
 
 def error_pct(final, true) -> np.ndarray:
-    """Signed relative error in percent ``100 (final - true) / true`` (broadcasts)."""
+    """Signed relative error in percent ``100 (final - true) / true`` (broadcasts).
+
+    Where ``true`` is 0 (a sensor offset that is absent) a relative error is undefined: NaN there, without a
+    division warning (the JSON outputs write it as ``null``, noted under ``non_finite``); the absolute error
+    ``final - true``, in the parameter's unit, is what to report for such a parameter."""
     final = np.asarray(final, dtype=float)
     true = np.asarray(true, dtype=float)
-    return 100.0 * (final - true) / true
+    zero = true == 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = 100.0 * (final - true) / np.where(zero, 1.0, true)
+    return np.where(zero, np.nan, out)
 
 
 def convergence_time(t, trace, true, tol: float = CONVERGENCE_TOL) -> np.ndarray:
