@@ -26,7 +26,8 @@ from ..core.innovations import innovation_fields
 from . import metrics
 from .fisher.model import crlb_for_simulation, crlb_from_info
 
-__all__ = ["Simulation", "simulate", "select_runs", "plant_known", "Trace", "estimate", "summarize", "crlb_std"]
+__all__ = ["Simulation", "simulate", "select_runs", "plant_known", "Trace", "estimate", "latency_profile", "summarize",
+           "crlb_std"]
 
 #: steps x runs per call of ``Estimator.filter`` in :func:`estimate`
 _FILTER_CHUNK = 16384
@@ -68,7 +69,8 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     (e.g. ``measurement_noise`` ``(B, nz)``, the noise the estimator is told).
     ``known``: what the estimator is told (default :func:`plant_known`, the truth); the estimated names are
     dropped from it. With input noise the estimator gets ``sim.u_measured``. ``latency_steps``: a known delay of the
-    logged inputs, realigned (:func:`estimators.analysis.latency.shift_inputs`) before the estimator gets them.
+    logged inputs (steps; one for all runs or ``(B,)`` one per run), realigned
+    (:func:`estimators.analysis.latency.shift_inputs`) before the estimator gets them.
     """
     T, B = sim.u.shape[:2]
     names = tuple(DEFAULT_ESTIMATE[sim.model] if estimate_names is None else estimate_names)
@@ -101,10 +103,16 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     start = time.perf_counter()
     incons = np.zeros(B, dtype=np.int64)
     u_in = sim.u if sim.u_measured is None else sim.u_measured     # what the car measured
-    if latency_steps:
+    if np.any(np.asarray(latency_steps) != 0):
         from .latency import shift_inputs
 
-        u_in = shift_inputs(u_in, int(latency_steps))
+        lat = np.asarray(latency_steps)
+        if lat.ndim == 0:
+            u_in = shift_inputs(u_in, int(lat))
+        else:                   # a delay per run
+            if lat.shape != (B,):
+                raise ValueError(f"latency_steps: one per run ({B}) or one for all, got shape {lat.shape}")
+            u_in = np.stack([shift_inputs(u_in[:, b], int(lat[b])) for b in range(B)], axis=1)
     # the recorded sequence through est.filter (the same as T calls of est.step; a compiled estimator runs each
     # chunk in one kernel call), in chunks of steps that bound the memory of the per-step covariances
     chunk = max(1, _FILTER_CHUNK // B)
@@ -122,6 +130,50 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     return Trace(estimator, names, xs, xsd, th, thsd, nis, nees, e.health.diverged.copy(),
                  e.health.switch_off_time.copy(), e.health.repairs.copy(), wall, e, incons, dof, est.prior_used,
                  est.backend)
+
+
+def latency_profile(sim: Simulation, estimator: str = "dukf", init: Mapping | None = None,
+                    estimate_names: Sequence[str] | None = None, known: Mapping | None = None,
+                    reset_kwargs: Mapping | None = None, seed: int = 0, delays=None, window: float | None = None,
+                    **est_kwargs):
+    """``--latency auto``'s machinery per run of a simulation: the marginal log-likelihood of every run at every
+    delay of ``delays`` (s; default the 0-200 ms grid in steps of ``dt``,
+    :func:`estimators.analysis.latency.latency_grid`) as ONE batch of ``G x B`` filters, each run's logged inputs
+    shifted by each delay, started as :func:`estimate` starts them (the same ``init``, ``known``, ``reset_kwargs``
+    and per-run ``est_kwargs``); over the first ``window`` seconds of the drive (default: all of it).
+
+    Returns ``(delays (G,) s, log_likelihood (G, B), rejected (G, B))``: the delay a run's data prefer is
+    ``delays[argmax over G]`` (:class:`estimators.analysis.latency.LatencyProfile` for one run)."""
+    from dataclasses import replace
+
+    from vehicle_env.simulation import select_runs
+
+    from .latency import latency_grid, latency_steps as to_steps
+
+    T, B = sim.u.shape[:2]
+    delays = latency_grid(sim.dt) if delays is None else np.asarray(delays, dtype=float)
+    steps = np.array([to_steps(float(d), sim.dt) for d in delays])
+    G = steps.size
+    sub = select_runs(sim, np.tile(np.arange(B), G))                  # row g B + b: run b at delay g
+    n = T if window is None else max(1, min(T, int(round(window / sim.dt))))
+    if n < T:
+        cut = {f: getattr(sub, f)[:n] for f in ("t", "u", "z", "x", "clipped", "u_measured")
+               if getattr(sub, f) is not None}
+        sub = replace(sub, **cut, steps=None if sub.steps is None else np.minimum(sub.steps, n))
+
+    def tile(v):         # a per-run array (B, ...) repeated for each delay; the rest (lists, scalars) shared
+        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == B:
+            return np.concatenate([v] * G, axis=0)
+        return v
+
+    init_t = None if init is None else {k: tile(v) for k, v in init.items()}
+    known_t = None if known is None else {k: tile(v) for k, v in known.items()}
+    kw = {k: tile(v) for k, v in est_kwargs.items()}
+    tr = estimate(sub, estimator, init=init_t, estimate_names=estimate_names, known=known_t,
+                  reset_kwargs=reset_kwargs, seed=seed, latency_steps=np.repeat(steps, B), **kw)
+    h = tr.final.health
+    return (delays, np.asarray(h.log_likelihood, float).reshape(G, B),
+            np.asarray(h.rejected).reshape(G, B))
 
 
 def summarize(sim: Simulation, trace: Trace, init: Mapping | None = None, tol: float = metrics.CONVERGENCE_TOL,

@@ -94,7 +94,8 @@ def main(args: argparse.Namespace) -> int:
             if progress:
                 progress(f"calibrating {name} on the {model} model ({args.runs} vehicles per profile)")
             results.append(calibration.calibrate(name, model, args.runs, duration=args.duration, seed=args.seed,
-                                     progress=progress, world=world, profiles=profiles, options=args.options))
+                                     progress=progress, world=world, profiles=profiles, options=args.options,
+                                     latency=args.latency))
     rep = calibration.write_report(out, results)
     if args.markdown:
         write_markdown(args.markdown, rep["text"], getattr(args, "command_line", None),

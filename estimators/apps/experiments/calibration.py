@@ -72,6 +72,10 @@ WORLDS: dict[str, World] = {
 }
 
 
+#: probability that a standard normal lies beyond +-3
+BEYOND3 = 0.0026997960632601866
+
+
 def binomial_bounds(n: int, p: float, alpha: float = 1e-3) -> tuple[int, int]:
     """Counts ``(lo, hi)`` outside which ``Binomial(n, p)`` falls with probability at most ``alpha`` (two-sided)."""
     return int(binom.ppf(alpha / 2, n, p)), int(binom.isf(alpha / 2, n, p))
@@ -136,6 +140,19 @@ class Calibration:
         return (np.abs(self.z) > 3.0).any(axis=1) & ~self.flagged
 
     @property
+    def confidently_wrong_each(self) -> np.ndarray:
+        """(k,) share of runs whose parameter ``j`` ends beyond 3 std while health is clear (one parameter at a time:
+        a calibrated Gaussian estimate does so in :data:`BEYOND3` of runs for each)."""
+        return ((np.abs(self.z) > 3.0) & ~self.flagged[:, None]).mean(axis=0)
+
+    @property
+    def calibrated_beyond3_any(self) -> float:
+        """The share of runs in which SOME of the ``k`` parameters ends beyond 3 std for a calibrated Gaussian
+        estimate with independent errors, ``1 - (1 - BEYOND3)^k`` (1.6 % for k = 6): what "beyond 3 std" of the
+        any-parameter column means for a filter that keeps its promise (correlated errors make it smaller)."""
+        return float(1.0 - (1.0 - BEYOND3) ** self.z.shape[1])
+
+    @property
     def fine(self) -> np.ndarray:
         """(N,) every ``|z| <= 3`` (the runs on which a health flag is a false alarm)."""
         return ~(np.abs(self.z) > 3.0).any(axis=1)
@@ -164,6 +181,9 @@ class Calibration:
                                      zip(self.param_names, 100 * np.median(np.abs(self.rel_error), axis=0))},
             "median_rel_std_pct": {p: float(v) for p, v in zip(self.param_names, 100 * np.median(self.rel_std, 0))},
             "confidently_wrong_rate": float(self.confidently_wrong.mean()),
+            "confidently_wrong_rate_each": {p: float(v) for p, v in zip(self.param_names, self.confidently_wrong_each)},
+            "calibrated_beyond_3sigma_any": self.calibrated_beyond3_any,
+            "latency_s": self.meta.get("latency_s"),
             "flagged_rate": float(self.flagged.mean()),
             "false_alarm_end_rate": float((self.flagged & fine).sum() / nf),
             "false_alarm_ever_rate": float(((self.inconsistent_steps > 0) & fine).sum() / nf),
@@ -187,6 +207,9 @@ def _prior_draw(truth: Mapping[str, np.ndarray], names: Sequence[str], std0: flo
     return {n: truth[n] + SIGNED_STD0[n] * rng.standard_normal(truth[n].shape) if n in SIGNED_STD0 else
             truth[n] * np.exp(s * rng.standard_normal(truth[n].shape)) for n in names}
 
+
+#: ``calibrate --options on --latency auto``: the leading stretch of each drive whose likelihood picks its delay (s)
+LATENCY_WINDOW = 10.0
 
 #: ``calibrate --options on``: the estimators' options that match the realistic world (:func:`matching_options`)
 OPTIONS_ON_ESTIMATE = ("m", "Cx", "Cy", "mu", "b_r", "b_ay")
@@ -215,7 +238,7 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
               duration: float | None = None, seed: int = 0, theta_std0: float = DEFAULT_THETA_STD0,
               ranges: Mapping[str, tuple[float, float]] | None = None, estimate: Sequence[str] | None = None,
               progress: Callable[[str], None] | None = None, world: str | World = "ideal", options: str = "off",
-              **est_kwargs) -> Calibration:
+              latency: str = "auto", latency_window: float | None = LATENCY_WINDOW, **est_kwargs) -> Calibration:
     """Run ``estimator`` on ``runs_per_profile`` held-out vehicles per profile and collect the final statistics.
 
     Every run: a vehicle drawn from ``ranges`` (default :data:`PASSENGER_CAR_RANGES`) by the vector env, the
@@ -224,8 +247,12 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
     the estimator as one batch. ``world``: the plant (:data:`WORLDS`; ``"realistic"``: Magic-Formula tyres, noisy
     and delayed inputs, sensor offsets); the estimators are today's (their model's parameters told exactly, the
     plant's others unknown to them). ``options="on"``: the estimators' options that match the world
-    (:func:`matching_options`: Magic-Formula tyres, ``mu`` and the offsets estimated, input noise told, the delay
-    known); ``estimate`` is then :data:`OPTIONS_ON_ESTIMATE`.
+    (:func:`matching_options`: Magic-Formula tyres, ``mu`` and the offsets estimated, input noise told) and the
+    input delay ``latency="auto"`` (default): estimated per run as ``estimate --latency auto`` does, the delay of the
+    0-200 ms grid with the largest marginal log-likelihood of the run's filter (:func:`estimators.analysis.runs.
+    latency_profile`, over the first ``latency_window`` seconds of the drive, default 10 s: the grid's 21 filters
+    per run cost 21 drives over the whole drive), then the estimate at that delay; ``"known"``: the world's delay
+    told. ``estimate`` is then :data:`OPTIONS_ON_ESTIMATE`.
     """
     w = WORLDS[world] if isinstance(world, str) else world
     if model not in w.models:
@@ -233,6 +260,8 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
 
     if options not in ("off", "on"):
         raise ValueError(f"options must be 'off' or 'on', got {options!r}")
+    if latency not in ("auto", "known"):
+        raise ValueError(f"latency must be 'auto' or 'known', got {latency!r}")
     names = tuple(DEFAULT_ESTIMATE[model] if estimate is None else estimate)
     profiles = tuple(DEFAULT_PROFILES[model] if profiles is None else profiles)
     ranges = dict(PASSENGER_CAR_RANGES if ranges is None else ranges)
@@ -242,6 +271,7 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
     zs, errs, sds, div, inc, incs, prof_of, abs_err, covs, cor = [], [], [], [], [], [], [], [], [], []
     steps = 0
     wall = 0.0
+    lat_s: list = []
     for i, pname in enumerate(profiles):
         prof = make_profile(pname, model, duration=duration, seed=seed + i)
         sim = runs.simulate(model, prof, dict(w.true) or None, seeds=runs_per_profile, seed=seed * 7919 + 1000 * i,
@@ -259,6 +289,18 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
         # the estimators' model (classic, or full with options on): told the others exactly
         model_names = make_model(model, tyre=kw.get("tyre") or "linear", layout=kw.get("layout")).param_names
         known = {n: v for n, v in {**runs.plant_known(sim), **sim.extra_params}.items() if n in model_names}
+        if options == "on" and latency == "auto" and w.plant.get("input_delay"):
+            kw.pop("latency_steps", None)      # the delay estimated per run, as `estimate --latency auto`
+            grid, ll, _ = runs.latency_profile(
+                sim, estimator, init=init, estimate_names=names, seed=seed + 31 * i, window=latency_window,
+                known={k_: v for k_, v in known.items() if k_ not in names},
+                reset_kwargs={"theta_std0": {n: theta_std0 for n in names if n not in ("b_r", "b_ay", "b_delta")}},
+                **kw)
+            best = np.nanargmax(np.where(np.isfinite(ll), ll, -np.inf), axis=0)
+            kw["latency_steps"] = np.round(grid[best] / sim.dt).astype(int)
+            lat_s.append(grid[best])
+        elif "latency_steps" in kw:
+            lat_s.append(np.full(B, kw["latency_steps"] * sim.dt))
         tr = runs.estimate(sim, estimator, init=init, estimate_names=names, seed=seed + 31 * i, known=known,
                            reset_kwargs={"theta_std0": {n: theta_std0 for n in names if n not in ("b_r", "b_ay",
                                                                                               "b_delta")}}, **kw)
@@ -284,7 +326,11 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
                        np.concatenate(sds), np.concatenate(div), np.concatenate(inc), np.concatenate(incs), steps,
                        wall, {"profiles": list(profiles), "duration": duration, "seed": seed, "options": options,
                               "theta_std0": theta_std0, "ranges": ranges, "world": w.name,
-                              "world_description": w.description},
+                              "world_description": w.description,
+                              "latency": None if not lat_s else ("auto" if latency == "auto" else "known"),
+                              "latency_window_s": latency_window if latency == "auto" else None,
+                              "latency_s": None if not lat_s else np.concatenate(lat_s).tolist(),
+                              "true_latency_s": float(w.plant.get("input_delay") or 0.0)},
                        np.concatenate(abs_err), np.concatenate(covs), np.concatenate(cor),
                        w.name if options == "off" else f"{w.name} (options on)")
 
@@ -310,7 +356,9 @@ def tidy_rows(results: Sequence[Calibration]) -> list[dict]:
             row.update({f"coverage_{lvl:g}": float(cov[i, j]) for i, lvl in enumerate(NOMINAL_LEVELS)})
             row.update(max_abs_z=s["max_abs_z"][p], median_abs_error_pct=s["median_abs_error_pct"][p],
                        median_rel_std_pct=s["median_rel_std_pct"][p],
-                       confidently_wrong_rate=s["confidently_wrong_rate"], flagged_rate=s["flagged_rate"],
+                       confidently_wrong_rate=s["confidently_wrong_rate"],
+                       confidently_wrong_rate_parameter=s["confidently_wrong_rate_each"][p],
+                       calibrated_beyond_3sigma_any=s["calibrated_beyond_3sigma_any"], flagged_rate=s["flagged_rate"],
                        false_alarm_end_rate=s["false_alarm_end_rate"], false_alarm_ever_rate=s["false_alarm_ever_rate"],
                        false_alarm_step_rate=s["false_alarm_step_rate"], diverged_rate=s["diverged_rate"],
                        beyond_3sigma_rate=s["beyond_3sigma_rate"], flagged_beyond_3sigma=s["flagged_beyond_3sigma"],
@@ -366,15 +414,17 @@ def write_report(out, results: Sequence[Calibration]) -> dict:
           + ("" if not any(w.endswith("(options on)") for w in worlds) else
              ". Options on: the estimators' model matches the world: Magic-Formula tyres with the friction mu and "
              "the offsets b_r, b_ay estimated (priors: mu 30 % relative, b_r 0.01 rad/s, b_ay 0.1 m/s^2 absolute), "
-             "the input noise told (a latent input in the dual and joint filters; the particle filter gets the rest), the 20 ms input delay known (inputs realigned)")
+             "the input noise told (a latent input in the dual and joint filters; the particle filter gets the rest), "
+             + _latency_words(results))
           + ". A calibrated estimator covers the truth with +-2 std in 95.4 % of runs (accepted: binomially "
             "compatible with 90-99 %, alpha = 1e-3) and is wrong by more than 3 std with health clear in fewer than "
             "1 % (binomially compatible); its +-1 std covers 68.3 % (binomially compatible, else the verdict says "
             "under- or over-confident). Health = diverged, NIS-inconsistent or whiteness-correlated at the end.", "",
           "| world | estimator | model | runs | ±2σ coverage per parameter | ±1σ coverage | max \\|z\\| | beyond 3σ | "
-          "of those flagged | >3σ with health clear | flagged at the end (diverged / NIS / whiteness) | false alarms "
+          "of those flagged | >3σ with health clear: any parameter (calibrated) | >3σ with health clear, each "
+          "parameter (calibrated: 0.27 % each) | flagged at the end (diverged / NIS / whiteness) | false alarms "
           "(healthy runs: ever / per step; whiteness at the end) | median \\|error\\| | verdict |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in results:
         s = c.summary()
         cov = ", ".join(f"{p} {v:.1%}" for p, v in s["coverage_2sigma"].items())
@@ -383,14 +433,23 @@ def write_report(out, results: Sequence[Calibration]) -> dict:
         err = ", ".join(f"{v:.2f} %" for v in s["median_abs_error_pct"].values())
         fb = "-" if s["flagged_beyond_3sigma"] is None else f"{s['flagged_beyond_3sigma']:.1%}"
         md.append(f"| {c.world} | {c.estimator} | {c.model} | {c.n} | {cov} | {cov1} | {mz} | "
-                  f"{s['beyond_3sigma_rate']:.1%} | {fb} | {s['confidently_wrong_rate']:.1%} | "
+                  f"{s['beyond_3sigma_rate']:.1%} | {fb} | {s['confidently_wrong_rate']:.1%} "
+                  f"({s['calibrated_beyond_3sigma_any']:.1%}) | "
+                  + ", ".join(f"{p} {v:.1%}" for p, v in s["confidently_wrong_rate_each"].items()) + " | "
                   f"{s['flagged_rate']:.1%} ({s['diverged_rate']:.0%} / {s['inconsistent_rate']:.0%} / "
                   f"{s['correlated_rate']:.0%}) | "
                   + (f"{s['false_alarm_ever_rate']:.1%} / {s['false_alarm_step_rate']:.2%}; "
                      f"{s['whiteness_false_alarm_end_rate']:.1%} ({s['fine_runs']} runs)" if s["fine_runs"] else
                      "- (no healthy run)")
                   + f" | {err} | {_verdict(c)} |")
-    md += ["", "The NIS window test runs at a two-sided level of 0.1 % per step: on healthy runs about that fraction "
+    md += ["", "The column '>3σ with health clear: any parameter' counts a run when ANY estimated parameter ends beyond "
+           "3 std with health clear (the issue's target: at most 1 %); with k estimated parameters a calibrated "
+           "Gaussian estimate with independent errors ends so in 1 - 0.9973^k of the runs (in brackets), so the "
+           "per-parameter column (0.27 % each for a calibrated estimate) is the like-for-like reading.", ""]
+    lat = _latency_table(results)
+    if lat:
+        md += lat + [""]
+    md += ["The NIS window test runs at a two-sided level of 0.1 % per step: on healthy runs about that fraction "
            "of steps is flagged, which over a drive of thousands of steps makes a flag at some moment common "
            "(the 'ever' column); `health.inconsistent` and `health.correlated` are the current state, divergence is "
            "sticky.", "",
@@ -400,6 +459,35 @@ def write_report(out, results: Sequence[Calibration]) -> dict:
     plot_calibration(results, fig_path)
     return {"markdown": out / "calibration.md", "csv": out / "calibration.csv", "figure": fig_path,
             "text": "\n".join(md)}
+
+
+def _latency_words(results: Sequence[Calibration]) -> str:
+    modes = {c.meta.get("latency") for c in results if c.world.endswith("(options on)")} - {None}
+    if modes == {"known"}:
+        return "the input delay known (inputs realigned)"
+    if modes == {"auto"}:
+        win = {c.meta.get("latency_window_s") for c in results if c.meta.get("latency") == "auto"}
+        w = ", ".join("the whole drive" if v is None else f"the first {v:g} s" for v in sorted(win, key=str))
+        return ("the input delay estimated per run (the 0-200 ms grid's delay of largest marginal log-likelihood "
+                f"over {w} of the drive, as estimate --latency auto), the estimate then run at it")
+    return "the input delay known or estimated (see each row)"
+
+
+def _latency_table(results: Sequence[Calibration]) -> list[str]:
+    """Lines on the per-run delay estimates of ``--latency auto`` (empty when no row estimated it)."""
+    rows = [c for c in results if c.meta.get("latency") == "auto" and c.meta.get("latency_s")]
+    if not rows:
+        return []
+    out = ["Input delay estimated per run (true delay in brackets): within one step of the truth / median / range.",
+           "", "| estimator | runs | within one step | median | range |", "|---|---|---|---|---|"]
+    for c in rows:
+        d = np.asarray(c.meta["latency_s"], float)
+        true = c.meta.get("true_latency_s", 0.0)
+        dt = float(make_model(c.model).dt)
+        ok = np.abs(d - true) <= dt * (1 + 1e-9)
+        out.append(f"| {c.estimator} | {d.size} | {ok.mean():.1%} ({true * 1000:g} ms) | "
+                   f"{np.median(d) * 1000:g} ms | {d.min() * 1000:g}-{d.max() * 1000:g} ms |")
+    return out
 
 
 def plot_calibration(results: Sequence[Calibration], path) -> None:

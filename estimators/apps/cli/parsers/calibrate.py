@@ -13,7 +13,8 @@ and lateral-acceleration offsets, inputs logged 20 ms late, the imu sensor; the
 four-wheel model only) with today's filters: how often health flags the runs
 that end beyond 3 std; with ``--options on`` the estimators match that world
 (Magic-Formula tyres with mu and the offsets estimated, the input noise told
-where the filter has a latent input, the delay known).
+where the filter has a latent input, the delay estimated per run as estimate
+--latency auto does, or told with --latency known).
 Invalid arguments exit with status 2 and one line naming the offender.
 """
 
@@ -36,7 +37,11 @@ def add_parser(sub) -> None:
                         "tyres, noisy and delayed inputs, sensor offsets; four-wheel only)")
     p.add_argument("--options", default="off", choices=("off", "on"),
                    help="the estimators' options: off (today's filters, default) or on (matching the world: "
-                        "Magic-Formula tyres with mu and the offsets estimated, input noise told, delay known)")
+                        "Magic-Formula tyres with mu and the offsets estimated, input noise told, the delay per --latency)")
+    p.add_argument("--latency", default="auto", choices=("auto", "known"),
+                   help="with --options on, the input delay: auto (default: estimated per run, the 0-200 ms grid's "
+                        "delay of largest marginal log-likelihood over the first 10 s of the drive, then the "
+                        "estimate at it) or known (the world's 20 ms told)")
     p.add_argument("--profiles", default=None,
                    help="comma-separated profiles (default: multisine,sine-steer,chirp,double-lane-change / the "
                         "kinematic set)")
