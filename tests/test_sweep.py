@@ -134,6 +134,14 @@ BAD_SPECS = [
     ("known = {lf = 1.2}", "'known'"),                                     # lf is estimated
     ("model = 'four-wheel'\nknown = {CA = [0.6, 0.0]}", "'known.CA'"),      # std <= 0
     ("model = 'four-wheel'\nknown = {CA = '0.6+-0'}", "'known.CA'"),
+    # the estimator's tyre (issue 21): the estimated names checked against each estimator's model
+    ("model = 'four-wheel'\ntyre = 'magic-formula'\nestimate = ['m', 'mu']", "'estimate'"),   # dukf: classic
+    ("model = 'four-wheel'\ntyre = 'magic-formula'\nestimate = ['m', 'mu']\n"
+     "estimator_options = {dukf = {tyre = 'pacejka'}}", "'estimator_options.dukf'"),
+    ("model = 'four-wheel'\nestimate = ['m', 'mu']\nestimator_options = {dukf = {tyre = 'magic-formula'}}",
+     "'estimate'"),                                                        # mu of a linear-tyre plant
+    ("model = 'four-wheel'\nestimate = ['m', 'b_q']\nestimator_options = {dukf = {layout = 'full'}}",
+     "'estimate'"),
 ]
 VALID_BASE = {"model": "model = 'kinematic'", "estimators": "estimators = ['dukf']",
               "profiles": "profiles = ['sine-steer']"}
@@ -383,6 +391,39 @@ name = "default"
         out = _run_json(capsys, "--model", "four-wheel", "--estimator", "dekf", "--profile", "sine-steer",
                         "--sensor", "imu", "--true", true, "--duration", "1.5", "--seed", str(row["seed"]))
         _assert_row_is_run(row, out, ("m", "Cx", "Cy"))
+
+
+def test_estimator_tyre_in_the_sweep_spec(tmp_path):
+    """``[estimator_options.<name>] tyre = "magic-formula"``: the estimator's Magic-Formula model with ``mu`` and
+    the offsets estimated; the rows carry their truths (``true_mu`` the plant's friction, ``true_b_r`` its offset),
+    the same final estimates as the API on the same data; the message of a wrong name is the API's."""
+    import estimators as E
+    from estimators.core.arguments import ArgumentError
+    from vehicle_env.models import make_model
+
+    spec = load_spec(_write(tmp_path, """
+model = "four-wheel"
+estimators = ["jekf"]
+profiles = ["double-lane-change"]
+sensor = "imu"
+duration = 1.0
+tyre = "magic-formula"
+friction = 0.7
+offsets = {b_r = 0.004}
+estimate = ["m", "Cx", "Cy", "mu", "b_r"]
+[estimator_options.jekf]
+tyre = "magic-formula"
+"""))
+    run_sweep(spec, tmp_path / "o", workers=1, quiet=True)
+    row = _rows(tmp_path / "o").iloc[0]
+    assert row["error"] == "" and row["true_mu"] == 0.7 and row["true_b_r"] == 0.004
+    for p in ("mu", "b_r"):
+        assert np.isfinite(row[f"final_{p}"]) and row[f"std_{p}"] > 0
+    with pytest.raises(ArgumentError) as api:
+        E.make("jekf", sensor="imu", estimate=("m", "b_q"), tyre="magic-formula")
+    with pytest.raises(ArgumentError) as check:
+        E.get("jekf").check_settings({"tyre": "magic-formula"}, make_model("four-wheel", sensor="imu"), ("m", "b_q"))
+    assert str(api.value) == str(check.value) and "b_q" in str(api.value)
 
 
 # ------------------------------------------------------------------------------------ failed runs

@@ -17,7 +17,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from vehicle_env.models import make_model
-from vehicle_env.params import DEFAULT_PARAMS
+from vehicle_env.params import DEFAULT_PARAMS, EXTRA_DEFAULTS
 from vehicle_env.simulation import Simulation, plant_known, select_runs, simulate  # step one of the pipeline
 
 from ..core.base import DEFAULT_ESTIMATE
@@ -189,7 +189,7 @@ def summarize(sim: Simulation, trace: Trace, init: Mapping | None = None, tol: f
     B = sim.u.shape[1]
     n = int(sim.valid_steps()[run])
     last = max(n, 1) - 1                      # a run that ended at its first step keeps the first estimate
-    every = sim.all_params
+    every = {**EXTRA_DEFAULTS, **sim.all_params}     # a plant without the full layout: no offsets (0)
     true = {n_: float(np.broadcast_to(every[n_], (B,))[run]) for n_ in names}
     if trace.prior is not None:
         initial = trace.prior.means(run)

@@ -41,13 +41,13 @@ from vehicle_env.models import VehicleModel, make_model
 from vehicle_env.params import VehicleParams
 from vehicle_env.streams import RowStreams, row_seeds
 
-from .arguments import ArgumentError, backend_arg, covariance, names_arg, per_name, representable_prior, rows_arg
+from .arguments import ArgumentError, backend_arg, covariance, per_name, representable_prior, rows_arg
 from .health import Health, HealthMonitor, SwitchOff  # noqa: F401 (SwitchOff: re-exported)
 from .innovations import step_terms
 from .inputs import InputChecks
 from .known import known_theta, split_uncertain
 from .options import EstimatorOptions
-from .params import (DEFAULT_ESTIMATE, DEFAULT_THETA_STD0, NOISE_SETTINGS, ParamSpace, default_theta,  # noqa: F401
+from .params import (DEFAULT_ESTIMATE, DEFAULT_THETA_STD0, NOISE_SETTINGS, ParamSpace, default_theta, estimate_names,  # noqa: F401
                      log_prior, noise_covariance, noise_settings)
 from .ranges import RangeChecks
 from .settings import Settings
@@ -176,8 +176,7 @@ class Estimator(Settings, InputChecks, RangeChecks):
         if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
             raise ArgumentError(f"batch_size must be a positive integer, got {batch_size!r}")
         self.B = B = int(batch_size)
-        names = names_arg(DEFAULT_ESTIMATE[m.name] if estimate is None else estimate, m.param_names,
-                          f"estimate: cannot estimate these with the {m.name} model")
+        names = estimate_names(estimate, m)
         self.check_size(m, B, len(names), o)
         known, uncertain = split_uncertain(known, B, m.param_names)
         both = [n for n in uncertain if n in names]

@@ -33,9 +33,9 @@ from vehicle_env.defaults import process_noise as default_process_noise
 from vehicle_env.models import VehicleModel
 from vehicle_env.params import DEFAULT_PARAMS, PARAM_SPACE, SIGNED_PARAM_NAMES
 
-from .arguments import ArgumentError, covariance, noise_variance, per_name, representable_prior
+from .arguments import ArgumentError, covariance, names_arg, noise_variance, per_name, representable_prior
 
-__all__ = ["ParamSpace", "DEFAULT_ESTIMATE", "DEFAULT_THETA_STD0", "SIGNED_STD0", "RATE_FACTOR", "default_theta", "default_std0",
+__all__ = ["ParamSpace", "estimate_names", "DEFAULT_ESTIMATE", "DEFAULT_THETA_STD0", "SIGNED_STD0", "RATE_FACTOR", "default_theta", "default_std0",
            "noise_covariance", "noise_settings", "NOISE_SETTINGS", "log_prior"]
 
 #: which parameters an estimator estimates by default, per model (the paper's split)
@@ -174,3 +174,11 @@ def noise_settings(model: VehicleModel, batch: int, requested: Sequence[str], pr
     else:
         pn = param_noise
     return Q, R, per_name(pn, batch, requested, "param_noise", nonnegative=True)
+
+
+def estimate_names(estimate, model: VehicleModel) -> tuple[str, ...]:
+    """The estimated names of an estimator of ``model`` (``None``: the model's default): the constructor's rule and
+    message, one home for it (the sweep spec checks its ``estimate`` against each estimator's model with it)."""
+    return names_arg(DEFAULT_ESTIMATE[model.name] if estimate is None else estimate, model.param_names,
+                     f"estimate: cannot estimate these with the {model.name} model"
+                     + ("" if model.layout == "classic" else f" (tyre {model.tyre!r}, layout {model.layout!r})"))

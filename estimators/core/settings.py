@@ -10,7 +10,7 @@ from vehicle_env.models import VehicleModel
 from .arguments import backend_arg
 from .limits import check, estimator_bytes
 from .options import EstimatorOptions
-from .params import DEFAULT_ESTIMATE, NOISE_SETTINGS, noise_settings
+from .params import DEFAULT_ESTIMATE, NOISE_SETTINGS, estimate_names, noise_settings
 
 __all__ = ["Settings"]
 
@@ -40,10 +40,19 @@ class Settings:
                        estimate: Sequence[str] | None = None) -> EstimatorOptions:
         """Check keyword settings of this estimator without building one (a sweep spec's ``estimator_options``):
         the options through :attr:`options_class` and the noise settings (``process_noise``, ``measurement_noise``,
-        their ``*_cov``, ``param_noise``, ``input_noise``, ``input_walk``) and ``backend`` by the rules the constructor applies, for one run of
-        ``model``. Returns the options; ``TypeError`` for a key the constructor does not take, ``ValueError``
+        their ``*_cov``, ``param_noise``, ``input_noise``, ``input_walk``), ``backend`` and the estimator's tyre
+        (``tyre``, ``layout``: its model, with the estimated names ``estimate`` checked against it) by the rules the
+        constructor applies, for one run of ``model``. Returns the options; ``TypeError`` for a key the constructor does not take, ``ValueError``
         (the project's) for a bad value."""
         settings = dict(settings)
+        tyre, layout = settings.pop("tyre", None), settings.pop("layout", None)
+        if tyre is not None or layout is not None:    # the estimator's model, by the constructor's rules
+            from vehicle_env.models import make_model
+
+            model = make_model(model.name, dt=model.dt, sensor=model.sensor, substeps=model.substeps,
+                               tyre=tyre or "linear", layout=layout)
+        if estimate is not None:
+            estimate_names(estimate, model)
         noise = {k: settings.pop(k) for k in NOISE_SETTINGS if k in settings}
         backend_arg(settings.pop("backend", None))
         inputs = {k: settings.pop(k) for k in ("input_noise", "input_walk") if k in settings}

@@ -45,7 +45,8 @@ from estimators.core.innovations import innovation_fields
 from estimators.core.known import format_known
 from vehicle_env.errors import VehicleEstimationError
 from vehicle_env.models import make_model
-from vehicle_env.params import PARAM_NAMES, VehicleParams
+from estimators.core.params import SIGNED_STD0
+from vehicle_env.params import EXTRA_DEFAULTS, PARAM_NAMES, VehicleParams
 from vehicle_env.profiles import HIGHWAY_PREFIX, make_profile
 
 from .parallel import numba_threads
@@ -83,9 +84,11 @@ SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS
 
 
 # ------------------------------------------------------------------------------- the batch runner
-def _names(model: str, sensor: str):
+def _names(model: str, sensor: str, estimate=()):
+    """The parameters with ``true_`` columns (the classic layout's and any estimated beyond it: ``mu``, the
+    offsets, with an estimator tyre) and the state names."""
     m = make_model(model, sensor=sensor)
-    return m.param_names, m.state_names
+    return m.param_names + tuple(n for n in estimate if n not in m.param_names), m.state_names
 
 
 def _clean(message) -> str:
@@ -217,13 +220,14 @@ def _estimate_batch(task: Task, runs: list[Run], sim):
     init = None
     if "init_scale" in task.axes:
         scale = np.array([a["init_scale"] for a in axes])
-        init = {n: scale * np.broadcast_to(np.asarray(sim.params[n], float), (B,)) for n in names}
+        every = {**EXTRA_DEFAULTS, **sim.all_params}
+        init = {n: scale * np.broadcast_to(np.asarray(every[n], float), (B,)) for n in names}
     elif task.init:
         init = dict(task.init)
     reset_kwargs = {}
     if "prior_std" in task.axes:
         rel = np.array([a["prior_std"] for a in axes])
-        reset_kwargs["theta_std0"] = {n: rel for n in names}
+        reset_kwargs["theta_std0"] = {n: rel for n in names if n not in SIGNED_STD0}   # offsets: absolute priors
     known = {**R.plant_known(sim), **dict(task.known)} if task.known else None   # None: told the truth
     trace = R.estimate(sim, task.estimator, init=init, estimate_names=names, seed=[r.seed for r in runs],
                        known=known, reset_kwargs=reset_kwargs or None, **option_kwargs(task.options))
@@ -232,11 +236,12 @@ def _estimate_batch(task: Task, runs: list[Run], sim):
 
 def _rows(task: Task, runs: list[Run], sim, trace, notes, batch_warnings: str) -> list[dict]:
     """One row per run from :func:`runs.summarize` (the ``run --json`` object) plus the sweep's extras."""
-    model_params, state_names = _names(task.model, task.sensor)
+    model_params, state_names = _names(task.model, task.sensor, task.columns_params)
     names = trace.param_names
     final = trace.final
     B = len(runs)
-    true_all = {n: np.broadcast_to(np.asarray(sim.params[n], float), (B,)) for n in model_params}
+    every = {**EXTRA_DEFAULTS, **sim.all_params}     # a plant without the full layout: offsets 0
+    true_all = {n: np.broadcast_to(np.asarray(every[n], float), (B,)) for n in model_params}
     th, cov = final.theta, final.theta_cov
     err = th - np.stack([true_all[n] for n in names], axis=1)
     with np.errstate(all="ignore"):
@@ -295,10 +300,10 @@ def _base_row(task: Task, r: Run) -> dict:
 
 
 def _error_row(task: Task, r: Run, exc: BaseException) -> dict:
-    model_params, state_names = _names(task.model, task.sensor)
+    model_params, state_names = _names(task.model, task.sensor, task.columns_params)
     row = _base_row(task, r)
     true = _vehicle_params(r).as_dict()          # J: the inertia in use (derived unless given), as the env's
-    row.update({f"true_{p}": float(true[p]) for p in model_params})
+    row.update({f"true_{p}": float(true[p]) if p in true else math.nan for p in model_params})
     for p in task.columns_params:
         row.update({f"init_{p}": math.nan, f"final_{p}": math.nan, f"std_{p}": math.nan,
                     f"error_pct_{p}": math.nan})
@@ -346,7 +351,7 @@ def run_task(task: Task) -> TaskResult:
     wall = time.perf_counter() - start
     for row in rows:
         row["wall_time_s"] = wall / len(runs)
-    model_params, state_names = _names(task.model, task.sensor)
+    model_params, state_names = _names(task.model, task.sensor, task.columns_params)
     schema = row_schema(model_params, task.columns_params, task.axes, state_names)
     table = pa.Table.from_pylist(rows, schema=schema)
     traces_table = None

@@ -55,7 +55,11 @@ def parse_init(data, estimate, vary) -> tuple:
 def check_priors(estimate, init: tuple, vary: tuple, vehicles: tuple) -> None:
     """Every run's prior must be one float64 can hold (:func:`estimators.core.arguments.representable_prior`, the
     rule the estimators apply at their reset): checked at the extremes of the prior means (``init``, or
-    ``vary.init_scale`` x each vehicle's true value, else the default vehicle) and of ``vary.prior_std``."""
+    ``vary.init_scale`` x each vehicle's true value, else the default vehicle) and of ``vary.prior_std``. The
+    signed offsets (``b_r, b_ay, b_delta``) have an absolute prior of their own, which no relative std scales."""
+    from estimators.core.params import SIGNED_STD0
+
+    estimate = [n for n in estimate if n not in SIGNED_STD0]
     axes = dict(vary)
     stds = axes.get("prior_std", (DEFAULT_THETA_STD0,))
     scales = axes.get("init_scale")
@@ -75,6 +79,34 @@ def check_priors(estimate, init: tuple, vary: tuple, vehicles: tuple) -> None:
                 except ValueError as exc:
                     which = "vary.prior_std" if str(exc).startswith("vary.prior_std") else key
                     raise SpecError(f"key {which!r}: {exc}") from None
+
+
+def check_estimate(data, ests, model: str, sensor: str, estimate, tyre: str) -> None:
+    """The estimated names against each estimator's model (its ``estimator_options`` ``tyre`` / ``layout``; the
+    constructor's rule and message, :func:`estimators.core.params.estimate_names`); names beyond the classic
+    layout (``mu``, the offsets ``b_r, b_ay, b_delta``) need every estimator's full layout, and ``mu`` a plant
+    with ``tyre = "magic-formula"`` (a linear-tyre plant has no friction to be the truth)."""
+    from estimators.core.params import estimate_names
+
+    opts = data.get("estimator_options", {})
+    opts = opts if isinstance(opts, Mapping) else {}
+    for est in ests:
+        o = opts.get(est, {})
+        o = o if isinstance(o, Mapping) else {}
+        try:
+            m = make_model(model, sensor=sensor, tyre=o.get("tyre") or "linear", layout=o.get("layout"))
+        except (TypeError, ValueError) as exc:
+            raise SpecError(f"key 'estimator_options.{est}': {str(exc).splitlines()[0]}") from None
+        try:
+            estimate_names(list(estimate), m)
+        except ValueError as exc:
+            hint = "" if m.layout != "classic" else (f"; the {est} estimator has the classic layout: give it "
+                                                     f'[estimator_options.{est}] tyre = "magic-formula" (or '
+                                                     'layout = "full")')
+            raise SpecError(f"key 'estimate': {str(exc).splitlines()[0]}{hint}") from None
+    if "mu" in estimate and tyre != "magic-formula":
+        fail("estimate", 'mu needs a plant with saturating tyres (tyre = "magic-formula"): the linear-tyre plant '
+                         f"has no friction coefficient, tyre is {tyre!r}", show=False)
 
 
 def option_value(key, v):

@@ -16,7 +16,10 @@ KEYS: dict[str, tuple[str, str]] = {
     "seeds": ("int or list of ints", "n: seeds 0..n-1, or the seeds themselves (default 1); a run's seed "
                                      "seeds its plant noise, its profile (multisine, highway-env) and its "
                                      "estimator's random stream, as in `vehicle-estimation run --seed`"),
-    "estimate": ("list of strings", "parameters to estimate (default: the model's, m, Cx, Cy / lf, lr)"),
+    "estimate": ("list of strings", "parameters to estimate (default: the model's, m, Cx, Cy / lf, lr); with an "
+                                 "estimator tyre (see estimator_options) also mu (needs tyre = \"magic-formula\") "
+                                 "and the offsets b_r, b_ay, b_delta, checked against every estimator's model by its "
+                                 "own rule"),
     "sensor": ("string", '"full-state" (default) or "imu" (four-wheel only)'),
     "tyre": ("string", 'the plant\'s tyres: "linear" (default, the estimators\' model) or "magic-formula" '
                        "(Pacejka tyres that saturate; four-wheel only)"),
@@ -32,7 +35,7 @@ KEYS: dict[str, tuple[str, str]] = {
                               "of the step (default 0; four-wheel and kinematic)"),
     "offsets": ("table", "the plant's sensor offsets (four-wheel): b_r (gyro, rad/s), b_ay (lateral "
                          "accelerometer of the imu sensor, m/s^2), b_delta (steering-angle sensor, rad); measured = "
-                         "true + offset (default 0; the estimators do not model them)"),
+                         "true + offset (default 0; an estimator models them with its full layout, estimator_options)"),
     "known": ("table", "what the estimators are told about model parameters they do not estimate, as `run "
                        "--known`: name = value (told exactly), name = [mean, std] or name = \"mean+-std\" "
                        "(told with an uncertainty: estimated with that prior, its columns follow the "
@@ -47,7 +50,9 @@ KEYS: dict[str, tuple[str, str]] = {
     "vary": ("table", "axes, full factorial with everything above: " + ", ".join(
         ["init_scale", "measurement_noise_scale", "process_noise_scale", "prior_std", "friction"])),
     "estimator_options": ("table of tables", "[estimator_options.<name>] keyword arguments of that "
-                                             "estimator (e.g. switch_off = true, nis_window = 200)"),
+                                             "estimator (e.g. switch_off = true, nis_window = 200, input_noise = "
+                                             "[...]; tyre = \"magic-formula\" or layout = \"full\": the "
+                                             "estimator's model with mu and the offsets estimable)"),
     "traces": ("bool", "also write decimated time series to DIR/traces (default false)"),
     "trace_dt": ("number", "seconds between trace samples (default 0.1, at least one step)"),
     "batch_size": ("int", "at most this many runs per batch (default 256); a batch is one task"),

@@ -19,6 +19,7 @@ from vehicle_env.models import DEFAULT_DT, MODELS, make_model
 from .estimation import check_priors, parse_init, parse_known, parse_options
 from .grid import check_duration, check_grid, parse_profiles, parse_seeds, parse_vary
 from .keys import DEFAULT_BATCH_SIZE, DEFAULT_TRACE_DT, KEYS, MAX_BATCH_SIZE
+from .estimation import check_estimate
 from .plant import parse_input_delay, parse_input_noise, parse_offsets, parse_tyre_friction
 from .types import SweepSpec
 from .values import SpecError, fail, positive, string, string_list
@@ -74,10 +75,7 @@ def parse_spec(data: Mapping, base_dir=".", default_name: str = "sweep") -> Swee
     input_delay, offsets = parse_input_delay(data, model), parse_offsets(data, model, sensor)
 
     estimate = string_list(data, "estimate", default=DEFAULT_ESTIMATE[model])
-    bad = [n for n in estimate if n not in mdl.param_names]
-    if bad:
-        fail("estimate", f"{bad[0]!r} cannot be estimated with the {model} model; choose from "
-                          f"{', '.join(mdl.param_names)}", show=False)
+    check_estimate(data, ests, model, sensor, estimate, tyre)
 
     duration = positive(data, "duration", None)
     if duration is None:
