@@ -147,3 +147,29 @@ def test_the_verdict_reads_the_one_and_two_sigma_coverage(scale, verdict):
 
     z = scale * np.random.default_rng(7).standard_normal((128, 3))
     assert _verdict(_synthetic(z)).startswith(verdict), _verdict(_synthetic(z))
+
+
+def test_beyond_3_std_per_parameter_and_the_calibrated_share():
+    """The any-parameter reading of '>3 std with health clear' against the per-parameter one: a calibrated Gaussian
+    estimate of k independent parameters ends beyond 3 std in ``1 - (1 - 2 Phi(-3))^k`` of the runs (scipy's
+    normal tail, 1.6 % for k = 6); the per-parameter column counts each parameter alone, flagged runs excluded."""
+    from estimators.apps.experiments.calibration import BEYOND3, Calibration
+
+    assert BEYOND3 == pytest.approx(2 * norm.sf(3.0), rel=1e-12)
+    N, k = 200, 6
+    z = np.random.default_rng(0).standard_normal((N, k))
+    z[:, 0] = np.clip(z[:, 0], -2.9, 2.9)
+    z[:10, 0] = 3.5                       # 10 runs beyond 3 std on the first parameter
+    flagged = np.zeros(N, bool)
+    flagged[:4] = True                    # 4 of those flagged
+    c = Calibration("dukf", "four-wheel", tuple("abcdef"), np.array(["p"] * N), z, z * 0.01, np.full((N, k), 0.01),
+                    flagged, np.zeros(N, bool), np.zeros(N, int), 100, error=z, cov=np.broadcast_to(np.eye(k), (N, k, k)),
+                    correlated=np.zeros(N, bool))
+    each = c.confidently_wrong_each
+    assert each[0] == pytest.approx(6 / N)
+    np.testing.assert_allclose(each[1:], ((np.abs(z[:, 1:]) > 3) & ~flagged[:, None]).mean(axis=0))
+    assert c.calibrated_beyond3_any == pytest.approx(1 - (1 - 2 * norm.sf(3.0)) ** k, rel=1e-9)
+    assert c.calibrated_beyond3_any == pytest.approx(0.016, abs=0.0005)
+    s = c.summary()
+    assert s["confidently_wrong_rate_each"]["a"] == pytest.approx(6 / N)
+    assert s["confidently_wrong_rate"] >= s["confidently_wrong_rate_each"]["a"]

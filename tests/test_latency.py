@@ -63,3 +63,21 @@ def test_latency_auto_recovers_a_30_ms_delay(tmp_path, out_json):
     assert out_json()["latency_s"] <= 0.01 + 1e-12
     # a known latency that is not a multiple of dt is refused, naming it
     assert main(["estimate", "--data", str(path), "--latency", "0.015", "--json"]) == 2
+
+
+def test_latency_profile_per_run_of_a_simulation():
+    """``calibrate --latency auto``'s machinery (:func:`runs.latency_profile`): every run of a simulation at every
+    delay of the grid as one batch; on a plant whose vehicles moved 30 ms late the argmax is 30 ms within one step
+    in every run, on the same drives without a delay (the negative control) 0 ms within one step. A delay per run
+    in :func:`runs.estimate` equals each run estimated alone at its delay."""
+    late = runs.simulate("four-wheel", "multisine", seeds=2, seed=3, duration=12.0, input_delay=0.03)
+    grid, ll, rej = runs.latency_profile(late, "dukf", window=12.0)
+    assert ll.shape == (21, 2) and rej.shape == (21, 2) and np.isfinite(ll).all()
+    assert np.all(np.abs(grid[ll.argmax(axis=0)] - 0.03) <= 0.01 + 1e-12), ll.argmax(axis=0)
+    on_time = runs.simulate("four-wheel", "multisine", seeds=2, seed=3, duration=12.0)
+    grid0, ll0, _ = runs.latency_profile(on_time, "dukf", window=6.0, delays=grid[:6])
+    assert np.all(grid0[ll0.argmax(axis=0)] <= 0.01 + 1e-12), ll0.argmax(axis=0)
+    both = runs.estimate(late, "dukf", latency_steps=np.array([3, 1]))
+    for b, d in enumerate((3, 1)):
+        one = runs.estimate(runs.select_runs(late, [b]), "dukf", latency_steps=d, seed=b)
+        np.testing.assert_allclose(both.theta[-1, b], one.theta[-1, 0], rtol=1e-9)
