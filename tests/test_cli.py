@@ -15,7 +15,7 @@ from estimators.apps.experiments.paper import PAPER_GUESS
 RUN_KEYS = {"model", "estimator", "profile", "seed", "steps", "duration_s", "true", "initial", "final", "final_std",
             "error_pct", "convergence_time_s", "state_rmse", "diverged", "terminated_early", "termination_reason",
             "clipped_steps", "clipped_channels", "crlb_std", "wall_time_s",
-            "log_likelihood", "whiteness", "whiteness_high", "correlated"}
+            "log_likelihood", "whiteness", "whiteness_high", "correlated", "backend", "backend_note"}
 
 
 def _run_json(capsys, *argv):
@@ -39,7 +39,7 @@ def test_run_json_equals_the_python_api(capsys):
                     "--true", "m=1800,lf=1.4", "--init", "m=1500,Cx=180000,Cy=40000", "--duration", "2", "--seed", "3")
     assert RUN_KEYS == set(out)
     sim = runs.simulate("four-wheel", "sine-steer", {"m": 1800.0, "lf": 1.4}, seeds=1, seed=3, duration=2.0)
-    trace = runs.estimate(sim, "dukf", init=PAPER_GUESS, seed=3)
+    trace = runs.estimate(sim, "dukf", init=PAPER_GUESS, seed=3, backend=out["backend"])    # the backend the run used
     assert out["steps"] == 200                      # 2 s at the four-wheel model's dt of 0.01 s
     assert out["true"] == {"m": 1800.0, "Cx": 150000.0, "Cy": 50000.0}   # names not given: default vehicle
     assert out["initial"] == {"m": 1500.0, "Cx": 180000.0, "Cy": 40000.0}
@@ -56,7 +56,7 @@ def test_run_kinematic_equals_the_python_api(capsys):
     out = _run_json(capsys, "--model", "kinematic", "--estimator", "dekf", "--profile", "sine-steer",
                     "--duration", "5", "--seed", "1", "--init", "lf=1.05,lr=1.95")
     sim = runs.simulate("kinematic", "sine-steer", None, seeds=1, seed=1, duration=5.0)
-    trace = runs.estimate(sim, "dekf", init={"lf": 1.05, "lr": 1.95}, seed=1)
+    trace = runs.estimate(sim, "dekf", init={"lf": 1.05, "lr": 1.95}, seed=1, backend=out["backend"])
     np.testing.assert_allclose([out["final"]["lf"], out["final"]["lr"]], trace.theta[-1, 0], rtol=1e-12)
     assert out["steps"] == 50
 
@@ -180,7 +180,8 @@ def test_run_cascade_equals_the_python_api(capsys):
     assert RUN_KEYS == set(out)
     res = run_cascade({"lf": 1.3, "lr": 1.7}, "jukf", kinematic_profile="sine-steer", four_wheel_profile="sine-steer",
                       kinematic_duration=4.0, four_wheel_duration=4.0, seed=2,
-                      batch_size=1, init={"lf": 1.2, "lr": 1.8, "m": 1500.0})
+                      batch_size=1, init={"lf": 1.2, "lr": 1.8, "m": 1500.0},
+                      estimator_kwargs={"backend": out["backend"]})
     for n in ("lf", "lr", "m", "Cx", "Cy"):
         assert out["final"][n] == pytest.approx(res.params[n][0], rel=1e-12)
         assert out["final_std"][n] == pytest.approx(res.params_std[n][0], rel=1e-12)

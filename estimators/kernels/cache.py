@@ -37,7 +37,8 @@ from pathlib import Path
 from vehicle_env.cache import CACHE_ENV, cache_root
 
 
-__all__ = ["KERNEL_SOURCES", "KernelCacheWarning", "kernel_cache_dir", "source_key", "enable", "cache_state"]
+__all__ = ["KERNEL_SOURCES", "KernelCacheWarning", "kernel_cache_dir", "source_key", "enable", "cache_state",
+           "kernels_ready", "open_in_cache"]
 
 #: the source files kernels are compiled from, as globs relative to the folder holding the ``estimators``
 #: package (a kernel may only use code and constants from these files)
@@ -100,7 +101,8 @@ def _folder() -> str:
     return _STATE["dir"]
 
 
-def _cannot_write(exc: OSError) -> None:
+def _cannot_write(exc: OSError, consequence: str = "compiled kernels are not cached and compile again in every "
+                                                  "process") -> None:
     _STATE["read_only"] = True
     _STATE["error"] = exc
     if _STATE["warned"]:
@@ -109,9 +111,49 @@ def _cannot_write(exc: OSError) -> None:
     reason = exc.strerror or type(exc).__name__
     # warn_explicit with no source file: one line on stderr ("vehicle-estimation:0: KernelCacheWarning: ...")
     warnings.warn_explicit(
-        f"the kernel cache {_STATE['dir']} cannot be written ({reason}): compiled kernels are not cached and "
-        f"compile again in every process; set VEHICLE_ESTIMATION_CACHE to a writable folder",
-        KernelCacheWarning, "vehicle-estimation", 0)
+        f"the kernel cache {_STATE['dir']} cannot be written ({reason}): {consequence}; set "
+        f"VEHICLE_ESTIMATION_CACHE to a writable folder", KernelCacheWarning, "vehicle-estimation", 0)
+
+
+def open_in_cache(name: str, consequence: str):
+    """``os.open`` of the file ``name`` (created if missing) in this process's kernel cache folder (made if
+    missing), read-write: a lock or log file of a background compile. A folder that cannot be written gives
+    ``None`` and the one-line :class:`KernelCacheWarning` (once per process), ending with ``consequence``."""
+    folder = Path(_folder())
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        return os.open(folder / name, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        _cannot_write(exc, consequence)
+        return None
+
+
+def kernels_ready(kernels) -> bool:
+    """Whether every kernel of ``kernels`` (``"module:function"``) is compiled in this process or read from the
+    kernel cache without a compile: numba's own lookup (its index file in the cache folder, the source file's
+    stamp, this machine's CPU and the function's bytecode) without loading the code. Imports the kernels'
+    modules (and numba); a numba whose cache internals differ from those known here answers True (the kernels
+    then compile in-process on first use, as without this check)."""
+    from importlib import import_module
+
+    for kernel in kernels:
+        module, _, name = kernel.partition(":")
+        disp = getattr(import_module(module), name)
+        if disp.overloads:
+            continue
+        try:
+            cache = disp._cache
+            index = cache._cache_file._load_index()
+            from numba.core.registry import cpu_target
+
+            codegen = cpu_target.target_context.codegen()
+            if not any(key == cache._index_key(key[0], codegen) for key in index):
+                return False
+        except (OSError, EOFError, ValueError, TypeError, ImportError):     # unreadable or foreign: as if empty
+            return False
+        except AttributeError:      # pragma: no cover - another numba's internals
+            return True
+    return True
 
 
 def enable(dispatcher) -> None:

@@ -26,6 +26,7 @@ from vehicle_env.models import MODELS, make_model
 from .common import UsageError, fail, names_list, strict_json, writable_file
 from .options import OptionError, parse_channels, parse_known
 from .run import check_init, parse_assignments
+from .tier import check_backend, choose_backend
 
 
 def _fail(msg) -> int:
@@ -47,6 +48,7 @@ def validate(args) -> dict:
         if args.model != "four-wheel":
             raise UsageError(f"--tyre/--compare-tyres: the {args.model} model has no tyres (four-wheel only)")
         model = make_model(args.model, sensor=args.sensor, tyre="magic-formula")
+    check_backend(args.estimator, args.backend)
     names = names_list(args.estimate, "--estimate", model.param_names, "parameter") or DEFAULT_ESTIMATE[args.model]
     init = parse_assignments(args.init, "--init")
     try:
@@ -125,12 +127,19 @@ def main(args: argparse.Namespace) -> int:
     if "input_noise" in v["kw"]:          # the latent input's walk, measured from the logged inputs
         walk = input_walk_from(data.u, v["kw"]["input_noise"], window=max(2, round(10.0 / data.dt)))
         v["kw"]["input_walk"] = walk.reshape(-1, walk.shape[-1]).max(axis=0)     # one walk per channel
+    # the tier (--backend auto: the numpy reference while the kernels compile in the background)
+    tier = choose_backend(args.estimator, args.backend, compiled=args.tyre == "linear" and not args.compare_tyres)
+    if tier.note and not tier.said:
+        print(f"vehicle-estimation estimate: {tier.note}", file=sys.stderr)
+    if tier.backend is not None:
+        v["kw"]["backend"] = tier.backend
     if args.compare_tyres:
         return _compare(args, v, data)
     res = logs.estimate_log(data, estimator=args.estimator, init=v["init"] or None, known=v["known"] or None,
                             estimate=names, theta_std0=args.init_std, crlb=not args.no_crlb,
                             latency=v["latency"], **v["kw"])
     out = res.summary()
+    out["backend_note"] = tier.note
     if res.backend == "numpy" and res.tyre != "linear":
         print("backend: numpy reference (the compiled kernels know the classic parameter layout only)",
               file=sys.stderr)

@@ -30,6 +30,7 @@ from vehicle_env.profiles import make_profile
 from .common import UsageError, build_profile, check_fits, fail, names_list, strict_json, writable_file
 from .options import OptionError, parse_channels, parse_known, plant_kwargs
 from .parsers.run import MODELS, SENSORS
+from .tier import Tier, check_backend, choose_backend
 
 
 def parse_assignments(text: str, option: str) -> dict[str, float]:
@@ -87,6 +88,7 @@ def validate(args) -> Parsed:
         raise UsageError(f"--sensor {args.sensor} applies to the four-wheel model only; the kinematic model "
                          "measures its full state (x, y, psi, v)")
     sensor = args.sensor or "full-state"
+    check_backend(args.estimator, args.backend)
     if args.seed < 0:
         raise UsageError(f"--seed must be a non-negative integer, got {args.seed}")
     models = ("kinematic", "four-wheel") if args.model == "cascade" else (args.model,)
@@ -180,6 +182,18 @@ def _profile(args, model: str, true, true_given: dict):
                                               seed=args.seed), args.profile, blame=blame)
 
 
+def _tier(args, compiled: bool = True) -> Tier:
+    """The backend of this run (``--backend``, :mod:`estimators.apps.cli.tier`); its note on stderr."""
+    tier = choose_backend(args.estimator, args.backend, compiled)
+    if tier.note and not tier.said:
+        print(f"vehicle-estimation run: {tier.note}", file=sys.stderr)
+    return tier
+
+
+def _backend_kw(tier: Tier) -> dict:
+    return {} if tier.backend is None else {"backend": tier.backend}
+
+
 def _single(args, parsed: Parsed, model: str) -> tuple[dict, object, object]:
     sim = runs.simulate(model, parsed.profiles[model], parsed.true, seeds=1, seed=args.seed,
                         sensor=parsed.sensor if model == "four-wheel" else "full-state", duration=args.duration,
@@ -195,25 +209,31 @@ def _single(args, parsed: Parsed, model: str) -> tuple[dict, object, object]:
     valid = make_model(model, tyre=tyre).param_names
     # told the truth (as far as the estimator's model has the parameter) unless --known says otherwise
     known = {**{n: v for n, v in {**runs.plant_known(sim), **sim.extra_params}.items() if n in valid}, **parsed.known}
+    tier = _tier(args, compiled=not kw)
     trace = runs.estimate(sim, args.estimator, init=init, estimate_names=parsed.estimate[model], seed=args.seed,
-                          known=known, **kw, **ekw)
+                          known=known, **kw, **ekw, **_backend_kw(tier))
     considered = {n: v for n, v in parsed.known.items() if isinstance(v, tuple)}
     summary = runs.summarize(sim, trace)        # its "initial": the prior the estimator used
     # the bound of the estimator's own model (its tyres and layout) at the true parameters
     summary["crlb_std"] = runs.crlb_std(sim, trace.param_names, {n: v[1] for n, v in considered.items()},
                                         model=make_model(model, dt=sim.dt, sensor=sim.sensor, tyre=tyre))
-    if kw:       # a full-layout estimator: its tyres and the backend that ran (the numpy reference) in the output
-        summary["estimator_tyre"], summary["backend"] = tyre, trace.backend
+    if kw:       # a full-layout estimator: its tyres in the output
+        summary["estimator_tyre"] = tyre
+    # the backend that ran, and why when it is not the compiled one that --backend auto would give
+    summary["backend"], summary["backend_note"] = trace.backend, tier.note
+    if kw and trace.backend == "numpy":
+        summary["backend_note"] = "backend: numpy reference (the compiled kernels know the classic parameter layout only)"
     return summary, sim, trace
 
 
 def _cascade(args, parsed: Parsed) -> dict:
     """Both phases of the paper's cascade on one run (B = 1); the JSON keys of a single run, for all five."""
+    tier = _tier(args)
     res = cascade.run_cascade(true_params=parsed.true, estimator=args.estimator,
                               kinematic_profile=parsed.profiles["kinematic"],
                               four_wheel_profile=parsed.profiles["four-wheel"], kinematic_duration=args.duration,
                               four_wheel_duration=args.duration, seed=args.seed, batch_size=1,
-                              init=parsed.init or None, sensor=parsed.sensor)
+                              init=parsed.init or None, sensor=parsed.sensor, estimator_kwargs=_backend_kw(tier))
     names = ("lf", "lr", "m", "Cx", "Cy")
     conv = {}
     for phase in (res.kinematic, res.four_wheel):
@@ -243,6 +263,7 @@ def _cascade(args, parsed: Parsed) -> dict:
         # the innovations: the log-likelihood of both phases' data (independent drives: the sum), the whiteness
         # statistic of the four-wheel phase, correlated if either phase's whiteness test flags
         **_cascade_innovations(res.kinematic.estimate.health, res.four_wheel.estimate.health),
+        "backend": tier.runs_on(args.estimator), "backend_note": tier.note,
     }
 
 

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import argparse
 
+from .run import add_backend_option
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("estimate", help="estimate the parameters from a measured log (--data LOG)",
@@ -54,6 +56,7 @@ def add_parser(sub) -> None:
                         "dt; the first rows get the first input), or auto: the delay of 0-200 ms (steps of dt) with "
                         "the largest marginal log-likelihood, with its 95 %% profile-likelihood interval (default 0)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    add_backend_option(p)
     p.add_argument("--out", default=None, metavar="FILE", help="write the time series (.csv, .parquet or .npz)")
     p.add_argument("--plot", default=None, metavar="PNG", help="write a figure of the estimates with +-2 std")
     p.add_argument("--no-crlb", action="store_true", help="skip the Cramér-Rao bound")

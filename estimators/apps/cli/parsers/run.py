@@ -51,6 +51,7 @@ def add_parser(sub) -> None:
     p.add_argument("--plot", default=None, metavar="PNG", help="write a figure of the run")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     add_plant_options(p)
+    add_backend_option(p)
 
 
 def add_plant_options(p) -> None:
@@ -63,3 +64,12 @@ def add_plant_options(p) -> None:
     p.add_argument("--input-noise", default=None, metavar="STD[,STD...]",
                    help="std of the measured action (one value, or one per action channel); the estimator gets "
                         "the measured action")
+
+
+def add_backend_option(p) -> None:
+    """``--backend auto|numba|numpy`` of ``run`` and ``estimate`` (:mod:`estimators.apps.cli.tier`)."""
+    p.add_argument("--backend", default="auto", choices=("auto", "numba", "numpy"),
+                   help="auto (default): the compiled kernels when they are in the kernel cache, else the numpy "
+                        "reference for this run while the kernels compile in the background for the next run "
+                        "(VEHICLE_ESTIMATION_BACKGROUND_COMPILE=0: no background compile); numba: compile in this "
+                        "process if needed; numpy: the reference")
