@@ -15,12 +15,15 @@ from estimators.apps.bench.peers import peers_available
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba not installed")
 
 
-def test_start_times_measure_a_cold_and_a_warm_run():
+def test_start_times_measure_the_tier_the_compile_and_a_warm_run():
     res = start_times(names=("pf-ukf",), args=["--duration", "1"], progress=lambda m: None)
-    assert res["pf-ukf_cold_start_kernels"] >= 4           # the pf-ukf kernels compiled into the empty folder
-    assert res["pf-ukf_warm_start_kernels"] == 0           # and were read, not compiled, by the second run
-    for label in ("cold", "warm"):
-        for key in (f"pf-ukf_{label}_start_s", f"pf-ukf_{label}_start_cpu_s"):
+    # the first run in the empty folder: the numpy reference, nothing compiled (the background compile is off)
+    assert res["pf-ukf_cold_start_backend"] == "numpy" and res["pf-ukf_cold_start_kernels"] == 0
+    # --backend numba: the kernels compile into the folder; the warm run reads them (writes none)
+    assert res["pf-ukf_cold_compile_backend"] == "numba" and res["pf-ukf_cold_compile_kernels"] >= 4
+    assert res["pf-ukf_warm_start_backend"] == "numba" and res["pf-ukf_warm_start_kernels"] == 0
+    for label in ("cold_start", "cold_compile", "warm_start"):
+        for key in (f"pf-ukf_{label}_s", f"pf-ukf_{label}_cpu_s"):
             assert math.isfinite(res[key]) and res[key] > 0, (key, res)
     assert "cold_start_s" not in res                        # the default run's keys: dukf's
     assert MAX_TARGETS["cold_start_s"] == 15.0 and MAX_TARGETS["warm_start_s"] == 3.0
@@ -35,10 +38,15 @@ def test_the_start_rows_of_the_table():
            "vector_env_speedup": 100.0, "cold_start_s": 12.3, "cold_start_cpu_s": 11.9, "warm_start_s": 2.5,
            "warm_start_cpu_s": 2.4, "dynamax_cold_start_s": 7.5, "cold_start_ratio": 7.5 / 12.3,
            "jekf_cold_start_s": 14.0, "jekf_warm_start_s": 2.6, "jekf_cold_start_cpu_s": 13.0,
-           "jekf_warm_start_cpu_s": 2.5}
+           "jekf_warm_start_cpu_s": 2.5, "cold_compile_s": 40.2, "cold_compile_cpu_s": 39.0,
+           "pf-ukf_cold_start_s": 9.0, "pf-ukf_cold_compile_s": 30.0, "pf-ukf_warm_start_s": 8.0,
+           "pf-ukf_cold_start_cpu_s": 8.5, "pf-ukf_cold_compile_cpu_s": 29.0, "pf-ukf_warm_start_cpu_s": 7.5}
     table = format_table(res)
     assert "| 12.3 s (CPU 11.9 s) | 7.5 s (dynamax" in table and "| 0.61x |" in table
+    assert "`--backend numba` (the kernels compile in the run) | 40.2 s (CPU 39.0 s) |" in table
     assert "first `run --estimator jekf`: empty / warm kernel cache | 14.0 s / 2.6 s" in table
+    assert ("first `run --estimator pf-ukf`: empty kernel cache / the same, `--backend numba` / warm | "
+            "9.0 s / 30.0 s / 8.0 s (CPU 8.5 s / 29.0 s / 7.5 s)") in table
 
 
 @pytest.mark.skipif(peers_available() is not None, reason=str(peers_available()))

@@ -56,17 +56,23 @@ def format_table(res: dict) -> str:
         peer = (f"{res['dynamax_cold_start_s']:.1f} s (dynamax: a fresh process to its first jitted 6000-step filter)"
                 if "dynamax_cold_start_s" in res else "")
         ratio = f"{res['cold_start_ratio']:.2f}x" if "cold_start_ratio" in res else ""
-        lines.append(f"| first estimate: the default run in a fresh process, empty kernel cache | "
-                     f"{res['cold_start_s']:.1f} s (CPU {res['cold_start_cpu_s']:.1f} s) | {peer} | {ratio} | "
-                     f"≤ {MAX_TARGETS['cold_start_s']:g} s; ≥ {TARGETS['cold_start_ratio']:g}x |")
+        lines.append(f"| first estimate: the default run in a fresh process, empty kernel cache (`--backend auto`: the "
+                     f"numpy reference) | {res['cold_start_s']:.1f} s (CPU {res['cold_start_cpu_s']:.1f} s) | {peer} | "
+                     f"{ratio} | ≤ {MAX_TARGETS['cold_start_s']:g} s; ≥ {TARGETS['cold_start_ratio']:g}x |")
+        if "cold_compile_s" in res:
+            lines.append(f"| the same with `--backend numba` (the kernels compile in the run) | "
+                         f"{res['cold_compile_s']:.1f} s (CPU {res['cold_compile_cpu_s']:.1f} s) | | | |")
         lines.append(f"| the default run, warm kernel cache | {res['warm_start_s']:.1f} s (CPU {res['warm_start_cpu_s']:.1f} s)"
                      f" | | | ≤ {MAX_TARGETS['warm_start_s']:g} s |")
     for name in START_ESTIMATORS:
         if name != "dukf" and f"{name}_cold_start_s" in res:
-            lines.append(f"| first `run --estimator {name}`: empty / warm kernel cache | "
-                         f"{res[f'{name}_cold_start_s']:.1f} s / {res[f'{name}_warm_start_s']:.1f} s (CPU "
-                         f"{res[f'{name}_cold_start_cpu_s']:.1f} s / {res[f'{name}_warm_start_cpu_s']:.1f} s) | | | "
-                         f"≤ {MAX_TARGETS[f'{name}_cold_start_s']:g} s cold |")
+            comp = (f"{res[f'{name}_cold_compile_s']:.1f} s / " if f"{name}_cold_compile_s" in res else "")
+            comp_cpu = (f"{res[f'{name}_cold_compile_cpu_s']:.1f} s / " if f"{name}_cold_compile_s" in res else "")
+            what = "empty kernel cache / the same, `--backend numba` / warm" if comp else "empty / warm kernel cache"
+            lines.append(f"| first `run --estimator {name}`: {what} | "
+                         f"{res[f'{name}_cold_start_s']:.1f} s / {comp}{res[f'{name}_warm_start_s']:.1f} s (CPU "
+                         f"{res[f'{name}_cold_start_cpu_s']:.1f} s / {comp_cpu}{res[f'{name}_warm_start_cpu_s']:.1f} s)"
+                         f" | | | ≤ {MAX_TARGETS[f'{name}_cold_start_s']:g} s cold |")
     if "sweep_batching_speedup" in res:
         n = res["sweep_runs"]
         lines.append(f"| (e) sweep of {n} runs, 1 worker | {res['sweep_1_worker_s']:.1f} s | "

@@ -10,10 +10,11 @@ as ratios (the parts' modules say what each measures):
 (e) sweeps (:mod:`estimators.apps.bench.sweeps`, the sweep of 256 runs ``BENCH_SWEEP``): batched against the
     same runs one at a time, 2 workers against 1, Ray against the local pool.
 
-Also reported (:mod:`estimators.apps.bench.start`): ``cold_start_s`` and ``warm_start_s``, the default
+Also reported (:mod:`estimators.apps.bench.start`): ``cold_start_s``, ``cold_compile_s`` and ``warm_start_s``, the default
 ``vehicle-estimation run`` (four-wheel, dukf, 60 s drive) in a fresh process with an empty kernel cache (the
-first estimate after an install: the kernels compile) and with the cache warm, the same for each built-in
-estimator with kernels; with the ``peers`` extra ``dynamax_cold_start_s`` (a fresh process to the same joint
+first estimate after an install: ``--backend auto``, the numpy reference while the kernels are not cached;
+``cold_compile_s`` the same with ``--backend numba``, the kernels compile in the run) and with the cache warm,
+the same for each built-in estimator with kernels; with the ``peers`` extra ``dynamax_cold_start_s`` (a fresh process to the same joint
 UKF's first jitted filter over a 6000-step sequence, :func:`estimators.apps.bench.peers.dynamax_cold_start`)
 and ``cold_start_ratio`` = dynamax's / ours. The targets and the table: :mod:`estimators.apps.bench.report`.
 """
