@@ -417,3 +417,22 @@ def test_four_wheel_ode_is_the_readme_equations():
                       (lf, lr, m, Cx, Cy, CA_, None if math.isnan(J_) else J_))
         np.testing.assert_allclose(scalar, four_wheel.step(x[1, 2], s, theta[1, 2], 0.01, 1),
                                    rtol=1e-14, atol=1e-14)
+
+
+def test_the_one_vehicle_jacobian_is_the_batched_one_to_the_bit():
+    """``ode_jac`` of one vehicle in a batch of one (computed on Python floats) equals its row of a batched call (the
+    array path) bit for bit: derived and given yaw inertia, with and without the input Jacobian."""
+    rng = np.random.default_rng(5)
+    n = 64
+    x = rng.normal([20.0, 0.3, 0.1], [8.0, 1.0, 0.5], size=(n, 3))
+    x[::9, 1:] = 0.0
+    u = rng.normal(0.0, 0.05, size=(n, 5))
+    theta = np.array([1.4, 1.6, 1700.0, 1.5e5, 5e4, 0.4, np.nan]) * rng.uniform(0.5, 1.5, size=(n, 7))
+    theta[::2, 6] = rng.uniform(1500.0, 4000.0, size=theta[::2].shape[0])
+    for input_jac in (False, True):
+        batched = four_wheel.ode_jac(x, u, theta, input_jac=input_jac)
+        for i in range(n):
+            alone = four_wheel.ode_jac(x[i:i + 1], u[i:i + 1], theta[i:i + 1], input_jac=input_jac)
+            for a, b in zip(alone, batched):
+                assert a.shape == (1,) + b.shape[1:]
+                assert a.tobytes() == b[i:i + 1].tobytes(), (i, a, b[i])

@@ -240,29 +240,51 @@ def ode_jac(x, u, theta, tyre: str = "linear", input_jac: bool = False):
 
 
 def _linear_jac(x, u, theta, with_input: bool):
-    """The linear car's ``(f, A, B (..., 3, 7), Bu (..., 3, 5) or None)`` (classic columns of either layout)."""
+    """The linear car's ``(f, A, B (..., 3, 7), Bu (..., 3, 5) or None)`` (classic columns of either layout).
+
+    One vehicle in a batch of one (an EKF's step at B = 1) is computed on Python floats after the array terms
+    (:func:`_step_terms`, the sines and cosines): the same operations in the same order as the array path, so the
+    same numbers to the bit (``atan2`` through :func:`_atan2_float`), at a quarter of the cost of some hundred
+    operations on one-element arrays. Unbatched arguments (shape ``(3,)``) take the array path (numpy computes
+    some of their squares with ``pow``)."""
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
     theta = np.asarray(theta, dtype=float)
     k = _step_terms(u, theta)
-    vx, vy, r = x[..., 0], x[..., 1], x[..., 2]
-    (aF, aR, lat_f, X, Y, N), xdot = forces(vx, vy, r, k)
-    sF, sR, delta = u[..., 0] + u[..., 1], u[..., 2] + u[..., 3], k.delta
-    lf, lr, m, Cx, Cy, CA, J = (theta[..., i] for i in range(7))
+    delta = k.delta
     c, s = np.cos(delta), np.sin(delta)
+    shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], theta.shape[:-1])
+    one = shape != () and x.size == 3 and u.size == 5 and theta.size == _N_CLASSIC
+    if one:
+        k = StepTerms(*(np.asarray(v).item() for v in k))
+        vx, vy, r = x.ravel().tolist()
+        u0, u1, u2, u3 = u.ravel().tolist()[:4]
+        lf, lr, m, Cx, Cy, CA, J = theta.ravel().tolist()
+        c, s = c.item(), s.item()
+        (aF, aR, lat_f, X, Y, N), xdot = forces(vx, vy, r, k, atan2=_atan2_float)
+        derived = math.isnan(J)
+        zero = 0.0
+        sq = (lambda v: v * v)          # numpy's square of an array: a product (a float's ** 2 is a pow())
+    else:
+        vx, vy, r = x[..., 0], x[..., 1], x[..., 2]
+        u0, u1, u2, u3 = u[..., 0], u[..., 1], u[..., 2], u[..., 3]
+        lf, lr, m, Cx, Cy, CA, J = (theta[..., i] for i in range(7))
+        (aF, aR, lat_f, X, Y, N), xdot = forces(vx, vy, r, k)
+        derived = np.isnan(J)
+        zero = np.zeros_like(vx)
+        sq = (lambda v: v ** 2)
+    sF, sR = u0 + u1, u2 + u3
     FyR = k.Cy2 * aR
-    derived = np.isnan(J)
     Jv = 1.0 / k.inv_J
 
     # d arctan2(a, vx): d/da = vx / (a^2 + vx^2), d/dvx = -a / (a^2 + vx^2)
     nf = vy + lf * r
     nr = vy - lr * r
-    qf = 1.0 / (nf**2 + vx**2)
-    qr = 1.0 / (nr**2 + vx**2)
+    qf = 1.0 / (sq(nf) + sq(vx))
+    qr = 1.0 / (sq(nr) + sq(vx))
     # slip-angle derivatives
     daF = {"vx": nf * qf, "vy": -vx * qf, "r": -lf * vx * qf, "lf": -r * vx * qf}
     daR = {"vx": nr * qr, "vy": -vx * qr, "r": lr * vx * qr, "lr": r * vx * qr}
-    zero = np.zeros_like(vx)
 
     def d_forces(name):
         """(dX, dY, dN) with respect to one state/parameter, holding m, J."""
@@ -291,11 +313,15 @@ def _linear_jac(x, u, theta, with_input: bool):
 
     # dJ/d(name): where J is derived, through lf, lr, m; where it is given, only J itself
     half = (lf + lr) / 2.0
-    dJ = {"lf": np.where(derived, half * m, 0.0), "lr": np.where(derived, half * m, 0.0),
-          "m": np.where(derived, half**2, 0.0), "J": np.where(derived, 0.0, 1.0)}
+    where = (lambda cond, a, b: a if cond else b) if one else np.where
+    dJ = {"lf": where(derived, half * m, 0.0), "lr": where(derived, half * m, 0.0),
+          "m": where(derived, sq(half), 0.0), "J": where(derived, 0.0, 1.0)}
 
-    f = np.stack(np.broadcast_arrays(*xdot), axis=-1)
-    shape = f.shape[:-1]
+    if one:
+        f = np.array(xdot).reshape(shape + (3,))
+    else:
+        f = np.stack(np.broadcast_arrays(*xdot), axis=-1)
+        shape = f.shape[:-1]
     A = np.empty(shape + (3, 3))
     B = np.empty(shape + (3, 7))
     for j, name in enumerate(STATE_NAMES):
@@ -314,9 +340,9 @@ def _linear_jac(x, u, theta, with_input: bool):
             dX, dY, dN = d_forces(name)
         B[..., 0, j] = dX / m
         B[..., 1, j] = dY / m
-        B[..., 2, j] = dN / Jv - N / Jv**2 * dJ.get(name, zero)
-    B[..., 0, 2] = -X / m**2
-    B[..., 1, 2] = -Y / m**2
+        B[..., 2, j] = dN / Jv - N / sq(Jv) * dJ.get(name, zero)
+    B[..., 0, 2] = -X / sq(m)
+    B[..., 1, 2] = -Y / sq(m)
     if not with_input:
         return f, A, B, None
     # inputs: the front slips act through F_xF = Cx sF (rotated by delta), the rear ones through F_xR = Cx sR;
