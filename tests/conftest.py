@@ -2,7 +2,7 @@
 
 import os
 
-from estimators.apps.cli.tier import BACKGROUND_ENV
+from estimators.kernels.cache import BACKGROUND_ENV
 from estimators.kernels import AVAILABLE
 
 # `run` and `estimate` (--backend auto) start no background compile of kernels that are not cached: the tests that

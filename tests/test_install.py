@@ -93,11 +93,12 @@ def _snapshot(site: Path) -> dict:
 
 
 def _estimate(venv: Path, work: dict, prefix=()) -> tuple[dict, str, str]:
-    """``vehicle-estimation run`` (compiled dukf, 2 s drive) from a folder outside the repository; returns (the JSON
-    object, numba's cache log lines, stderr)."""
+    """``vehicle-estimation run`` (compiled dukf: ``--backend numba``, the kernels compile in the run when not
+    cached; 2 s drive) from a folder outside the repository; returns (the JSON object, numba's cache log lines,
+    stderr)."""
     env = _env(XDG_CACHE_HOME=str(work["xdg"]), NUMBA_DEBUG_CACHE="1", MPLBACKEND="Agg")
     r = _run([*prefix, venv / "bin" / "vehicle-estimation", "run", "--estimator", "dukf", "--duration", "2",
-              "--json"], cwd=work["elsewhere"], env=env)
+              "--backend", "numba", "--json"], cwd=work["elsewhere"], env=env)
     lines = r.stdout.strip().splitlines()
     log = "\n".join(ln for ln in lines if ln.startswith("[cache]"))
     return json.loads(lines[-1]), log, r.stderr

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from estimators.apps.cli import main
-from estimators.apps.cli.tier import BACKGROUND_ENV
+from estimators.kernels.cache import BACKGROUND_ENV
 from estimators.kernels import AVAILABLE
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba not installed")

@@ -38,7 +38,12 @@ from vehicle_env.cache import CACHE_ENV, cache_root
 
 
 __all__ = ["KERNEL_SOURCES", "KernelCacheWarning", "kernel_cache_dir", "source_key", "enable", "cache_state",
-           "kernels_ready", "open_in_cache"]
+           "kernels_ready", "open_in_cache", "BACKGROUND_ENV"]
+
+#: environment variable that turns off, when ``0`` (``false``, ``no``, ``off``), the background compile that
+#: ``vehicle-estimation run`` / ``estimate --backend auto`` start for kernels not in the cache
+#: (:mod:`estimators.apps.cli.tier`)
+BACKGROUND_ENV = "VEHICLE_ESTIMATION_BACKGROUND_COMPILE"
 
 #: the source files kernels are compiled from, as globs relative to the folder holding the ``estimators``
 #: package (a kernel may only use code and constants from these files)

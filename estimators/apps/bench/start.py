@@ -12,6 +12,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from estimators.kernels.cache import BACKGROUND_ENV
+
 __all__ = ["START_ESTIMATORS", "start_times"]
 
 
@@ -40,8 +42,6 @@ def start_times(names=START_ESTIMATORS, args=(), progress=print) -> dict:
     ``_cpu_s``, ``_kernels``: kernel index files the run wrote, ``_backend``: the JSON's backend) with ``cold``,
     ``warm`` and, for the compile, ``<name>_cold_compile_s`` (``_cpu_s``, ``_kernels``); for the default estimator
     (``dukf``) also ``cold_start_s``, ``cold_compile_s``, ``warm_start_s`` (and their ``_cpu_s``)."""
-    from estimators.apps.cli.tier import BACKGROUND_ENV
-
     out: dict = {}
     for name in names:
         with tempfile.TemporaryDirectory() as cache:

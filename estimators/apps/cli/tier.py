@@ -23,6 +23,7 @@ from pathlib import Path
 
 from estimators.core.registry import get
 from estimators.kernels import AVAILABLE, IMPORT_ERROR, default_backend
+from estimators.kernels.cache import BACKGROUND_ENV, cache_state, kernels_ready, open_in_cache
 
 from .common import UsageError
 
@@ -35,9 +36,6 @@ __all__ = ["BACKENDS", "BACKGROUND_ENV", "Tier", "check_backend", "choose_backen
 
 #: the values of ``--backend``
 BACKENDS = ("auto", "numba", "numpy")
-#: environment variable that turns the background compile of ``--backend auto`` off when ``0`` (``false``, ``no``,
-#: ``off``): the tier's run still uses the numpy reference
-BACKGROUND_ENV = "VEHICLE_ESTIMATION_BACKGROUND_COMPILE"
 
 
 @dataclass(frozen=True)
@@ -82,12 +80,8 @@ def choose_backend(estimator: str, backend: str = "auto", compiled: bool = True)
     kernels = getattr(get(estimator), "compiled_kernels", ())
     if not (compiled and kernels and AVAILABLE and default_backend() == "numba"):
         return Tier(None)
-    from estimators.kernels.cache import kernels_ready
-
     if kernels_ready(kernels):
         return Tier("numba")
-    from estimators.kernels.cache import cache_state
-
     warned = cache_state()["read_only"]
     why, pid = start_compile(estimator, kernels)
     return Tier("numpy", f"backend: numpy reference for this run (the {estimator} kernels are not compiled yet); "
@@ -108,8 +102,6 @@ def start_compile(estimator: str, kernels) -> tuple[str, int | None]:
         return f"no background compile ({BACKGROUND_ENV}=0); {by_hand}", None
     if fcntl is None:       # pragma: no cover - not POSIX
         return f"no background compile on this platform; {by_hand}", None
-    from estimators.kernels.cache import cache_state, open_in_cache
-
     base = _lock_name(kernels)
     fd = open_in_cache(base + ".lock", "this run uses the numpy reference and nothing compiles in the background")
     if fd is None:
@@ -129,9 +121,10 @@ def start_compile(estimator: str, kernels) -> tuple[str, int | None]:
                 f"sys.exit(main(['compile', '--estimator', {estimator!r}]))\n")
         try:
             with open(log, "w") as out:
+                # in the cache folder (no package there to shadow this one), with this package importable
                 proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=out,
-                                        stderr=subprocess.STDOUT, env=env, start_new_session=True, pass_fds=(fd,),
-                                        cwd=str(folder))
+                                        stderr=subprocess.STDOUT, env=_with_package(env), start_new_session=True,
+                                        pass_fds=(fd,), cwd=str(folder))
         except OSError as exc:
             return f"the background compile could not start ({exc}); {by_hand}", None
         # the child holds the lock (an inherited descriptor of the locked file) for as long as it runs
@@ -141,6 +134,15 @@ def start_compile(estimator: str, kernels) -> tuple[str, int | None]:
         return f"compiling them in the background for the next run (log: {log})", proc.pid
     finally:
         os.close(fd)
+
+
+def _with_package(env: dict) -> dict:
+    """``env`` with the folder holding this ``estimators`` package first on ``PYTHONPATH`` unless this process has it
+    on ``sys.path`` other than through its working folder (a source tree run from its root)."""
+    project = Path(__file__).resolve().parents[3]
+    if project in {Path(p).resolve() for p in sys.path if p}:
+        return env
+    return {**env, "PYTHONPATH": os.pathsep.join(filter(None, (str(project), env.get("PYTHONPATH"))))}
 
 
 #: the background compiles this process started (kept so that none is reaped, or warned about, while it runs)
