@@ -35,6 +35,7 @@ from estimators.analysis.logs import latency_profile, read_log, write_log
 from estimators.apps.cli.common import write_markdown
 from estimators.core.base import Estimator
 from estimators.core.innovations import ljung_box
+from estimators.core.params import prior_draw
 from vehicle_env.params import PASSENGER_CAR_RANGES
 from vehicle_env.profiles import make_profile
 
@@ -66,9 +67,7 @@ def _flagged(N: int, duration: float, seed: int, true: dict, plant: dict, window
                         param_ranges=dict(PASSENGER_CAR_RANGES), **plant)
     names = ("m", "Cx", "Cy")
     truth = {n: np.broadcast_to(np.asarray(sim.params[n], float), (N,)) for n in names}
-    rng = np.random.default_rng(seed)
-    s = np.sqrt(np.log1p(0.3**2))
-    init = {n: truth[n] * np.exp(s * rng.standard_normal(N)) for n in names}
+    init = prior_draw(truth, names, 0.3, seed)
     with whiteness_window(window):
         h = runs.estimate(sim, "dukf", init=init, seed=0).final.health
     return np.asarray(h.correlated, bool)

@@ -13,6 +13,7 @@ import estimators
 from estimators.analysis import runs
 from estimators.core.health import HealthMonitor
 from estimators.core.innovations import chronological, ljung_box, whitened
+from estimators.core.params import prior_draw
 from vehicle_env.params import PASSENGER_CAR_RANGES
 from vehicle_env.profiles import make_profile
 
@@ -120,10 +121,7 @@ def _drive(N, seed, **plant):
                         param_ranges=dict(PASSENGER_CAR_RANGES), **plant)
     names = ("m", "Cx", "Cy")
     truth = {n: np.broadcast_to(np.asarray(sim.params[n], float), (N,)) for n in names}
-    rng = np.random.default_rng(seed)
-    s = np.sqrt(np.log1p(0.3**2))
-    init = {n: truth[n] * np.exp(s * rng.standard_normal(N)) for n in names}
-    return sim, init
+    return sim, prior_draw(truth, names, 0.3, seed)
 
 
 @pytest.mark.parametrize("name", ["dukf", "jukf"])

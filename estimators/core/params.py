@@ -24,7 +24,7 @@ constant over a drive).
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -36,7 +36,7 @@ from vehicle_env.params import DEFAULT_PARAMS, PARAM_SPACE, SIGNED_PARAM_NAMES
 from .arguments import ArgumentError, covariance, noise_variance, per_name, representable_prior
 
 __all__ = ["ParamSpace", "DEFAULT_ESTIMATE", "DEFAULT_THETA_STD0", "SIGNED_STD0", "RATE_FACTOR", "default_theta", "default_std0",
-           "noise_covariance", "noise_settings", "NOISE_SETTINGS", "log_prior"]
+           "noise_covariance", "noise_settings", "NOISE_SETTINGS", "log_prior", "prior_draw"]
 
 #: which parameters an estimator estimates by default, per model (the paper's split)
 DEFAULT_ESTIMATE = {"kinematic": ("lf", "lr"), "four-wheel": ("m", "Cx", "Cy")}
@@ -64,6 +64,19 @@ def default_std0(names: Sequence[str]) -> np.ndarray:
     """The default prior std of ``names``: relative :data:`DEFAULT_THETA_STD0` for a positive parameter, the
     absolute :data:`SIGNED_STD0` for a signed one."""
     return np.array([SIGNED_STD0.get(n, DEFAULT_THETA_STD0) for n in names], dtype=float)
+
+
+def prior_draw(truth: Mapping[str, np.ndarray], names: Sequence[str], std0: float = DEFAULT_THETA_STD0,
+               seed=0) -> dict[str, np.ndarray]:
+    """Prior means drawn from the prior an estimator is told, around the true values ``truth[n]`` (an array, e.g. one
+    value per run) of each of ``names``: log-normal around a positive truth, ``truth x exp(s eps)`` with
+    ``s = sqrt(log(1 + std0^2))`` (relative std ``std0``), normal around a signed one (its absolute default std,
+    :data:`SIGNED_STD0`); ``eps`` standard normal from ``numpy.random.default_rng(seed)`` (a seed or a generator),
+    one array of draws per name in the order of ``names``."""
+    s = np.sqrt(np.log1p(std0**2))
+    rng = np.random.default_rng(seed)
+    return {n: truth[n] + SIGNED_STD0[n] * rng.standard_normal(np.shape(truth[n])) if n in SIGNED_STD0 else
+            truth[n] * np.exp(s * rng.standard_normal(np.shape(truth[n]))) for n in names}
 
 
 def log_prior(theta0: np.ndarray, rel_std: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

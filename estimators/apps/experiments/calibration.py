@@ -28,8 +28,12 @@ import numpy as np
 from scipy.stats import binom
 
 from estimators.analysis import metrics, runs
+from estimators.analysis.latency import latency_steps
 from estimators.analysis.plots import COLORS, LINESTYLES, _plt
 from estimators.core.base import DEFAULT_ESTIMATE, DEFAULT_THETA_STD0
+from estimators.core.params import prior_draw
+from estimators.core.registry import get
+from estimators.filters.joint.latent import input_walk_from
 from vehicle_env.models import make_model
 from vehicle_env.params import PASSENGER_CAR_RANGES
 from vehicle_env.profiles import make_profile
@@ -177,17 +181,6 @@ class Calibration:
         }
 
 
-def _prior_draw(truth: Mapping[str, np.ndarray], names: Sequence[str], std0: float, seed: int) -> dict:
-    """A prior mean drawn from the prior the estimator is told: log-normal around a positive truth (relative
-    ``std0``), normal around a signed one (its absolute default std, :data:`~estimators.core.params.SIGNED_STD0`)."""
-    from estimators.core.params import SIGNED_STD0
-
-    s = np.sqrt(np.log1p(std0**2))
-    rng = np.random.default_rng(seed)
-    return {n: truth[n] + SIGNED_STD0[n] * rng.standard_normal(truth[n].shape) if n in SIGNED_STD0 else
-            truth[n] * np.exp(s * rng.standard_normal(truth[n].shape)) for n in names}
-
-
 #: ``calibrate --options on``: the estimators' options that match the realistic world (:func:`matching_options`)
 OPTIONS_ON_ESTIMATE = ("m", "Cx", "Cy", "mu", "b_r", "b_ay")
 
@@ -197,9 +190,6 @@ def matching_options(w: World, sim, model: str) -> tuple[tuple, dict]:
     Magic-Formula tyres with ``mu`` and the offsets estimated, the input noise told (a latent input, its walk
     measured from the logged inputs: :func:`estimators.filters.joint.latent.input_walk_from`) and the input delay
     known (the inputs realigned). Only estimators with a latent input take the input noise (the joint filters)."""
-    from estimators.analysis.latency import latency_steps
-    from estimators.filters.joint.latent import input_walk_from
-
     kw: dict = {"tyre": w.plant.get("tyre", "linear"), "layout": "full"}
     noise = w.plant.get("input_noise")
     if noise is not None:
@@ -254,7 +244,7 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
                 on = {k: v for k, v in on.items() if k not in ("input_noise", "input_walk")}
             kw.update(on)
         truth = {n: np.broadcast_to(np.asarray(sim.all_params[n], float), (B,)) for n in names}
-        init = _prior_draw(truth, names, theta_std0, seed * 104729 + i)
+        init = prior_draw(truth, names, theta_std0, seed * 104729 + i)
 
         # the estimators' model (classic, or full with options on): told the others exactly
         model_names = make_model(model, tyre=kw.get("tyre") or "linear", layout=kw.get("layout")).param_names
@@ -291,8 +281,6 @@ def calibrate(estimator: str, model: str, runs_per_profile: int = 32, profiles: 
 
 def estimators_latent(name: str) -> bool:
     """Whether the registered estimator ``name`` takes ``input_noise`` (a latent input)."""
-    from estimators.core.registry import get
-
     return bool(getattr(get(name), "supports_input_noise", False))
 
 
