@@ -24,6 +24,7 @@ from ..core.base import DEFAULT_ESTIMATE
 from ..core.registry import make
 from ..core.innovations import innovation_fields
 from . import metrics
+from .latency import shift_inputs
 from .fisher.model import crlb_for_simulation, crlb_from_info
 
 __all__ = ["Simulation", "simulate", "select_runs", "plant_known", "Trace", "estimate", "summarize", "crlb_std"]
@@ -102,8 +103,6 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     incons = np.zeros(B, dtype=np.int64)
     u_in = sim.u if sim.u_measured is None else sim.u_measured     # what the car measured
     if latency_steps:
-        from .latency import shift_inputs
-
         u_in = shift_inputs(u_in, int(latency_steps))
     # the recorded sequence through est.filter (the same as T calls of est.step; a compiled estimator runs each
     # chunk in one kernel call), in chunks of steps that bound the memory of the per-step covariances

@@ -7,7 +7,7 @@ from typing import Any, Mapping, Sequence
 
 from vehicle_env.models import VehicleModel
 
-from .arguments import backend_arg
+from .arguments import ArgumentError, backend_arg, per_name
 from .limits import check, estimator_bytes
 from .options import EstimatorOptions
 from .params import DEFAULT_ESTIMATE, NOISE_SETTINGS, noise_settings
@@ -52,8 +52,6 @@ class Settings:
         cls.check_size(model, 1, len(names), options)
         noise_settings(model, 1, names, **noise, param_rate=cls.param_rate[model.name])
         if inputs:
-            from .arguments import ArgumentError, per_name
-
             s = per_name(inputs.get("input_noise", 0.0), 1, model.input_names, "input_noise", nonnegative=True)
             if s.any() and not cls.supports_input_noise:
                 raise ArgumentError(f"input_noise: the {cls.name!r} estimator has no latent input yet; use 'jukf' or "

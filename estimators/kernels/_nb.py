@@ -1,39 +1,17 @@
-"""The one place numba is imported: availability, the backend switch and the ``njit`` flavour every kernel uses."""
+"""numba for the kernels: availability and the ``njit`` flavour every kernel uses (numba is imported, and the backend
+switch and the thread settings live, in :mod:`estimators.kernels.runtime`)."""
 
 from __future__ import annotations
 
-import os
 import threading
 
-__all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR", "num_threads", "single_thread",
-           "python_callable", "select", "pow2"]
+from .cache import enable as _cache_enable
+from .runtime import ENV_SWITCH, default_backend, num_threads, numba_import_error, numba_module, single_thread
 
-#: environment variable that selects the numpy reference for every built-in estimator when set to ``0``
-ENV_SWITCH = "VEHICLE_ESTIMATION_NUMBA"
-
-# numba's OpenMP threads spin at their barriers by default; on a busy machine (more runnable threads than
-# cores) that costs more than the parallel region gains. Passive waiting, unless the user chose otherwise.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-# GNU OpenMP aborts a process that forks after a parallel region ran ("fork() called from a process already
-# using GNU OpenMP, this is unsafe"): reproduce's and the sweeps' process pools, Gymnasium's AsyncVectorEnv
-# and any user's multiprocessing fork. A fork-safe threading layer (TBB if installed, else numba's
-# workqueue), unless the user chose one.
-_USER_LAYER = "NUMBA_THREADING_LAYER" in os.environ
-os.environ.setdefault("NUMBA_THREADING_LAYER", "forksafe")
-
-try:  # numba is a dependency; the numpy reference stays usable without it (and for plugins)
-    import numba as _numba
-
-    if not _USER_LAYER:   # numba may have been imported (and its config read) before this module
-        _numba.config.THREADING_LAYER = "forksafe"
-    AVAILABLE = True
-    IMPORT_ERROR = None
-    prange = _numba.prange
-except ImportError as exc:  # pragma: no cover - exercised only without numba
-    _numba = None
-    AVAILABLE = False
-    IMPORT_ERROR = exc
-    prange = range
+_numba = numba_module()
+AVAILABLE = _numba is not None
+IMPORT_ERROR = numba_import_error()
+prange = _numba.prange if AVAILABLE else range
 
 
 #: mangled-name prefix of every function compiled from this package
@@ -96,32 +74,6 @@ def _tune_llvm() -> bool:
 LLVM_TUNED = _tune_llvm() if _numba is not None else False
 
 
-def default_backend() -> str:
-    """``"numba"`` unless numba is missing or ``VEHICLE_ESTIMATION_NUMBA=0`` is set, then ``"numpy"``."""
-    flag = os.environ.get(ENV_SWITCH, "1").strip().lower()
-    if flag in ("0", "false", "no", "off") or not AVAILABLE:
-        return "numpy"
-    return "numba"
-
-
-def num_threads() -> int:
-    """Threads a parallel kernel may use: numba's setting (``numba.set_num_threads``, else ``NUMBA_NUM_THREADS``),
-    read without launching numba's own thread pool."""
-    if _numba is None:  # pragma: no cover
-        return 1
-    from numba.np.ufunc import parallel as _parallel
-
-    if getattr(_parallel, "_is_initialized", False):    # launched (a parallel kernel ran, or set_num_threads)
-        return int(_numba.get_num_threads())
-    return int(_numba.config.NUMBA_NUM_THREADS)
-
-
-def single_thread() -> None:
-    """Compiled kernels of this process use one thread (a sweep's pool worker: the pool is the parallelism)."""
-    if _numba is not None:
-        _numba.set_num_threads(1)
-
-
 def njit(*args, parallel: bool = False, entry: bool = False, **kwargs):
     """``numba.njit`` with the project's settings: cached on disk (compiled once per set of sources, in the user's
     cache folder: :mod:`estimators.kernels.cache`), numpy's
@@ -144,9 +96,7 @@ def njit(*args, parallel: bool = False, entry: bool = False, **kwargs):
     def decorate(fn):
         disp = _numba.njit(*(args if not (args and callable(args[0])) else ()), cache=False, **opts)(fn)
         if cached:      # in the user's cache folder (estimators.kernels.cache), not next to the source
-            from .cache import enable
-
-            enable(disp)
+            _cache_enable(disp)
         return disp
 
     if args and callable(args[0]):

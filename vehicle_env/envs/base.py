@@ -34,6 +34,7 @@ from gymnasium.vector.utils import batch_space
 from ..params import VehicleParams, check_real
 from ..streams import RowStreams, row_seeds
 from .config import SimConfig
+from .rendering import VehicleRenderer
 from .sim import VehicleSim
 
 __all__ = ["VehicleEnv", "VehicleVectorEnv"]
@@ -47,8 +48,6 @@ def _renderer(env):
         gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to the constructor")
         return None
     if env._renderer is None:
-        from .rendering import VehicleRenderer  # matplotlib is imported only when rendering
-
         env._renderer = VehicleRenderer(env.sim, env.sim.render_title, env.sim.render_traces)
     return env._renderer
 

@@ -10,9 +10,9 @@ Right: time traces of selected states of the first vehicle.
 from __future__ import annotations
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-from matplotlib.patches import Polygon
+
+# matplotlib is imported by the renderer's methods: only an environment that renders loads it (``import vehicle_env``
+# and the environments' module stay light)
 
 CAR_WIDTH = 1.8  # m
 OVERHANG = 0.5  # m, front and rear beyond the axles
@@ -29,6 +29,9 @@ class VehicleRenderer:
     dpi = 80
 
     def __init__(self, sim, title: str = "vehicle", traces: tuple[tuple[str, int], ...] = ()) -> None:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
         self.sim = sim
         self.title = title
         self.trace_names = tuple(name for name, _ in traces)
@@ -59,7 +62,7 @@ class VehicleRenderer:
             self.ax_tr.append(ax)
             self.tr_lines.append(line)
         self.path_lines: list = []
-        self.cars: list[Polygon] = []
+        self.cars: list = []
         self.heads: list = []
 
     def _car_polygon(self, pose: np.ndarray, lf: float, lr: float) -> np.ndarray:
@@ -77,6 +80,8 @@ class VehicleRenderer:
         ``paths``: per vehicle a ``(T_i, 3)`` array of poses ``[X, Y, psi]``;
         ``t (T,)`` and ``states (T, nx)``: history of the first vehicle for the traces.
         """
+        from matplotlib.patches import Polygon
+
         while len(self.path_lines) < len(paths):
             k = len(self.path_lines)
             (line,) = self.ax_map.plot([], [], lw=1.0, color=f"C{k % 10}", alpha=0.8)

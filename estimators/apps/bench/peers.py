@@ -31,6 +31,7 @@ import numpy as np
 from estimators.core.registry import make
 
 from ..experiments.paper import PAPER_GUESS
+from . import dynamax_ukf
 from .data import synthetic_four_wheel_data
 
 #: our jukf set up as dynamax can express it (a constant Q)
@@ -66,9 +67,7 @@ def dynamax_problem(est) -> dict:
 
 def _dynamax_filter(est):
     """jitted ``step(mean, cov, u, z)``, ``vmap`` of it and a ``lax.scan`` over a sequence, for the jukf ``est``."""
-    from .dynamax_ukf import build
-
-    return build(dynamax_problem(est))
+    return dynamax_ukf.build(dynamax_problem(est))
 
 
 def dynamax_cold_start(steps: int = 6000, progress=print) -> dict:
@@ -76,8 +75,6 @@ def dynamax_cold_start(steps: int = 6000, progress=print) -> dict:
     not this package) to the end of the same joint UKF's first jitted filter over a ``steps``-step sequence (the
     default run's length), JAX's imports and compilation included; wall time measured here, as for our
     ``cold_start_s``. JAX's persistent compilation cache is off (a fresh machine)."""
-    from . import dynamax_ukf
-
     _, us, zs = synthetic_four_wheel_data(steps, 1, seed=2)
     est = make("jukf", model="four-wheel", batch_size=1, **PEER_OPTIONS)
     est.reset(theta0=PAPER_GUESS)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from estimators.core.limits import (MAX_RUN_STEPS_PER_S, OutputError, RequestTooLarge, batch_bytes, check,
                                     check_output_dir, particles_of, steps_of)
+from estimators.kernels.runtime import num_threads
 import vehicle_env
 from vehicle_env.errors import VehicleEstimationError
 from vehicle_env.models import make_model
@@ -172,8 +173,6 @@ def run_sweep(spec: SweepSpec, out, *, workers: int | None = None, executor: str
 def _parallelism(spec: SweepSpec, workers, executor: str, batch_size, threads) -> Parallelism:
     """What runs where: :func:`~estimators.apps.sweep.parallel.choose` for ``workers=None`` on the local executor
     (from the spec's group sizes, as :func:`_check_batches` sees them), else what was asked."""
-    import os
-
     cores = os.cpu_count() or 1
     if executor == "ray":
         n = workers or cores
@@ -184,8 +183,6 @@ def _parallelism(spec: SweepSpec, workers, executor: str, batch_size, threads) -
         bs = int(spec.batch_size if batch_size is None else batch_size)
         return choose([spec.run_count // groups] * groups, cores, bs, across_runs_min_batch(spec.estimators))
     if workers == 1:
-        from estimators.kernels._nb import num_threads
-
         return Parallelism("threads", 1, int(threads or num_threads()), "--workers 1", chosen=False)
     return Parallelism("processes", int(workers), 1, f"--workers {workers}", chosen=False)
 

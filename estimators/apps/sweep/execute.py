@@ -17,7 +17,7 @@ or on the cluster at ``ray_address``). Results travel back to the caller, which
 writes them: workers need no access to the output directory.
 
 Imported inside functions: Ray (in :func:`_ray`; an optional extra, heavy to import, for ``--executor ray``
-alone) and numba (:mod:`estimators.kernels._nb`, in the workers' start-up functions; about half a second
+alone) and numba (by :mod:`estimators.kernels.runtime`, in the workers' start-up functions; about half a second
 and 50 MB that ``import estimators.apps.sweep``, e.g. ``vehicle-estimation report``, does not need). The rest is
 imported here: :func:`run_task` needs all of it on its first task.
 """
@@ -43,6 +43,7 @@ import pyarrow as pa
 from estimators.analysis import runs as R
 from estimators.core.innovations import innovation_fields
 from estimators.core.known import format_known
+from estimators.kernels.runtime import single_thread
 from vehicle_env.errors import VehicleEstimationError
 from vehicle_env.models import make_model
 from vehicle_env.params import PARAM_NAMES, VehicleParams
@@ -363,8 +364,6 @@ def run_task(task: Task) -> TaskResult:
 def _init_worker() -> None:
     """A local pool worker: Ctrl-C is the parent's, and the compiled kernels run on one thread (the workers
     are the parallelism; a forked worker keeps the parent's numba settings, so the environment is not enough)."""
-    from estimators.kernels._nb import single_thread
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     single_thread()
 
@@ -428,8 +427,6 @@ def _local(tasks: list[Task], workers: int, threads: int | None = None) -> Itera
 
 def _run_task_one_thread(task: Task) -> TaskResult:
     """A Ray task (``num_cpus=1``): the compiled kernels on one thread, as in the local pool's workers."""
-    from estimators.kernels._nb import single_thread
-
     single_thread()
     return run_task(task)
 

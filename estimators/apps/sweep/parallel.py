@@ -17,6 +17,9 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Iterator, Sequence
 
+from estimators.core.registry import get
+from estimators.kernels.runtime import default_backend, numba_module
+
 __all__ = ["Parallelism", "choose", "across_runs_min_batch", "numba_threads"]
 
 
@@ -47,9 +50,6 @@ class Parallelism:
 def across_runs_min_batch(estimators: Sequence[str]) -> int | None:
     """The smallest batch from which every compiled estimator of ``estimators`` with a kernel across runs uses
     it (the largest of their minimum batch sizes), ``None`` when none has one or the kernels are off."""
-    from estimators.core.registry import get
-    from estimators.kernels._nb import default_backend
-
     if default_backend() != "numba":
         return None
     mins = []
@@ -97,8 +97,7 @@ def choose(group_sizes: Sequence[int], cores: int, batch_size: int, across_min: 
 def numba_threads(n: int | None) -> Iterator[None]:
     """The compiled kernels of this process on ``n`` threads (at most numba's ``NUMBA_NUM_THREADS``) inside the
     block, as before it afterwards; ``None``: unchanged."""
-    from estimators.kernels._nb import _numba
-
+    _numba = numba_module()
     if n is None or _numba is None:
         yield
         return

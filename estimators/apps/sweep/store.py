@@ -25,6 +25,7 @@ import uuid
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 from vehicle_env.errors import VehicleEstimationError
@@ -180,8 +181,6 @@ class Store:
 def trace_table(task, runs, sim, trace, state_names):
     """A batch's decimated traces in long format (``task``, its ``runs``, their simulation and estimator trace; the
     model's ``state_names``): ``<p>``, ``std_<p>``, ``error_<x>`` (estimate - truth), ``std_<x>``."""
-    import numpy as np
-
     every = max(1, int(round(task.trace_dt / sim.dt)))
     idx = np.arange(every - 1, sim.t.shape[0], every)
     names = trace.param_names

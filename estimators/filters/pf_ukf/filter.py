@@ -58,7 +58,9 @@ import numpy as np
 from ...core.base import Estimator
 from ...core.innovations import LOG_2PI, Innovation
 from ...kernels.backend import carray as _c
-from ...kernels.backend import run_rows
+from ...kernels.backend import full_layout_note, resolve_backend, run_rows
+from ...kernels.model import model_config
+from . import kernel as pf
 from ..dual.base import joint_nis
 from ..gaussian import sigma_weights, ukf_innovation, ukf_predict
 from ..linalg import kalman_condition, repair_covariance, symmetrize
@@ -152,10 +154,6 @@ class LiuWestPFUKF(Estimator):
     def _init_backend(self, backend) -> None:
         """``"numba"``: the state UKF and the per-particle loops run compiled (:mod:`estimators.filters.pf_ukf.kernel`);
         the rest of the step is this class's numpy code in both backends."""
-        from ...kernels.backend import resolve_backend
-
-        from ...kernels.backend import full_layout_note
-
         self.backend = resolve_backend(backend)
         self.backend_note = None
         if self.backend == "numba" and getattr(self.model, "layout", "classic") != "classic":
@@ -171,9 +169,6 @@ class LiuWestPFUKF(Estimator):
         prediction and measurement: ``(xp, Pp, zp, S, C, xs_pred (B, M, nx), zs_pred (B, M, nz))``."""
         m = self.model
         if self._kernels:
-            from . import kernel as pf
-            from ...kernels.model import model_config
-
             if self._mc is None:
                 self._mc = model_config(m)
             B, nx, nz = self.B, m.nx, m.nz
@@ -226,10 +221,8 @@ class LiuWestPFUKF(Estimator):
         obs = used.astype(float)
         Sm = S * (obs[:, :, None] * obs[:, None, :]) + (1.0 - obs)[:, :, None] * np.eye(m.nz)
         if self._kernels:
-            from .kernel import particles_update
-
             quad, xs = np.empty((B, M)), np.empty(xs_pred.shape)
-            self._particle_rows(particles_update, _c(xs_pred), _c(zs_pred), _c(z), _c(used),
+            self._particle_rows(pf.particles_update, _c(xs_pred), _c(zs_pred), _c(z), _c(used),
                                 _c(np.linalg.inv(Sm)), _c(K), xs, quad)
             self.xs = xs
         else:
@@ -277,10 +270,8 @@ class LiuWestPFUKF(Estimator):
         idx = resample_indices(np.where(need[:, None], w, 1.0 / M), self.resampler, uniforms)     # (B, M)
         draws = self.streams.normal(M * k, need).reshape(B, M, k)
         if self._kernels:
-            from .kernel import particles_move
-
             new, xs = np.empty(self.particles.shape), np.empty(self.xs.shape)
-            self._particle_rows(particles_move, _c(need), _c(idx), _c(self.particles),
+            self._particle_rows(pf.particles_move, _c(need), _c(idx), _c(self.particles),
                                 _c(self.xs), _c(mean), _c(L), _c(D), _c(draws), self.a,
                                 float(np.sqrt(self.h2)), new, xs)
             self.particles, self.xs = new, xs
