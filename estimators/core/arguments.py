@@ -200,24 +200,33 @@ def noise_variance(std: np.ndarray, names: Sequence[str], what: str, definite: b
     return var
 
 
-def names_arg(value: Any, valid: Sequence[str], what: str) -> tuple[str, ...]:
+def names_arg(value: Any, valid: Sequence[str], what: str, kind: str = "name", given: str | None = None
+              ) -> tuple[str, ...]:
     """A tuple of names from a string (one name: ``"Cx"`` means ``("Cx",)``) or a sequence; every name in
-    ``valid``, no repeats, not empty."""
+    ``valid``, none empty, no repeats, not empty: the one rule of the API's name lists and the command line's
+    comma-separated ones (:func:`estimators.apps.cli.common.names_list`). ``what`` names the argument, ``kind``
+    what a name is (``"parameter"``, ``"estimator"``), ``given`` how the user wrote the value (default its repr)."""
     if isinstance(value, str):
         names = (value,)
     else:
         try:
             names = tuple(value)
         except TypeError:
-            raise ArgumentError(f"{what} must be a name or a sequence of names from {list(valid)}, got {value!r}") from None
+            raise ArgumentError(f"{what} must be a {kind} or a sequence of {kind}s from {list(valid)}, got {value!r}"
+                                ) from None
+    shown = repr(value) if given is None else repr(given)
     if not names:
         raise ArgumentError(f"{what} is empty; choose a non-empty subset of {list(valid)}")
+    if any(isinstance(n, str) and not n.strip() for n in names):
+        raise ArgumentError(f"{what}: empty name in {shown}; expected {kind}s separated by commas, e.g. "
+                            f"{','.join(valid[:2])}")
     bad = [n for n in names if not isinstance(n, str) or n not in valid]
     if bad:
-        raise ArgumentError(f"{what}: {bad} not valid; choose from {list(valid)}")
+        raise ArgumentError(f"{what}: unknown {kind} {', '.join(map(str, bad))} in {shown}; valid: {', '.join(valid)}")
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
-        raise ArgumentError(f"{what}: {dup} given more than once")
+        raise ArgumentError(f"{what}: {', '.join(dup)} given more than once in {shown} (name each {kind} once, "
+                            f"not twice)")
     return names
 
 

@@ -17,7 +17,7 @@ from estimators.core.limits import batch_bytes, particles_of, steps_of
 from vehicle_env.models import DEFAULT_DT, MODELS as MODEL_INFO
 from vehicle_env.profiles import profile_names
 
-from .common import (UsageError, check_duration, check_fits, fail, strict_json, writable_dir, writable_file,
+from .common import (UsageError, check_duration, check_fits, fail, names_list, strict_json, writable_dir, writable_file,
                      write_markdown)
 
 
@@ -42,17 +42,10 @@ def _check_size(args, names, models) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    names = DEFAULT_ESTIMATORS
-    if args.estimators is not None:
-        names = tuple(s.strip() for s in args.estimators.split(","))
-        if not all(names):
-            return _fail(f"--estimators: empty name in {args.estimators!r}")
-        bad = [n for n in names if n not in estimators.available()]
-        if bad:
-            return _fail(f"--estimators: unknown estimator {', '.join(bad)}; available: "
-                         f"{', '.join(estimators.available())}")
-        if len(set(names)) != len(names):
-            return _fail(f"--estimators: {args.estimators!r} names an estimator twice")
+    try:
+        names = names_list(args.estimators, "--estimators", estimators.available(), "estimator") or DEFAULT_ESTIMATORS
+    except UsageError as exc:
+        return _fail(exc)
     if args.model not in MODELS + ("both",):
         return _fail(f"--model: unknown model {args.model!r}; valid: four-wheel, kinematic, both")
 

@@ -24,6 +24,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from estimators.core.arguments import ArgumentError, names_arg
 from estimators.core.limits import OutputError, RequestTooLarge, check, check_output_dir, check_output_file
 from vehicle_env.errors import VehicleEstimationError
 
@@ -40,19 +41,14 @@ def fail(command: str, exc: Exception | str) -> int:
 
 
 def names_list(text: str | None, option: str, valid: Sequence[str], what: str = "name") -> tuple[str, ...] | None:
-    """``"a,b"`` -> ``("a", "b")``: every name valid, none twice, not empty; ``None`` stays ``None`` (default)."""
+    """``"a,b"`` -> ``("a", "b")`` by the API's rule (:func:`estimators.core.arguments.names_arg`: every name valid,
+    none empty, none twice), as a :class:`UsageError`; ``None`` stays ``None`` (default)."""
     if text is None:
         return None
-    names = tuple(s.strip() for s in text.split(","))
-    if not text.strip() or not all(names):
-        raise UsageError(f"{option} {text!r}: expected comma-separated {what}s, e.g. {','.join(valid[:2])}")
-    bad = [n for n in names if n not in valid]
-    if bad:
-        raise UsageError(f"{option}: unknown {what} {', '.join(map(repr, bad))}; valid: {', '.join(valid)}")
-    dup = sorted({n for n in names if names.count(n) > 1})
-    if dup:
-        raise UsageError(f"{option}: {', '.join(map(repr, dup))} given more than once in {text!r}")
-    return names
+    try:
+        return names_arg(tuple(s.strip() for s in text.split(",")), valid, option, what, given=text)
+    except ArgumentError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def writable_file(path: str, option: str, suffixes: Sequence[str] = ()) -> Path:

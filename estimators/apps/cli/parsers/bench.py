@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from .shared import add_json, add_markdown
 
 
 def add_parser(sub) -> None:
@@ -18,15 +19,13 @@ def add_parser(sub) -> None:
         "and a warm kernel cache (cold_start_s, warm_start_s), and with the peers extra dynamax's cold start "
         "(dynamax_cold_start_s, cold_start_ratio).",
     )
-    p.add_argument("--json", action="store_true", help="print one JSON object with the raw figures")
+    add_json(p, "one JSON object with the raw figures")
     p.add_argument("--batch", type=int, default=1024, help="batch size for (b) (default 1024)")
     p.add_argument("--quick", action="store_true", help="fewer steps (noisier figures)")
     p.add_argument("--no-compile-time", action="store_true",
                    help="skip the cold and warm starts (two fresh processes per estimator, about 2 minutes)")
     p.add_argument("--no-sweep", action="store_true", help="skip (e), the sweep benchmarks (about 3 minutes)")
-    p.add_argument("--markdown", default=None, metavar="PATH",
-                   help="also write the table to PATH, after a line that says when, on which machine, with which "
-                        "versions and by which command it was measured (for the documentation)")
+    add_markdown(p, "the table", "measured")
     p.add_argument("--from-json", default=None, metavar="FILE",
                    help="measure nothing: print (and with --markdown write) the table of FILE, the output of an "
                         "earlier bench --json")

@@ -21,12 +21,13 @@ from __future__ import annotations
 
 import argparse
 
+from .shared import add_estimators, add_json, add_markdown
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("calibrate", help="check the estimators' uncertainty on held-out vehicles",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--estimators", default=None,
-                   help="comma-separated estimators (default: dekf,dukf,pf-ukf,jekf,jukf,dekf-paper,dukf-paper)")
+    add_estimators(p, "dekf,dukf,pf-ukf,jekf,jukf,dekf-paper,dukf-paper")
     p.add_argument("--model", default="both", help="four-wheel, kinematic or both (default both)")
     p.add_argument("--runs", type=int, default=32, help="held-out vehicles per profile (default 32)")
     p.add_argument("--duration", type=float, default=None, help="seconds per run (default: each profile's)")
@@ -41,8 +42,6 @@ def add_parser(sub) -> None:
                    help="comma-separated profiles (default: multisine,sine-steer,chirp,double-lane-change / the "
                         "kinematic set)")
     p.add_argument("--out", default="calibration", help="output directory (default ./calibration)")
-    p.add_argument("--json", action="store_true", help="print one JSON object (a summary per estimator and model)")
+    add_json(p, "one JSON object (a summary per estimator and model)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    p.add_argument("--markdown", default=None, metavar="PATH",
-                   help="also write calibration.md's table to PATH, after a line that says when, on which machine, "
-                        "with which versions and by which command it was made (for the documentation)")
+    add_markdown(p, "calibration.md's table")

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import argparse
 
+from .shared import add_estimate, add_json
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("estimate", help="estimate the parameters from a measured log (--data LOG)",
@@ -33,8 +35,7 @@ def add_parser(sub) -> None:
     p.add_argument("--compare-tyres", action="store_true",
                    help="run linear and Magic-Formula tyres on the log and report both log-likelihoods and which "
                         "the data prefer (--estimate names both estimate; mu only the Magic-Formula one)")
-    p.add_argument("--estimate", default=None, metavar="NAMES",
-                   help="comma-separated parameters to estimate (default lf,lr kinematic; m,Cx,Cy four-wheel)")
+    add_estimate(p)
     p.add_argument("--init", default="", metavar="NAME=VALUE,...", help="initial guess (default: the default car)")
     p.add_argument("--init-std", type=float, default=None, metavar="REL",
                    help="relative prior std of every estimated parameter (default 0.3)")
@@ -53,7 +54,7 @@ def add_parser(sub) -> None:
                    help="the inputs' delay: the vehicle moved under the input logged SECONDS before (a multiple of "
                         "dt; the first rows get the first input), or auto: the delay of 0-200 ms (steps of dt) with "
                         "the largest marginal log-likelihood, with its 95 %% profile-likelihood interval (default 0)")
-    p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    add_json(p)
     p.add_argument("--out", default=None, metavar="FILE", help="write the time series (.csv, .parquet or .npz)")
     p.add_argument("--plot", default=None, metavar="PNG", help="write a figure of the estimates with +-2 std")
     p.add_argument("--no-crlb", action="store_true", help="skip the Cramér-Rao bound")

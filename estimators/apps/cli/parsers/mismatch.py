@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 
+from .shared import add_estimators
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("mismatch", help="the four-wheel experiment where the plant is not the model",
@@ -21,5 +23,5 @@ def add_parser(sub) -> None:
     p.add_argument("--seeds", type=int, default=10, help="noise realisations per condition (default 10)")
     p.add_argument("--duration", type=float, default=60.0, help="seconds per run (default 60)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
-    p.add_argument("--estimators", default=None, metavar="A,B", help="estimators (default all five built-ins)")
+    add_estimators(p, "all five built-ins")
     p.add_argument("--quick", action="store_true", help="3 seeds, 20 s, for a smoke run")

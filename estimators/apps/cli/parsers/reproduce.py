@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import argparse
 
+from .shared import add_estimators, add_markdown
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("reproduce", help="reproduce the paper's Tables I-III and figures",
@@ -22,8 +24,7 @@ def add_parser(sub) -> None:
     p.add_argument("--out", default="results", help="output directory (default ./results)")
     p.add_argument("--seeds", type=int, default=None, help="number of seeds per experiment (default 10; 3 with --quick)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per core)")
-    p.add_argument("--estimators", default=None,
-                   help="comma-separated estimators (default: dekf-paper, dekf, dukf-paper, dukf, pf-ukf, jekf, jukf)")
+    add_estimators(p, "dekf-paper, dekf, dukf-paper, dukf, pf-ukf, jekf, jukf")
     p.add_argument("--quick", action="store_true",
                    help="a smoke test: every run a fifth of its duration and 3 seeds (unless --seeds is given); "
                         "the numbers are not comparable")
@@ -36,7 +37,4 @@ def add_parser(sub) -> None:
                         "steady lateral acceleration of 3 m/s^2)")
     p.add_argument("--four-wheel-profile", default=None, metavar="NAME",
                    help="input profile of experiments B/C (default: multisine), e.g. highway:merge-v0")
-    p.add_argument("--markdown", default=None, metavar="PATH",
-                   help="also write report.md's tables to PATH, headings one level down and after a line that "
-                        "says when, on which machine, with which versions and by which command they were made "
-                        "(for the documentation)")
+    add_markdown(p, "report.md's tables", headings=True)

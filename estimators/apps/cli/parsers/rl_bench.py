@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import argparse
 
+from .shared import add_json, add_markdown
+
 #: default CMA-ES generations: with the default population (11) and 6 episodes per candidate about 3.3 CPU s
 #: each on this project's 2-core machine, so that training and evaluation fit in 2 minutes
 DEFAULT_GENERATIONS = 28
@@ -27,7 +29,7 @@ DEFAULT_GENERATIONS = 28
 def add_parser(sub) -> None:
     p = sub.add_parser("rl-bench", help="baselines and a CMA-ES excitation on VehicleExcitation-v0",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--json", action="store_true", help="print one JSON object (a record per policy)")
+    add_json(p, "one JSON object (a record per policy)")
     p.add_argument("--episodes", type=int, default=64, help="held-out evaluation episodes per policy (default 64)")
     p.add_argument("--generations", type=int, default=DEFAULT_GENERATIONS,
                    help=f"CMA-ES generations (default {DEFAULT_GENERATIONS})")
@@ -46,6 +48,4 @@ def add_parser(sub) -> None:
                    help="training episode length in s (default the evaluation horizon)")
     p.add_argument("--seed", type=int, default=0, help="seeds training and the held-out evaluation set (default 0)")
     p.add_argument("--quick", action="store_true", help="16 episodes, 3 generations (a smoke run)")
-    p.add_argument("--markdown", default=None, metavar="PATH",
-                   help="also write the table to PATH, after a line that says when, on which machine, with which "
-                        "versions and by which command it was made (for the documentation)")
+    add_markdown(p, "the table")

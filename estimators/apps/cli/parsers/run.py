@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import argparse
 
+from .shared import add_estimate, add_json
+
 MODELS = ("kinematic", "four-wheel", "cascade")
 SENSORS = ("full-state", "imu")
 
@@ -42,14 +44,13 @@ def add_parser(sub) -> None:
     p.add_argument("--estimator-input-noise", default=None, metavar="STD[,STD...]",
                    help="the input noise the estimator is told (default 0; --input-noise is the plant's): jukf and "
                         "jekf model the true input as a latent state, its walk measured from the logged inputs")
-    p.add_argument("--estimate", default=None, metavar="NAMES",
-                   help="comma-separated parameters to estimate (default lf,lr kinematic; m,Cx,Cy four-wheel)")
+    add_estimate(p)
     p.add_argument("--duration", type=float, default=None, help="seconds to simulate (default: the profile's)")
     p.add_argument("--seed", type=int, default=0, help="seed of the noise and of the estimator (>= 0; default 0)")
     p.add_argument("--sensor", default=None,
                    help="four-wheel sensor: full-state (default) or imu; the kinematic model measures its state")
     p.add_argument("--plot", default=None, metavar="PNG", help="write a figure of the run")
-    p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    add_json(p)
     add_plant_options(p)
 
 
