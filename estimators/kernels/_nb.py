@@ -6,7 +6,10 @@ from __future__ import annotations
 import threading
 
 from .cache import enable as _cache_enable
-from .runtime import ENV_SWITCH, default_backend, num_threads, numba_import_error, numba_module, single_thread
+from .runtime import ENV_SWITCH, default_backend, num_threads, numba_import_error, numba_module, single_thread  # noqa: F401
+
+__all__ = ["AVAILABLE", "ENV_SWITCH", "default_backend", "njit", "prange", "IMPORT_ERROR", "num_threads", "single_thread",
+           "python_callable", "select", "pow2"]
 
 _numba = numba_module()
 AVAILABLE = _numba is not None
