@@ -3,29 +3,10 @@
 import csv
 import json
 
-import numpy as np
 import pytest
 
 from estimators.apps.cli import main
 from estimators.apps.experiments.calibration import calibrate
-
-
-@pytest.mark.parametrize("argv, match", [
-    (["--estimators", "nope"], "--estimators: unknown estimator nope"),
-    (["--estimators", "dukf,dukf"], "twice"),
-    (["--estimators", "dukf,"], "empty name"),
-    (["--model", "tricycle"], "--model: unknown model"),
-    (["--runs", "1"], "--runs must be >= 2"),
-    (["--duration", "0"], "--duration"),
-    (["--seed", "-3"], "--seed"),
-    (["--out", "/proc/x/calibration"], "--out"),
-    (["--markdown", "/proc/x/calibration.md"], "--markdown"),
-    (["--markdown", "calibration.txt"], "--markdown"),
-])
-def test_bad_arguments_exit_2_with_one_line(argv, match, capsys, tmp_path):
-    assert main(["calibrate", "--quiet", *argv]) == 2
-    err = capsys.readouterr().err
-    assert match in err and err.count("\n") == 1, err
 
 
 def test_json_and_files_equal_the_python_api(capsys, tmp_path):

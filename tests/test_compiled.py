@@ -54,22 +54,23 @@ def test_model_kernels_equal_the_numpy_models(name, kw):
     z, Hx, Ht = model.measure_jac(x, u, th)
     np.testing.assert_allclose(xn, model.step(x, u, th), rtol=1e-14)
     for i in range(len(x)):
-        o = np.empty(model.nx)
-        step(x[i], u[i], th[i], mc, o)
-        np.testing.assert_allclose(o, xn[i], rtol=1e-13)
-        Fi, Gi = np.empty((model.nx, model.nx)), np.empty((model.nx, model.ntheta))
-        step_jac(x[i], u[i], th[i], mc, o, Fi, Gi)
-        np.testing.assert_allclose(o, xn[i], rtol=1e-13)
-        np.testing.assert_allclose(Fi, F[i], rtol=1e-11, atol=1e-14)
-        np.testing.assert_allclose(Gi, G[i], rtol=1e-11, atol=1e-14 * np.abs(G[i]).max())
-        zi = np.empty(model.nz)
-        measure(x[i], u[i], th[i], mc, zi)
-        np.testing.assert_allclose(zi, z[i], rtol=1e-13)
-        Hxi, Hti = np.empty((model.nz, model.nx)), np.empty((model.nz, model.ntheta))
-        measure_jac(x[i], u[i], th[i], mc, zi, Hxi, Hti)
-        np.testing.assert_allclose(zi, z[i], rtol=1e-13)
-        np.testing.assert_allclose(Hxi, Hx[i], rtol=1e-11, atol=1e-14)
-        np.testing.assert_allclose(Hti, Ht[i], rtol=1e-11, atol=1e-14 * max(np.abs(Ht[i]).max(), 1.0))
+        args = (x[i], u[i], th[i], mc)
+        _kernel_and_jacobians(step, step_jac, args, xn[i], (F[i], G[i]), (1e-14, 1e-14 * np.abs(G[i]).max()))
+        _kernel_and_jacobians(measure, measure_jac, args, z[i], (Hx[i], Ht[i]),
+                              (1e-14, 1e-14 * max(np.abs(Ht[i]).max(), 1.0)))
+
+
+def _kernel_and_jacobians(f, f_jac, args, ref, jac_refs, jac_atols):
+    """``f(*args, out)`` and ``f_jac(*args, out, J1, J2)`` of one row against the numpy model's ``ref`` and
+    Jacobians ``jac_refs`` (value to 1e-13, Jacobians to 1e-11 relative and ``jac_atols`` absolute)."""
+    o = np.empty(ref.shape)
+    f(*args, o)
+    np.testing.assert_allclose(o, ref, rtol=1e-13)
+    jacs = [np.empty(J.shape) for J in jac_refs]
+    f_jac(*args, o, *jacs)
+    np.testing.assert_allclose(o, ref, rtol=1e-13)
+    for J, J_ref, atol in zip(jacs, jac_refs, jac_atols):
+        np.testing.assert_allclose(J, J_ref, rtol=1e-11, atol=atol)
 
 
 def test_atan2_is_within_two_ulp_of_numpy():

@@ -22,27 +22,16 @@ from pathlib import Path
 
 import pytest
 
+from _helpers import spec_toml
+
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 RESULTS = DOCS / "results"
 
 #: a 4-run sweep (1-s runs) written next to the blocks of docs/sweeps.md in place of examples/sweep.toml's 720
-QUICK_SWEEP = """
-name = "docs-quick"
-model = "four-wheel"
-estimators = ["dukf"]
-profiles = ["multisine"]
-duration = 1.0
-seeds = 1
-[[vehicles]]
-name = "compact"
-m = 1225.9
-[vehicle_ranges]
-count = 1
-m = [1000.0, 2200.0]
-[vary]
-measurement_noise_scale = [1.0, 3.0]
-"""
+QUICK_SWEEP = spec_toml(name="docs-quick", model="four-wheel", estimators=["dukf"], profiles=["multisine"], duration=1.0,
+                        seeds=1, vehicles=[{"name": "compact", "m": 1225.9}],
+                        vehicle_ranges={"count": 1, "m": [1000.0, 2200.0]}, vary={"measurement_noise_scale": [1.0, 3.0]})
 
 #: the quick fixture: per file, exact text replacements applied to its python blocks before they run
 SHORTEN: dict[str, dict[str, str]] = {

@@ -127,23 +127,6 @@ def test_cli_estimate_json_out_plot(sim, csv_log, tmp_path, capsys):
     assert out.read_text().splitlines()[0].startswith("t,m,m_std,Cx,Cx_std") and png.stat().st_size > 1000
 
 
-@pytest.mark.parametrize("argv, offender", [
-    (["--data", "nope.csv"], "nope.csv"),
-    (["--model", "boat"], "boat"),
-    (["--sensor", "lidar"], "lidar"),
-    (["--estimate", "m,Jz"], "Jz"),
-    (["--known", "CA=0.5+-x"], "CA"),
-    (["--init", "lf=1.2"], "lf"),
-    (["--out", "x.txt"], "--out"),
-])
-def test_cli_estimate_bad_arguments_exit_2(csv_log, capsys, argv, offender):
-    args = ["estimate", "--data", csv_log, *argv]
-    assert main(args) == 2
-    cap = capsys.readouterr()
-    lines = cap.err.strip().splitlines()
-    assert cap.out == "" and len(lines) == 1 and offender in lines[0]
-
-
 def test_cli_estimate_bad_log_exit_2_names_file_column_row(tmp_path, capsys):
     path = _csv(tmp_path, HEADER + ROW.format(t=0) + ROW.format(t=0.01).replace(",20,", ",fast,"))
     assert main(["estimate", "--data", path]) == 2

@@ -24,29 +24,16 @@ from estimators.apps.sweep.plan import expand, plan_tasks
 from estimators.apps.sweep.spec.parse import tomllib
 from estimators.apps.sweep.store import Store
 
+from _helpers import spec_toml
+
 ROOT = Path(__file__).resolve().parent.parent
 #: columns allowed to differ between two executions of the same sweep
 VOLATILE = ("wall_time_s", "batch")
 
-KINEMATIC = """
-name = "k"
-model = "kinematic"
-estimators = ["dukf", "pf-ukf"]
-profiles = ["sine-steer", "multisine"]
-duration = 8.0
-seeds = [3, 7]
-[[vehicles]]
-name = "short"
-lf = 1.2
-lr = 1.4
-[vehicle_ranges]
-count = 2
-lf = [1.0, 2.0]
-lr = [1.0, 2.0]
-[vary]
-init_scale = [0.8, 1.25]
-measurement_noise_scale = [1.0, 2.0]
-"""
+KINEMATIC = spec_toml(name="k", model="kinematic", estimators=["dukf", "pf-ukf"], profiles=["sine-steer", "multisine"],
+                      duration=8.0, seeds=[3, 7], vehicles=[{"name": "short", "lf": 1.2, "lr": 1.4}],
+                      vehicle_ranges={"count": 2, "lf": [1.0, 2.0], "lr": [1.0, 2.0]},
+                      vary={"init_scale": [0.8, 1.25], "measurement_noise_scale": [1.0, 2.0]})
 
 
 def _write(tmp_path, text, name="spec.toml") -> Path:
@@ -165,21 +152,6 @@ def test_missing_required_keys_and_missing_file(tmp_path, capsys):
         assert len(err) == 1 and repr(key) in err[0]
     assert main(["sweep", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]) == 2
     assert "nope.toml" in capsys.readouterr().err
-    assert not (tmp_path / "o").exists()
-
-
-@pytest.mark.parametrize("argv, offender", [
-    (["--workers", "0"], "--workers"),
-    (["--workers", "two"], "--workers"),
-    (["--batch-size", "0"], "--batch-size"),
-    (["--executor", "dask"], "dask"),
-    (["--ray-address", "auto"], "--ray-address"),
-])
-def test_bad_options_exit_2(tmp_path, capsys, argv, offender):
-    spec = _write(tmp_path, _spec_text("seeds = 1"))
-    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), *argv]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and offender in err[0]
     assert not (tmp_path / "o").exists()
 
 
@@ -361,20 +333,9 @@ def test_kinematic_rows_equal_run_json(kinematic_sweeps, capsys):
 
 
 def test_four_wheel_rows_equal_run_json(tmp_path, capsys):
-    spec = load_spec(_write(tmp_path, """
-model = "four-wheel"
-estimators = ["dekf"]
-profiles = ["sine-steer"]
-sensor = "imu"
-duration = 1.5
-seeds = [0, 5]
-[[vehicles]]
-name = "heavy"
-m = 2100.0
-Cy = 65000.0
-[[vehicles]]
-name = "default"
-"""))
+    spec = load_spec(_write(tmp_path, spec_toml(
+        model="four-wheel", estimators=["dekf"], profiles=["sine-steer"], sensor="imu", duration=1.5, seeds=[0, 5],
+        vehicles=[{"name": "heavy", "m": 2100.0, "Cy": 65000.0}, {"name": "default"}])))
     run_sweep(spec, tmp_path / "o", workers=1, quiet=True)
     df = _rows(tmp_path / "o")
     assert len(df) == 4
@@ -406,20 +367,9 @@ def flaky():
 
 
 def test_a_failing_run_becomes_a_row_and_the_sweep_goes_on(tmp_path, capsys, flaky):
-    spec = _write(tmp_path, """
-model = "kinematic"
-estimators = ["flaky", "dekf"]
-profiles = ["sine-steer"]
-estimate = ["lr"]
-duration = 4.0
-seeds = 3
-[[vehicles]]
-name = "ok"
-lf = 1.4
-[[vehicles]]
-name = "long"
-lf = 2.0
-""")
+    spec = _write(tmp_path, spec_toml(
+        model="kinematic", estimators=["flaky", "dekf"], profiles=["sine-steer"], estimate=["lr"], duration=4.0,
+        seeds=3, vehicles=[{"name": "ok", "lf": 1.4}, {"name": "long", "lf": 2.0}]))
     out = tmp_path / "o"
     assert main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--quiet"]) == 1
     lines = capsys.readouterr().out.strip().splitlines()

@@ -32,6 +32,8 @@ from estimators.apps.sweep.spec import KEYS, SIM_AXES, VARY_AXES
 from estimators.apps.sweep.spec.parse import tomllib
 from vehicle_env.params import VehicleParams
 
+from _helpers import spec_toml
+
 ROOT = Path(__file__).resolve().parent.parent
 FW = {"model": "four-wheel", "estimators": ["dukf"], "profiles": ["sine-steer"]}
 KIN = {"model": "kinematic", "estimators": ["dukf"], "profiles": ["sine-steer"]}
@@ -39,29 +41,6 @@ KIN = {"model": "kinematic", "estimators": ["dukf"], "profiles": ["sine-steer"]}
 
 def _rows(out) -> pd.DataFrame:
     return pd.read_parquet(Path(out) / "runs").sort_values("run_id").reset_index(drop=True)
-
-
-def _toml(d: dict) -> str:
-    """A flat spec dict (plus ``known`` / ``vary`` tables, ``vehicles`` arrays) as TOML text."""
-    def val(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        return repr(v)
-
-    lines, tables = [], []
-    for k, v in d.items():
-        if isinstance(v, dict):
-            tables += [f"[{k}]"] + [f"{n} = {val(x)}" for n, x in v.items()]
-        elif k == "vehicles":
-            for veh in v:
-                tables += ["[[vehicles]]"] + [f"{n} = {val(x)}" for n, x in veh.items()]
-        else:
-            lines.append(f"{k} = {val(v)}")
-    return "\n".join(lines + tables) + "\n"
 
 
 # ------------------------------------------------------------------------------------ spec errors
@@ -106,7 +85,7 @@ def test_bad_plant_and_known_values_name_the_key_and_the_value(tmp_path, capsys,
     assert f"'{key}'" in msg and value in msg, msg
     # through the command line: status 2, one line, nothing created
     spec = tmp_path / "s.toml"
-    spec.write_text(_toml(data))
+    spec.write_text(spec_toml(data))
     assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"'{key}'" in err[0] and value in err[0], err
@@ -139,14 +118,14 @@ def test_defaults_and_sweep_json():
 def test_resume_refuses_a_changed_plant_or_known(tmp_path, capsys):
     base = {**KIN, "duration": 1.0, "estimate": ["lf"]}
     (tmp_path / "a").mkdir()
-    (tmp_path / "a" / "s.toml").write_text(_toml(base))
+    (tmp_path / "a" / "s.toml").write_text(spec_toml(base))
     out = tmp_path / "o"
     assert main(["sweep", str(tmp_path / "a" / "s.toml"), "--out", str(out), "--quiet", "--workers", "1"]) == 0
     capsys.readouterr()
     for key, extra in (("input_noise", {"input_noise": 0.01}), ("known", {"known": {"lr": 1.6}})):
         (tmp_path / key).mkdir()
         p = tmp_path / key / "s.toml"      # the same name, one key more
-        p.write_text(_toml({**base, **extra}))
+        p.write_text(spec_toml({**base, **extra}))
         assert main(["sweep", str(p), "--out", str(out), "--quiet", "--resume"]) == 2
         err = capsys.readouterr().err
         assert "differs" in err and repr(key) in err, err
@@ -187,7 +166,7 @@ def plant_sweeps(tmp_path_factory):
             "seeds": [0, 4], "tyre": "magic-formula", "friction": 0.8, "input_noise": SLIP_NOISE,
             "known": {"CA": list(CA_TOLD)},
             "vehicles": [{"name": n, **v} for n, v in VEHICLES.items()]}
-    (tmp / "plant.toml").write_text(_toml(data))
+    (tmp / "plant.toml").write_text(spec_toml(data))
     spec = load_spec(tmp / "plant.toml")
     assert dict(spec.known)["CA"] == CA_TOLD                        # the very floats of the direct call
     outs = {}
@@ -291,8 +270,8 @@ def test_a_wrong_known_CA_biases_m_by_the_CA_error(tmp_path):
     data = {**FW, "duration": 10.0, "seeds": [0, 1]}
     (tmp_path / "t").mkdir()
     (tmp_path / "w").mkdir()
-    (tmp_path / "t" / "s.toml").write_text(_toml(data))
-    (tmp_path / "w" / "s.toml").write_text(_toml({**data, "known": {"CA": 0.55}}))
+    (tmp_path / "t" / "s.toml").write_text(spec_toml(data))
+    (tmp_path / "w" / "s.toml").write_text(spec_toml({**data, "known": {"CA": 0.55}}))
     told_truth, told_wrong = [], []
     for d, acc in (("t", told_truth), ("w", told_wrong)):
         out = tmp_path / d / "o"
