@@ -149,25 +149,26 @@ def per_run_column(value: Any, num: int, what: str, *, sign: str | None = "posit
     return col
 
 
-def _check_positive(name: str, value: Any) -> float:
-    check_real(value, f"parameter {name!r}")
+def finite_number(value: Any, what: str, positive: bool = False) -> float:
+    """``value`` as a finite float (``positive``: also ``> 0``), or ``ValueError`` naming ``what`` and the value: the
+    one check of a scalar setting (a parameter, an environment's or an RL task's option)."""
+    need = "a positive finite number" if positive else "a finite number"
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"parameter {name!r} must be a positive finite number, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f"parameter {name!r} must be a positive finite number, got {value!r}")
+        raise ValueError(f"{what} must be {need}, got {value!r}") from None
+    if not math.isfinite(v) or (positive and v <= 0.0):
+        raise ValueError(f"{what} must be {need}, got {value!r}")
     return v
+
+
+def _check_positive(name: str, value: Any) -> float:
+    check_real(value, f"parameter {name!r}")
+    return finite_number(value, f"parameter {name!r}", positive=True)
 
 
 def _check_finite(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"parameter {name!r} must be a finite number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"parameter {name!r} must be a finite number, got {value!r}")
-    return v
+    return finite_number(value, f"parameter {name!r}")
 
 
 def check_param(name: str, value: Any) -> float:

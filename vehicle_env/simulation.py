@@ -23,16 +23,14 @@ from .params import VehicleParams, explicit_inertia
 from .profiles import make_profile
 from .streams import row_seeds
 
-__all__ = ["Simulation", "simulate", "select_runs", "plant_known"]
+__all__ = ["Recording", "Simulation", "simulate", "select_runs", "plant_known"]
 
 
 @dataclass(frozen=True)
-class Simulation:
-    """Recorded data of ``B`` runs: ``t (T,)``, ``u (T, B, nu)`` applied inputs,
-    ``z (T, B, nz)`` observations, ``x (T, B, nx)`` true states after each step,
-    ``x0 (B, nx)`` initial true states, ``params`` true parameters by name; with the env's
-    ``input_noise`` on, ``u_measured (T, B, nu)`` the inputs as the car measured them (what
-    :func:`estimate` feeds the estimators)."""
+class Recording:
+    """What every recorded drive holds, simulated or logged: the ``model`` and ``sensor`` names, the step ``dt``, the
+    time grid ``t (T,)``, the inputs ``u`` and the measurements ``z`` (``(T, nu)`` and ``(T, nz)`` for one drive,
+    ``(T, B, ...)`` for ``B`` runs)."""
 
     model: str
     sensor: str
@@ -40,6 +38,16 @@ class Simulation:
     t: np.ndarray
     u: np.ndarray
     z: np.ndarray
+
+
+@dataclass(frozen=True)
+class Simulation(Recording):
+    """Recorded data of ``B`` runs: ``t (T,)``, ``u (T, B, nu)`` applied inputs,
+    ``z (T, B, nz)`` observations, ``x (T, B, nx)`` true states after each step,
+    ``x0 (B, nx)`` initial true states, ``params`` true parameters by name; with the env's
+    ``input_noise`` on, ``u_measured (T, B, nu)`` the inputs as the car measured them (what
+    :func:`estimate` feeds the estimators)."""
+
     x: np.ndarray
     x0: np.ndarray
     params: dict

@@ -48,6 +48,7 @@ import estimators
 from vehicle_env.defaults import INITIAL_STATE
 from vehicle_env.errors import VehicleEstimationError
 from vehicle_env.models import MODELS, make_model
+from vehicle_env.simulation import Recording
 
 from ..core.innovations import innovation_fields
 from ..core.limits import RequestTooLarge, check, log_bytes
@@ -75,16 +76,11 @@ def log_columns(model: str, sensor: str = "full-state") -> tuple[tuple[str, ...]
 
 
 @dataclass(frozen=True)
-class LogData:
-    """A log on its uniform grid: ``t (T,)``, ``u (T, nu)`` inputs, ``z (T, nz)`` measurements (NaN missing)."""
+class LogData(Recording):
+    """A log (the file ``path``) on its uniform grid: ``t (T,)``, ``u (T, nu)`` inputs, ``z (T, nz)`` measurements
+    (NaN missing)."""
 
     path: str
-    model: str
-    sensor: str
-    dt: float
-    t: np.ndarray
-    u: np.ndarray
-    z: np.ndarray
     filled: int = 0     #: rows inserted for gaps (all measurements missing, input held)
 
 
@@ -252,7 +248,7 @@ def read_log(path: str | os.PathLike, model: str = "four-wheel", sensor: str = "
     held[k] = np.arange(n)
     held = np.maximum.accumulate(np.where(np.isin(np.arange(T), k), held, 0))
     U[:] = u[held]
-    return LogData(path, model, sensor, dt, t[0] + np.arange(T) * dt, U, Z, T - n)
+    return LogData(model, sensor, dt, t[0] + np.arange(T) * dt, U, Z, path=path, filled=T - n)
 
 
 def _cell(v):

@@ -7,7 +7,6 @@ Starting State, Episode End, Arguments, Version History), as ``cartpole.py``.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -16,7 +15,7 @@ from ..defaults import MIN_SPEED
 from ..models.four_wheel import PARAM_ORDER_FULL, STATE_HIGH, TYRES
 from ..models import four_wheel
 from ..models.integrate import rk4_step, rk4_step_floats
-from ..params import check_real
+from ..params import check_real, finite_number
 from .base import VehicleEnv, VehicleVectorEnv
 from .config import SimConfig
 from .sim import VehicleSim
@@ -73,13 +72,7 @@ class FourWheelSim(VehicleSim):
 
     def _configure(self, cfg: SimConfig) -> None:
         min_speed = MIN_SPEED if cfg.min_speed is None else cfg.min_speed
-        try:
-            ms = float(min_speed)
-        except (TypeError, ValueError):
-            raise ValueError(f"min_speed must be a finite number > 0, got {min_speed!r}") from None
-        if not (math.isfinite(ms) and ms > 0.0):
-            raise ValueError(f"min_speed must be a finite number > 0, got {min_speed!r}")
-        self.min_speed = ms
+        self.min_speed = finite_number(min_speed, "min_speed", positive=True)
 
     def _params_changed(self) -> None:
         if self.model.layout == "classic":

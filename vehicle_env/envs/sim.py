@@ -47,6 +47,26 @@ __all__ = ["VehicleSim"]
 ROW_BYTES = 16384
 
 
+def action_rows(action: Any, num: int, names: Sequence[str], batched: bool) -> np.ndarray:
+    """The action as a ``(num, len(names))`` float array, from ``(len(names),)`` or, ``batched``, ``(num,
+    len(names))``: ``ValueError`` for something that is not numbers, a wrong shape (expected vs got) or a non-finite
+    entry (naming the env index, channel and value). The one check of an environment's and an RL task's action."""
+    try:
+        a = np.asarray(action, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"action must be an array of numbers {list(names)}, got {action!r}") from None
+    expected = (num, len(names)) if batched else (len(names),)
+    if a.shape != expected:
+        raise ValueError(f"action must have shape {expected} {list(names)}, got shape {a.shape}")
+    a = a.reshape(num, len(names))
+    finite = np.isfinite(a)
+    if not finite.all():
+        i, j = np.argwhere(~finite)[0]
+        where = f"env {i}, " if batched else ""
+        raise ValueError(f"action is not finite: {where}channel {names[j]!r} (index {j}) is {a[i, j]!r}")
+    return a
+
+
 class VehicleSim:
     """``num`` vehicles of one model, as batched numpy arrays.
 
@@ -192,20 +212,7 @@ class VehicleSim:
         entry (naming env index, channel and value).
         """
         check_real(action, "action")
-        try:
-            a = np.asarray(action, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"action must be an array of numbers {list(self.input_names)}, got {action!r}") from None
-        expected = (self.num, self.nu) if batched else (self.nu,)
-        if a.shape != expected:
-            raise ValueError(f"action must have shape {expected} {list(self.input_names)}, got shape {a.shape}")
-        a = a.reshape(self.num, self.nu)
-        finite = np.isfinite(a)
-        if not finite.all():
-            i, j = np.argwhere(~finite)[0]
-            where = f"env {i}, " if batched else ""
-            raise ValueError(f"action is not finite: {where}channel {self.input_names[j]!r} (index {j}) "
-                             f"is {a[i, j]!r}")
+        a = action_rows(action, self.num, self.input_names, batched)
         c = np.minimum(np.maximum(a, self.action_low), self.action_high)     # np.clip's numbers, two calls
         return c, c != a
 

@@ -86,23 +86,36 @@ def bench_batch(batch: int = 1024, steps: int = 50, names=None, baseline_step_s:
     return out
 
 
+def _native_and_sync(env_id: str, num_envs: int, steps: int, sync_steps: int, actions) -> tuple[float, float]:
+    """Environment steps per second of ``env_id``'s native vector env and of ``SyncVectorEnv`` over ``num_envs``
+    single envs, stepping through ``actions(env)`` ``(steps, num_envs, ...)`` (``sync_steps`` of them for the
+    slower baseline)."""
+    results = {}
+    for label, mode in (("native", "vector_entry_point"), ("sync", "sync")):
+        env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode)
+        env.reset(seed=0)
+        acts = actions(env)
+        n = steps if label == "native" else sync_steps
+        sec = _time_per_call(lambda i: env.step(acts[i % steps]), n, repeats=1)
+        env.close()
+        results[label] = num_envs / sec
+    return results["native"], results["sync"]
+
+
 def bench_vector_env(num_envs: int = 256, steps: int = 200, progress=print) -> dict:
     """(c): native vector env against ``SyncVectorEnv`` of the same number of single envs."""
     progress(f"  (c) vector env: {num_envs} four-wheel vehicles, {steps} steps, native and SyncVectorEnv")
     rng = np.random.default_rng(0)
-    results = {}
-    for label, mode in (("native", "vector_entry_point"), ("sync", "sync")):
-        env = gym.make_vec("FourWheelVehicle-v0", num_envs=num_envs, vectorization_mode=mode)
-        env.reset(seed=0)
-        actions = np.zeros((steps,) + env.action_space.shape)
-        actions[..., :2] = 1e-3
-        actions[..., 4] = 0.01 * rng.standard_normal((steps, num_envs))
-        n = steps if label == "native" else max(steps // 10, 10)
-        sec = _time_per_call(lambda i: env.step(actions[i % steps]), n, repeats=1)
-        env.close()
-        results[label] = num_envs / sec
-    return {"vector_env_native_steps_per_s": results["native"], "vector_env_sync_steps_per_s": results["sync"],
-            "vector_env_speedup": results["native"] / results["sync"], "vector_env_num_envs": num_envs}
+
+    def actions(env):
+        a = np.zeros((steps,) + env.action_space.shape)
+        a[..., :2] = 1e-3
+        a[..., 4] = 0.01 * rng.standard_normal((steps, num_envs))
+        return a
+
+    native, sync = _native_and_sync("FourWheelVehicle-v0", num_envs, steps, max(steps // 10, 10), actions)
+    return {"vector_env_native_steps_per_s": native, "vector_env_sync_steps_per_s": sync,
+            "vector_env_speedup": native / sync, "vector_env_num_envs": num_envs}
 
 
 def bench_excitation_vector(num_envs: int = 256, steps: int = 40, progress=print) -> dict:
@@ -110,14 +123,7 @@ def bench_excitation_vector(num_envs: int = 256, steps: int = 40, progress=print
     ``num_envs`` single task envs (one B = 1 estimator each)."""
     progress(f"  (f) VehicleExcitation-v0: {num_envs} envs, native vector task and SyncVectorEnv")
     rng = np.random.default_rng(0)
-    actions = rng.uniform(-1, 1, (steps, num_envs, 2)).astype(np.float32)
-    results = {}
-    for label, mode in (("native", "vector_entry_point"), ("sync", "sync")):
-        env = gym.make_vec("VehicleExcitation-v0", num_envs=num_envs, vectorization_mode=mode)
-        env.reset(seed=0)
-        n = steps if label == "native" else max(steps // 8, 3)
-        sec = _time_per_call(lambda i: env.step(actions[i % steps]), n, repeats=1)
-        env.close()
-        results[label] = num_envs / sec
-    return {"excitation_native_steps_per_s": results["native"], "excitation_sync_steps_per_s": results["sync"],
-            "excitation_vector_speedup": results["native"] / results["sync"], "excitation_num_envs": num_envs}
+    acts = rng.uniform(-1, 1, (steps, num_envs, 2)).astype(np.float32)
+    native, sync = _native_and_sync("VehicleExcitation-v0", num_envs, steps, max(steps // 8, 3), lambda env: acts)
+    return {"excitation_native_steps_per_s": native, "excitation_sync_steps_per_s": sync,
+            "excitation_vector_speedup": native / sync, "excitation_num_envs": num_envs}

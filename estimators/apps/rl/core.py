@@ -58,9 +58,11 @@ from gymnasium.vector.utils import batch_space
 
 from vehicle_env.envs.config import SimConfig
 from vehicle_env.envs.four_wheel import FourWheelSim
+from vehicle_env.envs.sim import action_rows
 from vehicle_env.envs.kinematic import KinematicSim
 from vehicle_env.models import four_wheel, kinematic, magic_formula
 from vehicle_env.models.tyre import slips_for_acceleration
+from vehicle_env.params import finite_number
 from vehicle_env.streams import RowStreams, row_seeds
 
 __all__ = ["TaskCore", "TaskEnv", "TaskVectorEnv", "SIMS", "check_positive", "check_band"]
@@ -74,14 +76,8 @@ PLANT_KEYWORDS = tuple(f.name for f in dataclasses.fields(SimConfig) if f.name !
 
 
 def check_positive(value: Any, what: str) -> float:
-    """A finite number ``> 0``, or ``ValueError`` naming ``what`` and the value."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what} must be a positive number, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{what} must be a positive finite number, got {value!r}")
-    return v
+    """A finite number ``> 0``, or ``ValueError`` naming ``what`` and the value (the plants' rule)."""
+    return finite_number(value, what, positive=True)
 
 
 def check_band(value: Any, what: str) -> tuple[float, float]:
@@ -183,19 +179,7 @@ class TaskCore:
         """Validate a normalised action (``(2,)`` or ``(N, 2)``), clip it to ``[-1, 1]``; ``ValueError`` on
         a wrong shape or a non-finite entry (naming env, channel and value). Returns ``(action (N, 2),
         clipped channels (N, 2) bool)``."""
-        try:
-            a = np.asarray(action, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"action must be an array of numbers [steer, accel], got {action!r}") from None
-        expected = (self.num, self.n_action) if batched else (self.n_action,)
-        if a.shape != expected:
-            raise ValueError(f"action must have shape {expected} [steer, accel], got shape {a.shape}")
-        a = a.reshape(self.num, self.n_action)
-        finite = np.isfinite(a)
-        if not finite.all():
-            i, j = np.argwhere(~finite)[0]
-            where = f"env {i}, " if batched else ""
-            raise ValueError(f"action is not finite: {where}channel {ACTION_NAMES[j]!r} is {a[i, j]!r}")
+        a = action_rows(action, self.num, ACTION_NAMES, batched)
         c = np.clip(a, -1.0, 1.0)
         return c, c != a
 

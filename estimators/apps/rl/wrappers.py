@@ -93,7 +93,19 @@ def _belief_box(space: spaces.Box, k: int) -> spaces.Box:
     return spaces.Box(low, high, dtype=space.dtype)
 
 
-class BeliefObservation(EstimatorSubscription):
+class _Augmented:
+    """``reset`` and ``step`` of a subscription wrapper whose observations are its ``_augment(obs)``."""
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = super().reset(seed=seed, options=options)
+        return self._augment(obs), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return self._augment(obs), reward, terminated, truncated, info
+
+
+class BeliefObservation(_Augmented, EstimatorSubscription):
     """Single env: the observation plus the belief of the subscribed ``estimator`` (see the module docstring).
 
     Args:
@@ -121,16 +133,8 @@ class BeliefObservation(EstimatorSubscription):
         return np.clip(out, self.observation_space.low, self.observation_space.high).astype(
             self.observation_space.dtype)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        obs, info = super().reset(seed=seed, options=options)
-        return self._augment(obs), info
 
-    def step(self, action):
-        obs, reward, terminated, truncated, info = super().step(action)
-        return self._augment(obs), reward, terminated, truncated, info
-
-
-class BeliefObservationVector(EstimatorSubscriptionVector):
+class BeliefObservationVector(_Augmented, EstimatorSubscriptionVector):
     """Vector env (e.g. a native vector env): the estimator runs batched (``B = num_envs``); a row that
     terminates or autoresets gets its own estimator row reset. Arguments as :class:`BeliefObservation`."""
 
@@ -159,11 +163,3 @@ class BeliefObservationVector(EstimatorSubscriptionVector):
             out = np.concatenate([np.asarray(final[i], dtype=float), feats[i]])
             final[i] = np.clip(out, space.low, space.high).astype(space.dtype)
         info["final_obs"] = final
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        obs, info = super().reset(seed=seed, options=options)
-        return self._augment(obs), info
-
-    def step(self, actions):
-        obs, reward, terminated, truncated, info = super().step(actions)
-        return self._augment(obs), reward, terminated, truncated, info

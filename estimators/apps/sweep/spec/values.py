@@ -22,10 +22,15 @@ def is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))
 
 
+def _given(data, key, required: bool, what: str) -> bool:
+    """Whether ``key`` is in ``data``; a :class:`SpecError` when it is not but ``required`` (``what``: as what)."""
+    if key not in data and required:
+        fail(key, f"is required{what}", show=False)
+    return key in data
+
+
 def string(data, key, default=None, required=False) -> str:
-    if key not in data:
-        if required:
-            fail(key, "is required", show=False)
+    if not _given(data, key, required, ""):
         return default
     v = data[key]
     if not isinstance(v, str) or not v.strip():
@@ -34,9 +39,7 @@ def string(data, key, default=None, required=False) -> str:
 
 
 def string_list(data, key, required=False, default=None) -> tuple:
-    if key not in data:
-        if required:
-            fail(key, "is required (a list of strings)", show=False)
+    if not _given(data, key, required, " (a list of strings)"):
         return default
     v = data[key]
     if isinstance(v, str):
