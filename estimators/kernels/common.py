@@ -7,7 +7,8 @@ import math
 import numpy as np
 
 from ._nb import njit
-from .layout import G_K, G_NTH, G_NX, G_NZ, G_OFF_IDX, ST_BAD_U, ST_INF_Z, ST_OK
+from .layout import (DI_PON, G_K, G_NS, G_NTH, G_NX, G_NZ, G_OFF_IDX, G_OFF_WC, G_OFF_WM, G_SCALE, ST_BAD_U, ST_INF_Z,
+                     ST_OK)
 
 
 @njit
@@ -119,6 +120,22 @@ def step_inputs(us, zs, t, b, u, z, obs, zz):
     if code != ST_OK:
         return code, ch, 0
     return code, ch, mask_missing(z, obs, zz)
+
+
+@njit(inline="always")
+def run_inputs(us, zs, t, b, u, z, obs, zz, di):
+    """:func:`step_inputs`, and whether the run's parameter filter is on (``di``: its integer row): ``(code,
+    channel, number of missing channels, on)``."""
+    code, ch, nmiss = step_inputs(us, zs, t, b, u, z, obs, zz)
+    return code, ch, nmiss, di[DI_PON] != 0
+
+
+@njit(inline="always")
+def ukf_weights(g):
+    """A one-filter UKF kernel's sigma points: ``(S, Wm, Wc, scale)``, the count, the mean and covariance weights
+    (views of ``g``) and the scale of the square root."""
+    S = int(g[G_NS])
+    return S, g[int(g[G_OFF_WM]):int(g[G_OFF_WM]) + S], g[int(g[G_OFF_WC]):int(g[G_OFF_WC]) + S], g[G_SCALE]
 
 
 @njit

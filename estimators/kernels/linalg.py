@@ -169,6 +169,31 @@ def cross_covariance(sx, mx, sz, mz, Wc, C):
                 C[a, b] += da * (sz[i, b] - mz[b])
 
 
+@njit(inline="always")
+def innovation(z, zh, S, N, y):
+    """``y = z - zh`` and ``S += N``: an unscented transform's innovation and its covariance with the noise."""
+    for i in range(y.shape[0]):
+        y[i] = z[i] - zh[i]
+        for j in range(y.shape[0]):
+            S[i, j] += N[i, j]
+
+
+@njit(inline="always")
+def masked_system(y, S, obs, ym, Sm):
+    """``ym``, ``Sm``: ``y`` and ``S`` on the observed channels ``obs (m,)`` (bool), a missing channel's entries 0 and
+    its diagonal 1 (it then takes no part in a solve)."""
+    m = y.shape[0]
+    for i in range(m):
+        ym[i] = y[i] if obs[i] else 0.0
+        for j in range(m):
+            if obs[i] and obs[j]:
+                Sm[i, j] = S[i, j]
+            elif i == j:
+                Sm[i, j] = 1.0
+            else:
+                Sm[i, j] = 0.0
+
+
 @njit
 def condition(x, P, y, S, C, obs, xn, Pn, K, wk):
     """:func:`estimators.filters.linalg.kalman_condition` of one filter on the channels ``obs (m,)`` (bool):
@@ -180,15 +205,8 @@ def condition(x, P, y, S, C, obs, xn, Pn, K, wk):
     n = x.shape[0]
     m = y.shape[0]
     ym, Sm, X, KS, M = wk
+    masked_system(y, S, obs, ym, Sm)
     for i in range(m):
-        ym[i] = y[i] if obs[i] else 0.0
-        for j in range(m):
-            if obs[i] and obs[j]:
-                Sm[i, j] = S[i, j]
-            elif i == j:
-                Sm[i, j] = 1.0
-            else:
-                Sm[i, j] = 0.0
         for a in range(n):
             X[i, a] = C[a, i] if obs[i] else 0.0
         X[i, n] = ym[i]
@@ -205,18 +223,11 @@ def condition(x, P, y, S, C, obs, xn, Pn, K, wk):
         for i in range(m):
             acc += K[a, i] * ym[i]
         xn[a] = x[a] + acc
-    for a in range(n):
-        for j in range(m):
-            acc = 0.0
-            for i in range(m):
-                acc += K[a, i] * Sm[i, j]
-            KS[a, j] = acc
+    mm(K, Sm, KS)
+    mm(KS, K.T, Pn)
     for a in range(n):
         for b in range(n):
-            acc = 0.0
-            for j in range(m):
-                acc += KS[a, j] * K[b, j]
-            Pn[a, b] = P[a, b] - acc
+            Pn[a, b] = P[a, b] - Pn[a, b]
     return True, nis
 
 
@@ -242,16 +253,10 @@ def quad_form(y, S, obs):
                 fin = False
     if not fin:
         return math.inf
+    ym = np.empty(m)
+    masked_system(y, S, obs, ym, Sm)
     for i in range(m):
-        w[i, 0] = y[i] if obs[i] else 0.0
-        for j in range(m):
-            if obs[i] and obs[j]:
-                Sm[i, j] = S[i, j]
-            elif i == j:
-                Sm[i, j] = 1.0
-            else:
-                Sm[i, j] = 0.0
-    ym = w[:, 0].copy()
+        w[i, 0] = ym[i]
     if not lu_solve(Sm, w, np.empty((m, m))):
         return math.inf
     acc = 0.0
@@ -275,28 +280,18 @@ def mm(A, B, out):
 
 @njit
 def mm_bt(A, B, out):
-    """``out = A @ B^T``."""
-    n, p = A.shape
-    q = B.shape[0]
-    for i in range(n):
-        for j in range(q):
-            acc = 0.0
-            for k in range(p):
-                acc += A[i, k] * B[j, k]
-            out[i, j] = acc
+    """``out = A @ B^T`` (:func:`mm` of the transposed view: the same loops)."""
+    mm(A, B.T, out)
 
 
 @njit
 def add_sandwich(P, D, S, DS, out):
     """``out = P + D S D^T``; ``DS`` (work) receives ``D S``."""
     mm(D, S, DS)
-    n, m = D.shape
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(m):
-                acc += DS[i, k] * D[j, k]
-            out[i, j] = P[i, j] + acc
+    mm(DS, D.T, out)
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] = P[i, j] + out[i, j]
 
 
 @njit

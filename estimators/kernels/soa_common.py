@@ -74,11 +74,10 @@ def to_soa(F, o, M, nc):
 @njit
 def from_soa(M, F, o, nc):
     """The inverse of :func:`to_soa`."""
-    n, m = M.shape[0], M.shape[1]
+    m = M.shape[1]
     for c in range(nc):
-        for i in range(n):
-            for j in range(m):
-                F[c, o + i * m + j] = M[i, j, c]
+        for ij in range(M.shape[0] * m):
+            F[c, o + ij] = M[ij // m, ij % m, c]
 
 
 @njit

@@ -27,23 +27,20 @@ def cholesky(A, scale, L, bad, nc):
     positive (LAPACK's ``potrf`` fails)."""
     n = A.shape[0]
     for j in range(n):
-        for c in range(nc):
-            L[j, j, c] = scale * A[j, j, c]
-        for k in range(j):
-            for c in range(nc):
-                L[j, j, c] -= L[j, k, c] * L[j, k, c]
-        for c in range(nc):
-            s = L[j, j, c]
-            bad[c] = select(s > 0.0, bad[c], 1.0)
-            L[j, j, c] = math.sqrt(s)
-        for i in range(j + 1, n):
+        for i in range(j, n):           # the pivot (i = j) first: the column below divides by it
             for c in range(nc):
                 L[i, j, c] = scale * A[i, j, c]
             for k in range(j):
                 for c in range(nc):
                     L[i, j, c] -= L[i, k, c] * L[j, k, c]
-            for c in range(nc):
-                L[i, j, c] = L[i, j, c] / L[j, j, c]
+            if i == j:
+                for c in range(nc):
+                    s = L[j, j, c]
+                    bad[c] = select(s > 0.0, bad[c], 1.0)
+                    L[j, j, c] = math.sqrt(s)
+            else:
+                for c in range(nc):
+                    L[i, j, c] = L[i, j, c] / L[j, j, c]
         for i in range(j):
             for c in range(nc):
                 L[i, j, c] = 0.0
@@ -112,6 +109,112 @@ def cross_covariance(sx, n, mx, sz, mz, Wc, C, nc):
                     C[a, b, c] += ((sx[i, a, c] - mx[a, c]) * w) * (sz[i, b, c] - mz[b, c])
 
 
+@njit(inline="always")
+def matmul(A, B, out, nc, bt=False):
+    """``out (n, m, C) = A (n, l, C) B (l, m, C)``, or with ``bt`` ``A B^T`` of ``B (m, l, C)``, run by run (sizes
+    from ``out`` and ``A``). Inlined: the callers' loops over the runs stay innermost and vectorised as if written
+    out (``bt`` a constant there)."""
+    for a in range(out.shape[0]):
+        for b in range(out.shape[1]):
+            for c in range(nc):
+                out[a, b, c] = 0.0
+            for i in range(A.shape[1]):
+                if bt:
+                    for c in range(nc):
+                        out[a, b, c] += A[a, i, c] * B[b, i, c]
+                else:
+                    for c in range(nc):
+                        out[a, b, c] += A[a, i, c] * B[i, b, c]
+
+
+@njit(inline="always")
+def add_product_t(P, sign, A, B, out, nc):
+    """``out (n, n', C) = P + sign (A B^T)`` (``sign`` 1.0 or -1.0: exact), the product summed first, as
+    :func:`estimators.kernels.linalg.add_sandwich` and ``condition`` do."""
+    matmul(A, B, out, nc, True)
+    for a in range(out.shape[0]):
+        for b in range(out.shape[1]):
+            for c in range(nc):
+                out[a, b, c] = P[a, b, c] + sign * out[a, b, c]
+
+
+@njit(inline="always")
+def where(on, A, B, out, nc, zero=False):
+    """``out = A`` where ``on[c] != 0``, else ``B`` (with ``zero``: else 0; ``(n, m, C)``), run by run without a
+    branch."""
+    if zero:
+        for i in range(out.shape[0]):
+            for j in range(out.shape[1]):
+                for c in range(nc):
+                    out[i, j, c] = select(on[c] != 0.0, A[i, j, c], 0.0)
+    else:
+        for i in range(out.shape[0]):
+            for j in range(out.shape[1]):
+                for c in range(nc):
+                    out[i, j, c] = select(on[c] != 0.0, A[i, j, c], B[i, j, c])
+
+
+@njit(inline="always")
+def where_vec(on, a, b, out, nc):
+    """:func:`where` of vectors ``(n, C)``."""
+    for i in range(out.shape[0]):
+        for c in range(nc):
+            out[i, c] = select(on[c] != 0.0, a[i, c], b[i, c])
+
+
+@njit(inline="always")
+def copy_vec(a, out, nc):
+    """``out = a`` of vectors ``(n, C)``."""
+    for i in range(out.shape[0]):
+        for c in range(nc):
+            out[i, c] = a[i, c]
+
+
+@njit(inline="always")
+def copy_into(A, out, nc, transpose=False):
+    """``out = A``, or with ``transpose`` ``out[i, j] = A[j, i]`` (``out (n, m, C)``; ``A`` at least as large: its
+    leading block)."""
+    if transpose:
+        for i in range(out.shape[0]):
+            for j in range(out.shape[1]):
+                for c in range(nc):
+                    out[i, j, c] = A[j, i, c]
+    else:
+        for i in range(out.shape[0]):
+            for j in range(out.shape[1]):
+                for c in range(nc):
+                    out[i, j, c] = A[i, j, c]
+
+
+@njit(inline="always")
+def flag_nonfinite(A, bad, nc):
+    """``bad[c] = 1`` where an entry of run ``c`` of ``A (n, m, C)`` is not finite."""
+    for i in range(A.shape[0]):
+        for j in range(A.shape[1]):
+            for c in range(nc):
+                bad[c] = select(math.isfinite(A[i, j, c]), bad[c], 1.0)
+
+
+@njit(inline="always")
+def flag_nonfinite_vec(a, bad, nc):
+    """:func:`flag_nonfinite` of a vector ``(n, C)``."""
+    for i in range(a.shape[0]):
+        for c in range(nc):
+            bad[c] = select(math.isfinite(a[i, c]), bad[c], 1.0)
+
+
+@njit(inline="always")
+def innovation(z, zh, S, N, y, nc):
+    """``y = z - zh`` and ``S += N`` (``z, zh, y (m, C)``, ``S, N (m, m, C)``; ``N`` may be larger: its leading block):
+    an unscented transform's innovation and its covariance with the noise."""
+    for i in range(y.shape[0]):
+        for c in range(nc):
+            y[i, c] = z[i, c] - zh[i, c]
+        for j in range(y.shape[0]):
+            for c in range(nc):
+                S[i, j, c] += N[i, j, c]
+
+
 @njit
 def add_matrix(A, B, nc):
     """``A += B`` of ``(n, m, C)`` arrays (``B`` may be larger: its leading block)."""
@@ -139,6 +242,26 @@ def condition_work(n, m, C):
     return np.empty((m, C)), np.empty((m, m, C)), np.empty((m, m, C)), np.empty((m, n + 1, C)), np.empty((n, m, C))
 
 
+@njit(inline="always")
+def cholesky_solve(L, Bm, r, nc):
+    """``Bm[:, :r] <- A^-1 Bm[:, :r]`` in place, by forward and backward substitution with the Cholesky factor ``L (n,
+    n, C)`` of ``A`` (``Bm (n, >= r, C)``)."""
+    n = L.shape[0]
+    for col in range(r):
+        for i in range(n):              # forward: L w = rhs
+            for k in range(i):
+                for c in range(nc):
+                    Bm[i, col, c] -= L[i, k, c] * Bm[k, col, c]
+            for c in range(nc):
+                Bm[i, col, c] = Bm[i, col, c] / L[i, i, c]
+        for i in range(n - 1, -1, -1):  # backward: L^T x = w
+            for k in range(i + 1, n):
+                for c in range(nc):
+                    Bm[i, col, c] -= L[k, i, c] * Bm[k, col, c]
+            for c in range(nc):
+                Bm[i, col, c] = Bm[i, col, c] / L[i, i, c]
+
+
 @njit
 def solve_masked(S, obs, y, Cm, n, wk, bad, nc):
     """The masked innovation covariance ``Sm`` (``S`` on the observed channels ``obs (m, C)`` (1.0 / 0.0), a unit
@@ -160,19 +283,7 @@ def solve_masked(S, obs, y, Cm, n, wk, bad, nc):
         for c in range(nc):
             X[i, n, c] = ym[i, c]
     cholesky(Sm, 1.0, Lz, bad, nc)
-    for col in range(n + 1):
-        for i in range(m):              # forward: Lz w = rhs
-            for k in range(i):
-                for c in range(nc):
-                    X[i, col, c] -= Lz[i, k, c] * X[k, col, c]
-            for c in range(nc):
-                X[i, col, c] = X[i, col, c] / Lz[i, i, c]
-        for i in range(m - 1, -1, -1):  # backward: Lz^T x = w
-            for k in range(i + 1, m):
-                for c in range(nc):
-                    X[i, col, c] -= Lz[k, i, c] * X[k, col, c]
-            for c in range(nc):
-                X[i, col, c] = X[i, col, c] / Lz[i, i, c]
+    cholesky_solve(Lz, X, n + 1, nc)
 
 
 @njit
@@ -189,10 +300,7 @@ def condition(x, P, y, S, Cm, obs, xn, Pn, K, nis, wk, bad, nc):
     for i in range(m):
         for c in range(nc):
             nis[c] += ym[i, c] * X[i, n, c]
-    for a in range(n):
-        for i in range(m):
-            for c in range(nc):
-                K[a, i, c] = X[i, a, c]
+    copy_into(X, K, nc, True)
     for a in range(n):
         for c in range(nc):
             xn[a, c] = 0.0
@@ -201,22 +309,8 @@ def condition(x, P, y, S, Cm, obs, xn, Pn, K, nis, wk, bad, nc):
                 xn[a, c] += K[a, i, c] * ym[i, c]
         for c in range(nc):
             xn[a, c] = x[a, c] + xn[a, c]
-    for a in range(n):
-        for j in range(m):
-            for c in range(nc):
-                KS[a, j, c] = 0.0
-            for i in range(m):
-                for c in range(nc):
-                    KS[a, j, c] += K[a, i, c] * Sm[i, j, c]
-    for a in range(n):
-        for b in range(n):
-            for c in range(nc):
-                Pn[a, b, c] = 0.0
-            for j in range(m):
-                for c in range(nc):
-                    Pn[a, b, c] += KS[a, j, c] * K[b, j, c]
-            for c in range(nc):
-                Pn[a, b, c] = P[a, b, c] - Pn[a, b, c]
+    matmul(K, Sm, KS, nc)
+    add_product_t(P, -1.0, KS, K, Pn, nc)
 
 
 @njit
@@ -242,40 +336,12 @@ def solve_spd(A, Bm, L, bad, nc):
     """Solve ``A X = Bm`` in place (``A (n, n, C)`` symmetric positive definite, ``Bm (n, r, C)`` becomes ``X``) by
     Cholesky (``L (n, n, C)`` scratch); ``bad[c] = 1`` where ``A`` is not positive definite (the per-run kernel's LU
     fails only where ``A`` is exactly singular: the reference does the others)."""
-    n, r = Bm.shape[0], Bm.shape[1]
     cholesky(A, 1.0, L, bad, nc)
-    for col in range(r):
-        for i in range(n):
-            for k in range(i):
-                for c in range(nc):
-                    Bm[i, col, c] -= L[i, k, c] * Bm[k, col, c]
-            for c in range(nc):
-                Bm[i, col, c] = Bm[i, col, c] / L[i, i, c]
-        for i in range(n - 1, -1, -1):
-            for k in range(i + 1, n):
-                for c in range(nc):
-                    Bm[i, col, c] -= L[k, i, c] * Bm[k, col, c]
-            for c in range(nc):
-                Bm[i, col, c] = Bm[i, col, c] / L[i, i, c]
+    cholesky_solve(L, Bm, Bm.shape[1], nc)
 
 
 @njit
 def add_sandwich(P, D, S, DS, out, nc):
     """``out = P + (D S) D^T`` (``DS`` scratch receives ``D S``): :func:`estimators.kernels.linalg.add_sandwich`."""
-    n, m = D.shape[0], D.shape[1]
-    for i in range(n):
-        for j in range(m):
-            for c in range(nc):
-                DS[i, j, c] = 0.0
-            for k in range(m):
-                for c in range(nc):
-                    DS[i, j, c] += D[i, k, c] * S[k, j, c]
-    for i in range(n):
-        for j in range(n):
-            for c in range(nc):
-                out[i, j, c] = 0.0
-            for k in range(m):
-                for c in range(nc):
-                    out[i, j, c] += DS[i, k, c] * D[j, k, c]
-            for c in range(nc):
-                out[i, j, c] = P[i, j, c] + out[i, j, c]
+    matmul(D, S, DS, nc)
+    add_product_t(P, 1.0, DS, D, out, nc)

@@ -28,14 +28,14 @@ import numpy as np
 from ...kernels import model as M
 from ...kernels._nb import njit
 from ...kernels.common import (all_finite1, all_finite2, est_index, full_theta, load_row, row_constants, row_work,
-                               sizes, step_inputs, store_row, thetas, write_estimate)
+                               run_inputs, sizes, store_row, thetas, write_estimate)
 from ...kernels.health import gate_passes, health_step
 from ...kernels.innovations import whiten
-from ...kernels.layout import (DI_PON, G_CROSS, G_GAMMA, G_NREQ, G_NS, G_NS2, G_NU, G_OFF_MC, G_PINNOV_STATE, G_REDRAW,
+from ...kernels.layout import (G_CROSS, G_GAMMA, G_NREQ, G_NS, G_NS2, G_NU, G_OFF_MC, G_PINNOV_STATE, G_REDRAW,
                                G_SCALE, G_SCALE2, G_SWON, G_W, ST_FALLBACK)
-from ...kernels.linalg import (add_sandwich, condition, condition_work, copy1, copy2, cross_covariance, is_pd,
-                               joseph_into, lu_solve, mm, mm_bt, quad_form, sandwich_into, sigma_points, symmetrize,
-                               unscented_transform)
+from ...kernels.linalg import (add_sandwich, condition, condition_work, copy1, copy2, cross_covariance, innovation,
+                               is_pd, joseph_into, lu_solve, mm, mm_bt, quad_form, sandwich_into, sigma_points,
+                               symmetrize, unscented_transform)
 from .kernel_head import dual_flags, dual_weights
 
 
@@ -105,12 +105,7 @@ def _prepare(g, on, P, D, Pphi, qp, P_prev, Dp, Pphi_pred, RHS, Mk, Mx, DS, DPD)
         Pphi_pred[i, i] = Pphi[i, i] + (qp[i] if on else 0.0)
     if cross:
         # D' = D Pphi (Pphi^-)^-1: solve Pphi^- D'^T = Pphi D^T; P' = P + sym((D' diag(qp)) D^T)
-        for i in range(k):
-            for j in range(nx):
-                acc = 0.0
-                for l in range(k):
-                    acc += Pphi[i, l] * D[j, l]
-                RHS[i, j] = acc
+        mm_bt(Pphi, D, RHS)
         if not lu_solve(Pphi_pred, RHS, Mk):
             return False
         for i in range(nx):
@@ -142,6 +137,45 @@ def _point_cross(Y, sp, phi, Wc, out):
             for i in range(sp.shape[0]):
                 acc += (Y[i, a] - Y[0, a]) * ((sp[i, j] - phi[j]) * Wc[i])
             out[a, j] = acc
+
+
+@njit(inline="always")
+def _condition_both(x, P, y, S, C, phi, Pphi, Sp, Cp, obs, x_new, P_new, K, phi_new, Pphi_new, Kp, cwx, cwp):
+    """The dual EKF's two conditionings on the channels ``obs``, the state's (``S``, ``C``) then the parameters'
+    (``Sp``, ``Cp``): ``(ok, nis, nis of the parameters' predictive covariance)``; ``ok`` False where a (masked)
+    innovation covariance is exactly singular."""
+    ok, nis = condition(x, P, y, S, C, obs, x_new, P_new, K, cwx)
+    if not ok:
+        return False, 0.0, 0.0
+    ok, nis_joint = condition(phi, Pphi, y, Sp, Cp, obs, phi_new, Pphi_new, Kp, cwp)
+    return ok, nis, nis_joint
+
+
+@njit(inline="always")
+def _gate(g, nis, obs, used):
+    """The outlier gate on the NIS of the observed channels ``obs``: whether the step is accepted; ``used`` the
+    channels conditioned on (none where rejected)."""
+    dof = 0
+    for j in range(obs.shape[0]):
+        dof += 1 if obs[j] else 0
+    accepted = gate_passes(g, nis, dof)
+    for j in range(obs.shape[0]):
+        used[j] = obs[j] and accepted
+    return accepted
+
+
+@njit(inline="always")
+def _clip_and_reanchor(phi_new, phi, lo, hi, D, x_new, reanchor):
+    """The parameter update's end: ``phi_new`` clipped to ``[lo, hi]``; with ``reanchor`` the conditional state mean
+    moved with it, ``x_new += D (phi_new - phi)`` (the cross covariance kept)."""
+    for j in range(phi_new.shape[0]):
+        phi_new[j] = min(max(phi_new[j], lo[j]), hi[j])
+    if reanchor:
+        for a in range(x_new.shape[0]):
+            acc = 0.0
+            for j in range(phi_new.shape[0]):
+                acc += (phi_new[j] - phi[j]) * D[a, j]
+            x_new[a] += acc
 
 
 @njit(inline="always")
@@ -198,28 +232,17 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
             return False, 0.0, True
     M.measure_points(sf, 0, u, TH, mc, zs)      # TH[:Sx]: theta
     unscented_transform(zs, Wm, Wc, zhat, S)
-    for i in range(nz):
-        y[i] = z[i] - zhat[i]
-        for j in range(nz):
-            S[i, j] += R[i, j]
+    innovation(z, zhat, S, R, y)
     cross_covariance(sf, x_pred, zs, zhat, Wc, C)
     ok, nis = condition(x_pred, P_pred, y, S, C, obs, x_new, P_prev, Ks, cwx)     # P_prev: the posterior now
     if not ok:
         return False, 0.0, True
     # the parameter filter's predicted measurement and innovation covariance (S_x or R as noise)
     unscented_transform(zpp, Wm2, Wc2, zhat_p, Spz)
-    for i in range(nz):
-        yp[i] = z[i] - zhat_p[i]
-        for j in range(nz):
-            Spz[i, j] += S[i, j] if pstate else R[i, j]
+    innovation(z, zhat_p, Spz, S if pstate else R, yp)
     if on and cross and pstate:    # NIS against the joint predictive covariance S_x + H_p Pphi^- H_p^T
         nis = quad_form(y, Spz, obs)
-    dof = 0
-    for j in range(nz):
-        dof += 1 if obs[j] else 0
-    accepted = gate_passes(g, nis, dof)
-    for j in range(nz):
-        used[j] = obs[j] and accepted
+    accepted = _gate(g, nis, obs, used)
     if not accepted:   # rejected: prediction only (conditioned on nothing)
         for j in range(nz):
             none[j] = False
@@ -252,15 +275,8 @@ def _dual_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk, lo,
                 if not math.isfinite(RHS[j, a]):
                     fin = False
     if on:
-        for j in range(k):
-            phi_new[j] = min(max(phi_new[j], lo[j]), hi[j])
+        _clip_and_reanchor(phi_new, phi, lo, hi, Dn, x_new, recurrent and fin and cross)
         if recurrent and fin:
-            if cross:      # re-anchor the conditional state mean at the updated parameter mean
-                for a in range(nx):
-                    acc = 0.0
-                    for j in range(k):
-                        acc += (phi_new[j] - phi[j]) * Dn[a, j]
-                    x_new[a] += acc
             copy2(D, Dn)
         copy1(phi, phi_new)
         copy2(Pphi, Pphi_new)
@@ -315,10 +331,7 @@ def _dual_ekf_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk,
     # innovation covariances: S = H_x P^- H_x^T + R, Sp = H_p Pphi^- H_p^T + (S or R)
     mm_bt(P_pred, Hx, C)
     mm(Hx, C, S)
-    for i in range(nz):
-        y[i] = z[i] - zhat[i]
-        for j in range(nz):
-            S[i, j] += R[i, j]
+    innovation(z, zhat, S, R, y)
     noise = S if pstate else R
     mm_bt(Pphi_pred, Hp, Cp)
     mm(Hp, Cp, Sp)
@@ -328,27 +341,18 @@ def _dual_ekf_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk,
     if not all_finite2(Sp):
         return False, 0.0, True
     # both updates on the observed channels (P_new, Pphi_new: scratch here, the Joseph form follows)
-    ok, nis = condition(x_pred, P_pred, y, S, C, obs, x_new, P_new, K, cwx)
-    if not ok:
-        return False, 0.0, True
-    ok, nis_joint = condition(phi, Pphi_pred, y, Sp, Cp, obs, phi_new, Pphi_new, Kp, cwp)
+    ok, nis, nis_joint = _condition_both(x_pred, P_pred, y, S, C, phi, Pphi_pred, Sp, Cp, obs, x_new, P_new, K,
+                                         phi_new, Pphi_new, Kp, cwx, cwp)
     if not ok:
         return False, 0.0, True
     if on and cross and pstate:    # NIS against the joint predictive covariance Sp = S + H_p Pphi^- H_p^T
         nis = nis_joint
-    dof = 0
-    for j in range(nz):
-        dof += 1 if obs[j] else 0
-    accepted = gate_passes(g, nis, dof)
-    for j in range(nz):
-        used[j] = obs[j] and accepted
+    accepted = _gate(g, nis, obs, used)
     if not accepted:   # rejected: prediction only (both filters conditioned on nothing)
         for j in range(nz):
             none[j] = False
-        ok, _ = condition(x_pred, P_pred, y, S, C, none, x_new, P_new, K, cwx)
-        if not ok:
-            return False, 0.0, True
-        ok, _ = condition(phi, Pphi_pred, y, Sp, Cp, none, phi_new, Pphi_new, Kp, cwp)
+        ok, _, _ = _condition_both(x_pred, P_pred, y, S, C, phi, Pphi_pred, Sp, Cp, none, x_new, P_new, K, phi_new,
+                                   Pphi_new, Kp, cwx, cwp)
         if not ok:
             return False, 0.0, True
     # Joseph-form covariances (the reference repairs them where not PD), D^+ = D^- - K_x H_p
@@ -364,14 +368,7 @@ def _dual_ekf_step(g, mc, idx, u, z, obs, on, x, P, phi, Pphi, D, qp, Q, R, thk,
         return False, 0.0, True
     # 3. the parameter update; the state re-anchored at the new parameter mean (cross covariance kept)
     if on:
-        for j in range(k):
-            phi_new[j] = min(max(phi_new[j], lo[j]), hi[j])
-        if cross:
-            for a in range(nx):
-                acc = 0.0
-                for j in range(k):
-                    acc += (phi_new[j] - phi[j]) * D_new[a, j]
-                x_new[a] += acc
+        _clip_and_reanchor(phi_new, phi, lo, hi, D_new, x_new, cross)
         copy1(phi, phi_new)
         copy2(Pphi, Pphi_new)
     if recurrent:
@@ -450,11 +447,10 @@ def dual_row(step, b, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0, xo,
     df = row[Lb:]
     stop, stop_code, stop_ch = T, 0, 0
     for t in range(T):
-        code, ch, nmiss = step_inputs(us, zs, t, b, u, z, obs, zz)
+        code, ch, nmiss, on = run_inputs(us, zs, t, b, u, z, obs, zz, di)
         if code != 0:
             stop, stop_code, stop_ch = t, code, ch
             break
-        on = di[DI_PON] != 0
         copy1(keep, bel)
         ok, nis, accepted = step(g, mc, idx, u, zz, obs, on, x, P, phi, Pphi, D, df[:k], Q, R, thk, lo, hi, wk)
         logdet = 0.0

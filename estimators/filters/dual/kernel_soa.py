@@ -24,54 +24,15 @@ from ...kernels import soa_model as SM
 from ...kernels._nb import njit, select
 from ...kernels.common import est_index, sizes
 from ...kernels.health import health_step
-from ...kernels.layout import (
-    DI_PON,
-    G_CROSS,
-    G_GAMMA,
-    G_NREQ,
-    G_NS,
-    G_NS2,
-    G_NU,
-    G_OFF_GATE,
-    G_OFF_MC,
-    G_PINNOV_STATE,
-    G_REDRAW,
-    G_SCALE,
-    G_SCALE2,
-    G_SWON,
-    G_W,
-    ST_FALLBACK,
-    ST_OK,
-)
+from ...kernels.layout import (DI_PON, G_CROSS, G_GAMMA, G_NREQ, G_NS, G_NS2, G_NU, G_OFF_GATE, G_OFF_MC,
+                               G_PINNOV_STATE, G_REDRAW, G_SCALE, G_SCALE2, G_SWON, G_W, ST_FALLBACK, ST_OK)
 from ...kernels.model import MC_LEN
-from ...kernels.soa_common import (
-    CHUNK,
-    chunk_constants,
-    chunk_inputs,
-    chunk_rows,
-    from_soa,
-    load_chunk,
-    set_status,
-    store_chunk,
-    thetas,
-    to_soa,
-    vec_from_soa,
-    vec_to_soa,
-    whiten_chunk,
-    whiten_work,
-    write_outputs,
-)
-from ...kernels.soa_linalg import (
-    add_sandwich,
-    condition,
-    condition_work,
-    cross_covariance,
-    quad_form,
-    sigma_points,
-    solve_spd,
-    symmetrize,
-    unscented_transform,
-)
+from ...kernels.soa_common import (CHUNK, chunk_constants, chunk_inputs, chunk_rows, from_soa, load_chunk, set_status,
+                                   store_chunk, thetas, to_soa, vec_from_soa, vec_to_soa, whiten_chunk, whiten_work,
+                                   write_outputs)
+from ...kernels.soa_linalg import (add_matrix, add_sandwich, condition, condition_work, copy_into, copy_vec,
+                                   cross_covariance, flag_nonfinite, flag_nonfinite_vec, innovation, matmul, quad_form,
+                                   sigma_points, solve_spd, symmetrize, unscented_transform, where, where_vec)
 
 from .kernel_head import dual_flags, dual_weights
 
@@ -79,16 +40,13 @@ from .kernel_head import dual_flags, dual_weights
 @njit
 def _point_cross(Y, r0, SP, PHI, Wc, out, nc):
     """``out (n, k, C) = sum_i Wc_i (Y_{r0+i} - Y_{r0})(SP_i - PHI)^T`` (:func:`estimators.filters.dual.kernel._point_cross`)."""
-    n, k = out.shape[0], out.shape[1]
-    Sp = SP.shape[0]
-    for a in range(n):
-        for j in range(k):
+    for a in range(out.shape[0]):
+        for j in range(out.shape[1]):
             for c in range(nc):
                 out[a, j, c] = 0.0
-            for i in range(Sp):
-                w = Wc[i]
+            for i in range(SP.shape[0]):
                 for c in range(nc):
-                    out[a, j, c] += (Y[r0 + i, a, c] - Y[r0, a, c]) * ((SP[i, j, c] - PHI[j, c]) * w)
+                    out[a, j, c] += (Y[r0 + i, a, c] - Y[r0, a, c]) * ((SP[i, j, c] - PHI[j, c]) * Wc[i])
 
 
 @njit
@@ -102,41 +60,20 @@ def _prepare(g, on, F, Lb, P, D, PPHI, P1, D1, PPP, PPR, DP, RHS, DS, DPD, L, ba
     if cross:
         add_sandwich(P, D, PPHI, DS, DPD, nc)
         symmetrize(DPD, nc)
-        for i in range(nx):
-            for j in range(nx):
-                for c in range(nc):
-                    P1[i, j, c] = select(on[c] != 0.0, P[i, j, c], DPD[i, j, c])
-            for j in range(k):
-                for c in range(nc):
-                    D1[i, j, c] = select(on[c] != 0.0, D[i, j, c], 0.0)
+        where(on, P, DPD, P1, nc)
+        where(on, D, D, D1, nc, True)
     else:
-        for i in range(nx):
-            for j in range(nx):
-                for c in range(nc):
-                    P1[i, j, c] = P[i, j, c]
-            for j in range(k):
-                for c in range(nc):
-                    D1[i, j, c] = D[i, j, c]
+        copy_into(P, P1, nc)
+        copy_into(D, D1, nc)
+    copy_into(PPHI, PPP, nc)
     for i in range(k):
-        for j in range(k):
-            for c in range(nc):
-                PPP[i, j, c] = PPHI[i, j, c]
         for c in range(nc):
             PPP[i, i, c] = PPHI[i, i, c] + select(on[c] != 0.0, F[c, Lb + i], 0.0)
     if cross:
         # D' = D Pphi (Pphi^-)^-1: solve Pphi^- D'^T = Pphi D^T; P' = P + sym((D' diag(qp)) D^T)
-        for i in range(k):
-            for j in range(nx):
-                for c in range(nc):
-                    RHS[i, j, c] = 0.0
-                for l in range(k):
-                    for c in range(nc):
-                        RHS[i, j, c] += PPHI[i, l, c] * D1[j, l, c]
+        matmul(PPHI, D1, RHS, nc, True)
         solve_spd(PPP, RHS, L, bad, nc)
-        for i in range(nx):
-            for j in range(k):
-                for c in range(nc):
-                    DP[i, j, c] = RHS[j, i, c]
+        copy_into(RHS, DP, nc, True)
         for i in range(nx):
             for j in range(nx):
                 for c in range(nc):
@@ -145,18 +82,11 @@ def _prepare(g, on, F, Lb, P, D, PPHI, P1, D1, PPP, PPR, DP, RHS, DS, DPD, L, ba
                     for c in range(nc):
                         DPD[i, j, c] += DP[i, l, c] * select(on[c] != 0.0, F[c, Lb + l], 0.0) * D1[j, l, c]
         symmetrize(DPD, nc)
-        for i in range(nx):
-            for j in range(nx):
-                for c in range(nc):
-                    PPR[i, j, c] = P1[i, j, c] + DPD[i, j, c]
+        copy_into(P1, PPR, nc)
+        add_matrix(PPR, DPD, nc)
     else:
-        for i in range(nx):
-            for j in range(nx):
-                for c in range(nc):
-                    PPR[i, j, c] = P1[i, j, c]
-            for j in range(k):
-                for c in range(nc):
-                    DP[i, j, c] = D1[i, j, c]
+        copy_into(P1, PPR, nc)
+        copy_into(D1, DP, nc)
 
 
 @njit
@@ -202,23 +132,12 @@ def _dukf_step(g, mc, idx, U, Z, OBS, nmiss, on, F, Lb, X, P, PHI, PPHI, D, Q, R
         sigma_points(XP, PPd, g[G_SCALE], XO, Lx, bad, nc)
     SM.measure_points(XO, 0, 0, TH, U, US, mc, ZS, Sx, nc)      # TH[:Sx]: theta
     unscented_transform(ZS, nz, Wm, Wc, ZH, SZ, nc)
-    for i in range(nz):
-        for c in range(nc):
-            Y[i, c] = Z[i, c] - ZH[i, c]
-        for j in range(nz):
-            for c in range(nc):
-                SZ[i, j, c] += R[i, j, c]
+    innovation(Z, ZH, SZ, R, Y, nc)
     cross_covariance(XO, nx, XP, ZS, ZH, Wc, CC, nc)
     condition(XP, PPd, Y, SZ, CC, OBS, XN, PN, KS, nis, cwx, bad, nc)
     # the parameter filter's predicted measurement and innovation covariance (S_x or R as noise)
     unscented_transform(ZP, nz, Wm2, Wc2, ZHP, SPZ, nc)
-    noise = SZ if pstate else R
-    for i in range(nz):
-        for c in range(nc):
-            YP[i, c] = Z[i, c] - ZHP[i, c]
-        for j in range(nz):
-            for c in range(nc):
-                SPZ[i, j, c] += noise[i, j, c]
+    innovation(Z, ZHP, SPZ, SZ if pstate else R, YP, nc)
     if cross and pstate:    # NIS against the joint predictive covariance S_x + H_p Pphi^- H_p^T (where on)
         quad_form(Y, SPZ, OBS, nisj, cwp, bad, nc)
         for c in range(nc):
@@ -229,15 +148,9 @@ def _dukf_step(g, mc, idx, U, Z, OBS, nmiss, on, F, Lb, X, P, PHI, PPHI, D, Q, R
         for c in range(nc):
             USED[i, c] = select(acc[c] != 0.0, OBS[i, c], 0.0)
     # rejected: prediction only (conditioned on nothing: K = 0)
-    for i in range(nx):
-        for c in range(nc):
-            XN[i, c] = select(acc[c] != 0.0, XN[i, c], XP[i, c])
-        for j in range(nx):
-            for c in range(nc):
-                PN[i, j, c] = select(acc[c] != 0.0, PN[i, j, c], PPd[i, j, c])
-        for j in range(nz):
-            for c in range(nc):
-                KS[i, j, c] = select(acc[c] != 0.0, KS[i, j, c], 0.0)
+    where_vec(acc, XN, XP, XN, nc)
+    where(acc, PN, PPd, PN, nc)
+    where(acc, KS, KS, KS, nc, True)
     symmetrize(PN, nc)
     # 3. parameter update
     cross_covariance(SP, k, PHI, ZP, ZHP, Wc2, CP, nc)
@@ -247,15 +160,11 @@ def _dukf_step(g, mc, idx, U, Z, OBS, nmiss, on, F, Lb, X, P, PHI, PPHI, D, Q, R
         # D^- = Cov(X, phi) Pphi^-1, D^+ = D^- - K_x Cov(Z, phi) Pphi^-1 (statistical linearisation)
         _point_cross(XO, Sx, SP, PHI, Wc2, CX, nc)
         _point_cross(ZP, 0, SP, PHI, Wc2, CZ, nc)
+        matmul(KS, CZ, DS, nc)          # DS (nx, k): scratch here
         for j in range(k):
             for a in range(nx):
                 for c in range(nc):
-                    RHS[j, a, c] = 0.0
-                for i in range(nz):
-                    for c in range(nc):
-                        RHS[j, a, c] += KS[a, i, c] * CZ[i, j, c]
-                for c in range(nc):
-                    RHS[j, a, c] = CX[a, j, c] - RHS[j, a, c]
+                    RHS[j, a, c] = CX[a, j, c] - DS[a, j, c]
         solve_spd(PPP, RHS, Lk, bad, nc)
     for c in range(nc):                 # nisj from here: whether D^+ is finite
         nisj[c] = 1.0
@@ -283,28 +192,15 @@ def _dukf_step(g, mc, idx, U, Z, OBS, nmiss, on, F, Lb, X, P, PHI, PPHI, D, Q, R
             for c in range(nc):
                 upd = (on[c] != 0.0) & (nisj[c] != 0.0)
                 XN[a, c] = select(upd, XN[a, c] + KP[0, 0, c], XN[a, c])
-    for i in range(k):
-        for j in range(k):
-            for c in range(nc):
-                PPN[i, j, c] = select(on[c] != 0.0, PPN[i, j, c], PPHI[i, j, c])
+    where(on, PPN, PPHI, PPN, nc)
     # Estimator._belief_finite
     for c in range(nc):
         bad[c] = select(math.isfinite(nis[c]), bad[c], 1.0)
-    for i in range(nx):
-        for c in range(nc):
-            bad[c] = select(math.isfinite(XN[i, c]), bad[c], 1.0)
-        for j in range(nx):
-            for c in range(nc):
-                bad[c] = select(math.isfinite(PN[i, j, c]), bad[c], 1.0)
-        for j in range(k):
-            for c in range(nc):
-                bad[c] = select(math.isfinite(DN[i, j, c]), bad[c], 1.0)
-    for i in range(k):
-        for c in range(nc):
-            bad[c] = select(math.isfinite(PHN[i, c]), bad[c], 1.0)
-        for j in range(k):
-            for c in range(nc):
-                bad[c] = select(math.isfinite(PPN[i, j, c]), bad[c], 1.0)
+    flag_nonfinite_vec(XN, bad, nc)
+    flag_nonfinite(PN, bad, nc)
+    flag_nonfinite(DN, bad, nc)
+    flag_nonfinite_vec(PHN, bad, nc)
+    flag_nonfinite(PPN, bad, nc)
     return nis, acc, bad
 
 
@@ -387,21 +283,11 @@ def dukf_soa_rows(b0, b1, T, us, zs, sf_in, sf_out, si_in, si_out, cst, g, pos0,
             if failed:
                 stop, code, run = t, ST_FALLBACK, -1
                 break
-            for i in range(nx):
-                for c in range(nc):
-                    X[i, c] = XN[i, c]
-                for j in range(nx):
-                    for c in range(nc):
-                        P[i, j, c] = PN[i, j, c]
-                for j in range(k):
-                    for c in range(nc):
-                        D[i, j, c] = DN[i, j, c]
-            for i in range(k):
-                for c in range(nc):
-                    PHI[i, c] = PHN[i, c]
-                for j in range(k):
-                    for c in range(nc):
-                        PPHI[i, j, c] = PPN[i, j, c]
+            copy_vec(XN, X, nc)                 # the new belief
+            copy_into(PN, P, nc)
+            copy_into(DN, D, nc)
+            copy_vec(PHN, PHI, nc)
+            copy_into(PPN, PPHI, nc)
             pos = (pos0 + t) % W
             for c in range(nc):
                 df = F[c, Lb:]

@@ -16,11 +16,10 @@ import numpy as np
 from ...kernels import model as M
 from ...kernels._nb import njit
 from ...kernels.common import (all_finite1, est_index, full_theta, load_row, row_constants, row_work, sizes,
-                               step_inputs, store_row, thetas, write_estimate)
+                               step_inputs, store_row, thetas, ukf_weights, write_estimate)
 from ...kernels.health import gate_passes, health_step
 from ...kernels.innovations import whiten
-from ...kernels.layout import (DI_PON, G_GAMMA, G_NREQ, G_NS, G_NU, G_OFF_MC, G_OFF_WC, G_OFF_WM, G_SCALE, G_SWON, G_W,
-                               ST_FALLBACK)
+from ...kernels.layout import DI_PON, G_GAMMA, G_NREQ, G_NS, G_NU, G_OFF_MC, G_SWON, G_W, ST_FALLBACK
 from ...kernels.linalg import (condition, condition_work, copy1, copy2, cross_covariance, is_pd, joseph, mm, mm_bt,
                                sandwich, sigma_points, symmetrize, unscented_transform)
 
@@ -63,10 +62,7 @@ def _ukf(g, mc, idx, u, z, obs, a, Pa0, Qa, R, thk, nx, k, a_new, Pa_new, cw, uw
     """Joint UKF predict + gated update of one run. Returns ``(ok, nis, accepted)``."""
     n = nx + k
     nz = z.shape[0]
-    S = int(g[G_NS])
-    Wm = g[int(g[G_OFF_WM]):int(g[G_OFF_WM]) + S]
-    Wc = g[int(g[G_OFF_WC]):int(g[G_OFF_WC]) + S]
-    scale = g[G_SCALE]
+    S, Wm, Wc, scale = ukf_weights(g)
     sa, th, sf, xo, a_pred, P_pred, zs, zo, zhat, Sz, C, K, A, L, y, (TH, pw) = uw
     if not sigma_points(a, Pa0, scale, sa, A, L):
         return False, 0.0, True

@@ -20,7 +20,7 @@ import numpy as np
 
 from ...kernels import soa_model as SM
 from ...kernels._nb import njit, select
-from ...kernels.common import est_index, sizes
+from ...kernels.common import est_index, sizes, ukf_weights
 from ...kernels.health import health_step
 from ...kernels.layout import (
     DI_PON,
@@ -30,9 +30,6 @@ from ...kernels.layout import (
     G_NU,
     G_OFF_GATE,
     G_OFF_MC,
-    G_OFF_WC,
-    G_OFF_WM,
-    G_SCALE,
     G_SWON,
     G_W,
     ST_FALLBACK,
@@ -93,10 +90,7 @@ def _jukf_step(g, mc, idx, U, Z, OBS, nmiss, on, A, PA, F, Lb, Q, R, thk, lo, hi
     whitening (:func:`~estimators.kernels.soa_common.whiten_chunk`)."""
     n = nx + k
     nz = Z.shape[0]
-    S = int(g[G_NS])
-    Wm = g[int(g[G_OFF_WM]):int(g[G_OFF_WM]) + S]
-    Wc = g[int(g[G_OFF_WC]):int(g[G_OFF_WC]) + S]
-    scale = g[G_SCALE]
+    S, Wm, Wc, scale = ukf_weights(g)
     gate = int(g[G_OFF_GATE])
     PA0, SA, SF, TH, US, pw, L, AP, PP, ZS, ZH, SZ, CC, Y, AN, PN, K, nis, acc, bad, cw = wk
     for c in range(nc):
