@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -24,6 +24,7 @@ from ..core.base import DEFAULT_ESTIMATE
 from ..core.registry import make
 from ..core.innovations import innovation_fields
 from . import metrics
+from .latency import latency_grid, latency_steps as to_steps, shift_inputs
 from .fisher.model import crlb_for_simulation, crlb_from_info
 
 __all__ = ["Simulation", "simulate", "select_runs", "plant_known", "Trace", "estimate", "latency_profile", "summarize",
@@ -104,8 +105,6 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     incons = np.zeros(B, dtype=np.int64)
     u_in = sim.u if sim.u_measured is None else sim.u_measured     # what the car measured
     if np.any(np.asarray(latency_steps) != 0):
-        from .latency import shift_inputs
-
         lat = np.asarray(latency_steps)
         if lat.ndim == 0:
             u_in = shift_inputs(u_in, int(lat))
@@ -144,12 +143,6 @@ def latency_profile(sim: Simulation, estimator: str = "dukf", init: Mapping | No
 
     Returns ``(delays (G,) s, log_likelihood (G, B), rejected (G, B))``: the delay a run's data prefer is
     ``delays[argmax over G]`` (:class:`estimators.analysis.latency.LatencyProfile` for one run)."""
-    from dataclasses import replace
-
-    from vehicle_env.simulation import select_runs
-
-    from .latency import latency_grid, latency_steps as to_steps
-
     T, B = sim.u.shape[:2]
     delays = latency_grid(sim.dt) if delays is None else np.asarray(delays, dtype=float)
     steps = np.array([to_steps(float(d), sim.dt) for d in delays])

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Sequence
 
-from vehicle_env.models import VehicleModel
+from vehicle_env.models import VehicleModel, make_model
 
-from .arguments import backend_arg
+from .arguments import ArgumentError, backend_arg, per_name
 from .limits import check, estimator_bytes
 from .options import EstimatorOptions
 from .params import DEFAULT_ESTIMATE, NOISE_SETTINGS, estimate_names, noise_settings
@@ -47,8 +47,6 @@ class Settings:
         settings = dict(settings)
         tyre, layout = settings.pop("tyre", None), settings.pop("layout", None)
         if tyre is not None or layout is not None:    # the estimator's model, by the constructor's rules
-            from vehicle_env.models import make_model
-
             model = make_model(model.name, dt=model.dt, sensor=model.sensor, substeps=model.substeps,
                                tyre=tyre or "linear", layout=layout)
         if estimate is not None:
@@ -61,8 +59,6 @@ class Settings:
         cls.check_size(model, 1, len(names), options)
         noise_settings(model, 1, names, **noise, param_rate=cls.param_rate[model.name])
         if inputs:
-            from .arguments import ArgumentError, per_name
-
             s = per_name(inputs.get("input_noise", 0.0), 1, model.input_names, "input_noise", nonnegative=True)
             if s.any() and not cls.supports_input_noise:
                 raise ArgumentError(f"input_noise: the {cls.name!r} estimator has no latent input yet; use 'dukf', "

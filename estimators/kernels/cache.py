@@ -31,6 +31,7 @@ import os
 import platform
 import sys
 import warnings
+from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
@@ -139,8 +140,6 @@ def kernels_ready(kernels) -> bool:
     stamp, this machine's CPU and the function's bytecode) without loading the code. Imports the kernels'
     modules (and numba); a numba whose cache internals differ from those known here answers True (the kernels
     then compile in-process on first use, as without this check)."""
-    from importlib import import_module
-
     for kernel in kernels:
         module, _, name = kernel.partition(":")
         disp = getattr(import_module(module), name)

@@ -10,6 +10,7 @@ import numpy as np
 from estimators.core.arguments import ArgumentError, prior_names_arg, representable_prior
 from estimators.core.base import DEFAULT_THETA_STD0, default_theta
 from estimators.core.known import KnownError, check_known_names, known_value
+from estimators.core.params import SIGNED_STD0, estimate_names
 from estimators.core.registry import check_settings
 from vehicle_env.models import make_model
 
@@ -57,8 +58,6 @@ def check_priors(estimate, init: tuple, vary: tuple, vehicles: tuple) -> None:
     rule the estimators apply at their reset): checked at the extremes of the prior means (``init``, or
     ``vary.init_scale`` x each vehicle's true value, else the default vehicle) and of ``vary.prior_std``. The
     signed offsets (``b_r, b_ay, b_delta``) have an absolute prior of their own, which no relative std scales."""
-    from estimators.core.params import SIGNED_STD0
-
     estimate = [n for n in estimate if n not in SIGNED_STD0]
     axes = dict(vary)
     stds = axes.get("prior_std", (DEFAULT_THETA_STD0,))
@@ -86,8 +85,6 @@ def check_estimate(data, ests, model: str, sensor: str, estimate, tyre: str) -> 
     constructor's rule and message, :func:`estimators.core.params.estimate_names`); names beyond the classic
     layout (``mu``, the offsets ``b_r, b_ay, b_delta``) need every estimator's full layout, and ``mu`` a plant
     with ``tyre = "magic-formula"`` (a linear-tyre plant has no friction to be the truth)."""
-    from estimators.core.params import estimate_names
-
     opts = data.get("estimator_options", {})
     opts = opts if isinstance(opts, Mapping) else {}
     for est in ests:
