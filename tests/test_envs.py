@@ -550,3 +550,41 @@ def test_native_vector_env_equals_gymnasium_sync_vector_env():
         np.testing.assert_array_equal(trn, trs)
         np.testing.assert_array_equal(tn, ts)
     sync.close()
+
+
+@pytest.mark.parametrize("env_id", [FW, KIN])
+def test_one_vehicle_validity_check_on_floats_matches_the_array_check(env_id):
+    # one vehicle checks its new state on Python floats; two vehicles take the array path: the same verdicts
+    one = gym.make_vec(env_id, num_envs=1, vectorization_mode="vector_entry_point").unwrapped.sim
+    two = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point").unwrapped.sim
+    n = one.x.shape[1]
+    high = np.asarray(one.state_high, float)
+    base = np.array(one.x[0], float)
+    cases = [base]
+    for j in range(n):
+        for v in (np.nan, np.inf, -np.inf):
+            cases.append(base.copy()); cases[-1][j] = v
+    for j in range(one.nx):
+        for v in (high[j], -high[j], np.nextafter(high[j], np.inf), -np.nextafter(high[j], np.inf)):
+            cases.append(base.copy()); cases[-1][j] = v
+    if env_id == FW:
+        for v in (one.min_speed, np.nextafter(one.min_speed, 0.0), 0.0, -1.0):
+            cases.append(base.copy()); cases[-1][0] = v
+
+    def verdicts(sim, row):
+        bad, kinds = sim._invalid(row)
+        return bad.tolist()[:1], [m.tolist()[:1] for m, _ in kinds]
+
+    def rule(c, strict=False):   # the documented rule: finite, |state| <= state_high, four-wheel vx >= min_speed
+        inside = np.abs(c[:one.nx]) < high if strict else np.abs(c[:one.nx]) <= high
+        ok = np.isfinite(c).all() and inside.all()
+        return not (ok and (env_id != FW or c[0] >= one.min_speed))
+
+    for c in cases:
+        fast = verdicts(one, c[None, :])
+        bad_ref, kinds_ref = verdicts(two, np.stack([c, base]))
+        assert fast[0] == bad_ref == [rule(c)], c
+        if bad_ref[0]:           # the reasons are looked up only for bad rows: their masks must agree there
+            assert fast[1] == kinds_ref, c
+    # negative control: a check with the bound exclusive disagrees on the boundary cases
+    assert any(rule(c, strict=True) != verdicts(one, c[None, :])[0][0] for c in cases)

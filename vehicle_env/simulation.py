@@ -185,11 +185,15 @@ def simulate(model: str, profile="sine-steer", true: Mapping | VehicleParams | N
     reasons = [""] * B
     noise = {key: _one_or_per_run(v) for key, v in env_noise.items() if key != "input_noise"}   # what the env used
     actions = np.broadcast_to(actions, (T, B, nu))
+    any_ended = False
     for k in range(T):
         ob, term, info = record(actions[k])
         u[k], z[k], x[k] = info["applied_action"], ob, info["state"]
         um[k] = info.get("measured_action", u[k])
         clipped[k] = info["action_clipped_channels"]
+        if not any_ended and not term.any():   # the common step: no run over (the bookkeeping below is a no-op)
+            continue
+        any_ended = True
         new = np.asarray(term, bool) & ~terminated
         ended = terminated | new
         if ended.any():  # a run is over at the step that ended it: keep its last valid state, observe nothing

@@ -135,6 +135,11 @@ class RowStreams:
                     return np.zeros((self.B, n))
         st = self._state[method]
         buf, ptr, end = st
+        if idx is None and self.B == 1:                  # one row with enough buffered: the slice, on ints
+            p0 = int(ptr[0])
+            if p0 + n <= int(end[0]):
+                ptr[0] = p0 + n
+                return buf[:, p0:p0 + n].copy()
         if idx is None:
             over = ptr + n > end
             short = np.flatnonzero(over) if over.any() else None

@@ -124,6 +124,11 @@ class FourWheelSim(VehicleSim):
         return rk4_step(f, x, u, self.theta, self.dt, self.substeps)
 
     def _invalid(self, x_new: np.ndarray):
+        if self.num == 1:
+            row = x_new[0].tolist()
+            if row[0] >= self.min_speed and self._row_valid(row):    # one vehicle, the common step: on floats
+                ok = np.zeros(1, dtype=bool)
+                return ok, [(ok, self._reason_nonfinite), (ok, self._reason_range), (ok, self._reason_slow)]
         bad, kinds = super()._invalid(x_new)
         slow = ~bad & ~(x_new[:, 0] >= self.min_speed)
         return bad | slow, kinds + [(slow, self._reason_slow)]

@@ -250,10 +250,17 @@ class VehicleSim:
 
     def _invalid(self, x_new: np.ndarray) -> tuple[np.ndarray, list]:
         """Rows whose new state is invalid, and a function building the reason of one row."""
+        if self.num == 1 and self._row_valid(x_new[0].tolist()):     # one vehicle, the common step: on floats
+            ok = np.zeros(1, dtype=bool)
+            return ok, [(ok, self._reason_nonfinite), (ok, self._reason_range)]
         state = x_new[:, :self.nx]
         bad_finite = ~np.isfinite(x_new).all(axis=-1)
         bad_range = (np.abs(state) > self.state_high).any(axis=-1) & ~bad_finite
         return bad_finite | bad_range, [(bad_finite, self._reason_nonfinite), (bad_range, self._reason_range)]
+
+    def _row_valid(self, row: list) -> bool:
+        """Whether one row's new state (Python floats) is valid: what :meth:`_invalid` finds for it, on floats."""
+        return all(map(math.isfinite, row)) and all(abs(v) <= h for v, h in zip(row, self.state_high.tolist()))
 
     def _reason_nonfinite(self, i: int, x_old: np.ndarray, x_new: np.ndarray) -> str:
         return (f"non-finite state after the step ({dict(zip(self.state_names, x_new[:self.nx].tolist()))}); "
