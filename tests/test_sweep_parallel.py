@@ -121,3 +121,43 @@ def test_scaling_efficiency_is_throughput_n_over_n_throughput_1():
     # negative control: N workers no faster than one -> efficiency 1/N, far below the target
     timed, _ = _fake_timed({"one": [(10.0, 10.0)], "many": [(10.0, 20.0)], "threads": [(10.0, 10.0)]})
     assert _scaling(timed, 256, 1, 2)["sweep_parallel_efficiency"] == pytest.approx(0.5)
+
+
+# ----------------------------------------------------------------- a forked worker's first compile (cold cache)
+def _compile_something() -> int:
+    """What a forked worker does on a cold kernel cache: compile (numba re-reads its NUMBA_* variables then)."""
+    import numba       # test-only: the module's other tests need no numba
+
+    return int(numba.njit(lambda x: x + 1)(1))
+
+
+def _numba_mask_only() -> None:
+    """The negative control: the one thread set without making the environment agree with the pool."""
+    import numba
+
+    numba.set_num_threads(1)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="forked workers need os.fork")
+@pytest.mark.parametrize("initializer, works", [("sweep", True), ("mask only", False)])
+def test_a_forked_worker_compiles_after_the_sweeps_thread_setting(monkeypatch, initializer, works):
+    """A sweep sets NUMBA_NUM_THREADS=1 for its workers; a forked one keeps the parent's pool size, and numba
+    refuses a compile whose environment disagrees with a launched pool (every run of a sweep on a cold cache
+    failed so). The sweep's worker set-up compiles; the control (only the thread mask) raises numba's error."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    import numba
+
+    from estimators.apps.sweep.execute import _init_worker
+
+    other = "1" if numba.config.NUMBA_NUM_THREADS != 1 else "2"
+    monkeypatch.setenv("NUMBA_NUM_THREADS", other)           # what the sweep's parent sets, unlike its pool size
+    init = _init_worker if initializer == "sweep" else _numba_mask_only
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("fork"), initializer=init) as pool:
+        fut = pool.submit(_compile_something)
+        if works:
+            assert fut.result(timeout=300) == 2
+        else:
+            with pytest.raises(RuntimeError, match="NUMBA_NUM_THREADS"):
+                fut.result(timeout=300)

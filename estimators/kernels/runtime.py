@@ -71,4 +71,9 @@ def single_thread() -> None:
     """Compiled kernels of this process use one thread (a sweep's pool worker: the pool is the parallelism)."""
     numba = numba_module()
     if numba is not None:
+        # numba re-reads the NUMBA_* variables at every compile and refuses a NUMBA_NUM_THREADS other than the one
+        # its thread pool was sized with once the pool runs; a forked worker inherits the parent's pool size and
+        # the sweep's NUMBA_NUM_THREADS=1 (meant for spawned workers): the environment must agree with the pool,
+        # or the worker's first compile (a cold kernel cache) fails. The one thread is set_num_threads' mask.
+        os.environ["NUMBA_NUM_THREADS"] = str(numba.config.NUMBA_NUM_THREADS)
         numba.set_num_threads(1)
