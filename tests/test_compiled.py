@@ -430,10 +430,11 @@ def test_backend_switch(monkeypatch):
     assert Plugin().backend == "numpy"
 
 
-@pytest.mark.parametrize("name", ["jukf", "dukf", "dekf"])
+@pytest.mark.parametrize("name", ["dukf", "dekf"])
 def test_a_full_layout_model_runs_the_reference_not_a_classic_kernel(name):
-    """The kernels know the classic layout only: a Magic-Formula model must not run them as if its tyres were
-    linear (the compiled result would differ from the reference's, silently)."""
+    """These filters' kernels know the classic layout only: a Magic-Formula model must not run them as if its tyres
+    were linear (the compiled result would differ from the reference's, silently). The joint filters' full-layout
+    kernels: tests/test_compiled_full.py."""
     from estimators.analysis import runs
 
     model = make_model("four-wheel", tyre="magic-formula")

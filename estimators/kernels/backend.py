@@ -65,13 +65,19 @@ def run_rows(rows, n: int, *args, parallel: bool = True) -> None:
         f.result()
 
 
-def theta_outputs(phi: np.ndarray, Pphi: np.ndarray):
+def theta_outputs(phi: np.ndarray, Pphi: np.ndarray, log: np.ndarray | None = None):
     """``theta = exp(phi)``, ``theta_cov = diag(theta) Pphi diag(theta)`` of ``phi (..., k)``, ``Pphi (..., k, k)``,
     in place, with the arithmetic of :meth:`estimators.core.base.Estimator._make_estimate`: both backends report the
-    same numbers for the same belief."""
-    theta = np.exp(phi, out=phi)            # in place: the kernel's output arrays, (theta_i Pphi_ij) theta_j
-    Pphi *= theta[..., :, None]
-    Pphi *= theta[..., None, :]
+    same numbers for the same belief. ``log (k,)`` bool: the parameters in log space (``None``: all; the others, the
+    signed offsets, are their ``phi``, :class:`estimators.core.params.ParamSpace`)."""
+    if log is None:
+        theta = np.exp(phi, out=phi)        # in place: the kernel's output arrays, (theta_i Pphi_ij) theta_j
+        J = theta
+    else:
+        theta = np.where(log, np.exp(np.where(log, phi, 0.0)), phi)
+        J = np.where(log, theta, 1.0)
+    Pphi *= J[..., :, None]
+    Pphi *= J[..., None, :]
     return theta, Pphi
 
 
@@ -280,7 +286,8 @@ class CompiledMixin:
                  st, parallel=B >= PARALLEL_MIN_BATCH)
         done = int(st[0, 0]) if B == 1 else int(st[:, 0].min())
         if done > 0:    # the steps every run did (beyond them the outputs are not used)
-            tho, thco = theta_outputs(tho[:done], thco[:done])
+            space = getattr(self, "space", None)
+            tho, thco = theta_outputs(tho[:done], thco[:done], None if space is None or space.all_log else space.log)
         return done, (sf2, si2), (xo, Po, tho, thco, hfo, hio, hbo)
 
     def _rows_kernel(self):

@@ -17,6 +17,7 @@ filter is the state filter with known parameters) and the stored parameter belie
 
 from __future__ import annotations
 
+from importlib import import_module
 from typing import ClassVar
 
 import numpy as np
@@ -45,11 +46,16 @@ class _Joint(GaussianEstimator):
         self.latent = latent_setup(self.model, self.B, self._input_noise, self._input_walk)
         self.nl = 0 if self.latent is None else self.latent.nl
         self.n = self.model.nx + self.k + 2 * self.nl
-        if self.latent is not None:
-            self._fast = False           # the kernels have no latent input: the numpy reference runs
-            self.backend_note = self.backend_note or "backend: numpy reference (input_noise: the kernels have no " \
-                "latent input)"
+        if self.latent is not None and not self._latent_compiled():
+            self._fast = False           # no kernel of this filter and model has the latent input: the numpy reference
+            self.backend_note = self.backend_note or f"backend: numpy reference (input_noise: the {self.name} " \
+                f"kernels of the {self.model.name} model have no latent input)"
             self.backend = "numpy"
+
+    def _latent_compiled(self) -> bool:
+        """Whether a compiled kernel of this filter carries the latent input for this model (the full-layout
+        kernel's, where the filter has one)."""
+        return False
 
     @property
     def _pk(self) -> slice:
@@ -160,18 +166,91 @@ class _Joint(GaussianEstimator):
 
 
 class _CompiledJoint(CompiledMixin):
-    """Packing of the augmented belief ``[a (n) | Pa (n*n)]`` for :mod:`estimators.filters.joint.kernel`."""
+    """Packing of the augmented belief for the compiled kernels: ``[a (n) | Pa (n*n)]`` for the classic kernel
+    (:mod:`estimators.filters.joint.kernel`), ``[a (n) | Pa (n*n) | u_now (nl) | u_std (nl)]`` for the full-layout
+    kernel (:mod:`estimators.filters.joint.kernel_full`: the full parameter layout, either tyre law, the latent
+    input), ``a = [x, phi(, lat)]``."""
 
-    _synced = ("x", "phi", "Pa", "P", "Pphi", "_qp", "_t_run", "health_monitor")
+    _synced = ("x", "phi", "lat", "Pa", "P", "Pphi", "_qp", "_t_run", "health_monitor")
+    #: the filter's full-layout kernel (``"module:function"``, the arguments of ``compiled_kernels[0]``), or ``None``
+    _full_kernel: ClassVar[str | None] = None
+
+    @property
+    def _needs_full(self) -> bool:
+        """Whether this estimator runs the full-layout kernel (a full-layout model or a latent input)."""
+        return self.model.layout == "full" or getattr(self, "nl", 0) > 0
+
+    def _compiled_supported(self) -> bool:
+        if self._full_kernel is not None and self.model.name == "four-wheel":
+            return True             # the classic kernel or the full-layout one
+        return super()._compiled_supported()
+
+    def _latent_compiled(self) -> bool:
+        return self._full_kernel is not None and self.model.name == "four-wheel"
+
+    def _use_soa(self) -> bool:
+        # the across-runs kernel knows the classic layout only: a full-layout batch runs the per-run kernel (rows on
+        # threads) at every batch size
+        return not self._needs_full and super()._use_soa()
+
+    def _rows_kernel(self):
+        if not self._needs_full:
+            return super()._rows_kernel()
+        module, _, name = self._full_kernel.partition(":")
+        return getattr(import_module(module), name)
 
     def _bel_pack(self):
-        return np.concatenate([self.x, self.phi, self.Pa.reshape(self.B, -1)], axis=1)
+        parts = [self.x, self.phi, self.Pa.reshape(self.B, -1)]
+        if self._needs_full:
+            now = getattr(self, "_u_now", None)
+            if now is None or now[0].shape[0] != self.B:
+                now = (np.zeros((self.B, self.nl)), np.zeros((self.B, self.nl)))
+            parts = [self.x, self.phi, self.lat, self.Pa.reshape(self.B, -1), now[0], now[1]]
+        return np.concatenate(parts, axis=1)
 
     def _bel_unpack(self, bel):
-        nx, n = self.model.nx, self.n
-        self.x, self.phi = bel[:, :nx], bel[:, nx:n]
-        Pa = self.Pa = bel[:, n:].reshape(self.B, n, n)
-        self.P, self.Pphi = Pa[:, :nx, :nx], Pa[:, nx:, nx:]
+        nx, n, k, nl = self.model.nx, self.n, self.k, self.nl
+        self.x, self.phi, self.lat = bel[:, :nx], bel[:, nx:nx + k], bel[:, nx + k:n]
+        Pa = self.Pa = bel[:, n:n + n * n].reshape(self.B, n, n)
+        self.P, self.Pphi = Pa[:, :nx, :nx], Pa[:, nx:nx + k, nx:nx + k]
+        if nl:
+            o = n + n * n
+            self._u_now = (bel[:, o:o + nl].copy(), bel[:, o + nl:o + 2 * nl].copy())
+
+    def _cst_extra(self) -> list:
+        extra = super()._cst_extra()
+        if not self._needs_full:
+            return extra
+        from ...kernels.model_full import tyre_id
+
+        B, lat = self.B, self.latent
+        head = np.array([tyre_id(self.model), self.nl], dtype=float)
+        parts = [head, self.space.log.astype(float)]
+        if lat is not None:
+            parts += [lat.ch.astype(float)]
+        glob = np.broadcast_to(np.concatenate(parts), (B, sum(p.size for p in parts)))
+        extra = extra + [glob]
+        if lat is not None:
+            extra += [lat.var, lat.Q.reshape(B, -1)]
+        return extra
+
+    def _run_kernel(self, us, zs):
+        done, state, outs = super()._run_kernel(us, zs)
+        if done > 0 and self.nl:
+            self._u_last = us[done - 1]      # the input of the last step done (the estimate's noise-free channels)
+        return done, state, outs
+
+    def _estimate_from(self, outs, i, t):
+        e = super()._estimate_from(outs, i, t)
+        if not self.nl:
+            return e
+        # the latent input of the step (i is the last step done: its belief row holds it), _Joint._make_estimate
+        bel = self._packed[0]
+        o = self.n + self.n * self.n
+        u = np.broadcast_to(np.asarray(self._u_last, float), (self.B, self.model.nu)).copy()
+        sd = np.zeros_like(u)
+        u[:, self.latent.ch], sd[:, self.latent.ch] = bel[:, o:o + self.nl], bel[:, o + self.nl:o + 2 * self.nl]
+        return e._replace(u=u, u_std=sd)
 
 
 class JointEKF(_CompiledJoint, _Joint):
@@ -181,6 +260,7 @@ class JointEKF(_CompiledJoint, _Joint):
     name: ClassVar[str] = "jekf"
     options_class: ClassVar[type] = JointEKFOptions
     compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.filters.joint.kernel:jekf_rows",)
+    _full_kernel: ClassVar[str | None] = "estimators.filters.joint.kernel_full:jekf_full_rows"
     #: the compiled EKF kernel still allocates its Jacobian work arrays per run and step: at B = 1024 it ran
     #: at a fifth of the numpy reference's throughput (``vehicle-estimation bench``), so large batches keep numpy
     _compiled_max_batch: ClassVar[int | None] = 64
@@ -229,6 +309,7 @@ class JointUKF(_CompiledJoint, _Joint):
 
     name: ClassVar[str] = "jukf"
     compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.filters.joint.kernel:jukf_rows",)
+    _full_kernel: ClassVar[str | None] = "estimators.filters.joint.kernel_full:jukf_full_rows"
     #: from B = 4 the kernel across runs (one thread, CPU per run-step: B = 2 34 against 33 us, B = 4 21 against
     #: 24 us, B = 1024 2.0 against 6.7 us; numpy 9.2 us at B = 1024, so no batch size keeps numpy on one thread)
     _soa_kernel: ClassVar[str | None] = "estimators.filters.joint.kernel_soa:jukf_soa_rows"
