@@ -13,7 +13,11 @@ TARGETS = {"dukf_step_speedup": 20.0, "dukf_batch_speedup": 100.0, "vector_env_s
            "excitation_vector_speedup": 20.0, "cold_start_ratio": 0.5}
 #: targets that are upper bounds (seconds for the starts: the default run's, and every other estimator's first run)
 MAX_TARGETS = {"sweep_ray_overhead": 0.25, "cold_start_s": 15.0, "warm_start_s": 3.0,
-               **{f"{n}_cold_start_s": 20.0 for n in START_ESTIMATORS if n != "dukf"}}
+               **{f"{n}_cold_start_s": 20.0 for n in START_ESTIMATORS if n != "dukf"},
+               "jukf_mf_step_ratio": 1.5, "jukf_mf_batch_step_ratio": 1.5}
+#: (g)'s rows: the variant's key and what it adds to the classic linear-tyre joint UKF (estimating m, Cx, Cy)
+_REALISTIC_ROWS = (("mf", "Magic-Formula tyres"), ("mf_params", "Magic-Formula, mu and offsets b_r, b_delta estimated"),
+                   ("mf_latent", "the same with the latent input (5 noisy channels)"))
 
 
 def missed_targets(res: dict) -> list[str]:
@@ -94,7 +98,27 @@ def format_table(res: dict) -> str:
                      f"{res['excitation_native_steps_per_s']:,.0f} (native) | {res['excitation_sync_steps_per_s']:,.0f} "
                      f"(SyncVectorEnv) | {res['excitation_vector_speedup']:.0f}x | "
                      f"≥ {TARGETS['excitation_vector_speedup']:.0f}x |")
+    lines += _realistic_rows(res)
     return "\n".join(lines)
+
+
+def _realistic_rows(res: dict) -> list[str]:
+    """(g): the joint UKF's step with the realistic world's options against the classic linear-tyre step."""
+    rows = []
+    for tag in ("", "batch_"):
+        if f"jukf_linear_{tag}step_s" not in res:
+            continue
+        B = res.get(f"jukf_{tag}step_batch", 1)
+        for key, what in _REALISTIC_ROWS:
+            k = f"jukf_{key}_{tag}step_ratio"
+            if k not in res:
+                continue
+            lo, hi = res.get(k + "_spread", (float("nan"), float("nan")))
+            target = f"≤ {MAX_TARGETS[k]:g}x" if k in MAX_TARGETS else ""
+            rows.append(f"| (g) joint UKF step, B={B}: {what} | {_fmt_s(res[f'jukf_{key}_{tag}step_s'])} CPU | "
+                        f"{_fmt_s(res[f'jukf_linear_{tag}step_s'])} (linear tyres) | {res[k]:.2f}x ({lo:.2f}-{hi:.2f}) "
+                        f"| {target} |")
+    return rows
 
 
 def _scaling_rows(res: dict) -> list[str]:

@@ -4,7 +4,8 @@ Everything is measured in the same process on the current machine, and reported
 as ratios (the parts' modules say what each measures):
 
 (a) ``dukf_step_speedup``, (b) ``<name>_batch_speedup``, (c) ``vector_env_speedup``,
-(f) ``excitation_vector_speedup``: :mod:`estimators.apps.bench.speed`;
+(f) ``excitation_vector_speedup``, (g) ``jukf_mf_step_ratio`` (the realistic-world options' cost per step):
+:mod:`estimators.apps.bench.speed`;
 (d) ``dynamax_step_ratio``, ``dynamax_batch_ratio``, ``dynamax_sequence_ratio``: the joint UKF against
     dynamax (JAX) in three modes (:mod:`estimators.apps.bench.peers`), when the ``peers`` extra is installed;
 (e) sweeps (:mod:`estimators.apps.bench.sweeps`, the sweep of 256 runs ``BENCH_SWEEP``): batched against the
@@ -23,7 +24,7 @@ from __future__ import annotations
 from typing import Callable
 
 from .peers import bench_dynamax, peers_available
-from .speed import bench_batch, bench_dual_step, bench_excitation_vector, bench_vector_env
+from .speed import bench_batch, bench_dual_step, bench_excitation_vector, bench_realistic_step, bench_vector_env
 from .start import start_times
 from .sweeps import bench_sweep
 
@@ -36,6 +37,7 @@ def run_bench(batch: int = 1024, quick: bool = False, progress=print, compile_ti
     steps_a, steps_b, steps_c = (60, 10, 40) if quick else (300, 50, 200)
     res = bench_dual_step(steps_a, progress)
     res.update(bench_batch(batch, steps_b, baseline_step_s=res["filterpy_dual_ukf_step_s"], progress=progress))
+    res.update(bench_realistic_step(steps=60 if quick else 200, repeats=3 if quick else 5, progress=progress))
     res.update(bench_vector_env(256, steps_c, progress))
     if compile_time:
         res.update(start_times(progress=progress))

@@ -10,7 +10,12 @@
 (c) ``vector_env_speedup``: environment steps per second of the native vector env
     against ``gymnasium.vector.SyncVectorEnv`` over the same number of single envs;
 (f) ``excitation_vector_speedup``: the same for the RL task ``VehicleExcitation-v0`` (256 envs; the
-    native task runs one batched estimator, the baseline one estimator per env).
+    native task runs one batched estimator, the baseline one estimator per env);
+(g) the realistic-world options' cost (:func:`bench_realistic_step`): the joint UKF's step with Magic-Formula
+    tyres (``jukf_mf_step_ratio``, the same estimated ``m, Cx, Cy``), with ``mu`` and the offsets estimated as well
+    (``jukf_mf_params_step_ratio``) and with the latent input besides (``jukf_mf_latent_step_ratio``), each against
+    the linear-tyre joint UKF of the classic layout at the same batch size (B = 1 and B = 256): CPU seconds per
+    step, the median of interleaved repeats.
 """
 
 from __future__ import annotations
@@ -31,7 +36,8 @@ from ..experiments.paper import PAPER_GUESS
 from .baseline import FilterpyDualUKF
 from .data import synthetic_four_wheel_data
 
-__all__ = ["BASELINE_EQUIVALENT", "bench_dual_step", "bench_batch", "bench_vector_env", "bench_excitation_vector"]
+__all__ = ["BASELINE_EQUIVALENT", "bench_dual_step", "bench_batch", "bench_vector_env", "bench_excitation_vector",
+           "bench_realistic_step", "REALISTIC_VARIANTS"]
 
 
 def _time_per_call(fn: Callable[[int], None], n: int, repeats: int = 3) -> float:
@@ -83,6 +89,56 @@ def bench_batch(batch: int = 1024, steps: int = 50, names=None, baseline_step_s:
         out[f"{name}_steps_per_s"] = batch / sec
         if baseline_step_s:
             out[f"{name}_batch_speedup"] = batch / sec * baseline_step_s
+    return out
+
+
+#: (g): the joint UKF's variants against the classic linear-tyre one (``make`` keywords; the model by its tyre)
+REALISTIC_VARIANTS = {
+    "linear": dict(tyre="linear", estimate=("m", "Cx", "Cy")),
+    "mf": dict(tyre="magic-formula", estimate=("m", "Cx", "Cy")),
+    "mf_params": dict(tyre="magic-formula", estimate=("m", "Cx", "Cy", "mu", "b_r", "b_delta")),
+    "mf_latent": dict(tyre="magic-formula", estimate=("m", "Cx", "Cy", "mu", "b_r", "b_delta"),
+                      input_noise=[0.002, 0.002, 0.002, 0.002, 0.0017]),
+}
+
+
+def bench_realistic_step(batches=(1, 256), steps: int = 200, repeats: int = 5, progress=print) -> dict:
+    """(g): CPU seconds per joint UKF step of each of :data:`REALISTIC_VARIANTS` at each batch size (the median of
+    ``repeats`` interleaved repeats of ``steps // B``-scaled steps, so that a shared machine's load falls on every
+    variant alike) and each variant's ratio to the classic linear-tyre step (``jukf_<variant>_step_ratio``; at a
+    batch ``B > 1`` ``jukf_<variant>_batch_step_ratio``). The data: the synthetic linear-tyre drive of (a)."""
+    from vehicle_env.models import make_model
+
+    out: dict = {}
+    for B in batches:
+        n = max(steps if B == 1 else steps // 10, 10)
+        _, us, zs = synthetic_four_wheel_data(n + 1, B, seed=2)
+        ests = {}
+        for key, kw in REALISTIC_VARIANTS.items():
+            kw = dict(kw)
+            model = make_model("four-wheel", tyre=kw.pop("tyre"), layout="full" if key != "linear" else None)
+            est = make("jukf", model=model, batch_size=B, **kw)
+            est.reset(theta0={k: v for k, v in PAPER_GUESS.items() if k in est.param_names})
+            est.step(us[0], zs[0])      # untimed: the kernel's first call (loaded or compiled)
+            ests[key] = est
+        progress(f"  (g) joint UKF, linear / Magic-Formula tyres, mu and offsets, latent input: B={B}, {n} steps "
+                 f"x {repeats} interleaved")
+        times: dict = {key: [] for key in ests}
+        for _ in range(repeats):
+            for key, est in ests.items():
+                t0 = time.process_time()
+                for i in range(n):
+                    est.step(us[i + 1], zs[i + 1])
+                times[key].append((time.process_time() - t0) / n)
+        med = {key: float(np.median(v)) for key, v in times.items()}
+        tag = "" if B == 1 else "batch_"
+        out[f"jukf_{tag}step_batch"] = B
+        for key, sec in med.items():
+            out[f"jukf_{key}_{tag}step_s"] = sec
+            if key != "linear":
+                out[f"jukf_{key}_{tag}step_ratio"] = sec / med["linear"]
+                out[f"jukf_{key}_{tag}step_ratio_spread"] = [min(times[key]) / max(times["linear"]),
+                                                              max(times[key]) / min(times["linear"])]
     return out
 
 

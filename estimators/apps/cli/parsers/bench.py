@@ -14,7 +14,9 @@ def add_parser(sub) -> None:
         "(needs pip install \".[peers]\"; skipped with a note otherwise); "
         "(e) a sweep of 256 runs batched against the same runs one at a time, its throughput on N = cores workers against 1 (one thread each: "
         "sweep_parallel_efficiency), Ray against "
-        "the local pool. Also the start: the default run (and each estimator's) in a fresh process with an empty "
+        "the local pool; (g) the joint UKF's step with Magic-Formula tyres (jukf_mf_step_ratio, target <= 1.5), with mu and "
+        "offsets estimated and with the latent input, against the linear-tyre step at B=1 and B=256 (CPU time, "
+        "median of interleaved repeats). Also the start: the default run (and each estimator's) in a fresh process with an empty "
         "and a warm kernel cache (cold_start_s, warm_start_s), and with the peers extra dynamax's cold start "
         "(dynamax_cold_start_s, cold_start_ratio).",
     )
