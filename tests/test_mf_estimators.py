@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from estimators.analysis import runs
+from estimators.kernels import default_backend
 from vehicle_env.simulation import simulate
 
 NAMES = ("m", "Cx", "Cy", "mu", "b_r", "b_ay")
@@ -141,7 +142,8 @@ def test_latent_input_keeps_the_promise_where_noisy_inputs_break_it(estimator):
 
     told, tr = z(input_noise=NOISE, input_walk=input_walk_from(sim.u_measured, NOISE))
     assert (np.abs(told) <= 2).sum() >= 16, np.round(told, 1)
-    assert tr.final.u.shape == (6, 5) and (tr.final.u_std > 0).all() and tr.backend == "numpy"
+    # the joint filters' latent input runs compiled (tests/test_compiled_full.py: equal to the reference to 1e-9)
+    assert tr.final.u.shape == (6, 5) and (tr.final.u_std > 0).all() and tr.backend == default_backend()
     not_told, _ = z()
     assert (np.abs(not_told) > 3).any(axis=1).sum() >= 3, np.round(not_told, 1)
     zero, _ = z(input_noise=0.0)

@@ -73,7 +73,7 @@ def test_implausible_rule_of_a_signed_parameter_in_prior_sigmas():
 def test_classic_backend_note_and_full_layout_reference():
     classic = estimators.make("jukf")
     assert classic.backend_note is None
-    full = estimators.make("jukf", tyre="magic-formula")
+    full = estimators.make("dukf", tyre="magic-formula")        # the joint filters: tests/test_compiled_full.py
     assert full.backend == "numpy" and "full layout" in full.backend_note
     pf = estimators.make("pf-ukf", tyre="magic-formula", num_particles=16)
     assert pf.backend == "numpy" and pf.backend_note

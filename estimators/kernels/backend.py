@@ -102,9 +102,9 @@ HEALTH_ROWS = L.HF_FIELDS + L.HI_FIELDS + L.HB_FIELDS
 
 
 def full_layout_note(model) -> str:
-    """The one line an estimator of a model the kernels do not know (the full layout) says about its backend."""
-    return (f"backend: numpy reference (the compiled kernels know the classic parameter layout only; this "
-            f"{getattr(model, 'tyre', 'linear')}-tyre model has the full layout)")
+    """The one line an estimator of a model its kernels do not know (the full layout) says about its backend."""
+    return (f"backend: numpy reference (this filter's compiled kernels know the classic parameter layout only, the "
+            f"joint filters' the full one too; this {getattr(model, 'tyre', 'linear')}-tyre model has the full layout)")
 
 
 class Synced:
@@ -181,8 +181,9 @@ class CompiledMixin:
         return self._soa_kernel is not None and self.B >= self._soa_min_batch
 
     def _compiled_supported(self) -> bool:
-        # the kernels know the classic parameter layout only (linear tyres, no offsets): a full-layout model
-        # (Magic-Formula tyres, mu, sensor offsets) runs the numpy reference
+        # the classic kernels know the classic parameter layout only (linear tyres, no offsets): a full-layout model
+        # (Magic-Formula tyres, mu, sensor offsets) runs the numpy reference unless the filter has a full-layout kernel
+        # (the joint filters: estimators.filters.joint.filters._CompiledJoint)
         return self.model.name in ("kinematic", "four-wheel") and getattr(self.model, "layout", "classic") == "classic"
 
     def _build_g(self, hm) -> np.ndarray:

@@ -132,7 +132,7 @@ def main(args: argparse.Namespace) -> int:
                             latency=v["latency"], **v["kw"])
     out = res.summary()
     if res.backend == "numpy" and res.tyre != "linear":
-        print("backend: numpy reference (the compiled kernels know the classic parameter layout only)",
+        print("backend: numpy reference (this filter's compiled kernels know the classic parameter layout only)",
               file=sys.stderr)
     if args.out:
         res.write(args.out)

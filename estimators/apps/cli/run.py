@@ -269,8 +269,8 @@ def main(args: argparse.Namespace) -> int:
         summary, sim, trace = _single(args, parsed, args.model)
         sims = (sim, trace)
         planned = int(sim.t.shape[0])
-        if summary.get("estimator_tyre", "linear") != "linear":
-            print(f"vehicle-estimation run: backend: {trace.backend} (the compiled kernels know the classic parameter "
+        if summary.get("estimator_tyre", "linear") != "linear" and trace.backend == "numpy":
+            print("vehicle-estimation run: backend: numpy (this filter's compiled kernels know the classic parameter "
                   "layout only)", file=sys.stderr)
     out = {"model": args.model, "estimator": args.estimator, "profile": args.profile, "seed": args.seed}
     out.update(summary)
