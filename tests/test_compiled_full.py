@@ -216,9 +216,9 @@ def test_the_full_layout_check_fails_on_a_kernel_with_the_wrong_tyre(monkeypatch
 
 
 @pytest.mark.parametrize("B", [1, 9])
-def test_full_layout_batches_run_the_per_run_kernel(B):
-    """A full-layout batch runs the per-run kernel at every batch size (B = 9: rows on threads; the across-runs
-    kernel knows the classic layout only), equal to the reference."""
+def test_full_layout_latent_batches_run_the_per_run_kernel(B):
+    """A batch with a latent input runs the per-run kernel at every batch size (B = 9: rows on threads; the kernel
+    across runs has no latent input), equal to the reference."""
     names = ("m", "Cx", "Cy", "mu", "b_r", "b_ay")
     u, z, _ = _plant("imu", 3)
     u, z = np.ascontiguousarray(np.tile(u, (1, 3, 1))[:, :B]), np.ascontiguousarray(np.tile(z, (1, 3, 1))[:, :B])
@@ -230,6 +230,31 @@ def test_full_layout_batches_run_the_per_run_kernel(B):
     for est in (ref, fast):
         est.reset(x0=[20.0, 0.0, 0.0], theta0={"mu": 0.8}, seed=1)
     _compare(ref.filter(u, z), fast.filter(u, z), "filter")
+
+
+@pytest.mark.parametrize("tyre, sensor, names", [
+    ("magic-formula", "imu", ("m", "Cx", "Cy", "mu", "b_r", "b_ay")),
+    ("magic-formula", "full-state", ("m", "Cx", "Cy", "b_delta")),
+    ("linear", "imu", ("m", "Cx", "Cy", "b_r", "b_ay", "b_delta")),
+    ("linear", "full-state", ("m", "Cx", "Cy"))])
+def test_full_layout_batches_run_the_kernel_across_runs(tyre, sensor, names):
+    """From B = 4 a full-layout joint UKF without a latent input runs the kernel across runs
+    (``kernel_soa_full.py``): every step (stepping and the offline filter) equal to the reference to 1e-9, with
+    per-run noise, a missing channel, a missing measurement and a gated outlier, no step handed to the reference."""
+    B = 6
+    u, z, _ = _plant(sensor, 3)
+    u, z = np.ascontiguousarray(np.tile(u, (1, 2, 1))), np.ascontiguousarray(np.tile(z, (1, 2, 1)))
+    ref, fast = _pair("jukf", tyre, "full", sensor, names, B)
+    assert fast._fast and fast._use_soa() and fast._rows_kernel().__name__ == "jukf_full_soa_rows"
+    fallbacks = _count_fallbacks(fast)
+    for est in (ref, fast):
+        est.reset(x0=[20.0, 0.0, 0.0], theta0={"mu": 0.8} if "mu" in names else None, seed=1,
+                  theta_std0=np.linspace(0.2, 0.4, B)[:, None] * np.ones(len(names)) *
+                  np.where([n.startswith("b_") for n in names], 0.05, 1.0))
+    for k in range(60):
+        _compare(ref.step(u[k], z[k]), fast.step(u[k], z[k]), f"step {k}")
+    assert fallbacks == []
+    _compare(ref.filter(u[60:], z[60:]), fast.filter(u[60:], z[60:]), "filter")
 
 
 def test_the_classic_layout_keeps_the_classic_kernels():

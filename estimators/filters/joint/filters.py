@@ -188,15 +188,18 @@ class _CompiledJoint(CompiledMixin):
     def _latent_compiled(self) -> bool:
         return self._full_kernel is not None and self.model.name == "four-wheel"
 
+    #: the full-layout kernel across runs (no latent input: a latent input runs the per-run kernel at every B)
+    _full_soa_kernel: ClassVar[str | None] = None
+
     def _use_soa(self) -> bool:
-        # the across-runs kernel knows the classic layout only: a full-layout batch runs the per-run kernel (rows on
-        # threads) at every batch size
-        return not self._needs_full and super()._use_soa()
+        if not self._needs_full:
+            return super()._use_soa()
+        return self._full_soa_kernel is not None and not getattr(self, "nl", 0) and self.B >= self._soa_min_batch
 
     def _rows_kernel(self):
         if not self._needs_full:
             return super()._rows_kernel()
-        module, _, name = self._full_kernel.partition(":")
+        module, _, name = (self._full_soa_kernel if self._use_soa() else self._full_kernel).partition(":")
         return getattr(import_module(module), name)
 
     def _bel_pack(self):
@@ -310,6 +313,7 @@ class JointUKF(_CompiledJoint, _Joint):
     name: ClassVar[str] = "jukf"
     compiled_kernels: ClassVar[tuple[str, ...]] = ("estimators.filters.joint.kernel:jukf_rows",)
     _full_kernel: ClassVar[str | None] = "estimators.filters.joint.kernel_full:jukf_full_rows"
+    _full_soa_kernel: ClassVar[str | None] = "estimators.filters.joint.kernel_soa_full:jukf_full_soa_rows"
     #: from B = 4 the kernel across runs (one thread, CPU per run-step: B = 2 34 against 33 us, B = 4 21 against
     #: 24 us, B = 1024 2.0 against 6.7 us; numpy 9.2 us at B = 1024, so no batch size keeps numpy on one thread)
     _soa_kernel: ClassVar[str | None] = "estimators.filters.joint.kernel_soa:jukf_soa_rows"

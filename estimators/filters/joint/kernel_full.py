@@ -17,8 +17,9 @@ What it adds to the classic kernel:
 Belief row: ``[a (n) | Pa (n*n) | u_now (nl) | u_std (nl)]``, ``a = [x, phi, lat]``, ``n = nx + k + 2 nl``. The
 constant row after the classic kernel's ``[Q | R | theta_known | phi_lo | phi_hi]``: ``[tyre | nl | log (k) |
 ch (nl) | var (nl) | Q_lat (2nl * 2nl)]`` (:meth:`estimators.filters.joint.filters._CompiledJoint._cst_extra`).
-Batches: this kernel runs per run at every batch size (rows on threads); the across-runs kernel
-(:mod:`estimators.filters.joint.kernel_soa`) knows the classic layout only.
+Batches: from B = 4 the joint UKF without a latent input runs across runs
+(:mod:`estimators.filters.joint.kernel_soa_full`); with a latent input (and the joint EKF) this kernel runs at every
+batch size (rows on threads).
 """
 
 from __future__ import annotations
