@@ -162,6 +162,18 @@ def _compare(a, b, what=""):
     _compare_classic(a, b._replace(theta=a.theta), what)
 
 
+def _compare_monitors(ref, fast, what=""):
+    """The health monitors' whole state (the NIS window, the log-likelihood, the whiteness test's lag sums and ring
+    of whitened innovations: the whiteness statistic itself is reported only once its 10 s window is full, longer
+    than these drives) equal to 1e-9, the integer state exactly."""
+    (fa, ia), (fb, ib) = ref.health_monitor.state_arrays(), fast.health_monitor.state_arrays()
+    np.testing.assert_array_equal(ib, ia, err_msg=what)
+    fin = np.isfinite(fa)
+    np.testing.assert_array_equal(np.isfinite(fb), fin, err_msg=what)
+    np.testing.assert_allclose(fb[fin], fa[fin], rtol=RTOL, atol=RTOL * np.abs(fa[fin]).max(), err_msg=what)
+    assert np.abs(ref.health_monitor._white_c).max() > 0          # the lag sums were filled
+
+
 def _compare_latent(a, b, what):
     _compare(a, b, what)
     if a.u is None:
@@ -192,6 +204,7 @@ def test_compiled_full_layout_joint_filter_equals_the_numpy_reference(name, tyre
     assert np.isfinite(b.health.log_likelihood).all() and (b.health.log_likelihood != 0).all()
     np.testing.assert_allclose(fast.Pa, ref.Pa, rtol=RTOL, atol=RTOL * np.abs(ref.Pa).max())
     np.testing.assert_allclose(fast.lat, ref.lat, rtol=RTOL, atol=1e-15)
+    _compare_monitors(ref, fast, "after stepping")
     # offline: filter over the same data (one kernel call) equals the reference's loop of steps
     for est in (ref, fast):
         _reset(est, names, B)
@@ -255,6 +268,7 @@ def test_full_layout_batches_run_the_kernel_across_runs(tyre, sensor, names):
         _compare(ref.step(u[k], z[k]), fast.step(u[k], z[k]), f"step {k}")
     assert fallbacks == []
     _compare(ref.filter(u[60:], z[60:]), fast.filter(u[60:], z[60:]), "filter")
+    _compare_monitors(ref, fast, "after filter")
 
 
 def test_the_classic_layout_keeps_the_classic_kernels():

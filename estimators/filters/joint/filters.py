@@ -240,7 +240,7 @@ class _CompiledJoint(CompiledMixin):
     def _run_kernel(self, us, zs):
         done, state, outs = super()._run_kernel(us, zs)
         if done > 0 and self.nl:
-            self._u_last = us[done - 1]      # the input of the last step done (the estimate's noise-free channels)
+            self._u_last = us[done - 1].copy()      # the input of the last step done (the estimate's noise-free channels)
         return done, state, outs
 
     def _estimate_from(self, outs, i, t):
