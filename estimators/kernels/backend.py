@@ -65,13 +65,19 @@ def run_rows(rows, n: int, *args, parallel: bool = True) -> None:
         f.result()
 
 
-def theta_outputs(phi: np.ndarray, Pphi: np.ndarray):
+def theta_outputs(phi: np.ndarray, Pphi: np.ndarray, log: np.ndarray | None = None):
     """``theta = exp(phi)``, ``theta_cov = diag(theta) Pphi diag(theta)`` of ``phi (..., k)``, ``Pphi (..., k, k)``,
     in place, with the arithmetic of :meth:`estimators.core.base.Estimator._make_estimate`: both backends report the
-    same numbers for the same belief."""
-    theta = np.exp(phi, out=phi)            # in place: the kernel's output arrays, (theta_i Pphi_ij) theta_j
-    Pphi *= theta[..., :, None]
-    Pphi *= theta[..., None, :]
+    same numbers for the same belief. ``log (k,)`` bool: the parameters in log space (``None``: all; the others, the
+    signed offsets, are their ``phi``, :class:`estimators.core.params.ParamSpace`)."""
+    if log is None:
+        theta = np.exp(phi, out=phi)        # in place: the kernel's output arrays, (theta_i Pphi_ij) theta_j
+        J = theta
+    else:
+        theta = np.where(log, np.exp(np.where(log, phi, 0.0)), phi)
+        J = np.where(log, theta, 1.0)
+    Pphi *= J[..., :, None]
+    Pphi *= J[..., None, :]
     return theta, Pphi
 
 
@@ -96,9 +102,9 @@ HEALTH_ROWS = L.HF_FIELDS + L.HI_FIELDS + L.HB_FIELDS
 
 
 def full_layout_note(model) -> str:
-    """The one line an estimator of a model the kernels do not know (the full layout) says about its backend."""
-    return (f"backend: numpy reference (the compiled kernels know the classic parameter layout only; this "
-            f"{getattr(model, 'tyre', 'linear')}-tyre model has the full layout)")
+    """The one line an estimator of a model its kernels do not know (the full layout) says about its backend."""
+    return (f"backend: numpy reference (this filter's compiled kernels know the classic parameter layout only, the "
+            f"joint filters' the full one too; this {getattr(model, 'tyre', 'linear')}-tyre model has the full layout)")
 
 
 class Synced:
@@ -175,8 +181,9 @@ class CompiledMixin:
         return self._soa_kernel is not None and self.B >= self._soa_min_batch
 
     def _compiled_supported(self) -> bool:
-        # the kernels know the classic parameter layout only (linear tyres, no offsets): a full-layout model
-        # (Magic-Formula tyres, mu, sensor offsets) runs the numpy reference
+        # the classic kernels know the classic parameter layout only (linear tyres, no offsets): a full-layout model
+        # (Magic-Formula tyres, mu, sensor offsets) runs the numpy reference unless the filter has a full-layout kernel
+        # (the joint filters: estimators.filters.joint.filters._CompiledJoint)
         return self.model.name in ("kinematic", "four-wheel") and getattr(self.model, "layout", "classic") == "classic"
 
     def _build_g(self, hm) -> np.ndarray:
@@ -280,7 +287,8 @@ class CompiledMixin:
                  st, parallel=B >= PARALLEL_MIN_BATCH)
         done = int(st[0, 0]) if B == 1 else int(st[:, 0].min())
         if done > 0:    # the steps every run did (beyond them the outputs are not used)
-            tho, thco = theta_outputs(tho[:done], thco[:done])
+            space = getattr(self, "space", None)
+            tho, thco = theta_outputs(tho[:done], thco[:done], None if space is None or space.all_log else space.log)
         return done, (sf2, si2), (xo, Po, tho, thco, hfo, hio, hbo)
 
     def _rows_kernel(self):

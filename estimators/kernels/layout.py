@@ -47,3 +47,12 @@ def dyn_float_len(k: int, W: int, nz: int, Ww: int, lags: int) -> int:
 
 def dyn_int_len(W: int) -> int:
     return DI_LEN + W
+
+
+# --- the tyre laws of the full-layout kernels (:mod:`estimators.kernels.model_full`), the number they are told
+LINEAR, MAGIC_FORMULA = 0, 1
+
+
+def tyre_id(model) -> int:
+    """The tyre law of a four-wheel :class:`~vehicle_env.models.VehicleModel` as the kernels number it."""
+    return MAGIC_FORMULA if getattr(model, "tyre", "linear") == "magic-formula" else LINEAR

@@ -141,7 +141,7 @@ def main(args: argparse.Namespace) -> int:
     out = res.summary()
     out["backend_note"] = tier.note
     if res.backend == "numpy" and res.tyre != "linear":
-        print("backend: numpy reference (the compiled kernels know the classic parameter layout only)",
+        print("backend: numpy reference (this filter's compiled kernels know the classic parameter layout only)",
               file=sys.stderr)
     if args.out:
         res.write(args.out)
