@@ -143,7 +143,7 @@ def test_the_verdict_reads_the_one_and_two_sigma_coverage(scale, verdict):
     """Errors drawn from N(0, scale^2) in units of the reported std (numpy's generator, not the filters): a std
     5x too large passes the +-2 std test (128 of 128 covered is binomially compatible with a 99 % coverage) but
     fails at +-1 std; a std 1.6x too small fails the +-2 std test; the right std passes both."""
-    from estimators.apps.experiments.calibration import _verdict
+    from estimators.apps.experiments.calibration_report import _verdict
 
     z = scale * np.random.default_rng(7).standard_normal((128, 3))
     assert _verdict(_synthetic(z)).startswith(verdict), _verdict(_synthetic(z))

@@ -11,7 +11,7 @@ import os
 import sys
 
 import estimators
-from estimators.apps.experiments import calibration
+from estimators.apps.experiments import calibration, calibration_report
 from estimators.core.base import DEFAULT_ESTIMATE
 from estimators.core.limits import batch_bytes, particles_of, steps_of
 from vehicle_env.models import DEFAULT_DT, MODELS as MODEL_INFO
@@ -89,7 +89,7 @@ def main(args: argparse.Namespace) -> int:
             results.append(calibration.calibrate(name, model, args.runs, duration=args.duration, seed=args.seed,
                                      progress=progress, world=world, profiles=profiles, options=args.options,
                                      latency=args.latency))
-    rep = calibration.write_report(out, results)
+    rep = calibration_report.write_report(out, results)
     if args.markdown:
         write_markdown(args.markdown, rep["text"], getattr(args, "command_line", None),
                    revision=getattr(args, "revision", None), demote=1)
