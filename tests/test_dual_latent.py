@@ -12,12 +12,12 @@ import pytest
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 import estimators
-from estimators.analysis import runs
-from estimators.filters.latent import input_walk_from, latent_setup
+from estimators.filters.latent import latent_setup
 from vehicle_env.defaults import measurement_noise, process_noise
 from vehicle_env.simulation import simulate
 
-NOISE = [0.002, 0.002, 0.002, 0.002, float(np.radians(0.1))]
+from _helpers import INPUT_NOISE as NOISE, noisy_input_check
+
 TINY = 1e-10
 
 
@@ -196,18 +196,7 @@ def test_dual_latent_input_keeps_the_promise_where_noisy_inputs_break_it(estimat
     0.1 deg; the estimator gets the measured inputs). Told the noise, the latent input keeps ``m, Cx, Cy`` within
     2 std in at least 16 of 18 intervals (a calibrated filter fails that with probability 4 %); not told (today's
     filter, the negative control) the same logs end beyond 3 std in most runs."""
-    sim = simulate("four-wheel", "multisine", seeds=6, seed=21, sensor="imu", duration=15.0, input_noise=NOISE,
-                   param_ranges={"m": (1300.0, 2000.0), "Cx": (1.2e5, 1.8e5), "Cy": (4e4, 7e4)})
-    names = ("m", "Cx", "Cy")
-    rng = np.random.default_rng(5)
-    init = {n: np.broadcast_to(sim.params[n], (6,)) * np.exp(0.29 * rng.standard_normal(6)) for n in names}
-    tv = np.stack([np.broadcast_to(sim.params[n], (6,)) for n in names], axis=1)
-
-    def z(**kw):
-        tr = runs.estimate(sim, estimator, init=init, estimate_names=names, **kw)
-        return (tr.theta[-1] - tv) / tr.theta_std[-1], tr
-
-    told, tr = z(input_noise=NOISE, input_walk=input_walk_from(sim.u_measured, NOISE))
+    z, (told, tr) = noisy_input_check(estimator)
     assert (np.abs(told) <= 2).sum() >= 16, np.round(told, 1)
     assert tr.final.u.shape == (6, 5) and (tr.final.u_std > 0).all() and tr.backend == "numpy"
     assert np.isfinite(tr.final.health.log_likelihood).all()

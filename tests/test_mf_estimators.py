@@ -18,6 +18,8 @@ from estimators.analysis import runs
 from estimators.kernels import default_backend
 from vehicle_env.simulation import simulate
 
+from _helpers import INPUT_NOISE as NOISE, noisy_input_check
+
 NAMES = ("m", "Cx", "Cy", "mu", "b_r", "b_ay")
 RANGES = {"mu": (0.5, 0.9), "m": (1300.0, 2000.0), "Cx": (1.2e5, 1.8e5), "Cy": (4e4, 7e4)}
 B = 6
@@ -118,7 +120,6 @@ def test_estimate_and_run_take_the_estimator_tyre(tmp_path, out_json):
     assert main(["run", "--model", "kinematic", "--estimator-tyre", "magic-formula"]) == 2
 
 
-NOISE = [0.002, 0.002, 0.002, 0.002, float(np.radians(0.1))]
 
 
 @pytest.mark.parametrize("estimator", ["jukf", "jekf"])
@@ -127,20 +128,7 @@ def test_latent_input_keeps_the_promise_where_noisy_inputs_break_it(estimator):
     measured inputs). Told the noise, the joint filters' latent input keeps ``m, Cx, Cy`` within 2 std (at least 16
     of 18 intervals: a calibrated filter fails that with probability 4 %); not told (today's filter, the negative
     control), the same logs are beyond 3 std in most runs. ``input_noise=0`` is today's filter exactly."""
-    from estimators.filters.latent import input_walk_from
-
-    sim = simulate("four-wheel", "multisine", seeds=6, seed=21, sensor="imu", duration=15.0, input_noise=NOISE,
-                   param_ranges={"m": (1300.0, 2000.0), "Cx": (1.2e5, 1.8e5), "Cy": (4e4, 7e4)})
-    names = ("m", "Cx", "Cy")
-    rng = np.random.default_rng(5)
-    init = {n: np.broadcast_to(sim.params[n], (6,)) * np.exp(0.29 * rng.standard_normal(6)) for n in names}
-    tv = np.stack([np.broadcast_to(sim.params[n], (6,)) for n in names], axis=1)
-
-    def z(**kw):
-        tr = runs.estimate(sim, estimator, init=init, estimate_names=names, **kw)
-        return (tr.theta[-1] - tv) / tr.theta_std[-1], tr
-
-    told, tr = z(input_noise=NOISE, input_walk=input_walk_from(sim.u_measured, NOISE))
+    z, (told, tr) = noisy_input_check(estimator)
     assert (np.abs(told) <= 2).sum() >= 16, np.round(told, 1)
     # the joint filters' latent input runs compiled (tests/test_compiled_full.py: equal to the reference to 1e-9)
     assert tr.final.u.shape == (6, 5) and (tr.final.u_std > 0).all() and tr.backend == default_backend()
