@@ -476,6 +476,13 @@ init_scale = [0.8, 1.2]
     assert not list((out / ".tmp").glob("*")) if (out / ".tmp").exists() else True
 
 
+def _sigint_default() -> None:
+    """The CLI child gets Ctrl-C as from a terminal: a suite started in the background (``pytest &`` from a
+    script, nohup) runs with SIGINT ignored, which a child inherits and Python then keeps ignoring (the sweep
+    finished with exit 0 instead of 130 so)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_stops_the_workers_and_resume_finishes(tmp_path):
     # 120 s drives: the 30 runs must outlast the moment the first result appears by seconds, not a fraction of one
     # (with 6 s drives two workers finished the other 29 runs in about 2 s, and under load the signal came too late)
@@ -489,7 +496,7 @@ seeds = 30
     out = tmp_path / "o"
     proc = subprocess.Popen([sys.executable, "-m", "estimators.apps.cli", "sweep", str(spec_path), "--out", str(out),
                              "--workers", "2", "--batch-size", "1", "--quiet"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=_sigint_default)
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None and not list(out.glob("runs/*.parquet")):
