@@ -37,10 +37,18 @@ def latency_steps(latency: float, dt: float) -> int:
     return int(round(d))
 
 
-def shift_inputs(u: np.ndarray, steps: int) -> np.ndarray:
+def shift_inputs(u: np.ndarray, steps) -> np.ndarray:
     """``u (T, ...)`` realigned for a delay of ``steps`` rows: row ``k`` gets the input logged at row ``k - steps``
-    (the first ``steps`` rows the first input)."""
+    (the first ``steps`` rows the first input). ``steps`` may also be one delay per run, ``(B,)`` for
+    ``u (T, B, ...)``."""
     u = np.asarray(u, dtype=float)
+    if np.ndim(steps):             # a delay per run: row k of run b is row max(k - steps[b], 0)
+        lat = np.asarray(steps, dtype=int)
+        if u.ndim < 2 or lat.shape != (u.shape[1],):
+            raise ValueError(f"latency_steps: one per run ({u.shape[1] if u.ndim > 1 else 1}) or one for all, "
+                             f"got shape {lat.shape}")
+        rows = np.maximum(np.arange(u.shape[0])[:, None] - lat[None, :], 0)
+        return u[rows, np.arange(lat.size)[None, :]]
     if steps <= 0:
         return u.copy()
     return np.concatenate([np.repeat(u[:1], steps, axis=0), u[:-steps]], axis=0)

@@ -104,14 +104,9 @@ def estimate(sim: Simulation, estimator: str = "dukf", init: Mapping | None = No
     start = time.perf_counter()
     incons = np.zeros(B, dtype=np.int64)
     u_in = sim.u if sim.u_measured is None else sim.u_measured     # what the car measured
-    if np.any(np.asarray(latency_steps) != 0):
+    if np.any(np.asarray(latency_steps) != 0):      # one delay, or one per run
         lat = np.asarray(latency_steps)
-        if lat.ndim == 0:
-            u_in = shift_inputs(u_in, int(lat))
-        else:                   # a delay per run
-            if lat.shape != (B,):
-                raise ValueError(f"latency_steps: one per run ({B}) or one for all, got shape {lat.shape}")
-            u_in = np.stack([shift_inputs(u_in[:, b], int(lat[b])) for b in range(B)], axis=1)
+        u_in = shift_inputs(u_in, int(lat) if lat.ndim == 0 else lat)
     # the recorded sequence through est.filter (the same as T calls of est.step; a compiled estimator runs each
     # chunk in one kernel call), in chunks of steps that bound the memory of the per-step covariances
     chunk = max(1, _FILTER_CHUNK // B)
